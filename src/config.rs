@@ -1,0 +1,295 @@
+//! The configuration file (TOML, see `config/paper.toml`): raw serde types, then
+//! validation into a [`Config`] the rest of the program can trust. Unknown keys,
+//! wrong shapes and non-finite values are rejected with the key path in the message.
+
+use serde::Deserialize;
+
+use crate::error::{IdentError, ModelError};
+use crate::excitation::{Excitation, ExcitationError};
+use crate::fault::{FaultDirection, FaultTarget, Interval};
+use crate::ident::{IdentSettings, Order, Scaling};
+use crate::model::{StateSpace, matrix_from_rows};
+use crate::sim::{Noise, Plant, PlantError, ScheduledFault};
+
+/// The default configuration: the paper's benchmark.
+pub const PAPER_TOML: &str = include_str!("../config/paper.toml");
+
+/// Why a configuration is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Not TOML, unknown key, wrong type (message includes the location).
+    #[error("config: {0}")]
+    Parse(String),
+    /// Bad model matrices.
+    #[error("config [plant]: {0}")]
+    Model(#[from] ModelError),
+    /// Bad identification sizes.
+    #[error("config [identification]: {0}")]
+    Ident(#[from] IdentError),
+    /// Bad excitation.
+    #[error("config [excitation]: {0}")]
+    Excitation(#[from] ExcitationError),
+    /// Bad noise or schedule.
+    #[error("config: {0}")]
+    Plant(#[from] PlantError),
+    /// Anything else, with the key.
+    #[error("config {key}: {message}")]
+    Invalid {
+        /// Where.
+        key: String,
+        /// What.
+        message: String,
+    },
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    #[serde(default)]
+    seed: u64,
+    plant: RawPlant,
+    #[serde(default)]
+    fault: Vec<RawFault>,
+    identification: RawIdent,
+    excitation: Excitation,
+    #[serde(default)]
+    noise: Noise,
+    #[serde(default)]
+    schedule: Vec<ScheduledFault>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPlant {
+    #[serde(default = "default_name")]
+    name: String,
+    a: Vec<Vec<f64>>,
+    b: Vec<Vec<f64>>,
+    c: Vec<Vec<f64>>,
+    d: Vec<Vec<f64>>,
+}
+
+fn default_name() -> String {
+    "plant".into()
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFault {
+    name: String,
+    target: FaultTarget,
+    e: Vec<Vec<f64>>,
+    #[serde(default)]
+    allow_unstable: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum RawOrder {
+    Number(usize),
+    Text(String),
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawIdent {
+    block_rows: usize,
+    columns: usize,
+    order: RawOrder,
+    #[serde(default)]
+    max_order: Option<usize>,
+    #[serde(default = "default_markov")]
+    markov: usize,
+    #[serde(default = "default_rank_tolerance")]
+    rank_tolerance: f64,
+    #[serde(default)]
+    scaling: Scaling,
+}
+
+fn default_markov() -> usize {
+    5
+}
+fn default_rank_tolerance() -> f64 {
+    crate::ident::DEFAULT_RANK_TOLERANCE
+}
+
+/// A configured fault direction with its admissible interval.
+#[derive(Debug, Clone)]
+pub struct FaultSpec {
+    /// Name, target and E.
+    pub direction: FaultDirection,
+    /// Whether magnitudes outside the stable interval may be injected or trained on.
+    pub allow_unstable: bool,
+    /// The stable interval (paper Step 1).
+    pub stable: Interval,
+}
+
+/// A validated configuration.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// Plant name (the key in topics).
+    pub name: String,
+    /// The nominal model.
+    pub model: StateSpace,
+    /// Fault directions.
+    pub faults: Vec<FaultSpec>,
+    /// Identification settings (sizes, order, tolerance).
+    pub ident: IdentSettings,
+    /// K, the number of Markov parameters compared.
+    pub markov: usize,
+    /// Input signal.
+    pub excitation: Excitation,
+    /// Noise levels.
+    pub noise: Noise,
+    /// Seed of the simulation.
+    pub seed: u64,
+    /// Scripted faults.
+    pub schedule: Vec<ScheduledFault>,
+}
+
+/// How far out the stable-interval search looks, in units of δ.
+const STABLE_SEARCH_LIMIT: f64 = 100.0;
+
+impl Config {
+    /// Parse and validate TOML text.
+    ///
+    /// # Errors
+    /// [`ConfigError`] naming the key and what is wrong.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        let p = raw.plant;
+        let model = StateSpace::new(
+            matrix_from_rows("a", &p.a)?,
+            matrix_from_rows("b", &p.b)?,
+            matrix_from_rows("c", &p.c)?,
+            matrix_from_rows("d", &p.d)?,
+        )?;
+        if p.name.is_empty() || p.name.contains(['/', '*', '$', '?', '#']) {
+            return Err(ConfigError::Invalid {
+                key: "plant.name".into(),
+                message: format!("'{}' must be non-empty without / * $ ? #", p.name),
+            });
+        }
+        let mut faults: Vec<FaultSpec> = Vec::new();
+        for f in raw.fault {
+            if faults.iter().any(|g| g.direction.name == f.name) {
+                return Err(ConfigError::Invalid {
+                    key: format!("fault.{}", f.name),
+                    message: "defined twice".into(),
+                });
+            }
+            let e = matrix_from_rows(&format!("fault {} e", f.name), &f.e)?;
+            let direction = FaultDirection::new(f.name, f.target, e, &model)?;
+            let stable = direction.stable_interval(&model, STABLE_SEARCH_LIMIT)?;
+            faults.push(FaultSpec {
+                direction,
+                allow_unstable: f.allow_unstable,
+                stable,
+            });
+        }
+        let id = raw.identification;
+        let order = match id.order {
+            RawOrder::Number(n) => Order::Fixed(n),
+            RawOrder::Text(t) if t == "auto" => Order::Auto {
+                max: id.max_order.unwrap_or(usize::MAX),
+            },
+            RawOrder::Text(t) => {
+                return Err(ConfigError::Invalid {
+                    key: "identification.order".into(),
+                    message: format!("'{t}': give a positive integer or \"auto\""),
+                });
+            }
+        };
+        if id.markov == 0 {
+            return Err(ConfigError::Invalid {
+                key: "identification.markov".into(),
+                message: "K must be at least 1".into(),
+            });
+        }
+        let mut ident = IdentSettings::new(
+            model.n_inputs(),
+            model.n_outputs(),
+            id.block_rows,
+            id.columns,
+            order,
+        );
+        ident.rank_tolerance = id.rank_tolerance;
+        ident.scaling = id.scaling;
+        ident.validate()?;
+        raw.excitation.validate(model.n_inputs())?;
+        let config = Self {
+            name: p.name,
+            model,
+            faults,
+            ident,
+            markov: id.markov,
+            excitation: raw.excitation,
+            noise: raw.noise,
+            seed: raw.seed,
+            schedule: raw.schedule,
+        };
+        for s in &config.schedule {
+            config.check_delta(&s.fault, s.delta)?;
+        }
+        // Builds the plant once to check noise and schedule.
+        config.plant(config.seed)?;
+        Ok(config)
+    }
+
+    /// The paper's benchmark (`config/paper.toml`).
+    pub fn paper() -> Self {
+        Self::from_toml(PAPER_TOML).expect("config/paper.toml is valid (tested)")
+    }
+
+    /// The fault spec called `name`.
+    pub fn fault(&self, name: &str) -> Option<&FaultSpec> {
+        self.faults.iter().find(|f| f.direction.name == name)
+    }
+
+    /// Check that δ may be applied along `name`: known direction, finite, and inside
+    /// the stable interval unless that direction allows unstable faults.
+    ///
+    /// # Errors
+    /// [`ConfigError::Invalid`] with the reason.
+    pub fn check_delta(&self, name: &str, delta: f64) -> Result<(), ConfigError> {
+        let invalid = |message: String| ConfigError::Invalid {
+            key: format!("fault {name}"),
+            message,
+        };
+        let spec = self.fault(name).ok_or_else(|| {
+            invalid(format!(
+                "unknown direction (known: {})",
+                self.faults
+                    .iter()
+                    .map(|f| f.direction.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })?;
+        if !delta.is_finite() {
+            return Err(invalid(format!("delta {delta} is not finite")));
+        }
+        if !spec.allow_unstable && delta != 0.0 && !spec.stable.contains(delta) {
+            return Err(invalid(format!(
+                "delta {delta} leaves the stable interval ({:.6}, {:.6}); set allow_unstable = true to permit it",
+                spec.stable.low, spec.stable.high
+            )));
+        }
+        Ok(())
+    }
+
+    /// A simulated plant for this configuration.
+    ///
+    /// # Errors
+    /// [`PlantError`] for bad noise or schedule.
+    pub fn plant(&self, seed: u64) -> Result<Plant, PlantError> {
+        Plant::new(
+            self.model.clone(),
+            self.faults.iter().map(|f| f.direction.clone()).collect(),
+            self.excitation.clone(),
+            self.noise,
+            seed,
+        )?
+        .with_schedule(&self.schedule)
+    }
+}

@@ -1,0 +1,324 @@
+//! Recorded input/output data as text: whitespace- or comma-separated numbers, `#`
+//! comments, an optional header line, input columns first and then outputs unless a
+//! column selection says otherwise. Parsing works on a `&str`; reading the file is the
+//! caller's business.
+
+use crate::error::DataError;
+use crate::window::{SampleRows, Samples};
+
+/// How to read a data file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DataOptions {
+    /// m.
+    pub n_inputs: usize,
+    /// l.
+    pub n_outputs: usize,
+    /// 0-based columns to use, inputs first then outputs (m + l of them); `None` = the
+    /// first m + l columns.
+    pub columns: Option<Vec<usize>>,
+    /// Data rows to skip at the start (after any header).
+    pub skip_rows: usize,
+}
+
+/// Parse a column selection such as `1,2`, `1-3` or `0,2-3,5` (0-based, ranges inclusive).
+///
+/// # Errors
+/// [`DataError::Columns`] for malformed text.
+pub fn parse_columns(spec: &str) -> Result<Vec<usize>, DataError> {
+    let mut out = Vec::new();
+    for part in spec.split(',').map(str::trim) {
+        let num = |s: &str| {
+            s.trim().parse::<usize>().map_err(|_| {
+                DataError::Columns(format!(
+                    "'{s}' in '{spec}' is not a column index (0-based, e.g. 1,2 or 1-3)"
+                ))
+            })
+        };
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b) = (num(a)?, num(b)?);
+                if a > b {
+                    return Err(DataError::Columns(format!("range {a}-{b} is reversed")));
+                }
+                out.extend(a..=b);
+            }
+            None => out.push(num(part)?),
+        }
+    }
+    Ok(out)
+}
+
+/// Input/output samples read from text: T rows of m inputs then l outputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IoData {
+    n_inputs: usize,
+    n_outputs: usize,
+    values: Vec<f64>,
+}
+
+impl IoData {
+    /// Samples from row-major values (rows of m + l). Returns `None` if the length does not
+    /// fit.
+    pub fn from_values(n_inputs: usize, n_outputs: usize, values: Vec<f64>) -> Option<Self> {
+        (n_inputs + n_outputs > 0 && values.len().is_multiple_of(n_inputs + n_outputs)).then_some(
+            Self {
+                n_inputs,
+                n_outputs,
+                values,
+            },
+        )
+    }
+
+    /// Parse text.
+    ///
+    /// # Errors
+    /// [`DataError`] naming the line and column of the problem.
+    pub fn parse(text: &str, opts: &DataOptions) -> Result<Self, DataError> {
+        let width = opts.n_inputs + opts.n_outputs;
+        if let Some(cols) = &opts.columns
+            && cols.len() != width
+        {
+            return Err(DataError::Columns(format!(
+                "selects {} columns, but {} inputs + {} outputs need {width}",
+                cols.len(),
+                opts.n_inputs,
+                opts.n_outputs
+            )));
+        }
+        let mut values = Vec::new();
+        let mut first_width: Option<usize> = None;
+        let mut seen_data = false;
+        let mut skipped = 0;
+        let mut row = Vec::new();
+        for (idx, raw) in text.lines().enumerate() {
+            let line_no = idx + 1;
+            let line = raw.split('#').next().unwrap_or("").trim();
+            if line.is_empty() {
+                continue;
+            }
+            let tokens: Vec<&str> = line
+                .split(|c: char| c == ',' || c.is_whitespace())
+                .filter(|t| !t.is_empty())
+                .collect();
+            row.clear();
+            let mut bad = None;
+            for (col, tok) in tokens.iter().enumerate() {
+                match tok.parse::<f64>() {
+                    Ok(v) if v.is_finite() => row.push(v),
+                    Ok(_) => {
+                        return Err(DataError::NonFinite {
+                            line: line_no,
+                            column: col,
+                            token: tok.to_string(),
+                        });
+                    }
+                    Err(_) => {
+                        bad = Some((col, tok));
+                        break;
+                    }
+                }
+            }
+            if let Some((col, tok)) = bad {
+                // The first non-comment line may be a header of column names.
+                if !seen_data {
+                    seen_data = true;
+                    continue;
+                }
+                return Err(DataError::NotANumber {
+                    line: line_no,
+                    column: col,
+                    token: tok.to_string(),
+                });
+            }
+            seen_data = true;
+            let want = *first_width.get_or_insert(row.len());
+            if row.len() != want {
+                return Err(DataError::Ragged {
+                    line: line_no,
+                    got: row.len(),
+                    want,
+                });
+            }
+            let need = opts
+                .columns
+                .as_ref()
+                .map_or(width, |c| c.iter().max().map_or(0, |m| m + 1));
+            if want < need {
+                return match &opts.columns {
+                    Some(_) => Err(DataError::Columns(format!(
+                        "column {} is out of range: the data have {want} columns (0-based indices)",
+                        need - 1
+                    ))),
+                    None => Err(DataError::TooFewColumns {
+                        have: want,
+                        need: width,
+                        inputs: opts.n_inputs,
+                        outputs: opts.n_outputs,
+                    }),
+                };
+            }
+            if skipped < opts.skip_rows {
+                skipped += 1;
+                continue;
+            }
+            match &opts.columns {
+                Some(cols) => values.extend(cols.iter().map(|&c| row[c])),
+                None => values.extend_from_slice(&row[..width]),
+            }
+        }
+        if values.is_empty() {
+            return Err(DataError::Empty);
+        }
+        Ok(Self {
+            n_inputs: opts.n_inputs,
+            n_outputs: opts.n_outputs,
+            values,
+        })
+    }
+
+    /// Row-major values.
+    pub fn values(&self) -> &[f64] {
+        &self.values
+    }
+
+    /// Samples `start..start + len` as a borrowed view. Panics when out of range.
+    pub fn rows(&self, start: usize, len: usize) -> SampleRows<'_> {
+        let w = self.n_inputs + self.n_outputs;
+        SampleRows::new(
+            self.n_inputs,
+            self.n_outputs,
+            &self.values[start * w..(start + len) * w],
+        )
+    }
+
+    /// All samples as a view.
+    pub fn all(&self) -> SampleRows<'_> {
+        self.rows(0, self.len())
+    }
+
+    /// Render as text: a `#` header naming the columns, then one row per sample.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::from("#");
+        for c in 0..self.n_inputs {
+            let _ = write!(s, " u{}", c + 1);
+        }
+        for c in 0..self.n_outputs {
+            let _ = write!(s, " y{}", c + 1);
+        }
+        s.push('\n');
+        for t in 0..self.len() {
+            let row: Vec<String> = self.sample(t).iter().map(|v| format!("{v:e}")).collect();
+            s.push_str(&row.join(" "));
+            s.push('\n');
+        }
+        s
+    }
+}
+
+impl Samples for IoData {
+    fn n_inputs(&self) -> usize {
+        self.n_inputs
+    }
+    fn n_outputs(&self) -> usize {
+        self.n_outputs
+    }
+    fn len(&self) -> usize {
+        self.values.len() / (self.n_inputs + self.n_outputs)
+    }
+    fn sample(&self, t: usize) -> &[f64] {
+        let w = self.n_inputs + self.n_outputs;
+        &self.values[t * w..(t + 1) * w]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts(m: usize, l: usize) -> DataOptions {
+        DataOptions {
+            n_inputs: m,
+            n_outputs: l,
+            columns: None,
+            skip_rows: 0,
+        }
+    }
+
+    #[test]
+    fn parses_header_comments_commas_and_columns() {
+        let text = "time, u, y\n# comment\n0, 1.5, 2\n1 2.5 3 # trailing\n\n2,3.5,4\n";
+        let data = IoData::parse(
+            text,
+            &DataOptions {
+                columns: Some(parse_columns("1-2").unwrap()),
+                ..opts(1, 1)
+            },
+        )
+        .unwrap();
+        assert_eq!(data.values(), &[1.5, 2.0, 2.5, 3.0, 3.5, 4.0]);
+        let skipped = IoData::parse(
+            text,
+            &DataOptions {
+                columns: Some(vec![1, 2]),
+                skip_rows: 2,
+                ..opts(1, 1)
+            },
+        )
+        .unwrap();
+        assert_eq!(skipped.values(), &[3.5, 4.0]);
+    }
+
+    #[test]
+    fn round_trips_through_text() {
+        let data = IoData::from_values(1, 2, vec![0.1, -2.0, 3e-20, 4.0, 5.0, 6.0]).unwrap();
+        assert_eq!(IoData::parse(&data.to_text(), &opts(1, 2)).unwrap(), data);
+    }
+
+    #[test]
+    fn reports_line_and_column() {
+        assert_eq!(
+            IoData::parse("1 2\n3 x\n", &opts(1, 1)),
+            Err(DataError::NotANumber {
+                line: 2,
+                column: 1,
+                token: "x".into()
+            })
+        );
+        assert!(matches!(
+            IoData::parse("1 2\n3 NaN\n", &opts(1, 1)),
+            Err(DataError::NonFinite { line: 2, .. })
+        ));
+        assert!(matches!(
+            IoData::parse("1 2\n3 4 5\n", &opts(1, 1)),
+            Err(DataError::Ragged {
+                line: 2,
+                got: 3,
+                want: 2
+            })
+        ));
+        assert!(matches!(
+            IoData::parse("1 2\n", &opts(2, 1)),
+            Err(DataError::TooFewColumns {
+                have: 2,
+                need: 3,
+                ..
+            })
+        ));
+        assert!(matches!(
+            IoData::parse("# nothing\n", &opts(1, 1)),
+            Err(DataError::Empty)
+        ));
+        assert!(matches!(parse_columns("1,a"), Err(DataError::Columns(_))));
+        assert!(matches!(
+            IoData::parse(
+                "1 2\n",
+                &DataOptions {
+                    columns: Some(vec![0, 5]),
+                    ..opts(1, 1)
+                }
+            ),
+            Err(DataError::Columns(_))
+        ));
+    }
+}

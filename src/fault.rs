@@ -1,0 +1,224 @@
+//! Fault directions and the stable fault interval (the paper's Step 1).
+//!
+//! A fault of magnitude δ along a direction adds δ·E to one of A, B or C. The paper's
+//! fault is `a_row1`: δ added to the first row of A, E = [[1, 1], [0, 0]].
+
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+use crate::error::ModelError;
+use crate::model::{StateSpace, spectral_radius};
+
+/// Which matrix a fault acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FaultTarget {
+    /// System matrix (parameter fault); changes stability.
+    A,
+    /// Input matrix (actuator fault).
+    B,
+    /// Output matrix (sensor fault).
+    C,
+}
+
+/// A named fault direction: δ adds δ·E to its target matrix.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FaultDirection {
+    /// Name used in config, commands and estimates (e.g. `a_row1`).
+    pub name: String,
+    /// Matrix the fault acts on.
+    pub target: FaultTarget,
+    /// E, of the target's shape.
+    pub e: DMatrix<f64>,
+}
+
+impl FaultDirection {
+    /// A direction checked against the model's shapes.
+    ///
+    /// # Errors
+    /// [`ModelError::Shape`] when E is not the target's shape, [`ModelError::NonFinite`].
+    pub fn new(
+        name: impl Into<String>,
+        target: FaultTarget,
+        e: DMatrix<f64>,
+        model: &StateSpace,
+    ) -> Result<Self, ModelError> {
+        let (want_rows, want_cols, label) = match target {
+            FaultTarget::A => (model.n_states(), model.n_states(), "E (on A)"),
+            FaultTarget::B => (model.n_states(), model.n_inputs(), "E (on B)"),
+            FaultTarget::C => (model.n_outputs(), model.n_states(), "E (on C)"),
+        };
+        if e.shape() != (want_rows, want_cols) {
+            return Err(ModelError::Shape {
+                name: label,
+                got_rows: e.nrows(),
+                got_cols: e.ncols(),
+                want_rows,
+                want_cols,
+            });
+        }
+        let name = name.into();
+        if let Some(idx) = e.iter().position(|v| !v.is_finite()) {
+            return Err(ModelError::NonFinite {
+                name: format!("E of {name}"),
+                row: idx % want_rows,
+                col: idx / want_rows,
+            });
+        }
+        Ok(Self { name, target, e })
+    }
+
+    /// The paper's direction: δ on the first row of A.
+    ///
+    /// # Errors
+    /// As [`FaultDirection::new`].
+    pub fn a_row1(model: &StateSpace) -> Result<Self, ModelError> {
+        let n = model.n_states();
+        let e = DMatrix::from_fn(n, n, |r, _| if r == 0 { 1.0 } else { 0.0 });
+        Self::new("a_row1", FaultTarget::A, e, model)
+    }
+
+    /// The model with δ·E added to the target matrix.
+    pub fn apply(&self, model: &StateSpace, delta: f64) -> StateSpace {
+        let (mut a, mut b, mut c) = (model.a().clone(), model.b().clone(), model.c().clone());
+        match self.target {
+            FaultTarget::A => a += &self.e * delta,
+            FaultTarget::B => b += &self.e * delta,
+            FaultTarget::C => c += &self.e * delta,
+        }
+        // Shapes were checked at construction; only a non-finite δ could fail here.
+        StateSpace::new(a, b, c, model.d().clone()).unwrap_or_else(|_| model.clone())
+    }
+
+    /// The largest open interval (low, high) around 0 on which the faulty model stays
+    /// Schur stable (spectral radius < 1). B and C faults never change stability, so
+    /// their interval is (−∞, ∞); so is an A fault that cannot destabilise within
+    /// `search_limit`.
+    ///
+    /// The boundary is found by scanning |δ| outwards in steps of `search_limit / 20000`
+    /// and refining the first unstable step by bisection to 1e-12 (relative); an
+    /// instability window narrower than a step could be missed.
+    ///
+    /// # Errors
+    /// [`ModelError::NominalUnstable`] when the nominal model itself is unstable.
+    pub fn stable_interval(
+        &self,
+        model: &StateSpace,
+        search_limit: f64,
+    ) -> Result<Interval, ModelError> {
+        let rho0 = model.spectral_radius();
+        if rho0 >= 1.0 {
+            return Err(ModelError::NominalUnstable {
+                spectral_radius: rho0,
+            });
+        }
+        if self.target != FaultTarget::A {
+            return Ok(Interval::unbounded());
+        }
+        let unstable = |delta: f64| spectral_radius(&(model.a() + &self.e * delta)) >= 1.0;
+        let boundary = |sign: f64| -> f64 {
+            const STEPS: usize = 20_000;
+            let step = search_limit / STEPS as f64;
+            let mut prev = 0.0;
+            for k in 1..=STEPS {
+                let d = sign * step * k as f64;
+                if unstable(d) {
+                    let (mut lo, mut hi) = (prev, d); // lo stable, hi unstable
+                    while (hi - lo).abs() > 1e-12 * hi.abs().max(1.0) {
+                        let mid = 0.5 * (lo + hi);
+                        if unstable(mid) {
+                            hi = mid;
+                        } else {
+                            lo = mid;
+                        }
+                    }
+                    return 0.5 * (lo + hi);
+                }
+                prev = d;
+            }
+            sign * f64::INFINITY
+        };
+        Ok(Interval {
+            low: boundary(-1.0),
+            high: boundary(1.0),
+        })
+    }
+}
+
+/// An open interval of fault magnitudes (bounds may be infinite).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Interval {
+    /// Lower bound (exclusive).
+    pub low: f64,
+    /// Upper bound (exclusive).
+    pub high: f64,
+}
+
+impl Interval {
+    /// (−∞, ∞).
+    pub fn unbounded() -> Self {
+        Self {
+            low: f64::NEG_INFINITY,
+            high: f64::INFINITY,
+        }
+    }
+
+    /// Whether low < δ < high.
+    pub fn contains(&self, delta: f64) -> bool {
+        self.low < delta && delta < self.high
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> StateSpace {
+        StateSpace::new(
+            DMatrix::from_row_slice(2, 2, &[-0.2, 0.3, 1.0, 0.0]),
+            DMatrix::from_row_slice(2, 1, &[1.0, 0.0]),
+            DMatrix::from_row_slice(1, 2, &[1.0, -1.0]),
+            DMatrix::zeros(1, 1),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn paper_stable_interval_is_minus_1_3_to_0_45() {
+        let model = paper();
+        let dir = FaultDirection::a_row1(&model).unwrap();
+        let iv = dir.stable_interval(&model, 100.0).unwrap();
+        // Exact: at δ = 0.45 an eigenvalue is 1; at δ = −1.3 a complex pair has |λ| = 1.
+        assert!((iv.low + 1.3).abs() < 1e-9, "{iv:?}");
+        assert!((iv.high - 0.45).abs() < 1e-9, "{iv:?}");
+        assert!(iv.contains(0.44) && !iv.contains(0.46) && !iv.contains(-1.31));
+    }
+
+    #[test]
+    fn b_and_c_faults_keep_stability() {
+        let model = paper();
+        let dir = FaultDirection::new(
+            "b1",
+            FaultTarget::B,
+            DMatrix::from_element(2, 1, 1.0),
+            &model,
+        )
+        .unwrap();
+        assert_eq!(
+            dir.stable_interval(&model, 10.0).unwrap(),
+            Interval::unbounded()
+        );
+        let wrong = FaultDirection::new("c", FaultTarget::C, DMatrix::zeros(2, 2), &model);
+        assert!(matches!(wrong, Err(ModelError::Shape { .. })));
+    }
+
+    #[test]
+    fn apply_adds_delta_times_e() {
+        let model = paper();
+        let dir = FaultDirection::a_row1(&model).unwrap();
+        let f = dir.apply(&model, 0.2);
+        assert!((f.a()[(0, 0)] - 0.0).abs() < 1e-15 && (f.a()[(0, 1)] - 0.5).abs() < 1e-15);
+        let h = f.markov(2);
+        assert!((h.h[2][(0, 0)] - (-1.2 + 0.2)).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,441 @@
+//! Subspace identification by the SVD intersection algorithm of Moonen et al. (the paper's
+//! eqs. 2–11, in the consistent form of `shared/paper/NOTES.md`), MIMO.
+//!
+//! # Notation
+//!
+//! | symbol | meaning | shape |
+//! |---|---|---|
+//! | m, l, n | inputs, outputs, states | |
+//! | i | block rows of the past (and of the future) | |
+//! | p | (m+l)·i, height of the past block | |
+//! | j | columns of H | |
+//! | T | j + 2i − 1 samples in the window | |
+//! | H | block Hankel matrix: block row b is [u(t+b); y(t+b)], t = 0..j−1 | 2p × j |
+//! | U, S | H = U S Vᵀ | 2p × 2p, 2p |
+//! | r | 2mi + n, the rank of H for noise-free data of an order-n system | |
+//! | U11, U12 | U[0:p, 0:r], U[0:p, r:2p] | p × r, p × (2p−r) |
+//! | S11 | diag(s₁..s_r) | r × r |
+//! | Uq | first n left singular vectors of U12ᵀ U11 S11 | (2p−r) × n |
+//! | 𝒯 | Uqᵀ U12ᵀ, maps a past column to the state x(t+i) | n × p |
+//! | W | U[:, 0:r] S11 = H V[:, 0:r], the compressed data | 2p × r |
+//!
+//! The model solves, in least squares,
+//!
+//! ```text
+//! [ 𝒯 W[(m+l) : p+(m+l), :] ]   [A B] [ 𝒯 W[0:p, :]   ]
+//! [ W[p+m : p+m+l, :]       ] = [C D] [ W[p : p+m, :] ]
+//! ```
+//!
+//! # Numerics
+//!
+//! Hᵀ (j × 2p) is triangularised by Householder (Hᵀ = Q R, so H Hᵀ = Rᵀ R and H has the
+//! left singular vectors of Rᵀ); a one-sided Jacobi SVD of R then gives U and S to full
+//! accuracy. The factor R is the seam for an incremental formulation: a sliding window
+//! adds one column to H and drops one, which is a rank-one update and downdate of R.
+//! Everything runs in buffers owned by the [`Identifier`]: once the shapes are set, an
+//! identification allocates nothing.
+//!
+//! The **consistency ratio** s_(r+1)/s₁ is zero to rounding while the window holds data of
+//! one LTI system of order ≤ n, and leaves zero from the first sample after a change.
+
+mod settings;
+
+pub use settings::{DEFAULT_RANK_TOLERANCE, IdentSettings, Order, Scaling};
+
+use nalgebra::{DMatrix, DVector};
+use serde::Serialize;
+
+use crate::error::IdentError;
+use crate::linalg::{ensure_len, ensure_shape, householder_r, jacobi_svd};
+use crate::model::StateSpace;
+use crate::window::Samples;
+
+/// How the order was chosen when [`Order::Auto`] was asked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OrderCriterion {
+    /// The order was given.
+    Given,
+    /// Noise-free data: H is rank deficient and n = rank(H) − 2mi exactly.
+    Rank,
+    /// H has full rank (noise): n maximises the gap s_(2mi+n) / s_(2mi+n+1).
+    LargestGap,
+}
+
+/// What the identification found besides the model. Soft outcomes are data, not errors.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IdentReport {
+    /// Order n of the model.
+    pub n_states: usize,
+    /// r = 2mi + n.
+    pub r: usize,
+    /// Numerical rank of H (singular values above `rank_tolerance · s₁`).
+    pub rank: usize,
+    /// Singular values of H (of the channel-scaled H when scaling is on), descending.
+    pub singular_values: Vec<f64>,
+    /// Singular values of U12ᵀ U11 S11; the first n carry the state, the rest are ~0.
+    pub intersection_singular_values: Vec<f64>,
+    /// Condition number of the least-squares step (σmax/σmin of its right-hand factor).
+    pub ls_condition: f64,
+    /// s_(r+1) / s₁: ~1e-16 for one LTI system of order ≤ n in the window.
+    pub consistency: f64,
+    /// s_r / s_(r+1), the singular-value gap at the order used.
+    pub order_gap: f64,
+    /// How n was chosen.
+    pub order_criterion: OrderCriterion,
+    /// For automatic order: s_(2mi+k) / s_(2mi+k+1) for k = 1..=max order (the evidence).
+    pub order_gaps: Vec<f64>,
+}
+
+/// The latest identified model and its report, owned by the [`Identifier`].
+#[derive(Debug, Clone)]
+pub struct Identification {
+    /// The identified (A, B, C, D), in arbitrary state coordinates.
+    pub model: StateSpace,
+    /// What the algorithm saw.
+    pub report: IdentReport,
+}
+
+/// Reusable buffers of one identification.
+#[derive(Debug, Default)]
+struct Workspace {
+    scale: Vec<f64>,
+    /// Hᵀ, then R in its top rows, then W·… after Jacobi.
+    ht: DMatrix<f64>,
+    /// U of H.
+    u: DMatrix<f64>,
+    s: DVector<f64>,
+    /// (U12ᵀ U11 S11)ᵀ, its Jacobi rotations and singular values.
+    mt: DMatrix<f64>,
+    v2: DMatrix<f64>,
+    s2: DVector<f64>,
+    /// 𝒯 = Uqᵀ U12ᵀ.
+    t: DMatrix<f64>,
+    /// Transposed right-hand side of the least squares, its rotations, singular values.
+    rhs_t: DMatrix<f64>,
+    v3: DMatrix<f64>,
+    s3: DVector<f64>,
+    lhs: DMatrix<f64>,
+    y: DMatrix<f64>,
+    x: DMatrix<f64>,
+}
+
+/// Identifies (A, B, C, D) from windows of T samples, reusing its buffers.
+#[derive(Debug)]
+pub struct Identifier {
+    settings: IdentSettings,
+    ws: Workspace,
+    result: Identification,
+}
+
+impl Identifier {
+    /// An identifier for the given settings.
+    ///
+    /// # Errors
+    /// [`IdentError::Settings`] when the sizes cannot identify the asked order.
+    pub fn new(mut settings: IdentSettings) -> Result<Self, IdentError> {
+        settings.validate()?;
+        let (m, l) = (settings.n_inputs, settings.n_outputs);
+        let n = match settings.order {
+            Order::Fixed(n) => n,
+            Order::Auto { max } => max,
+        };
+        let report = IdentReport {
+            n_states: n,
+            r: 0,
+            rank: 0,
+            singular_values: Vec::with_capacity(settings.hankel_rows()),
+            intersection_singular_values: Vec::with_capacity(settings.hankel_rows()),
+            ls_condition: f64::NAN,
+            consistency: f64::NAN,
+            order_gap: f64::NAN,
+            order_criterion: OrderCriterion::Given,
+            order_gaps: Vec::with_capacity(settings.max_order()),
+        };
+        Ok(Self {
+            ws: Workspace {
+                scale: vec![1.0; m + l],
+                ..Workspace::default()
+            },
+            result: Identification {
+                model: StateSpace::zeros(n, m, l),
+                report,
+            },
+            settings,
+        })
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> &IdentSettings {
+        &self.settings
+    }
+
+    /// T = j + 2i − 1, the samples one identification uses.
+    pub fn window_len(&self) -> usize {
+        self.settings.window_len()
+    }
+
+    /// The last successful identification (zeros before the first).
+    pub fn last(&self) -> &Identification {
+        &self.result
+    }
+
+    /// Identify from the most recent T samples of `data`.
+    ///
+    /// # Errors
+    /// [`IdentError::NotEnoughSamples`], [`IdentError::Dimension`], [`IdentError::NonFinite`],
+    /// [`IdentError::NotExciting`], [`IdentError::OrderTooHigh`], [`IdentError::Singular`].
+    pub fn identify<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+    ) -> Result<&Identification, IdentError> {
+        let st = &self.settings;
+        let (m, l, i) = (st.n_inputs, st.n_outputs, st.block_rows);
+        if data.n_inputs() != m || data.n_outputs() != l {
+            return Err(IdentError::Dimension {
+                got_inputs: data.n_inputs(),
+                got_outputs: data.n_outputs(),
+                want_inputs: m,
+                want_outputs: l,
+            });
+        }
+        let big_t = st.window_len();
+        if data.len() < big_t {
+            return Err(IdentError::NotEnoughSamples {
+                got: data.len(),
+                need: big_t,
+            });
+        }
+        let start = data.len() - big_t;
+        let j = st.columns;
+        let p = (m + l) * i;
+        let ws = &mut self.ws;
+
+        channel_scales(data, start, big_t, st.scaling, &mut ws.scale)?;
+        ensure_shape(&mut ws.ht, j, 2 * p);
+        for t in 0..j {
+            for b in 0..2 * i {
+                let sample = data.sample(start + t + b);
+                for (c, value) in sample.iter().enumerate() {
+                    ws.ht[(t, b * (m + l) + c)] = value / ws.scale[c];
+                }
+            }
+        }
+        householder_r(&mut ws.ht);
+        ensure_shape(&mut ws.u, 2 * p, 2 * p);
+        ensure_len(&mut ws.s, 2 * p);
+        jacobi_svd(&mut ws.ht, j.min(2 * p), &mut ws.u, &mut ws.s);
+
+        let report = &mut self.result.report;
+        report.singular_values.clear();
+        report.singular_values.extend(ws.s.iter());
+        let s1 = ws.s[0];
+        if s1.is_nan() || s1 <= 0.0 {
+            return Err(IdentError::NotExciting {
+                input_rank: 0,
+                need: 2 * m * i,
+            });
+        }
+        let rank = ws.s.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
+        report.rank = rank;
+
+        // Order.
+        let max_order = st.max_order();
+        report.order_gaps.clear();
+        let n = match st.order {
+            Order::Fixed(n) => {
+                report.order_criterion = OrderCriterion::Given;
+                n
+            }
+            Order::Auto { max } => {
+                let max = max.min(max_order);
+                for k in 1..=max {
+                    let r = 2 * m * i + k;
+                    report.order_gaps.push(ws.s[r - 1] / ws.s[r]);
+                }
+                // Noise-free data leave H rank deficient: the order is then exact.
+                if rank > 2 * m * i && rank < j.min(2 * p) {
+                    report.order_criterion = OrderCriterion::Rank;
+                    (rank - 2 * m * i).min(max)
+                } else {
+                    report.order_criterion = OrderCriterion::LargestGap;
+                    let mut best = 1;
+                    for k in 1..=max {
+                        if report.order_gaps[k - 1] > report.order_gaps[best - 1] {
+                            best = k;
+                        }
+                    }
+                    best
+                }
+            }
+        };
+        let r = 2 * m * i + n;
+        if rank < r {
+            return Err(rank_deficiency(data, start, st, &ws.scale, s1, rank, n));
+        }
+        report.n_states = n;
+        report.r = r;
+        report.consistency = ws.s[r] / s1;
+        report.order_gap = ws.s[r - 1] / ws.s[r];
+
+        // U12ᵀ U11 S11, transposed: mt[a, b] = s_a Σ_k U[k, a] U[k, r + b].
+        let q = 2 * p - r;
+        ensure_shape(&mut ws.mt, r, q);
+        for a in 0..r {
+            for b in 0..q {
+                let mut acc = 0.0;
+                for k in 0..p {
+                    acc += ws.u[(k, a)] * ws.u[(k, r + b)];
+                }
+                ws.mt[(a, b)] = ws.s[a] * acc;
+            }
+        }
+        ensure_shape(&mut ws.v2, q, q);
+        ensure_len(&mut ws.s2, q);
+        jacobi_svd(&mut ws.mt, r, &mut ws.v2, &mut ws.s2);
+        report.intersection_singular_values.clear();
+        report
+            .intersection_singular_values
+            .extend(ws.s2.iter().take(q.min(r)));
+
+        // 𝒯 = Uqᵀ U12ᵀ (n × p).
+        ensure_shape(&mut ws.t, n, p);
+        for a in 0..n {
+            for k in 0..p {
+                let mut acc = 0.0;
+                for b in 0..q {
+                    acc += ws.v2[(b, a)] * ws.u[(k, r + b)];
+                }
+                ws.t[(a, k)] = acc;
+            }
+        }
+
+        // Least squares  X · RHS = LHS  with W[k, col] = U[k, col] s_col.
+        let (u, s, t) = (&ws.u, &ws.s, &ws.t);
+        let w = |k: usize, col: usize| u[(k, col)] * s[col];
+        ensure_shape(&mut ws.rhs_t, r, n + m);
+        ensure_shape(&mut ws.lhs, n + l, r);
+        for col in 0..r {
+            for a in 0..n {
+                let (mut past, mut shifted) = (0.0, 0.0);
+                for k in 0..p {
+                    past += t[(a, k)] * w(k, col);
+                    shifted += t[(a, k)] * w(m + l + k, col);
+                }
+                ws.rhs_t[(col, a)] = past;
+                ws.lhs[(a, col)] = shifted;
+            }
+            for c in 0..m {
+                ws.rhs_t[(col, n + c)] = w(p + c, col);
+            }
+            for o in 0..l {
+                ws.lhs[(n + o, col)] = w(p + m + o, col);
+            }
+        }
+        ensure_shape(&mut ws.v3, n + m, n + m);
+        ensure_len(&mut ws.s3, n + m);
+        jacobi_svd(&mut ws.rhs_t, r, &mut ws.v3, &mut ws.s3);
+        let (s_max, s_min) = (ws.s3[0], ws.s3[n + m - 1]);
+        report.ls_condition = s_max / s_min;
+        if s_min.is_nan() || s_min <= (r as f64) * f64::EPSILON * s_max {
+            return Err(IdentError::Singular {
+                condition: report.ls_condition,
+            });
+        }
+        // RHSᵀ = G Σ⁻¹ · Σ V3ᵀ with G = rhs_t after rotation, so X = LHS G Σ⁻² V3ᵀ.
+        ensure_shape(&mut ws.y, n + l, n + m);
+        ws.y.gemm(1.0, &ws.lhs, &ws.rhs_t, 0.0);
+        for c in 0..n + m {
+            let inv = 1.0 / (ws.s3[c] * ws.s3[c]);
+            ws.y.column_mut(c).scale_mut(inv);
+        }
+        ensure_shape(&mut ws.x, n + l, n + m);
+        for row in 0..n + l {
+            for col in 0..n + m {
+                ws.x[(row, col)] = (0..n + m).map(|k| ws.y[(row, k)] * ws.v3[(col, k)]).sum();
+            }
+        }
+
+        let model = &mut self.result.model;
+        model.reshape(n, m, l);
+        let (a_out, b_out, c_out, d_out) = model.parts_mut();
+        let scale = &ws.scale;
+        let x = &ws.x;
+        for row in 0..n {
+            for col in 0..n {
+                a_out[(row, col)] = x[(row, col)];
+            }
+            for c in 0..m {
+                b_out[(row, c)] = x[(row, n + c)] / scale[c];
+            }
+        }
+        for o in 0..l {
+            for col in 0..n {
+                c_out[(o, col)] = scale[m + o] * x[(n + o, col)];
+            }
+            for c in 0..m {
+                d_out[(o, c)] = scale[m + o] * x[(n + o, n + c)] / scale[c];
+            }
+        }
+        Ok(&self.result)
+    }
+}
+
+/// Per-channel scale factors (1, or the RMS over the window) and the finiteness check.
+fn channel_scales<S: Samples + ?Sized>(
+    data: &S,
+    start: usize,
+    len: usize,
+    scaling: Scaling,
+    scale: &mut [f64],
+) -> Result<(), IdentError> {
+    scale.fill(0.0);
+    for t in start..start + len {
+        let sample = data.sample(t);
+        if sample.iter().any(|v| !v.is_finite()) {
+            return Err(IdentError::NonFinite { index: t });
+        }
+        for (acc, v) in scale.iter_mut().zip(sample) {
+            *acc += v * v;
+        }
+    }
+    for acc in scale.iter_mut() {
+        let rms = (*acc / len as f64).sqrt();
+        *acc = match scaling {
+            Scaling::Rms if rms > 0.0 => rms,
+            // An all-zero channel keeps scale 1; the rank test reports it.
+            _ => 1.0,
+        };
+    }
+    Ok(())
+}
+
+/// Explain why H has rank below 2mi + n: a poor input, or an order the data lack.
+/// Runs only on the error path, so it may allocate.
+fn rank_deficiency<S: Samples + ?Sized>(
+    data: &S,
+    start: usize,
+    st: &IdentSettings,
+    scale: &[f64],
+    s1: f64,
+    rank: usize,
+    n: usize,
+) -> IdentError {
+    let (m, i, j) = (st.n_inputs, st.block_rows, st.columns);
+    let need = 2 * m * i;
+    let inputs = DMatrix::from_fn(j, need, |t, col| {
+        let (b, c) = (col / m, col % m);
+        data.sample(start + t + b)[c] / scale[c]
+    });
+    let sv = inputs.singular_values();
+    let input_rank = sv.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
+    if input_rank < need {
+        IdentError::NotExciting { input_rank, need }
+    } else {
+        IdentError::OrderTooHigh {
+            requested: n,
+            supported: rank.saturating_sub(need),
+            rank,
+        }
+    }
+}

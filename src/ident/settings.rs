@@ -1,0 +1,197 @@
+//! Validated identification settings.
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::IdentError;
+
+/// The model order n: given, or chosen from the data up to a maximum.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Order {
+    /// Use exactly this order.
+    Fixed(usize),
+    /// Choose n ≤ max: exact from the rank on noise-free data, else the largest
+    /// singular-value gap of H after the 2mi input directions (see [`crate::ident`]).
+    Auto {
+        /// Largest order considered.
+        max: usize,
+    },
+}
+
+impl FromStr for Order {
+    type Err = String;
+    /// `"auto"` (maximum set later from the sizes), `"auto:5"`, or a positive integer.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let s = s.trim();
+        if s == "auto" {
+            return Ok(Order::Auto { max: usize::MAX });
+        }
+        if let Some(max) = s.strip_prefix("auto:") {
+            return max
+                .parse()
+                .map(|max| Order::Auto { max })
+                .map_err(|_| format!("'{s}': expected auto:<max order>"));
+        }
+        match s.parse::<usize>() {
+            Ok(n) if n > 0 => Ok(Order::Fixed(n)),
+            _ => Err(format!(
+                "'{s}' is not an order: give a positive integer, 'auto' or 'auto:<max>'"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for Order {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Order::Fixed(n) => write!(f, "{n}"),
+            Order::Auto { max } => write!(f, "auto:{max}"),
+        }
+    }
+}
+
+/// Per-channel scaling of the data before the Hankel matrix is built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scaling {
+    /// Use the data as they are (the paper's algorithm).
+    #[default]
+    None,
+    /// Divide each input and output channel by its RMS over the window (the model is
+    /// mapped back, so it is exact on noise-free data); helps when channels differ in
+    /// scale by orders of magnitude.
+    Rms,
+}
+
+/// Everything the identification needs to know before it sees data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IdentSettings {
+    /// m.
+    pub n_inputs: usize,
+    /// l.
+    pub n_outputs: usize,
+    /// i.
+    pub block_rows: usize,
+    /// j.
+    pub columns: usize,
+    /// n or automatic.
+    pub order: Order,
+    /// Singular values below `rank_tolerance · s₁` count as zero.
+    pub rank_tolerance: f64,
+    /// Channel scaling.
+    pub scaling: Scaling,
+}
+
+/// Default relative rank tolerance. Noise-free data put the null singular values of H
+/// below ~1e-15 · s₁ (the Jacobi kernel leaves columns under 2p·eps·‖H‖ as they are),
+/// while meaningful ones can be far smaller than s₁: ~5e-2 · s₁ in the paper example,
+/// but ~1e-12 · s₁ for an unstable faulty plant whose output grows 3.7× per sample.
+pub const DEFAULT_RANK_TOLERANCE: f64 = 1e-13;
+
+impl IdentSettings {
+    /// Settings with the default tolerance and no scaling.
+    pub fn new(
+        n_inputs: usize,
+        n_outputs: usize,
+        block_rows: usize,
+        columns: usize,
+        order: Order,
+    ) -> Self {
+        Self {
+            n_inputs,
+            n_outputs,
+            block_rows,
+            columns,
+            order,
+            rank_tolerance: DEFAULT_RANK_TOLERANCE,
+            scaling: Scaling::None,
+        }
+    }
+
+    /// Settings whose j uses all of `samples` (j = T − 2i + 1), for offline data.
+    pub fn for_samples(
+        n_inputs: usize,
+        n_outputs: usize,
+        block_rows: usize,
+        samples: usize,
+        order: Order,
+    ) -> Self {
+        let columns = (samples + 1).saturating_sub(2 * block_rows);
+        Self::new(n_inputs, n_outputs, block_rows, columns, order)
+    }
+
+    /// T = j + 2i − 1.
+    pub fn window_len(&self) -> usize {
+        self.columns + 2 * self.block_rows - 1
+    }
+
+    /// 2p = 2(m+l)i, the rows of H.
+    pub fn hankel_rows(&self) -> usize {
+        2 * (self.n_inputs + self.n_outputs) * self.block_rows
+    }
+
+    /// Largest order these sizes can identify: n ≤ l·i (so that U12ᵀU11S11 has rank n)
+    /// and 2mi + n < j (so that s_(r+1) exists).
+    pub fn max_order(&self) -> usize {
+        let li = self.n_outputs * self.block_rows;
+        let by_columns = self
+            .columns
+            .saturating_sub(2 * self.n_inputs * self.block_rows + 1);
+        li.min(by_columns)
+    }
+
+    /// Check the sizes; with [`Order::Auto`] a too large maximum is lowered to
+    /// [`IdentSettings::max_order`].
+    ///
+    /// # Errors
+    /// [`IdentError::Settings`] with what to change, or [`IdentError::NotEnoughSamples`]
+    /// when j is too small for the order.
+    pub fn validate(&mut self) -> Result<(), IdentError> {
+        let bad = |msg: String| Err(IdentError::Settings(msg));
+        if self.n_inputs == 0 || self.n_outputs == 0 {
+            return bad(format!(
+                "need at least one input and one output (got {} and {})",
+                self.n_inputs, self.n_outputs
+            ));
+        }
+        if self.block_rows == 0 {
+            return bad("block rows i must be at least 1".into());
+        }
+        if !(self.rank_tolerance > 0.0 && self.rank_tolerance < 1.0) {
+            return bad(format!(
+                "rank tolerance {} must lie in (0, 1)",
+                self.rank_tolerance
+            ));
+        }
+        let (m, l, i) = (self.n_inputs, self.n_outputs, self.block_rows);
+        let n = match self.order {
+            Order::Fixed(0) | Order::Auto { max: 0 } => {
+                return bad("order must be at least 1".into());
+            }
+            Order::Fixed(n) => n,
+            Order::Auto { max } => {
+                self.order = Order::Auto {
+                    max: max.min(self.max_order()).max(1),
+                };
+                1
+            }
+        };
+        if n > l * i {
+            return bad(format!(
+                "order {n} needs l·i >= n, but l·i = {}; raise the block rows to at least {}",
+                l * i,
+                n.div_ceil(l)
+            ));
+        }
+        let need_columns = 2 * m * i + n + 1;
+        if self.columns < need_columns {
+            return Err(IdentError::NotEnoughSamples {
+                got: self.window_len().max(self.columns),
+                need: need_columns + 2 * i - 1,
+            });
+        }
+        Ok(())
+    }
+}

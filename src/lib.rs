@@ -1,0 +1,39 @@
+//! markov-fdi: fault detection, isolation and sizing for linear dynamical systems from
+//! re-identified Markov parameters (Manikandan & Devarajan; Moonen et al.).
+//!
+//! A sample travels one way through the numeric core:
+//!
+//! ```text
+//! samples ──► window ──► ident ──► model::Markov ──► residue ──► (estimator)
+//!            (ring of T)  (block Hankel,   (h_k = C A^(k-1) B)   (vs nominal)
+//!                          SVD intersection → A, B, C, D)
+//! ```
+//!
+//! - [`model`]: the state-space model, simulation, Markov parameters, eigenvalues.
+//! - [`fault`]: named fault directions δ·E on A, B or C and the stable fault interval.
+//! - [`excitation`]: seeded uniform, Gaussian and PRBS inputs.
+//! - [`sim`]: a simulated plant with noise and a fault schedule.
+//! - [`window`]: the per-plant sliding window of the last T samples.
+//! - [`ident`]: the Moonen SVD intersection identification, allocation-free per sample.
+//! - [`residue`]: R_k = h_k(nominal) − h_k(identified).
+//! - [`data`]: parsing recorded data files; [`config`]: the TOML configuration.
+//! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD).
+//!
+//! The core is synchronous and does no I/O; the binary adds the CLI.
+
+pub mod config;
+pub mod data;
+pub mod error;
+pub mod excitation;
+pub mod fault;
+pub mod ident;
+pub mod linalg;
+pub mod model;
+pub mod residue;
+pub mod sim;
+pub mod window;
+
+pub use error::{DataError, IdentError, ModelError};
+pub use ident::{IdentReport, IdentSettings, Identification, Identifier, Order};
+pub use model::{Markov, StateSpace};
+pub use window::{Samples, Window};

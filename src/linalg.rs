@@ -1,0 +1,232 @@
+//! Small dense kernels that work in caller-owned buffers, so that the per-sample path
+//! allocates nothing: Householder triangularisation and a one-sided Jacobi SVD.
+//!
+//! nalgebra's own `SVD` allocates its factors on every call; these kernels are a few dozen
+//! lines, accurate to the last digits (one-sided Jacobi has high relative accuracy), and
+//! fast at the sizes identification uses (a few dozen columns).
+
+use nalgebra::{DMatrix, DVector};
+
+/// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
+pub fn ensure_shape(m: &mut DMatrix<f64>, rows: usize, cols: usize) {
+    if m.shape() != (rows, cols) {
+        *m = DMatrix::zeros(rows, cols);
+    }
+}
+
+/// Resize `v` to `len` only if its length differs.
+pub fn ensure_len(v: &mut DVector<f64>, len: usize) {
+    if v.len() != len {
+        *v = DVector::zeros(len);
+    }
+}
+
+/// Householder triangularisation in place: on return the upper triangle of the first
+/// `min(rows, cols)` rows of `a` holds R with A = Q R, and everything below is zero.
+/// Q is not formed (only R is needed: Aᵀ A = Rᵀ R).
+pub fn householder_r(a: &mut DMatrix<f64>) {
+    let (rows, cols) = a.shape();
+    for k in 0..rows.min(cols) {
+        let norm = (k..rows).map(|r| a[(r, k)] * a[(r, k)]).sum::<f64>().sqrt();
+        if norm == 0.0 {
+            continue;
+        }
+        let x0 = a[(k, k)];
+        let alpha = if x0 >= 0.0 { -norm } else { norm };
+        // v = x - alpha e1, kept in column k; ‖v‖² = 2 norm (norm + |x0|).
+        a[(k, k)] = x0 - alpha;
+        let v_norm2 = 2.0 * norm * (norm + x0.abs());
+        for c in (k + 1)..cols {
+            let dot: f64 = (k..rows).map(|r| a[(r, k)] * a[(r, c)]).sum();
+            let tau = 2.0 * dot / v_norm2;
+            for r in k..rows {
+                a[(r, c)] -= tau * a[(r, k)];
+            }
+        }
+        a[(k, k)] = alpha;
+        for r in (k + 1)..rows {
+            a[(r, k)] = 0.0;
+        }
+    }
+}
+
+/// Outcome of [`jacobi_svd`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JacobiReport {
+    /// Sweeps used.
+    pub sweeps: usize,
+    /// Whether the off-diagonal criterion was met within the sweep limit.
+    pub converged: bool,
+}
+
+/// Maximum number of Jacobi sweeps (quadratic convergence needs 6-10 in practice).
+const MAX_SWEEPS: usize = 60;
+
+/// One-sided (Hestenes) Jacobi SVD of the top `rows` rows of `g`.
+///
+/// Plane rotations are applied to the columns of G until they are mutually orthogonal:
+/// G V = W with WᵀW = Σ². On return `g` holds W (columns sorted by decreasing norm),
+/// `v` the orthogonal V, and `s` the column norms σ₁ ≥ σ₂ ≥ … (so G = (WΣ⁻¹) Σ Vᵀ).
+/// The left singular vectors of Gᵀ are the columns of V: this is how the identification
+/// gets the full U of a wide matrix H from the triangular factor of Hᵀ.
+///
+/// `v` and `s` must already have `cols` columns/entries (see [`ensure_shape`]).
+pub fn jacobi_svd(
+    g: &mut DMatrix<f64>,
+    rows: usize,
+    v: &mut DMatrix<f64>,
+    s: &mut DVector<f64>,
+) -> JacobiReport {
+    let cols = g.ncols();
+    debug_assert!(rows <= g.nrows());
+    debug_assert_eq!(v.shape(), (cols, cols));
+    debug_assert_eq!(s.len(), cols);
+    v.fill_with_identity();
+    // LAPACK's dgesvj uses the same kind of tolerance: sqrt(rows)·eps.
+    let tol = (rows.max(1) as f64).sqrt() * f64::EPSILON;
+    // Columns below rows·eps·‖G‖_F are zero to rounding: rotating two of them against
+    // each other only shuffles noise and may never meet the criterion (wide or
+    // rank-deficient G). They are still rotated against every larger column until they
+    // fall below eps²·‖G‖_F: small but meaningful singular values (1e-10·s₁ for
+    // exponentially growing data) need their vectors cleaned of that noise.
+    let frob2: f64 = (0..cols)
+        .map(|c| (0..rows).map(|r| g[(r, c)] * g[(r, c)]).sum::<f64>())
+        .sum();
+    let negligible = frob2 * (rows.max(1) as f64 * f64::EPSILON).powi(2);
+    // Below eps²·‖G‖_F a column is zero for every purpose (a wide G must drive its extra
+    // columns there, and their direction is then pure rounding).
+    let zero = frob2 * f64::EPSILON.powi(4);
+    let mut report = JacobiReport {
+        sweeps: 0,
+        converged: cols < 2,
+    };
+    for sweep in 0..MAX_SWEEPS {
+        let mut rotated = false;
+        for p in 0..cols.saturating_sub(1) {
+            for q in (p + 1)..cols {
+                let (mut alpha, mut beta, mut gamma) = (0.0, 0.0, 0.0);
+                for r in 0..rows {
+                    let (gp, gq) = (g[(r, p)], g[(r, q)]);
+                    alpha += gp * gp;
+                    beta += gq * gq;
+                    gamma += gp * gq;
+                }
+                if gamma == 0.0
+                    || alpha.max(beta) <= negligible
+                    || alpha.min(beta) <= zero
+                    || gamma.abs() <= tol * (alpha * beta).sqrt()
+                {
+                    continue;
+                }
+                rotated = true;
+                let zeta = (beta - alpha) / (2.0 * gamma);
+                let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
+                let c = 1.0 / (1.0 + t * t).sqrt();
+                let sn = c * t;
+                rotate_columns(g, rows, p, q, c, sn);
+                rotate_columns(v, cols, p, q, c, sn);
+            }
+        }
+        report.sweeps = sweep + 1;
+        if !rotated {
+            report.converged = true;
+            break;
+        }
+    }
+    for k in 0..cols {
+        s[k] = (0..rows).map(|r| g[(r, k)] * g[(r, k)]).sum::<f64>().sqrt();
+    }
+    // Selection sort by decreasing σ, swapping whole columns (cols is small).
+    for k in 0..cols {
+        let mut best = k;
+        for c in (k + 1)..cols {
+            if s[c] > s[best] {
+                best = c;
+            }
+        }
+        if best != k {
+            s.swap_rows(k, best);
+            g.swap_columns(k, best);
+            v.swap_columns(k, best);
+        }
+    }
+    report
+}
+
+/// Columns (p, q) ← (c·p − s·q, s·p + c·q) over the first `rows` rows.
+fn rotate_columns(m: &mut DMatrix<f64>, rows: usize, p: usize, q: usize, c: f64, s: f64) {
+    for r in 0..rows {
+        let (xp, xq) = (m[(r, p)], m[(r, q)]);
+        m[(r, p)] = c * xp - s * xq;
+        m[(r, q)] = s * xp + c * xq;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo_random(rows: usize, cols: usize, seed: u64) -> DMatrix<f64> {
+        // A tiny LCG is enough for a kernel test and keeps it independent of rand.
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+        DMatrix::from_fn(rows, cols, |_, _| {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        })
+    }
+
+    #[test]
+    fn jacobi_matches_nalgebra_singular_values_and_reconstructs() {
+        for (rows, cols, seed) in [(7, 4, 1), (4, 7, 2), (16, 16, 3), (30, 9, 4)] {
+            let a = pseudo_random(rows, cols, seed);
+            let mut g = a.clone();
+            let mut v = DMatrix::zeros(cols, cols);
+            let mut s = DVector::zeros(cols);
+            let rep = jacobi_svd(&mut g, rows, &mut v, &mut s);
+            assert!(rep.converged, "{rep:?}");
+            let reference = a.clone().svd(false, false).singular_values;
+            for k in 0..rows.min(cols) {
+                // Backward-stable SVDs agree to a few eps times the largest singular value.
+                assert!((s[k] - reference[k]).abs() < 1e-13 * reference[0], "{k}");
+            }
+            // V orthogonal and A V = W.
+            let vtv = v.transpose() * &v;
+            assert!((vtv - DMatrix::identity(cols, cols)).amax() < 1e-13);
+            assert!((&a * &v - &g).amax() < 1e-13);
+            for k in 1..cols {
+                assert!(s[k - 1] >= s[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn householder_r_preserves_gram_matrix() {
+        let a = pseudo_random(20, 6, 9);
+        let mut r = a.clone();
+        householder_r(&mut r);
+        for row in 6..20 {
+            for col in 0..6 {
+                assert_eq!(r[(row, col)], 0.0);
+            }
+        }
+        for row in 0..6 {
+            for col in 0..row {
+                assert_eq!(r[(row, col)], 0.0);
+            }
+        }
+        let gram = a.transpose() * &a;
+        let gram_r = r.transpose() * &r;
+        assert!((gram - gram_r).amax() < 1e-13);
+    }
+
+    #[test]
+    fn householder_r_handles_wide_and_zero_columns() {
+        let mut a = pseudo_random(3, 5, 11);
+        a.column_mut(1).fill(0.0);
+        let reference = a.transpose() * &a;
+        householder_r(&mut a);
+        assert!((a.transpose() * &a - reference).amax() < 1e-14);
+    }
+}

@@ -1,0 +1,115 @@
+//! Helpers shared by the integration tests: random stable systems, simulation.
+#![allow(dead_code)]
+
+use markov_fdi::StateSpace;
+use nalgebra::{DMatrix, DVector};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+/// A seeded RNG.
+pub fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// A Gaussian matrix.
+pub fn gaussian(rows: usize, cols: usize, rng: &mut ChaCha8Rng) -> DMatrix<f64> {
+    DMatrix::from_fn(rows, cols, |_, _| rng.sample::<f64, _>(StandardNormal))
+}
+
+/// A random orthogonal matrix (Q of a Gaussian matrix).
+pub fn orthogonal(n: usize, rng: &mut ChaCha8Rng) -> DMatrix<f64> {
+    gaussian(n, n, rng).qr().q()
+}
+
+/// A random stable system of order n with eigenvalue moduli in [0.2, 0.9]: real
+/// eigenvalues and complex pairs mixed, rotated by a random orthogonal similarity.
+pub fn random_stable(n: usize, m: usize, l: usize, rng: &mut ChaCha8Rng) -> StateSpace {
+    let mut lambda = DMatrix::zeros(n, n);
+    let mut k = 0;
+    while k < n {
+        let radius = rng.random_range(0.2..0.9);
+        if k + 1 < n && rng.random_bool(0.5) {
+            let angle = rng.random_range(0.3..2.8);
+            let (re, im) = (radius * f64::cos(angle), radius * f64::sin(angle));
+            lambda[(k, k)] = re;
+            lambda[(k + 1, k + 1)] = re;
+            lambda[(k, k + 1)] = im;
+            lambda[(k + 1, k)] = -im;
+            k += 2;
+        } else {
+            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            lambda[(k, k)] = sign * radius;
+            k += 1;
+        }
+    }
+    let q = orthogonal(n, rng);
+    let a = &q * lambda * q.transpose();
+    StateSpace::new(
+        a,
+        gaussian(n, m, rng),
+        gaussian(l, n, rng),
+        gaussian(l, m, rng),
+    )
+    .unwrap()
+}
+
+/// Simulate `model` from x0 with Gaussian input; returns row-major [u, y] rows.
+pub fn simulate_gaussian(
+    model: &StateSpace,
+    x0: &DVector<f64>,
+    samples: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<f64> {
+    let (m, l) = (model.n_inputs(), model.n_outputs());
+    let mut x = x0.clone();
+    let mut scratch = DVector::zeros(model.n_states());
+    let mut out = Vec::with_capacity(samples * (m + l));
+    let mut y = vec![0.0; l];
+    for _ in 0..samples {
+        let u: Vec<f64> = (0..m).map(|_| rng.sample(StandardNormal)).collect();
+        model.step(&mut x, &u, &mut y, &mut scratch);
+        out.extend_from_slice(&u);
+        out.extend_from_slice(&y);
+    }
+    out
+}
+
+/// Simulate `model` from x0 = 0 with the given SISO inputs; returns [u, y] rows.
+pub fn simulate_siso(model: &StateSpace, u: &[f64]) -> Vec<f64> {
+    let rows: Vec<Vec<f64>> = u.iter().map(|&v| vec![v]).collect();
+    let y = model.simulate(&DVector::zeros(model.n_states()), &rows);
+    u.iter().zip(y).flat_map(|(&u, y)| [u, y[0]]).collect()
+}
+
+/// Largest entry error of h_from..h_K relative to the largest entry of the true h_1..h_K.
+pub fn markov_rel_error(truth: &markov_fdi::Markov, got: &markov_fdi::Markov, from: usize) -> f64 {
+    let scale = truth
+        .h
+        .iter()
+        .skip(1)
+        .map(|h| h.amax())
+        .fold(0.0, f64::max)
+        .max(1e-300);
+    truth.max_abs_diff(got, from) / scale
+}
+
+/// Median of a slice (sorted copy).
+pub fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+/// Path of the shared folder (data, paper) if it is present beside the repository.
+pub fn shared_dir() -> Option<std::path::PathBuf> {
+    let dir = std::env::var_os("MARKOV_FDI_SHARED")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
+    dir.join("data/daisy").is_dir().then_some(dir)
+}

@@ -1,0 +1,550 @@
+//! Identification: the paper's example, golden values from the independent NumPy
+//! reference (scripts/golden.py), Table II, MIMO property tests, noise, bad input.
+
+mod common;
+
+use common::*;
+use markov_fdi::excitation::PAPER_INPUTS;
+use markov_fdi::fault::FaultDirection;
+use markov_fdi::ident::{OrderCriterion, Scaling};
+use markov_fdi::sim::{Noise, Plant, paper_model};
+use markov_fdi::window::SampleRows;
+use markov_fdi::{IdentError, IdentSettings, Identifier, Order, StateSpace, Window};
+use nalgebra::{DMatrix, DVector};
+use proptest::prelude::*;
+use proptest::test_runner::{Config as PropConfig, RngAlgorithm, TestRng, TestRunner};
+use rand::Rng;
+use serde_json::Value;
+
+fn paper_settings(order: Order) -> IdentSettings {
+    IdentSettings::new(1, 1, 4, 16, order)
+}
+
+fn paper_data() -> Vec<f64> {
+    simulate_siso(&paper_model(), &PAPER_INPUTS)
+}
+
+#[test]
+fn paper_outputs_match_eq19() {
+    // Eq. 19 as printed (two decimals).
+    let eq19 = [
+        0.00, 0.95, -0.91, 0.84, -0.56, 0.77, -0.45, 0.02, -0.58, 0.92, -0.73, 0.59, -0.16, 0.34,
+        -0.30, -0.40, 0.22, 0.37, -0.03, -0.39, 0.55, -1.06, 0.67,
+    ];
+    let data = paper_data();
+    for (k, want) in eq19.iter().enumerate() {
+        // Two printed decimals plus four-decimal inputs: 0.005 is the rounding bound.
+        assert!(
+            (data[2 * k + 1] - want).abs() <= 0.005,
+            "y({k}) = {}",
+            data[2 * k + 1]
+        );
+    }
+}
+
+#[test]
+fn paper_example_is_recovered_to_machine_precision() {
+    let data = paper_data();
+    let mut id = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let result = id.identify(&SampleRows::new(1, 1, &data)).unwrap();
+    let ev = result.model.eigenvalues();
+    let root = 0.31f64.sqrt(); // λ = −0.1 ± √0.31 = 0.456776…, −0.656776…
+    assert!(
+        (ev[0].re - (-0.1 + root)).abs() < 1e-9 && ev[0].im.abs() < 1e-9,
+        "{ev:?}"
+    );
+    assert!(
+        (ev[1].re - (-0.1 - root)).abs() < 1e-9 && ev[1].im.abs() < 1e-9,
+        "{ev:?}"
+    );
+    assert!(result.model.d()[(0, 0)].abs() < 1e-9);
+    let truth = paper_model().markov(20);
+    let got = result.model.markov(20);
+    let err = truth.max_abs_diff(&got, 0);
+    assert!(err < 1e-9, "max Markov error {err:e}");
+    // Table I's row 12 is really −0.014681 (NOTES.md), and h20 = −0.00050539.
+    assert!((got.h[12][(0, 0)] + 0.014681).abs() < 5e-7);
+    assert!((got.h[20][(0, 0)] + 0.00050539).abs() < 5e-9);
+    let rep = &result.report;
+    assert_eq!((rep.n_states, rep.r, rep.rank), (2, 10, 10));
+    assert!(rep.consistency < 1e-14, "consistency {:e}", rep.consistency);
+    assert!(rep.order_gap > 1e12);
+    assert_eq!(rep.singular_values.len(), 16);
+}
+
+fn matrix3(v: &Value) -> Vec<DMatrix<f64>> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|h| {
+            let rows: Vec<Vec<f64>> = serde_json::from_value(h.clone()).unwrap();
+            DMatrix::from_fn(rows.len(), rows[0].len(), |r, c| rows[r][c])
+        })
+        .collect()
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    serde_json::from_value(v.clone()).unwrap()
+}
+
+#[test]
+fn golden_cases_match_numpy_reference() {
+    let text = include_str!("data/golden_ident.json");
+    let golden: Value = serde_json::from_str(text).unwrap();
+    for case in golden["cases"].as_array().unwrap() {
+        let name = case["name"].as_str().unwrap();
+        let (m, l, n, i) = (
+            case["m"].as_u64().unwrap() as usize,
+            case["l"].as_u64().unwrap() as usize,
+            case["n"].as_u64().unwrap() as usize,
+            case["block_rows"].as_u64().unwrap() as usize,
+        );
+        let u: Vec<Vec<f64>> = serde_json::from_value(case["u"].clone()).unwrap();
+        let y: Vec<Vec<f64>> = serde_json::from_value(case["y"].clone()).unwrap();
+        let data: Vec<f64> = u
+            .iter()
+            .zip(&y)
+            .flat_map(|(u, y)| u.iter().chain(y).copied().collect::<Vec<_>>())
+            .collect();
+        let samples = SampleRows::new(m, l, &data);
+        let settings = IdentSettings::for_samples(m, l, i, u.len(), Order::Fixed(n));
+        let mut id = Identifier::new(settings).unwrap();
+        let result = id.identify(&samples).unwrap();
+        let rep = &result.report;
+        let sv = floats(&case["singular_values"]);
+        let s1 = sv[0];
+        for (k, (a, b)) in rep.singular_values.iter().zip(&sv).enumerate() {
+            // Two backward-stable SVDs agree to a small multiple of eps·s₁.
+            assert!((a - b).abs() < 1e-13 * s1, "{name}: s[{k}] {a} vs {b}");
+        }
+        let isv = floats(&case["intersection_singular_values"]);
+        for (k, (a, b)) in rep
+            .intersection_singular_values
+            .iter()
+            .zip(&isv)
+            .enumerate()
+        {
+            assert!(
+                (a - b).abs() < 1e-11 * isv[0],
+                "{name}: intersection s[{k}] {a} vs {b}"
+            );
+        }
+        let want = matrix3(&case["markov_identified"]);
+        let got = result.model.markov(want.len() - 1);
+        let scale = want.iter().map(|h| h.amax()).fold(1.0, f64::max);
+        for (k, (w, g)) in want.iter().zip(&got.h).enumerate() {
+            // Noise-free cases are exact to ~1e-15; the noisy case is the same
+            // computation on the same data, so it agrees to rounding as well.
+            assert!((w - g).amax() < 1e-9 * scale, "{name}: h{k}");
+        }
+        let ev: Vec<[f64; 2]> =
+            serde_json::from_value(case["eigenvalues_identified"].clone()).unwrap();
+        let got_ev = result.model.eigenvalues();
+        for (w, g) in ev.iter().zip(&got_ev) {
+            assert!(
+                (w[0] - g.re).abs() < 1e-7 && (w[1] - g.im).abs() < 1e-7,
+                "{name}: {w:?} vs {g}"
+            );
+        }
+        let cons = case["consistency"].as_f64().unwrap();
+        if name == "paper_noisy" {
+            assert!((rep.consistency - cons).abs() < 1e-9 * cons, "{name}");
+        } else {
+            assert!(
+                rep.consistency < 1e-13 && cons < 1e-13,
+                "{name}: {}",
+                rep.consistency
+            );
+        }
+    }
+}
+
+/// h_k of the paper system with δ on the first row of A.
+fn faulty_markov(delta: f64, k: usize) -> markov_fdi::Markov {
+    let model = paper_model();
+    FaultDirection::a_row1(&model)
+        .unwrap()
+        .apply(&model, delta)
+        .markov(k)
+}
+
+#[test]
+fn table_ii_direction_and_identification() {
+    let table: Value = serde_json::from_str(include_str!("data/table2.json")).unwrap();
+    let mut id = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let mut rng = rng(2);
+    println!("row  delta     h1      h2      h3      h4       h5   (h2 = -1.2 + delta)");
+    for row in table["rows"].as_array().unwrap() {
+        let r = row["row"].as_u64().unwrap();
+        let delta = row["delta"].as_f64().unwrap();
+        let paper = floats(&row["paper"]);
+        let exact = faulty_markov(delta, 5);
+        let h: Vec<f64> = (1..=5).map(|k| exact.h[k][(0, 0)]).collect();
+        println!(
+            "{r:>3} {delta:>5.1} {:>7.2} {:>7.2} {:>7.2} {:>7.2} {:>8.2}",
+            h[0], h[1], h[2], h[3], h[4]
+        );
+        assert!((h[1] - (-1.2 + delta)).abs() < 1e-12, "h2 = -1.2 + delta");
+        for k in 2..5 {
+            if r <= 37 {
+                // Two printed decimals plus the paper's own identification error.
+                assert!((paper[k] - h[k]).abs() <= 0.006, "row {r} Inp{}", k + 1);
+            } else {
+                assert!(
+                    (paper[k] - h[k]).abs() <= 0.02 * h[k].abs(),
+                    "row {r} Inp{}",
+                    k + 1
+                );
+            }
+        }
+        // Identify from a fresh 23-sample random window of the faulty plant.
+        if delta <= 3.0 + 1e-9 {
+            let model = paper_model();
+            let faulty = FaultDirection::a_row1(&model).unwrap().apply(&model, delta);
+            let u: Vec<f64> = (0..23).map(|_| rng.random_range(0.0..1.0)).collect();
+            let data = simulate_siso(&faulty, &u);
+            let got = id
+                .identify(&SampleRows::new(1, 1, &data))
+                .unwrap()
+                .model
+                .markov(5);
+            let stable = faulty.spectral_radius() < 1.0;
+            // Stable data are exact to ~1e-14; unstable data grow like 3.7^k over the
+            // window, which costs about log10(3.7^23) ≈ 13 digits of the smallest terms.
+            let tol = if stable { 1e-9 } else { 1e-5 };
+            for k in 1..=5 {
+                let e = (got.h[k][(0, 0)] - h[k - 1]).abs() / h[k - 1].abs().max(1.0);
+                assert!(
+                    e <= tol,
+                    "delta {delta}: h{k} relative error {e:e} (tol {tol:e})"
+                );
+            }
+        }
+    }
+}
+
+/// One MIMO case of the property test; returns the relative Markov error.
+fn mimo_case(
+    seed: u64,
+    n: usize,
+    m: usize,
+    l: usize,
+    extra_i: usize,
+    extra_j: usize,
+) -> (f64, f64) {
+    let mut rng = rng(seed);
+    let model = random_stable(n, m, l, &mut rng);
+    let i = n / l + 1 + extra_i; // l·i > n
+    let j = 2 * (m + l) * i + extra_j;
+    let big_t = j + 2 * i - 1;
+    let x0 = gaussian(n, 1, &mut rng).column(0).into_owned();
+    let mut input_rng = rng.clone();
+    let data = simulate_gaussian(&model, &x0, big_t, &mut rng);
+    let mut id = Identifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n))).unwrap();
+    let got = id
+        .identify(&SampleRows::new(m, l, &data))
+        .unwrap()
+        .model
+        .markov(10);
+    let truth = model.markov(10);
+    let err = markov_rel_error(&truth, &got, 0);
+    // The same plant in other coordinates, started from the transformed state, gives the
+    // same data and so the same Markov parameters.
+    let t = gaussian(n, n, &mut rng) + DMatrix::identity(n, n) * 3.0;
+    let other = model.similarity(&t).unwrap();
+    let data2 = simulate_gaussian(&other, &(&t * &x0), big_t, &mut input_rng);
+    let got2 = id
+        .identify(&SampleRows::new(m, l, &data2))
+        .unwrap()
+        .model
+        .markov(10);
+    (err, markov_rel_error(&truth, &got2, 0))
+}
+
+#[test]
+fn mimo_property_random_minimal_stable_systems() {
+    let config = PropConfig {
+        cases: 96,
+        failure_persistence: None,
+        ..PropConfig::default()
+    };
+    let mut runner =
+        TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &[7; 32]));
+    let strategy = (
+        any::<u64>(),
+        1usize..=6,
+        1usize..=3,
+        1usize..=3,
+        0usize..=1,
+        0usize..=10,
+    );
+    runner
+        .run(&strategy, |(seed, n, m, l, extra_i, extra_j)| {
+            let (err, err_similar) = mimo_case(seed, n, m, l, extra_i, extra_j);
+            // Noise-free identification is exact up to the conditioning of the random
+            // system; 1e-8 leaves room for weakly excited modes.
+            prop_assert!(err < 1e-8, "n={n} m={m} l={l}: error {err:e}");
+            prop_assert!(err_similar < 1e-8, "similar: error {err_similar:e}");
+            Ok(())
+        })
+        .unwrap();
+}
+
+/// Median over 20 seeds of max_k |h_k − h_k,true| (k = 1..5), σ = 0.01 output noise.
+fn noisy_median(j: usize) -> f64 {
+    let truth = paper_model().markov(5);
+    let mut id = Identifier::new(IdentSettings::new(1, 1, 4, j, Order::Fixed(2))).unwrap();
+    let errors: Vec<f64> = (0..20)
+        .map(|seed| {
+            let mut plant = Plant::new(
+                paper_model(),
+                vec![],
+                markov_fdi::excitation::Excitation::Uniform {
+                    low: -0.5,
+                    high: 0.5,
+                },
+                Noise {
+                    process_std: 0.0,
+                    measurement_std: 0.01,
+                },
+                1000 + seed,
+            )
+            .unwrap();
+            let data = plant.run(j + 7);
+            let got = id
+                .identify(&SampleRows::new(1, 1, &data))
+                .unwrap()
+                .model
+                .markov(5);
+            truth.max_abs_diff(&got, 1)
+        })
+        .collect();
+    median(&errors)
+}
+
+#[test]
+fn noise_error_shrinks_with_window() {
+    let (e16, e100, e400) = (noisy_median(16), noisy_median(100), noisy_median(400));
+    println!(
+        "sigma 0.01: median max|h_k - h_k,true| j=16 {e16:.2e}, j=100 {e100:.2e}, j=400 {e400:.2e}"
+    );
+    assert!(e400 <= 5e-3, "{e400}");
+    assert!(e16 > e100 && e100 > e400, "{e16} {e100} {e400}");
+}
+
+#[test]
+fn auto_order_is_exact_on_noise_free_data_and_finds_two_on_noisy() {
+    let data = paper_data();
+    let mut id = Identifier::new(paper_settings(Order::Auto { max: usize::MAX })).unwrap();
+    let rep = &id.identify(&SampleRows::new(1, 1, &data)).unwrap().report;
+    assert_eq!(
+        (rep.n_states, rep.order_criterion),
+        (2, OrderCriterion::Rank)
+    );
+    let mut rng = rng(5);
+    for (n, m, l) in [(3, 1, 2), (5, 2, 2), (1, 3, 1)] {
+        let model = random_stable(n, m, l, &mut rng);
+        let i = n / l + 2;
+        let j = 2 * (m + l) * i + 5;
+        let data = simulate_gaussian(&model, &DVector::zeros(n), j + 2 * i - 1, &mut rng);
+        let mut id =
+            Identifier::new(IdentSettings::new(m, l, i, j, Order::Auto { max: 99 })).unwrap();
+        let r = id.identify(&SampleRows::new(m, l, &data)).unwrap();
+        assert_eq!(r.report.n_states, n, "{:?}", r.report.order_gaps);
+        assert!(markov_rel_error(&model.markov(10), &r.model.markov(10), 0) < 1e-8);
+    }
+    // With σ = 0.01 noise H has full rank and the largest gap picks n = 2.
+    let mut plant = Plant::new(
+        paper_model(),
+        vec![],
+        markov_fdi::excitation::Excitation::Uniform {
+            low: -0.5,
+            high: 0.5,
+        },
+        Noise {
+            process_std: 0.0,
+            measurement_std: 0.01,
+        },
+        3,
+    )
+    .unwrap();
+    let data = plant.run(407);
+    let mut id = Identifier::new(IdentSettings::new(1, 1, 4, 400, Order::Auto { max: 4 })).unwrap();
+    let rep = &id.identify(&SampleRows::new(1, 1, &data)).unwrap().report;
+    assert_eq!(rep.order_criterion, OrderCriterion::LargestGap);
+    assert_eq!(rep.n_states, 2, "gaps {:?}", rep.order_gaps);
+}
+
+#[test]
+fn rms_scaling_is_exact_too() {
+    let data: Vec<f64> = paper_data()
+        .chunks(2)
+        .flat_map(|s| [s[0] * 1e3, s[1] * 1e-3])
+        .collect();
+    let mut settings = paper_settings(Order::Fixed(2));
+    settings.scaling = Scaling::Rms;
+    let mut id = Identifier::new(settings).unwrap();
+    let got = id
+        .identify(&SampleRows::new(1, 1, &data))
+        .unwrap()
+        .model
+        .markov(10);
+    // Input ×1e3 and output ×1e-3 scale h_k by 1e-6.
+    let mut truth = paper_model().markov(10);
+    truth.h.iter_mut().for_each(|h| *h *= 1e-6);
+    assert!(
+        truth.max_abs_diff(&got, 0) < 1e-15,
+        "{}",
+        truth.max_abs_diff(&got, 0)
+    );
+}
+
+#[test]
+fn sliding_window_consistency_jumps_at_first_sample_after_a_change() {
+    let model = paper_model();
+    let dir = FaultDirection::a_row1(&model).unwrap();
+    let mut plant = Plant::new(
+        model,
+        vec![dir],
+        markov_fdi::excitation::Excitation::Uniform {
+            low: 0.0,
+            high: 1.0,
+        },
+        Noise::default(),
+        11,
+    )
+    .unwrap();
+    let onset = 60u64;
+    let mut id = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let mut window = Window::new(1, 1, id.window_len());
+    let (mut u, mut y) = ([0.0], [0.0]);
+    for _ in 0..120 {
+        if plant.k() == onset {
+            plant.set_fault("a_row1", 0.3).unwrap();
+        }
+        let k = plant.step(&mut u, &mut y);
+        window.push(&u, &y).unwrap();
+        if !window.is_full() {
+            continue;
+        }
+        let cons = id.identify(&window).unwrap().report.consistency;
+        // An A fault set at `onset` first shows in y(onset + 1); the window (T = 23) is
+        // again one system once its oldest sample is y(onset), i.e. from k = onset + 22.
+        let mixed = k > onset && k < onset + 22;
+        if mixed {
+            assert!(
+                cons > 1e-6,
+                "k={k}: consistency {cons:e} should show the change"
+            );
+        } else {
+            assert!(cons < 1e-13, "k={k}: consistency {cons:e} should be ~0");
+        }
+    }
+}
+
+#[test]
+fn too_few_samples_is_an_error() {
+    let data = paper_data();
+    let mut id = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let err = id
+        .identify(&SampleRows::new(1, 1, &data[..40]))
+        .unwrap_err();
+    assert_eq!(err, IdentError::NotEnoughSamples { got: 20, need: 23 });
+    assert!(err.to_string().contains("need 23"));
+    // Settings that cannot hold 2mi + n + 1 columns are refused up front.
+    let err = Identifier::new(IdentSettings::new(1, 1, 4, 10, Order::Fixed(2))).unwrap_err();
+    assert!(matches!(err, IdentError::NotEnoughSamples { .. }), "{err}");
+}
+
+#[test]
+fn constant_input_is_not_exciting() {
+    let u = [0.7; 23];
+    let data = simulate_siso(&paper_model(), &u);
+    let mut id = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let err = id.identify(&SampleRows::new(1, 1, &data)).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            IdentError::NotExciting {
+                input_rank: 1,
+                need: 8
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("persistently exciting"));
+    let zeros = vec![0.0; 46];
+    let err = id.identify(&SampleRows::new(1, 1, &zeros)).unwrap_err();
+    assert!(matches!(err, IdentError::NotExciting { .. }), "{err}");
+}
+
+#[test]
+fn non_finite_data_is_an_error() {
+    let mut data = paper_data();
+    data[21] = f64::NAN;
+    let mut id = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let err = id.identify(&SampleRows::new(1, 1, &data)).unwrap_err();
+    assert_eq!(err, IdentError::NonFinite { index: 10 });
+    data[21] = f64::INFINITY;
+    assert!(id.identify(&SampleRows::new(1, 1, &data)).is_err());
+    let mut window = Window::new(1, 1, 23);
+    assert!(window.push(&[f64::NEG_INFINITY], &[0.0]).is_err());
+}
+
+#[test]
+fn order_the_data_cannot_support_is_an_error() {
+    let data = paper_data();
+    let mut id = Identifier::new(paper_settings(Order::Fixed(3))).unwrap();
+    let err = id.identify(&SampleRows::new(1, 1, &data)).unwrap_err();
+    assert_eq!(
+        err,
+        IdentError::OrderTooHigh {
+            requested: 3,
+            supported: 2,
+            rank: 10
+        }
+    );
+    assert!(err.to_string().contains("--order 2"));
+    // n > l·i can never work.
+    let err = Identifier::new(IdentSettings::new(1, 1, 2, 30, Order::Fixed(3))).unwrap_err();
+    assert!(matches!(err, IdentError::Settings(_)), "{err}");
+    assert!(err.to_string().contains("block rows"));
+}
+
+#[test]
+fn wrong_dimensions_are_an_error() {
+    let data = paper_data();
+    let mut id = Identifier::new(IdentSettings::new(2, 1, 4, 30, Order::Fixed(2))).unwrap();
+    let err = id.identify(&SampleRows::new(1, 1, &data)).unwrap_err();
+    assert!(matches!(
+        err,
+        IdentError::Dimension {
+            got_inputs: 1,
+            want_inputs: 2,
+            ..
+        }
+    ));
+}
+
+#[test]
+fn identification_does_not_depend_on_the_model_it_replaced() {
+    // Reusing one identifier across different plants gives the same result as a fresh one.
+    let mut rng = rng(9);
+    let mut shared = Identifier::new(IdentSettings::new(2, 2, 3, 30, Order::Fixed(3))).unwrap();
+    for _ in 0..5 {
+        let model: StateSpace = random_stable(3, 2, 2, &mut rng);
+        let data = simulate_gaussian(&model, &DVector::zeros(3), 35, &mut rng);
+        let mut fresh = Identifier::new(IdentSettings::new(2, 2, 3, 30, Order::Fixed(3))).unwrap();
+        let a = shared
+            .identify(&SampleRows::new(2, 2, &data))
+            .unwrap()
+            .model
+            .markov(6);
+        let b = fresh
+            .identify(&SampleRows::new(2, 2, &data))
+            .unwrap()
+            .model
+            .markov(6);
+        assert_eq!(a, b);
+    }
+}
