@@ -16,7 +16,9 @@
 //! - [`window`]: the per-plant sliding window of the last T samples.
 //! - [`ident`]: the Moonen SVD intersection identification, allocation-free per sample.
 //! - [`residue`]: R_k = h_k(nominal) − h_k(identified).
+//! - [`nn`]: the paper's K:10:1 network, trained by Levenberg–Marquardt.
 //! - [`data`]: parsing recorded data files; [`config`]: the TOML configuration.
+//! - [`fit`]: held-out validation (simulation fit, VAF).
 //! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD).
 //!
 //! The core is synchronous and does no I/O; the binary adds the CLI.
@@ -26,9 +28,11 @@ pub mod data;
 pub mod error;
 pub mod excitation;
 pub mod fault;
+pub mod fit;
 pub mod ident;
 pub mod linalg;
 pub mod model;
+pub mod nn;
 pub mod residue;
 pub mod sim;
 pub mod window;

@@ -1,0 +1,111 @@
+//! Per-sample cost of the diagnosis core: push one sample into the window, re-identify
+//! (A, B, C, D) and compute h_1..h_5, for the paper's size and larger windows. Also the
+//! SVD step alone, ours (Householder + one-sided Jacobi, in place) against nalgebra's
+//! allocating SVD of the same Hankel matrix.
+//!
+//! Run: `cargo bench --bench ident` (reports in target/criterion).
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use markov_fdi::excitation::Excitation;
+use markov_fdi::model::MarkovScratch;
+use markov_fdi::sim::{Noise, Plant, paper_model};
+use markov_fdi::{IdentSettings, Identifier, Markov, Order, StateSpace, Window};
+use nalgebra::{DMatrix, DVector};
+
+fn data(model: &StateSpace, samples: usize) -> Vec<f64> {
+    let mut plant = Plant::new(
+        model.clone(),
+        vec![],
+        Excitation::Uniform {
+            low: -0.5,
+            high: 0.5,
+        },
+        Noise {
+            process_std: 0.0,
+            measurement_std: 0.01,
+        },
+        1,
+    )
+    .expect("valid plant");
+    plant.run(samples)
+}
+
+fn mimo_model() -> StateSpace {
+    // A 4-state, 2-input, 2-output stable system (two damped oscillators).
+    let a = DMatrix::from_row_slice(
+        4,
+        4,
+        &[
+            0.6, 0.5, 0.0, 0.0, -0.5, 0.6, 0.0, 0.0, 0.0, 0.0, -0.3, 0.7, 0.0, 0.0, -0.7, -0.3,
+        ],
+    );
+    let b = DMatrix::from_row_slice(4, 2, &[1.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.5, -1.0]);
+    let c = DMatrix::from_row_slice(2, 4, &[1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0]);
+    StateSpace::new(a, b, c, DMatrix::zeros(2, 2)).expect("valid model")
+}
+
+fn per_sample(c: &mut Criterion) {
+    let mut group = c.benchmark_group("per_sample");
+    let cases: Vec<(&str, StateSpace, usize, usize, usize)> = vec![
+        ("siso_n2_i4_j16", paper_model(), 4, 16, 2),
+        ("siso_n2_i4_j100", paper_model(), 4, 100, 2),
+        ("siso_n2_i4_j400", paper_model(), 4, 400, 2),
+        ("mimo2x2_n4_i4_j100", mimo_model(), 4, 100, 4),
+    ];
+    for (name, model, i, j, n) in cases {
+        let (m, l) = (model.n_inputs(), model.n_outputs());
+        let mut id = Identifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n)))
+            .expect("valid settings");
+        let big_t = id.window_len();
+        let samples = data(&model, big_t + 1000);
+        let mut window = Window::new(m, l, big_t);
+        let mut markov = Markov::new(l, m, 5);
+        let mut scratch = MarkovScratch::default();
+        let mut t = 0usize;
+        let mut push = |window: &mut Window, t: &mut usize| {
+            let row = &samples[*t * (m + l)..(*t + 1) * (m + l)];
+            window.push(&row[..m], &row[m..]).expect("finite sample");
+            *t = (*t + 1) % (big_t + 1000);
+        };
+        while !window.is_full() {
+            push(&mut window, &mut t);
+        }
+        group.bench_function(BenchmarkId::from_parameter(name), |bench| {
+            bench.iter(|| {
+                push(&mut window, &mut t);
+                let result = id.identify(&window).expect("identifiable");
+                result.model.markov_into(&mut markov, &mut scratch);
+                std::hint::black_box(&markov);
+            })
+        });
+    }
+    group.finish();
+}
+
+fn svd_step(c: &mut Criterion) {
+    let mut group = c.benchmark_group("svd_of_hankel");
+    for j in [16usize, 100, 400] {
+        let samples = data(&paper_model(), j + 7);
+        // Hᵀ: j × 16 (i = 4, m = l = 1).
+        let ht = DMatrix::from_fn(j, 16, |t, c| samples[2 * t + c]);
+        let mut work = ht.clone();
+        let mut v = DMatrix::zeros(16, 16);
+        let mut s = DVector::zeros(16);
+        group.bench_function(BenchmarkId::new("householder_jacobi", j), |bench| {
+            bench.iter(|| {
+                work.copy_from(&ht);
+                markov_fdi::linalg::householder_r(&mut work);
+                markov_fdi::linalg::jacobi_svd(&mut work, j.min(16), &mut v, &mut s);
+                std::hint::black_box(&s);
+            })
+        });
+        let h = ht.transpose();
+        group.bench_function(BenchmarkId::new("nalgebra_svd", j), |bench| {
+            bench.iter(|| std::hint::black_box(h.clone().svd(true, false)))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, per_sample, svd_step);
+criterion_main!(benches);

@@ -1,0 +1,348 @@
+//! `markov-fdi identify`: one model from a whole file, or one per sliding-window position.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use serde::Serialize;
+
+use markov_fdi::data::{DataOptions, IoData, parse_columns};
+use markov_fdi::fit::{simulate_fitted, vaf};
+use markov_fdi::ident::{IdentReport, OrderCriterion, Scaling};
+use markov_fdi::model::matrix_to_rows;
+use markov_fdi::window::Samples;
+use markov_fdi::{IdentSettings, Identification, Identifier, Order};
+
+/// Arguments of `identify`.
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// Data file: whitespace- or comma-separated numbers, `#` comments, optional header.
+    #[arg(long)]
+    data: PathBuf,
+    /// Number of inputs m.
+    #[arg(long)]
+    inputs: usize,
+    /// Number of outputs l.
+    #[arg(long)]
+    outputs: usize,
+    /// Block rows i of the Hankel matrix (2(m+l)i rows).
+    #[arg(long)]
+    block_rows: usize,
+    /// Model order n, `auto` or `auto:MAX`. With --holdout, `auto` picks the order whose
+    /// model fits the held-out part best; without, the largest singular-value gap.
+    #[arg(long)]
+    order: Order,
+    /// Number K of Markov parameters h_1..h_K to print (h_0 = D is printed too).
+    #[arg(long, default_value_t = 5)]
+    markov: usize,
+    /// 0-based columns to use, inputs first then outputs, e.g. `1,2` or `1-4`.
+    #[arg(long)]
+    columns: Option<String>,
+    /// Data rows to skip at the start.
+    #[arg(long, default_value_t = 0)]
+    skip_rows: usize,
+    /// Identify at every window position (JSON lines) instead of once from all data.
+    #[arg(long, requires = "window")]
+    sliding: bool,
+    /// Window length T in samples for --sliding (j = T − 2i + 1 columns).
+    #[arg(long)]
+    window: Option<usize>,
+    /// Per-channel scaling of the data: none (the paper) or rms.
+    #[arg(long, value_enum, default_value = "none")]
+    scaling: ScalingArg,
+    /// Relative rank tolerance for singular values.
+    #[arg(long, default_value_t = markov_fdi::ident::DEFAULT_RANK_TOLERANCE)]
+    rank_tolerance: f64,
+    /// Subtract the mean of each channel (over the identification part) first.
+    #[arg(long)]
+    remove_mean: bool,
+    /// Hold out this fraction of samples at the end, and report the simulation fit (VAF)
+    /// of the model identified on the rest.
+    #[arg(long)]
+    holdout: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ScalingArg {
+    None,
+    Rms,
+}
+
+#[derive(Debug, Serialize)]
+struct ModelJson<'a> {
+    n: usize,
+    a: Vec<Vec<f64>>,
+    b: Vec<Vec<f64>>,
+    c: Vec<Vec<f64>>,
+    d: Vec<Vec<f64>>,
+    markov: Vec<Vec<Vec<f64>>>,
+    eigenvalues: Vec<[f64; 2]>,
+    singular_values: &'a [f64],
+    intersection_singular_values: &'a [f64],
+    consistency: f64,
+    order_gap: f64,
+    ls_condition: f64,
+    rank: usize,
+    order_criterion: OrderCriterion,
+    order_gaps: &'a [f64],
+}
+
+impl<'a> ModelJson<'a> {
+    fn new(id: &'a Identification, k_max: usize) -> Self {
+        let model = &id.model;
+        let rep: &IdentReport = &id.report;
+        Self {
+            n: model.n_states(),
+            a: matrix_to_rows(model.a()),
+            b: matrix_to_rows(model.b()),
+            c: matrix_to_rows(model.c()),
+            d: matrix_to_rows(model.d()),
+            markov: model.markov(k_max).to_rows(),
+            eigenvalues: model.eigenvalues().iter().map(|z| [z.re, z.im]).collect(),
+            singular_values: &rep.singular_values,
+            intersection_singular_values: &rep.intersection_singular_values,
+            consistency: rep.consistency,
+            order_gap: rep.order_gap,
+            ls_condition: rep.ls_condition,
+            rank: rep.rank,
+            order_criterion: rep.order_criterion,
+            order_gaps: &rep.order_gaps,
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct IdentifyJson<'a> {
+    samples: usize,
+    inputs: usize,
+    outputs: usize,
+    block_rows: usize,
+    columns: usize,
+    #[serde(flatten)]
+    model: ModelJson<'a>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    validation: Option<Validation>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    order_selection: Option<OrderSelection>,
+}
+
+/// Largest order tried by the held-out order selection.
+const MAX_HOLDOUT_ORDER: usize = 20;
+
+#[derive(Debug, Serialize)]
+struct OrderSelection {
+    criterion: &'static str,
+    candidates: Vec<OrderCandidate>,
+}
+
+#[derive(Debug, Serialize)]
+struct OrderCandidate {
+    n: usize,
+    vaf_mean: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Validation {
+    identification_samples: usize,
+    validation_samples: usize,
+    vaf_percent: Vec<f64>,
+    initial_state: &'static str,
+}
+
+#[derive(Debug, Serialize)]
+struct SlidingLine<'a> {
+    k: usize,
+    #[serde(flatten)]
+    model: ModelJson<'a>,
+}
+
+#[derive(Debug, Serialize)]
+struct SlidingError {
+    k: usize,
+    error: String,
+}
+
+fn read_data(args: &IdentifyArgs) -> anyhow::Result<IoData> {
+    let columns = args.columns.as_deref().map(parse_columns).transpose()?;
+    let text = std::fs::read_to_string(&args.data)
+        .with_context(|| format!("cannot read data file {}", args.data.display()))?;
+    let opts = DataOptions {
+        n_inputs: args.inputs,
+        n_outputs: args.outputs,
+        columns,
+        skip_rows: args.skip_rows,
+    };
+    IoData::parse(&text, &opts).with_context(|| format!("in {}", args.data.display()))
+}
+
+fn settings(args: &IdentifyArgs, samples: usize) -> IdentSettings {
+    let mut s = IdentSettings::for_samples(
+        args.inputs,
+        args.outputs,
+        args.block_rows,
+        samples,
+        args.order,
+    );
+    s.rank_tolerance = args.rank_tolerance;
+    s.scaling = match args.scaling {
+        ScalingArg::None => Scaling::None,
+        ScalingArg::Rms => Scaling::Rms,
+    };
+    s
+}
+
+/// Subtract per-channel means taken over the first `len` samples.
+fn remove_mean(data: &IoData, len: usize) -> IoData {
+    let w = data.n_inputs() + data.n_outputs();
+    let mut mean = vec![0.0; w];
+    for t in 0..len {
+        for (acc, v) in mean.iter_mut().zip(data.sample(t)) {
+            *acc += v / len as f64;
+        }
+    }
+    let values = data
+        .values()
+        .chunks(w)
+        .flat_map(|row| {
+            row.iter()
+                .zip(&mean)
+                .map(|(v, m)| v - m)
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    IoData::from_values(data.n_inputs(), data.n_outputs(), values)
+        .expect("same width as the input data")
+}
+
+/// Run `identify`.
+pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
+    let raw = read_data(args)?;
+    let total = raw.len();
+    let ident_len = match args.holdout {
+        None => total,
+        Some(f) if (0.0..1.0).contains(&f) && f > 0.0 => {
+            total - (total as f64 * f).round() as usize
+        }
+        Some(f) => bail!("--holdout {f}: give a fraction in (0, 1)"),
+    };
+    let data = if args.remove_mean {
+        remove_mean(&raw, ident_len)
+    } else {
+        raw
+    };
+    if args.sliding {
+        return run_sliding(args, &data);
+    }
+    let settings = settings(args, ident_len);
+    let need = 2 * args.inputs * args.block_rows + 2 * args.block_rows + 1;
+    if ident_len < need {
+        bail!(
+            "not enough samples: {ident_len} for identification, need at least {need} for {} block rows",
+            args.block_rows
+        );
+    }
+    let held_out = |model: &markov_fdi::StateSpace| {
+        let len = total - ident_len;
+        let sim = simulate_fitted(model, &data, ident_len, len);
+        vaf(&data, ident_len, &sim)
+    };
+    // With --order auto and a hold-out part, the order is the one whose model fits the
+    // held-out data best (mean VAF over outputs); the candidates are reported.
+    let mut selection = None;
+    let mut settings = settings;
+    if let (Order::Auto { .. }, true) = (args.order, ident_len < total) {
+        let mut probe = settings.clone();
+        probe.order = Order::Fixed(1);
+        let mut candidates = Vec::new();
+        for n in 1..=settings.max_order().min(MAX_HOLDOUT_ORDER) {
+            probe.order = Order::Fixed(n);
+            let Ok(mut id) = Identifier::new(probe.clone()) else {
+                break;
+            };
+            if let Ok(result) = id.identify(&data.rows(0, ident_len)) {
+                let v = held_out(&result.model);
+                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                candidates.push(OrderCandidate { n, vaf_mean: mean });
+            }
+        }
+        let best = candidates
+            .iter()
+            .max_by(|a, b| a.vaf_mean.total_cmp(&b.vaf_mean))
+            .context("no order could be identified from the identification part")?;
+        settings.order = Order::Fixed(best.n);
+        selection = Some(OrderSelection {
+            criterion: "held_out_fit",
+            candidates,
+        });
+    }
+    let mut identifier = Identifier::new(settings.clone())?;
+    let result = identifier
+        .identify(&data.rows(0, ident_len))
+        .context("identification failed")?;
+    let validation = (ident_len < total).then(|| Validation {
+        identification_samples: ident_len,
+        validation_samples: total - ident_len,
+        vaf_percent: held_out(&result.model),
+        initial_state: "least_squares",
+    });
+    let out = IdentifyJson {
+        samples: ident_len,
+        inputs: args.inputs,
+        outputs: args.outputs,
+        block_rows: args.block_rows,
+        columns: settings.columns,
+        model: ModelJson::new(result, args.markov),
+        validation,
+        order_selection: selection,
+    };
+    let mut stdout = std::io::stdout().lock();
+    serde_json::to_writer(&mut stdout, &out)?;
+    writeln!(stdout)?;
+    Ok(())
+}
+
+fn run_sliding(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<()> {
+    let window = args.window.context("--sliding needs --window T")?;
+    let columns = (window + 1)
+        .checked_sub(2 * args.block_rows)
+        .filter(|&j| j > 0)
+        .with_context(|| {
+            format!(
+                "--window {window} is shorter than 2i = {}",
+                2 * args.block_rows
+            )
+        })?;
+    let mut settings = settings(args, window);
+    settings.columns = columns;
+    let mut identifier = Identifier::new(settings)?;
+    if data.len() < window {
+        bail!(
+            "the data hold {} samples, fewer than --window {window}",
+            data.len()
+        );
+    }
+    let mut stdout = std::io::BufWriter::new(std::io::stdout().lock());
+    for start in 0..=data.len() - window {
+        let k = start + window - 1;
+        match identifier.identify(&data.rows(start, window)) {
+            Ok(result) => serde_json::to_writer(
+                &mut stdout,
+                &SlidingLine {
+                    k,
+                    model: ModelJson::new(result, args.markov),
+                },
+            )?,
+            Err(err) => serde_json::to_writer(
+                &mut stdout,
+                &SlidingError {
+                    k,
+                    error: err.to_string(),
+                },
+            )?,
+        }
+        writeln!(stdout)?;
+    }
+    stdout.flush()?;
+    Ok(())
+}

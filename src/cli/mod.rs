@@ -1,0 +1,48 @@
+//! Subcommands. Each returns `anyhow::Result`; `main` prints the error chain once.
+
+mod identify;
+mod simulate;
+
+use std::io::Write;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+use markov_fdi::config::{Config, PAPER_TOML};
+
+/// Fault detection and isolation from re-identified Markov parameters.
+#[derive(Debug, Parser)]
+#[command(name = "markov-fdi", version, about, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Identify (A, B, C, D) and the Markov parameters from a recorded data file.
+    Identify(identify::IdentifyArgs),
+    /// Simulate the configured plant and write a data file.
+    Simulate(simulate::SimulateArgs),
+    /// Print the default configuration (the paper's benchmark) to stdout.
+    PrintConfig,
+}
+
+/// Run one subcommand.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Identify(args) => identify::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
+        Command::PrintConfig => {
+            std::io::stdout().write_all(PAPER_TOML.as_bytes())?;
+            Ok(())
+        }
+    }
+}
+
+/// Read and validate a configuration file.
+fn load_config(path: &std::path::Path) -> anyhow::Result<Config> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read config {}", path.display()))?;
+    Config::from_toml(&text).with_context(|| format!("invalid config {}", path.display()))
+}

@@ -1,0 +1,126 @@
+//! The per-sample path (push → identify → Markov → residue) allocates nothing once its
+//! buffers exist: a counting global allocator checks it. (Its own test binary, because a
+//! global allocator applies to the whole binary.)
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use markov_fdi::model::MarkovScratch;
+use markov_fdi::residue::Residue;
+use markov_fdi::{IdentSettings, Identifier, Markov, Order, Window};
+use nalgebra::DVector;
+
+struct Counting;
+
+thread_local! {
+    // Per thread: the test harness runs tests in parallel threads.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count_one() {
+    if COUNTING.try_with(Cell::get).unwrap_or(false) {
+        let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count_one();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count_one();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations made by `f` on this thread.
+fn allocations_in(f: impl FnOnce()) -> usize {
+    let before = ALLOCATIONS.with(Cell::get);
+    COUNTING.with(|c| c.set(true));
+    f();
+    COUNTING.with(|c| c.set(false));
+    ALLOCATIONS.with(Cell::get) - before
+}
+
+fn per_sample_path_allocates_nothing(
+    n: usize,
+    m: usize,
+    l: usize,
+    i: usize,
+    j: usize,
+    order: Order,
+) {
+    let mut rng = common::rng(42);
+    let model = common::random_stable(n, m, l, &mut rng);
+    let settings = IdentSettings::new(m, l, i, j, order);
+    let mut id = Identifier::new(settings).unwrap();
+    let big_t = id.window_len();
+    let samples = big_t + 200;
+    let data = common::simulate_gaussian(&model, &DVector::zeros(n), samples, &mut rng);
+    let nominal = model.markov(5);
+    let mut window = Window::new(m, l, big_t);
+    let mut markov = Markov::new(l, m, 5);
+    let mut scratch = MarkovScratch::default();
+    let mut residue = Residue::new(l, m, 5);
+    let mut step = |t: usize| {
+        let row = &data[t * (m + l)..(t + 1) * (m + l)];
+        window.push(&row[..m], &row[m..]).unwrap();
+        if window.is_full() {
+            let result = id.identify(&window).unwrap();
+            result.model.markov_into(&mut markov, &mut scratch);
+            residue.compute_into(&nominal, &markov);
+        }
+    };
+    // Warm up: fill the window and let every buffer take its shape.
+    for t in 0..big_t + 1 {
+        step(t);
+    }
+    let count = allocations_in(|| {
+        for t in big_t + 1..samples {
+            step(t);
+        }
+    });
+    assert_eq!(
+        count, 0,
+        "n={n} m={m} l={l} i={i} j={j}: {count} allocations in 199 samples"
+    );
+    assert!(
+        residue.max_abs() < 1e-8,
+        "the path really ran: residue {}",
+        residue.max_abs()
+    );
+}
+
+#[test]
+fn paper_size_path_allocates_nothing() {
+    per_sample_path_allocates_nothing(2, 1, 1, 4, 16, Order::Fixed(2));
+}
+
+#[test]
+fn mimo_path_allocates_nothing() {
+    per_sample_path_allocates_nothing(3, 2, 2, 3, 100, Order::Fixed(3));
+}
+
+#[test]
+fn auto_order_path_allocates_nothing_while_the_order_holds() {
+    per_sample_path_allocates_nothing(3, 1, 2, 4, 40, Order::Auto { max: 6 });
+}
+
+#[test]
+fn the_counter_counts() {
+    let count = allocations_in(|| {
+        let v: Vec<u64> = Vec::with_capacity(10);
+        std::hint::black_box(v);
+    });
+    assert_eq!(count, 1);
+}

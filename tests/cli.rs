@@ -1,0 +1,306 @@
+//! The `markov-fdi` binary: simulate → identify round trip, sliding output, bad input,
+//! and (optionally, when ../shared is present) real DaISy data.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+}
+
+/// A fresh file path under the test target's temporary folder.
+fn tmp(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(format!("{}-{name}", std::process::id()))
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("binary runs")
+}
+
+fn ok_json(args: &[&str]) -> Value {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+fn err_text(args: &[&str]) -> String {
+    let out = run(args);
+    assert!(!out.status.success(), "{args:?} should fail");
+    assert!(out.stdout.is_empty(), "nothing on stdout on error");
+    let text = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!text.contains("panicked"), "{text}");
+    text
+}
+
+fn simulate(samples: usize, config: &str) -> PathBuf {
+    let path = tmp(&format!("sim-{samples}.dat"));
+    let out = run(&[
+        "simulate",
+        "--config",
+        config,
+        "--samples",
+        &samples.to_string(),
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    path
+}
+
+const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
+
+#[test]
+fn simulate_then_identify_round_trip() {
+    let data = simulate(200, PAPER);
+    let v = ok_json(&[
+        "identify",
+        "--data",
+        data.to_str().unwrap(),
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--block-rows",
+        "4",
+        "--order",
+        "auto",
+        "--markov",
+        "5",
+    ]);
+    assert_eq!(v["n"], 2);
+    assert_eq!(v["samples"], 200);
+    let truth = [0.0, 1.0, -1.2, 0.54, -0.468, 0.2556];
+    let markov = v["markov"].as_array().unwrap();
+    assert_eq!(markov.len(), 6);
+    for (k, want) in truth.iter().enumerate() {
+        let got = markov[k][0][0].as_f64().unwrap();
+        assert!((got - want).abs() < 1e-9, "h{k} = {got}");
+    }
+    for key in [
+        "a",
+        "b",
+        "c",
+        "d",
+        "eigenvalues",
+        "singular_values",
+        "consistency",
+    ] {
+        assert!(!v[key].is_null(), "missing {key}");
+    }
+    assert!(v["consistency"].as_f64().unwrap() < 1e-13);
+    let ev = v["eigenvalues"].as_array().unwrap();
+    assert!((ev[0][0].as_f64().unwrap() - 0.456776).abs() < 1e-6);
+}
+
+#[test]
+fn sliding_prints_one_line_per_position_and_shows_a_fault() {
+    let config = tmp("fault.toml");
+    let text = std::fs::read_to_string(PAPER).unwrap()
+        + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 50\ndelta = 0.3\n";
+    std::fs::write(&config, text).unwrap();
+    let data = simulate(120, config.to_str().unwrap());
+    let out = run(&[
+        "identify",
+        "--data",
+        data.to_str().unwrap(),
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--block-rows",
+        "4",
+        "--order",
+        "2",
+        "--sliding",
+        "--window",
+        "23",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 120 - 23 + 1);
+    for line in &lines {
+        let k = line["k"].as_u64().unwrap();
+        let cons = line["consistency"].as_f64().unwrap();
+        // The A fault set at k = 50 shows in y(51); the window is pure again from k = 72.
+        if (51..72).contains(&k) {
+            assert!(cons > 1e-6, "k={k} {cons:e}");
+        } else {
+            assert!(cons < 1e-13, "k={k} {cons:e}");
+        }
+        if k >= 72 {
+            // h2 = −1.2 + δ once the window holds only the faulty plant.
+            let h2 = line["markov"][2][0][0].as_f64().unwrap();
+            assert!((h2 - (-0.9)).abs() < 1e-9, "k={k} h2={h2}");
+        }
+    }
+}
+
+#[test]
+fn print_config_is_the_valid_default() {
+    let out = run(&["print-config"]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(text, std::fs::read_to_string(PAPER).unwrap());
+    markov_fdi::config::Config::from_toml(&text).unwrap();
+}
+
+fn write(name: &str, text: &str) -> String {
+    let path = tmp(name);
+    std::fs::write(&path, text).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
+fn identify_err(file: &str, order: &str) -> String {
+    err_text(&[
+        "identify",
+        "--data",
+        file,
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--block-rows",
+        "4",
+        "--order",
+        order,
+    ])
+}
+
+#[test]
+fn bad_data_gives_clear_errors() {
+    let ragged = write("ragged.dat", "1 2\n3 4\n5 6 7\n");
+    assert!(identify_err(&ragged, "2").contains("line 3 has 3 columns"));
+    let nan = write("nan.dat", "1 2\n3 nan\n");
+    assert!(identify_err(&nan, "2").contains("non-finite"));
+    let short = write("short.dat", "1 2\n3 4\n5 6\n");
+    assert!(identify_err(&short, "2").contains("not enough samples"));
+    let one_col = write("one.dat", "1\n2\n3\n");
+    assert!(identify_err(&one_col, "2").contains("need 2"));
+    let text: String = (0..40)
+        .map(|k| format!("0.5 {}\n", 0.1 * k as f64))
+        .collect();
+    let constant = write("const.dat", &text);
+    assert!(identify_err(&constant, "2").contains("persistently exciting"));
+    let data = simulate(100, PAPER);
+    let e = identify_err(data.to_str().unwrap(), "3");
+    assert!(e.contains("--order 2"), "{e}");
+    let e = identify_err(data.to_str().unwrap(), "zero");
+    assert!(e.contains("not an order"), "{e}");
+    let e = identify_err("/nonexistent/file.dat", "2");
+    assert!(e.contains("cannot read data file"), "{e}");
+    let e = err_text(&[
+        "identify",
+        "--data",
+        data.to_str().unwrap(),
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--block-rows",
+        "4",
+        "--order",
+        "2",
+        "--columns",
+        "0,9",
+    ]);
+    assert!(e.contains("out of range"), "{e}");
+}
+
+#[test]
+fn bad_config_gives_clear_errors() {
+    let base = std::fs::read_to_string(PAPER).unwrap();
+    let cases = [
+        (base.replace("columns = 16", "colums = 16"), "unknown field"),
+        (
+            base.replace("b = [[1.0], [0.0]]", "b = [[1.0]]"),
+            "B is 1x1",
+        ),
+        (
+            base.replace("e = [[1.0, 1.0], [0.0, 0.0]]", "e = [[1.0, 1.0]]"),
+            "E (on A)",
+        ),
+        (base.replace("order = 2 ", "order = 9 "), "block rows"),
+        (base.replace("high = 1.0", "high = -1.0"), "low < high"),
+        (
+            base + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 5\ndelta = 0.6\n",
+            "stable interval",
+        ),
+    ];
+    for (i, (text, want)) in cases.iter().enumerate() {
+        let path = write(&format!("bad{i}.toml"), text);
+        let e = err_text(&["simulate", "--config", &path, "--samples", "10"]);
+        assert!(e.contains(want), "case {i}: want '{want}' in: {e}");
+    }
+}
+
+#[test]
+fn daisy_files_identify_when_shared_data_is_present() {
+    let Some(shared) = common::shared_dir() else {
+        eprintln!("skipped: ../shared/data/daisy not present");
+        return;
+    };
+    let daisy = shared.join("data/daisy");
+    let dryer = daisy.join("dryer.dat");
+    let v = ok_json(&[
+        "identify",
+        "--data",
+        dryer.to_str().unwrap(),
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--block-rows",
+        "10",
+        "--order",
+        "auto",
+        "--remove-mean",
+        "--holdout",
+        "0.3",
+    ]);
+    let vaf = v["validation"]["vaf_percent"][0].as_f64().unwrap();
+    // The dryer is nearly linear: a low-order model explains > 90 % of held-out output.
+    assert!(vaf > 90.0, "dryer VAF {vaf}");
+    let cd = daisy.join("CD_player_arm.dat");
+    let v = ok_json(&[
+        "identify",
+        "--data",
+        cd.to_str().unwrap(),
+        "--inputs",
+        "2",
+        "--outputs",
+        "2",
+        "--block-rows",
+        "10",
+        "--order",
+        "4",
+        "--remove-mean",
+        "--holdout",
+        "0.3",
+    ]);
+    assert_eq!(v["n"], 4);
+    assert_eq!(v["markov"][1].as_array().unwrap().len(), 2, "h1 is 2x2");
+    let vaf = v["validation"]["vaf_percent"].as_array().unwrap();
+    assert!(vaf.iter().all(|x| x.as_f64().unwrap() > 80.0), "{vaf:?}");
+}
