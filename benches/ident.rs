@@ -62,7 +62,7 @@ fn per_sample(c: &mut Criterion) {
         let mut markov = Markov::new(l, m, 5);
         let mut scratch = MarkovScratch::default();
         let mut t = 0usize;
-        let mut push = |window: &mut Window, t: &mut usize| {
+        let push = |window: &mut Window, t: &mut usize| {
             let row = &samples[*t * (m + l)..(*t + 1) * (m + l)];
             window.push(&row[..m], &row[m..]).expect("finite sample");
             *t = (*t + 1) % (big_t + 1000);

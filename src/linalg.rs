@@ -82,16 +82,23 @@ pub fn jacobi_svd(
     debug_assert_eq!(v.shape(), (cols, cols));
     debug_assert_eq!(s.len(), cols);
     v.fill_with_identity();
+    let ld = g.nrows();
+    let gs = g.as_mut_slice();
+    let vs = v.as_mut_slice();
+    let col = |c: usize| c * ld..c * ld + rows;
     // LAPACK's dgesvj uses the same kind of tolerance: sqrt(rows)·eps.
     let tol = (rows.max(1) as f64).sqrt() * f64::EPSILON;
+    // Squared column norms, kept up to date through the rotations and refreshed each
+    // sweep so that rounding does not drift.
+    for c in 0..cols {
+        s[c] = dot(&gs[col(c)], &gs[col(c)]);
+    }
+    let frob2: f64 = s.iter().sum();
     // Columns below rows·eps·‖G‖_F are zero to rounding: rotating two of them against
     // each other only shuffles noise and may never meet the criterion (wide or
     // rank-deficient G). They are still rotated against every larger column until they
     // fall below eps²·‖G‖_F: small but meaningful singular values (1e-10·s₁ for
     // exponentially growing data) need their vectors cleaned of that noise.
-    let frob2: f64 = (0..cols)
-        .map(|c| (0..rows).map(|r| g[(r, c)] * g[(r, c)]).sum::<f64>())
-        .sum();
     let negligible = frob2 * (rows.max(1) as f64 * f64::EPSILON).powi(2);
     // Below eps²·‖G‖_F a column is zero for every purpose (a wide G must drive its extra
     // columns there, and their direction is then pure rounding).
@@ -103,19 +110,25 @@ pub fn jacobi_svd(
     for sweep in 0..MAX_SWEEPS {
         let mut rotated = false;
         for p in 0..cols.saturating_sub(1) {
-            for q in (p + 1)..cols {
-                let (mut alpha, mut beta, mut gamma) = (0.0, 0.0, 0.0);
-                for r in 0..rows {
-                    let (gp, gq) = (g[(r, p)], g[(r, q)]);
-                    alpha += gp * gp;
-                    beta += gq * gq;
-                    gamma += gp * gq;
+            // de Rijk's pivoting: the largest remaining column goes first.
+            let mut best = p;
+            for c in (p + 1)..cols {
+                if s[c] > s[best] {
+                    best = c;
                 }
-                if gamma == 0.0
-                    || alpha.max(beta) <= negligible
-                    || alpha.min(beta) <= zero
-                    || gamma.abs() <= tol * (alpha * beta).sqrt()
-                {
+            }
+            if best != p {
+                s.swap_rows(p, best);
+                swap_ranges(gs, col(p), col(best));
+                swap_ranges(vs, p * cols..(p + 1) * cols, best * cols..(best + 1) * cols);
+            }
+            for q in (p + 1)..cols {
+                let (alpha, beta) = (s[p], s[q]);
+                if alpha.max(beta) <= negligible || alpha.min(beta) <= zero {
+                    continue;
+                }
+                let gamma = dot(&gs[col(p)], &gs[col(q)]);
+                if gamma == 0.0 || gamma.abs() <= tol * (alpha * beta).sqrt() {
                     continue;
                 }
                 rotated = true;
@@ -123,18 +136,30 @@ pub fn jacobi_svd(
                 let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
                 let c = 1.0 / (1.0 + t * t).sqrt();
                 let sn = c * t;
-                rotate_columns(g, rows, p, q, c, sn);
-                rotate_columns(v, cols, p, q, c, sn);
+                rotate(gs, col(p), col(q), c, sn);
+                rotate(
+                    vs,
+                    p * cols..(p + 1) * cols,
+                    q * cols..(q + 1) * cols,
+                    c,
+                    sn,
+                );
+                // The rotation moves t·γ of squared norm from column p to column q.
+                s[p] = alpha - t * gamma;
+                s[q] = beta + t * gamma;
             }
         }
         report.sweeps = sweep + 1;
+        for c in 0..cols {
+            s[c] = dot(&gs[col(c)], &gs[col(c)]);
+        }
         if !rotated {
             report.converged = true;
             break;
         }
     }
-    for k in 0..cols {
-        s[k] = (0..rows).map(|r| g[(r, k)] * g[(r, k)]).sum::<f64>().sqrt();
+    for c in 0..cols {
+        s[c] = s[c].sqrt();
     }
     // Selection sort by decreasing σ, swapping whole columns (cols is small).
     for k in 0..cols {
@@ -153,12 +178,24 @@ pub fn jacobi_svd(
     report
 }
 
-/// Columns (p, q) ← (c·p − s·q, s·p + c·q) over the first `rows` rows.
-fn rotate_columns(m: &mut DMatrix<f64>, rows: usize, p: usize, q: usize, c: f64, s: f64) {
-    for r in 0..rows {
-        let (xp, xq) = (m[(r, p)], m[(r, q)]);
-        m[(r, p)] = c * xp - s * xq;
-        m[(r, q)] = s * xp + c * xq;
+fn swap_ranges(data: &mut [f64], p: std::ops::Range<usize>, q: std::ops::Range<usize>) {
+    let (head, tail) = data.split_at_mut(q.start);
+    head[p].swap_with_slice(&mut tail[..q.end - q.start]);
+}
+
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    x.iter().zip(y).map(|(a, b)| a * b).sum()
+}
+
+/// Columns (p, q) ← (c·p − s·q, s·p + c·q), given as index ranges of one slice (p < q).
+fn rotate(data: &mut [f64], p: std::ops::Range<usize>, q: std::ops::Range<usize>, c: f64, s: f64) {
+    let (head, tail) = data.split_at_mut(q.start);
+    let xp = &mut head[p];
+    let xq = &mut tail[..q.end - q.start];
+    for (a, b) in xp.iter_mut().zip(xq.iter_mut()) {
+        let (u, w) = (*a, *b);
+        *a = c * u - s * w;
+        *b = s * u + c * w;
     }
 }
 
