@@ -15,7 +15,7 @@ use rand::{Rng, SeedableRng};
 fn main() {
     println!("scaling  delta  rho(A)   median      max");
     for scaling in [Scaling::None, Scaling::Rms] {
-        for delta in [0.0, 0.4, 1.0, 1.5, 2.0, 2.5, 3.0, 3.3] {
+        for delta in [0.0, 0.4, 1.0, 1.5, 2.0, 2.5, 3.0, 3.3, 4.0] {
             let model = paper_model();
             let faulty = FaultDirection::a_row1(&model)
                 .expect("paper direction")

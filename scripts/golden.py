@@ -21,6 +21,7 @@ It writes (paths relative to the repo root)
       a) "paper_eq18": the paper's benchmark (eq. 17) driven by the 23 inputs of eq. 18;
       b) "random_mimo_<k>": 8 random stable noise-free MIMO systems (seeded);
       c) "paper_noisy": the benchmark with uniform input and white output noise (seeded).
+  tests/data/paper_eq18.dat     - case a) as a plain data file (the README's quick start);
   tests/data/table2.json        - TABLE II rows 1-49 (as printed) next to the exact
       h1..h5 of A + delta*E, E = [[1, 1], [0, 0]] (the fault direction; see NOTES.md).
 
@@ -346,6 +347,14 @@ def main():
               "cases": cases}
     with open(os.path.join(out_dir, "golden_ident.json"), "w") as f:
         json.dump(golden, f, indent=1)
+    # The paper's example as a data file for the README's quick start.
+    paper = golden["cases"][0]
+    with open(os.path.join(out_dir, "paper_eq18.dat"), "w") as f:
+        f.write("# The paper's example: inputs of eq. 18 (MATLAB rand, state 0, four decimals) and the\n")
+        f.write("# outputs of eq. 17 simulated from x(0) = 0 (scripts/golden.py, case paper_eq18).\n")
+        f.write("u y\n")
+        for u, y in zip(paper["u"], paper["y"]):
+            f.write(f"{u[0]!r} {y[0]!r}\n")
         f.write("\n")
 
     # TABLE II -------------------------------------------------------------------------
@@ -377,7 +386,7 @@ def main():
     with open(os.path.join(out_dir, "table2.json"), "w") as f:
         json.dump(table, f, indent=1)
         f.write("\n")
-    print("wrote tests/data/golden_ident.json and tests/data/table2.json")
+    print("wrote tests/data/golden_ident.json, paper_eq18.dat and table2.json")
 
 
 if __name__ == "__main__":

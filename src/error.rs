@@ -71,6 +71,19 @@ pub enum IdentError {
          use a richer input (random or PRBS) or fewer block rows"
     )]
     NotExciting { input_rank: usize, need: usize },
+    /// The input is exciting on its own, but the outputs dwarf it so much that its
+    /// directions in H fall below the rank tolerance (e.g. an unstable plant whose output
+    /// grows by orders of magnitude over the window).
+    #[error(
+        "H has numerical rank {rank} < {need}: the outputs exceed the inputs by a factor {ratio:.1e} \
+         over the window (an unstable or badly scaled plant); use a shorter window, \
+         --scaling rms, or a smaller --rank-tolerance"
+    )]
+    DynamicRange {
+        ratio: f64,
+        rank: usize,
+        need: usize,
+    },
     /// The data have rank for a lower order than asked.
     #[error(
         "order {requested} is not supported by the data: H has numerical rank {rank}, which supports at most \

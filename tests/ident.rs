@@ -492,6 +492,23 @@ fn non_finite_data_is_an_error() {
 }
 
 #[test]
+fn exploding_data_is_a_dynamic_range_error_not_a_model() {
+    // δ = 4: the output grows ~1e15 over the 23-sample window.
+    let model = paper_model();
+    let faulty = FaultDirection::a_row1(&model).unwrap().apply(&model, 4.0);
+    let mut rng = rng(1);
+    let u: Vec<f64> = (0..23).map(|_| rng.random_range(0.0..1.0)).collect();
+    let data = simulate_siso(&faulty, &u);
+    let mut id = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let err = id.identify(&SampleRows::new(1, 1, &data)).unwrap_err();
+    assert!(
+        matches!(err, IdentError::DynamicRange { need: 10, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("unstable or badly scaled"));
+}
+
+#[test]
 fn order_the_data_cannot_support_is_an_error() {
     let data = paper_data();
     let mut id = Identifier::new(paper_settings(Order::Fixed(3))).unwrap();

@@ -428,9 +428,20 @@ fn rank_deficiency<S: Samples + ?Sized>(
         data.sample(start + t + b)[c] / scale[c]
     });
     let sv = inputs.singular_values();
-    let input_rank = sv.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
+    let own_s1 = sv.iter().copied().fold(0.0, f64::max);
+    let input_rank = sv
+        .iter()
+        .filter(|&&x| x > st.rank_tolerance * own_s1)
+        .count();
+    let rank_in_h = sv.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
     if input_rank < need {
         IdentError::NotExciting { input_rank, need }
+    } else if rank_in_h < need {
+        IdentError::DynamicRange {
+            ratio: s1 / own_s1,
+            rank,
+            need: 2 * m * i + n,
+        }
     } else {
         IdentError::OrderTooHigh {
             requested: n,
