@@ -26,6 +26,7 @@
 pub mod config;
 pub mod data;
 pub mod error;
+pub mod estimator;
 pub mod excitation;
 pub mod fault;
 pub mod fit;

@@ -279,3 +279,69 @@ pub fn paper_model() -> StateSpace {
     )
     .expect("the paper model is well formed")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fault::FaultDirection;
+
+    fn plant(seed: u64, noise: f64) -> Plant {
+        let model = paper_model();
+        let dir = FaultDirection::a_row1(&model).unwrap();
+        Plant::new(
+            model,
+            vec![dir],
+            Excitation::Uniform {
+                low: 0.0,
+                high: 1.0,
+            },
+            Noise {
+                process_std: noise,
+                measurement_std: noise,
+            },
+            seed,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn same_seed_same_data_other_seed_other_data() {
+        assert_eq!(plant(3, 0.1).run(50), plant(3, 0.1).run(50));
+        assert_ne!(plant(3, 0.1).run(50), plant(4, 0.1).run(50));
+        // Noise draws from its own stream: the inputs do not change with the noise level.
+        let (a, b) = (plant(3, 0.0).run(50), plant(3, 0.1).run(50));
+        for (ra, rb) in a.chunks(2).zip(b.chunks(2)) {
+            assert_eq!(ra[0], rb[0]);
+        }
+    }
+
+    #[test]
+    fn schedule_sets_and_clears_faults() {
+        let schedule = [ScheduledFault {
+            fault: "a_row1".into(),
+            start: 5,
+            end: Some(8),
+            delta: 0.2,
+        }];
+        let mut p = plant(1, 0.0).with_schedule(&schedule).unwrap();
+        let (mut u, mut y) = ([0.0], [0.0]);
+        let mut seen = Vec::new();
+        for _ in 0..10 {
+            p.step(&mut u, &mut y);
+            seen.push(p.deltas()[0]);
+        }
+        assert_eq!(seen, [0.0, 0.0, 0.0, 0.0, 0.0, 0.2, 0.2, 0.2, 0.0, 0.0]);
+        let bad = ScheduledFault {
+            fault: "nope".into(),
+            ..schedule[0].clone()
+        };
+        assert!(matches!(
+            plant(1, 0.0).with_schedule(&[bad]),
+            Err(PlantError::UnknownDirection { .. })
+        ));
+        assert!(matches!(
+            plant(1, 0.0).set_fault("a_row1", f64::NAN),
+            Err(PlantError::NonFiniteDelta(_))
+        ));
+    }
+}

@@ -243,6 +243,11 @@ fn bad_config_gives_clear_errors() {
         ),
         (base.replace("order = 2 ", "order = 9 "), "block rows"),
         (base.replace("high = 1.0", "high = -1.0"), "low < high"),
+        (base.replace("d = [[0.0]]", "d = [[nan]]"), "non-finite"),
+        (
+            base.replace("measurement_std = 0.0", "measurement_std = -1.0"),
+            "noise std",
+        ),
         (
             base + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 5\ndelta = 0.6\n",
             "stable interval",

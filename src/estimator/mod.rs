@@ -1,0 +1,4 @@
+//! Fault estimation from identified Markov parameters: the model-based fit per direction
+//! ([`fit`]).
+
+pub mod fit;
