@@ -2,13 +2,14 @@
 //! validation into a [`Config`] the rest of the program can trust. Unknown keys,
 //! wrong shapes and non-finite values are rejected with the key path in the message.
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{IdentError, ModelError};
 use crate::excitation::{Excitation, ExcitationError};
 use crate::fault::{FaultDirection, FaultTarget, Interval};
 use crate::ident::{IdentSettings, Order, Scaling};
 use crate::model::{StateSpace, matrix_from_rows};
+use crate::nn::TrainConfig;
 use crate::sim::{Noise, Plant, PlantError, ScheduledFault};
 
 /// The default configuration: the paper's benchmark.
@@ -56,6 +57,10 @@ struct RawConfig {
     noise: Noise,
     #[serde(default)]
     schedule: Vec<ScheduledFault>,
+    #[serde(default)]
+    training: Training,
+    #[serde(default)]
+    detection: Detection,
 }
 
 #[derive(Debug, Deserialize)]
@@ -81,6 +86,8 @@ struct RawFault {
     e: Vec<Vec<f64>>,
     #[serde(default)]
     allow_unstable: bool,
+    #[serde(default)]
+    interval: Option<[f64; 2]>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -120,8 +127,65 @@ pub struct FaultSpec {
     pub direction: FaultDirection,
     /// Whether magnitudes outside the stable interval may be injected or trained on.
     pub allow_unstable: bool,
-    /// The stable interval (paper Step 1).
+    /// The stable interval (paper Step 1); (−∞, ∞) for B and C faults.
     pub stable: Interval,
+    /// The finite δ range for training and fitting: the configured `interval`, or the
+    /// stable interval shrunk by [`Training::margin`] of its width at each open end.
+    pub range: (f64, f64),
+}
+
+/// The `[training]` table: Simulation-Before-Test sweep and network training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Training {
+    /// δ values per direction in the sweep (evenly spaced over the range).
+    pub points: usize,
+    /// Fraction of the stable interval's width kept clear of each open stable bound.
+    pub margin: f64,
+    /// Seed of the sweep's excitation windows (each δ gets its own stream).
+    pub seed: u64,
+    /// Measurement noise std in the sweep's windows (0 = noise-free SBT).
+    pub measurement_std: f64,
+    /// Held-out δ values drawn for the accuracy figure stored in the model file.
+    pub heldout_points: usize,
+    /// Network and Levenberg–Marquardt settings.
+    pub network: TrainConfig,
+}
+
+impl Default for Training {
+    fn default() -> Self {
+        Self {
+            points: 200,
+            margin: 0.01,
+            seed: 1,
+            measurement_std: 0.0,
+            heldout_points: 200,
+            network: TrainConfig::default(),
+        }
+    }
+}
+
+/// The `[detection]` table: threshold calibration on healthy data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Detection {
+    /// Target false-alarm probability per window (split evenly between the
+    /// consistency test and the residue test).
+    pub false_alarm: f64,
+    /// Healthy windows simulated to calibrate the thresholds.
+    pub calibration_windows: usize,
+    /// Seed of the calibration run.
+    pub seed: u64,
+}
+
+impl Default for Detection {
+    fn default() -> Self {
+        Self {
+            false_alarm: 1e-3,
+            calibration_windows: 20_000,
+            seed: 7,
+        }
+    }
 }
 
 /// A validated configuration.
@@ -145,10 +209,90 @@ pub struct Config {
     pub seed: u64,
     /// Scripted faults.
     pub schedule: Vec<ScheduledFault>,
+    /// SBT sweep and network training.
+    pub training: Training,
+    /// Threshold calibration.
+    pub detection: Detection,
 }
 
 /// How far out the stable-interval search looks, in units of δ.
 const STABLE_SEARCH_LIMIT: f64 = 100.0;
+
+/// The training/fitting range of one direction (see [`FaultSpec::range`]).
+fn fault_range(
+    key: &str,
+    stable: Interval,
+    interval: Option<[f64; 2]>,
+    allow_unstable: bool,
+    training: &Training,
+) -> Result<(f64, f64), ConfigError> {
+    let invalid = |message: String| ConfigError::Invalid {
+        key: key.to_string(),
+        message,
+    };
+    match interval {
+        Some([lo, hi]) => {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(invalid(format!("[{lo}, {hi}] must be finite with lo < hi")));
+            }
+            let inside = stable.contains(lo) && stable.contains(hi);
+            if !inside && !allow_unstable {
+                return Err(invalid(format!(
+                    "[{lo}, {hi}] leaves the stable interval ({:.6}, {:.6}); set allow_unstable = true to train on unstable plants",
+                    stable.low, stable.high
+                )));
+            }
+            Ok((lo, hi))
+        }
+        None => {
+            if !(stable.low.is_finite() && stable.high.is_finite()) {
+                return Err(invalid(
+                    "stability does not bound this direction: give interval = [lo, hi]".into(),
+                ));
+            }
+            let pad = training.margin * (stable.high - stable.low);
+            Ok((stable.low + pad, stable.high - pad))
+        }
+    }
+}
+
+fn validate_training(training: &Training, detection: &Detection) -> Result<(), ConfigError> {
+    let invalid = |key: &str, message: String| {
+        Err(ConfigError::Invalid {
+            key: key.to_string(),
+            message,
+        })
+    };
+    if training.points < 3 {
+        return invalid("training.points", format!("{} < 3", training.points));
+    }
+    if !(training.measurement_std >= 0.0 && training.measurement_std.is_finite()) {
+        return invalid(
+            "training.measurement_std",
+            format!("{} must be finite and >= 0", training.measurement_std),
+        );
+    }
+    if let Err(e) = training.network.validate() {
+        return invalid("training.network", e.to_string());
+    }
+    if !(detection.false_alarm > 0.0 && detection.false_alarm < 0.5) {
+        return invalid(
+            "detection.false_alarm",
+            format!("{} must lie in (0, 0.5)", detection.false_alarm),
+        );
+    }
+    let need = (10.0 / detection.false_alarm).ceil() as usize;
+    if detection.calibration_windows < need {
+        return invalid(
+            "detection.calibration_windows",
+            format!(
+                "{} windows cannot calibrate a false-alarm probability of {}: need at least {need}",
+                detection.calibration_windows, detection.false_alarm
+            ),
+        );
+    }
+    Ok(())
+}
 
 impl Config {
     /// Parse and validate TOML text.
@@ -157,6 +301,12 @@ impl Config {
     /// [`ConfigError`] naming the key and what is wrong.
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
         let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        if !(raw.training.margin >= 0.0 && raw.training.margin < 0.5) {
+            return Err(ConfigError::Invalid {
+                key: "training.margin".into(),
+                message: format!("{} must lie in [0, 0.5)", raw.training.margin),
+            });
+        }
         let p = raw.plant;
         let model = StateSpace::new(
             matrix_from_rows("a", &p.a)?,
@@ -179,12 +329,15 @@ impl Config {
                 });
             }
             let e = matrix_from_rows(&format!("fault {} e", f.name), &f.e)?;
+            let key = format!("fault.{}.interval", f.name);
             let direction = FaultDirection::new(f.name, f.target, e, &model)?;
             let stable = direction.stable_interval(&model, STABLE_SEARCH_LIMIT)?;
+            let range = fault_range(&key, stable, f.interval, f.allow_unstable, &raw.training)?;
             faults.push(FaultSpec {
                 direction,
                 allow_unstable: f.allow_unstable,
                 stable,
+                range,
             });
         }
         let id = raw.identification;
@@ -217,6 +370,7 @@ impl Config {
         ident.scaling = id.scaling;
         ident.validate()?;
         raw.excitation.validate(model.n_inputs())?;
+        validate_training(&raw.training, &raw.detection)?;
         let config = Self {
             name: p.name,
             model,
@@ -227,6 +381,8 @@ impl Config {
             noise: raw.noise,
             seed: raw.seed,
             schedule: raw.schedule,
+            training: raw.training,
+            detection: raw.detection,
         };
         for s in &config.schedule {
             config.check_delta(&s.fault, s.delta)?;

@@ -94,14 +94,12 @@ pub fn jacobi_svd(
         s[c] = dot(&gs[col(c)], &gs[col(c)]);
     }
     let frob2: f64 = s.iter().sum();
-    // Columns below rows·eps·‖G‖_F are zero to rounding: rotating two of them against
-    // each other only shuffles noise and may never meet the criterion (wide or
-    // rank-deficient G). They are still rotated against every larger column until they
-    // fall below eps²·‖G‖_F: small but meaningful singular values (1e-10·s₁ for
-    // exponentially growing data) need their vectors cleaned of that noise.
-    let negligible = frob2 * (rows.max(1) as f64 * f64::EPSILON).powi(2);
-    // Below eps²·‖G‖_F a column is zero for every purpose (a wide G must drive its extra
-    // columns there, and their direction is then pure rounding).
+    // Below eps²·‖G‖_F a column is zero for every purpose: a wide or rank-deficient G
+    // drives its extra columns there (each rotation against a larger column moves their
+    // content into it), and their direction is then pure rounding that no rotation could
+    // make orthogonal. Every larger column is still rotated against every other: small
+    // but meaningful singular values (1e-15·s₁ for the exponentially growing data of an
+    // unstable plant) need their vectors cleaned of the null columns' noise.
     let zero = frob2 * f64::EPSILON.powi(4);
     let mut report = JacobiReport {
         sweeps: 0,
@@ -124,7 +122,7 @@ pub fn jacobi_svd(
             }
             for q in (p + 1)..cols {
                 let (alpha, beta) = (s[p], s[q]);
-                if alpha.max(beta) <= negligible || alpha.min(beta) <= zero {
+                if alpha.min(beta) <= zero {
                     continue;
                 }
                 let gamma = dot(&gs[col(p)], &gs[col(q)]);

@@ -124,3 +124,43 @@ fn the_counter_counts() {
     });
     assert_eq!(count, 1);
 }
+
+#[test]
+fn estimator_pipeline_allocates_nothing_per_sample() {
+    use markov_fdi::config::Config;
+    use markov_fdi::estimator::pipeline::Estimator;
+    use markov_fdi::estimator::train::train_model;
+    // Two directions so that isolation and its margin run too.
+    let text = markov_fdi::config::PAPER_TOML.replace(
+        "[identification]",
+        "[[fault]]\nname = \"c1\"\ntarget = \"c\"\ne = [[1.0, 0.0]]\ninterval = [-1.0, 1.0]\n\n[identification]",
+    );
+    let mut config = Config::from_toml(&text).unwrap();
+    config.detection.calibration_windows = 10_000;
+    config.training.points = 60;
+    let model = train_model(&config, |_, _| {}).unwrap();
+    let mut est = Estimator::new(&config, &model).unwrap();
+    let mut plant = config.plant(3).unwrap();
+    let samples = plant.run(300);
+    for t in 0..100 {
+        est.push(
+            t as u64,
+            &samples[2 * t..2 * t + 1],
+            &samples[2 * t + 1..2 * t + 2],
+        )
+        .unwrap();
+    }
+    let count = allocations_in(|| {
+        for t in 100..300 {
+            let e = est
+                .push(
+                    t as u64,
+                    &samples[2 * t..2 * t + 1],
+                    &samples[2 * t + 1..2 * t + 2],
+                )
+                .unwrap();
+            std::hint::black_box(e);
+        }
+    });
+    assert_eq!(count, 0, "{count} allocations in 200 samples");
+}

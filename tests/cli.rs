@@ -245,8 +245,24 @@ fn bad_config_gives_clear_errors() {
         (base.replace("high = 1.0", "high = -1.0"), "low < high"),
         (base.replace("d = [[0.0]]", "d = [[nan]]"), "non-finite"),
         (
-            base.replace("measurement_std = 0.0", "measurement_std = -1.0"),
+            base.replace("process_std = 0.0", "process_std = -1.0"),
             "noise std",
+        ),
+        (
+            base.replace("measurement_std = 0.0 ", "measurement_std = -1.0 "),
+            "training.measurement_std",
+        ),
+        (
+            base.replace("false_alarm = 1e-3", "false_alarm = 1e-6"),
+            "calibration_windows",
+        ),
+        (
+            base.replace("# interval = [-0.3, 3.5]", "interval = [-0.3, 3.5]"),
+            "allow_unstable = true",
+        ),
+        (
+            base.replace("hidden = 10 ", "hidden = 0 "),
+            "training.network",
         ),
         (
             base + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 5\ndelta = 0.6\n",
@@ -308,4 +324,140 @@ fn daisy_files_identify_when_shared_data_is_present() {
     assert_eq!(v["markov"][1].as_array().unwrap().len(), 2, "h1 is 2x2");
     let vaf = v["validation"]["vaf_percent"].as_array().unwrap();
     assert!(vaf.iter().all(|x| x.as_f64().unwrap() > 80.0), "{vaf:?}");
+}
+
+#[test]
+fn train_then_replay_a_recorded_fault() {
+    let model = tmp("model.json");
+    let out = run(&[
+        "train",
+        "--config",
+        PAPER,
+        "--out",
+        model.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        summary["directions"][0]["heldout"]["max_abs_error"]
+            .as_f64()
+            .unwrap()
+            < 0.01
+    );
+    let config = tmp("replay.toml");
+    let text = std::fs::read_to_string(PAPER).unwrap()
+        + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 40\nend = 90\ndelta = 0.3\n";
+    std::fs::write(&config, text).unwrap();
+    let data = simulate(130, config.to_str().unwrap());
+    let out = run(&[
+        "replay",
+        "--config",
+        config.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 130);
+    for key in [
+        "k",
+        "state",
+        "consistency",
+        "markov",
+        "residue",
+        "delta_ann",
+        "delta_model",
+        "delta_model_stderr",
+        "direction",
+        "margin",
+    ] {
+        assert!(lines[0].get(key).is_some(), "field {key} missing");
+    }
+    assert!(lines[0]["state"].is_null(), "window not full yet");
+    let at = |k: usize| &lines[k];
+    assert_eq!(at(30)["state"], "healthy");
+    assert_eq!(at(41)["state"], "transient");
+    assert_eq!(at(70)["state"], "faulty");
+    assert!((at(70)["delta_model"].as_f64().unwrap() - 0.3).abs() < 1e-6);
+    assert!((at(70)["delta_ann"].as_f64().unwrap() - 0.3).abs() < 1e-3);
+    assert_eq!(at(70)["markov"].as_array().unwrap().len(), 6, "h0..h5");
+    assert_eq!(at(70)["residue"].as_array().unwrap().len(), 5, "R1..R5");
+    assert_eq!(at(91)["state"], "transient");
+    assert_eq!(at(125)["state"], "healthy");
+    // The same model with another window length is refused with the reason.
+    let other = write(
+        "other.toml",
+        &std::fs::read_to_string(PAPER)
+            .unwrap()
+            .replace("columns = 16 ", "columns = 20 "),
+    );
+    let e = err_text(&[
+        "replay",
+        "--config",
+        &other,
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("calibrated for other identification settings"),
+        "{e}"
+    );
+    let bad = write(
+        "bad_model.json",
+        "{\"format\": \"markov-fdi/fault-model\", \"version\": 9}",
+    );
+    let e = err_text(&[
+        "replay",
+        "--config",
+        PAPER,
+        "--model",
+        &bad,
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert!(e.contains("version 9 is not supported"), "{e}");
+}
+
+#[test]
+fn sbt_prints_table_ii_and_guards_instability() {
+    let out = run(&[
+        "sbt", "--config", PAPER, "--from", "-0.3", "--to", "0.4", "--step", "0.1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 8);
+    for r in &rows {
+        // Columns: row, delta, h1..h5; h2 = −1.2 + δ to the printed 4 decimals.
+        assert!((r[3] - (-1.2 + r[1])).abs() < 1e-4, "{r:?}");
+    }
+    let e = err_text(&[
+        "sbt", "--config", PAPER, "--from", "-0.3", "--to", "3.0", "--step", "0.1",
+    ]);
+    assert!(e.contains("--allow-unstable"), "{e}");
 }

@@ -1,7 +1,11 @@
 //! Subcommands. Each returns `anyhow::Result`; `main` prints the error chain once.
 
 mod identify;
+mod progress;
+mod replay;
+mod sbt;
 mod simulate;
+mod train;
 
 use std::io::Write;
 
@@ -24,6 +28,12 @@ enum Command {
     Identify(identify::IdentifyArgs),
     /// Simulate the configured plant and write a data file.
     Simulate(simulate::SimulateArgs),
+    /// Print the Simulation-Before-Test table: identified h_1..h_K over a grid of δ.
+    Sbt(sbt::SbtArgs),
+    /// Train the fault networks, calibrate detection and write a model file.
+    Train(train::TrainArgs),
+    /// Run the per-sample diagnosis over a recorded file (one Estimate JSON per sample).
+    Replay(replay::ReplayArgs),
     /// Print the default configuration (the paper's benchmark) to stdout.
     PrintConfig,
 }
@@ -33,6 +43,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Identify(args) => identify::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Sbt(args) => sbt::run(&args),
+        Command::Train(args) => train::run(&args),
+        Command::Replay(args) => replay::run(&args),
         Command::PrintConfig => {
             std::io::stdout().write_all(PAPER_TOML.as_bytes())?;
             Ok(())

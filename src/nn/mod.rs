@@ -224,7 +224,7 @@ pub struct EpochRecord {
 
 /// What training did. All mse values are on the targets scaled to [-1, 1] (as MATLAB
 /// reports them): multiply by ((max − min)/2)² of a target to get its unscaled mse.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainReport {
     /// Epochs run (accepted LM steps).
     pub epochs: usize,

@@ -1,0 +1,180 @@
+//! Detection: per window a state `healthy`, `transient` or `faulty` from two statistics
+//! with thresholds calibrated on simulated healthy data.
+//!
+//! - The **consistency ratio** s_(r+1)/s₁ of the identification: ~1e-16 while the window
+//!   holds one LTI system, away from zero from the first sample after a change until the
+//!   window holds post-change data only. Above its threshold: `transient`.
+//! - The **residue norm** ‖R‖ = (Σ_k ‖h_k(nominal) − ĥ_k‖²)^½: above its threshold (and
+//!   the window consistent): `faulty`.
+//!
+//! Each threshold is the (1 − p/2) quantile of its statistic over healthy windows, so the
+//! per-window false-alarm probability is at most p (less when the two are correlated).
+//! Floors keep noise-free thresholds above rounding: [`CONSISTENCY_FLOOR`] and
+//! [`RESIDUE_FLOOR`] (relative to the largest |h_k| of the nominal model).
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::error::IdentError;
+use crate::ident::Identifier;
+use crate::model::{Markov, MarkovScratch};
+use crate::residue::Residue;
+use crate::window::SampleRows;
+
+/// The detection state of one window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HealthState {
+    /// Both statistics below threshold.
+    Healthy,
+    /// The window mixes two systems (a change inside the window).
+    Transient,
+    /// The window holds one system that differs from the nominal model.
+    Faulty,
+}
+
+/// Lowest consistency threshold: noise-free healthy windows sit near 1e-16.
+pub const CONSISTENCY_FLOOR: f64 = 1e-12;
+/// Lowest residue threshold, relative to max_k |h_k| of the nominal model.
+pub const RESIDUE_FLOOR: f64 = 1e-9;
+
+/// Calibrated thresholds (stored in the model file).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Thresholds {
+    /// Target false-alarm probability per window.
+    pub false_alarm: f64,
+    /// Consistency-ratio threshold.
+    pub consistency: f64,
+    /// Residue-norm threshold.
+    pub residue: f64,
+    /// Healthy windows used.
+    pub windows: usize,
+    /// Measurement noise std of the calibration plant.
+    pub measurement_std: f64,
+    /// Process noise std of the calibration plant.
+    pub process_std: f64,
+    /// Block rows i of the identification calibrated for.
+    pub block_rows: usize,
+    /// Columns j of the identification calibrated for.
+    pub columns: usize,
+}
+
+impl Thresholds {
+    /// The state of a window with these statistics.
+    pub fn classify(&self, consistency: f64, residue_norm: f64) -> HealthState {
+        if consistency > self.consistency {
+            HealthState::Transient
+        } else if residue_norm > self.residue {
+            HealthState::Faulty
+        } else {
+            HealthState::Healthy
+        }
+    }
+}
+
+/// ‖R‖ over k = 1..K.
+pub fn residue_norm(residue: &Residue) -> f64 {
+    residue
+        .r
+        .iter()
+        .map(|r| r.iter().map(|v| v * v).sum::<f64>())
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// The (1 − q) quantile of `values` (sorted in place), by the nearest rank.
+fn upper_quantile(values: &mut [f64], q: f64) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let rank = ((1.0 - q) * values.len() as f64).ceil() as usize;
+    values[rank.clamp(1, values.len()) - 1]
+}
+
+/// Calibrate on `config.detection.calibration_windows` independent healthy windows:
+/// each a fresh run of the configured plant (its excitation and noise, no faults) from
+/// x(0) = 0 with its own seed, long enough to fill one window. Independent windows
+/// estimate the per-window distribution directly; overlapping windows of one run are
+/// correlated over T samples and would need ~T times more of them.
+///
+/// # Errors
+/// The first [`IdentError`] of a healthy window (healthy data must identify).
+pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
+    let det = &config.detection;
+    let mut identifier = Identifier::new(config.ident.clone())?;
+    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let big_t = identifier.window_len();
+    let nominal = config.model.markov(config.markov);
+    let mut markov = Markov::new(l, m, config.markov);
+    let mut scratch = MarkovScratch::default();
+    let mut residue = Residue::new(l, m, config.markov);
+    let mut cons = Vec::with_capacity(det.calibration_windows);
+    let mut res = Vec::with_capacity(det.calibration_windows);
+    for w in 0..det.calibration_windows {
+        let mut plant = crate::sim::Plant::new(
+            config.model.clone(),
+            Vec::new(),
+            config.excitation.clone(),
+            config.noise,
+            crate::estimator::sbt::window_seed(det.seed, w),
+        )
+        .map_err(|e| IdentError::Settings(e.to_string()))?;
+        // A burn-in of T samples lets the state leave x(0) = 0, as in a running plant.
+        let data = plant.run(2 * big_t);
+        let id = identifier.identify(&SampleRows::new(m, l, &data))?;
+        cons.push(id.report.consistency);
+        id.model.markov_into(&mut markov, &mut scratch);
+        residue.compute_into(&nominal, &markov);
+        res.push(residue_norm(&residue));
+    }
+    let scale = nominal.h[1..].iter().map(|h| h.amax()).fold(1.0, f64::max);
+    let half = det.false_alarm / 2.0;
+    Ok(Thresholds {
+        false_alarm: det.false_alarm,
+        consistency: upper_quantile(&mut cons, half).max(CONSISTENCY_FLOOR),
+        residue: upper_quantile(&mut res, half).max(RESIDUE_FLOOR * scale),
+        windows: det.calibration_windows,
+        measurement_std: config.noise.measurement_std,
+        process_std: config.noise.process_std,
+        block_rows: config.ident.block_rows,
+        columns: config.ident.columns,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantile_by_nearest_rank() {
+        let mut v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(upper_quantile(&mut v, 0.01), 99.0);
+        assert_eq!(upper_quantile(&mut v, 0.5), 50.0);
+        assert_eq!(upper_quantile(&mut v, 0.0), 100.0);
+    }
+
+    #[test]
+    fn classify_orders_transient_before_faulty() {
+        let t = Thresholds {
+            false_alarm: 1e-3,
+            consistency: 1e-12,
+            residue: 1e-9,
+            windows: 1,
+            measurement_std: 0.0,
+            process_std: 0.0,
+            block_rows: 4,
+            columns: 16,
+        };
+        assert_eq!(t.classify(1e-16, 1e-12), HealthState::Healthy);
+        assert_eq!(t.classify(1e-3, 1.0), HealthState::Transient);
+        assert_eq!(t.classify(1e-16, 0.2), HealthState::Faulty);
+    }
+
+    #[test]
+    fn noise_free_calibration_sits_on_the_floors() {
+        let mut config = Config::paper();
+        config.detection.calibration_windows = 2000;
+        let t = calibrate(&config).unwrap();
+        assert_eq!(t.consistency, CONSISTENCY_FLOOR);
+        assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
+    }
+}

@@ -1,0 +1,254 @@
+//! The trained model file (`markov-fdi train --out MODEL.json`): versioned JSON with the
+//! networks, their scaling and training curves, the fault directions and ranges, the
+//! nominal model they were trained for, and the detection thresholds. Loading checks the
+//! format, the version, the nominal model and the feature layout against the config.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::estimator::detect::Thresholds;
+use crate::estimator::train::HeldOut;
+use crate::fault::FaultTarget;
+use crate::ident::Scaling;
+use crate::model::{ModelRows, matrix_to_rows};
+use crate::nn::{Mlp, TrainReport};
+
+/// The `format` field of every model file.
+pub const MODEL_FORMAT: &str = "markov-fdi/fault-model";
+/// The version this build writes and reads.
+pub const MODEL_VERSION: u32 = 1;
+
+/// What the networks read: h_1..h_K of the identified model, flattened k-major then
+/// row-major (K·l·m numbers).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeatureSpec {
+    /// Always "markov" in version 1.
+    pub kind: String,
+    /// K.
+    pub k_max: usize,
+    /// m.
+    pub n_inputs: usize,
+    /// l.
+    pub n_outputs: usize,
+    /// K·l·m.
+    pub count: usize,
+}
+
+/// The identification the model was trained and calibrated with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IdentRecord {
+    /// i.
+    pub block_rows: usize,
+    /// j.
+    pub columns: usize,
+    /// n or "auto:max".
+    pub order: String,
+    /// Channel scaling.
+    pub scaling: Scaling,
+}
+
+/// One fault direction with its network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DirectionModel {
+    /// Name.
+    pub name: String,
+    /// Matrix the fault acts on.
+    pub target: FaultTarget,
+    /// E, row-major.
+    pub e: Vec<Vec<f64>>,
+    /// δ range trained on.
+    pub range: [f64; 2],
+    /// Whether the range may cross instability.
+    pub allow_unstable: bool,
+    /// The network features → δ.
+    pub network: Mlp,
+    /// Training patterns used and sweep windows skipped.
+    pub patterns: usize,
+    /// Sweep windows that failed identification.
+    pub skipped: usize,
+    /// Accuracy on held-out δ.
+    pub heldout: HeldOut,
+    /// The Levenberg–Marquardt report with its per-epoch mse curves.
+    pub training: TrainReport,
+}
+
+/// A trained model file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultModel {
+    /// [`MODEL_FORMAT`].
+    pub format: String,
+    /// [`MODEL_VERSION`].
+    pub version: u32,
+    /// Program and version that wrote the file.
+    pub created_by: String,
+    /// The nominal model the networks and thresholds belong to.
+    pub nominal: ModelRows,
+    /// Identification settings.
+    pub identification: IdentRecord,
+    /// Network inputs.
+    pub features: FeatureSpec,
+    /// One entry per fault direction.
+    pub directions: Vec<DirectionModel>,
+    /// Detection thresholds.
+    pub thresholds: Thresholds,
+}
+
+/// Why a model file cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelFileError {
+    /// Not JSON, or not of the expected structure.
+    #[error("model file is not valid: {0}")]
+    Malformed(String),
+    /// Another file format.
+    #[error("not a markov-fdi model file (format '{0}', expected '{MODEL_FORMAT}')")]
+    Format(String),
+    /// Another version.
+    #[error(
+        "model file version {found} is not supported (this build reads version {MODEL_VERSION}); retrain with `markov-fdi train`"
+    )]
+    Version {
+        /// Version in the file.
+        found: u64,
+    },
+    /// Trained for another plant.
+    #[error("model file was trained for another nominal model ({0}); retrain for this config")]
+    Nominal(String),
+    /// Feature layout differs.
+    #[error("model file features do not fit: {0}")]
+    Features(String),
+    /// Fault directions differ.
+    #[error("model file fault directions do not match the config: {0}")]
+    Directions(String),
+    /// Identification or calibration settings differ.
+    #[error("model file was calibrated for other identification settings: {0}; retrain")]
+    Identification(String),
+}
+
+fn close(a: &[Vec<f64>], b: &[Vec<f64>]) -> bool {
+    a.len() == b.len()
+        && a.iter().zip(b).all(|(ra, rb)| {
+            ra.len() == rb.len()
+                && ra
+                    .iter()
+                    .zip(rb)
+                    .all(|(x, y)| (x - y).abs() <= 1e-12 * (1.0 + x.abs().max(y.abs())))
+        })
+}
+
+impl FaultModel {
+    /// Parse a model file, checking its format and version first so that an old or
+    /// foreign file gets a clear message rather than a field error.
+    ///
+    /// # Errors
+    /// [`ModelFileError`].
+    pub fn from_json(text: &str) -> Result<Self, ModelFileError> {
+        let value: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| ModelFileError::Malformed(e.to_string()))?;
+        let format = value.get("format").and_then(|v| v.as_str()).unwrap_or("");
+        if format != MODEL_FORMAT {
+            return Err(ModelFileError::Format(format.to_string()));
+        }
+        match value.get("version").and_then(serde_json::Value::as_u64) {
+            Some(v) if v == u64::from(MODEL_VERSION) => {}
+            Some(found) => return Err(ModelFileError::Version { found }),
+            None => return Err(ModelFileError::Malformed("no numeric 'version'".into())),
+        }
+        let model: Self =
+            serde_json::from_value(value).map_err(|e| ModelFileError::Malformed(e.to_string()))?;
+        model.check_self()?;
+        Ok(model)
+    }
+
+    /// The file as pretty JSON.
+    pub fn to_json(&self) -> String {
+        // Serialising plain data (no maps with non-string keys) cannot fail.
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    fn check_self(&self) -> Result<(), ModelFileError> {
+        let f = &self.features;
+        if f.kind != "markov" || f.count != f.k_max * f.n_inputs * f.n_outputs || f.count == 0 {
+            return Err(ModelFileError::Features(format!(
+                "kind '{}', count {} for K={}, m={}, l={}",
+                f.kind, f.count, f.k_max, f.n_inputs, f.n_outputs
+            )));
+        }
+        for d in &self.directions {
+            if d.network.n_inputs() != f.count || d.network.n_outputs() != 1 {
+                return Err(ModelFileError::Features(format!(
+                    "network of {} takes {} inputs and gives {} outputs, the features are {}",
+                    d.name,
+                    d.network.n_inputs(),
+                    d.network.n_outputs(),
+                    f.count
+                )));
+            }
+        }
+        if self.directions.is_empty() {
+            return Err(ModelFileError::Directions("the file has none".into()));
+        }
+        Ok(())
+    }
+
+    /// Check that this file belongs to `config`: same nominal model, feature layout,
+    /// directions and identification sizes.
+    ///
+    /// # Errors
+    /// [`ModelFileError`] naming the mismatch.
+    pub fn check_against(&self, config: &Config) -> Result<(), ModelFileError> {
+        let nominal = config.model.to_rows();
+        for (name, a, b) in [
+            ("A", &self.nominal.a, &nominal.a),
+            ("B", &self.nominal.b, &nominal.b),
+            ("C", &self.nominal.c, &nominal.c),
+            ("D", &self.nominal.d, &nominal.d),
+        ] {
+            if !close(a, b) {
+                return Err(ModelFileError::Nominal(format!(
+                    "{name} is {a:?} in the file, {b:?} in the config"
+                )));
+            }
+        }
+        let want = config.markov * config.model.n_inputs() * config.model.n_outputs();
+        if self.features.count != want || self.features.k_max != config.markov {
+            return Err(ModelFileError::Features(format!(
+                "the file has {} features (K = {}), the config needs {want} (K = {})",
+                self.features.count, self.features.k_max, config.markov
+            )));
+        }
+        let names = |v: Vec<&str>| v.join(", ");
+        let file_names: Vec<&str> = self.directions.iter().map(|d| d.name.as_str()).collect();
+        let config_names: Vec<&str> = config
+            .faults
+            .iter()
+            .map(|f| f.direction.name.as_str())
+            .collect();
+        if file_names != config_names {
+            return Err(ModelFileError::Directions(format!(
+                "file: [{}], config: [{}]",
+                names(file_names),
+                names(config_names)
+            )));
+        }
+        for (d, f) in self.directions.iter().zip(&config.faults) {
+            if d.target != f.direction.target || !close(&d.e, &matrix_to_rows(&f.direction.e)) {
+                return Err(ModelFileError::Directions(format!(
+                    "{} has another target or E",
+                    d.name
+                )));
+            }
+        }
+        let id = &self.identification;
+        if id.block_rows != config.ident.block_rows || id.columns != config.ident.columns {
+            return Err(ModelFileError::Identification(format!(
+                "i = {}, j = {} in the file, i = {}, j = {} in the config",
+                id.block_rows, id.columns, config.ident.block_rows, config.ident.columns
+            )));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,347 @@
+//! The per-sample pipeline of one plant: window → identify → Markov → residue → detect
+//! → estimate. [`Estimator::push`] produces the Estimate message that `replay` prints and
+//! the daemon publishes; after the first full window it allocates nothing (the message
+//! reuses its buffers; only an identification error formats a string).
+
+use std::sync::Arc;
+
+use serde::Serialize;
+use serde::ser::{SerializeSeq, Serializer};
+
+use crate::config::Config;
+use crate::error::IdentError;
+use crate::estimator::detect::{HealthState, Thresholds, residue_norm};
+use crate::estimator::fit::{DirectionFit, FitError, MarkovFitter};
+use crate::estimator::model_file::{FaultModel, ModelFileError};
+use crate::estimator::sbt::features_into;
+use crate::ident::Identifier;
+use crate::model::{Markov, MarkovScratch};
+use crate::nn::Mlp;
+use crate::residue::Residue;
+use crate::window::Window;
+
+/// A list of K matrices of one shape, stored flat (k-major, row-major) and serialised
+/// as nested arrays `[[[..]..]..]`, one l×m array per k.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MatrixList {
+    rows: usize,
+    cols: usize,
+    data: Vec<f64>,
+}
+
+impl MatrixList {
+    fn set_from(&mut self, mats: &[nalgebra::DMatrix<f64>]) {
+        self.data.clear();
+        if let Some(first) = mats.first() {
+            self.rows = first.nrows();
+            self.cols = first.ncols();
+        }
+        for m in mats {
+            for r in 0..m.nrows() {
+                self.data.extend((0..m.ncols()).map(|c| m[(r, c)]));
+            }
+        }
+    }
+
+    /// Entry (row, col) of matrix k.
+    pub fn get(&self, k: usize, row: usize, col: usize) -> f64 {
+        self.data[(k * self.rows + row) * self.cols + col]
+    }
+
+    /// Number of matrices.
+    pub fn len(&self) -> usize {
+        self.data
+            .len()
+            .checked_div(self.rows * self.cols)
+            .unwrap_or(0)
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl Serialize for MatrixList {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        struct Row<'a>(&'a [f64]);
+        impl Serialize for Row<'_> {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_seq(self.0)
+            }
+        }
+        struct Mat<'a>(&'a [f64], usize);
+        impl Serialize for Mat<'_> {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_seq(self.0.chunks(self.1).map(Row))
+            }
+        }
+        let mut seq = serializer.serialize_seq(Some(self.len()))?;
+        let per = (self.rows * self.cols).max(1);
+        for chunk in self.data.chunks(per) {
+            seq.serialize_element(&Mat(chunk, self.cols.max(1)))?;
+        }
+        seq.end()
+    }
+}
+
+/// The per-sample Estimate message (`replay` output, `fdi/<plant>/estimate` payload).
+/// Fields that are not defined yet (before the window is full, or when the window could
+/// not be identified) are `null`.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct Estimate {
+    /// Index of the newest sample.
+    pub k: u64,
+    /// Detection state of the window.
+    pub state: Option<HealthState>,
+    /// Consistency ratio s_(r+1)/s₁.
+    pub consistency: Option<f64>,
+    /// Order of the identified model.
+    pub n: Option<usize>,
+    /// Identified h_0..h_K (h_0 = D), each l×m.
+    pub markov: Option<MatrixList>,
+    /// Residues R_1..R_K = h_k(nominal) − ĥ_k, each l×m.
+    pub residue: Option<MatrixList>,
+    /// ‖R‖ (the detection statistic).
+    pub residue_norm: Option<f64>,
+    /// The network's δ for the isolated direction.
+    pub delta_ann: Option<f64>,
+    /// The model-based δ for the isolated direction.
+    pub delta_model: Option<f64>,
+    /// Its standard error.
+    pub delta_model_stderr: Option<f64>,
+    /// The direction whose model explains ĥ best (smallest residual).
+    pub direction: Option<Arc<str>>,
+    /// √(ssr of the runner-up / ssr of the winner), capped at [`MARGIN_CAP`]; null with
+    /// one direction. Above ~3 the isolation is clear.
+    pub margin: Option<f64>,
+    /// The runner-up direction.
+    pub runner_up: Option<Arc<str>>,
+    /// Why this window could not be identified.
+    pub error: Option<String>,
+}
+
+/// Markov parameters in the model-based fit: max(K, 2i). The identified model carries
+/// only n(m+l) numbers, but more terms weigh the slowly decaying modes; the fit's
+/// standard error was validated with K = 2i = 8 on the paper plant (see
+/// [`crate::estimator::fit`]).
+pub fn fit_markov_count(config: &Config) -> usize {
+    config.markov.max(2 * config.ident.block_rows)
+}
+
+/// Largest reported isolation margin (noise-free data make the ratio unbounded).
+pub const MARGIN_CAP: f64 = 1e12;
+
+/// Why an [`Estimator`] cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum EstimatorError {
+    /// The model file does not belong to the config.
+    #[error(transparent)]
+    ModelFile(#[from] ModelFileError),
+    /// Bad identification settings.
+    #[error(transparent)]
+    Ident(#[from] IdentError),
+    /// Bad fit settings.
+    #[error(transparent)]
+    Fit(#[from] FitError),
+}
+
+/// The diagnosis state of one plant.
+#[derive(Debug)]
+pub struct Estimator {
+    window: Window,
+    identifier: Identifier,
+    nominal: Markov,
+    markov: Markov,
+    scratch: MarkovScratch,
+    residue: Residue,
+    fitter: MarkovFitter,
+    networks: Vec<Mlp>,
+    names: Vec<Arc<str>>,
+    thresholds: Thresholds,
+    /// K, the Markov parameters in the residue, the features and the message.
+    k_max: usize,
+    features: Vec<f64>,
+    estimate: Estimate,
+    /// Buffers of `estimate.markov` / `.residue` while those are null.
+    spare: [MatrixList; 2],
+}
+
+impl Estimator {
+    /// An estimator for `config`'s plant with the networks and thresholds of `model`.
+    ///
+    /// # Errors
+    /// [`EstimatorError`] when the model file does not fit the config.
+    pub fn new(config: &Config, model: &FaultModel) -> Result<Self, EstimatorError> {
+        model.check_against(config)?;
+        let identifier = Identifier::new(config.ident.clone())?;
+        let (m, l, k) = (
+            config.model.n_inputs(),
+            config.model.n_outputs(),
+            config.markov,
+        );
+        let k_fit = fit_markov_count(config);
+        let directions: Vec<_> = config.faults.iter().map(|f| f.direction.clone()).collect();
+        let ranges: Vec<(f64, f64)> = config.faults.iter().map(|f| f.range).collect();
+        let fitter = MarkovFitter::new(&config.model, &directions, &ranges, k_fit)?;
+        Ok(Self {
+            window: Window::new(m, l, identifier.window_len()),
+            identifier,
+            nominal: config.model.markov(k_fit),
+            markov: Markov::new(l, m, k_fit),
+            scratch: MarkovScratch::default(),
+            residue: Residue::new(l, m, k),
+            fitter,
+            networks: model.directions.iter().map(|d| d.network.clone()).collect(),
+            names: config
+                .faults
+                .iter()
+                .map(|f| Arc::from(f.direction.name.as_str()))
+                .collect(),
+            thresholds: model.thresholds,
+            k_max: k,
+            features: Vec::with_capacity(k * l * m),
+            estimate: Estimate::default(),
+            spare: Default::default(),
+        })
+    }
+
+    /// The thresholds in use.
+    pub fn thresholds(&self) -> &Thresholds {
+        &self.thresholds
+    }
+
+    /// Samples held (up to the window length T).
+    pub fn window_fill(&self) -> usize {
+        crate::window::Samples::len(&self.window)
+    }
+
+    /// Window length T.
+    pub fn window_len(&self) -> usize {
+        self.window.capacity()
+    }
+
+    /// Forget the window (e.g. after a gap in the sample stream).
+    pub fn reset(&mut self) {
+        self.window.clear();
+    }
+
+    /// Take sample `k` and return the Estimate of the window ending at it.
+    ///
+    /// # Errors
+    /// [`IdentError::Dimension`] or [`IdentError::NonFinite`] for a sample that cannot
+    /// enter the window; the window is then unchanged. An identification failure is not
+    /// an error: the Estimate carries it in `error`.
+    pub fn push(&mut self, k: u64, u: &[f64], y: &[f64]) -> Result<&Estimate, IdentError> {
+        self.window.push(u, y)?;
+        let est = &mut self.estimate;
+        est.k = k;
+        est.error = None;
+        if !self.window.is_full() {
+            clear_numbers(est, &mut self.spare);
+            return Ok(&self.estimate);
+        }
+        let result = match self.identifier.identify(&self.window) {
+            Ok(r) => r,
+            Err(e) => {
+                clear_numbers(est, &mut self.spare);
+                est.error = Some(e.to_string());
+                return Ok(&self.estimate);
+            }
+        };
+        let consistency = result.report.consistency;
+        est.n = Some(result.report.n_states);
+        result
+            .model
+            .markov_into(&mut self.markov, &mut self.scratch);
+        self.residue.compute_into(&self.nominal, &self.markov);
+        let norm = residue_norm(&self.residue);
+        est.consistency = Some(consistency);
+        est.residue_norm = Some(norm);
+        est.state = Some(self.thresholds.classify(consistency, norm));
+        let [spare_markov, spare_residue] = &mut self.spare;
+        est.markov
+            .get_or_insert_with(|| std::mem::take(spare_markov))
+            .set_from(&self.markov.h[..=self.k_max]);
+        est.residue
+            .get_or_insert_with(|| std::mem::take(spare_residue))
+            .set_from(&self.residue.r);
+
+        let fits = self.fitter.fit(&self.markov);
+        let iso = isolate(fits);
+        let winner = &fits[iso.winner];
+        est.delta_model = Some(winner.delta);
+        est.delta_model_stderr = Some(winner.stderr);
+        est.direction = Some(self.names[iso.winner].clone());
+        est.margin = iso.margin;
+        est.runner_up = iso.runner_up.map(|d| self.names[d].clone());
+        features_into(&self.markov, self.k_max, &mut self.features);
+        let mut out = [0.0];
+        self.networks[iso.winner].predict_into(&self.features, &mut out);
+        est.delta_ann = Some(out[0]);
+        Ok(&self.estimate)
+    }
+}
+
+/// Which direction explains the identified Markov parameters best.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Isolation {
+    /// Index of the direction with the smallest residual.
+    pub winner: usize,
+    /// The second smallest, with more than one direction.
+    pub runner_up: Option<usize>,
+    /// √(ssr of the runner-up / ssr of the winner), capped at [`MARGIN_CAP`].
+    pub margin: Option<f64>,
+}
+
+/// Isolation by the smallest residual of the model-based fits (`fits` non-empty).
+///
+/// Chosen over a multi-output network: each direction's fit is exact on noise-free data
+/// (ssr ≈ 1e-30 for the true direction against ≥ 1e-3 for the others on the paper
+/// plant), needs no training, and gives the margin as a likelihood-like ratio.
+pub fn isolate(fits: &[DirectionFit]) -> Isolation {
+    let (mut first, mut second): (Option<usize>, Option<usize>) = (None, None);
+    for (d, f) in fits.iter().enumerate() {
+        let better = |o: Option<usize>| o.is_none_or(|i| f.ssr < fits[i].ssr);
+        if better(first) {
+            second = first;
+            first = Some(d);
+        } else if better(second) {
+            second = Some(d);
+        }
+    }
+    let winner = first.unwrap_or(0);
+    let margin = second.map(|r| {
+        let (best, next) = (fits[winner].ssr, fits[r].ssr);
+        if best > 0.0 {
+            (next / best).sqrt().min(MARGIN_CAP)
+        } else {
+            MARGIN_CAP
+        }
+    });
+    Isolation {
+        winner,
+        runner_up: second,
+        margin,
+    }
+}
+
+/// Null every number, keeping the matrix buffers in `spare` for reuse.
+fn clear_numbers(est: &mut Estimate, spare: &mut [MatrixList; 2]) {
+    est.state = None;
+    est.consistency = None;
+    est.n = None;
+    if let Some(b) = est.markov.take() {
+        spare[0] = b;
+    }
+    if let Some(b) = est.residue.take() {
+        spare[1] = b;
+    }
+    est.residue_norm = None;
+    est.delta_ann = None;
+    est.delta_model = None;
+    est.delta_model_stderr = None;
+    est.direction = None;
+    est.margin = None;
+    est.runner_up = None;
+}
