@@ -3,6 +3,9 @@
 //! SVD step alone, ours (Householder + one-sided Jacobi, in place) against nalgebra's
 //! allocating SVD of the same Hankel matrix.
 //!
+//! Then the whole per-sample pipeline of the fault estimator, with one and four fault
+//! directions.
+//!
 //! Run: `cargo bench --bench ident` (reports in target/criterion).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
@@ -107,5 +110,40 @@ fn svd_step(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, per_sample, svd_step);
+/// The whole per-sample pipeline of one plant (`Estimator::push`: identify, Markov,
+/// residue, detection, model-based fit of every direction, network) with the paper's
+/// window, for one fault direction and for four.
+fn estimator(c: &mut Criterion) {
+    use markov_fdi::config::{Config, PAPER_TOML};
+    use markov_fdi::estimator::pipeline::Estimator;
+    use markov_fdi::estimator::train::train_model;
+    let four = PAPER_TOML.replace(
+        "[identification]",
+        "[[fault]]\nname = \"a11\"\ntarget = \"a\"\ne = [[1.0, 0.0], [0.0, 0.0]]\n\n\
+         [[fault]]\nname = \"b2\"\ntarget = \"b\"\ne = [[0.0], [1.0]]\ninterval = [-1.0, 1.0]\n\n\
+         [[fault]]\nname = \"c1\"\ntarget = \"c\"\ne = [[1.0, 0.0]]\ninterval = [-1.0, 1.0]\n\n\
+         [identification]",
+    );
+    let mut group = c.benchmark_group("estimator_push");
+    for (name, text) in [
+        ("paper_1_direction", PAPER_TOML.to_string()),
+        ("paper_4_directions", four),
+    ] {
+        let mut config = Config::from_toml(&text).expect("valid config");
+        config.training.points = 60;
+        let model = train_model(&config, |_, _| {}).expect("trains");
+        let mut est = Estimator::new(&config, &model).expect("fits the config");
+        let mut plant = config.plant(1).expect("valid plant");
+        let (mut u, mut y) = ([0.0], [0.0]);
+        group.bench_function(BenchmarkId::from_parameter(name), |bench| {
+            bench.iter(|| {
+                let k = plant.step(&mut u, &mut y);
+                std::hint::black_box(est.push(k, &u, &y).expect("finite sample"));
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, per_sample, svd_step, estimator);
 criterion_main!(benches);

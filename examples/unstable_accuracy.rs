@@ -1,6 +1,7 @@
 //! Accuracy of identification on 23-sample windows of the paper plant with δ on the first
 //! row of A, stable and unstable: median and max over 20 seeds of
-//! max_k |ĥ_k − h_k| / max(1, |h_k|), k = 1..5, for each channel scaling.
+//! max_k |ĥ_k − h_k| / max(1, |h_k|), k = 1..5, for each channel scaling and rank
+//! tolerance (`inf`: the window was refused with an error).
 //!
 //! Run: `cargo run --release --example unstable_accuracy`
 
@@ -13,9 +14,14 @@ use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 
 fn main() {
-    println!("scaling  delta  rho(A)   median      max");
-    for scaling in [Scaling::None, Scaling::Rms] {
-        for delta in [0.0, 0.4, 1.0, 1.5, 2.0, 2.5, 3.0, 3.3, 4.0] {
+    println!("scaling  rank_tol  delta  rho(A)   median      max");
+    let default_tol = markov_fdi::ident::DEFAULT_RANK_TOLERANCE;
+    for (scaling, tol) in [
+        (Scaling::None, default_tol),
+        (Scaling::None, 1e-16),
+        (Scaling::Rms, default_tol),
+    ] {
+        for delta in [0.0, 0.4, 1.0, 1.5, 2.0, 2.5, 3.0, 3.3, 4.0, 4.5] {
             let model = paper_model();
             let faulty = FaultDirection::a_row1(&model)
                 .expect("paper direction")
@@ -23,6 +29,7 @@ fn main() {
             let truth = faulty.markov(5);
             let mut settings = IdentSettings::new(1, 1, 4, 16, Order::Fixed(2));
             settings.scaling = scaling;
+            settings.rank_tolerance = tol;
             let mut id = Identifier::new(settings).expect("valid settings");
             let mut errors: Vec<f64> = (0..20)
                 .map(|seed| {
@@ -47,7 +54,7 @@ fn main() {
                 .collect();
             errors.sort_by(f64::total_cmp);
             println!(
-                "{:<7} {delta:>6.1} {:>7.3} {:>9.1e} {:>9.1e}",
+                "{:<7} {tol:>9.0e} {delta:>6.1} {:>7.3} {:>9.1e} {:>9.1e}",
                 format!("{scaling:?}"),
                 faulty.spectral_radius(),
                 errors[10],
