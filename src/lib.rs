@@ -21,7 +21,11 @@
 //! - [`fit`]: held-out validation (simulation fit, VAF).
 //! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD).
 //!
-//! The core is synchronous and does no I/O; the binary adds the CLI.
+//! - [`estimator`]: SBT training, model-based fit, isolation, detection, the per-plant
+//!   Estimator and the model file.
+//! - [`service`]: the zenoh shell — simulated plants and the diagnosis service.
+//!
+//! Everything but [`service`] is synchronous and does no I/O; the binary adds the CLI.
 
 pub mod config;
 pub mod data;
@@ -35,6 +39,7 @@ pub mod linalg;
 pub mod model;
 pub mod nn;
 pub mod residue;
+pub mod service;
 pub mod sim;
 pub mod window;
 

@@ -1,11 +1,14 @@
 //! Subcommands. Each returns `anyhow::Result`; `main` prints the error chain once.
 
+mod demo;
 mod identify;
+mod net;
 mod progress;
 mod replay;
 mod sbt;
 mod simulate;
 mod train;
+mod zargs;
 
 use std::io::Write;
 
@@ -34,6 +37,16 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the per-sample diagnosis over a recorded file (one Estimate JSON per sample).
     Replay(replay::ReplayArgs),
+    /// Run simulated plants that publish samples on zenoh and take fault commands.
+    Plant(net::PlantArgs),
+    /// Run the diagnosis service: estimates and alarms for every plant on zenoh.
+    Diagnose(net::DiagnoseArgs),
+    /// Send a fault command to a plant and print its answer.
+    Inject(net::InjectArgs),
+    /// Print live estimates and alarms (optionally record them as JSON lines).
+    Watch(net::WatchArgs),
+    /// The whole thing in one process on a loopback zenoh peer, ending with a table.
+    Demo(demo::DemoArgs),
     /// Print the default configuration (the paper's benchmark) to stdout.
     PrintConfig,
 }
@@ -46,6 +59,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sbt(args) => sbt::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Replay(args) => replay::run(&args),
+        Command::Plant(args) => net::plant(&args),
+        Command::Diagnose(args) => net::diagnose(&args),
+        Command::Inject(args) => net::inject(&args),
+        Command::Watch(args) => net::watch(&args),
+        Command::Demo(args) => demo::demo(&args),
         Command::PrintConfig => {
             std::io::stdout().write_all(PAPER_TOML.as_bytes())?;
             Ok(())

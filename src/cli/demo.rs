@@ -1,0 +1,296 @@
+//! `markov-fdi demo`: the whole mission in one process on an embedded zenoh peer bound to
+//! loopback — a simulated plant, the diagnoser, a fault schedule in the spirit of eq. 27
+//! with stable magnitudes — ending with a table of what was detected and estimated.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use tokio_util::sync::CancellationToken;
+
+use markov_fdi::config::{Config, PAPER_TOML};
+use markov_fdi::estimator::train::train_model;
+use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
+use markov_fdi::service::keys::PlantKeys;
+use markov_fdi::service::plant::{PlantOptions, run_plant};
+use markov_fdi::service::session;
+use markov_fdi::sim::ScheduledFault;
+
+use super::net::runtime;
+use super::zargs::ZenohArgs;
+
+/// Arguments of `demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// markov-fdi configuration (default: the built-in paper benchmark).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// A model file to load instead of training one.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Plant rate in samples per second.
+    #[arg(long, default_value_t = 400.0)]
+    rate_hz: f64,
+    /// Samples per fault segment.
+    #[arg(long, default_value_t = 200)]
+    segment: u64,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+/// One row of the final table.
+struct Segment {
+    start: u64,
+    end: u64,
+    delta: f64,
+}
+
+/// What the demo saw of one estimate.
+struct Row {
+    state: Option<String>,
+    delta_model: Option<f64>,
+    delta_ann: Option<f64>,
+}
+
+#[derive(Default)]
+struct Seen {
+    rows: BTreeMap<u64, Row>,
+}
+
+/// Run `demo`.
+pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
+    let mut config = match &args.config {
+        Some(p) => super::load_config(p)?,
+        None => Config::from_toml(PAPER_TOML).context("built-in config")?,
+    };
+    let direction = config
+        .faults
+        .first()
+        .context("the config has no [[fault]] direction")?
+        .direction
+        .name
+        .clone();
+    let seg = args.segment.max(2 * config.ident.window_len() as u64);
+    // δ = 0, 0.2, 0.35, 0 (stable magnitudes, eq. 27's shape).
+    let plan = [0.0, 0.2, 0.35, 0.0];
+    let segments: Vec<Segment> = plan
+        .iter()
+        .enumerate()
+        .map(|(i, &delta)| Segment {
+            start: i as u64 * seg,
+            end: (i as u64 + 1) * seg,
+            delta,
+        })
+        .collect();
+    for s in &segments {
+        config.check_delta(&direction, s.delta)?;
+    }
+    config.schedule = segments
+        .iter()
+        .filter(|s| s.delta != 0.0)
+        .map(|s| ScheduledFault {
+            fault: direction.clone(),
+            start: s.start,
+            end: Some(s.end),
+            delta: s.delta,
+        })
+        .collect();
+    let total = segments.last().map_or(0, |s| s.end);
+    let t0 = Instant::now();
+    let model = match &args.model {
+        Some(p) => super::replay::load_model(p)?,
+        None => {
+            eprintln!("training the {direction} network and calibrating detection …");
+            train_model(&config, |_, _| {}).context("training failed")?
+        }
+    };
+    eprintln!(
+        "model ready in {:.1} s; plant '{}' runs {total} samples at {} Hz: {}",
+        t0.elapsed().as_secs_f64(),
+        config.name,
+        args.rate_hz,
+        segments
+            .iter()
+            .map(|s| format!("delta={} on [{}, {})", s.delta, s.start, s.end))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let prefix = args.zenoh.prefix.clone();
+    let name = config.name.clone();
+    let config = Arc::new(config);
+    let model = Arc::new(model);
+    let t_window = config.ident.window_len() as u64;
+    let report = runtime()?.block_on(async {
+        let session = session::open(&args.zenoh.session_options()).await?;
+        let keys = PlantKeys::new(&prefix, &name);
+        let estimates = session
+            .declare_subscriber(keys.estimate())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let alarms = session
+            .declare_subscriber(keys.alarm())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let cancel = CancellationToken::new();
+        let diag_cancel = CancellationToken::new();
+        let diag = tokio::spawn(run_diagnoser(
+            session.clone(),
+            config.clone(),
+            model.clone(),
+            DiagnoserOptions {
+                prefix: prefix.clone(),
+                id: "demo".into(),
+                ..DiagnoserOptions::default()
+            },
+            diag_cancel.clone(),
+        ));
+        let plant = tokio::spawn(run_plant(
+            session.clone(),
+            name.clone(),
+            (*config).clone(),
+            config.seed,
+            PlantOptions {
+                prefix: prefix.clone(),
+                rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),
+                samples: Some(total),
+                wait_for_subscriber: true,
+                publish_truth: true,
+            },
+            cancel.clone(),
+        ));
+        let signal = {
+            let cancel = cancel.clone();
+            tokio::spawn(async move {
+                super::net::shutdown_signal().await;
+                cancel.cancel();
+            })
+        };
+        let mut seen = Seen::default();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(50);
+        while (seen.rows.len() as u64) < total {
+            tokio::select! {
+                _ = cancel.cancelled() => break,
+                _ = tokio::time::sleep_until(deadline) => {
+                    eprintln!("demo: stopped waiting after 50 s");
+                    break;
+                }
+                a = alarms.recv_async() => if let Ok(a) = a {
+                    let v: serde_json::Value = serde_json::from_slice(&a.payload().to_bytes()).unwrap_or_default();
+                    if !v["from"].is_null() {
+                        eprintln!(
+                            "  k={:<5} {} -> {}  (direction {}, delta_model {})",
+                            v["k"], v["from"].as_str().unwrap_or("-"), v["to"].as_str().unwrap_or("-"),
+                            v["direction"].as_str().unwrap_or("-"),
+                            v["delta_model"].as_f64().map_or("-".into(), |x| format!("{x:.4}")),
+                        );
+                    }
+                },
+                e = estimates.recv_async() => {
+                    let Ok(e) = e else { break };
+                    let v: serde_json::Value = serde_json::from_slice(&e.payload().to_bytes()).unwrap_or_default();
+                    if let Some(k) = v["k"].as_u64() {
+                        seen.rows.insert(k, Row {
+                            state: v["state"].as_str().map(str::to_string),
+                            delta_model: v["delta_model"].as_f64(),
+                            delta_ann: v["delta_ann"].as_f64(),
+                        });
+                    }
+                }
+            }
+        }
+        let plant_status = plant.await.context("plant task")??;
+        diag_cancel.cancel();
+        let diag_status = diag.await.context("diagnoser task")??;
+        signal.abort();
+        let _ = session.close().await;
+        anyhow::Ok((seen, plant_status, diag_status))
+    })?;
+    let (seen, plant_status, diag_status) = report;
+    print_table(&segments, &seen, t_window);
+    let counters = diag_status.plants.get(&name).cloned().unwrap_or_default();
+    println!(
+        "\nsamples: published {}, received {}, processed {}, identified {}, rejected {:?}",
+        plant_status.published,
+        counters.received,
+        counters.processed,
+        counters.identified,
+        counters.rejected
+    );
+    println!("total time {:.1} s", t0.elapsed().as_secs_f64());
+    if seen.rows.len() as u64 != total || counters.processed != plant_status.published {
+        bail!(
+            "the demo lost samples: {} published, {} estimates seen",
+            plant_status.published,
+            seen.rows.len()
+        );
+    }
+    Ok(())
+}
+
+fn print_table(segments: &[Segment], seen: &Seen, t_window: u64) {
+    println!(
+        "\n| segment | true delta | delta_model (mean ± sd) | delta_ann (mean ± sd) | detected at | settled at | false alarms |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for (i, s) in segments.iter().enumerate() {
+        // The settled part: from T − 1 samples after the change to the end.
+        let settle_from = if i == 0 {
+            t_window - 1
+        } else {
+            s.start + t_window - 1
+        };
+        let settled: Vec<_> = seen
+            .rows
+            .range(settle_from..s.end)
+            .map(|(_, v)| v)
+            .collect();
+        let stats = |f: &dyn Fn(&Row) -> Option<f64>| {
+            let xs: Vec<f64> = settled.iter().filter_map(|v| f(v)).collect();
+            if xs.is_empty() {
+                return "-".to_string();
+            }
+            let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+            let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+            format!("{mean:.6} ± {sd:.1e}")
+        };
+        let dm = stats(&|v| v.delta_model);
+        let da = stats(&|v| v.delta_ann);
+        let detected = if i == 0 {
+            "-".to_string()
+        } else {
+            seen.rows
+                .range(s.start + 1..s.end)
+                .find(|(_, v)| v.state.as_deref() != Some("healthy"))
+                .map_or("not detected".into(), |(k, _)| {
+                    format!("k={k} (+{})", k - s.start)
+                })
+        };
+        // Settled: the first k after which |delta_model − delta| ≤ 0.01 for the rest of the segment.
+        let mut settled_at = None;
+        for (k, v) in seen.rows.range(s.start..s.end).rev() {
+            match v.delta_model {
+                Some(d) if (d - s.delta).abs() <= 0.01 => settled_at = Some(*k),
+                _ => break,
+            }
+        }
+        let settled_at = settled_at.map_or("never".into(), |k| format!("k={k} (+{})", k - s.start));
+        // False alarms: non-healthy windows where the plant is healthy and the window holds no change.
+        let false_alarms = if s.delta == 0.0 {
+            let from = if i == 0 { 0 } else { s.start + t_window - 1 };
+            seen.rows
+                .range(from..s.end)
+                .filter(|(_, v)| v.state.as_deref().is_some_and(|st| st != "healthy"))
+                .count()
+                .to_string()
+        } else {
+            "-".into()
+        };
+        println!(
+            "| [{}, {}) | {} | {dm} | {da} | {detected} | {settled_at} | {false_alarms} |",
+            s.start, s.end, s.delta
+        );
+    }
+}

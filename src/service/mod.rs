@@ -1,0 +1,48 @@
+//! The service layer: the only part of the crate that knows zenoh and tokio. It is thin:
+//! decode a message, hand it to the numeric core, encode the result.
+//!
+//! - [`session`]: zenoh sessions from a config file plus overrides, loopback by default.
+//! - [`keys`]: the key space under a prefix (default `fdi`).
+//! - [`messages`]: the JSON payloads.
+//! - [`plant`]: simulated plants publishing samples, taking fault commands.
+//! - [`diagnoser`]: the diagnosis service: one [`crate::estimator::pipeline::Estimator`]
+//!   per plant on worker threads fed by bounded channels, publishing estimates and alarms.
+
+pub mod diagnoser;
+pub mod keys;
+pub mod messages;
+pub mod plant;
+pub mod session;
+
+/// Why a service cannot start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// A zenoh configuration problem.
+    #[error("{0}")]
+    Config(String),
+    /// A zenoh operation failed.
+    #[error("{context}: {message}")]
+    Zenoh {
+        /// What was being done.
+        context: String,
+        /// zenoh's error.
+        message: String,
+    },
+    /// The estimator cannot be built for this config and model.
+    #[error(transparent)]
+    Estimator(#[from] crate::estimator::pipeline::EstimatorError),
+    /// The simulated plant cannot be built.
+    #[error(transparent)]
+    Plant(#[from] crate::sim::PlantError),
+    /// A key or name that cannot be used.
+    #[error("{0}")]
+    Name(String),
+}
+
+/// Map a zenoh error into [`ServiceError::Zenoh`] with context.
+pub fn zenoh_err(context: &str) -> impl FnOnce(zenoh::Error) -> ServiceError + '_ {
+    move |e| ServiceError::Zenoh {
+        context: context.to_string(),
+        message: e.to_string(),
+    }
+}

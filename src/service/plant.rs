@@ -1,0 +1,329 @@
+//! Simulated plants on zenoh: each publishes its samples on `<prefix>/<plant>/io` (and
+//! the δ in force on `.../truth`), takes fault commands on the `.../control/fault`
+//! queryable — applied from the next sample, or refused with the reason and the plant
+//! unchanged — answers `.../status/plant`, and holds a liveliness token.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use tokio_util::sync::CancellationToken;
+use zenoh::Session;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::query::Query;
+
+use super::keys::{PlantKeys, check_name};
+use super::messages::{ErrorReply, FaultAck, FaultCommand, IoSample, Truth};
+use super::{ServiceError, zenoh_err};
+use crate::config::Config;
+use crate::sim::Plant;
+
+/// How a plant runs.
+#[derive(Debug, Clone)]
+pub struct PlantOptions {
+    /// Key prefix.
+    pub prefix: String,
+    /// Samples per second; `None` = as fast as possible.
+    pub rate_hz: Option<f64>,
+    /// Stop after this many samples; `None` = until cancelled.
+    pub samples: Option<u64>,
+    /// Wait until a subscriber matches the io key before the first sample (samples
+    /// published before a match are lost).
+    pub wait_for_subscriber: bool,
+    /// Publish `.../truth` with every sample.
+    pub publish_truth: bool,
+}
+
+/// What a plant did, for its status and its final report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct PlantStatus {
+    /// "plant".
+    pub role: &'static str,
+    /// Plant name.
+    pub plant: String,
+    /// Next sample index.
+    pub k: u64,
+    /// Samples published.
+    pub published: u64,
+    /// Measured publishing rate since the first sample (samples/s).
+    pub rate_hz: f64,
+    /// δ in force per direction.
+    pub deltas: BTreeMap<String, f64>,
+    /// Fault commands applied.
+    pub commands_applied: u64,
+    /// Fault commands refused.
+    pub commands_rejected: u64,
+}
+
+struct Runner {
+    name: String,
+    config: Config,
+    plant: Plant,
+    /// Commanded faults that end at a sample: direction index → first sample without.
+    until: BTreeMap<usize, u64>,
+    status: PlantStatus,
+    started: Option<Instant>,
+}
+
+impl Runner {
+    fn deltas(&self) -> BTreeMap<String, f64> {
+        self.plant
+            .directions()
+            .iter()
+            .zip(self.plant.deltas())
+            .map(|(d, &v)| (d.name.clone(), v))
+            .collect()
+    }
+
+    /// Apply a command from the next sample on, or say why not (plant unchanged).
+    fn apply(&mut self, payload: Option<&[u8]>) -> Result<FaultAck, String> {
+        let bytes = payload.ok_or(
+            "empty command: send JSON such as {\"direction\": \"a_row1\", \"delta\": 0.3}",
+        )?;
+        let cmd: FaultCommand = serde_json::from_slice(bytes).map_err(|e| {
+            format!("malformed command ({e}); expected {{\"direction\": NAME, \"delta\": NUMBER, \"duration_samples\": N}} or {{\"clear\": true}}")
+        })?;
+        let from_k = self.plant.k();
+        let names: Vec<String> = self
+            .plant
+            .directions()
+            .iter()
+            .map(|d| d.name.clone())
+            .collect();
+        if cmd.clear {
+            if cmd.delta.is_some() {
+                return Err("a clear command takes no delta".into());
+            }
+            let targets: Vec<usize> = match &cmd.direction {
+                Some(name) => vec![
+                    self.plant
+                        .direction_index(name)
+                        .map_err(|e| e.to_string())?,
+                ],
+                None => (0..names.len()).collect(),
+            };
+            for idx in targets {
+                self.plant
+                    .set_fault(&names[idx], 0.0)
+                    .map_err(|e| e.to_string())?;
+                self.until.remove(&idx);
+            }
+            return Ok(self.ack(from_k, None));
+        }
+        let name = cmd.direction.ok_or("missing \"direction\"")?;
+        let delta = cmd.delta.ok_or("missing \"delta\"")?.value();
+        self.config
+            .check_delta(&name, delta)
+            .map_err(|e| e.to_string())?;
+        if cmd.duration_samples == Some(0) {
+            return Err("duration_samples must be at least 1".into());
+        }
+        let idx = self
+            .plant
+            .direction_index(&name)
+            .map_err(|e| e.to_string())?;
+        self.plant
+            .set_fault(&name, delta)
+            .map_err(|e| e.to_string())?;
+        let until_k = cmd.duration_samples.map(|d| from_k + d);
+        match until_k {
+            Some(u) => self.until.insert(idx, u),
+            None => self.until.remove(&idx),
+        };
+        Ok(self.ack(from_k, until_k))
+    }
+
+    fn ack(&self, from_k: u64, until_k: Option<u64>) -> FaultAck {
+        FaultAck {
+            ok: true,
+            plant: self.name.clone(),
+            applied: self.deltas(),
+            from_k,
+            until_k,
+        }
+    }
+
+    fn snapshot(&mut self) -> PlantStatus {
+        self.status.k = self.plant.k();
+        self.status.deltas = self.deltas();
+        self.status.rate_hz = match self.started {
+            Some(t0) if self.status.published > 1 => {
+                (self.status.published - 1) as f64 / t0.elapsed().as_secs_f64().max(1e-9)
+            }
+            _ => 0.0,
+        };
+        self.status.clone()
+    }
+}
+
+async fn reply_json<T: Serialize>(query: &Query, value: &T) {
+    let key = query.key_expr().clone();
+    let body = serde_json::to_vec(value).unwrap_or_default();
+    if let Err(e) = query
+        .reply(key, body)
+        .encoding(Encoding::APPLICATION_JSON)
+        .await
+    {
+        tracing::warn!(error = %e, "reply failed");
+    }
+}
+
+async fn reply_error(query: &Query, message: String) {
+    let body = serde_json::to_vec(&ErrorReply::new(message)).unwrap_or_default();
+    if let Err(e) = query
+        .reply_err(body)
+        .encoding(Encoding::APPLICATION_JSON)
+        .await
+    {
+        tracing::warn!(error = %e, "reply_err failed");
+    }
+}
+
+/// Run one simulated plant until `opts.samples` are published or `cancel` fires.
+///
+/// # Errors
+/// [`ServiceError`] when the plant or its zenoh entities cannot be made.
+pub async fn run_plant(
+    session: Session,
+    name: String,
+    config: Config,
+    seed: u64,
+    opts: PlantOptions,
+    cancel: CancellationToken,
+) -> Result<PlantStatus, ServiceError> {
+    check_name("plant", &name)?;
+    let keys = PlantKeys::new(&opts.prefix, &name);
+    let io = session
+        .declare_publisher(keys.io())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(zenoh_err("declare io publisher"))?;
+    let truth = session
+        .declare_publisher(keys.truth())
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(zenoh_err("declare truth publisher"))?;
+    let control = session
+        .declare_queryable(keys.control_fault())
+        .await
+        .map_err(zenoh_err("declare control queryable"))?;
+    let status_q = session
+        .declare_queryable(keys.plant_status())
+        .await
+        .map_err(zenoh_err("declare status queryable"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.plant_alive())
+        .await
+        .map_err(zenoh_err("declare liveliness token"))?;
+    let plant = config.plant(seed)?;
+    let mut runner = Runner {
+        status: PlantStatus {
+            role: "plant",
+            plant: name.clone(),
+            ..PlantStatus::default()
+        },
+        name,
+        config,
+        plant,
+        until: BTreeMap::new(),
+        started: None,
+    };
+    if opts.wait_for_subscriber {
+        tracing::info!(key = %keys.io(), "waiting for a subscriber");
+        let listener = io
+            .matching_listener()
+            .await
+            .map_err(zenoh_err("matching listener"))?;
+        let matched = io
+            .matching_status()
+            .await
+            .map_err(zenoh_err("matching status"))?
+            .matching();
+        if !matched {
+            loop {
+                tokio::select! {
+                    _ = cancel.cancelled() => return Ok(runner.snapshot()),
+                    s = listener.recv_async() => match s {
+                        Ok(s) if s.matching() => break,
+                        Ok(_) => {}
+                        Err(_) => break,
+                    },
+                    q = control.recv_async() => if let Ok(q) = q {
+                        let r = runner.apply(q.payload().map(|p| p.to_bytes()).as_deref());
+                        answer(&mut runner, &q, r).await;
+                    },
+                }
+            }
+        }
+    }
+    let (m, l) = (
+        runner.config.model.n_inputs(),
+        runner.config.model.n_outputs(),
+    );
+    let period = opts.rate_hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
+    let mut ticker = period.map(tokio::time::interval);
+    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
+    loop {
+        if opts.samples.is_some_and(|n| runner.status.published >= n) {
+            break;
+        }
+        tokio::select! {
+            biased;
+            _ = cancel.cancelled() => break,
+            q = control.recv_async() => if let Ok(q) = q {
+                let r = runner.apply(q.payload().map(|p| p.to_bytes()).as_deref());
+                answer(&mut runner, &q, r).await;
+            },
+            q = status_q.recv_async() => if let Ok(q) = q {
+                let s = runner.snapshot();
+                reply_json(&q, &s).await;
+            },
+            _ = async {
+                match ticker.as_mut() {
+                    Some(t) => { t.tick().await; }
+                    None => tokio::task::yield_now().await,
+                }
+            } => {
+                let k = runner.plant.k();
+                let expired: Vec<usize> = runner.until.iter().filter(|&(_, &u)| u == k).map(|(&d, _)| d).collect();
+                for d in expired {
+                    runner.until.remove(&d);
+                    let name = runner.plant.directions()[d].name.clone();
+                    let _ = runner.plant.set_fault(&name, 0.0);
+                }
+                let k = runner.plant.step(&mut u, &mut y);
+                let t = period.map_or(k as f64, |p| k as f64 * p.as_secs_f64());
+                let sample = IoSample { k, t, u: u.clone(), y: y.clone() };
+                if opts.publish_truth {
+                    let msg = Truth { k, deltas: runner.deltas() };
+                    truth.put(serde_json::to_vec(&msg).unwrap_or_default()).await
+                        .map_err(zenoh_err("publish truth"))?;
+                }
+                io.put(serde_json::to_vec(&sample).unwrap_or_default()).await
+                    .map_err(zenoh_err("publish sample"))?;
+                runner.started.get_or_insert_with(Instant::now);
+                runner.status.published += 1;
+            }
+        }
+    }
+    Ok(runner.snapshot())
+}
+
+async fn answer(runner: &mut Runner, query: &Query, result: Result<FaultAck, String>) {
+    match result {
+        Ok(ack) => {
+            runner.status.commands_applied += 1;
+            tracing::info!(plant = %runner.name, applied = ?ack.applied, from_k = ack.from_k, "fault command applied");
+            reply_json(query, &ack).await;
+        }
+        Err(message) => {
+            runner.status.commands_rejected += 1;
+            tracing::warn!(plant = %runner.name, %message, "fault command refused");
+            reply_error(query, message).await;
+        }
+    }
+}

@@ -1,0 +1,90 @@
+//! Opening zenoh sessions: the config file first, then command-line overrides, and
+//! loopback-only defaults (no multicast or gossip scouting, listen on 127.0.0.1 only).
+
+use std::path::Path;
+
+use super::ServiceError;
+
+/// Where a session's settings come from (the shared zenoh flags of every subcommand).
+#[derive(Debug, Clone, Default)]
+pub struct SessionOptions {
+    /// A zenoh JSON5 config file.
+    pub config_file: Option<std::path::PathBuf>,
+    /// "peer", "client" or "router".
+    pub mode: Option<String>,
+    /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447`.
+    pub connect: Vec<String>,
+    /// Endpoints to listen on.
+    pub listen: Vec<String>,
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::to_string(items).unwrap_or_else(|_| "[]".into())
+}
+
+/// Build a zenoh config: defaults (peer, no multicast or gossip scouting, scouting
+/// delay 0, listening on `tcp/127.0.0.1:0`), then the file, then the overrides. The
+/// defaults never bind or probe anything but loopback; a file or flag may point
+/// elsewhere on purpose.
+///
+/// # Errors
+/// [`ServiceError::Config`]: an unreadable or invalid file, an unknown mode, or an
+/// endpoint zenoh refuses.
+pub fn zenoh_config(opts: &SessionOptions) -> Result<zenoh::Config, ServiceError> {
+    let mut config = match &opts.config_file {
+        Some(path) => load_file(path)?,
+        None => {
+            let mut c = zenoh::Config::default();
+            set(&mut c, "mode", "\"peer\"")?;
+            set(&mut c, "listen/endpoints", "[\"tcp/127.0.0.1:0\"]")?;
+            c
+        }
+    };
+    // Never multicast or gossip unless a file asks for it explicitly.
+    if opts.config_file.is_none() {
+        set(&mut config, "scouting/multicast/enabled", "false")?;
+        set(&mut config, "scouting/gossip/enabled", "false")?;
+        set(&mut config, "scouting/delay", "0")?;
+    }
+    if let Some(mode) = &opts.mode {
+        if !matches!(mode.as_str(), "peer" | "client" | "router") {
+            return Err(ServiceError::Config(format!(
+                "--mode {mode}: expected peer, client or router"
+            )));
+        }
+        set(&mut config, "mode", &format!("\"{mode}\""))?;
+    }
+    if !opts.connect.is_empty() {
+        set(&mut config, "connect/endpoints", &json_list(&opts.connect))?;
+    }
+    if !opts.listen.is_empty() {
+        set(&mut config, "listen/endpoints", &json_list(&opts.listen))?;
+    } else if opts.mode.as_deref() == Some("client") && opts.config_file.is_none() {
+        // A client does not listen.
+        set(&mut config, "listen/endpoints", "[]")?;
+    }
+    Ok(config)
+}
+
+fn load_file(path: &Path) -> Result<zenoh::Config, ServiceError> {
+    zenoh::Config::from_file(path)
+        .map_err(|e| ServiceError::Config(format!("invalid zenoh config {}: {e}", path.display())))
+}
+
+fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), ServiceError> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| ServiceError::Config(format!("zenoh config {key} = {value}: {e}")))
+}
+
+/// Open a session.
+///
+/// # Errors
+/// As [`zenoh_config`], or [`ServiceError::Zenoh`] when zenoh fails to open (e.g.
+/// nothing listens at `connect`).
+pub async fn open(opts: &SessionOptions) -> Result<zenoh::Session, ServiceError> {
+    let config = zenoh_config(opts)?;
+    zenoh::open(config)
+        .await
+        .map_err(super::zenoh_err("cannot open the zenoh session"))
+}

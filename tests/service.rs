@@ -1,0 +1,611 @@
+//! The zenoh service: plants and diagnoser in one process (many plants, bad commands,
+//! nothing lost), as separate OS processes over tcp/127.0.0.1 (peer to peer, and through
+//! an in-process router), and a client written in Python. Every session is loopback-only
+//! with multicast and gossip scouting off; every wait is bounded.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::Duration;
+
+use markov_fdi::config::Config;
+use markov_fdi::estimator::model_file::FaultModel;
+use markov_fdi::estimator::train::train_model;
+use markov_fdi::service::diagnoser::{DiagnoserOptions, DiagnoserStatus, run_diagnoser};
+use markov_fdi::service::keys::PlantKeys;
+use markov_fdi::service::plant::{PlantOptions, PlantStatus, run_plant};
+use markov_fdi::service::session::{self, SessionOptions};
+use serde_json::Value;
+use tokio_util::sync::CancellationToken;
+
+const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
+/// Upper bound of every wait in these tests.
+const PATIENCE: Duration = Duration::from_secs(30);
+
+fn paper_model() -> &'static FaultModel {
+    static MODEL: std::sync::OnceLock<FaultModel> = std::sync::OnceLock::new();
+    MODEL.get_or_init(|| train_model(&Config::paper(), |_, _| {}).unwrap())
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("service");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(format!("{}-{name}", std::process::id()))
+}
+
+fn model_file() -> PathBuf {
+    static PATH: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    PATH.get_or_init(|| {
+        let p = tmp("model.json");
+        std::fs::write(&p, paper_model().to_json()).unwrap();
+        p
+    })
+    .clone()
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A child process killed when dropped (so a failing test leaves nothing running).
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn(args: &[&str]) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("binary starts"),
+    )
+}
+
+/// SIGTERM, then the exit status and stderr (bounded by PATIENCE).
+fn terminate(mut p: Proc) -> (bool, String) {
+    let pid = p.0.id().to_string();
+    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    wait_exit(&mut p)
+}
+
+fn wait_exit(p: &mut Proc) -> (bool, String) {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(status) = p.0.try_wait().unwrap() {
+            let mut err = String::new();
+            if let Some(mut e) = p.0.stderr.take() {
+                use std::io::Read;
+                let _ = e.read_to_string(&mut err);
+            }
+            return (status.success(), err);
+        }
+        assert!(start.elapsed() < PATIENCE, "process did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A client session connected to `port` (waits for the listener).
+async fn client(port: u16) -> zenoh::Session {
+    let mut c = session::zenoh_config(&SessionOptions {
+        mode: Some("client".into()),
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..SessionOptions::default()
+    })
+    .unwrap();
+    c.insert_json5("connect/timeout_ms", "10000").unwrap();
+    c.insert_json5("connect/exit_on_failure", "true").unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
+/// Wait until a liveliness token matching `key` exists.
+async fn wait_alive(s: &zenoh::Session, key: &str) {
+    let sub = s
+        .liveliness()
+        .declare_subscriber(key)
+        .history(true)
+        .await
+        .unwrap();
+    tokio::time::timeout(PATIENCE, sub.recv_async())
+        .await
+        .unwrap_or_else(|_| panic!("no liveliness token on {key}"))
+        .unwrap();
+}
+
+/// Query a JSON status.
+async fn status(s: &zenoh::Session, key: &str) -> Value {
+    let replies = s.get(key).timeout(Duration::from_secs(5)).await.unwrap();
+    let reply = tokio::time::timeout(PATIENCE, replies.recv_async())
+        .await
+        .unwrap()
+        .unwrap();
+    let sample = reply.result().expect("status reply");
+    serde_json::from_slice(&sample.payload().to_bytes()).unwrap()
+}
+
+/// Collect estimates of one plant until `done` says so (bounded by PATIENCE).
+async fn estimates_until(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    mut done: impl FnMut(&Value) -> bool,
+) -> Value {
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        let s = tokio::time::timeout_at(deadline, sub.recv_async())
+            .await
+            .expect("estimates stopped arriving")
+            .unwrap();
+        let v: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
+        if done(&v) {
+            return v;
+        }
+    }
+}
+
+fn inject(port: u16, args: &[&str]) -> (bool, String, String) {
+    let mut all = vec!["inject", "--mode", "client"];
+    let connect = format!("tcp/127.0.0.1:{port}");
+    all.extend(["--connect", &connect]);
+    all.extend(args);
+    let out = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+        .args(&all)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).to_string(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+/// Separate processes; `router` = connect both to an in-process router instead of
+/// letting the plant connect to the diagnoser's listener.
+async fn two_processes(router: bool) {
+    let port = free_port();
+    let model = model_file();
+    let model = model.to_str().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let _router = if router {
+        let mut c = session::zenoh_config(&SessionOptions {
+            mode: Some("router".into()),
+            listen: vec![endpoint.clone()],
+            ..SessionOptions::default()
+        })
+        .unwrap();
+        c.insert_json5("scouting/delay", "0").unwrap();
+        Some(zenoh::open(c).await.unwrap())
+    } else {
+        None
+    };
+    let diag_net: Vec<&str> = if router {
+        vec!["--mode", "client", "--connect", &endpoint]
+    } else {
+        vec!["--listen", &endpoint]
+    };
+    let mut args = vec!["diagnose", "--config", PAPER, "--model", model];
+    args.extend(&diag_net);
+    let diag = spawn(&args);
+    let s = client(port).await;
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let est = s.declare_subscriber("fdi/p1/estimate").await.unwrap();
+    let mut plant = spawn(&[
+        "plant",
+        "--config",
+        PAPER,
+        "--name",
+        "p1",
+        "--rate-hz",
+        "250",
+        "--samples",
+        "500",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+    ]);
+    estimates_until(&est, |v| v["k"].as_u64().unwrap() >= 60).await;
+    let (ok, out, err) = inject(
+        port,
+        &["--plant", "p1", "--direction", "a_row1", "--delta", "0.3"],
+    );
+    assert!(ok, "inject failed: {err}");
+    let ack: Value = serde_json::from_str(out.trim()).unwrap();
+    let from_k = ack["from_k"].as_u64().unwrap();
+    assert_eq!(ack["applied"]["a_row1"], 0.3);
+    // Once the window (T = 23) holds post-fault data only, δ is estimated exactly.
+    let v = estimates_until(&est, |v| v["k"].as_u64().unwrap() >= from_k + 30).await;
+    assert_eq!(v["state"], "faulty", "{v}");
+    assert!(
+        (v["delta_model"].as_f64().unwrap() - 0.3).abs() < 1e-6,
+        "{v}"
+    );
+    assert!((v["delta_ann"].as_f64().unwrap() - 0.3).abs() < 1e-3, "{v}");
+    // Stop reading: an undrained subscriber would block the Block-mode publisher.
+    drop(est);
+    let (plant_ok, plant_err) = wait_exit(&mut plant);
+    assert!(plant_ok, "{plant_err}");
+    let plant_final: Value = serde_json::from_str(plant_err.lines().last().unwrap()).unwrap();
+    assert_eq!(plant_final["published"], 500);
+    // Nothing lost: every published sample received and processed.
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        let st = status(&s, "fdi/p1/status/diagnoser").await;
+        if st["processed"] == 500 {
+            assert_eq!(st["received"], 500, "{st}");
+            assert!(st["rejected"].as_object().unwrap().is_empty(), "{st}");
+            break;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "diagnoser stuck at {st}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let _ = s.close().await;
+    let (ok, err) = terminate(diag);
+    assert!(ok, "diagnoser exit: {err}");
+    let last: Value = serde_json::from_str(err.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        last["plants"]["p1"]["processed"], 500,
+        "final counters: {last}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn separate_processes_peer_to_peer() {
+    two_processes(false).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn separate_processes_through_a_router() {
+    two_processes(true).await;
+}
+
+/// One in-process peer session (no listener): plants, diagnoser and test share it.
+async fn local_session() -> zenoh::Session {
+    let mut c = session::zenoh_config(&SessionOptions::default()).unwrap();
+    c.insert_json5("listen/endpoints", "[]").unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
+async fn command(s: &zenoh::Session, plant: &str, payload: &str) -> Result<Value, String> {
+    let key = PlantKeys::new("fdi", plant).control_fault();
+    let replies = s
+        .get(&key)
+        .payload(payload.to_string())
+        .timeout(Duration::from_secs(5))
+        .await
+        .unwrap();
+    let reply = tokio::time::timeout(PATIENCE, replies.recv_async())
+        .await
+        .unwrap()
+        .unwrap();
+    match reply.result() {
+        Ok(s) => Ok(serde_json::from_slice(&s.payload().to_bytes()).unwrap()),
+        Err(e) => {
+            let v: Value = serde_json::from_slice(&e.payload().to_bytes()).unwrap();
+            Err(v["error"].as_str().unwrap().to_string())
+        }
+    }
+}
+
+fn plant_opts(samples: u64, rate: f64) -> PlantOptions {
+    PlantOptions {
+        prefix: "fdi".into(),
+        rate_hz: Some(rate),
+        samples: Some(samples),
+        wait_for_subscriber: true,
+        publish_truth: true,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_commands_are_refused_and_leave_the_plant_unchanged() {
+    let s = local_session().await;
+    let cancel = CancellationToken::new();
+    let plant = tokio::spawn(run_plant(
+        s.clone(),
+        "bad".into(),
+        Config::paper(),
+        1,
+        PlantOptions {
+            wait_for_subscriber: false,
+            ..plant_opts(100_000, 200.0)
+        },
+        cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/bad/alive/plant").await;
+    let cases = [
+        (
+            r#"{"direction": "nope", "delta": 0.1}"#,
+            "unknown direction",
+        ),
+        (r#"{"direction": "a_row1", "delta": "NaN"}"#, "not finite"),
+        (r#"{"direction": "a_row1", "delta": "inf"}"#, "not finite"),
+        (r#"{"direction": "a_row1", "delta": 0.6}"#, "allow_unstable"),
+        (
+            r#"{"direction": "a_row1", "delta": -1.5}"#,
+            "stable interval",
+        ),
+        (
+            r#"{"direction": "a_row1", "delta": 0.1"#,
+            "malformed command",
+        ),
+        (
+            r#"{"direction": "a_row1", "delta": 0.1, "typo": 1}"#,
+            "malformed command",
+        ),
+        (r#"{"delta": 0.1}"#, "missing \"direction\""),
+        (r#"{"clear": true, "delta": 0.1}"#, "takes no delta"),
+    ];
+    for (payload, want) in cases {
+        let err = command(&s, "bad", payload).await.expect_err(payload);
+        assert!(err.contains(want), "{payload}: '{err}' lacks '{want}'");
+    }
+    let st = status(&s, "fdi/bad/status/plant").await;
+    assert_eq!(st["deltas"]["a_row1"], 0.0, "plant unchanged: {st}");
+    assert_eq!(st["commands_rejected"], cases.len() as u64);
+    // A good command, then a clear.
+    let ack = command(
+        &s,
+        "bad",
+        r#"{"direction": "a_row1", "delta": 0.25, "duration_samples": 10}"#,
+    )
+    .await
+    .unwrap();
+    assert_eq!(ack["applied"]["a_row1"], 0.25);
+    assert_eq!(ack["until_k"], ack["from_k"].as_u64().unwrap() + 10);
+    let ack = command(&s, "bad", r#"{"clear": true}"#).await.unwrap();
+    assert_eq!(ack["applied"]["a_row1"], 0.0);
+    cancel.cancel();
+    plant.await.unwrap().unwrap();
+    let _ = s.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
+    let s = local_session().await;
+    let config = Config::paper();
+    let cancel = CancellationToken::new();
+    let diag = tokio::spawn(run_diagnoser(
+        s.clone(),
+        Arc::new(config.clone()),
+        Arc::new(paper_model().clone()),
+        DiagnoserOptions::default(),
+        cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let n = 20;
+    let samples = 400u64;
+    let plant_cancel = CancellationToken::new();
+    let est = s.declare_subscriber("fdi/*/estimate").await.unwrap();
+    let mut plants = Vec::new();
+    for i in 0..n {
+        plants.push(tokio::spawn(run_plant(
+            s.clone(),
+            format!("p{i:02}"),
+            config.clone(),
+            100 + i as u64,
+            plant_opts(samples, 100.0),
+            plant_cancel.clone(),
+        )));
+    }
+    // A different fault on each plant, inside the stable interval (−1.3, 0.45).
+    let delta = |i: usize| -1.0 + 1.3 * i as f64 / (n - 1) as f64;
+    let mut from = BTreeMap::new();
+    for i in 0..n {
+        let name = format!("p{i:02}");
+        wait_alive(&s, &format!("fdi/{name}/alive/plant")).await;
+        let ack = command(
+            &s,
+            &name,
+            &format!(r#"{{"direction": "a_row1", "delta": {}}}"#, delta(i)),
+        )
+        .await
+        .unwrap();
+        from.insert(name, ack["from_k"].as_u64().unwrap());
+    }
+    // Wait until every plant has an estimate from a window of post-fault data only.
+    let mut last: BTreeMap<String, Value> = BTreeMap::new();
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    while last.len() < n {
+        let sample = tokio::time::timeout_at(deadline, est.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        let key = sample.key_expr().to_string();
+        let plant = key.split('/').nth(1).unwrap().to_string();
+        let v: Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+        if v["k"].as_u64().unwrap() >= from[&plant] + 30 && v["k"].as_u64().unwrap() < samples - 1 {
+            last.insert(plant, v);
+        }
+    }
+    drop(est);
+    for (i, (plant, v)) in last.iter().enumerate() {
+        let got = v["delta_model"].as_f64().unwrap();
+        assert!(
+            (got - delta(i)).abs() < 1e-6,
+            "{plant}: {got} vs {}",
+            delta(i)
+        );
+        assert_eq!(
+            v["state"],
+            if delta(i).abs() > 1e-9 {
+                "faulty"
+            } else {
+                "healthy"
+            }
+        );
+    }
+    let statuses: Vec<PlantStatus> = futures_join(plants).await;
+    assert!(statuses.iter().all(|st| st.published == samples));
+    // Nothing lost: every sample of every plant received and processed.
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        let st = status(&s, "fdi/_diagnoser/diagnoser/status").await;
+        let plants = st["plants"].as_object().unwrap();
+        let done = plants.len() == n && plants.values().all(|c| c["processed"] == samples);
+        if done {
+            for (name, c) in plants {
+                assert_eq!(c["received"], samples, "{name}: {c}");
+                assert!(c["rejected"].as_object().unwrap().is_empty(), "{name}: {c}");
+            }
+            break;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "diagnoser behind: {st}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    cancel.cancel();
+    let final_status: DiagnoserStatus = diag.await.unwrap().unwrap();
+    assert_eq!(final_status.plants.len(), n);
+    let _ = s.close().await;
+}
+
+async fn futures_join(
+    handles: Vec<tokio::task::JoinHandle<Result<PlantStatus, markov_fdi::service::ServiceError>>>,
+) -> Vec<PlantStatus> {
+    let mut out = Vec::new();
+    for h in handles {
+        out.push(h.await.unwrap().unwrap());
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
+    let s = local_session().await;
+    let cancel = CancellationToken::new();
+    let diag = tokio::spawn(run_diagnoser(
+        s.clone(),
+        Arc::new(Config::paper()),
+        Arc::new(paper_model().clone()),
+        DiagnoserOptions::default(),
+        cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let publisher = s.declare_publisher("fdi/x/io").await.unwrap();
+    // Samples published before the diagnoser's subscriber matches would be lost.
+    let listener = publisher.matching_listener().await.unwrap();
+    if !publisher.matching_status().await.unwrap().matching() {
+        let m = tokio::time::timeout(PATIENCE, listener.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        assert!(m.matching());
+    }
+    let good = |k: u64| format!(r#"{{"k": {k}, "t": {k}, "u": [0.5], "y": [0.1]}}"#);
+    for payload in [
+        good(0),
+        "not json".to_string(),
+        r#"{"k": 1, "t": 1, "u": [0.5, 1.0], "y": [0.1]}"#.to_string(),
+        good(1),
+        good(1),
+        good(5),
+    ] {
+        publisher.put(payload).await.unwrap();
+    }
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        let st = status(&s, "fdi/x/status/diagnoser").await;
+        let rejected: u64 = st["rejected"]
+            .as_object()
+            .map_or(0, |r| r.values().map(|v| v.as_u64().unwrap()).sum());
+        if st["received"] == 6 && st["processed"].as_u64().unwrap() + rejected == 6 {
+            assert_eq!(st["processed"], 3, "{st}");
+            assert_eq!(st["rejected"]["malformed"], 1, "{st}");
+            assert_eq!(st["rejected"]["dimension"], 1, "{st}");
+            assert_eq!(st["rejected"]["out_of_order"], 1, "{st}");
+            assert_eq!(st["gaps"], 1, "{st}");
+            break;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{st}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_python_client_reads_estimates_and_injects_faults() {
+    let have_python = Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !have_python {
+        assert!(
+            std::env::var_os("MARKOV_FDI_REQUIRE_PYTHON").is_none(),
+            "MARKOV_FDI_REQUIRE_PYTHON is set but python3 cannot import zenoh (pip install eclipse-zenoh==1.10.2)"
+        );
+        eprintln!("skipped: python3 cannot import zenoh (pip install eclipse-zenoh==1.10.2)");
+        return;
+    }
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let model = model_file();
+    let diag = spawn(&[
+        "diagnose",
+        "--config",
+        PAPER,
+        "--model",
+        model.to_str().unwrap(),
+        "--listen",
+        &endpoint,
+    ]);
+    let s = client(port).await;
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let _plant = spawn(&[
+        "plant",
+        "--config",
+        PAPER,
+        "--name",
+        "py",
+        "--rate-hz",
+        "200",
+        "--samples",
+        "2000",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+    ]);
+    wait_alive(&s, "fdi/py/alive/plant").await;
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/python_client.py");
+    let out = Command::new("python3")
+        .args([
+            script,
+            "--connect",
+            &endpoint,
+            "--plant",
+            "py",
+            "--delta",
+            "0.25",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python client failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("1 passed, 0 failed"), "{stdout}");
+    let _ = s.close().await;
+    let (ok, err) = terminate(diag);
+    assert!(ok, "{err}");
+}
