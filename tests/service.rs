@@ -215,6 +215,20 @@ async fn two_processes(router: bool) {
         "--connect",
         &endpoint,
     ]);
+    let record = tmp(&format!("watch-{router}.jsonl"));
+    let mut watch = spawn(&[
+        "watch",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+        "--plant",
+        "p1",
+        "--count",
+        "50",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
     estimates_until(&est, |v| v["k"].as_u64().unwrap() >= 60).await;
     let (ok, out, err) = inject(
         port,
@@ -234,6 +248,15 @@ async fn two_processes(router: bool) {
     assert!((v["delta_ann"].as_f64().unwrap() - 0.3).abs() < 1e-3, "{v}");
     // Stop reading: an undrained subscriber would block the Block-mode publisher.
     drop(est);
+    let (watch_ok, watch_err) = wait_exit(&mut watch);
+    assert!(watch_ok, "watch: {watch_err}");
+    let recorded = std::fs::read_to_string(&record).unwrap();
+    let estimates = recorded
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|v| v["estimate"]["k"].is_u64())
+        .count();
+    assert_eq!(estimates, 50, "watch --count 50 --record");
     let (plant_ok, plant_err) = wait_exit(&mut plant);
     assert!(plant_ok, "{plant_err}");
     let plant_final: Value = serde_json::from_str(plant_err.lines().last().unwrap()).unwrap();
@@ -608,4 +631,47 @@ async fn a_python_client_reads_estimates_and_injects_faults() {
     let _ = s.close().await;
     let (ok, err) = terminate(diag);
     assert!(ok, "{err}");
+}
+
+#[test]
+fn the_demo_runs_and_its_table_is_right() {
+    let out = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+        .args(["demo", "--rate-hz", "2000"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: Vec<Vec<String>> = stdout
+        .lines()
+        .filter(|l| l.starts_with("| ["))
+        .map(|l| l.split('|').map(|c| c.trim().to_string()).collect())
+        .collect();
+    assert_eq!(rows.len(), 4, "{stdout}");
+    for (i, r) in rows.iter().enumerate() {
+        // Columns: "", segment, true δ, δ_model mean ± sd, δ_ann mean ± sd, detected, settled, false alarms.
+        let truth: f64 = r[2].parse().unwrap();
+        let dm: f64 = r[3].split_whitespace().next().unwrap().parse().unwrap();
+        let da: f64 = r[4].split_whitespace().next().unwrap().parse().unwrap();
+        assert!(
+            (dm - truth).abs() <= 0.01 && (da - truth).abs() <= 0.01,
+            "{r:?}"
+        );
+        if i > 0 {
+            assert!(
+                r[5].ends_with("(+1)"),
+                "detected at the first sample after the change: {r:?}"
+            );
+        }
+        if truth == 0.0 {
+            assert_eq!(r[7], "0", "false alarms: {r:?}");
+        }
+    }
+    assert!(
+        stdout.contains("published 800, received 800, processed 800"),
+        "{stdout}"
+    );
 }
