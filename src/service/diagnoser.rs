@@ -25,11 +25,10 @@ use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannel;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
-use zenoh::query::Query;
 
 use super::keys::{self, PlantKeys, check_name, check_prefix};
-use super::messages::{Alarm, ErrorReply, IoSample};
-use super::{ServiceError, zenoh_err};
+use super::messages::{Alarm, IoSample};
+use super::{ServiceError, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::detect::{HealthState, Thresholds};
@@ -169,6 +168,7 @@ struct Slot {
     estimate_pub: Publisher<'static>,
     alarm_pub: Publisher<'static>,
     state: Option<HealthState>,
+    last_k: Option<u64>,
 }
 
 fn declare(session: &Session, key: String) -> Result<Publisher<'static>, ServiceError> {
@@ -211,6 +211,7 @@ fn worker(
                         estimate_pub: declare(&session, keys.estimate())?,
                         alarm_pub: declare(&session, keys.alarm())?,
                         state: None,
+                        last_k: None,
                     })
                 });
             match made {
@@ -232,8 +233,8 @@ fn worker(
         let Some(slot) = slots.get_mut(&plant) else {
             continue;
         };
-        let last_k = shared.lock().plants.get(&*plant).and_then(|c| c.last_k);
-        if let Some(last) = last_k {
+        let mut gap = false;
+        if let Some(last) = slot.last_k {
             if sample.k <= last {
                 shared
                     .lock()
@@ -245,12 +246,7 @@ fn worker(
             }
             if sample.k > last + 1 {
                 slot.estimator.reset();
-                shared
-                    .lock()
-                    .plants
-                    .entry(plant.to_string())
-                    .or_default()
-                    .gaps += 1;
+                gap = true;
             }
         }
         let estimate = match slot.estimator.push(sample.k, &sample.u, &sample.y) {
@@ -299,8 +295,10 @@ fn worker(
             slot.state = new_state;
         }
         let identified = estimate.state.is_some();
+        slot.last_k = Some(sample.k);
         let mut st = shared.lock();
         let c = st.plants.entry(plant.to_string()).or_default();
+        c.gaps += u64::from(gap);
         c.processed += 1;
         c.identified += u64::from(identified);
         c.alarms += u64::from(changed);
@@ -315,17 +313,6 @@ fn worker_of(plant: &str, workers: usize) -> usize {
     let mut h = std::collections::hash_map::DefaultHasher::new();
     plant.hash(&mut h);
     (h.finish() % workers as u64) as usize
-}
-
-async fn reply_json<T: Serialize>(query: &Query, key: &str, value: &T) {
-    let body = serde_json::to_vec(value).unwrap_or_default();
-    if let Err(e) = query
-        .reply(key.to_string(), body)
-        .encoding(Encoding::APPLICATION_JSON)
-        .await
-    {
-        tracing::warn!(error = %e, "status reply failed");
-    }
 }
 
 /// Run the diagnoser until `cancel` fires; returns the final status (every counter).
@@ -420,8 +407,7 @@ pub async fn run_diagnoser(
                     }
                 }
                 if !any {
-                    let body = serde_json::to_vec(&ErrorReply::new(format!("no plant seen for {key}"))).unwrap_or_default();
-                    let _ = q.reply_err(body).await;
+                    reply_error(&q, format!("no plant seen for {key}")).await;
                 }
             },
             s = subscriber.recv_async() => {

@@ -46,3 +46,31 @@ pub fn zenoh_err(context: &str) -> impl FnOnce(zenoh::Error) -> ServiceError + '
         message: e.to_string(),
     }
 }
+
+/// Reply to a query with JSON on `key`.
+pub(crate) async fn reply_json<T: serde::Serialize>(
+    query: &zenoh::query::Query,
+    key: &str,
+    value: &T,
+) {
+    let body = serde_json::to_vec(value).unwrap_or_default();
+    if let Err(e) = query
+        .reply(key.to_string(), body)
+        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+        .await
+    {
+        tracing::warn!(error = %e, "reply failed");
+    }
+}
+
+/// Refuse a query with `reply_err` and an [`messages::ErrorReply`].
+pub(crate) async fn reply_error(query: &zenoh::query::Query, message: String) {
+    let body = serde_json::to_vec(&messages::ErrorReply::new(message)).unwrap_or_default();
+    if let Err(e) = query
+        .reply_err(body)
+        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+        .await
+    {
+        tracing::warn!(error = %e, "reply_err failed");
+    }
+}

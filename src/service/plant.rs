@@ -14,8 +14,8 @@ use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 
 use super::keys::{PlantKeys, check_name};
-use super::messages::{ErrorReply, FaultAck, FaultCommand, IoSample, Truth};
-use super::{ServiceError, zenoh_err};
+use super::messages::{FaultAck, FaultCommand, IoSample, Truth};
+use super::{ServiceError, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::sim::Plant;
 
@@ -157,29 +157,6 @@ impl Runner {
     }
 }
 
-async fn reply_json<T: Serialize>(query: &Query, value: &T) {
-    let key = query.key_expr().clone();
-    let body = serde_json::to_vec(value).unwrap_or_default();
-    if let Err(e) = query
-        .reply(key, body)
-        .encoding(Encoding::APPLICATION_JSON)
-        .await
-    {
-        tracing::warn!(error = %e, "reply failed");
-    }
-}
-
-async fn reply_error(query: &Query, message: String) {
-    let body = serde_json::to_vec(&ErrorReply::new(message)).unwrap_or_default();
-    if let Err(e) = query
-        .reply_err(body)
-        .encoding(Encoding::APPLICATION_JSON)
-        .await
-    {
-        tracing::warn!(error = %e, "reply_err failed");
-    }
-}
-
 /// Run one simulated plant until `opts.samples` are published or `cancel` fires.
 ///
 /// # Errors
@@ -280,7 +257,8 @@ pub async fn run_plant(
             },
             q = status_q.recv_async() => if let Ok(q) = q {
                 let s = runner.snapshot();
-                reply_json(&q, &s).await;
+                let key = q.key_expr().to_string();
+                reply_json(&q, &key, &s).await;
             },
             _ = async {
                 match ticker.as_mut() {
@@ -318,7 +296,8 @@ async fn answer(runner: &mut Runner, query: &Query, result: Result<FaultAck, Str
         Ok(ack) => {
             runner.status.commands_applied += 1;
             tracing::info!(plant = %runner.name, applied = ?ack.applied, from_k = ack.from_k, "fault command applied");
-            reply_json(query, &ack).await;
+            let key = query.key_expr().to_string();
+            reply_json(query, &key, &ack).await;
         }
         Err(message) => {
             runner.status.commands_rejected += 1;
