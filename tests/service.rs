@@ -127,13 +127,19 @@ async fn wait_alive(s: &zenoh::Session, key: &str) {
 
 /// Query a JSON status.
 async fn status(s: &zenoh::Session, key: &str) -> Value {
+    try_status(s, key).await.expect("status reply")
+}
+
+/// Query a JSON status; `None` when the service answers with an error (e.g. a plant it
+/// has not seen yet).
+async fn try_status(s: &zenoh::Session, key: &str) -> Option<Value> {
     let replies = s.get(key).timeout(Duration::from_secs(5)).await.unwrap();
     let reply = tokio::time::timeout(PATIENCE, replies.recv_async())
         .await
         .unwrap()
         .unwrap();
-    let sample = reply.result().expect("status reply");
-    serde_json::from_slice(&sample.payload().to_bytes()).unwrap()
+    let sample = reply.result().ok()?;
+    Some(serde_json::from_slice(&sample.payload().to_bytes()).unwrap())
 }
 
 /// Collect estimates of one plant until `done` says so (bounded by PATIENCE).
@@ -237,6 +243,25 @@ async fn two_processes(router: bool) {
     assert!(ok, "inject failed: {err}");
     let ack: Value = serde_json::from_str(out.trim()).unwrap();
     let from_k = ack["from_k"].as_u64().unwrap();
+    let (ok, _, err) = inject(
+        port,
+        &["--plant", "p1", "--direction", "nope", "--delta", "0.1"],
+    );
+    assert!(!ok && err.contains("unknown direction"), "{err}");
+    let (ok, _, err) = inject(
+        port,
+        &[
+            "--plant",
+            "nobody",
+            "--direction",
+            "a_row1",
+            "--delta",
+            "0.1",
+            "--timeout-ms",
+            "300",
+        ],
+    );
+    assert!(!ok && err.contains("no plant answered"), "{err}");
     assert_eq!(ack["applied"]["a_row1"], 0.3);
     // Once the window (T = 23) holds post-fault data only, δ is estimated exactly.
     let v = estimates_until(&est, |v| v["k"].as_u64().unwrap() >= from_k + 30).await;
@@ -264,7 +289,9 @@ async fn two_processes(router: bool) {
     // Nothing lost: every published sample received and processed.
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
-        let st = status(&s, "fdi/p1/status/diagnoser").await;
+        let st = try_status(&s, "fdi/p1/status/diagnoser")
+            .await
+            .unwrap_or_default();
         if st["processed"] == 500 {
             assert_eq!(st["received"], 500, "{st}");
             assert!(st["rejected"].as_object().unwrap().is_empty(), "{st}");
@@ -544,7 +571,10 @@ async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
     }
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
-        let st = status(&s, "fdi/x/status/diagnoser").await;
+        // The first status query may arrive before the diagnoser has seen plant x.
+        let st = try_status(&s, "fdi/x/status/diagnoser")
+            .await
+            .unwrap_or_default();
         let rejected: u64 = st["rejected"]
             .as_object()
             .map_or(0, |r| r.values().map(|v| v.as_u64().unwrap()).sum());

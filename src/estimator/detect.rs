@@ -33,6 +33,17 @@ pub enum HealthState {
     Faulty,
 }
 
+impl HealthState {
+    /// The name used in messages: "healthy", "transient" or "faulty".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HealthState::Healthy => "healthy",
+            HealthState::Transient => "transient",
+            HealthState::Faulty => "faulty",
+        }
+    }
+}
+
 /// Lowest consistency threshold: noise-free healthy windows sit near 1e-16.
 pub const CONSISTENCY_FLOOR: f64 = 1e-12;
 /// Lowest residue threshold, relative to max_k |h_k| of the nominal model.
@@ -143,6 +154,17 @@ pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn state_names_match_the_serialised_form() {
+        for s in [
+            HealthState::Healthy,
+            HealthState::Transient,
+            HealthState::Faulty,
+        ] {
+            assert_eq!(serde_json::to_value(s).unwrap(), s.as_str());
+        }
+    }
 
     #[test]
     fn quantile_by_nearest_rank() {

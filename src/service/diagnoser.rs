@@ -181,12 +181,7 @@ fn declare(session: &Session, key: String) -> Result<Publisher<'static>, Service
 }
 
 fn state_name(s: Option<HealthState>) -> Option<String> {
-    s.map(|s| {
-        serde_json::to_value(s)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_string))
-            .unwrap_or_default()
-    })
+    s.map(|s| s.as_str().to_string())
 }
 
 /// One worker thread: the pipelines of the plants routed to it.
