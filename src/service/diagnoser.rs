@@ -1,6 +1,8 @@
-//! The diagnosis service. It subscribes to `<prefix>/*/io`, and the task that drains the
-//! subscription only parses each sample and routes it — by plant, so that each plant's
-//! samples stay in order — to one of N worker threads through a bounded channel. Each
+//! The diagnosis service. It subscribes to `<prefix>/*/io`, and a dedicated thread drains
+//! the subscription: it only parses each sample and routes it — by plant, so that each
+//! plant's samples stay in order — to one of N worker threads through a bounded channel.
+//! The drain is a thread of its own, not a tokio task, so that publishers blocked in a
+//! Block-mode `put` on runtime threads (in-process plants) can never starve it. Each
 //! worker owns the [`Estimator`]s of its plants (created on a plant's first sample),
 //! runs the per-sample pipeline and publishes every Estimate on `<prefix>/<plant>/estimate`
 //! and each change of state on `<prefix>/<plant>/alarm`. Nothing heavy runs in a zenoh
@@ -17,7 +19,6 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
@@ -186,7 +187,7 @@ fn state_name(s: Option<HealthState>) -> Option<String> {
 
 /// One worker thread: the pipelines of the plants routed to it.
 fn worker(
-    mut rx: mpsc::Receiver<Job>,
+    rx: flume::Receiver<Job>,
     session: Session,
     config: Arc<Config>,
     model: Arc<FaultModel>,
@@ -194,7 +195,7 @@ fn worker(
     shared: Arc<Shared>,
 ) {
     let mut slots: HashMap<Arc<str>, Slot> = HashMap::new();
-    while let Some(job) = rx.blocking_recv() {
+    while let Ok(job) = rx.recv() {
         let Job { plant, sample } = job;
         if !slots.contains_key(&plant) {
             let keys = PlantKeys::new(&prefix, &plant);
@@ -304,6 +305,73 @@ fn worker(
     }
 }
 
+/// How often the drain thread looks at the cancellation token while idle.
+const DRAIN_POLL: Duration = Duration::from_millis(50);
+
+/// The drain thread: parse, count and route every sample to its plant's worker.
+fn drain(
+    subscriber: zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+    senders: Vec<flume::Sender<Job>>,
+    shared: Arc<Shared>,
+    prefix: String,
+    enqueue_timeout: Duration,
+    cancel: CancellationToken,
+) {
+    let workers = senders.len();
+    let mut names: HashMap<String, Arc<str>> = HashMap::new();
+    while !cancel.is_cancelled() {
+        let sample = match subscriber.recv_timeout(DRAIN_POLL) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(_) => break,
+        };
+        let key = sample.key_expr().as_str();
+        let Some(plant) = keys::plant_of(&prefix, key) else {
+            shared.lock().unroutable += 1;
+            continue;
+        };
+        let plant: Arc<str> = match names.get(plant) {
+            Some(p) => p.clone(),
+            None => {
+                let p: Arc<str> = Arc::from(plant);
+                names.insert(plant.to_string(), p.clone());
+                p
+            }
+        };
+        let parsed: Result<IoSample, _> = serde_json::from_slice(&sample.payload().to_bytes());
+        {
+            let mut st = shared.lock();
+            let c = st.plants.entry(plant.to_string()).or_default();
+            c.received += 1;
+            c.first_seen.get_or_insert_with(Instant::now);
+            if parsed.is_err() {
+                c.reject("malformed");
+            }
+        }
+        let Ok(sample) = parsed else {
+            tracing::debug!(plant = %plant, "malformed sample");
+            continue;
+        };
+        let w = worker_of(&plant, workers);
+        let job = Job {
+            plant: plant.clone(),
+            sample,
+        };
+        if senders[w].send_timeout(job, enqueue_timeout).is_err() {
+            tracing::warn!(plant = %plant, "worker queue full: sample dropped");
+            shared
+                .lock()
+                .plants
+                .entry(plant.to_string())
+                .or_default()
+                .reject("queue_full");
+        }
+    }
+    drop(subscriber);
+}
+
 fn worker_of(plant: &str, workers: usize) -> usize {
     let mut h = std::collections::hash_map::DefaultHasher::new();
     plant.hash(&mut h);
@@ -346,7 +414,7 @@ pub async fn run_diagnoser(
     let mut senders = Vec::with_capacity(workers);
     let mut threads = Vec::with_capacity(workers);
     for w in 0..workers {
-        let (tx, rx) = mpsc::channel(opts.queue_capacity.max(1));
+        let (tx, rx) = flume::bounded(opts.queue_capacity.max(1));
         senders.push(tx);
         let (session, config, model, prefix, shared) = (
             session.clone(),
@@ -380,7 +448,14 @@ pub async fn run_diagnoser(
         .await
         .map_err(zenoh_err("declare liveliness token"))?;
     tracing::info!(prefix = %opts.prefix, workers, "diagnoser running");
-    let mut names: HashMap<String, Arc<str>> = HashMap::new();
+    let drain = {
+        let (shared, prefix, cancel) = (shared.clone(), opts.prefix.clone(), cancel.clone());
+        let timeout = opts.enqueue_timeout;
+        std::thread::Builder::new()
+            .name("fdi-drain".into())
+            .spawn(move || drain(subscriber, senders, shared, prefix, timeout, cancel))
+            .map_err(|e| ServiceError::Config(format!("cannot start the drain thread: {e}")))?
+    };
     loop {
         tokio::select! {
             _ = cancel.cancelled() => break,
@@ -405,51 +480,12 @@ pub async fn run_diagnoser(
                     reply_error(&q, format!("no plant seen for {key}")).await;
                 }
             },
-            s = subscriber.recv_async() => {
-                let Ok(sample) = s else { break };
-                let key = sample.key_expr().as_str();
-                let Some(plant) = keys::plant_of(&opts.prefix, key) else {
-                    shared.lock().unroutable += 1;
-                    continue;
-                };
-                let plant: Arc<str> = match names.get(plant) {
-                    Some(p) => p.clone(),
-                    None => {
-                        let p: Arc<str> = Arc::from(plant);
-                        names.insert(plant.to_string(), p.clone());
-                        p
-                    }
-                };
-                let parsed: Result<IoSample, _> = serde_json::from_slice(&sample.payload().to_bytes());
-                {
-                    let mut st = shared.lock();
-                    let c = st.plants.entry(plant.to_string()).or_default();
-                    c.received += 1;
-                    c.first_seen.get_or_insert_with(Instant::now);
-                    if parsed.is_err() {
-                        c.reject("malformed");
-                    }
-                }
-                let Ok(sample) = parsed else {
-                    tracing::debug!(plant = %plant, "malformed sample");
-                    continue;
-                };
-                let w = worker_of(&plant, workers);
-                let job = Job { plant: plant.clone(), sample };
-                match tokio::time::timeout(opts.enqueue_timeout, senders[w].send(job)).await {
-                    Ok(Ok(())) => {}
-                    Ok(Err(_)) | Err(_) => {
-                        tracing::warn!(plant = %plant, "worker queue full: sample dropped");
-                        shared.lock().plants.entry(plant.to_string()).or_default().reject("queue_full");
-                    }
-                }
-            }
         }
     }
-    drop(subscriber);
-    // Closing the queues lets each worker finish what it holds, then stop.
-    drop(senders);
+    // The drain thread sees the cancellation within its poll period, drops the queues'
+    // senders, and each worker finishes what it holds, then stops.
     let joined = tokio::task::spawn_blocking(move || {
+        let _ = drain.join();
         for t in threads {
             let _ = t.join();
         }
