@@ -365,13 +365,7 @@ mod tests {
     use super::*;
 
     fn paper() -> StateSpace {
-        StateSpace::new(
-            DMatrix::from_row_slice(2, 2, &[-0.2, 0.3, 1.0, 0.0]),
-            DMatrix::from_row_slice(2, 1, &[1.0, 0.0]),
-            DMatrix::from_row_slice(1, 2, &[1.0, -1.0]),
-            DMatrix::zeros(1, 1),
-        )
-        .unwrap()
+        crate::sim::paper_model()
     }
 
     #[test]

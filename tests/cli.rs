@@ -19,6 +19,23 @@ fn tmp(name: &str) -> PathBuf {
     dir.join(format!("{}-{name}", std::process::id()))
 }
 
+/// `identify --data DATA --inputs 1 --outputs 1 --block-rows 4` followed by `rest`.
+fn identify_siso<'a>(data: &'a str, rest: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "identify",
+        "--data",
+        data,
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--block-rows",
+        "4",
+    ];
+    args.extend_from_slice(rest);
+    args
+}
+
 fn run(args: &[&str]) -> Output {
     bin().args(args).output().expect("binary runs")
 }
@@ -66,21 +83,10 @@ const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
 #[test]
 fn simulate_then_identify_round_trip() {
     let data = simulate(200, PAPER);
-    let v = ok_json(&[
-        "identify",
-        "--data",
+    let v = ok_json(&identify_siso(
         data.to_str().unwrap(),
-        "--inputs",
-        "1",
-        "--outputs",
-        "1",
-        "--block-rows",
-        "4",
-        "--order",
-        "auto",
-        "--markov",
-        "5",
-    ]);
+        &["--order", "auto", "--markov", "5"],
+    ));
     assert_eq!(v["n"], 2);
     assert_eq!(v["samples"], 200);
     let truth = [0.0, 1.0, -1.2, 0.54, -0.468, 0.2556];
@@ -113,22 +119,10 @@ fn sliding_prints_one_line_per_position_and_shows_a_fault() {
         + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 50\ndelta = 0.3\n";
     std::fs::write(&config, text).unwrap();
     let data = simulate(120, config.to_str().unwrap());
-    let out = run(&[
-        "identify",
-        "--data",
+    let out = run(&identify_siso(
         data.to_str().unwrap(),
-        "--inputs",
-        "1",
-        "--outputs",
-        "1",
-        "--block-rows",
-        "4",
-        "--order",
-        "2",
-        "--sliding",
-        "--window",
-        "23",
-    ]);
+        &["--order", "2", "--sliding", "--window", "23"],
+    ));
     assert!(
         out.status.success(),
         "{}",
@@ -173,19 +167,7 @@ fn write(name: &str, text: &str) -> String {
 }
 
 fn identify_err(file: &str, order: &str) -> String {
-    err_text(&[
-        "identify",
-        "--data",
-        file,
-        "--inputs",
-        "1",
-        "--outputs",
-        "1",
-        "--block-rows",
-        "4",
-        "--order",
-        order,
-    ])
+    err_text(&identify_siso(file, &["--order", order]))
 }
 
 #[test]
@@ -210,21 +192,10 @@ fn bad_data_gives_clear_errors() {
     assert!(e.contains("not an order"), "{e}");
     let e = identify_err("/nonexistent/file.dat", "2");
     assert!(e.contains("cannot read data file"), "{e}");
-    let e = err_text(&[
-        "identify",
-        "--data",
+    let e = err_text(&identify_siso(
         data.to_str().unwrap(),
-        "--inputs",
-        "1",
-        "--outputs",
-        "1",
-        "--block-rows",
-        "4",
-        "--order",
-        "2",
-        "--columns",
-        "0,9",
-    ]);
+        &["--order", "2", "--columns", "0, 9"],
+    ));
     assert!(e.contains("out of range"), "{e}");
 }
 

@@ -22,14 +22,12 @@ use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
-use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannel;
 use zenoh::pubsub::Publisher;
-use zenoh::qos::CongestionControl;
 
 use super::keys::{self, PlantKeys, check_name, check_prefix};
 use super::messages::{Alarm, IoSample};
-use super::{ServiceError, reply_error, reply_json, zenoh_err};
+use super::{ServiceError, json_publisher, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::detect::{HealthState, Thresholds};
@@ -173,10 +171,7 @@ struct Slot {
 }
 
 fn declare(session: &Session, key: String) -> Result<Publisher<'static>, ServiceError> {
-    session
-        .declare_publisher(key)
-        .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Block)
+    json_publisher(session, key)
         .wait()
         .map_err(zenoh_err("declare publisher"))
 }

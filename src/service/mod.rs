@@ -47,6 +47,18 @@ pub fn zenoh_err(context: &str) -> impl FnOnce(zenoh::Error) -> ServiceError + '
     }
 }
 
+/// A JSON publisher with congestion control `Block` (lossless) on `key`; `.await` it
+/// on a runtime or `.wait()` it on a plain thread.
+pub(crate) fn json_publisher<'a>(
+    session: &'a zenoh::Session,
+    key: String,
+) -> zenoh::pubsub::PublisherBuilder<'a, 'static> {
+    session
+        .declare_publisher(key)
+        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+}
+
 /// Reply to a query with JSON on `key`.
 pub(crate) async fn reply_json<T: serde::Serialize>(
     query: &zenoh::query::Query,

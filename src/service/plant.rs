@@ -9,13 +9,11 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
-use zenoh::bytes::Encoding;
-use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 
 use super::keys::{PlantKeys, check_name};
 use super::messages::{FaultAck, FaultCommand, IoSample, Truth};
-use super::{ServiceError, reply_error, reply_json, zenoh_err};
+use super::{ServiceError, json_publisher, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::sim::Plant;
 
@@ -171,16 +169,10 @@ pub async fn run_plant(
 ) -> Result<PlantStatus, ServiceError> {
     check_name("plant", &name)?;
     let keys = PlantKeys::new(&opts.prefix, &name);
-    let io = session
-        .declare_publisher(keys.io())
-        .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Block)
+    let io = json_publisher(&session, keys.io())
         .await
         .map_err(zenoh_err("declare io publisher"))?;
-    let truth = session
-        .declare_publisher(keys.truth())
-        .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Block)
+    let truth = json_publisher(&session, keys.truth())
         .await
         .map_err(zenoh_err("declare truth publisher"))?;
     let control = session
