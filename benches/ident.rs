@@ -12,7 +12,7 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use markov_fdi::excitation::Excitation;
 use markov_fdi::model::MarkovScratch;
 use markov_fdi::sim::{Noise, Plant, paper_model};
-use markov_fdi::{IdentSettings, Identifier, Markov, Order, StateSpace, Window};
+use markov_fdi::{IdentSettings, Identifier, Markov, Order, SlidingIdentifier, StateSpace, Window};
 use nalgebra::{DMatrix, DVector};
 
 fn data(model: &StateSpace, samples: usize) -> Vec<f64> {
@@ -85,6 +85,84 @@ fn per_sample(c: &mut Criterion) {
     group.finish();
 }
 
+/// A random stable minimal system of order n with m inputs and l outputs (seeded), for
+/// the MIMO sizes of the comparison with NumPy.
+fn random_model(n: usize, m: usize, l: usize, seed: u64) -> StateSpace {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    // Block-diagonal A of damped rotations and real poles, spectral radius ≤ 0.85.
+    let mut a = DMatrix::zeros(n, n);
+    let mut k = 0;
+    while k < n {
+        let radius = rng.random_range(0.3..0.85);
+        if k + 1 < n {
+            let angle: f64 = rng.random_range(0.2..2.8);
+            a[(k, k)] = radius * angle.cos();
+            a[(k, k + 1)] = radius * angle.sin();
+            a[(k + 1, k)] = -radius * angle.sin();
+            a[(k + 1, k + 1)] = radius * angle.cos();
+            k += 2;
+        } else {
+            a[(k, k)] = -radius;
+            k += 1;
+        }
+    }
+    let b = DMatrix::from_fn(n, m, |_, _| rng.random_range(-1.0..1.0));
+    let c = DMatrix::from_fn(l, n, |_, _| rng.random_range(-1.0..1.0));
+    StateSpace::new(a, b, c, DMatrix::zeros(l, m)).expect("valid model")
+}
+
+/// Per sample through the path the service uses (`SlidingIdentifier`: push, identify —
+/// tracked, with its trust test — and h_1..h_5), noise σ = 0.01, for the sizes of the
+/// NumPy comparison (m, l, n, i, j).
+fn sliding(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sliding_per_sample");
+    let cases: Vec<(usize, usize, usize, usize, usize)> = vec![
+        (1, 1, 2, 4, 16),
+        (1, 1, 2, 4, 100),
+        (1, 1, 2, 4, 400),
+        (1, 1, 2, 4, 1000),
+        (2, 2, 4, 4, 100),
+        (2, 2, 4, 6, 200),
+        (3, 3, 6, 8, 400),
+    ];
+    for (m, l, n, i, j) in cases {
+        let model = if (m, l, n) == (1, 1, 2) {
+            paper_model()
+        } else if (m, l, n) == (2, 2, 4) && i == 4 {
+            mimo_model()
+        } else {
+            random_model(n, m, l, 11)
+        };
+        let mut id = SlidingIdentifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n)))
+            .expect("valid settings");
+        let big_t = id.window_len();
+        let len = big_t + 5000;
+        let samples = data(&model, len);
+        let mut markov = Markov::new(l, m, 5);
+        let mut scratch = MarkovScratch::default();
+        let mut t = 0usize;
+        let push = |id: &mut SlidingIdentifier, t: &mut usize| {
+            let row = &samples[*t * (m + l)..(*t + 1) * (m + l)];
+            id.push(&row[..m], &row[m..]).expect("finite sample");
+            *t = (*t + 1) % len;
+        };
+        while !id.is_full() {
+            push(&mut id, &mut t);
+        }
+        let name = format!("m{m}_l{l}_n{n}_i{i}_j{j}");
+        group.bench_function(BenchmarkId::from_parameter(name), |bench| {
+            bench.iter(|| {
+                push(&mut id, &mut t);
+                let result = id.identify().expect("identifiable");
+                result.model.markov_into(&mut markov, &mut scratch);
+                std::hint::black_box(&markov);
+            })
+        });
+    }
+    group.finish();
+}
+
 fn svd_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("svd_of_hankel");
     for j in [16usize, 100, 400] {
@@ -145,5 +223,5 @@ fn estimator(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, per_sample, svd_step, estimator);
+criterion_group!(benches, per_sample, sliding, svd_step, estimator);
 criterion_main!(benches);

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{IdentError, ModelError};
 use crate::excitation::{Excitation, ExcitationError};
 use crate::fault::{FaultDirection, FaultTarget, Interval};
-use crate::ident::{IdentSettings, Order, Scaling};
+use crate::ident::{IdentPath, IdentSettings, Order, Scaling, TrackingSettings};
 use crate::model::{StateSpace, matrix_from_rows};
 use crate::nn::TrainConfig;
 use crate::sim::{Noise, Plant, PlantError, ScheduledFault};
@@ -111,6 +111,55 @@ struct RawIdent {
     rank_tolerance: f64,
     #[serde(default)]
     scaling: Scaling,
+    #[serde(default)]
+    path: IdentPath,
+    #[serde(default)]
+    tracking: RawTracking,
+}
+
+/// `[identification.tracking]`: tuning of the tracked path (every key optional).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTracking {
+    #[serde(default = "default_max_steps")]
+    max_steps: usize,
+    #[serde(default = "default_relative_tolerance")]
+    relative_tolerance: f64,
+    #[serde(default = "default_absolute_tolerance")]
+    absolute_tolerance: f64,
+    #[serde(default = "default_ill_separated")]
+    ill_separated: f64,
+    #[serde(default = "default_refresh_interval")]
+    refresh_interval: u64,
+}
+
+impl Default for RawTracking {
+    fn default() -> Self {
+        let t = TrackingSettings::default();
+        Self {
+            max_steps: t.max_steps,
+            relative_tolerance: t.relative_tolerance,
+            absolute_tolerance: t.absolute_tolerance,
+            ill_separated: t.ill_separated,
+            refresh_interval: t.refresh_interval,
+        }
+    }
+}
+
+fn default_max_steps() -> usize {
+    crate::ident::DEFAULT_TRACKING_MAX_STEPS
+}
+fn default_relative_tolerance() -> f64 {
+    crate::ident::DEFAULT_TRACKING_RELATIVE_TOLERANCE
+}
+fn default_absolute_tolerance() -> f64 {
+    crate::ident::DEFAULT_TRACKING_ABSOLUTE_TOLERANCE
+}
+fn default_ill_separated() -> f64 {
+    crate::ident::DEFAULT_TRACKING_ILL_SEPARATED
+}
+fn default_refresh_interval() -> u64 {
+    crate::ident::DEFAULT_TRACKING_REFRESH_INTERVAL
 }
 
 fn default_markov() -> usize {
@@ -368,6 +417,14 @@ impl Config {
         );
         ident.rank_tolerance = id.rank_tolerance;
         ident.scaling = id.scaling;
+        ident.path = id.path;
+        ident.tracking = TrackingSettings {
+            max_steps: id.tracking.max_steps,
+            relative_tolerance: id.tracking.relative_tolerance,
+            absolute_tolerance: id.tracking.absolute_tolerance,
+            ill_separated: id.tracking.ill_separated,
+            refresh_interval: id.tracking.refresh_interval,
+        };
         ident.validate()?;
         raw.excitation.validate(model.n_inputs())?;
         validate_training(&raw.training, &raw.detection)?;

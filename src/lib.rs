@@ -44,6 +44,6 @@ pub mod sim;
 pub mod window;
 
 pub use error::{DataError, IdentError, ModelError};
-pub use ident::{IdentReport, IdentSettings, Identification, Identifier, Order};
+pub use ident::{IdentReport, IdentSettings, Identification, Identifier, Order, SlidingIdentifier};
 pub use model::{Markov, StateSpace};
 pub use window::{Samples, Window};

@@ -119,36 +119,86 @@ fn sliding_prints_one_line_per_position_and_shows_a_fault() {
         + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 50\ndelta = 0.3\n";
     std::fs::write(&config, text).unwrap();
     let data = simulate(120, config.to_str().unwrap());
+    // The batch path reads the consistency ratio from H (floor ~1e-16), the tracked path
+    // from H Hᵀ (floor ~1e-8).
+    for (path, pure) in [("batch", 1e-13), ("tracked", 1e-7)] {
+        let out = run(&identify_siso(
+            data.to_str().unwrap(),
+            &[
+                "--order",
+                "2",
+                "--sliding",
+                "--window",
+                "23",
+                "--path",
+                path,
+            ],
+        ));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let lines: Vec<Value> = String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 120 - 23 + 1);
+        let mut tracked = 0;
+        for line in &lines {
+            let k = line["k"].as_u64().unwrap();
+            let cons = line["consistency"].as_f64().unwrap();
+            // The A fault set at k = 50 shows in y(51); the window is pure again from k = 72.
+            if (51..72).contains(&k) {
+                assert!(cons > 1e-6, "{path} k={k} {cons:e}");
+            } else {
+                assert!(cons < pure, "{path} k={k} {cons:e}");
+            }
+            if k >= 72 {
+                // h2 = −1.2 + δ once the window holds only the faulty plant.
+                let h2 = line["markov"][2][0][0].as_f64().unwrap();
+                assert!((h2 - (-0.9)).abs() < 1e-9, "{path} k={k} h2={h2}");
+            }
+            tracked += usize::from(line["path"] == "tracked");
+        }
+        if path == "batch" {
+            assert_eq!(tracked, 0);
+        } else {
+            // Only the first window (and none of the others) needs the batch SVD.
+            assert_eq!(lines[0]["path"], "batch");
+            assert_eq!(lines[0]["fallback"], "start");
+            assert_eq!(tracked, lines.len() - 1);
+        }
+    }
+}
+
+#[test]
+fn sliding_timing_prints_markov_lines_and_a_summary() {
+    let data = simulate(210, PAPER);
     let out = run(&identify_siso(
         data.to_str().unwrap(),
-        &["--order", "2", "--sliding", "--window", "23"],
+        &["--order", "2", "--sliding", "--window", "23", "--timing"],
     ));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success());
     let lines: Vec<Value> = String::from_utf8(out.stdout)
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(lines.len(), 120 - 23 + 1);
-    for line in &lines {
-        let k = line["k"].as_u64().unwrap();
-        let cons = line["consistency"].as_f64().unwrap();
-        // The A fault set at k = 50 shows in y(51); the window is pure again from k = 72.
-        if (51..72).contains(&k) {
-            assert!(cons > 1e-6, "k={k} {cons:e}");
-        } else {
-            assert!(cons < 1e-13, "k={k} {cons:e}");
-        }
-        if k >= 72 {
-            // h2 = −1.2 + δ once the window holds only the faulty plant.
-            let h2 = line["markov"][2][0][0].as_f64().unwrap();
-            assert!((h2 - (-0.9)).abs() < 1e-9, "k={k} h2={h2}");
-        }
-    }
+    assert_eq!(lines.len(), 210 - 23 + 1);
+    // k and h_0..h_5 only; h_1 = 1 of the paper plant.
+    assert_eq!(lines[0].as_object().unwrap().len(), 2);
+    assert_eq!(lines[5]["markov"].as_array().unwrap().len(), 6);
+    assert!((lines[5]["markov"][1][0][0].as_f64().unwrap() - 1.0).abs() < 1e-9);
+    let summary: Value =
+        serde_json::from_str(String::from_utf8(out.stderr).unwrap().trim()).unwrap();
+    assert_eq!(summary["windows"], 188);
+    assert_eq!(
+        summary["tracked"].as_u64().unwrap() + summary["batch"].as_u64().unwrap(),
+        188
+    );
+    assert!(summary["identify_ns_per_window"].as_f64().unwrap() > 0.0);
 }
 
 #[test]

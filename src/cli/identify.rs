@@ -9,10 +9,10 @@ use serde::Serialize;
 
 use markov_fdi::data::{DataOptions, IoData, parse_columns};
 use markov_fdi::fit::{simulate_fitted, vaf};
-use markov_fdi::ident::{IdentReport, OrderCriterion, Scaling};
-use markov_fdi::model::matrix_to_rows;
+use markov_fdi::ident::{Fallback, IdentPath, IdentReport, OrderCriterion, Scaling};
+use markov_fdi::model::{Markov, MarkovScratch, matrix_to_rows};
 use markov_fdi::window::Samples;
-use markov_fdi::{IdentSettings, Identification, Identifier, Order};
+use markov_fdi::{IdentSettings, Identification, Identifier, Order, SlidingIdentifier};
 
 /// Arguments of `identify`.
 #[derive(Debug, Args)]
@@ -61,12 +61,28 @@ pub struct IdentifyArgs {
     /// of the model identified on the rest.
     #[arg(long)]
     holdout: Option<f64>,
+    /// With --sliding: how the windows are identified: tracked (the subspace followed
+    /// from window to window, batch where it cannot be trusted) or batch (every window
+    /// from scratch).
+    #[arg(long, value_enum, default_value = "tracked")]
+    path: PathArg,
+    /// With --sliding: print only k and h_0..h_K per window, and at the end one JSON
+    /// line on stderr with the time spent identifying (push, identify, Markov
+    /// parameters; output excluded) per window and the path counts.
+    #[arg(long, requires = "sliding")]
+    timing: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum ScalingArg {
     None,
     Rms,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum PathArg {
+    Tracked,
+    Batch,
 }
 
 #[derive(Debug, Serialize)]
@@ -86,6 +102,9 @@ struct ModelJson<'a> {
     rank: usize,
     order_criterion: OrderCriterion,
     order_gaps: &'a [f64],
+    path: IdentPath,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fallback: Option<Fallback>,
 }
 
 impl<'a> ModelJson<'a> {
@@ -108,6 +127,8 @@ impl<'a> ModelJson<'a> {
             rank: rep.rank,
             order_criterion: rep.order_criterion,
             order_gaps: &rep.order_gaps,
+            path: rep.path,
+            fallback: rep.fallback,
         }
     }
 }
@@ -302,6 +323,21 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+#[derive(Debug, Serialize)]
+struct MarkovLine<'a> {
+    k: usize,
+    markov: &'a [Vec<Vec<f64>>],
+}
+
+#[derive(Debug, Serialize)]
+struct TimingLine {
+    windows: u64,
+    identify_ns_per_window: f64,
+    tracked: u64,
+    batch: u64,
+    errors: u64,
+}
+
 fn run_sliding(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<()> {
     let window = args.window.context("--sliding needs --window T")?;
     let columns = (window + 1)
@@ -315,34 +351,81 @@ fn run_sliding(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<()> {
         })?;
     let mut settings = settings(args, window);
     settings.columns = columns;
-    let mut identifier = Identifier::new(settings)?;
+    settings.path = match args.path {
+        PathArg::Tracked => IdentPath::Tracked,
+        PathArg::Batch => IdentPath::Batch,
+    };
+    let mut identifier = SlidingIdentifier::new(settings)?;
     if data.len() < window {
         bail!(
             "the data hold {} samples, fewer than --window {window}",
             data.len()
         );
     }
+    let (m, l) = (data.n_inputs(), data.n_outputs());
+    let mut markov = Markov::new(l, m, args.markov);
+    let mut scratch = MarkovScratch::default();
+    let mut rows: Vec<Vec<Vec<f64>>> = Vec::new();
+    let (mut spent, mut windows, mut errors) = (std::time::Duration::ZERO, 0u64, 0u64);
     let mut stdout = std::io::BufWriter::new(std::io::stdout().lock());
-    for start in 0..=data.len() - window {
-        let k = start + window - 1;
-        match identifier.identify(&data.rows(start, window)) {
+    for t in 0..data.len() {
+        let sample = data.sample(t);
+        let started = std::time::Instant::now();
+        identifier.push(&sample[..m], &sample[m..])?;
+        if !identifier.is_full() {
+            continue;
+        }
+        let result = identifier.identify();
+        if args.timing {
+            if let Ok(id) = &result {
+                id.model.markov_into(&mut markov, &mut scratch);
+            }
+            spent += started.elapsed();
+            windows += 1;
+        }
+        match result {
+            Ok(_) if args.timing => {
+                rows.clear();
+                rows.extend(markov.h.iter().map(matrix_to_rows));
+                serde_json::to_writer(
+                    &mut stdout,
+                    &MarkovLine {
+                        k: t,
+                        markov: &rows,
+                    },
+                )?
+            }
             Ok(result) => serde_json::to_writer(
                 &mut stdout,
                 &SlidingLine {
-                    k,
+                    k: t,
                     model: ModelJson::new(result, args.markov),
                 },
             )?,
-            Err(err) => serde_json::to_writer(
-                &mut stdout,
-                &SlidingError {
-                    k,
-                    error: err.to_string(),
-                },
-            )?,
+            Err(err) => {
+                errors += 1;
+                serde_json::to_writer(
+                    &mut stdout,
+                    &SlidingError {
+                        k: t,
+                        error: err.to_string(),
+                    },
+                )?
+            }
         }
         writeln!(stdout)?;
     }
     stdout.flush()?;
+    if args.timing {
+        let st = identifier.stats();
+        let line = TimingLine {
+            windows,
+            identify_ns_per_window: spent.as_nanos() as f64 / windows.max(1) as f64,
+            tracked: st.tracked,
+            batch: st.batch,
+            errors,
+        };
+        eprintln!("{}", serde_json::to_string(&line)?);
+    }
     Ok(())
 }

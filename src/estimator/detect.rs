@@ -16,10 +16,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
 use crate::error::IdentError;
-use crate::ident::Identifier;
+use crate::ident::{IdentPath, SlidingIdentifier};
 use crate::model::{Markov, MarkovScratch};
 use crate::residue::Residue;
-use crate::window::SampleRows;
 
 /// The detection state of one window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -44,8 +43,17 @@ impl HealthState {
     }
 }
 
-/// Lowest consistency threshold: noise-free healthy windows sit near 1e-16.
+/// Lowest consistency threshold on the batch path: noise-free healthy windows sit near
+/// 1e-16 there.
 pub const CONSISTENCY_FLOOR: f64 = 1e-12;
+
+/// Lowest consistency threshold on the tracked path, which reads the ratio from H Hᵀ:
+/// rounding puts noise-free healthy windows near 1e-8 (largest of 2·10⁵ windows of the
+/// paper plant at j = 16, 100, 1000: 4.3e-8, 3.6e-8, 5.1e-8; `cargo run --release
+/// --example sliding_equivalence -- 200000 J 0 2000`), while the first sample after a
+/// change gives ~1e-3..1e-1 there. Without this floor a noise-free plant would raise
+/// rounding-driven alarms at the false-alarm rate.
+pub const TRACKED_CONSISTENCY_FLOOR: f64 = 1e-6;
 /// Lowest residue threshold, relative to max_k |h_k| of the nominal model.
 pub const RESIDUE_FLOOR: f64 = 1e-9;
 
@@ -69,6 +77,15 @@ pub struct Thresholds {
     pub block_rows: usize,
     /// Columns j of the identification calibrated for.
     pub columns: usize,
+    /// The identification path the statistics were calibrated on (their distributions
+    /// differ: the tracked path reads the consistency ratio from H Hᵀ). Model files
+    /// written before the tracked path existed were calibrated on the batch path.
+    #[serde(default = "batch_path")]
+    pub path: IdentPath,
+}
+
+fn batch_path() -> IdentPath {
+    IdentPath::Batch
 }
 
 impl Thresholds {
@@ -107,11 +124,17 @@ fn upper_quantile(values: &mut [f64], q: f64) -> f64 {
 /// estimate the per-window distribution directly; overlapping windows of one run are
 /// correlated over T samples and would need ~T times more of them.
 ///
+/// Each run goes through the [`SlidingIdentifier`] the service uses, on the configured
+/// path: with the tracked path every window of the 2T-sample run is identified (the
+/// first from scratch, then T slides tracked) and the statistics of the last one are
+/// kept, so that the thresholds describe a tracker in steady state.
+///
 /// # Errors
 /// The first [`IdentError`] of a healthy window (healthy data must identify).
 pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
     let det = &config.detection;
-    let mut identifier = Identifier::new(config.ident.clone())?;
+    let mut identifier = SlidingIdentifier::new(config.ident.clone())?;
+    let tracked = config.ident.path == IdentPath::Tracked;
     let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
     let big_t = identifier.window_len();
     let nominal = config.model.markov(config.markov);
@@ -131,7 +154,14 @@ pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
         .map_err(|e| IdentError::Settings(e.to_string()))?;
         // A burn-in of T samples lets the state leave x(0) = 0, as in a running plant.
         let data = plant.run(2 * big_t);
-        let id = identifier.identify(&SampleRows::new(m, l, &data))?;
+        identifier.reset();
+        for (t, row) in data.chunks_exact(m + l).enumerate() {
+            identifier.push(&row[..m], &row[m..])?;
+            if tracked && identifier.is_full() && t + 1 < 2 * big_t {
+                identifier.identify()?;
+            }
+        }
+        let id = identifier.identify()?;
         cons.push(id.report.consistency);
         id.model.markov_into(&mut markov, &mut scratch);
         residue.compute_into(&nominal, &markov);
@@ -141,13 +171,18 @@ pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
     let half = det.false_alarm / 2.0;
     Ok(Thresholds {
         false_alarm: det.false_alarm,
-        consistency: upper_quantile(&mut cons, half).max(CONSISTENCY_FLOOR),
+        consistency: upper_quantile(&mut cons, half).max(if tracked {
+            TRACKED_CONSISTENCY_FLOOR
+        } else {
+            CONSISTENCY_FLOOR
+        }),
         residue: upper_quantile(&mut res, half).max(RESIDUE_FLOOR * scale),
         windows: det.calibration_windows,
         measurement_std: config.noise.measurement_std,
         process_std: config.noise.process_std,
         block_rows: config.ident.block_rows,
         columns: config.ident.columns,
+        path: config.ident.path,
     })
 }
 
@@ -185,6 +220,7 @@ mod tests {
             process_std: 0.0,
             block_rows: 4,
             columns: 16,
+            path: IdentPath::Tracked,
         };
         assert_eq!(t.classify(1e-16, 1e-12), HealthState::Healthy);
         assert_eq!(t.classify(1e-3, 1.0), HealthState::Transient);
@@ -195,8 +231,22 @@ mod tests {
     fn noise_free_calibration_sits_on_the_floors() {
         let mut config = Config::paper();
         config.detection.calibration_windows = 2000;
+        config.ident.path = IdentPath::Batch;
         let t = calibrate(&config).unwrap();
         assert_eq!(t.consistency, CONSISTENCY_FLOOR);
+        assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
+        assert_eq!(t.path, IdentPath::Batch);
+    }
+
+    #[test]
+    fn noise_free_tracked_calibration_sits_on_its_floors() {
+        // The tracked path reads s_(r+1)/s₁ from H Hᵀ: rounding keeps it far below the
+        // floor, which in turn is far below any real change.
+        let mut config = Config::paper();
+        config.detection.calibration_windows = 2000;
+        let t = calibrate(&config).unwrap();
+        assert_eq!(t.path, IdentPath::Tracked);
+        assert_eq!(t.consistency, TRACKED_CONSISTENCY_FLOOR);
         assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
     }
 }

@@ -26,6 +26,16 @@
 //! analytic (see [`MarkovFitter::markov_and_derivative`]). A minimum on the edge of the
 //! interval stops there, as converged.
 //!
+//! **Warm start.** On a stream, consecutive windows share all but one column, so the
+//! identified ĥ moves little and so does δ̂. [`MarkovFitter::fit`] therefore starts LM
+//! from the previous δ̂ of each direction instead of the grid when ĥ changed by at most
+//! [`WARM_CHANGE`] (relative, ‖ĥ − ĥ_prev‖ / ‖ĥ‖) since the last fit, and runs the grid
+//! anyway every [`GRID_EVERY`] fits (and after [`MarkovFitter::reset`]). A larger change —
+//! a transient, an independent window — always gets the grid. Both starts end at the same
+//! minimiser unless S has two minima whose order swapped within those fits; the test
+//! `warm_start_matches_the_grid_on_streams` compares them on noise-free and noisy
+//! streams with faults.
+//!
 //! # Standard error
 //!
 //! The naive least-squares standard error, √((S(δ̂)/(N − 1)) / Σ_k ‖g_k‖²), treats the N
@@ -88,6 +98,13 @@ pub const MAX_ITERATIONS: usize = 50;
 /// The fit stops when |Δδ| ≤ `STEP_TOLERANCE` · max(|δ|, 1).
 pub const STEP_TOLERANCE: f64 = 1e-14;
 
+/// Largest relative change of ĥ since the previous fit for which LM starts from the
+/// previous δ̂ instead of the grid.
+pub const WARM_CHANGE: f64 = 1e-2;
+
+/// The grid runs at least once every this many fits.
+pub const GRID_EVERY: u32 = 64;
+
 /// The fit along one direction. Soft outcomes (no convergence, a flat direction) are
 /// reported here, not as errors.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -103,6 +120,8 @@ pub struct DirectionFit {
     pub iterations: usize,
     /// Whether the step criterion was met within [`MAX_ITERATIONS`].
     pub converged: bool,
+    /// Whether LM started from the grid (false: from the previous δ̂).
+    pub grid: bool,
 }
 
 /// Why a [`MarkovFitter`] cannot be built.
@@ -160,28 +179,124 @@ struct Direction {
     hi: f64,
 }
 
+/// Flat column-major copies of the nominal model and the per-δ work of the hot path
+/// (the products are 2×2-sized on the paper plant: plain loops beat matrix calls).
+#[derive(Debug, Clone)]
+struct Flat {
+    n: usize,
+    m: usize,
+    l: usize,
+    a: Vec<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+    /// E of each direction, flat.
+    e: Vec<Vec<f64>>,
+    a_d: Vec<f64>,
+    b_d: Vec<f64>,
+    c_d: Vec<f64>,
+    p: Vec<f64>,
+    dp: Vec<f64>,
+    p_next: Vec<f64>,
+    dp_next: Vec<f64>,
+    h: Vec<f64>,
+    dh: Vec<f64>,
+}
+
+/// h_k(δ) and dh_k/dδ for k = 1..=K along direction `d`, each passed to `per_k(k − 1,
+/// h_k, dh_k)` (flat l × m, column-major). Recursion: P₁ = B(δ), dP₁ = E_B;
+/// P_(k+1) = A(δ) P_k, dP_(k+1) = E_A P_k + A(δ) dP_k; h_k = C(δ) P_k,
+/// dh_k = E_C P_k + C(δ) dP_k. Allocation-free.
+#[inline(always)]
+fn recurse(
+    f: &mut Flat,
+    target: FaultTarget,
+    d: usize,
+    delta: f64,
+    k_max: usize,
+    mut per_k: impl FnMut(usize, &[f64], &[f64]),
+) {
+    let (n, m, l) = (f.n, f.m, f.l);
+    let e = &f.e[d];
+    f.a_d.copy_from_slice(&f.a);
+    f.b_d.copy_from_slice(&f.b);
+    f.c_d.copy_from_slice(&f.c);
+    let faulty = match target {
+        FaultTarget::A => &mut f.a_d,
+        FaultTarget::B => &mut f.b_d,
+        FaultTarget::C => &mut f.c_d,
+    };
+    for (x, &ex) in faulty.iter_mut().zip(e.iter()) {
+        *x += delta * ex;
+    }
+    f.p.copy_from_slice(&f.b_d);
+    match target {
+        FaultTarget::B => f.dp.copy_from_slice(e),
+        _ => f.dp.fill(0.0),
+    }
+    for k in 0..k_max {
+        small_mul(&mut f.h, &f.c_d, &f.p, l, n, m);
+        small_mul(&mut f.dh, &f.c_d, &f.dp, l, n, m);
+        if target == FaultTarget::C {
+            small_mul_add(&mut f.dh, e, &f.p, l, n, m);
+        }
+        per_k(k, &f.h, &f.dh);
+        if k + 1 < k_max {
+            small_mul(&mut f.p_next, &f.a_d, &f.p, n, n, m);
+            small_mul(&mut f.dp_next, &f.a_d, &f.dp, n, n, m);
+            if target == FaultTarget::A {
+                small_mul_add(&mut f.dp_next, e, &f.p, n, n, m);
+            }
+            std::mem::swap(&mut f.p, &mut f.p_next);
+            std::mem::swap(&mut f.dp, &mut f.dp_next);
+        }
+    }
+}
+
+/// out (r × c) ← x (r × k) y (k × c), column-major.
+#[inline(always)]
+fn small_mul(out: &mut [f64], x: &[f64], y: &[f64], r: usize, k: usize, c: usize) {
+    for j in 0..c {
+        for i in 0..r {
+            let mut acc = 0.0;
+            for t in 0..k {
+                acc += x[t * r + i] * y[j * k + t];
+            }
+            out[j * r + i] = acc;
+        }
+    }
+}
+
+/// out (r × c) += x (r × k) y (k × c).
+#[inline(always)]
+fn small_mul_add(out: &mut [f64], x: &[f64], y: &[f64], r: usize, k: usize, c: usize) {
+    for j in 0..c {
+        for i in 0..r {
+            let mut acc = 0.0;
+            for t in 0..k {
+                acc += x[t * r + i] * y[j * k + t];
+            }
+            out[j * r + i] += acc;
+        }
+    }
+}
+
 /// Fits δ along every configured direction to identified Markov parameters, in buffers
 /// allocated once at construction.
 #[derive(Debug, Clone)]
 pub struct MarkovFitter {
-    /// Nominal A, B, C.
-    a: DMatrix<f64>,
-    b: DMatrix<f64>,
-    c: DMatrix<f64>,
     directions: Vec<Direction>,
-    /// A(δ), B(δ), C(δ).
-    a_d: DMatrix<f64>,
-    b_d: DMatrix<f64>,
-    c_d: DMatrix<f64>,
-    /// P_k = A(δ)^(k−1) B(δ), dP_k/dδ, and the next ones (n×m each).
-    p: DMatrix<f64>,
-    dp: DMatrix<f64>,
-    p_next: DMatrix<f64>,
-    dp_next: DMatrix<f64>,
-    /// h_k(δ) and dh_k/dδ for k = 1..=K at index k − 1 (l×m each).
+    /// h_k(δ) and dh_k/dδ for k = 1..=K at index k − 1 (l×m each), for
+    /// [`MarkovFitter::markov_and_derivative`].
     h: Vec<DMatrix<f64>>,
     dh: Vec<DMatrix<f64>>,
     fits: Vec<DirectionFit>,
+    flat: Flat,
+    /// ĥ_1..ĥ_K of the current fit and of the previous one, flat (k-major).
+    target: Vec<f64>,
+    previous: Vec<f64>,
+    /// Whether `previous` holds the ĥ of a previous fit, and fits since the grid.
+    warm: bool,
+    since_grid: u32,
     /// ν, the residual degrees of freedom.
     dof: usize,
     /// t_(ν, 0.975) / z_0.975.
@@ -256,6 +371,25 @@ impl MarkovFitter {
             ssr: f64::NAN,
             iterations: 0,
             converged: false,
+            grid: false,
+        };
+        let flat = Flat {
+            n,
+            m,
+            l,
+            a: nominal.a().as_slice().to_vec(),
+            b: nominal.b().as_slice().to_vec(),
+            c: nominal.c().as_slice().to_vec(),
+            e: dirs.iter().map(|d| d.e.as_slice().to_vec()).collect(),
+            a_d: vec![0.0; n * n],
+            b_d: vec![0.0; n * m],
+            c_d: vec![0.0; l * n],
+            p: vec![0.0; n * m],
+            dp: vec![0.0; n * m],
+            p_next: vec![0.0; n * m],
+            dp_next: vec![0.0; n * m],
+            h: vec![0.0; l * m],
+            dh: vec![0.0; l * m],
         };
         let dof = (k_max * l * m).min(n * (m + l)) - 1;
         let t_factor = if dof == 0 {
@@ -266,18 +400,13 @@ impl MarkovFitter {
         Ok(Self {
             dof,
             t_factor,
-            a: nominal.a().clone(),
-            b: nominal.b().clone(),
-            c: nominal.c().clone(),
             fits: vec![unset; dirs.len()],
+            flat,
+            target: vec![0.0; k_max * l * m],
+            previous: vec![0.0; k_max * l * m],
+            warm: false,
+            since_grid: 0,
             directions: dirs,
-            a_d: DMatrix::zeros(n, n),
-            b_d: DMatrix::zeros(n, m),
-            c_d: DMatrix::zeros(l, n),
-            p: DMatrix::zeros(n, m),
-            dp: DMatrix::zeros(n, m),
-            p_next: DMatrix::zeros(n, m),
-            dp_next: DMatrix::zeros(n, m),
             h: vec![DMatrix::zeros(l, m); k_max],
             dh: vec![DMatrix::zeros(l, m); k_max],
         })
@@ -286,6 +415,32 @@ impl MarkovFitter {
     /// K, the number of Markov parameters fitted.
     pub fn k_max(&self) -> usize {
         self.h.len()
+    }
+
+    /// Bytes of the buffers.
+    pub fn state_bytes(&self) -> usize {
+        let f = &self.flat;
+        let flat = f.a.len()
+            + f.b.len()
+            + f.c.len()
+            + f.e.iter().map(Vec::len).sum::<usize>()
+            + f.a_d.len()
+            + f.b_d.len()
+            + f.c_d.len()
+            + 4 * f.p.len()
+            + 2 * f.h.len()
+            + self.target.len()
+            + self.previous.len();
+        let mats = self
+            .h
+            .iter()
+            .chain(&self.dh)
+            .map(|m| m.len())
+            .sum::<usize>()
+            + self.directions.iter().map(|d| d.e.len()).sum::<usize>();
+        (flat + mats) * std::mem::size_of::<f64>()
+            + self.fits.len() * std::mem::size_of::<DirectionFit>()
+            + std::mem::size_of::<Self>()
     }
 
     /// The latest fits, one per direction (NaN before the first [`MarkovFitter::fit`]).
@@ -309,63 +464,55 @@ impl MarkovFitter {
         (&self.h, &self.dh)
     }
 
-    /// Fill `h` and `dh` at δ along direction `d`. Allocation-free.
+    /// Fill `h` and `dh` at δ along direction `d` (the same recursion as the fit).
     fn evaluate(&mut self, d: usize, delta: f64) {
-        let dir = &self.directions[d];
-        let e = &dir.e;
-        self.a_d.copy_from(&self.a);
-        self.b_d.copy_from(&self.b);
-        self.c_d.copy_from(&self.c);
-        let faulty = match dir.target {
-            FaultTarget::A => &mut self.a_d,
-            FaultTarget::B => &mut self.b_d,
-            FaultTarget::C => &mut self.c_d,
-        };
-        for (x, &ex) in faulty.iter_mut().zip(e.iter()) {
-            *x += delta * ex;
-        }
-        self.p.copy_from(&self.b_d);
-        match dir.target {
-            FaultTarget::B => self.dp.copy_from(e),
-            _ => self.dp.fill(0.0),
-        }
         let k_max = self.h.len();
-        for k in 0..k_max {
-            self.h[k].gemm(1.0, &self.c_d, &self.p, 0.0);
-            self.dh[k].gemm(1.0, &self.c_d, &self.dp, 0.0);
-            if dir.target == FaultTarget::C {
-                self.dh[k].gemm(1.0, e, &self.p, 1.0);
-            }
-            if k + 1 < k_max {
-                self.p_next.gemm(1.0, &self.a_d, &self.p, 0.0);
-                self.dp_next.gemm(1.0, &self.a_d, &self.dp, 0.0);
-                if dir.target == FaultTarget::A {
-                    self.dp_next.gemm(1.0, e, &self.p, 1.0);
-                }
-                std::mem::swap(&mut self.p, &mut self.p_next);
-                std::mem::swap(&mut self.dp, &mut self.dp_next);
-            }
-        }
+        let (h, dh) = (&mut self.h, &mut self.dh);
+        recurse(
+            &mut self.flat,
+            self.directions[d].target,
+            d,
+            delta,
+            k_max,
+            |k, hk, dhk| {
+                h[k].as_mut_slice().copy_from_slice(hk);
+                dh[k].as_mut_slice().copy_from_slice(dhk);
+            },
+        );
     }
 
-    /// S(δ), Σ g·r and Σ g² along direction `d` against ĥ (`identified.h[k]`).
-    fn objective(&mut self, d: usize, delta: f64, identified: &Markov) -> Eval {
-        self.evaluate(d, delta);
+    /// S(δ), Σ g·r and Σ g² along direction `d` against ĥ (`target`).
+    fn objective(&mut self, d: usize, delta: f64) -> Eval {
         let mut out = Eval {
             s: 0.0,
             jtr: 0.0,
             jtj: 0.0,
         };
-        for (k, (h, dh)) in self.h.iter().zip(&self.dh).enumerate() {
-            let h_hat = &identified.h[k + 1];
-            for ((&hh, &hk), &g) in h_hat.iter().zip(h.iter()).zip(dh.iter()) {
-                let r = hh - hk;
-                out.s += r * r;
-                out.jtr += g * r;
-                out.jtj += g * g;
-            }
-        }
+        let lm = self.flat.l * self.flat.m;
+        let target = &self.target;
+        recurse(
+            &mut self.flat,
+            self.directions[d].target,
+            d,
+            delta,
+            self.h.len(),
+            |k, h, dh| {
+                let h_hat = &target[k * lm..(k + 1) * lm];
+                for ((&hh, &hk), &g) in h_hat.iter().zip(h).zip(dh) {
+                    let r = hh - hk;
+                    out.s += r * r;
+                    out.jtr += g * r;
+                    out.jtj += g * g;
+                }
+            },
+        );
         out
+    }
+
+    /// Forget the previous fit: the next [`MarkovFitter::fit`] starts every direction
+    /// from the grid (e.g. after a gap in the stream).
+    pub fn reset(&mut self) {
+        self.warm = false;
     }
 
     /// Fit every direction to ĥ_1..ĥ_K (`identified.h[1..=K]`); one [`DirectionFit`] per
@@ -388,24 +535,46 @@ impl MarkovFitter {
             "identified Markov parameters are not {:?}",
             self.h[0].shape()
         );
-        for d in 0..self.directions.len() {
-            self.fits[d] = self.fit_one(d, identified);
+        let lm = self.flat.l * self.flat.m;
+        for k in 0..k_max {
+            self.target[k * lm..(k + 1) * lm].copy_from_slice(identified.h[k + 1].as_slice());
         }
+        let (mut change2, mut norm2) = (0.0, 0.0);
+        for (x, y) in self.target.iter().zip(&self.previous) {
+            change2 += (x - y) * (x - y);
+            norm2 += x * x;
+        }
+        let warm = self.warm
+            && self.since_grid + 1 < GRID_EVERY
+            && change2 <= WARM_CHANGE * WARM_CHANGE * norm2;
+        self.since_grid = if warm { self.since_grid + 1 } else { 0 };
+        for d in 0..self.directions.len() {
+            let start = self.fits[d].delta;
+            let start = (warm && start.is_finite()).then_some(start);
+            self.fits[d] = self.fit_one(d, start);
+        }
+        self.previous.copy_from_slice(&self.target);
+        self.warm = self.fits.iter().all(|f| f.delta.is_finite());
         &self.fits
     }
 
-    /// Grid start, then 1-D Levenberg–Marquardt clamped to [lo, hi].
-    fn fit_one(&mut self, d: usize, identified: &Markov) -> DirectionFit {
+    /// Grid start (or `start`), then 1-D Levenberg–Marquardt clamped to [lo, hi].
+    fn fit_one(&mut self, d: usize, start: Option<f64>) -> DirectionFit {
         let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
         let mut delta = f64::NAN;
-        let mut best = f64::INFINITY;
-        for g in 0..GRID_POINTS {
-            let t = g as f64 / (GRID_POINTS - 1) as f64;
-            let x = lo + t * (hi - lo);
-            let s = self.objective(d, x, identified).s;
-            if s < best {
-                best = s;
-                delta = x;
+        let grid = start.is_none();
+        if let Some(x) = start {
+            delta = x.clamp(lo, hi);
+        } else {
+            let mut best = f64::INFINITY;
+            for g in 0..GRID_POINTS {
+                let t = g as f64 / (GRID_POINTS - 1) as f64;
+                let x = lo + t * (hi - lo);
+                let s = self.objective(d, x).s;
+                if s < best {
+                    best = s;
+                    delta = x;
+                }
             }
         }
         if delta.is_nan() {
@@ -416,9 +585,10 @@ impl MarkovFitter {
                 ssr: f64::NAN,
                 iterations: 0,
                 converged: false,
+                grid,
             };
         }
-        let mut cur = self.objective(d, delta, identified);
+        let mut cur = self.objective(d, delta);
         // μ in the units of Σ g²; a direction that does not move h (Σ g² = 0) is flat.
         let mut mu = 1e-3 * cur.jtj;
         let mut iterations = 0;
@@ -432,7 +602,7 @@ impl MarkovFitter {
                 break;
             }
             iterations += 1;
-            let next = self.objective(d, cand, identified);
+            let next = self.objective(d, cand);
             if next.s <= cur.s {
                 delta = cand;
                 cur = next;
@@ -447,6 +617,7 @@ impl MarkovFitter {
             ssr: cur.s,
             iterations,
             converged,
+            grid,
         }
     }
 

@@ -242,6 +242,16 @@ impl FaultModel {
                 )));
             }
         }
+        if self.thresholds.path != config.ident.path {
+            return Err(ModelFileError::Identification(format!(
+                "the thresholds were calibrated on the {} identification path, the config \
+                 uses the {} path; retrain (`markov-fdi train`) or set \
+                 [identification] path = \"{}\"",
+                self.thresholds.path.as_str(),
+                config.ident.path.as_str(),
+                self.thresholds.path.as_str()
+            )));
+        }
         let id = &self.identification;
         if id.block_rows != config.ident.block_rows || id.columns != config.ident.columns {
             return Err(ModelFileError::Identification(format!(

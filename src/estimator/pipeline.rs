@@ -14,11 +14,10 @@ use crate::estimator::detect::{HealthState, Thresholds, residue_norm};
 use crate::estimator::fit::{DirectionFit, FitError, MarkovFitter};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
 use crate::estimator::sbt::features_into;
-use crate::ident::Identifier;
+use crate::ident::{IdentPath, SlidingIdentifier, SlidingStats};
 use crate::model::{Markov, MarkovScratch};
 use crate::nn::Mlp;
 use crate::residue::Residue;
-use crate::window::Window;
 
 /// A list of K matrices of one shape, stored flat (k-major, row-major) and serialised
 /// as nested arrays `[[[..]..]..]`, one l×m array per k.
@@ -98,6 +97,10 @@ pub struct Estimate {
     pub consistency: Option<f64>,
     /// Order of the identified model.
     pub n: Option<usize>,
+    /// Which computation identified this window: "tracked" (the subspace followed from
+    /// the previous window) or "batch" (SVD from scratch: the first window, or where the
+    /// tracked one could not be trusted).
+    pub path: Option<IdentPath>,
     /// Identified h_0..h_K (h_0 = D), each l×m.
     pub markov: Option<MatrixList>,
     /// Residues R_1..R_K = h_k(nominal) − ĥ_k, each l×m.
@@ -149,8 +152,7 @@ pub enum EstimatorError {
 /// The diagnosis state of one plant.
 #[derive(Debug)]
 pub struct Estimator {
-    window: Window,
-    identifier: Identifier,
+    identifier: SlidingIdentifier,
     nominal: Markov,
     markov: Markov,
     scratch: MarkovScratch,
@@ -174,7 +176,7 @@ impl Estimator {
     /// [`EstimatorError`] when the model file does not fit the config.
     pub fn new(config: &Config, model: &FaultModel) -> Result<Self, EstimatorError> {
         model.check_against(config)?;
-        let identifier = Identifier::new(config.ident.clone())?;
+        let identifier = SlidingIdentifier::new(config.ident.clone())?;
         let (m, l, k) = (
             config.model.n_inputs(),
             config.model.n_outputs(),
@@ -185,7 +187,6 @@ impl Estimator {
         let ranges: Vec<(f64, f64)> = config.faults.iter().map(|f| f.range).collect();
         let fitter = MarkovFitter::new(&config.model, &directions, &ranges, k_fit)?;
         Ok(Self {
-            window: Window::new(m, l, identifier.window_len()),
             identifier,
             nominal: config.model.markov(k_fit),
             markov: Markov::new(l, m, k_fit),
@@ -213,17 +214,37 @@ impl Estimator {
 
     /// Samples held (up to the window length T).
     pub fn window_fill(&self) -> usize {
-        crate::window::Samples::len(&self.window)
+        self.identifier.window_fill()
     }
 
     /// Window length T.
     pub fn window_len(&self) -> usize {
-        self.window.capacity()
+        self.identifier.window_len()
+    }
+
+    /// Which path identified the windows so far (counters of the identifier).
+    pub fn ident_stats(&self) -> &SlidingStats {
+        self.identifier.stats()
+    }
+
+    /// Bytes of per-plant state (identification buffers, fit, networks, message).
+    pub fn state_bytes(&self) -> usize {
+        let f = std::mem::size_of::<f64>();
+        let markov = self.markov.h.len() * self.markov.h.first().map_or(0, |h| h.len());
+        let nominal = self.nominal.h.len() * self.nominal.h.first().map_or(0, |h| h.len());
+        let residue = self.residue.r.len() * self.residue.r.first().map_or(0, |h| h.len());
+        let nets: usize = self.networks.iter().map(Mlp::parameter_count).sum();
+        self.identifier.state_bytes()
+            + (markov + nominal + residue + nets + self.features.capacity()) * f
+            + self.fitter.state_bytes()
+            + 2 * (markov + residue) * f
+            + std::mem::size_of::<Self>()
     }
 
     /// Forget the window (e.g. after a gap in the sample stream).
     pub fn reset(&mut self) {
-        self.window.clear();
+        self.identifier.reset();
+        self.fitter.reset();
     }
 
     /// Take sample `k` and return the Estimate of the window ending at it.
@@ -233,24 +254,26 @@ impl Estimator {
     /// enter the window; the window is then unchanged. An identification failure is not
     /// an error: the Estimate carries it in `error`.
     pub fn push(&mut self, k: u64, u: &[f64], y: &[f64]) -> Result<&Estimate, IdentError> {
-        self.window.push(u, y)?;
+        self.identifier.push(u, y)?;
         let est = &mut self.estimate;
         est.k = k;
         est.error = None;
-        if !self.window.is_full() {
+        if !self.identifier.is_full() {
             clear_numbers(est, &mut self.spare);
             return Ok(&self.estimate);
         }
-        let result = match self.identifier.identify(&self.window) {
+        let result = match self.identifier.identify() {
             Ok(r) => r,
             Err(e) => {
                 clear_numbers(est, &mut self.spare);
                 est.error = Some(e.to_string());
+                self.fitter.reset();
                 return Ok(&self.estimate);
             }
         };
         let consistency = result.report.consistency;
         est.n = Some(result.report.n_states);
+        est.path = Some(result.report.path);
         result
             .model
             .markov_into(&mut self.markov, &mut self.scratch);
@@ -331,6 +354,7 @@ fn clear_numbers(est: &mut Estimate, spare: &mut [MatrixList; 2]) {
     est.state = None;
     est.consistency = None;
     est.n = None;
+    est.path = None;
     if let Some(b) = est.markov.take() {
         spare[0] = b;
     }

@@ -39,8 +39,16 @@
 //! one LTI system of order ≤ n, and leaves zero from the first sample after a change.
 
 mod settings;
+pub mod sliding;
+mod tracker;
 
-pub use settings::{DEFAULT_RANK_TOLERANCE, IdentSettings, Order, Scaling};
+pub use settings::{
+    DEFAULT_RANK_TOLERANCE, DEFAULT_TRACKING_ABSOLUTE_TOLERANCE, DEFAULT_TRACKING_ILL_SEPARATED,
+    DEFAULT_TRACKING_MAX_STEPS, DEFAULT_TRACKING_REFRESH_INTERVAL,
+    DEFAULT_TRACKING_RELATIVE_TOLERANCE, IdentPath, IdentSettings, Order, Scaling,
+    TrackingSettings,
+};
+pub use sliding::{Fallback, SlidingIdentifier, SlidingStats, TrackingReport};
 
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
@@ -85,6 +93,14 @@ pub struct IdentReport {
     pub order_criterion: OrderCriterion,
     /// For automatic order: s_(2mi+k) / s_(2mi+k+1) for k = 1..=max order (the evidence).
     pub order_gaps: Vec<f64>,
+    /// Which computation produced this model. The batch path reports every singular
+    /// value and the rank; the tracked path (see [`sliding`]) reports estimates of
+    /// s₁..s_(r+1) only, and `rank` = r.
+    pub path: IdentPath,
+    /// The tracked path: steps and the bound on the subspace angle it reached.
+    pub tracking: Option<TrackingReport>,
+    /// A sliding identifier that used the batch path: why.
+    pub fallback: Option<Fallback>,
 }
 
 /// The latest identified model and its report, owned by the [`Identifier`].
@@ -111,6 +127,14 @@ struct Workspace {
     s2: DVector<f64>,
     /// 𝒯 = Uqᵀ U12ᵀ.
     t: DMatrix<f64>,
+    /// W = U[:, 0:r] S11.
+    w: DMatrix<f64>,
+    ls: LsWorkspace,
+}
+
+/// Buffers of the least-squares step shared by the batch and the tracked paths.
+#[derive(Debug, Default)]
+pub(crate) struct LsWorkspace {
     /// Transposed right-hand side of the least squares, its rotations, singular values.
     rhs_t: DMatrix<f64>,
     v3: DMatrix<f64>,
@@ -151,6 +175,9 @@ impl Identifier {
             order_gap: f64::NAN,
             order_criterion: OrderCriterion::Given,
             order_gaps: Vec::with_capacity(settings.max_order()),
+            path: IdentPath::Batch,
+            tracking: None,
+            fallback: None,
         };
         Ok(Self {
             ws: Workspace {
@@ -178,6 +205,22 @@ impl Identifier {
     /// The last successful identification (zeros before the first).
     pub fn last(&self) -> &Identification {
         &self.result
+    }
+
+    /// The last identification, to annotate its report.
+    pub(crate) fn last_mut(&mut self) -> &mut Identification {
+        &mut self.result
+    }
+
+    /// U of the last identified H (of the channel-scaled H with scaling) and its
+    /// singular values: what the tracked path starts from.
+    pub(crate) fn left_singular(&self) -> (&DMatrix<f64>, &DVector<f64>) {
+        (&self.ws.u, &self.ws.s)
+    }
+
+    /// The channel scales of the last identification.
+    pub(crate) fn scales(&self) -> &[f64] {
+        &self.ws.scale
     }
 
     /// Identify from the most recent T samples of `data`.
@@ -227,6 +270,9 @@ impl Identifier {
         jacobi_svd(&mut ws.ht, j.min(2 * p), &mut ws.u, &mut ws.s);
 
         let report = &mut self.result.report;
+        report.path = IdentPath::Batch;
+        report.tracking = None;
+        report.fallback = None;
         report.singular_values.clear();
         report.singular_values.extend(ws.s.iter());
         let s1 = ws.s[0];
@@ -310,75 +356,114 @@ impl Identifier {
             }
         }
 
-        // Least squares  X · RHS = LHS  with W[k, col] = U[k, col] s_col.
-        let (u, s, t) = (&ws.u, &ws.s, &ws.t);
-        let w = |k: usize, col: usize| u[(k, col)] * s[col];
-        ensure_shape(&mut ws.rhs_t, r, n + m);
-        ensure_shape(&mut ws.lhs, n + l, r);
+        // W = U[:, 0:r] S11, then the least squares for [A B; C D].
+        ensure_shape(&mut ws.w, 2 * p, r);
         for col in 0..r {
-            for a in 0..n {
-                let (mut past, mut shifted) = (0.0, 0.0);
-                for k in 0..p {
-                    past += t[(a, k)] * w(k, col);
-                    shifted += t[(a, k)] * w(m + l + k, col);
-                }
-                ws.rhs_t[(col, a)] = past;
-                ws.lhs[(a, col)] = shifted;
-            }
-            for c in 0..m {
-                ws.rhs_t[(col, n + c)] = w(p + c, col);
-            }
-            for o in 0..l {
-                ws.lhs[(n + o, col)] = w(p + m + o, col);
+            for k in 0..2 * p {
+                ws.w[(k, col)] = ws.u[(k, col)] * ws.s[col];
             }
         }
-        ensure_shape(&mut ws.v3, n + m, n + m);
-        ensure_len(&mut ws.s3, n + m);
-        jacobi_svd(&mut ws.rhs_t, r, &mut ws.v3, &mut ws.s3);
-        let (s_max, s_min) = (ws.s3[0], ws.s3[n + m - 1]);
-        report.ls_condition = s_max / s_min;
-        if s_min.is_nan() || s_min <= (r as f64) * f64::EPSILON * s_max {
-            return Err(IdentError::Singular {
-                condition: report.ls_condition,
-            });
-        }
-        // RHSᵀ = G Σ⁻¹ · Σ V3ᵀ with G = rhs_t after rotation, so X = LHS G Σ⁻² V3ᵀ.
-        ensure_shape(&mut ws.y, n + l, n + m);
-        ws.y.gemm(1.0, &ws.lhs, &ws.rhs_t, 0.0);
-        for c in 0..n + m {
-            let inv = 1.0 / (ws.s3[c] * ws.s3[c]);
-            ws.y.column_mut(c).scale_mut(inv);
-        }
-        ensure_shape(&mut ws.x, n + l, n + m);
-        for row in 0..n + l {
-            for col in 0..n + m {
-                ws.x[(row, col)] = (0..n + m).map(|k| ws.y[(row, k)] * ws.v3[(col, k)]).sum();
-            }
-        }
-
-        let model = &mut self.result.model;
-        model.reshape(n, m, l);
-        let (a_out, b_out, c_out, d_out) = model.parts_mut();
-        let scale = &ws.scale;
-        let x = &ws.x;
-        for row in 0..n {
-            for col in 0..n {
-                a_out[(row, col)] = x[(row, col)];
-            }
-            for c in 0..m {
-                b_out[(row, c)] = x[(row, n + c)] / scale[c];
-            }
-        }
-        for o in 0..l {
-            for col in 0..n {
-                c_out[(o, col)] = scale[m + o] * x[(n + o, col)];
-            }
-            for c in 0..m {
-                d_out[(o, c)] = scale[m + o] * x[(n + o, n + c)] / scale[c];
-            }
-        }
+        least_squares(
+            &mut ws.ls,
+            &ws.w,
+            &ws.t,
+            (m, l, i, n),
+            &ws.scale,
+            &mut self.result.model,
+            report,
+        )?;
         Ok(&self.result)
     }
+}
+
+/// The least-squares step shared by both paths:
+///
+/// ```text
+/// [ 𝒯 W[(m+l) : p+(m+l), :] ]   [A B] [ 𝒯 W[0:p, :]   ]
+/// [ W[p+m : p+m+l, :]       ] = [C D] [ W[p : p+m, :] ]
+/// ```
+///
+/// from W (rows 0..p+m+l are read) and 𝒯 (n × p), then (A, B, C, D) mapped back through the
+/// channel scales into `model`. The solution only depends on the row space of 𝒯 up to an
+/// invertible n × n factor (a change of state coordinates) and on W up to an orthogonal
+/// factor on the right, which is what lets the tracked path feed it its own bases.
+///
+/// # Errors
+/// [`IdentError::Singular`] when the right-hand factor is numerically singular.
+pub(crate) fn least_squares(
+    ls: &mut LsWorkspace,
+    w: &DMatrix<f64>,
+    t: &DMatrix<f64>,
+    (m, l, i, n): (usize, usize, usize, usize),
+    scale: &[f64],
+    model: &mut StateSpace,
+    report: &mut IdentReport,
+) -> Result<(), IdentError> {
+    let p = (m + l) * i;
+    let r = w.ncols();
+    ensure_shape(&mut ls.rhs_t, r, n + m);
+    ensure_shape(&mut ls.lhs, n + l, r);
+    for col in 0..r {
+        for a in 0..n {
+            let (mut past, mut shifted) = (0.0, 0.0);
+            for k in 0..p {
+                past += t[(a, k)] * w[(k, col)];
+                shifted += t[(a, k)] * w[(m + l + k, col)];
+            }
+            ls.rhs_t[(col, a)] = past;
+            ls.lhs[(a, col)] = shifted;
+        }
+        for c in 0..m {
+            ls.rhs_t[(col, n + c)] = w[(p + c, col)];
+        }
+        for o in 0..l {
+            ls.lhs[(n + o, col)] = w[(p + m + o, col)];
+        }
+    }
+    ensure_shape(&mut ls.v3, n + m, n + m);
+    ensure_len(&mut ls.s3, n + m);
+    jacobi_svd(&mut ls.rhs_t, r, &mut ls.v3, &mut ls.s3);
+
+    let (s_max, s_min) = (ls.s3[0], ls.s3[n + m - 1]);
+    report.ls_condition = s_max / s_min;
+    if s_min.is_nan() || s_min <= (r as f64) * f64::EPSILON * s_max {
+        return Err(IdentError::Singular {
+            condition: report.ls_condition,
+        });
+    }
+    // RHSᵀ = G Σ⁻¹ · Σ V3ᵀ with G = rhs_t after rotation, so X = LHS G Σ⁻² V3ᵀ.
+    ensure_shape(&mut ls.y, n + l, n + m);
+    ls.y.gemm(1.0, &ls.lhs, &ls.rhs_t, 0.0);
+    for c in 0..n + m {
+        let inv = 1.0 / (ls.s3[c] * ls.s3[c]);
+        ls.y.column_mut(c).scale_mut(inv);
+    }
+    ensure_shape(&mut ls.x, n + l, n + m);
+    for row in 0..n + l {
+        for col in 0..n + m {
+            ls.x[(row, col)] = (0..n + m).map(|k| ls.y[(row, k)] * ls.v3[(col, k)]).sum();
+        }
+    }
+    model.reshape(n, m, l);
+    let (a_out, b_out, c_out, d_out) = model.parts_mut();
+    let x = &ls.x;
+    for row in 0..n {
+        for col in 0..n {
+            a_out[(row, col)] = x[(row, col)];
+        }
+        for c in 0..m {
+            b_out[(row, c)] = x[(row, n + c)] / scale[c];
+        }
+    }
+    for o in 0..l {
+        for col in 0..n {
+            c_out[(o, col)] = scale[m + o] * x[(n + o, col)];
+        }
+        for c in 0..m {
+            d_out[(o, c)] = scale[m + o] * x[(n + o, n + c)] / scale[c];
+        }
+    }
+    Ok(())
 }
 
 /// Per-channel scale factors (1, or the RMS over the window) and the finiteness check.

@@ -65,6 +65,79 @@ pub enum Scaling {
     Rms,
 }
 
+/// Which computation identifies the windows of a stream ([`crate::ident::SlidingIdentifier`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IdentPath {
+    /// Track the signal subspace of H Hᵀ from one window to the next (cost flat in j), and
+    /// fall back to the batch computation wherever the tracked one cannot be trusted (see
+    /// [`crate::ident::sliding`]). Needs a fixed order.
+    #[default]
+    Tracked,
+    /// Householder + Jacobi SVD of every window from scratch.
+    Batch,
+}
+
+impl IdentPath {
+    /// The name used in messages and config: "tracked" or "batch".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            IdentPath::Tracked => "tracked",
+            IdentPath::Batch => "batch",
+        }
+    }
+}
+
+/// Tuning of the tracked path ([`IdentPath::Tracked`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackingSettings {
+    /// Most subspace-iteration steps per sample before the sample falls back to batch.
+    pub max_steps: usize,
+    /// Relative tolerance: the bound on the tracked subspace's angle must be below
+    /// `relative_tolerance · s_(r+1)/s_r` (a fraction of the subspace's own statistical
+    /// spread under noise) or below `absolute_tolerance`, whichever is larger.
+    pub relative_tolerance: f64,
+    /// Absolute tolerance on the angle bound (noise-free data).
+    pub absolute_tolerance: f64,
+    /// A window whose s_(r+1)/s_r is at least this has no gap at the order: it does not
+    /// hold an order-n system (a change inside it, or noise at the signal's level), its
+    /// r-dimensional dominant subspace is ill-determined for any computation, and the
+    /// tracked result is accepted, marked not converged, instead of falling back to the
+    /// batch path.
+    pub ill_separated: f64,
+    /// Every this many tracked samples, the window is also identified by the batch
+    /// computation, the difference of the Markov parameters is recorded, and the tracker
+    /// restarts from the batch subspace (0: never).
+    pub refresh_interval: u64,
+}
+
+/// Default [`TrackingSettings::max_steps`].
+pub const DEFAULT_TRACKING_MAX_STEPS: usize = 6;
+/// Default [`TrackingSettings::relative_tolerance`]: the tracking error stays three orders
+/// below the statistical error of the subspace under noise.
+pub const DEFAULT_TRACKING_RELATIVE_TOLERANCE: f64 = 1e-3;
+/// Default [`TrackingSettings::absolute_tolerance`]: noise-free windows converge in one
+/// step to ~1e-13 at the paper's sizes; 1e-11 keeps the Markov parameters within ~1e-10
+/// of the batch computation.
+pub const DEFAULT_TRACKING_ABSOLUTE_TOLERANCE: f64 = 1e-11;
+/// Default [`TrackingSettings::ill_separated`]: subspace iteration gains less than a
+/// factor 9 per step there.
+pub const DEFAULT_TRACKING_ILL_SEPARATED: f64 = 1.0 / 3.0;
+/// Default [`TrackingSettings::refresh_interval`].
+pub const DEFAULT_TRACKING_REFRESH_INTERVAL: u64 = 10_000;
+
+impl Default for TrackingSettings {
+    fn default() -> Self {
+        Self {
+            max_steps: DEFAULT_TRACKING_MAX_STEPS,
+            relative_tolerance: DEFAULT_TRACKING_RELATIVE_TOLERANCE,
+            absolute_tolerance: DEFAULT_TRACKING_ABSOLUTE_TOLERANCE,
+            ill_separated: DEFAULT_TRACKING_ILL_SEPARATED,
+            refresh_interval: DEFAULT_TRACKING_REFRESH_INTERVAL,
+        }
+    }
+}
+
 /// Everything the identification needs to know before it sees data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct IdentSettings {
@@ -82,6 +155,11 @@ pub struct IdentSettings {
     pub rank_tolerance: f64,
     /// Channel scaling.
     pub scaling: Scaling,
+    /// How a stream's windows are identified (the batch [`crate::ident::Identifier`]
+    /// ignores it).
+    pub path: IdentPath,
+    /// Tuning of the tracked path.
+    pub tracking: TrackingSettings,
 }
 
 /// Default relative rank tolerance. Noise-free data put the null singular values of H
@@ -107,6 +185,8 @@ impl IdentSettings {
             order,
             rank_tolerance: DEFAULT_RANK_TOLERANCE,
             scaling: Scaling::None,
+            path: IdentPath::default(),
+            tracking: TrackingSettings::default(),
         }
     }
 
@@ -164,6 +244,19 @@ impl IdentSettings {
                 "rank tolerance {} must lie in (0, 1)",
                 self.rank_tolerance
             ));
+        }
+        let t = &self.tracking;
+        if t.max_steps == 0 {
+            return bad("tracking max_steps must be at least 1".into());
+        }
+        for (name, v) in [
+            ("relative_tolerance", t.relative_tolerance),
+            ("absolute_tolerance", t.absolute_tolerance),
+            ("ill_separated", t.ill_separated),
+        ] {
+            if !(v > 0.0 && v < 1.0) {
+                return bad(format!("tracking {name} {v} must lie in (0, 1)"));
+            }
         }
         let (m, l, i) = (self.n_inputs, self.n_outputs, self.block_rows);
         let n = match self.order {

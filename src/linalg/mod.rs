@@ -1,11 +1,20 @@
 //! Small dense kernels that work in caller-owned buffers, so that the per-sample path
-//! allocates nothing: Householder triangularisation and a one-sided Jacobi SVD.
+//! allocates nothing: Householder triangularisation and a one-sided Jacobi SVD (batch
+//! path), and column-major slice kernels (module `kernels`: products, Gram–Schmidt,
+//! Cholesky, a small symmetric eigen-solver) for the tracked path.
 //!
 //! nalgebra's own `SVD` allocates its factors on every call; these kernels are a few dozen
 //! lines, accurate to the last digits (one-sided Jacobi has high relative accuracy), and
 //! fast at the sizes identification uses (a few dozen columns).
 
 use nalgebra::{DMatrix, DVector};
+
+mod kernels;
+
+pub use kernels::{
+    axpy, cholesky, cholesky_solve, dot_fast, gram, mat_mul, mat_mul_lower, mat_tmul,
+    orthonormalize, project_out, symmetric_eigen,
+};
 
 /// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
 pub fn ensure_shape(m: &mut DMatrix<f64>, rows: usize, cols: usize) {

@@ -1,0 +1,178 @@
+//! The tracked path against the batch computation over a long stream: at every slide the
+//! window is identified both ways and their Markov parameters compared.
+//!
+//! Scenario: the paper plant with input uniform in [0, 1) and a fault on `a_row1` whose
+//! δ jumps to a new value drawn in the stable interval (−1.25, 0.40) every `hold` samples
+//! (so every window is either one LTI system, or a transient holding two).
+//!
+//! Printed per case: slides, the tracked / batch path counts (and batch reasons), the
+//! largest and median relative difference max_k |ĥ_k(tracked) − ĥ_k(batch)| / max(1,
+//! max_k |ĥ_k(batch)|), k = 0..K, over windows holding one system and over transient
+//! windows; under noise also the error against the true h_k of both paths; and the
+//! tracked path's and the batch path's time per slide.
+//!
+//! Run: `cargo run --release --example sliding_equivalence -- [slides] [j] [sigma] [hold]`
+//! (defaults 100000, 16, 0, 200). The README's 10⁶-slide figures:
+//! `cargo run --release --example sliding_equivalence -- 1000000 16 0`, `… 1000000 100 0.01`.
+
+use std::time::Instant;
+
+use markov_fdi::excitation::Excitation;
+use markov_fdi::fault::FaultDirection;
+use markov_fdi::model::MarkovScratch;
+use markov_fdi::sim::{Noise, Plant, paper_model};
+use markov_fdi::{IdentSettings, Identifier, Markov, Order, SlidingIdentifier};
+use rand::{Rng, SeedableRng};
+
+const K: usize = 8;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let slides: usize = args.next().map_or(Ok(100_000), |a| a.parse())?;
+    let j: usize = args.next().map_or(Ok(16), |a| a.parse())?;
+    let sigma: f64 = args.next().map_or(Ok(0.0), |a| a.parse())?;
+    let hold: usize = args.next().map_or(Ok(200), |a| a.parse())?;
+    let nominal = paper_model();
+    let dir = FaultDirection::a_row1(&nominal)?;
+    let mut plant = Plant::new(
+        nominal.clone(),
+        vec![dir.clone()],
+        Excitation::Uniform {
+            low: std::env::var("INPUT_LOW").map_or(Ok(0.0), |v| v.parse())?,
+            high: 1.0,
+        },
+        Noise {
+            process_std: 0.0,
+            measurement_std: sigma,
+        },
+        1,
+    )?;
+    let settings = IdentSettings::new(1, 1, 4, j, Order::Fixed(2));
+    let big_t = settings.window_len();
+    let mut sliding = SlidingIdentifier::new(settings.clone())?;
+    let mut batch = Identifier::new(settings)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let (mut mt, mut mb, mut truth) = (
+        Markov::new(1, 1, K),
+        Markov::new(1, 1, K),
+        Markov::new(1, 1, K),
+    );
+    let mut scratch = MarkovScratch::default();
+    let (mut lti, mut transient) = (Vec::new(), Vec::new());
+    let (mut cons_lti, mut cons_first) = (Vec::new(), Vec::new());
+    let (mut err_tracked, mut err_batch) = (Vec::new(), Vec::new());
+    let (mut t_tracked, mut t_batch) = (0.0f64, 0.0f64);
+    let mut last_change = 0usize;
+    let mut delta = 0.0;
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let total = slides + big_t;
+    // COMPARE=0 skips the batch computation (to profile the sliding path alone).
+    let compare = std::env::var("COMPARE").map_or(true, |v| v != "0");
+    for k in 0..total {
+        if k > 0 && k % hold == 0 {
+            delta = rng.random_range(-1.25..0.40);
+            plant.set_fault("a_row1", delta)?;
+            last_change = k;
+        }
+        plant.step(&mut u, &mut y);
+        let t0 = Instant::now();
+        sliding.push(&u, &y)?;
+        if !sliding.is_full() {
+            continue;
+        }
+        let id = sliding.identify()?;
+        id.model.markov_into(&mut mt, &mut scratch);
+        let consistency = id.report.consistency;
+        if last_change + big_t <= k + 1 {
+            cons_lti.push(consistency);
+        } else if k == last_change + 1 {
+            cons_first.push(consistency);
+        }
+        t_tracked += t0.elapsed().as_secs_f64();
+        if !compare {
+            continue;
+        }
+        let t1 = Instant::now();
+        let b = batch.identify(&sliding.window())?;
+        b.model.markov_into(&mut mb, &mut scratch);
+        t_batch += t1.elapsed().as_secs_f64();
+        let scale = mb.h.iter().map(|h| h.amax()).fold(1.0, f64::max);
+        let diff =
+            mt.h.iter()
+                .zip(&mb.h)
+                .map(|(a, b)| (a - b).amax())
+                .fold(0.0, f64::max)
+                / scale;
+        // The window holds samples k − T + 1 ..= k; one system if the last change is
+        // at or before its first sample.
+        let one_system = last_change + big_t <= k + 1;
+        if one_system {
+            lti.push(diff);
+            if sigma > 0.0 {
+                dir.apply(&nominal, delta)
+                    .markov_into(&mut truth, &mut scratch);
+                let err = |m: &Markov| {
+                    (1..=5)
+                        .map(|i| (m.h[i].clone() - &truth.h[i]).amax())
+                        .fold(0.0, f64::max)
+                };
+                err_tracked.push(err(&mt));
+                err_batch.push(err(&mb));
+            }
+        } else {
+            transient.push(diff);
+        }
+    }
+    let st = sliding.stats();
+    println!("case: paper plant, i = 4, j = {j} (T = {big_t}), sigma = {sigma}, hold = {hold}");
+    println!(
+        "slides: {}  tracked: {}  batch: {} (start {}, not_converged {}, breakdown {}, singular {}, refresh {})",
+        st.tracked + st.batch,
+        st.tracked,
+        st.batch,
+        st.start,
+        st.not_converged,
+        st.breakdown,
+        st.singular,
+        st.refresh
+    );
+    println!(
+        "refresh difference: max {:.2e}, G shadow refreshes {}, steps per tracked window {:.3}, unconverged {}",
+        st.refresh_max_difference,
+        st.gram_refreshes,
+        st.steps as f64 / st.tracked.max(1) as f64,
+        st.unconverged
+    );
+    report("consistency, one-system windows", &mut cons_lti);
+    report("consistency, first sample after a change", &mut cons_first);
+    report("one-system windows", &mut lti);
+    report("transient windows ", &mut transient);
+    if sigma > 0.0 {
+        report("error vs truth, tracked", &mut err_tracked);
+        report("error vs truth, batch  ", &mut err_batch);
+    }
+    let n = (st.tracked + st.batch) as f64;
+    println!(
+        "time per slide: sliding (push + identify + Markov) {:.2} us, batch {:.2} us",
+        1e6 * t_tracked / n,
+        1e6 * t_batch / n
+    );
+    Ok(())
+}
+
+fn report(name: &str, v: &mut [f64]) {
+    if v.is_empty() {
+        println!("{name}: none");
+        return;
+    }
+    v.sort_by(f64::total_cmp);
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    println!(
+        "{name}: n = {}, median {:.2e}, mean {:.2e}, p99 {:.2e}, max {:.2e}",
+        v.len(),
+        v[v.len() / 2],
+        mean,
+        v[(v.len() * 99) / 100],
+        v[v.len() - 1]
+    );
+}

@@ -1,0 +1,661 @@
+//! The numerics of the tracked path: the signal subspace of G = H Hᵀ followed from one
+//! window to the next by subspace (orthogonal) iteration, and the identification done
+//! in that subspace's r-dimensional coordinates.
+//!
+//! # Why this is the same algorithm
+//!
+//! The batch computation uses, of H = U S Vᵀ, only the dominant r-dimensional left
+//! singular subspace (through W = U[:, 0:r] S11) and its complement restricted to the past
+//! rows (through U12). Let Q (2p × r) be any orthonormal basis of the dominant subspace and
+//! B = Qᵀ G Q = C Cᵀ (Cholesky). Then W' = Q C satisfies W' W'ᵀ = W Wᵀ, so W' = W O for an
+//! orthogonal O, and the least squares is unchanged by O. With Q_p = Q[0:p, :] and
+//! K = Q_pᵀ Q_p, the complement enters only through U12 U12ᵀ = I − Q_p Q_pᵀ, so
+//!
+//! ```text
+//! M = U12ᵀ W_p,   MᵀM = Cᵀ (K − K²) C,   𝒯' = Vqᵀ Cᵀ (I − K) Q_pᵀ
+//! ```
+//!
+//! with Vq the n dominant eigenvectors of MᵀM; 𝒯' = Σ 𝒯 differs from the batch 𝒯 by an
+//! invertible n × n factor (a change of state coordinates), which leaves the Markov
+//! parameters unchanged. Everything after G Q is r × r or smaller.
+//!
+//! # Tracking and its trust test
+//!
+//! Each step is Q ← orth(G Q) (classical Gram–Schmidt twice), then Y = G Q, B = Qᵀ Y and
+//! the residual ‖Y − Q B‖_F. A Davis–Kahan bound turns the residual into a bound on the
+//! angle between Q and the dominant subspace of G:
+//!
+//! ```text
+//! sin θ ≤ ‖G Q − Q B‖_F / (λ_min(B) − λ_(r+1))
+//! ```
+//!
+//! λ_(r+1) comes from one vector v kept in the complement and power-iterated there (its
+//! Rayleigh quotient), λ_min(B) and λ_max(B) from inverse and direct power iteration on B.
+//! Steps repeat until the bound is below max(absolute, relative · s_(r+1)/s_r) (see
+//! [`crate::ident::TrackingSettings`]), or the caller falls back to the batch path. In
+//! floating point the residual cannot fall below ~eps·λ₁, so the bound itself refuses the
+//! windows whose dynamic range G cannot resolve (G squares the condition number).
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::error::IdentError;
+use crate::ident::{IdentPath, IdentReport, LsWorkspace, OrderCriterion, least_squares};
+use crate::ident::{TrackingReport, TrackingSettings};
+use crate::linalg::{
+    axpy, cholesky, cholesky_solve, dot_fast, gram, mat_mul, mat_mul_lower, mat_tmul,
+    orthonormalize, project_out, symmetric_eigen,
+};
+use crate::model::StateSpace;
+
+/// Longest wait between two attempts of step 0 (samples).
+const STEP0_MAX_BACKOFF: u32 = 64;
+
+/// Why the tracked computation was not used for a window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Untrusted {
+    /// The angle bound stayed above the tolerance.
+    NotConverged,
+    /// G Q lost rank (Gram–Schmidt broke down) or B was not positive definite.
+    Breakdown,
+    /// The least squares was singular.
+    Singular,
+}
+
+/// Buffers and state of the tracker (sizes fixed at construction).
+#[derive(Debug, Clone)]
+pub(crate) struct Tracker {
+    d: usize,
+    r: usize,
+    n: usize,
+    p: usize,
+    m: usize,
+    l: usize,
+    i: usize,
+    /// Orthonormal basis of the signal subspace (d × r).
+    q: Vec<f64>,
+    /// G Q of the last step (d × r), valid for the G it was computed with.
+    y: Vec<f64>,
+    y_valid: bool,
+    z: Vec<f64>,
+    /// Qᵀ G Q (r × r) and its Cholesky factor.
+    b: Vec<f64>,
+    chol: Vec<f64>,
+    /// Complement vector (unit, ⊥ Q) and G v.
+    v: Vec<f64>,
+    gv: Vec<f64>,
+    /// Power-iteration vectors of B's largest and smallest eigenvalues.
+    x1: Vec<f64>,
+    xr: Vec<f64>,
+    tmp_r: Vec<f64>,
+    coef: Vec<f64>,
+    alpha: Vec<f64>,
+    beta: Vec<f64>,
+    /// Estimates of λ₁, λ_r, λ_(r+1) of G after the last step.
+    lambda_1: f64,
+    lambda_r: f64,
+    lambda_next: f64,
+    /// The last step's bound, tolerance and step count.
+    bound: f64,
+    tolerance: f64,
+    steps: usize,
+    converged: bool,
+    /// Samples to wait before trying step 0 again, and the next wait.
+    step0_wait: u32,
+    step0_backoff: u32,
+    // Intersection (r × r and r × n).
+    k: Vec<f64>,
+    /// K − K².
+    kn: Vec<f64>,
+    mtm: Vec<f64>,
+    rr: Vec<f64>,
+    eig_v: Vec<f64>,
+    eig_w: Vec<f64>,
+    vq: Vec<f64>,
+    vq_z: Vec<f64>,
+    vq_valid: bool,
+    k_valid: bool,
+    bq: Vec<f64>,
+    bq_work: Vec<f64>,
+    bq_v: Vec<f64>,
+    bq_w: Vec<f64>,
+    intersection: Vec<f64>,
+    intersection_steps: usize,
+    f1: Vec<f64>,
+    f2: Vec<f64>,
+    qf: Vec<f64>,
+    /// Inputs of the shared least squares: W = Q C (rows 0..p+m+l) and 𝒯'.
+    w: DMatrix<f64>,
+    t: DMatrix<f64>,
+}
+
+impl Tracker {
+    /// A tracker for H with d = 2(m+l)i rows and order n (r = 2mi + n).
+    pub(crate) fn new(m: usize, l: usize, i: usize, n: usize) -> Self {
+        let p = (m + l) * i;
+        let d = 2 * p;
+        let r = 2 * m * i + n;
+        Self {
+            d,
+            r,
+            n,
+            p,
+            m,
+            l,
+            i,
+            q: vec![0.0; d * r],
+            y: vec![0.0; d * r],
+            y_valid: false,
+            z: vec![0.0; d * r],
+            b: vec![0.0; r * r],
+            chol: vec![0.0; r * r],
+            v: vec![0.0; d],
+            gv: vec![0.0; d],
+            x1: vec![0.0; r],
+            xr: vec![0.0; r],
+            tmp_r: vec![0.0; r],
+            coef: vec![0.0; r.max(n)],
+            alpha: vec![0.0; r],
+            beta: vec![0.0; r],
+            lambda_1: f64::NAN,
+            lambda_r: f64::NAN,
+            lambda_next: f64::NAN,
+            bound: f64::NAN,
+            tolerance: f64::NAN,
+            steps: 0,
+            converged: false,
+            step0_wait: 0,
+            step0_backoff: 1,
+            k: vec![0.0; r * r],
+            kn: vec![0.0; r * r],
+            mtm: vec![0.0; r * r],
+            rr: vec![0.0; r * r],
+            eig_v: vec![0.0; r * r],
+            eig_w: vec![0.0; r],
+            vq: vec![0.0; r * n],
+            vq_z: vec![0.0; r * n],
+            vq_valid: false,
+            k_valid: false,
+            bq: vec![0.0; n * n],
+            bq_work: vec![0.0; n * n],
+            bq_v: vec![0.0; n * n],
+            bq_w: vec![0.0; n],
+            intersection: vec![0.0; n],
+            intersection_steps: 0,
+            f1: vec![0.0; r * n],
+            f2: vec![0.0; r * n],
+            qf: vec![0.0; d * n],
+            w: DMatrix::zeros(d, r),
+            t: DMatrix::zeros(n, p),
+        }
+    }
+
+    /// Start from a batch SVD: Q = U[:, 0:r], v = U[:, r].
+    pub(crate) fn seed(&mut self, u: &DMatrix<f64>, s: &DVector<f64>) {
+        let (d, r) = (self.d, self.r);
+        for c in 0..r {
+            for k in 0..d {
+                self.q[c * d + k] = u[(k, c)];
+            }
+        }
+        if r < d {
+            for k in 0..d {
+                self.v[k] = u[(k, r)];
+            }
+        } else {
+            self.v.fill(0.0);
+        }
+        self.x1.fill(0.0);
+        self.x1[0] = 1.0;
+        self.xr.fill(0.0);
+        self.xr[r - 1] = 1.0;
+        self.lambda_1 = s[0] * s[0];
+        self.y_valid = false;
+        self.vq_valid = false;
+        self.k_valid = false;
+    }
+
+    /// Advance the subspace to the dominant one of `g` (d × d, column-major). `slide`
+    /// gives the columns that entered and left H since the last call, when G changed by
+    /// exactly h_new h_newᵀ − h_old h_oldᵀ (then G Q_prev costs 4dr instead of d²r).
+    pub(crate) fn advance(
+        &mut self,
+        g: &[f64],
+        slide: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.advance_avx2(g, slide, settings) };
+        }
+        self.advance_inline(g, slide, settings)
+    }
+
+    /// [`Tracker::advance`] compiled for AVX2: the kernels are inlined into it, so that
+    /// their loops use 256-bit vectors.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn advance_avx2(
+        &mut self,
+        g: &[f64],
+        slide: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        self.advance_inline(g, slide, settings)
+    }
+
+    #[inline(always)]
+    fn advance_inline(
+        &mut self,
+        g: &[f64],
+        slide: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        let (d, r) = (self.d, self.r);
+        match slide {
+            Some((h_new, h_old)) if self.y_valid && self.step0_wait == 0 => {
+                // Z = (G_prev + a aᵀ − b bᵀ) Q = Y_prev + a (Qᵀa)ᵀ − b (Qᵀb)ᵀ.
+                for c in 0..r {
+                    let qc = &self.q[c * d..(c + 1) * d];
+                    self.alpha[c] = dot_fast(qc, h_new);
+                    self.beta[c] = dot_fast(qc, h_old);
+                }
+                self.z.copy_from_slice(&self.y);
+                for c in 0..r {
+                    let zc = &mut self.z[c * d..(c + 1) * d];
+                    axpy(self.alpha[c], h_new, zc);
+                    axpy(-self.beta[c], h_old, zc);
+                }
+                // Step 0: the previous basis may already be good enough for this G (it
+                // is exactly right for noise-free data of one system, whose signal
+                // subspace does not move). Then no product with G is needed at all.
+                std::mem::swap(&mut self.y, &mut self.z);
+                self.steps = 0;
+                if self.evaluate(g, false, settings)? {
+                    self.step0_backoff = 1;
+                    return Ok(());
+                }
+                // Under noise the subspace moves every slide and step 0 rarely passes:
+                // try it again only after 1, 2, 4, … 64 samples.
+                self.step0_wait = self.step0_backoff;
+                self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
+                self.z.copy_from_slice(&self.y);
+            }
+            _ => {
+                self.step0_wait = self.step0_wait.saturating_sub(1);
+                mat_mul(&mut self.z, g, &self.q, d, d, r);
+            }
+        }
+        self.y_valid = false;
+        for step in 1..=settings.max_steps {
+            self.steps = step;
+            self.k_valid = false;
+            if !orthonormalize(&mut self.q, &self.z, d, r, &mut self.coef) {
+                return Err(Untrusted::Breakdown);
+            }
+            mat_mul(&mut self.y, g, &self.q, d, d, r);
+            self.y_valid = true;
+            if self.evaluate(g, true, settings)? {
+                return Ok(());
+            }
+            self.z.copy_from_slice(&self.y);
+        }
+        self.converged = false;
+        let ill = settings.ill_separated * settings.ill_separated;
+        if self.lambda_next.abs() >= ill * self.lambda_r {
+            // No gap after the r-th singular value: the window is not of order n (a
+            // change inside it, or noise at the signal's level). The dominant subspace is
+            // then ill-determined for the batch computation as well; accept the tracked
+            // one, reported as not converged with its bound.
+            return Ok(());
+        }
+        Err(Untrusted::NotConverged)
+    }
+
+    /// With Y = G Q: B = Qᵀ Y, its Cholesky factor, the residual ‖Y − Q B‖, λ_(r+1),
+    /// λ₁ and λ_r, and the angle bound. Whether the bound meets the tolerance.
+    #[inline(always)]
+    fn evaluate(
+        &mut self,
+        g: &[f64],
+        q_moved: bool,
+        settings: &TrackingSettings,
+    ) -> Result<bool, Untrusted> {
+        let (d, r) = (self.d, self.r);
+        // B = Qᵀ Y, symmetric up to rounding: keep the upper triangle.
+        gram(&mut self.b, &self.q, &self.y, d, r);
+        // Residual Y − Q B.
+        mat_mul(&mut self.z, &self.q, &self.b, d, r, r);
+        let mut res2 = 0.0;
+        for (y, qb) in self.y.iter().zip(&self.z) {
+            let e = y - qb;
+            res2 += e * e;
+        }
+        if !cholesky(&mut self.chol, &self.b, r) {
+            return Err(Untrusted::Breakdown);
+        }
+        self.complement_step(g, q_moved);
+        self.extreme_eigenvalues();
+        let next = self.lambda_next.abs();
+        let gap = self.lambda_r - next;
+        self.bound = if gap > 0.0 {
+            res2.sqrt() / gap
+        } else {
+            f64::INFINITY
+        };
+        self.tolerance = settings
+            .absolute_tolerance
+            .max(settings.relative_tolerance * (next / self.lambda_r).sqrt());
+        self.converged = self.bound <= self.tolerance;
+        Ok(self.converged)
+    }
+
+    /// One power step of v in the complement of Q; λ_(r+1) ≈ vᵀ G v. `q_moved`: Q changed
+    /// since v was last made orthogonal to it.
+    #[inline(always)]
+    fn complement_step(&mut self, g: &[f64], q_moved: bool) {
+        let (d, r) = (self.d, self.r);
+        if r == d {
+            self.lambda_next = 0.0;
+            return;
+        }
+        if q_moved && !project_out(&mut self.v, &self.q, d, r, &mut self.coef) {
+            // v fell into span(Q): restart from the coordinate Q represents least.
+            let mut best = 0;
+            let mut best_norm = f64::INFINITY;
+            for row in 0..d {
+                let norm: f64 = (0..r).map(|c| self.q[c * d + row].powi(2)).sum();
+                if norm < best_norm {
+                    best_norm = norm;
+                    best = row;
+                }
+            }
+            self.v.fill(0.0);
+            self.v[best] = 1.0;
+            project_out(&mut self.v, &self.q, d, r, &mut self.coef);
+        }
+        mat_mul(&mut self.gv, g, &self.v, d, d, 1);
+        self.lambda_next = dot_fast(&self.v, &self.gv);
+        // v ← (I − QQᵀ) G v, normalised; if nothing is left (G v ∈ span Q), keep v.
+        std::mem::swap(&mut self.v, &mut self.gv);
+        if !project_out(&mut self.v, &self.q, d, r, &mut self.coef) {
+            std::mem::swap(&mut self.v, &mut self.gv);
+        }
+    }
+
+    /// λ_max(B) by power iteration and λ_min(B) by inverse iteration (two steps each,
+    /// warm-started from the last vectors); Rayleigh quotients.
+    #[inline(always)]
+    fn extreme_eigenvalues(&mut self) {
+        let r = self.r;
+        for _ in 0..2 {
+            mat_mul(&mut self.tmp_r, &self.b, &self.x1, r, r, 1);
+            normalize_into(&mut self.x1, &self.tmp_r);
+        }
+        mat_mul(&mut self.tmp_r, &self.b, &self.x1, r, r, 1);
+        self.lambda_1 = dot_fast(&self.x1, &self.tmp_r);
+        for _ in 0..2 {
+            cholesky_solve(&self.chol, &mut self.xr, r);
+            let norm = dot_fast(&self.xr, &self.xr).sqrt();
+            if norm > 0.0 && norm.is_finite() {
+                for x in self.xr.iter_mut() {
+                    *x /= norm;
+                }
+            } else {
+                self.xr.fill(0.0);
+                self.xr[r - 1] = 1.0;
+            }
+        }
+        mat_mul(&mut self.tmp_r, &self.b, &self.xr, r, r, 1);
+        self.lambda_r = dot_fast(&self.xr, &self.tmp_r);
+    }
+
+    /// Identify (A, B, C, D) from the tracked subspace into `model` and fill `report`.
+    pub(crate) fn solve(
+        &mut self,
+        ls: &mut LsWorkspace,
+        scale: &[f64],
+        settings: &TrackingSettings,
+        model: &mut StateSpace,
+        report: &mut IdentReport,
+    ) -> Result<(), Untrusted> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.subspace_products_avx2(settings) };
+        } else {
+            self.subspace_products(settings);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        self.subspace_products(settings);
+        least_squares(
+            ls,
+            &self.w,
+            &self.t,
+            (self.m, self.l, self.i, self.n),
+            scale,
+            model,
+            report,
+        )
+        .map_err(|e| match e {
+            IdentError::Singular { .. } => Untrusted::Singular,
+            _ => Untrusted::Breakdown,
+        })?;
+        self.fill_report(report);
+        Ok(())
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn subspace_products_avx2(&mut self, settings: &TrackingSettings) {
+        self.subspace_products(settings);
+    }
+
+    /// K, the intersection's eigenvectors, 𝒯' and W from Q and C.
+    #[inline(always)]
+    fn subspace_products(&mut self, settings: &TrackingSettings) {
+        let (d, r, n, p) = (self.d, self.r, self.n, self.p);
+        if !self.k_valid {
+            // K = Q_pᵀ Q_p and K − K² (they depend on Q only).
+            for j in 0..r {
+                let qj = &self.q[j * d..j * d + p];
+                for i in 0..=j {
+                    let v = dot_fast(&self.q[i * d..i * d + p], qj);
+                    self.k[j * r + i] = v;
+                    self.k[i * r + j] = v;
+                }
+            }
+            mat_mul(&mut self.kn, &self.k, &self.k, r, r, r);
+            for (kn, k) in self.kn.iter_mut().zip(&self.k) {
+                *kn = k - *kn;
+            }
+            self.k_valid = true;
+        }
+        // The n dominant eigenvectors of MᵀM = Cᵀ (K − K²) C.
+        if !(self.vq_valid && self.intersection_iterate(settings)) {
+            self.intersection_full();
+        }
+        // 𝒯'ᵀ = Q_p (I − K) C Vq  (p × n).
+        mat_mul(&mut self.f1, &self.chol, &self.vq, r, r, n);
+        mat_mul(&mut self.f2, &self.k, &self.f1, r, r, n);
+        for (f2, f1) in self.f2.iter_mut().zip(&self.f1) {
+            *f2 = f1 - *f2;
+        }
+        mat_mul(&mut self.qf, &self.q, &self.f2, d, r, n);
+        for a in 0..n {
+            for k in 0..p {
+                self.t[(a, k)] = self.qf[a * d + k];
+            }
+        }
+        // W = Q C (the least squares reads rows 0..p+m+l).
+        mat_mul_lower(self.w.as_mut_slice(), &self.q, &self.chol, d, r);
+    }
+
+    /// Warm-started subspace iteration for the n dominant eigenvectors of MᵀM; false if
+    /// it does not reach its tolerance (the caller then decomposes MᵀM fully).
+    #[inline(always)]
+    fn intersection_iterate(&mut self, settings: &TrackingSettings) -> bool {
+        let (r, n) = (self.r, self.n);
+        // tr(MᵀM) = tr((K − K²) C Cᵀ) = Σ (K − K²) ∘ B.
+        let trace: f64 = self.kn.iter().zip(&self.b).map(|(x, y)| x * y).sum();
+        for step in 1..=settings.max_steps {
+            self.intersection_steps = step;
+            self.apply_mtm();
+            if !orthonormalize(&mut self.vq, &self.vq_z, r, n, &mut self.coef) {
+                return false;
+            }
+            self.apply_mtm();
+            mat_tmul(&mut self.bq, &self.vq, &self.vq_z, r, n, n);
+            mat_mul(&mut self.f1, &self.vq, &self.bq, r, n, n);
+            let res2: f64 = self
+                .vq_z
+                .iter()
+                .zip(&self.f1)
+                .map(|(z, qb)| (z - qb) * (z - qb))
+                .sum();
+            let kept: f64 = (0..n).map(|k| self.bq[k * n + k]).sum();
+            self.bq_work.copy_from_slice(&self.bq);
+            symmetric_eigen(&mut self.bq_work, n, &mut self.bq_v, &mut self.bq_w);
+            let mu_n = self.bq_w[n - 1];
+            let rest = (trace - kept).max(0.0);
+            let gap = mu_n - rest;
+            let bound = if gap > 0.0 {
+                res2.sqrt() / gap
+            } else {
+                f64::INFINITY
+            };
+            let tol = settings
+                .absolute_tolerance
+                .max(settings.relative_tolerance * (rest / mu_n).sqrt());
+            if bound <= tol {
+                for k in 0..n {
+                    self.intersection[k] = self.bq_w[k].max(0.0).sqrt();
+                }
+                return true;
+            }
+        }
+        false
+    }
+
+    /// vq_z ← MᵀM Vq = Cᵀ ((K − K²) (C Vq)), without forming MᵀM.
+    #[inline(always)]
+    fn apply_mtm(&mut self) {
+        let (r, n) = (self.r, self.n);
+        mat_mul(&mut self.f1, &self.chol, &self.vq, r, r, n);
+        mat_mul(&mut self.f2, &self.kn, &self.f1, r, r, n);
+        mat_tmul(&mut self.vq_z, &self.chol, &self.f2, r, r, n);
+    }
+
+    /// Full eigen-decomposition of MᵀM (first window, or when iteration is not enough).
+    fn intersection_full(&mut self) {
+        let (r, n) = (self.r, self.n);
+        self.intersection_steps = 0;
+        mat_mul_lower(&mut self.rr, &self.kn, &self.chol, r, r);
+        mat_tmul(&mut self.mtm, &self.chol, &self.rr, r, r, r);
+        for j in 0..r {
+            for i in 0..j {
+                let v = 0.5 * (self.mtm[j * r + i] + self.mtm[i * r + j]);
+                self.mtm[j * r + i] = v;
+                self.mtm[i * r + j] = v;
+            }
+        }
+        self.rr.copy_from_slice(&self.mtm);
+        symmetric_eigen(&mut self.rr, r, &mut self.eig_v, &mut self.eig_w);
+        self.vq.copy_from_slice(&self.eig_v[..r * n]);
+        for k in 0..n {
+            self.intersection[k] = self.eig_w[k].max(0.0).sqrt();
+        }
+        self.vq_valid = true;
+    }
+
+    fn fill_report(&self, report: &mut IdentReport) {
+        let (d, r) = (self.d, self.r);
+        report.n_states = self.n;
+        report.r = r;
+        report.rank = r;
+        report.singular_values.clear();
+        // s₁ and s_r from B's extreme eigenvalues, s_2..s_(r−1) from the Rayleigh
+        // quotients of the basis, s_(r+1) from the complement vector.
+        report.singular_values.push(self.lambda_1.max(0.0).sqrt());
+        for k in 1..r.saturating_sub(1) {
+            report
+                .singular_values
+                .push(self.b[k * r + k].max(0.0).sqrt());
+        }
+        if r > 1 {
+            report.singular_values.push(self.lambda_r.max(0.0).sqrt());
+        }
+        let next = self.lambda_next.abs();
+        if r < d {
+            report.singular_values.push(next.sqrt());
+        }
+        report.intersection_singular_values.clear();
+        report
+            .intersection_singular_values
+            .extend_from_slice(&self.intersection);
+        report.consistency = (next / self.lambda_1).sqrt();
+        report.order_gap = if next > 0.0 {
+            (self.lambda_r / next).sqrt()
+        } else {
+            f64::INFINITY
+        };
+        report.order_criterion = OrderCriterion::Given;
+        report.order_gaps.clear();
+        report.path = IdentPath::Tracked;
+        report.tracking = Some(TrackingReport {
+            steps: self.steps,
+            bound: self.bound,
+            tolerance: self.tolerance,
+            converged: self.converged,
+            intersection_steps: self.intersection_steps,
+        });
+        report.fallback = None;
+    }
+
+    /// Bytes of the buffers.
+    pub(crate) fn state_bytes(&self) -> usize {
+        let vecs = [
+            &self.q,
+            &self.y,
+            &self.z,
+            &self.b,
+            &self.chol,
+            &self.v,
+            &self.gv,
+            &self.x1,
+            &self.xr,
+            &self.tmp_r,
+            &self.coef,
+            &self.alpha,
+            &self.beta,
+            &self.k,
+            &self.kn,
+            &self.mtm,
+            &self.rr,
+            &self.eig_v,
+            &self.eig_w,
+            &self.vq,
+            &self.vq_z,
+            &self.bq,
+            &self.bq_work,
+            &self.bq_v,
+            &self.bq_w,
+            &self.intersection,
+            &self.f1,
+            &self.f2,
+            &self.qf,
+        ];
+        let floats: usize =
+            vecs.iter().map(|v| v.len()).sum::<usize>() + self.w.len() + self.t.len();
+        floats * std::mem::size_of::<f64>()
+    }
+}
+
+fn normalize_into(dst: &mut [f64], src: &[f64]) {
+    let norm = dot_fast(src, src).sqrt();
+    if norm > 0.0 && norm.is_finite() {
+        for (x, s) in dst.iter_mut().zip(src) {
+            *x = s / norm;
+        }
+    }
+}
