@@ -325,6 +325,17 @@ pub struct MarkovScratch {
     next: DMatrix<f64>,
 }
 
+impl MarkovScratch {
+    /// Scratch already shaped for models of n states and m inputs (so that even the first
+    /// [`StateSpace::markov_into`] allocates nothing).
+    pub fn for_model(n: usize, m: usize) -> Self {
+        Self {
+            x: DMatrix::zeros(n, m),
+            next: DMatrix::zeros(n, m),
+        }
+    }
+}
+
 impl Markov {
     /// Zero Markov parameters h₀..h_K of an l×m system.
     pub fn new(l: usize, m: usize, k_max: usize) -> Self {

@@ -10,7 +10,7 @@ use std::cell::Cell;
 use markov_fdi::model::MarkovScratch;
 use markov_fdi::residue::Residue;
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, Window};
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector};
 
 struct Counting;
 
@@ -163,4 +163,76 @@ fn estimator_pipeline_allocates_nothing_per_sample() {
         }
     });
     assert_eq!(count, 0, "{count} allocations in 200 samples");
+}
+
+/// The sliding identifier (the service's path): tracked steps, step 0, the intersection,
+/// the least squares, shadow refreshes of G, and the batch path where it falls back — on
+/// noise-free and noisy streams with a fault change inside the counted part.
+fn sliding_path_allocates_nothing(n: usize, m: usize, l: usize, i: usize, j: usize, sigma: f64) {
+    use markov_fdi::SlidingIdentifier;
+    use markov_fdi::fault::FaultDirection;
+    use rand::Rng;
+    let mut rng = common::rng(7);
+    let model = common::random_stable(n, m, l, &mut rng);
+    let e = DMatrix::from_fn(n, n, |r, c| if r == 0 && c == 0 { 1.0 } else { 0.0 });
+    let faulty = FaultDirection::new("a11", markov_fdi::fault::FaultTarget::A, e, &model)
+        .unwrap()
+        .apply(&model, 0.05);
+    let settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+    let mut settings_refresh = settings.clone();
+    settings_refresh.tracking.refresh_interval = 50;
+    let mut id = SlidingIdentifier::new(settings_refresh).unwrap();
+    let big_t = id.window_len();
+    let total = 2 * big_t + 600;
+    let half = big_t + 300;
+    let mut data = common::simulate_gaussian(&model, &DVector::zeros(n), half, &mut rng);
+    data.extend(common::simulate_gaussian(
+        &faulty,
+        &DVector::zeros(n),
+        total - half,
+        &mut rng,
+    ));
+    for (t, v) in data.iter_mut().enumerate() {
+        if t % (m + l) >= m {
+            *v += sigma * rng.random_range(-1.7..1.7);
+        }
+    }
+    let mut markov = Markov::new(l, m, 5);
+    let mut scratch = MarkovScratch::default();
+    let mut step = |t: usize| {
+        let row = &data[t * (m + l)..(t + 1) * (m + l)];
+        id.push(&row[..m], &row[m..]).unwrap();
+        if id.is_full() {
+            let result = id.identify().unwrap();
+            result.model.markov_into(&mut markov, &mut scratch);
+        }
+    };
+    for t in 0..2 * big_t {
+        step(t);
+    }
+    let count = allocations_in(|| {
+        for t in 2 * big_t..total {
+            step(t);
+        }
+    });
+    assert_eq!(
+        count, 0,
+        "n={n} m={m} l={l} i={i} j={j} sigma={sigma}: {count} allocations"
+    );
+    let st = *id.stats();
+    assert!(
+        st.tracked > 500 && st.refresh > 5,
+        "the tracked path really ran: {st:?}"
+    );
+}
+
+#[test]
+fn sliding_paper_size_allocates_nothing() {
+    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.0);
+    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.01);
+}
+
+#[test]
+fn sliding_mimo_allocates_nothing() {
+    sliding_path_allocates_nothing(3, 2, 2, 3, 100, 0.01);
 }

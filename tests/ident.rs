@@ -565,3 +565,314 @@ fn identification_does_not_depend_on_the_model_it_replaced() {
         assert_eq!(a, b);
     }
 }
+
+// ---------------------------------------------------------------------------------------
+// The sliding identifier: the tracked path against the batch computation on streams.
+// ---------------------------------------------------------------------------------------
+
+use markov_fdi::SlidingIdentifier;
+use markov_fdi::ident::{Fallback, IdentPath};
+
+/// A stream of the paper plant (input uniform in [0, 1)) whose `a_row1` fault jumps to a
+/// new stable δ every `hold` samples; `slides` windows are identified both ways. Returns
+/// (one-system differences, transient differences, errors vs truth tracked, batch).
+struct StreamComparison {
+    one_system: Vec<f64>,
+    transient: Vec<f64>,
+    error_tracked: Vec<f64>,
+    error_batch: Vec<f64>,
+    stats: markov_fdi::ident::SlidingStats,
+}
+
+fn compare_on_stream(j: usize, sigma: f64, hold: usize, slides: usize) -> StreamComparison {
+    let nominal = paper_model();
+    let dir = FaultDirection::a_row1(&nominal).unwrap();
+    let mut plant = Plant::new(
+        nominal.clone(),
+        vec![dir.clone()],
+        markov_fdi::excitation::Excitation::Uniform {
+            low: 0.0,
+            high: 1.0,
+        },
+        Noise {
+            process_std: 0.0,
+            measurement_std: sigma,
+        },
+        3,
+    )
+    .unwrap();
+    let settings = IdentSettings::new(1, 1, 4, j, Order::Fixed(2));
+    let big_t = settings.window_len();
+    let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
+    let mut batch = Identifier::new(settings).unwrap();
+    let mut rng = rng(11);
+    let (mut delta, mut last_change) = (0.0, 0usize);
+    let mut out = StreamComparison {
+        one_system: Vec::new(),
+        transient: Vec::new(),
+        error_tracked: Vec::new(),
+        error_batch: Vec::new(),
+        stats: Default::default(),
+    };
+    let (mut u, mut y) = ([0.0], [0.0]);
+    for k in 0..slides + big_t - 1 {
+        if k > 0 && k % hold == 0 {
+            delta = rng.random_range(-1.25..0.40);
+            plant.set_fault("a_row1", delta).unwrap();
+            last_change = k;
+        }
+        plant.step(&mut u, &mut y);
+        sliding.push(&u, &y).unwrap();
+        if !sliding.is_full() {
+            continue;
+        }
+        let tracked = sliding.identify().unwrap().model.markov(8);
+        let reference = batch.identify(&sliding.window()).unwrap().model.markov(8);
+        let diff = markov_rel_error(&reference, &tracked, 0);
+        if last_change + big_t <= k + 1 {
+            out.one_system.push(diff);
+            if sigma > 0.0 {
+                let truth = dir.apply(&nominal, delta).markov(8);
+                out.error_tracked.push(truth.max_abs_diff(&tracked, 1));
+                out.error_batch.push(truth.max_abs_diff(&reference, 1));
+            }
+        } else {
+            out.transient.push(diff);
+        }
+    }
+    out.stats = *sliding.stats();
+    out
+}
+
+fn max(v: &[f64]) -> f64 {
+    v.iter().copied().fold(0.0, f64::max)
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn sliding_matches_batch_over_ten_thousand_noise_free_slides() {
+    let c = compare_on_stream(16, 0.0, 200, 10_000);
+    assert_eq!(c.one_system.len() + c.transient.len(), 10_000);
+    // Windows of one system: the same Markov parameters as the batch computation (the
+    // issue's bound is 1e-9; measured ~1e-13 at most).
+    assert!(max(&c.one_system) < 1e-9, "{:e}", max(&c.one_system));
+    // Everything but the first window and the periodic refresh was tracked.
+    assert_eq!(c.stats.start, 1);
+    assert_eq!(c.stats.batch, c.stats.start + c.stats.refresh);
+    assert!(c.stats.tracked >= 9_990, "{:?}", c.stats);
+    // G was refreshed from its shadow sum every j slides.
+    assert!(c.stats.gram_refreshes >= 10_000 / 16 - 1, "{:?}", c.stats);
+}
+
+#[test]
+fn sliding_under_noise_is_as_accurate_as_batch() {
+    let c = compare_on_stream(100, 0.01, 2_000, 10_000);
+    let (t, b) = (mean(&c.error_tracked), mean(&c.error_batch));
+    // The tracked basis stops within 1e-3 of the subspace's own statistical spread: the
+    // error against the true h_k is the batch one to three digits.
+    assert!((t - b).abs() <= 1e-3 * b, "tracked {t:e}, batch {b:e}");
+    assert!(
+        max(&c.one_system) < 1e-2 * b,
+        "largest tracked-vs-batch difference {:e} against a mean error {b:e}",
+        max(&c.one_system)
+    );
+    assert!(
+        c.stats.not_converged + c.stats.breakdown + c.stats.singular == 0,
+        "{:?}",
+        c.stats
+    );
+}
+
+#[test]
+fn sliding_tracks_random_mimo_systems() {
+    let mut tracked = 0u64;
+    let mut windows = 0u64;
+    for seed in 0..24u64 {
+        let mut rng = rng(100 + seed);
+        let (m, l) = (1 + (seed % 3) as usize, 1 + ((seed / 3) % 3) as usize);
+        let n = 1 + (seed % 4) as usize;
+        let model = random_stable(n, m, l, &mut rng);
+        let i = n / l + 2;
+        let j = 2 * (m + l) * i + 20;
+        let settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+        let big_t = settings.window_len();
+        let data = simulate_gaussian(&model, &DVector::zeros(n), big_t + 300, &mut rng);
+        let truth = model.markov(10);
+        let mut id = SlidingIdentifier::new(settings).unwrap();
+        for row in data.chunks_exact(m + l) {
+            id.push(&row[..m], &row[m..]).unwrap();
+            if id.is_full() {
+                let got = id.identify().unwrap().model.markov(10);
+                let err = markov_rel_error(&truth, &got, 0);
+                // The batch bound of the MIMO property test.
+                assert!(err < 1e-8, "seed {seed} (n={n}, m={m}, l={l}): {err:e}");
+            }
+        }
+        tracked += id.stats().tracked;
+        windows += id.stats().tracked + id.stats().batch;
+    }
+    assert!(
+        tracked * 100 >= windows * 95,
+        "{tracked} of {windows} tracked"
+    );
+}
+
+#[test]
+fn sliding_with_rms_scaling_matches_batch() {
+    // Outputs a thousand times larger than the inputs; per-channel RMS scaling.
+    let model = paper_model();
+    let mut rng = rng(5);
+    let mut settings = IdentSettings::new(1, 1, 4, 40, Order::Fixed(2));
+    settings.scaling = Scaling::Rms;
+    let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
+    let mut batch = Identifier::new(settings).unwrap();
+    let data = simulate_gaussian(&model, &DVector::zeros(2), 2_000, &mut rng);
+    let mut compared = 0;
+    for row in data.chunks_exact(2) {
+        sliding.push(&row[..1], &[1e3 * row[1]]).unwrap();
+        if sliding.is_full() {
+            let got = sliding.identify().unwrap().model.markov(8);
+            let want = batch.identify(&sliding.window()).unwrap().model.markov(8);
+            assert!(markov_rel_error(&want, &got, 0) < 1e-9);
+            compared += 1;
+        }
+    }
+    assert!(compared > 1_900);
+    assert!(sliding.stats().tracked > 1_900, "{:?}", sliding.stats());
+}
+
+#[test]
+fn sliding_sends_unstable_windows_to_the_batch_path() {
+    // δ = 3 makes A + δE unstable (ρ ≈ 3.7): the output grows by ~1e13 over a window,
+    // which H Hᵀ cannot resolve. The trust test sends those windows to the batch path,
+    // whose model is then the batch one exactly.
+    let nominal = paper_model();
+    let faulty = FaultDirection::a_row1(&nominal)
+        .unwrap()
+        .apply(&nominal, 3.0);
+    let mut sliding = SlidingIdentifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let mut batch = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    let mut rng = rng(9);
+    let mut fallbacks = 0;
+    for start in 0..20 {
+        // Each window restarts the unstable plant from x = 0 (it would overflow otherwise).
+        let u: Vec<f64> = (0..23).map(|_| rng.random_range(0.0..1.0)).collect();
+        let data = simulate_siso(&faulty, &u);
+        if start == 0 {
+            sliding.reset();
+        }
+        for row in data.chunks_exact(2) {
+            sliding.push(&row[..1], &row[1..]).unwrap();
+        }
+        let got = sliding.identify().unwrap();
+        let (path, fallback) = (got.report.path, got.report.fallback);
+        let got = got.model.markov(5);
+        let want = batch
+            .identify(&SampleRows::new(1, 1, &data))
+            .unwrap()
+            .model
+            .markov(5);
+        assert_eq!(got.max_abs_diff(&want, 0), 0.0, "window {start}");
+        if start > 0 {
+            assert_eq!(path, IdentPath::Batch, "window {start}");
+            assert!(
+                matches!(
+                    fallback,
+                    Some(Fallback::NotConverged | Fallback::Breakdown | Fallback::Singular)
+                ),
+                "{fallback:?}"
+            );
+            fallbacks += 1;
+        }
+    }
+    assert_eq!(fallbacks, 19);
+}
+
+#[test]
+fn sliding_with_automatic_order_or_batch_setting_uses_the_batch_path() {
+    let data: Vec<f64> = simulate_siso(&paper_model(), &PAPER_INPUTS);
+    for (settings, reason) in [
+        (paper_settings(Order::Auto { max: 3 }), Fallback::AutoOrder),
+        (
+            IdentSettings {
+                path: IdentPath::Batch,
+                ..paper_settings(Order::Fixed(2))
+            },
+            Fallback::Configured,
+        ),
+    ] {
+        let mut id = SlidingIdentifier::new(settings).unwrap();
+        for row in data.chunks_exact(2) {
+            id.push(&row[..1], &row[1..]).unwrap();
+        }
+        let rep = &id.identify().unwrap().report;
+        assert_eq!(rep.path, IdentPath::Batch);
+        assert_eq!(rep.fallback, Some(reason));
+        assert_eq!(rep.n_states, 2);
+    }
+}
+
+#[test]
+fn sliding_refuses_bad_samples_unchanged_and_restarts_after_reset() {
+    let model = paper_model();
+    let mut rng = rng(21);
+    let data = simulate_gaussian(&model, &DVector::zeros(2), 200, &mut rng);
+    let mut id = SlidingIdentifier::new(paper_settings(Order::Fixed(2))).unwrap();
+    for row in data[..100 * 2].chunks_exact(2) {
+        id.push(&row[..1], &row[1..]).unwrap();
+        if id.is_full() {
+            id.identify().unwrap();
+        }
+    }
+    let before = id.identify().unwrap().model.markov(5);
+    assert!(matches!(
+        id.push(&[f64::NAN], &[0.0]),
+        Err(IdentError::NonFinite { .. })
+    ));
+    assert!(matches!(
+        id.push(&[0.0, 1.0], &[0.0]),
+        Err(IdentError::Dimension { .. })
+    ));
+    let after = id.identify().unwrap().model.markov(5);
+    assert!(before.max_abs_diff(&after, 0) < 1e-12);
+    id.reset();
+    assert!(matches!(
+        id.identify(),
+        Err(IdentError::NotEnoughSamples { got: 0, .. })
+    ));
+    for row in data[100 * 2..].chunks_exact(2) {
+        id.push(&row[..1], &row[1..]).unwrap();
+        if id.is_full() {
+            id.identify().unwrap();
+        }
+    }
+    assert_eq!(id.stats().start, 2, "{:?}", id.stats());
+    let truth = model.markov(5);
+    assert!(markov_rel_error(&truth, &id.last().model.markov(5), 0) < 1e-9);
+}
+
+#[test]
+fn sliding_refresh_compares_both_paths() {
+    let mut settings = paper_settings(Order::Fixed(2));
+    settings.tracking.refresh_interval = 100;
+    let model = paper_model();
+    let mut rng = rng(31);
+    let data = simulate_gaussian(&model, &DVector::zeros(2), 1_023, &mut rng);
+    let mut id = SlidingIdentifier::new(settings).unwrap();
+    for row in data.chunks_exact(2) {
+        id.push(&row[..1], &row[1..]).unwrap();
+        if id.is_full() {
+            id.identify().unwrap();
+        }
+    }
+    let st = id.stats();
+    // 1001 windows: the first from scratch, then a refresh after every 100 tracked ones.
+    assert_eq!(st.start, 1);
+    assert_eq!(st.refresh, 9, "{st:?}");
+    assert_eq!(st.tracked + st.batch, 1_001);
+    assert!(st.refresh_max_difference < 1e-12, "{st:?}");
+    assert!(st.refresh_max_difference > 0.0 || st.refresh_last_difference == 0.0);
+}

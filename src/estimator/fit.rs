@@ -702,6 +702,115 @@ mod tests {
             .markov(k_max)
     }
 
+    /// The four directions of the isolation figures on the paper plant.
+    fn four_directions() -> (Vec<FaultDirection>, Vec<(f64, f64)>) {
+        let model = paper_model();
+        let m = |r: usize, c: usize, v: &[f64]| DMatrix::from_row_slice(r, c, v);
+        let dirs = vec![
+            FaultDirection::new(
+                "a11",
+                FaultTarget::A,
+                m(2, 2, &[1.0, 0.0, 0.0, 0.0]),
+                &model,
+            )
+            .unwrap(),
+            FaultDirection::new(
+                "a12",
+                FaultTarget::A,
+                m(2, 2, &[0.0, 1.0, 0.0, 0.0]),
+                &model,
+            )
+            .unwrap(),
+            FaultDirection::new("b2", FaultTarget::B, m(2, 1, &[0.0, 1.0]), &model).unwrap(),
+            FaultDirection::new("c1", FaultTarget::C, m(1, 2, &[1.0, 0.0]), &model).unwrap(),
+        ];
+        let ranges = vec![(-1.1, 0.6), (-0.5, 1.0), (-1.0, 1.0), (-1.0, 1.0)];
+        (dirs, ranges)
+    }
+
+    #[test]
+    fn warm_start_matches_the_grid_on_streams() {
+        // A stream whose plant jumps between faults along each direction (and back to
+        // healthy) every 150 samples, identified window by window as the service does;
+        // every window is fitted twice: warm (the service's fitter) and from the grid (a
+        // fitter reset before each fit). Noise-free and with σ = 0.01 output noise.
+        use crate::ident::SlidingIdentifier;
+        let model = paper_model();
+        let (dirs, ranges) = four_directions();
+        for (j, sigma) in [(16, 0.0), (100, 0.01)] {
+            let mut warm = MarkovFitter::new(&model, &dirs, &ranges, 8).unwrap();
+            let mut cold = warm.clone();
+            let mut plant = Plant::new(
+                model.clone(),
+                dirs.clone(),
+                Excitation::Uniform {
+                    low: 0.0,
+                    high: 1.0,
+                },
+                Noise {
+                    process_std: 0.0,
+                    measurement_std: sigma,
+                },
+                5,
+            )
+            .unwrap();
+            let mut id =
+                SlidingIdentifier::new(IdentSettings::new(1, 1, 4, j, Order::Fixed(2))).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(17);
+            let (mut u, mut y) = ([0.0], [0.0]);
+            let (mut fits, mut warm_fits, mut worst) = (0, 0, 0.0f64);
+            for k in 0..3000 {
+                if k % 150 == 0 {
+                    for d in &dirs {
+                        plant.set_fault(&d.name, 0.0).unwrap();
+                    }
+                    let which = (k / 150) % 5;
+                    if which < 4 {
+                        let (lo, hi) = ranges[which];
+                        let delta = rng.random_range(0.8 * lo..0.8 * hi);
+                        plant.set_fault(&dirs[which].name, delta).unwrap();
+                    }
+                }
+                plant.step(&mut u, &mut y);
+                id.push(&u, &y).unwrap();
+                if !id.is_full() {
+                    continue;
+                }
+                let markov = id.identify().unwrap().model.markov(8);
+                let w = warm.fit(&markov).to_vec();
+                cold.reset();
+                let c = cold.fit(&markov);
+                for (a, b) in w.iter().zip(c) {
+                    assert!(b.grid);
+                    // The same minimiser, to the resolution of S in floating point: where
+                    // the direction does not fit (large ssr) S is flat at its minimum to
+                    // ~eps·ssr, which leaves δ̂ free by ~1e-7·stderr (~1e-8 here); where
+                    // it fits, S is sharp and both agree to ~1e-15. No larger sum of
+                    // squares in any case (beyond the rounding of S, ~1e-30 noise-free).
+                    let scale = b.delta.abs().max(1.0);
+                    let resolution = 1e-12 * scale + 1e-6 * b.stderr;
+                    worst = worst.max((a.delta - b.delta).abs() / resolution);
+                    assert!(
+                        a.ssr <= b.ssr * (1.0 + 1e-9) + 1e-24,
+                        "k={k} sigma={sigma}: warm ssr {:e} > grid ssr {:e} ({} vs {})",
+                        a.ssr,
+                        b.ssr,
+                        a.delta,
+                        b.delta
+                    );
+                }
+                fits += 1;
+                warm_fits += usize::from(!w[0].grid);
+            }
+            assert!(
+                worst <= 1.0,
+                "sigma {sigma}: largest δ difference {worst:e} resolutions"
+            );
+            // Most windows of a stream skip the grid.
+            assert!(warm_fits * 10 >= fits * 8, "{warm_fits} warm of {fits}");
+        }
+    }
+
     #[test]
     fn derivative_matches_central_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(17);

@@ -444,26 +444,37 @@ pub(crate) fn least_squares(
             ls.x[(row, col)] = (0..n + m).map(|k| ls.y[(row, k)] * ls.v3[(col, k)]).sum();
         }
     }
+    let x = &ls.x;
+    write_model(|row, col| x[(row, col)], (m, l, n), scale, model);
+    Ok(())
+}
+
+/// (A, B, C, D) from the solution X = [A B; C D] of the scaled data, mapped back through
+/// the channel scales: B = X_B / s_u, C = s_y X_C, D = s_y X_D / s_u.
+pub(crate) fn write_model(
+    x: impl Fn(usize, usize) -> f64,
+    (m, l, n): (usize, usize, usize),
+    scale: &[f64],
+    model: &mut StateSpace,
+) {
     model.reshape(n, m, l);
     let (a_out, b_out, c_out, d_out) = model.parts_mut();
-    let x = &ls.x;
     for row in 0..n {
         for col in 0..n {
-            a_out[(row, col)] = x[(row, col)];
+            a_out[(row, col)] = x(row, col);
         }
         for c in 0..m {
-            b_out[(row, c)] = x[(row, n + c)] / scale[c];
+            b_out[(row, c)] = x(row, n + c) / scale[c];
         }
     }
     for o in 0..l {
         for col in 0..n {
-            c_out[(o, col)] = scale[m + o] * x[(n + o, col)];
+            c_out[(o, col)] = scale[m + o] * x(n + o, col);
         }
         for c in 0..m {
-            d_out[(o, c)] = scale[m + o] * x[(n + o, n + c)] / scale[c];
+            d_out[(o, c)] = scale[m + o] * x(n + o, n + c) / scale[c];
         }
     }
-    Ok(())
 }
 
 /// Per-channel scale factors (1, or the RMS over the window) and the finiteness check.

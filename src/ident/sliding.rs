@@ -41,9 +41,7 @@ use serde::Serialize;
 
 use crate::error::IdentError;
 use crate::ident::tracker::{Tracker, Untrusted};
-use crate::ident::{
-    IdentPath, IdentSettings, Identification, Identifier, LsWorkspace, Order, Scaling,
-};
+use crate::ident::{IdentPath, IdentSettings, Identification, Identifier, Order, Scaling};
 use crate::model::{Markov, MarkovScratch, StateSpace};
 use crate::window::{Samples, Window};
 
@@ -135,7 +133,6 @@ pub struct SlidingIdentifier {
     ring: Window,
     batch: Identifier,
     tracker: Tracker,
-    ls: LsWorkspace,
     tracked: Identification,
     /// Whether [`SlidingIdentifier::last`] is the batch identifier's result.
     last_is_batch: bool,
@@ -186,7 +183,6 @@ impl SlidingIdentifier {
         Ok(Self {
             ring: Window::new(m, l, big_t + 1),
             tracker: Tracker::new(m, l, i, n),
-            ls: LsWorkspace::default(),
             tracked: Identification {
                 model: StateSpace::zeros(n, m, l),
                 report: batch.last().report.clone(),
@@ -217,7 +213,7 @@ impl SlidingIdentifier {
             stats: SlidingStats::default(),
             markov_a: Markov::new(l, m, k),
             markov_b: Markov::new(l, m, k),
-            scratch: MarkovScratch::default(),
+            scratch: MarkovScratch::for_model(n, m),
             settings,
         })
     }
@@ -458,7 +454,6 @@ impl SlidingIdentifier {
             .then_some((self.h_new.as_slice(), self.h_old.as_slice()));
         self.tracker.advance(g, slide, &settings)?;
         self.tracker.solve(
-            &mut self.ls,
             &self.scale,
             &settings,
             &mut self.tracked.model,
@@ -553,10 +548,11 @@ fn column_into(ring: &Window, start: usize, two_i: usize, out: &mut [f64]) {
 /// max_k |a_k − b_k| / max(1, max_k |b_k|).
 fn markov_difference(a: &Markov, b: &Markov) -> f64 {
     let scale = b.h.iter().map(|h| h.amax()).fold(1.0, f64::max);
+    // Entry by entry: `x - y` on matrices would allocate.
     let diff =
         a.h.iter()
             .zip(&b.h)
-            .map(|(x, y)| (x - y).amax())
+            .flat_map(|(x, y)| x.iter().zip(y.iter()).map(|(p, q)| (p - q).abs()))
             .fold(0.0, f64::max);
     diff / scale
 }

@@ -38,14 +38,22 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::error::IdentError;
-use crate::ident::{IdentPath, IdentReport, LsWorkspace, OrderCriterion, least_squares};
+use crate::ident::{IdentPath, IdentReport, OrderCriterion, write_model};
 use crate::ident::{TrackingReport, TrackingSettings};
 use crate::linalg::{
-    axpy, cholesky, cholesky_solve, dot_fast, gram, mat_mul, mat_mul_lower, mat_tmul,
-    orthonormalize, project_out, symmetric_eigen,
+    axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
+    mat_tmul, orthonormalize, project_out, symmetric_eigen,
 };
 use crate::model::StateSpace;
+
+/// Smallest λ_r/λ₁ of G for which an ill-separated window is accepted unconverged: below
+/// it λ_r and λ_(r+1) are not resolved in G at all (a window whose output grows by orders
+/// of magnitude), and the batch path decides.
+const RESOLVABLE: f64 = 1e-8;
+
+/// Largest condition number of the least squares the tracked path accepts (it computes
+/// it from RᵀR, which resolves no more).
+const MAX_TRACKED_LS_CONDITION: f64 = 1e7;
 
 /// Longest wait between two attempts of step 0 (samples).
 const STEP0_MAX_BACKOFF: u32 = 64;
@@ -70,7 +78,6 @@ pub(crate) struct Tracker {
     p: usize,
     m: usize,
     l: usize,
-    i: usize,
     /// Orthonormal basis of the signal subspace (d × r).
     q: Vec<f64>,
     /// G Q of the last step (d × r), valid for the G it was computed with.
@@ -90,6 +97,8 @@ pub(crate) struct Tracker {
     coef: Vec<f64>,
     alpha: Vec<f64>,
     beta: Vec<f64>,
+    /// ‖G Q − Q B‖_F of the last accepted basis (an upper bound after step-0 slides).
+    residual: f64,
     /// Estimates of λ₁, λ_r, λ_(r+1) of G after the last step.
     lambda_1: f64,
     lambda_r: f64,
@@ -123,9 +132,17 @@ pub(crate) struct Tracker {
     f1: Vec<f64>,
     f2: Vec<f64>,
     qf: Vec<f64>,
-    /// Inputs of the shared least squares: W = Q C (rows 0..p+m+l) and 𝒯'.
+    /// W = Q C (the least squares reads rows 0..p+m+l).
     w: DMatrix<f64>,
-    t: DMatrix<f64>,
+    /// Least squares: RHSᵀ (r × (n+m)), LHSᵀ (r × (n+l)), X ((n+l) × (n+m)), and the
+    /// SVD of the triangular factor for the condition number.
+    rhs_t: Vec<f64>,
+    lhs_t: Vec<f64>,
+    x: Vec<f64>,
+    rtr: Vec<f64>,
+    rtr_v: Vec<f64>,
+    rtr_w: Vec<f64>,
+    ls_condition: f64,
 }
 
 impl Tracker {
@@ -141,7 +158,6 @@ impl Tracker {
             p,
             m,
             l,
-            i,
             q: vec![0.0; d * r],
             y: vec![0.0; d * r],
             y_valid: false,
@@ -156,6 +172,7 @@ impl Tracker {
             coef: vec![0.0; r.max(n)],
             alpha: vec![0.0; r],
             beta: vec![0.0; r],
+            residual: f64::NAN,
             lambda_1: f64::NAN,
             lambda_r: f64::NAN,
             lambda_next: f64::NAN,
@@ -185,7 +202,13 @@ impl Tracker {
             f2: vec![0.0; r * n],
             qf: vec![0.0; d * n],
             w: DMatrix::zeros(d, r),
-            t: DMatrix::zeros(n, p),
+            rhs_t: vec![0.0; r * (n + m)],
+            lhs_t: vec![0.0; r * (n + l)],
+            x: vec![0.0; (n + l) * (n + m)],
+            rtr: vec![0.0; (n + m) * (n + m)],
+            rtr_v: vec![0.0; (n + m) * (n + m)],
+            rtr_w: vec![0.0; n + m],
+            ls_condition: f64::NAN,
         }
     }
 
@@ -253,38 +276,32 @@ impl Tracker {
     ) -> Result<(), Untrusted> {
         let (d, r) = (self.d, self.r);
         match slide {
-            Some((h_new, h_old)) if self.y_valid && self.step0_wait == 0 => {
-                // Z = (G_prev + a aᵀ − b bᵀ) Q = Y_prev + a (Qᵀa)ᵀ − b (Qᵀb)ᵀ.
+            Some((h_new, h_old)) if self.y_valid => {
+                // G = G_prev + a aᵀ − b bᵀ, so G Q_prev = Y_prev + a αᵀ − b βᵀ with
+                // α = Qᵀa, β = Qᵀb: 4dr operations instead of d²r.
+                gemv_t(&mut self.alpha, &self.q, h_new, d, r);
+                gemv_t(&mut self.beta, &self.q, h_old, d, r);
                 for c in 0..r {
-                    let qc = &self.q[c * d..(c + 1) * d];
-                    self.alpha[c] = dot_fast(qc, h_new);
-                    self.beta[c] = dot_fast(qc, h_old);
+                    let yc = &mut self.y[c * d..(c + 1) * d];
+                    axpy(self.alpha[c], h_new, yc);
+                    axpy(-self.beta[c], h_old, yc);
+                }
+                if self.step0_wait == 0 {
+                    self.steps = 0;
+                    if self.step_zero(g, h_new, h_old, settings) {
+                        self.step0_backoff = 1;
+                        return Ok(());
+                    }
+                    // Under noise the subspace moves every slide and step 0 rarely
+                    // passes: try it again only after 1, 2, 4, … 64 samples.
+                    self.step0_wait = self.step0_backoff;
+                    self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
+                } else {
+                    self.step0_wait -= 1;
                 }
                 self.z.copy_from_slice(&self.y);
-                for c in 0..r {
-                    let zc = &mut self.z[c * d..(c + 1) * d];
-                    axpy(self.alpha[c], h_new, zc);
-                    axpy(-self.beta[c], h_old, zc);
-                }
-                // Step 0: the previous basis may already be good enough for this G (it
-                // is exactly right for noise-free data of one system, whose signal
-                // subspace does not move). Then no product with G is needed at all.
-                std::mem::swap(&mut self.y, &mut self.z);
-                self.steps = 0;
-                if self.evaluate(g, false, settings)? {
-                    self.step0_backoff = 1;
-                    return Ok(());
-                }
-                // Under noise the subspace moves every slide and step 0 rarely passes:
-                // try it again only after 1, 2, 4, … 64 samples.
-                self.step0_wait = self.step0_backoff;
-                self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
-                self.z.copy_from_slice(&self.y);
             }
-            _ => {
-                self.step0_wait = self.step0_wait.saturating_sub(1);
-                mat_mul(&mut self.z, g, &self.q, d, d, r);
-            }
+            _ => mat_mul(&mut self.z, g, &self.q, d, d, r),
         }
         self.y_valid = false;
         for step in 1..=settings.max_steps {
@@ -302,7 +319,8 @@ impl Tracker {
         }
         self.converged = false;
         let ill = settings.ill_separated * settings.ill_separated;
-        if self.lambda_next.abs() >= ill * self.lambda_r {
+        let resolved = self.lambda_r >= RESOLVABLE * self.lambda_1;
+        if resolved && self.lambda_next.abs() >= ill * self.lambda_r {
             // No gap after the r-th singular value: the window is not of order n (a
             // change inside it, or noise at the signal's level). The dominant subspace is
             // then ill-determined for the batch computation as well; accept the tracked
@@ -310,6 +328,63 @@ impl Tracker {
             return Ok(());
         }
         Err(Untrusted::NotConverged)
+    }
+
+    /// Step 0: keep Q for the new G if the bound still holds, updated without any product
+    /// with G. With R = (I − QQᵀ) G Q, the slide changes R by P a αᵀ − P b βᵀ (P = I − QQᵀ),
+    /// so ‖R‖ ≤ ‖R_prev‖ + ‖P a‖ ‖α‖ + ‖P b‖ ‖β‖; B = Qᵀ G Q changes by α αᵀ − β βᵀ; v is
+    /// kept and λ_(r+1) ≈ vᵀ G v recomputed (d² operations). For noise-free data of one system
+    /// P a = P b = 0 to rounding and every slide passes; the bound only grows (by
+    /// rounding) until the next full evaluation, at the latest when G is refreshed.
+    /// Expects Y, α, β already updated for the new G.
+    #[inline(always)]
+    fn step_zero(
+        &mut self,
+        g: &[f64],
+        h_new: &[f64],
+        h_old: &[f64],
+        settings: &TrackingSettings,
+    ) -> bool {
+        let (d, r) = (self.d, self.r);
+        let mut grow = 0.0;
+        for (h, coef) in [(h_new, &self.alpha), (h_old, &self.beta)] {
+            self.gv.copy_from_slice(h);
+            gemv_sub(&mut self.gv, &self.q, coef, d, r);
+            grow += dot_fast(&self.gv, &self.gv).sqrt() * dot_fast(coef, coef).sqrt();
+        }
+        let residual = self.residual + grow;
+        for j in 0..r {
+            let (aj, bj) = (self.alpha[j], self.beta[j]);
+            let col = &mut self.b[j * r..(j + 1) * r];
+            axpy(aj, &self.alpha, col);
+            axpy(-bj, &self.beta, col);
+        }
+        if !cholesky(&mut self.chol, &self.b, r) {
+            return false;
+        }
+        // λ_(r+1) ≈ vᵀ G v with v kept (it is ⊥ Q, which did not move).
+        mat_mul(&mut self.gv, g, &self.v, d, d, 1);
+        let lambda_next = dot_fast(&self.v, &self.gv);
+        self.extreme_eigenvalues(1);
+        let next = lambda_next.abs();
+        let gap = self.lambda_r - next;
+        let bound = if gap > 0.0 {
+            residual / gap
+        } else {
+            f64::INFINITY
+        };
+        let tolerance = settings
+            .absolute_tolerance
+            .max(settings.relative_tolerance * (next / self.lambda_r).sqrt());
+        if bound > tolerance {
+            return false;
+        }
+        self.residual = residual;
+        self.lambda_next = lambda_next;
+        self.bound = bound;
+        self.tolerance = tolerance;
+        self.converged = true;
+        true
     }
 
     /// With Y = G Q: B = Qᵀ Y, its Cholesky factor, the residual ‖Y − Q B‖, λ_(r+1),
@@ -331,11 +406,12 @@ impl Tracker {
             let e = y - qb;
             res2 += e * e;
         }
+        self.residual = res2.sqrt();
         if !cholesky(&mut self.chol, &self.b, r) {
             return Err(Untrusted::Breakdown);
         }
         self.complement_step(g, q_moved);
-        self.extreme_eigenvalues();
+        self.extreme_eigenvalues(2);
         let next = self.lambda_next.abs();
         let gap = self.lambda_r - next;
         self.bound = if gap > 0.0 {
@@ -383,18 +459,18 @@ impl Tracker {
         }
     }
 
-    /// λ_max(B) by power iteration and λ_min(B) by inverse iteration (two steps each,
-    /// warm-started from the last vectors); Rayleigh quotients.
+    /// λ_max(B) by power iteration and λ_min(B) by inverse iteration (`iterations` steps
+    /// each, warm-started from the last vectors); Rayleigh quotients.
     #[inline(always)]
-    fn extreme_eigenvalues(&mut self) {
+    fn extreme_eigenvalues(&mut self, iterations: usize) {
         let r = self.r;
-        for _ in 0..2 {
+        for _ in 0..iterations {
             mat_mul(&mut self.tmp_r, &self.b, &self.x1, r, r, 1);
             normalize_into(&mut self.x1, &self.tmp_r);
         }
         mat_mul(&mut self.tmp_r, &self.b, &self.x1, r, r, 1);
         self.lambda_1 = dot_fast(&self.x1, &self.tmp_r);
-        for _ in 0..2 {
+        for _ in 0..iterations {
             cholesky_solve(&self.chol, &mut self.xr, r);
             let norm = dot_fast(&self.xr, &self.xr).sqrt();
             if norm > 0.0 && norm.is_finite() {
@@ -413,7 +489,6 @@ impl Tracker {
     /// Identify (A, B, C, D) from the tracked subspace into `model` and fill `report`.
     pub(crate) fn solve(
         &mut self,
-        ls: &mut LsWorkspace,
         scale: &[f64],
         settings: &TrackingSettings,
         model: &mut StateSpace,
@@ -428,20 +503,99 @@ impl Tracker {
         }
         #[cfg(not(target_arch = "x86_64"))]
         self.subspace_products(settings);
-        least_squares(
-            ls,
-            &self.w,
-            &self.t,
-            (self.m, self.l, self.i, self.n),
+        self.least_squares()?;
+        let nl = self.n + self.l;
+        let x = &self.x;
+        write_model(
+            |row, col| x[col * nl + row],
+            (self.m, self.l, self.n),
             scale,
             model,
-            report,
-        )
-        .map_err(|e| match e {
-            IdentError::Singular { .. } => Untrusted::Singular,
-            _ => Untrusted::Breakdown,
-        })?;
+        );
         self.fill_report(report);
+        Ok(())
+    }
+
+    /// The least squares of the reference form,
+    ///
+    /// ```text
+    /// [ 𝒯' W[(m+l) : p+(m+l), :] ]   [A B] [ 𝒯' W[0:p, :]   ]
+    /// [ W[p+m : p+m+l, :]        ] = [C D] [ W[p : p+m, :]  ]
+    /// ```
+    ///
+    /// X · RHS = LHS, by a Householder QR of RHSᵀ (r × (n+m)): X = (R⁻¹ Q₁ᵀ LHSᵀ)ᵀ. Its
+    /// condition number (σmax/σmin of R) is reported as the batch path reports it; above
+    /// [`MAX_TRACKED_LS_CONDITION`] the window goes to the batch path.
+    fn least_squares(&mut self) -> Result<(), Untrusted> {
+        let (d, r, n, m, l, p) = (self.d, self.r, self.n, self.m, self.l, self.p);
+        let (nm, nl) = (n + m, n + l);
+        let w = self.w.as_slice();
+        for col in 0..r {
+            let wc = &w[col * d..(col + 1) * d];
+            for a in 0..n {
+                let ta = &self.qf[a * d..a * d + p];
+                self.rhs_t[a * r + col] = dot_fast(ta, &wc[..p]);
+                self.lhs_t[a * r + col] = dot_fast(ta, &wc[m + l..m + l + p]);
+            }
+            for c in 0..m {
+                self.rhs_t[(n + c) * r + col] = wc[p + c];
+            }
+            for o in 0..l {
+                self.lhs_t[(n + o) * r + col] = wc[p + m + o];
+            }
+        }
+        // Householder QR of RHSᵀ, the reflections applied to LHSᵀ as well.
+        for k in 0..nm {
+            let (head, tail) = self.rhs_t.split_at_mut((k + 1) * r);
+            let v = &mut head[k * r + k..(k + 1) * r];
+            let norm = dot_fast(v, v).sqrt();
+            if norm == 0.0 || !norm.is_finite() {
+                return Err(Untrusted::Singular);
+            }
+            let x0 = v[0];
+            let alpha = if x0 >= 0.0 { -norm } else { norm };
+            v[0] = x0 - alpha;
+            let v_norm2 = 2.0 * norm * (norm + x0.abs());
+            for c in 0..nm - k - 1 {
+                let col = &mut tail[c * r + k..(c + 1) * r];
+                let tau = 2.0 * dot_fast(v, col) / v_norm2;
+                axpy(-tau, v, col);
+            }
+            for c in 0..nl {
+                let col = &mut self.lhs_t[c * r + k..(c + 1) * r];
+                let tau = 2.0 * dot_fast(v, col) / v_norm2;
+                axpy(-tau, v, col);
+            }
+            v[0] = alpha;
+        }
+        // Condition of R (upper nm × nm of rhs_t) from the eigenvalues of RᵀR. Squared,
+        // it resolves condition numbers up to ~1e7 only: anything beyond goes to the batch
+        // path, whose SVD-based least squares decides.
+        for c in 0..nm {
+            for row in 0..=c {
+                let v: f64 = (0..=row)
+                    .map(|k| self.rhs_t[row * r + k] * self.rhs_t[c * r + k])
+                    .sum();
+                self.rtr[c * nm + row] = v;
+                self.rtr[row * nm + c] = v;
+            }
+        }
+        symmetric_eigen(&mut self.rtr, nm, &mut self.rtr_v, &mut self.rtr_w);
+        let (l_max, l_min) = (self.rtr_w[0], self.rtr_w[nm - 1]);
+        self.ls_condition = (l_max / l_min).sqrt();
+        if l_min.is_nan() || l_min <= 0.0 || self.ls_condition > MAX_TRACKED_LS_CONDITION {
+            return Err(Untrusted::Singular);
+        }
+        // Xᵀ = R⁻¹ (Q₁ᵀ LHSᵀ)[0:nm, :], stored as X (nl × nm, column-major).
+        for o in 0..nl {
+            for row in (0..nm).rev() {
+                let mut acc = self.lhs_t[o * r + row];
+                for c in (row + 1)..nm {
+                    acc -= self.rhs_t[c * r + row] * self.x[c * nl + o];
+                }
+                self.x[row * nl + o] = acc / self.rhs_t[row * r + row];
+            }
+        }
         Ok(())
     }
 
@@ -482,11 +636,6 @@ impl Tracker {
             *f2 = f1 - *f2;
         }
         mat_mul(&mut self.qf, &self.q, &self.f2, d, r, n);
-        for a in 0..n {
-            for k in 0..p {
-                self.t[(a, k)] = self.qf[a * d + k];
-            }
-        }
         // W = Q C (the least squares reads rows 0..p+m+l).
         mat_mul_lower(self.w.as_mut_slice(), &self.q, &self.chol, d, r);
     }
@@ -601,6 +750,7 @@ impl Tracker {
         };
         report.order_criterion = OrderCriterion::Given;
         report.order_gaps.clear();
+        report.ls_condition = self.ls_condition;
         report.path = IdentPath::Tracked;
         report.tracking = Some(TrackingReport {
             steps: self.steps,
@@ -645,8 +795,14 @@ impl Tracker {
             &self.f2,
             &self.qf,
         ];
-        let floats: usize =
-            vecs.iter().map(|v| v.len()).sum::<usize>() + self.w.len() + self.t.len();
+        let floats: usize = vecs.iter().map(|v| v.len()).sum::<usize>()
+            + self.w.len()
+            + self.rhs_t.len()
+            + self.lhs_t.len()
+            + self.x.len()
+            + self.rtr.len()
+            + self.rtr_v.len()
+            + self.rtr_w.len();
         floats * std::mem::size_of::<f64>()
     }
 }

@@ -112,7 +112,7 @@ fn mat_mul_from(
 
 /// out\[i\] ← q_iᵀ z for the first `k` columns of Q (`rows × ≥k`).
 #[inline(always)]
-fn gemv_t(out: &mut [f64], q: &[f64], z: &[f64], rows: usize, k: usize) {
+pub fn gemv_t(out: &mut [f64], q: &[f64], z: &[f64], rows: usize, k: usize) {
     let rows4 = rows - rows % 4;
     let z = &z[..rows];
     let mut i = 0;
@@ -152,7 +152,7 @@ fn gemv_t(out: &mut [f64], q: &[f64], z: &[f64], rows: usize, k: usize) {
 
 /// z ← z − Σ_{i<k} coef\[i\] q_i.
 #[inline(always)]
-fn gemv_sub(z: &mut [f64], q: &[f64], coef: &[f64], rows: usize, k: usize) {
+pub fn gemv_sub(z: &mut [f64], q: &[f64], coef: &[f64], rows: usize, k: usize) {
     let z = &mut z[..rows];
     let mut i = 0;
     while i + 4 <= k {

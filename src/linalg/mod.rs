@@ -12,8 +12,8 @@ use nalgebra::{DMatrix, DVector};
 mod kernels;
 
 pub use kernels::{
-    axpy, cholesky, cholesky_solve, dot_fast, gram, mat_mul, mat_mul_lower, mat_tmul,
-    orthonormalize, project_out, symmetric_eigen,
+    axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
+    mat_tmul, orthonormalize, project_out, symmetric_eigen,
 };
 
 /// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
