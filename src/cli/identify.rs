@@ -335,6 +335,7 @@ struct TimingLine {
     identify_ns_per_window: f64,
     tracked: u64,
     batch: u64,
+    steps_per_tracked_window: f64,
     errors: u64,
 }
 
@@ -423,6 +424,7 @@ fn run_sliding(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<()> {
             identify_ns_per_window: spent.as_nanos() as f64 / windows.max(1) as f64,
             tracked: st.tracked,
             batch: st.batch,
+            steps_per_tracked_window: st.steps as f64 / st.tracked.max(1) as f64,
             errors,
         };
         eprintln!("{}", serde_json::to_string(&line)?);

@@ -103,7 +103,8 @@ pub struct TrackingSettings {
     /// hold an order-n system (a change inside it, or noise at the signal's level), its
     /// r-dimensional dominant subspace is ill-determined for any computation, and the
     /// tracked result is accepted, marked not converged, instead of falling back to the
-    /// batch path.
+    /// batch path. Above 1 such windows go to the batch path too (exact, at the batch
+    /// cost for the T − 1 samples after every change).
     pub ill_separated: f64,
     /// Every this many tracked samples, the window is also identified by the batch
     /// computation, the difference of the Markov parameters is recorded, and the tracker
@@ -252,11 +253,17 @@ impl IdentSettings {
         for (name, v) in [
             ("relative_tolerance", t.relative_tolerance),
             ("absolute_tolerance", t.absolute_tolerance),
-            ("ill_separated", t.ill_separated),
         ] {
             if !(v > 0.0 && v < 1.0) {
                 return bad(format!("tracking {name} {v} must lie in (0, 1)"));
             }
+        }
+        if !(t.ill_separated > 0.0 && t.ill_separated.is_finite()) {
+            return bad(format!(
+                "tracking ill_separated {} must be positive (above 1: never accept an \
+                 unconverged window)",
+                t.ill_separated
+            ));
         }
         let (m, l, i) = (self.n_inputs, self.n_outputs, self.block_rows);
         let n = match self.order {

@@ -1,0 +1,75 @@
+//! Memory of one plant's diagnosis state: the heap bytes an `Estimator` holds after its
+//! window has filled and its buffers have taken their shapes (measured with a counting
+//! global allocator: live bytes before and after building 100 of them, divided by 100),
+//! beside the estimate of `Estimator::state_bytes`, for the paper's window (j = 16) and
+//! for j = 100 and j = 1000.
+//!
+//! Run: `cargo run --release --example plant_memory`
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicIsize, Ordering};
+
+use markov_fdi::config::Config;
+use markov_fdi::estimator::pipeline::Estimator;
+use markov_fdi::estimator::train::train_model;
+
+struct Counting;
+
+static LIVE: AtomicIsize = AtomicIsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        LIVE.fetch_add(layout.size() as isize, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        LIVE.fetch_sub(layout.size() as isize, Ordering::Relaxed);
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        LIVE.fetch_add(
+            new_size as isize - layout.size() as isize,
+            Ordering::Relaxed,
+        );
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const PLANTS: usize = 100;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    println!("| window | T | heap bytes per plant (measured) | Estimator::state_bytes |");
+    println!("|---|---|---|---|");
+    for columns in [16usize, 100, 1000] {
+        let mut config = Config::paper();
+        config.ident.columns = columns;
+        config.training.points = 40;
+        config.training.heldout_points = 10;
+        config.detection.calibration_windows = 2000;
+        let model = train_model(&config, |_, _| {})?;
+        let mut plant = config.plant(1)?;
+        let big_t = config.ident.window_len();
+        let samples = plant.run(big_t + 50);
+        let before = LIVE.load(Ordering::Relaxed);
+        let mut estimators = Vec::with_capacity(PLANTS);
+        for _ in 0..PLANTS {
+            let mut est = Estimator::new(&config, &model)?;
+            for (k, row) in samples.chunks_exact(2).enumerate() {
+                est.push(k as u64, &row[..1], &row[1..])?;
+            }
+            estimators.push(est);
+        }
+        let after = LIVE.load(Ordering::Relaxed);
+        let vec_overhead = PLANTS * std::mem::size_of::<Estimator>();
+        let measured = (after - before) as usize / PLANTS;
+        let _ = vec_overhead;
+        println!(
+            "| i = 4, j = {columns} | {big_t} | {measured} | {} |",
+            estimators[0].state_bytes()
+        );
+    }
+    Ok(())
+}
