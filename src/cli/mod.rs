@@ -1,5 +1,6 @@
 //! Subcommands. Each returns `anyhow::Result`; `main` prints the error chain once.
 
+mod bench;
 mod demo;
 mod identify;
 mod net;
@@ -47,6 +48,8 @@ enum Command {
     Watch(net::WatchArgs),
     /// The whole thing in one process on a loopback zenoh peer, ending with a table.
     Demo(demo::DemoArgs),
+    /// Load a diagnoser with simulated plants and report rates, latency, loss, CPU, memory.
+    Bench(bench::BenchArgs),
     /// Print the default configuration (the paper's benchmark) to stdout.
     PrintConfig,
 }
@@ -64,6 +67,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inject(args) => net::inject(&args),
         Command::Watch(args) => net::watch(&args),
         Command::Demo(args) => demo::demo(&args),
+        Command::Bench(args) => bench::bench(&args),
         Command::PrintConfig => {
             std::io::stdout().write_all(PAPER_TOML.as_bytes())?;
             Ok(())

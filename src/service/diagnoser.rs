@@ -1,38 +1,46 @@
-//! The diagnosis service. It subscribes to `<prefix>/*/io`, and a dedicated thread drains
-//! the subscription: it only parses each sample and routes it — by plant, so that each
-//! plant's samples stay in order — to one of N worker threads through a bounded channel.
-//! The drain is a thread of its own, not a tokio task, so that publishers blocked in a
-//! Block-mode `put` on runtime threads (in-process plants) can never starve it. Each
-//! worker owns the [`Estimator`]s of its plants (created on a plant's first sample),
-//! runs the per-sample pipeline and publishes every Estimate on `<prefix>/<plant>/estimate`
-//! and each change of state on `<prefix>/<plant>/alarm`. Nothing heavy runs in a zenoh
-//! callback or on the draining task.
+//! The diagnosis service. It subscribes to `<prefix>/*/io` with a callback that only
+//! routes: it looks the plant up (its name is the key's chunk after the prefix), counts
+//! the message, and hands the undecoded sample — by plant, so that each plant's samples
+//! stay in order — to one of N worker threads through a bounded channel. Each worker owns
+//! the [`Estimator`]s of its plants (created on a plant's first message), decodes the
+//! payload into buffers it reuses ([`super::wire`]: one sample in JSON, or a batch in
+//! JSON or binary), runs the per-sample pipeline and publishes every Estimate on
+//! `<prefix>/<plant>/estimate` (one JSON object per one-sample message, one JSON array
+//! per batch) and each change of state on `<prefix>/<plant>/alarm`. Nothing heavy runs
+//! in the zenoh callback; a full queue makes it wait (for at most the enqueue timeout),
+//! which is the same back-pressure a subscriber FIFO would apply to zenoh's RX thread.
 //!
-//! Every sample is accounted for: per plant, `received` = `processed` + the sum of
-//! `rejected` (malformed JSON, wrong dimensions, non-finite values, out-of-order or
-//! duplicate k, a full worker queue). A gap in k resets that plant's window (counted in
-//! `gaps`): a window must hold consecutive samples.
+//! Counters live per plant in atomics ([`super::stats`]), written by the router and the
+//! plant's worker and summed only when the status is queried: no lock is shared per
+//! sample. Every sample is accounted for: per plant, `received` = `processed` + the sum
+//! of `rejected` (malformed payload, wrong dimensions, non-finite values, out-of-order
+//! or duplicate k, a full worker queue) once the queues are empty. A gap in k resets
+//! that plant's window (counted in `gaps`): a window must hold consecutive samples.
 
 use std::collections::{BTreeMap, HashMap};
-use std::hash::{Hash, Hasher};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
-use zenoh::handlers::FifoChannel;
 use zenoh::pubsub::Publisher;
+use zenoh::sample::Sample;
 
 use super::keys::{self, PlantKeys, check_name, check_prefix};
-use super::messages::{Alarm, IoSample};
+use super::messages::Alarm;
+use super::stats::{PlantEntry, PlantStats, Reject, Totals, process_usage};
+use super::wire::{Form, IoDecoder, WireError, count_samples};
 use super::{ServiceError, json_publisher, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::detect::{HealthState, Thresholds};
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
+
+pub use super::stats::PlantCounters;
 
 /// How the diagnoser runs.
 #[derive(Debug, Clone)]
@@ -43,10 +51,10 @@ pub struct DiagnoserOptions {
     pub id: String,
     /// Worker threads.
     pub workers: usize,
-    /// Capacity of each worker's queue (samples).
+    /// Capacity of each worker's queue (messages).
     pub queue_capacity: usize,
-    /// How long the draining task waits for room in a full queue before dropping the
-    /// sample (counted as `queue_full`).
+    /// How long the router waits for room in a full queue before dropping the message
+    /// (its samples counted as `queue_full`).
     pub enqueue_timeout: Duration,
 }
 
@@ -59,41 +67,6 @@ impl Default for DiagnoserOptions {
             queue_capacity: 1024,
             enqueue_timeout: Duration::from_millis(500),
         }
-    }
-}
-
-/// Counters of one plant.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct PlantCounters {
-    /// Messages received on the plant's io key.
-    pub received: u64,
-    /// Samples that went through the pipeline (one Estimate published each).
-    pub processed: u64,
-    /// Of those, windows that were identified (full window, no identification error).
-    pub identified: u64,
-    /// Alarms (state changes) published.
-    pub alarms: u64,
-    /// Gaps in k (each resets the window).
-    pub gaps: u64,
-    /// Samples refused, per reason.
-    pub rejected: BTreeMap<String, u64>,
-    /// Last k processed.
-    pub last_k: Option<u64>,
-    /// Samples in the window.
-    pub window_fill: usize,
-    /// Window length T.
-    pub window_len: usize,
-    /// Detection state of the last window.
-    pub state: Option<HealthState>,
-    /// Receive rate over the plant's lifetime (samples/s).
-    pub rate_hz: f64,
-    #[serde(skip)]
-    first_seen: Option<Instant>,
-}
-
-impl PlantCounters {
-    fn reject(&mut self, reason: &str) {
-        *self.rejected.entry(reason.to_string()).or_default() += 1;
     }
 }
 
@@ -119,47 +92,155 @@ pub struct DiagnoserStatus {
     pub workers: usize,
     /// Seconds since start.
     pub uptime_s: f64,
+    /// CPU time of the whole process (user + system, seconds; null off Linux).
+    pub cpu_s: Option<f64>,
+    /// Resident set size of the process (bytes; null off Linux).
+    pub rss_bytes: Option<u64>,
     /// Messages on io keys outside any plant (cannot happen with the wildcard; kept
     /// so that every message is counted).
     pub unroutable: u64,
-    /// Per plant.
+    /// Sums over the plants reported (all, or those the query selected).
+    pub totals: Totals,
+    /// Per plant (the key is left out of a reply to a query with `plants=none`).
     pub plants: BTreeMap<String, PlantCounters>,
     /// The model.
     pub model: ModelInfo,
 }
 
+/// Which plants a status covers (query parameters `plants=none` and `plants_prefix=P`).
+#[derive(Debug, Clone, Default)]
+struct StatusQuery {
+    omit_plants: bool,
+    name_prefix: Option<String>,
+}
+
+impl StatusQuery {
+    fn from_parameters(p: &zenoh::query::Parameters<'_>) -> Self {
+        Self {
+            omit_plants: p.get("plants") == Some("none"),
+            name_prefix: p.get("plants_prefix").map(str::to_string),
+        }
+    }
+}
+
+/// Plants by name, in the order first seen.
+#[derive(Default)]
+struct Registry {
+    by_name: HashMap<Arc<str>, Arc<PlantEntry>>,
+    per_worker: Vec<usize>,
+}
+
 struct Shared {
-    status: Mutex<DiagnoserStatus>,
+    registry: Mutex<Registry>,
     started: Instant,
+    unroutable: AtomicU64,
+    id: String,
+    workers: usize,
+    model: ModelInfo,
 }
 
 impl Shared {
-    fn lock(&self) -> MutexGuard<'_, DiagnoserStatus> {
-        // A poisoned lock only means a worker panicked mid-update; the counters are
-        // still the best information there is.
-        self.status.lock().unwrap_or_else(|p| p.into_inner())
+    fn registry(&self) -> std::sync::MutexGuard<'_, Registry> {
+        // A poisoned lock only means a thread panicked while inserting a plant; the
+        // map is still usable.
+        self.registry.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    fn snapshot(&self) -> DiagnoserStatus {
-        let mut s = self.lock().clone();
-        s.uptime_s = self.started.elapsed().as_secs_f64();
-        for c in s.plants.values_mut() {
-            if let Some(t0) = c.first_seen {
-                let dt = t0.elapsed().as_secs_f64();
-                c.rate_hz = if dt > 0.0 {
-                    c.received as f64 / dt
-                } else {
-                    0.0
-                };
-            }
+    /// The plant's entry, made (and given the next worker in turn) on first sight.
+    fn entry(&self, name: &str) -> Arc<PlantEntry> {
+        let mut reg = self.registry();
+        if let Some(e) = reg.by_name.get(name) {
+            return e.clone();
         }
-        s
+        let worker = reg.by_name.len() % self.workers;
+        if reg.per_worker.len() < self.workers {
+            reg.per_worker.resize(self.workers, 0);
+        }
+        let slot = reg.per_worker[worker];
+        reg.per_worker[worker] += 1;
+        let name: Arc<str> = Arc::from(name);
+        let e = Arc::new(PlantEntry {
+            name: name.clone(),
+            worker,
+            slot,
+            stats: PlantStats::default(),
+        });
+        reg.by_name.insert(name, e.clone());
+        e
+    }
+
+    fn entries(&self) -> Vec<Arc<PlantEntry>> {
+        self.registry().by_name.values().cloned().collect()
+    }
+
+    fn find(&self, name: &str) -> Option<Arc<PlantEntry>> {
+        self.registry().by_name.get(name).cloned()
+    }
+
+    fn snapshot(&self, q: &StatusQuery) -> DiagnoserStatus {
+        let plants: BTreeMap<String, PlantCounters> = self
+            .entries()
+            .iter()
+            .filter(|e| {
+                q.name_prefix
+                    .as_deref()
+                    .is_none_or(|p| e.name.starts_with(p))
+            })
+            .map(|e| (e.name.to_string(), e.stats.snapshot(self.started)))
+            .collect();
+        let (cpu_s, rss_bytes) = process_usage();
+        DiagnoserStatus {
+            role: "diagnoser",
+            id: self.id.clone(),
+            workers: self.workers,
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            cpu_s,
+            rss_bytes,
+            unroutable: self.unroutable.load(Ordering::Relaxed),
+            totals: Totals::of(plants.values()),
+            plants: if q.omit_plants {
+                BTreeMap::new()
+            } else {
+                plants
+            },
+            model: self.model.clone(),
+        }
     }
 }
 
+/// A message on its way to its plant's worker.
 struct Job {
-    plant: Arc<str>,
-    sample: IoSample,
+    plant: Arc<PlantEntry>,
+    sample: Sample,
+}
+
+/// The subscriber callback's state: find the plant, count, enqueue.
+struct Router {
+    shared: Arc<Shared>,
+    senders: Vec<flume::Sender<Job>>,
+    prefix: String,
+    enqueue_timeout: Duration,
+    m: usize,
+    l: usize,
+}
+
+impl Router {
+    fn route(&self, sample: Sample) {
+        let Some(name) = keys::plant_of(&self.prefix, sample.key_expr().as_str()) else {
+            self.shared.unroutable.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        let plant = self.shared.entry(name);
+        plant.stats.message(self.shared.started);
+        let w = plant.worker;
+        if let Err(e) = self.senders[w].send_timeout(Job { plant, sample }, self.enqueue_timeout) {
+            let job = e.into_inner();
+            let n = count_samples(&job.sample.payload().to_bytes(), self.m, self.l) as u64;
+            tracing::warn!(plant = %job.plant.name, samples = n, "worker queue full: message dropped");
+            job.plant.stats.received(n);
+            job.plant.stats.reject(Reject::QueueFull, n);
+        }
+    }
 }
 
 struct Slot {
@@ -181,196 +262,176 @@ fn state_name(s: Option<HealthState>) -> Option<String> {
 }
 
 /// One worker thread: the pipelines of the plants routed to it.
-fn worker(
-    rx: flume::Receiver<Job>,
+struct Worker {
     session: Session,
     config: Arc<Config>,
     model: Arc<FaultModel>,
     prefix: String,
-    shared: Arc<Shared>,
-) {
-    let mut slots: HashMap<Arc<str>, Slot> = HashMap::new();
-    while let Ok(job) = rx.recv() {
-        let Job { plant, sample } = job;
-        if !slots.contains_key(&plant) {
-            let keys = PlantKeys::new(&prefix, &plant);
-            let made = Estimator::new(&config, &model)
-                .map_err(ServiceError::from)
-                .and_then(|estimator| {
-                    Ok(Slot {
-                        estimator,
-                        estimate_pub: declare(&session, keys.estimate())?,
-                        alarm_pub: declare(&session, keys.alarm())?,
-                        state: None,
-                        last_k: None,
-                    })
-                });
-            match made {
-                Ok(slot) => {
-                    slots.insert(plant.clone(), slot);
+    /// By [`PlantEntry::slot`]; `None` until the plant's first message (or when its
+    /// estimator could not be built).
+    slots: Vec<Option<Slot>>,
+    decoder: IoDecoder,
+    /// The encoded estimate(s) of the message in hand.
+    out: Vec<u8>,
+}
+
+/// How often an idle worker looks at the stop flag.
+const IDLE_POLL: Duration = Duration::from_millis(50);
+
+impl Worker {
+    fn run(mut self, rx: flume::Receiver<Job>, stop: Arc<AtomicBool>) {
+        loop {
+            match rx.recv_timeout(IDLE_POLL) {
+                Ok(job) => self.handle(job),
+                Err(flume::RecvTimeoutError::Timeout) => {
+                    if stop.load(Ordering::Acquire) {
+                        break;
+                    }
                 }
+                Err(flume::RecvTimeoutError::Disconnected) => break,
+            }
+        }
+    }
+
+    fn make_slot(&self, name: &str) -> Result<Slot, ServiceError> {
+        let keys = PlantKeys::new(&self.prefix, name);
+        Ok(Slot {
+            estimator: Estimator::new(&self.config, &self.model)?,
+            estimate_pub: declare(&self.session, keys.estimate())?,
+            alarm_pub: declare(&self.session, keys.alarm())?,
+            state: None,
+            last_k: None,
+        })
+    }
+
+    fn handle(&mut self, job: Job) {
+        let Job { plant, sample } = job;
+        let stats = &plant.stats;
+        let (m, l) = (self.config.model.n_inputs(), self.config.model.n_outputs());
+        let payload = sample.payload().to_bytes();
+        if self.slots.len() <= plant.slot {
+            self.slots.resize_with(plant.slot + 1, || None);
+        }
+        if self.slots[plant.slot].is_none() {
+            match self.make_slot(&plant.name) {
+                Ok(slot) => self.slots[plant.slot] = Some(slot),
                 Err(e) => {
-                    tracing::error!(plant = %plant, error = %e, "cannot serve plant");
-                    shared
-                        .lock()
-                        .plants
-                        .entry(plant.to_string())
-                        .or_default()
-                        .reject("setup");
+                    tracing::error!(plant = %plant.name, error = %e, "cannot serve plant");
+                    let n = count_samples(&payload, m, l) as u64;
+                    stats.received(n);
+                    stats.reject(Reject::Setup, n);
+                    return;
+                }
+            }
+        }
+        let Self {
+            slots,
+            decoder,
+            out,
+            ..
+        } = self;
+        let Some(slot) = slots[plant.slot].as_mut() else {
+            return;
+        };
+        let form = match decoder.decode(&payload, m, l) {
+            Ok(form) => form,
+            Err(WireError::Malformed(why)) => {
+                tracing::debug!(plant = %plant.name, %why, "malformed io message");
+                stats.received(1);
+                stats.reject(Reject::Malformed, 1);
+                return;
+            }
+            Err(e @ WireError::Dimension { n, .. }) => {
+                tracing::debug!(plant = %plant.name, error = %e, "io batch refused");
+                stats.received(n as u64);
+                stats.reject(Reject::Dimension, n as u64);
+                return;
+            }
+        };
+        stats.received(decoder.len() as u64);
+        let batch = form != Form::Sample;
+        out.clear();
+        if batch {
+            out.push(b'[');
+        }
+        let mut in_batch = 0usize;
+        for i in 0..decoder.len() {
+            let k = decoder.k(i);
+            let mut gap = false;
+            if let Some(last) = slot.last_k {
+                if k <= last {
+                    stats.reject(Reject::OutOfOrder, 1);
                     continue;
                 }
+                if k > last + 1 {
+                    slot.estimator.reset();
+                    gap = true;
+                }
             }
-        }
-        let Some(slot) = slots.get_mut(&plant) else {
-            continue;
-        };
-        let mut gap = false;
-        if let Some(last) = slot.last_k {
-            if sample.k <= last {
-                shared
-                    .lock()
-                    .plants
-                    .entry(plant.to_string())
-                    .or_default()
-                    .reject("out_of_order");
-                continue;
-            }
-            if sample.k > last + 1 {
-                slot.estimator.reset();
-                gap = true;
-            }
-        }
-        let estimate = match slot.estimator.push(sample.k, &sample.u, &sample.y) {
-            Ok(e) => e,
-            Err(e) => {
-                let reason = match e {
-                    IdentError::Dimension { .. } => "dimension",
-                    IdentError::NonFinite { .. } => "non_finite",
-                    _ => "invalid",
-                };
-                tracing::debug!(plant = %plant, k = sample.k, error = %e, "sample refused");
-                shared
-                    .lock()
-                    .plants
-                    .entry(plant.to_string())
-                    .or_default()
-                    .reject(reason);
-                continue;
-            }
-        };
-        let body = serde_json::to_vec(estimate).unwrap_or_default();
-        if let Err(e) = slot.estimate_pub.put(body).wait() {
-            tracing::warn!(plant = %plant, error = %e, "publish estimate failed");
-        }
-        let new_state = estimate.state;
-        let changed = new_state != slot.state;
-        if changed {
-            let alarm = Alarm {
-                k: sample.k,
-                from: state_name(slot.state),
-                to: state_name(new_state),
-                direction: estimate.direction.as_deref().map(str::to_string),
-                delta_model: estimate.delta_model,
-                delta_ann: estimate.delta_ann,
+            let estimate = match slot.estimator.push(k, decoder.u(i), decoder.y(i)) {
+                Ok(e) => e,
+                Err(e) => {
+                    let reason = match e {
+                        IdentError::Dimension { .. } => Reject::Dimension,
+                        IdentError::NonFinite { .. } => Reject::NonFinite,
+                        _ => Reject::Invalid,
+                    };
+                    tracing::debug!(plant = %plant.name, k, error = %e, "sample refused");
+                    stats.reject(reason, 1);
+                    continue;
+                }
             };
-            if new_state.is_some() || slot.state.is_some() {
-                tracing::info!(plant = %plant, k = sample.k, from = ?alarm.from, to = ?alarm.to, "state change");
+            if batch && in_batch > 0 {
+                out.push(b',');
             }
-            if let Err(e) = slot
-                .alarm_pub
-                .put(serde_json::to_vec(&alarm).unwrap_or_default())
-                .wait()
-            {
-                tracing::warn!(plant = %plant, error = %e, "publish alarm failed");
+            if let Err(e) = serde_json::to_writer(&mut *out, estimate) {
+                tracing::warn!(plant = %plant.name, error = %e, "cannot encode the estimate");
             }
-            slot.state = new_state;
+            in_batch += 1;
+            if !batch {
+                // The payload must be owned by zenoh: one copy of a reused buffer.
+                if let Err(e) = slot.estimate_pub.put(out.as_slice().to_vec()).wait() {
+                    tracing::warn!(plant = %plant.name, error = %e, "publish estimate failed");
+                }
+            }
+            let new_state = estimate.state;
+            let changed = new_state != slot.state;
+            if changed {
+                let alarm = Alarm {
+                    k,
+                    from: state_name(slot.state),
+                    to: state_name(new_state),
+                    direction: estimate.direction.as_deref().map(str::to_string),
+                    delta_model: estimate.delta_model,
+                    delta_ann: estimate.delta_ann,
+                };
+                if new_state.is_some() || slot.state.is_some() {
+                    tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
+                }
+                if let Err(e) = slot
+                    .alarm_pub
+                    .put(serde_json::to_vec(&alarm).unwrap_or_default())
+                    .wait()
+                {
+                    tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
+                }
+                slot.state = new_state;
+            }
+            slot.last_k = Some(k);
+            stats.processed(k, new_state.is_some(), changed, gap);
         }
-        let identified = estimate.state.is_some();
-        slot.last_k = Some(sample.k);
-        let mut st = shared.lock();
-        let c = st.plants.entry(plant.to_string()).or_default();
-        c.gaps += u64::from(gap);
-        c.processed += 1;
-        c.identified += u64::from(identified);
-        c.alarms += u64::from(changed);
-        c.last_k = Some(sample.k);
-        c.window_fill = slot.estimator.window_fill();
-        c.window_len = slot.estimator.window_len();
-        c.state = new_state;
+        if batch && in_batch > 0 {
+            out.push(b']');
+            if let Err(e) = slot.estimate_pub.put(out.as_slice().to_vec()).wait() {
+                tracing::warn!(plant = %plant.name, error = %e, "publish estimates failed");
+            }
+        }
+        stats.window(
+            slot.estimator.window_fill(),
+            slot.estimator.window_len(),
+            slot.state,
+        );
     }
-}
-
-/// How often the drain thread looks at the cancellation token while idle.
-const DRAIN_POLL: Duration = Duration::from_millis(50);
-
-/// The drain thread: parse, count and route every sample to its plant's worker.
-fn drain(
-    subscriber: zenoh::pubsub::Subscriber<
-        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
-    >,
-    senders: Vec<flume::Sender<Job>>,
-    shared: Arc<Shared>,
-    prefix: String,
-    enqueue_timeout: Duration,
-    cancel: CancellationToken,
-) {
-    let workers = senders.len();
-    let mut names: HashMap<String, Arc<str>> = HashMap::new();
-    while !cancel.is_cancelled() {
-        let sample = match subscriber.recv_timeout(DRAIN_POLL) {
-            Ok(Some(s)) => s,
-            Ok(None) => continue,
-            Err(_) => break,
-        };
-        let key = sample.key_expr().as_str();
-        let Some(plant) = keys::plant_of(&prefix, key) else {
-            shared.lock().unroutable += 1;
-            continue;
-        };
-        let plant: Arc<str> = match names.get(plant) {
-            Some(p) => p.clone(),
-            None => {
-                let p: Arc<str> = Arc::from(plant);
-                names.insert(plant.to_string(), p.clone());
-                p
-            }
-        };
-        let parsed: Result<IoSample, _> = serde_json::from_slice(&sample.payload().to_bytes());
-        {
-            let mut st = shared.lock();
-            let c = st.plants.entry(plant.to_string()).or_default();
-            c.received += 1;
-            c.first_seen.get_or_insert_with(Instant::now);
-            if parsed.is_err() {
-                c.reject("malformed");
-            }
-        }
-        let Ok(sample) = parsed else {
-            tracing::debug!(plant = %plant, "malformed sample");
-            continue;
-        };
-        let w = worker_of(&plant, workers);
-        let job = Job {
-            plant: plant.clone(),
-            sample,
-        };
-        if senders[w].send_timeout(job, enqueue_timeout).is_err() {
-            tracing::warn!(plant = %plant, "worker queue full: sample dropped");
-            shared
-                .lock()
-                .plants
-                .entry(plant.to_string())
-                .or_default()
-                .reject("queue_full");
-        }
-    }
-    drop(subscriber);
-}
-
-fn worker_of(plant: &str, workers: usize) -> usize {
-    let mut h = std::collections::hash_map::DefaultHasher::new();
-    plant.hash(&mut h);
-    (h.finish() % workers as u64) as usize
 }
 
 /// Run the diagnoser until `cancel` fires; returns the final status (every counter).
@@ -391,42 +452,50 @@ pub async fn run_diagnoser(
     Estimator::new(&config, &model)?;
     let workers = opts.workers.max(1);
     let shared = Arc::new(Shared {
-        status: Mutex::new(DiagnoserStatus {
-            role: "diagnoser",
-            id: opts.id.clone(),
-            workers,
-            uptime_s: 0.0,
-            unroutable: 0,
-            plants: BTreeMap::new(),
-            model: ModelInfo {
-                created_by: model.created_by.clone(),
-                directions: model.directions.iter().map(|d| d.name.clone()).collect(),
-                thresholds: model.thresholds,
-            },
-        }),
+        registry: Mutex::new(Registry::default()),
         started: Instant::now(),
+        unroutable: AtomicU64::new(0),
+        id: opts.id.clone(),
+        workers,
+        model: ModelInfo {
+            created_by: model.created_by.clone(),
+            directions: model.directions.iter().map(|d| d.name.clone()).collect(),
+            thresholds: model.thresholds,
+        },
     });
+    let stop = Arc::new(AtomicBool::new(false));
     let mut senders = Vec::with_capacity(workers);
     let mut threads = Vec::with_capacity(workers);
     for w in 0..workers {
         let (tx, rx) = flume::bounded(opts.queue_capacity.max(1));
         senders.push(tx);
-        let (session, config, model, prefix, shared) = (
-            session.clone(),
-            config.clone(),
-            model.clone(),
-            opts.prefix.clone(),
-            shared.clone(),
-        );
+        let worker = Worker {
+            session: session.clone(),
+            config: config.clone(),
+            model: model.clone(),
+            prefix: opts.prefix.clone(),
+            slots: Vec::new(),
+            decoder: IoDecoder::new(),
+            out: Vec::new(),
+        };
+        let stop = stop.clone();
         let handle = std::thread::Builder::new()
             .name(format!("fdi-worker-{w}"))
-            .spawn(move || worker(rx, session, config, model, prefix, shared))
+            .spawn(move || worker.run(rx, stop))
             .map_err(|e| ServiceError::Config(format!("cannot start worker thread: {e}")))?;
         threads.push(handle);
     }
+    let router = Router {
+        shared: shared.clone(),
+        senders,
+        prefix: opts.prefix.clone(),
+        enqueue_timeout: opts.enqueue_timeout,
+        m: config.model.n_inputs(),
+        l: config.model.n_outputs(),
+    };
     let subscriber = session
         .declare_subscriber(keys::all_io(&opts.prefix))
-        .with(FifoChannel::new(4096))
+        .callback(move |sample| router.route(sample))
         .await
         .map_err(zenoh_err("declare io subscriber"))?;
     let status_q = session
@@ -443,44 +512,35 @@ pub async fn run_diagnoser(
         .await
         .map_err(zenoh_err("declare liveliness token"))?;
     tracing::info!(prefix = %opts.prefix, workers, "diagnoser running");
-    let drain = {
-        let (shared, prefix, cancel) = (shared.clone(), opts.prefix.clone(), cancel.clone());
-        let timeout = opts.enqueue_timeout;
-        std::thread::Builder::new()
-            .name("fdi-drain".into())
-            .spawn(move || drain(subscriber, senders, shared, prefix, timeout, cancel))
-            .map_err(|e| ServiceError::Config(format!("cannot start the drain thread: {e}")))?
-    };
     loop {
         tokio::select! {
             _ = cancel.cancelled() => break,
             q = status_q.recv_async() => if let Ok(q) = q {
                 let key = q.key_expr().to_string();
-                reply_json(&q, &key, &shared.snapshot()).await;
+                let sq = StatusQuery::from_parameters(q.parameters());
+                let snap = shared.snapshot(&sq);
+                if sq.omit_plants {
+                    let mut v = serde_json::to_value(&snap).unwrap_or_default();
+                    if let Some(o) = v.as_object_mut() {
+                        o.remove("plants");
+                    }
+                    reply_json(&q, &key, &v).await;
+                } else {
+                    reply_json(&q, &key, &snap).await;
+                }
             },
             q = plant_status_q.recv_async() => if let Ok(q) = q {
-                let key = q.key_expr().to_string();
-                let snap = shared.snapshot();
-                let mut any = false;
-                for (plant, counters) in &snap.plants {
-                    let concrete = PlantKeys::new(&opts.prefix, plant).diagnoser_status();
-                    let matches = zenoh::key_expr::KeyExpr::try_from(concrete.as_str())
-                        .is_ok_and(|k| q.key_expr().intersects(&k));
-                    if matches {
-                        any = true;
-                        reply_json(&q, &concrete, counters).await;
-                    }
-                }
-                if !any {
-                    reply_error(&q, format!("no plant seen for {key}")).await;
-                }
+                reply_plant_status(&q, &shared, &opts.prefix).await;
             },
         }
     }
-    // The drain thread sees the cancellation within its poll period, drops the queues'
-    // senders, and each worker finishes what it holds, then stops.
+    // No more messages after the undeclaration; each worker finishes what its queue
+    // holds, sees the stop flag once idle, and stops.
+    if let Err(e) = subscriber.undeclare().await {
+        tracing::warn!(error = %e, "undeclare io subscriber");
+    }
+    stop.store(true, Ordering::Release);
     let joined = tokio::task::spawn_blocking(move || {
-        let _ = drain.join();
         for t in threads {
             let _ = t.join();
         }
@@ -489,5 +549,35 @@ pub async fn run_diagnoser(
     if joined.is_err() {
         tracing::error!("a worker thread panicked");
     }
-    Ok(shared.snapshot())
+    Ok(shared.snapshot(&StatusQuery::default()))
+}
+
+/// Answer `<prefix>/<plant>/status/diagnoser`: one reply per plant the key covers.
+async fn reply_plant_status(q: &zenoh::query::Query, shared: &Shared, prefix: &str) {
+    let key = q.key_expr().to_string();
+    let concrete = keys::plant_of(prefix, &key).filter(|p| !p.contains(['*', '$']));
+    let mut any = false;
+    match concrete {
+        // One plant named: a direct look-up, not a scan of every plant.
+        Some(name) => {
+            if let Some(e) = shared.find(name) {
+                any = true;
+                reply_json(q, &key, &e.stats.snapshot(shared.started)).await;
+            }
+        }
+        None => {
+            for e in shared.entries() {
+                let k = PlantKeys::new(prefix, &e.name).diagnoser_status();
+                let matches = zenoh::key_expr::KeyExpr::try_from(k.as_str())
+                    .is_ok_and(|ke| q.key_expr().intersects(&ke));
+                if matches {
+                    any = true;
+                    reply_json(q, &k, &e.stats.snapshot(shared.started)).await;
+                }
+            }
+        }
+    }
+    if !any {
+        reply_error(q, format!("no plant seen for {key}")).await;
+    }
 }

@@ -4,15 +4,23 @@
 //! - [`session`]: zenoh sessions from a config file plus overrides, loopback by default.
 //! - [`keys`]: the key space under a prefix (default `fdi`).
 //! - [`messages`]: the JSON payloads.
+//! - [`wire`]: decoding io payloads (one sample in JSON, batches in JSON or binary)
+//!   into reused buffers, and encoding the batches.
+//! - [`stats`]: per-plant counters in atomics, process CPU and memory.
+//! - [`loadgen`] (with [`histogram`]): the load generator behind `markov-fdi bench`.
 //! - [`plant`]: simulated plants publishing samples, taking fault commands.
 //! - [`diagnoser`]: the diagnosis service: one [`crate::estimator::pipeline::Estimator`]
 //!   per plant on worker threads fed by bounded channels, publishing estimates and alarms.
 
 pub mod diagnoser;
+pub mod histogram;
 pub mod keys;
+pub mod loadgen;
 pub mod messages;
 pub mod plant;
 pub mod session;
+pub mod stats;
+pub mod wire;
 
 /// Why a service cannot start or go on.
 #[derive(Debug, thiserror::Error)]

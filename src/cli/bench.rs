@@ -1,0 +1,510 @@
+//! `markov-fdi bench`: a load generator in the manner of redis-benchmark. P simulated
+//! plants at R Hz publish over zenoh into a diagnoser — a running `markov-fdi diagnose`
+//! reached with the zenoh flags, or (`--in-process`) one the bench starts on its own
+//! session listening on tcp/127.0.0.1 — for a fixed duration; the bench prints the
+//! offered and sustained rates, the latency from publication to estimate, the samples
+//! lost, and the diagnoser's CPU per sample and memory (from its status queryable,
+//! queried before and after). `--sweep` and `--find-knee` repeat it over rates.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+use serde_json::Value;
+use tokio_util::sync::CancellationToken;
+
+use markov_fdi::config::{Config, PAPER_TOML};
+use markov_fdi::estimator::model_file::FaultModel;
+use markov_fdi::estimator::train::train_model;
+use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
+use markov_fdi::service::keys::{check_name, check_prefix};
+use markov_fdi::service::loadgen::{LoadOptions, LoadReport, WireForm, run_load, time_push};
+use markov_fdi::service::session::{self, SessionOptions};
+
+use super::net::runtime;
+use super::zargs::ZenohArgs;
+
+/// Payload form of the generated samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Encoding {
+    /// JSON: one sample per message with --batch 1 (the default form), else JSON batches.
+    Json,
+    /// Binary batches (application/octet-stream;markov-fdi/io/1).
+    Binary,
+}
+
+/// Arguments of `bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// markov-fdi configuration of the plants (default: the built-in paper benchmark).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Model file (default: train one from the config, about a second for the paper).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Plants.
+    #[arg(long, default_value_t = 100)]
+    plants: usize,
+    /// Samples per second per plant.
+    #[arg(long, default_value_t = 100.0)]
+    rate_hz: f64,
+    /// Seconds of publishing per trial.
+    #[arg(long, default_value_t = 10.0)]
+    duration_s: f64,
+    /// Seconds to wait after publishing for the last estimates (then the rest is lost).
+    #[arg(long, default_value_t = 3.0)]
+    grace_s: f64,
+    /// Samples per message (1 with json = one sample per message, the default form).
+    #[arg(long, default_value_t = 1)]
+    batch: usize,
+    /// Payload form.
+    #[arg(long, value_enum, default_value_t = Encoding::Json)]
+    encoding: Encoding,
+    /// Start the diagnoser in this process, on its own zenoh session on tcp/127.0.0.1.
+    #[arg(long)]
+    in_process: bool,
+    /// With --in-process: diagnoser worker threads (default: one per core).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// With --in-process: queue capacity per worker (messages).
+    #[arg(long, default_value_t = 1024)]
+    queue: usize,
+    /// Id of the diagnoser (its status key).
+    #[arg(long, default_value = "diagnoser")]
+    id: String,
+    /// Rates per plant to run in turn, e.g. 100,200,400 (instead of --rate-hz).
+    #[arg(long, value_delimiter = ',')]
+    sweep: Vec<f64>,
+    /// Double the rate from --rate-hz until a trial breaks, then bisect 3 times.
+    #[arg(long, conflicts_with = "sweep")]
+    find_knee: bool,
+    /// A trial breaks when its p99 latency exceeds this (ms), a sample is lost, or the
+    /// generator falls more than 5 % behind its schedule.
+    #[arg(long, default_value_t = 10.0)]
+    max_p99_ms: f64,
+    /// Skip timing Estimator::push alone before the load.
+    #[arg(long)]
+    no_push_timing: bool,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+/// The diagnoser's view of one trial (from its status before and after).
+#[derive(Debug, Clone, Default, Serialize)]
+struct DiagnoserView {
+    /// CPU seconds the diagnoser process used during the trial.
+    cpu_s: Option<f64>,
+    /// That per sample it processed (µs).
+    cpu_us_per_sample: Option<f64>,
+    /// Resident memory after the trial (bytes).
+    rss_bytes: Option<u64>,
+    /// Plants of this trial the diagnoser knows.
+    plants: u64,
+    /// Samples of this trial it received, processed, rejected.
+    received: u64,
+    processed: u64,
+    rejected: u64,
+    /// published = received = processed + rejected.
+    accounted: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct Trial {
+    #[serde(flatten)]
+    load: LoadReport,
+    diagnoser: DiagnoserView,
+    /// Whether the trial kept up (no loss, p99 within bound, generator on schedule).
+    ok: bool,
+    /// Why not.
+    broke: Option<String>,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    mode: &'static str,
+    encoding: &'static str,
+    workers: Option<usize>,
+    /// Estimator::push alone, µs per sample (min, median of 5 rounds).
+    push_us_min: Option<f64>,
+    push_us_median: Option<f64>,
+    trials: Vec<Trial>,
+    /// Highest total rate (samples/s) of a trial that kept up, with --find-knee / --sweep.
+    knee_per_s: Option<f64>,
+}
+
+/// Run `bench`.
+pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
+    check_prefix(&args.zenoh.prefix)?;
+    check_name("diagnoser id", &args.id)?;
+    if !(args.duration_s > 0.0 && args.duration_s.is_finite()) {
+        bail!("--duration-s {}: give a positive duration", args.duration_s);
+    }
+    if !(args.grace_s >= 0.0 && args.grace_s.is_finite()) {
+        bail!("--grace-s {}: give a duration >= 0", args.grace_s);
+    }
+    if args.plants == 0 || args.batch == 0 {
+        bail!("--plants and --batch must be at least 1");
+    }
+    let config = match &args.config {
+        Some(p) => super::load_config(p)?,
+        None => Config::from_toml(PAPER_TOML).context("built-in config")?,
+    };
+    let model = match &args.model {
+        Some(p) => super::replay::load_model(p)?,
+        None => {
+            if !args.json {
+                eprintln!("training a model for the config (use --model to skip)…");
+            }
+            train_model(&config, |_, _| {}).context("training the model")?
+        }
+    };
+    let push = if args.no_push_timing {
+        None
+    } else {
+        Some(time_push(&config, &model, Duration::from_millis(200))?)
+    };
+    let rt = runtime()?;
+    rt.block_on(run(args, config, model, push))
+}
+
+async fn run(
+    args: &BenchArgs,
+    config: Config,
+    model: FaultModel,
+    push: Option<(f64, f64)>,
+) -> anyhow::Result<()> {
+    let cancel = CancellationToken::new();
+    let mut diag = None;
+    let mut diag_session = None;
+    let gen_opts = if args.in_process {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let ds = session::open(&SessionOptions {
+            listen: vec![endpoint.clone()],
+            ..SessionOptions::default()
+        })
+        .await?;
+        let mut opts = DiagnoserOptions {
+            prefix: args.zenoh.prefix.clone(),
+            id: args.id.clone(),
+            queue_capacity: args.queue,
+            ..DiagnoserOptions::default()
+        };
+        if let Some(w) = args.workers {
+            opts.workers = w;
+        }
+        diag = Some(tokio::spawn(run_diagnoser(
+            ds.clone(),
+            Arc::new(config.clone()),
+            Arc::new(model.clone()),
+            opts,
+            cancel.clone(),
+        )));
+        diag_session = Some(ds);
+        SessionOptions {
+            mode: Some("client".into()),
+            connect: vec![endpoint],
+            ..SessionOptions::default()
+        }
+    } else {
+        args.zenoh.session_options()
+    };
+    let s = session::open(&gen_opts).await?;
+    let status_key = format!("{}/_diagnoser/{}/status", args.zenoh.prefix, args.id);
+    wait_for_diagnoser(&s, &status_key).await?;
+    let rates: Vec<f64> = if args.sweep.is_empty() {
+        vec![args.rate_hz]
+    } else {
+        args.sweep.clone()
+    };
+    let mut trials = Vec::new();
+    let mut runner = Runner {
+        s: &s,
+        status_key: &status_key,
+        config: &config,
+        args,
+        next: 0,
+    };
+    if args.find_knee {
+        let mut rate = args.rate_hz;
+        let mut good: Option<f64> = None;
+        let mut bad: Option<f64> = None;
+        for _ in 0..12 {
+            let t = runner.trial(rate).await?;
+            print_progress(args, &t);
+            let ok = t.ok;
+            trials.push(t);
+            if ok {
+                good = Some(rate);
+                rate *= 2.0;
+            } else {
+                bad = Some(rate);
+                break;
+            }
+        }
+        if let (Some(mut lo), Some(mut hi)) = (good, bad) {
+            for _ in 0..3 {
+                let mid = 0.5 * (lo + hi);
+                let t = runner.trial(mid).await?;
+                print_progress(args, &t);
+                if t.ok {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+                trials.push(t);
+            }
+        }
+    } else {
+        for r in rates {
+            let t = runner.trial(r).await?;
+            print_progress(args, &t);
+            trials.push(t);
+        }
+    }
+    let knee = trials
+        .iter()
+        .filter(|t| t.ok)
+        .map(|t| t.load.offered_per_s)
+        .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b))));
+    let report = Report {
+        mode: if args.in_process {
+            "in-process"
+        } else {
+            "external"
+        },
+        encoding: match (args.encoding, args.batch) {
+            (Encoding::Json, 1) => "json",
+            (Encoding::Json, _) => "json-batch",
+            (Encoding::Binary, _) => "binary-batch",
+        },
+        workers: args.workers,
+        push_us_min: push.map(|p| p.0),
+        push_us_median: push.map(|p| p.1),
+        trials,
+        knee_per_s: (args.find_knee || !args.sweep.is_empty())
+            .then_some(knee)
+            .flatten(),
+    };
+    let _ = s.close().await;
+    cancel.cancel();
+    if let Some(d) = diag {
+        d.await.context("diagnoser task")??;
+    }
+    if let Some(ds) = diag_session {
+        let _ = ds.close().await;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_table(&report, args.in_process);
+    }
+    Ok(())
+}
+
+/// Runs the trials, each with plant names of its own.
+struct Runner<'a> {
+    s: &'a zenoh::Session,
+    status_key: &'a str,
+    config: &'a Config,
+    args: &'a BenchArgs,
+    next: usize,
+}
+
+impl Runner<'_> {
+    async fn trial(&mut self, rate: f64) -> anyhow::Result<Trial> {
+        let args = self.args;
+        let names = format!("b{}t{}p", std::process::id(), self.next);
+        self.next += 1;
+        let opts = LoadOptions {
+            prefix: args.zenoh.prefix.clone(),
+            names,
+            plants: args.plants,
+            rate_hz: rate,
+            batch: args.batch,
+            form: match args.encoding {
+                Encoding::Json => WireForm::Json,
+                Encoding::Binary => WireForm::Binary,
+            },
+            duration: Duration::from_secs_f64(args.duration_s),
+            grace: Duration::from_secs_f64(args.grace_s),
+            seed: 1,
+        };
+        run_trial(self.s, self.status_key, self.config, &opts, args).await
+    }
+}
+
+async fn wait_for_diagnoser(s: &zenoh::Session, key: &str) -> anyhow::Result<()> {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        if query_status(s, &format!("{key}?plants=none")).await.is_ok() {
+            return Ok(());
+        }
+        if tokio::time::Instant::now() > deadline {
+            bail!(
+                "no diagnoser answers on {key} (start one with `markov-fdi diagnose`, or use --in-process)"
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+async fn query_status(s: &zenoh::Session, selector: &str) -> anyhow::Result<Value> {
+    let replies = s
+        .get(selector)
+        .timeout(Duration::from_secs(10))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| anyhow::anyhow!("no reply to {selector}"))?;
+    let sample = reply
+        .result()
+        .map_err(|e| anyhow::anyhow!("{selector}: {:?}", e.payload().try_to_string()))?;
+    Ok(serde_json::from_slice(&sample.payload().to_bytes())?)
+}
+
+async fn run_trial(
+    s: &zenoh::Session,
+    status_key: &str,
+    config: &Config,
+    opts: &LoadOptions,
+    args: &BenchArgs,
+) -> anyhow::Result<Trial> {
+    let before = query_status(s, &format!("{status_key}?plants=none")).await?;
+    let load = run_load(s, config, opts).await?;
+    let after = query_status(
+        s,
+        &format!("{status_key}?plants=none&plants_prefix={}", opts.names),
+    )
+    .await?;
+    let t = &after["totals"];
+    let num = |v: &Value| v.as_u64().unwrap_or(0);
+    let rejected: u64 = t["rejected"]
+        .as_object()
+        .map_or(0, |r| r.values().map(num).sum());
+    let processed_all = |v: &Value| num(&v["totals"]["processed"]);
+    // CPU per sample: the process's CPU over the trial / all samples it processed in
+    // that time (with an external diagnoser serving nobody else, this trial's).
+    let cpu_s = before["cpu_s"]
+        .as_f64()
+        .zip(after["cpu_s"].as_f64())
+        .map(|(a, b)| b - a);
+    let after_all = query_status(s, &format!("{status_key}?plants=none")).await?;
+    let done = processed_all(&after_all).saturating_sub(processed_all(&before));
+    let diagnoser = DiagnoserView {
+        cpu_s,
+        cpu_us_per_sample: cpu_s.filter(|_| done > 0).map(|c| c * 1e6 / done as f64),
+        rss_bytes: after["rss_bytes"].as_u64(),
+        plants: num(&t["plants"]),
+        received: num(&t["received"]),
+        processed: num(&t["processed"]),
+        rejected,
+        accounted: num(&t["received"]) == load.published
+            && num(&t["processed"]) + rejected == num(&t["received"]),
+    };
+    let broke = if load.lost > 0 {
+        Some(format!("{} samples lost", load.lost))
+    } else if load.latency.p99_us > args.max_p99_ms * 1e3 {
+        Some(format!(
+            "p99 {:.2} ms > {} ms",
+            load.latency.p99_us / 1e3,
+            args.max_p99_ms
+        ))
+    } else if (load.published as f64) < 0.95 * load.scheduled as f64 {
+        Some(format!(
+            "generator behind: {} of {} samples published",
+            load.published, load.scheduled
+        ))
+    } else {
+        None
+    };
+    Ok(Trial {
+        ok: broke.is_none(),
+        broke,
+        load,
+        diagnoser,
+    })
+}
+
+fn print_progress(args: &BenchArgs, t: &Trial) {
+    if !args.json {
+        eprintln!(
+            "rate {:>8.1} Hz x {} plants: sustained {:>9.0}/s, lost {}, p99 {:.2} ms{}",
+            t.load.rate_hz,
+            t.load.plants,
+            t.load.sustained_per_s,
+            t.load.lost,
+            t.load.latency.p99_us / 1e3,
+            t.broke
+                .as_deref()
+                .map_or(String::new(), |b| format!("  [broke: {b}]"))
+        );
+    }
+}
+
+fn print_table(r: &Report, in_process: bool) {
+    println!("mode {}, encoding {}", r.mode, r.encoding);
+    if let (Some(min), Some(med)) = (r.push_us_min, r.push_us_median) {
+        println!("Estimator::push alone: {min:.2} µs/sample (min), {med:.2} (median)");
+    }
+    println!(
+        "| plants | rate Hz | batch | offered/s | published | estimated | sustained/s | lost | p50 ms | p99 ms | p99.9 ms | max ms | lag ms | {} µs/sample | outside push µs | gen. µs/sample | RSS MB | accounted |",
+        if in_process {
+            "process CPU"
+        } else {
+            "diagnoser CPU"
+        }
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for t in &r.trials {
+        let l = &t.load;
+        let d = &t.diagnoser;
+        let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+        let outside = d
+            .cpu_us_per_sample
+            .zip(r.push_us_median)
+            .map(|(c, p)| c - p);
+        let gen_us = l
+            .generator_cpu_s
+            .filter(|_| l.published > 0 && !in_process)
+            .map(|c| c * 1e6 / l.published as f64);
+        println!(
+            "| {} | {} | {} | {:.0} | {} | {} | {:.0} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {} | {} | {} | {} | {} |",
+            l.plants,
+            l.rate_hz,
+            l.batch,
+            l.offered_per_s,
+            l.published,
+            l.estimated,
+            l.sustained_per_s,
+            l.lost,
+            l.latency.p50_us / 1e3,
+            l.latency.p99_us / 1e3,
+            l.latency.p999_us / 1e3,
+            l.latency.max_us / 1e3,
+            l.max_lag_ms,
+            opt(d.cpu_us_per_sample),
+            opt(outside),
+            opt(gen_us),
+            d.rss_bytes
+                .map_or("-".to_string(), |b| format!("{:.1}", b as f64 / 1048576.0)),
+            if d.accounted { "yes" } else { "NO" },
+        );
+        if let Some(b) = &t.broke {
+            println!("  broke: {b}");
+        }
+    }
+    if let Some(k) = r.knee_per_s {
+        println!("knee: {k:.0} samples/s (highest total rate that kept up)");
+    }
+}

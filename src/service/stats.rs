@@ -1,0 +1,365 @@
+//! Per-plant counters the diagnoser updates on every sample without a shared lock:
+//! each plant has its own atomics (written by the one router or worker that handles the
+//! plant, read by status queries), and the status is aggregated only when asked.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, AtomicU64, Ordering::Relaxed};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::estimator::detect::HealthState;
+
+/// Why a sample was refused (the keys of `rejected` in the status).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reject {
+    /// The payload could not be decoded.
+    Malformed,
+    /// Wrong number of inputs or outputs.
+    Dimension,
+    /// NaN or infinite values.
+    NonFinite,
+    /// k not above the last k processed.
+    OutOfOrder,
+    /// The worker queue stayed full for the enqueue timeout.
+    QueueFull,
+    /// No estimator could be built for the plant.
+    Setup,
+    /// Any other refusal of the estimator.
+    Invalid,
+}
+
+impl Reject {
+    /// Every reason, in the order of [`Reject::index`].
+    pub const ALL: [Reject; 7] = [
+        Reject::Malformed,
+        Reject::Dimension,
+        Reject::NonFinite,
+        Reject::OutOfOrder,
+        Reject::QueueFull,
+        Reject::Setup,
+        Reject::Invalid,
+    ];
+
+    /// The name in the status.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Reject::Malformed => "malformed",
+            Reject::Dimension => "dimension",
+            Reject::NonFinite => "non_finite",
+            Reject::OutOfOrder => "out_of_order",
+            Reject::QueueFull => "queue_full",
+            Reject::Setup => "setup",
+            Reject::Invalid => "invalid",
+        }
+    }
+
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Counters of one plant (see [`PlantCounters`] for their meaning).
+#[derive(Debug)]
+pub struct PlantStats {
+    messages: AtomicU64,
+    received: AtomicU64,
+    processed: AtomicU64,
+    identified: AtomicU64,
+    alarms: AtomicU64,
+    gaps: AtomicU64,
+    rejected: [AtomicU64; Reject::ALL.len()],
+    /// u64::MAX = none yet.
+    last_k: AtomicU64,
+    window_fill: AtomicU64,
+    window_len: AtomicU64,
+    /// 0 = none, 1 + HealthState index otherwise.
+    state: AtomicU8,
+    /// Nanoseconds after the diagnoser's start of the first message + 1 (0 = none yet).
+    first_seen_ns: AtomicU64,
+}
+
+fn state_code(s: Option<HealthState>) -> u8 {
+    match s {
+        None => 0,
+        Some(HealthState::Healthy) => 1,
+        Some(HealthState::Transient) => 2,
+        Some(HealthState::Faulty) => 3,
+    }
+}
+
+fn state_of(code: u8) -> Option<HealthState> {
+    match code {
+        1 => Some(HealthState::Healthy),
+        2 => Some(HealthState::Transient),
+        3 => Some(HealthState::Faulty),
+        _ => None,
+    }
+}
+
+impl Default for PlantStats {
+    fn default() -> Self {
+        Self {
+            messages: AtomicU64::new(0),
+            received: AtomicU64::new(0),
+            processed: AtomicU64::new(0),
+            identified: AtomicU64::new(0),
+            alarms: AtomicU64::new(0),
+            gaps: AtomicU64::new(0),
+            rejected: Default::default(),
+            last_k: AtomicU64::new(u64::MAX),
+            window_fill: AtomicU64::new(0),
+            window_len: AtomicU64::new(0),
+            state: AtomicU8::new(0),
+            first_seen_ns: AtomicU64::new(0),
+        }
+    }
+}
+
+impl PlantStats {
+    /// One io message arrived (`started`: the diagnoser's start, for the first one).
+    pub fn message(&self, started: Instant) {
+        self.messages.fetch_add(1, Relaxed);
+        if self.first_seen_ns.load(Relaxed) == 0 {
+            let at_ns = started.elapsed().as_nanos() as u64;
+            let _ = self
+                .first_seen_ns
+                .compare_exchange(0, at_ns + 1, Relaxed, Relaxed);
+        }
+    }
+
+    /// `n` samples arrived (decoded, or one for an undecodable message).
+    pub fn received(&self, n: u64) {
+        self.received.fetch_add(n, Relaxed);
+    }
+
+    /// `n` samples refused for `why`.
+    pub fn reject(&self, why: Reject, n: u64) {
+        self.rejected[why.index()].fetch_add(n, Relaxed);
+    }
+
+    /// One sample went through the pipeline.
+    pub fn processed(&self, k: u64, identified: bool, alarm: bool, gap: bool) {
+        self.processed.fetch_add(1, Relaxed);
+        self.identified.fetch_add(u64::from(identified), Relaxed);
+        self.alarms.fetch_add(u64::from(alarm), Relaxed);
+        self.gaps.fetch_add(u64::from(gap), Relaxed);
+        self.last_k.store(k, Relaxed);
+    }
+
+    /// The window and state after the last sample of a message.
+    pub fn window(&self, fill: usize, len: usize, state: Option<HealthState>) {
+        self.window_fill.store(fill as u64, Relaxed);
+        self.window_len.store(len as u64, Relaxed);
+        self.state.store(state_code(state), Relaxed);
+    }
+
+    /// A consistent-enough copy (each counter is read once; counters of a sample in
+    /// flight may be seen half-updated, never lost).
+    pub fn snapshot(&self, started: Instant) -> PlantCounters {
+        let rejected = Reject::ALL
+            .iter()
+            .filter_map(|r| {
+                let n = self.rejected[r.index()].load(Relaxed);
+                (n > 0).then(|| (r.as_str().to_string(), n))
+            })
+            .collect();
+        let received = self.received.load(Relaxed);
+        let first = self.first_seen_ns.load(Relaxed);
+        let rate_hz = if first == 0 {
+            0.0
+        } else {
+            let dt = started.elapsed().as_secs_f64() - (first - 1) as f64 * 1e-9;
+            if dt > 0.0 { received as f64 / dt } else { 0.0 }
+        };
+        let last_k = self.last_k.load(Relaxed);
+        PlantCounters {
+            messages: self.messages.load(Relaxed),
+            received,
+            processed: self.processed.load(Relaxed),
+            identified: self.identified.load(Relaxed),
+            alarms: self.alarms.load(Relaxed),
+            gaps: self.gaps.load(Relaxed),
+            rejected,
+            last_k: (last_k != u64::MAX).then_some(last_k),
+            window_fill: self.window_fill.load(Relaxed) as usize,
+            window_len: self.window_len.load(Relaxed) as usize,
+            state: state_of(self.state.load(Relaxed)),
+            rate_hz,
+        }
+    }
+}
+
+/// Counters of one plant, as reported.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct PlantCounters {
+    /// io messages received on the plant's key (a batch is one message).
+    pub messages: u64,
+    /// Samples received: one per one-sample message, n per batch of n, and one for a
+    /// message that could not be decoded. received = processed + Σ rejected once the
+    /// queues are empty.
+    pub received: u64,
+    /// Samples that went through the pipeline (one Estimate published each).
+    pub processed: u64,
+    /// Of those, windows that were identified (full window, no identification error).
+    pub identified: u64,
+    /// Alarms (state changes) published.
+    pub alarms: u64,
+    /// Gaps in k (each resets the window).
+    pub gaps: u64,
+    /// Samples refused, per reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// Last k processed.
+    pub last_k: Option<u64>,
+    /// Samples in the window.
+    pub window_fill: usize,
+    /// Window length T.
+    pub window_len: usize,
+    /// Detection state of the last window.
+    pub state: Option<HealthState>,
+    /// Receive rate since the plant's first message (samples/s).
+    pub rate_hz: f64,
+}
+
+impl PlantCounters {
+    /// Add another plant's counters (for totals; `last_k`, the window and the state
+    /// are not summed and stay as they are).
+    pub fn add(&mut self, o: &PlantCounters) {
+        self.messages += o.messages;
+        self.received += o.received;
+        self.processed += o.processed;
+        self.identified += o.identified;
+        self.alarms += o.alarms;
+        self.gaps += o.gaps;
+        for (r, n) in &o.rejected {
+            *self.rejected.entry(r.clone()).or_default() += n;
+        }
+        self.rate_hz += o.rate_hz;
+    }
+
+    /// Σ rejected.
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.values().sum()
+    }
+}
+
+/// Totals over plants (the sums of [`PlantCounters`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Totals {
+    /// Plants seen.
+    pub plants: usize,
+    /// io messages.
+    pub messages: u64,
+    /// Samples received.
+    pub received: u64,
+    /// Samples processed.
+    pub processed: u64,
+    /// Identified windows.
+    pub identified: u64,
+    /// Alarms.
+    pub alarms: u64,
+    /// Gaps.
+    pub gaps: u64,
+    /// Refused samples per reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// Sum of the plants' receive rates (samples/s).
+    pub rate_hz: f64,
+}
+
+impl Totals {
+    /// Sum `plants`.
+    pub fn of<'a>(plants: impl IntoIterator<Item = &'a PlantCounters>) -> Self {
+        let mut sum = PlantCounters::default();
+        let mut count = 0;
+        for p in plants {
+            sum.add(p);
+            count += 1;
+        }
+        Totals {
+            plants: count,
+            messages: sum.messages,
+            received: sum.received,
+            processed: sum.processed,
+            identified: sum.identified,
+            alarms: sum.alarms,
+            gaps: sum.gaps,
+            rejected: sum.rejected,
+            rate_hz: sum.rate_hz,
+        }
+    }
+}
+
+/// A plant known to the diagnoser: its name, the worker that owns it, its slot in that
+/// worker, and its counters.
+#[derive(Debug)]
+pub struct PlantEntry {
+    /// Plant name.
+    pub name: Arc<str>,
+    /// Worker index.
+    pub worker: usize,
+    /// Index of the plant among its worker's plants.
+    pub slot: usize,
+    /// Counters.
+    pub stats: PlantStats,
+}
+
+/// Process CPU time (user + system, seconds) and resident set size (bytes), from
+/// `/proc/self/stat` and `/proc/self/status`; `None` where they cannot be read (not
+/// Linux).
+pub fn process_usage() -> (Option<f64>, Option<u64>) {
+    (cpu_seconds(), rss_bytes())
+}
+
+/// Clock ticks per second of `/proc/<pid>/stat` (USER_HZ, 100 on Linux).
+const USER_HZ: f64 = 100.0;
+
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name (which may contain spaces): state is
+    // field 3, utime field 14, stime field 15.
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let mut f = rest.split_whitespace().skip(11);
+    let utime: f64 = f.next()?.parse().ok()?;
+    let stime: f64 = f.next()?.parse().ok()?;
+    Some((utime + stime) / USER_HZ)
+}
+
+fn rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counters_and_usage() {
+        let s = PlantStats::default();
+        s.message(Instant::now());
+        s.received(3);
+        s.reject(Reject::OutOfOrder, 1);
+        s.processed(7, true, true, false);
+        s.processed(8, false, false, true);
+        let c = s.snapshot(Instant::now());
+        assert_eq!((c.messages, c.received, c.processed), (1, 3, 2));
+        assert_eq!(c.rejected["out_of_order"], 1);
+        assert_eq!(
+            (c.identified, c.alarms, c.gaps, c.last_k),
+            (1, 1, 1, Some(8))
+        );
+        let t = Totals::of([&c, &c]);
+        assert_eq!(
+            (t.plants, t.received, t.rejected["out_of_order"]),
+            (2, 6, 2)
+        );
+        let (cpu, rss) = process_usage();
+        if cfg!(target_os = "linux") {
+            assert!(cpu.is_some_and(|c| c >= 0.0));
+            assert!(rss.is_some_and(|r| r > 0));
+        }
+    }
+}
