@@ -705,3 +705,261 @@ fn the_demo_runs_and_its_table_is_right() {
         "{stdout}"
     );
 }
+
+/// Run `markov-fdi bench --json` with `extra` arguments and return its report.
+fn bench_report(extra: &[&str]) -> Value {
+    let model = model_file();
+    let mut args = vec![
+        "bench",
+        "--in-process",
+        "--model",
+        model.to_str().unwrap(),
+        "--json",
+        "--no-push-timing",
+        "--grace-s",
+        "10",
+    ];
+    args.extend(extra);
+    let out = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+        .args(&args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "bench {extra:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// The bench's numbers agree with each other and with the diagnoser's counters (no
+/// timing figure is asserted: on a loaded machine anything may be slow).
+fn check_bench_trial(t: &Value, plants: u64) {
+    let n = |f: &str| t[f].as_u64().unwrap_or_else(|| panic!("{f} in {t}"));
+    let x = |f: &str| t[f].as_f64().unwrap_or_else(|| panic!("{f} in {t}"));
+    assert_eq!(n("plants"), plants, "{t}");
+    assert!(
+        n("published") > 0 && n("published") <= n("scheduled"),
+        "{t}"
+    );
+    assert_eq!(n("lost"), n("published") - n("estimated"), "{t}");
+    assert!(x("sustained_per_s") <= x("offered_per_s") * 1.001, "{t}");
+    assert_eq!(n("unexpected"), 0, "{t}");
+    let lat = &t["latency"];
+    assert_eq!(
+        lat["count"].as_u64().unwrap() + n("unmatched"),
+        n("estimated"),
+        "{t}"
+    );
+    let d = &t["diagnoser"];
+    assert_eq!(d["plants"], plants, "{t}");
+    assert_eq!(
+        d["received"], t["published"],
+        "every published sample received: {t}"
+    );
+    assert_eq!(
+        d["processed"].as_u64().unwrap() + d["rejected"].as_u64().unwrap(),
+        d["received"].as_u64().unwrap(),
+        "{t}"
+    );
+    assert_eq!(d["accounted"], true, "{t}");
+    assert!(d["rss_bytes"].as_u64().is_some_and(|r| r > 0), "{t}");
+}
+
+#[test]
+fn the_bench_runs_end_to_end_and_its_numbers_add_up() {
+    // One sample per JSON message, then binary batches, over tcp/127.0.0.1.
+    for extra in [
+        &["--plants", "3", "--rate-hz", "200", "--duration-s", "1"][..],
+        &[
+            "--plants",
+            "2",
+            "--rate-hz",
+            "400",
+            "--duration-s",
+            "1",
+            "--batch",
+            "8",
+            "--encoding",
+            "binary",
+        ][..],
+    ] {
+        let r = bench_report(extra);
+        let trials = r["trials"].as_array().unwrap();
+        assert_eq!(trials.len(), 1, "{r}");
+        let plants: u64 = extra[1].parse().unwrap();
+        check_bench_trial(&trials[0], plants);
+        // The diagnoser in the same process: with nothing else loaded, nothing is lost.
+        assert_eq!(trials[0]["lost"], 0, "{r}");
+    }
+}
+
+/// Publish raw payloads (with `encoding`) for `plant` once the diagnoser subscribes.
+async fn publish_raw(
+    s: &zenoh::Session,
+    plant: &str,
+    payloads: &[(Vec<u8>, zenoh::bytes::Encoding)],
+) {
+    let publisher = s
+        .declare_publisher(format!("fdi/{plant}/io"))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .unwrap();
+    let listener = publisher.matching_listener().await.unwrap();
+    if !publisher.matching_status().await.unwrap().matching() {
+        let m = tokio::time::timeout(PATIENCE, listener.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        assert!(m.matching());
+    }
+    for (p, e) in payloads {
+        publisher.put(p.clone()).encoding(e.clone()).await.unwrap();
+    }
+}
+
+/// Wait until the diagnoser has accounted for `total` samples of `plant`.
+async fn accounted(s: &zenoh::Session, plant: &str, total: u64) -> Value {
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        let st = try_status(s, &format!("fdi/{plant}/status/diagnoser"))
+            .await
+            .unwrap_or_default();
+        let rejected: u64 = st["rejected"]
+            .as_object()
+            .map_or(0, |r| r.values().map(|v| v.as_u64().unwrap()).sum());
+        let processed = st["processed"].as_u64().unwrap_or(0);
+        if st["received"] == total && processed + rejected == total {
+            return st;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{plant}: {st}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
+    use markov_fdi::service::loadgen::write_json_sample;
+    use markov_fdi::service::wire::{binary_encoding, write_binary_batch, write_json_batch};
+    use zenoh::bytes::Encoding;
+    let s = local_session().await;
+    let cancel = CancellationToken::new();
+    let config = Config::paper();
+    let diag = tokio::spawn(run_diagnoser(
+        s.clone(),
+        Arc::new(config.clone()),
+        Arc::new(paper_model().clone()),
+        DiagnoserOptions::default(),
+        cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    // 90 samples of the simulated paper plant: one per message to plant "one", the
+    // same as a JSON batch of 40 and a binary batch of 50 to plant "many".
+    let mut plant = config.plant(3).unwrap();
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let values: Vec<f64> = (0..90)
+        .flat_map(|_| {
+            plant.step(&mut u, &mut y);
+            [u[0], y[0]]
+        })
+        .collect();
+    let one_est = s.declare_subscriber("fdi/one/estimate").await.unwrap();
+    let many_est = s.declare_subscriber("fdi/many/estimate").await.unwrap();
+    let singles: Vec<_> = values
+        .chunks(2)
+        .enumerate()
+        .map(|(k, r)| {
+            let mut b = Vec::new();
+            write_json_sample(&mut b, k as u64, k as f64, &r[..1], &r[1..]);
+            (b, Encoding::APPLICATION_JSON)
+        })
+        .collect();
+    publish_raw(&s, "one", &singles).await;
+    let (mut jb, mut bb) = (Vec::new(), Vec::new());
+    write_json_batch(&mut jb, 0, 1, 1, &values[..80]);
+    write_binary_batch(&mut bb, 40, 1, 1, &values[80..]);
+    publish_raw(
+        &s,
+        "many",
+        &[(jb, Encoding::APPLICATION_JSON), (bb, binary_encoding())],
+    )
+    .await;
+    let mut one = Vec::new();
+    while one.len() < 90 {
+        let m = tokio::time::timeout(PATIENCE, one_est.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        one.push(serde_json::from_slice::<Value>(&m.payload().to_bytes()).unwrap());
+    }
+    let mut many = Vec::new();
+    let mut sizes = Vec::new();
+    while many.len() < 90 {
+        let m = tokio::time::timeout(PATIENCE, many_est.recv_async())
+            .await
+            .unwrap()
+            .unwrap();
+        let v: Value = serde_json::from_slice(&m.payload().to_bytes()).unwrap();
+        let arr = v
+            .as_array()
+            .expect("a batch is answered with an array")
+            .clone();
+        sizes.push(arr.len());
+        many.extend(arr);
+    }
+    assert_eq!(sizes, [40, 50]);
+    // Same samples, same estimates, field for field (whatever fields Estimate has).
+    assert_eq!(one, many);
+    assert!(many.iter().enumerate().all(|(k, e)| e["k"] == k as u64));
+    assert_eq!(many[89]["state"], "healthy");
+    drop((one_est, many_est));
+    // Malformed and refused variants on "bad": each counted, nothing fatal.
+    let bin = |k0: u64, m: usize, vals: &[f64]| {
+        let mut b = Vec::new();
+        write_binary_batch(&mut b, k0, m, 1, vals);
+        (b, binary_encoding())
+    };
+    let json = |t: &str| (t.as_bytes().to_vec(), Encoding::APPLICATION_JSON);
+    let mut truncated = bin(0, 1, &values[..6]);
+    truncated.0.pop();
+    let mut version = bin(0, 1, &values[..6]);
+    version.0[4] = 9;
+    let payloads = vec![
+        bin(0, 1, &values[..20]),                               // k 0..9 processed
+        truncated,                                              // malformed (1)
+        version,                                                // malformed (1)
+        json(r#"{"k0": 10, "u": [[1], [2]], "y": [[1]]}"#),     // malformed (1)
+        json(r#"{"k0": 10, "k": 10, "u": [[1]], "y": [[1]]}"#), // malformed (1)
+        (Vec::new(), Encoding::APPLICATION_JSON),               // malformed (1)
+        bin(10, 2, &values[..9]),                               // m = 2: dimension (3)
+        bin(5, 1, &values[..8]),                                // k 5..8: out of order (4)
+        json(r#"{"k0": 10, "u": [[0.1], [0.2, 0.3], [0.4]], "y": [[1], [2], [3]]}"#), // 10, 12 processed (gap), 11 dimension
+        bin(13, 1, &[0.5, f64::NAN, 0.5, 0.25]), // 13 non-finite, 14 processed (gap)
+    ];
+    publish_raw(&s, "bad", &payloads).await;
+    let st = accounted(&s, "bad", 10 + 5 + 3 + 4 + 3 + 2).await;
+    assert_eq!(st["messages"], payloads.len() as u64, "{st}");
+    assert_eq!(st["processed"], 10 + 2 + 1, "{st}");
+    assert_eq!(st["rejected"]["malformed"], 5, "{st}");
+    assert_eq!(st["rejected"]["dimension"], 3 + 1, "{st}");
+    assert_eq!(st["rejected"]["out_of_order"], 4, "{st}");
+    assert_eq!(st["rejected"]["non_finite"], 1, "{st}");
+    assert_eq!(st["gaps"], 2, "{st}");
+    assert_eq!(st["last_k"], 14, "{st}");
+    let all = status(
+        &s,
+        "fdi/_diagnoser/diagnoser/status?plants=none;plants_prefix=ba",
+    )
+    .await;
+    assert!(all.get("plants").is_none(), "{all}");
+    assert_eq!(all["totals"]["plants"], 1, "{all}");
+    assert_eq!(all["totals"]["received"], 27, "{all}");
+    assert!(
+        all["cpu_s"].as_f64().is_some() && all["rss_bytes"].as_u64().is_some(),
+        "{all}"
+    );
+    cancel.cancel();
+    let final_status = diag.await.unwrap().unwrap();
+    assert_eq!(final_status.totals.received, 90 + 90 + 27);
+    let _ = s.close().await;
+}

@@ -382,11 +382,23 @@ async fn run_trial(
 ) -> anyhow::Result<Trial> {
     let before = query_status(s, &format!("{status_key}?plants=none")).await?;
     let load = run_load(s, config, opts).await?;
-    let after = query_status(
-        s,
-        &format!("{status_key}?plants=none&plants_prefix={}", opts.names),
-    )
-    .await?;
+    // The last counters may be updated just after the last estimate went out: read
+    // the status until it accounts for every published sample (or 2 s pass).
+    let selector = format!("{status_key}?plants=none;plants_prefix={}", opts.names);
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+    let after = loop {
+        let v = query_status(s, &selector).await?;
+        let t = &v["totals"];
+        let rejected: u64 = t["rejected"]
+            .as_object()
+            .map_or(0, |r| r.values().filter_map(Value::as_u64).sum());
+        let done = t["received"].as_u64() == Some(load.published)
+            && t["processed"].as_u64().unwrap_or(0) + rejected == load.published;
+        if done || tokio::time::Instant::now() > deadline {
+            break v;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
     let t = &after["totals"];
     let num = |v: &Value| v.as_u64().unwrap_or(0);
     let rejected: u64 = t["rejected"]

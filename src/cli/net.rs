@@ -372,29 +372,42 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
                     let Ok(s) = s else { break };
                     let key = s.key_expr().to_string();
                     let text = s.payload().try_to_string().unwrap_or_default().to_string();
-                    seen += 1;
-                    if let Some(r) = record.as_mut() {
-                        writeln!(r, "{{\"key\":{},\"estimate\":{text}}}", serde_json::to_string(&key)?)?;
-                    }
+                    // A batch of samples is answered with an array of estimates: one
+                    // recorded line and one count per estimate either way.
+                    let parsed: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+                    let items: Vec<serde_json::Value> = match parsed {
+                        serde_json::Value::Array(a) => a,
+                        v => vec![v],
+                    };
                     let plant = markov_fdi::service::keys::plant_of(&prefix, &key).unwrap_or("?").to_string();
-                    let due = last_line.get(&plant).is_none_or(|t| t.elapsed() >= every);
-                    if due {
-                        last_line.insert(plant.clone(), std::time::Instant::now());
-                        let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-                        let num = |f: &str| v[f].as_f64().map_or("-".to_string(), |x| format!("{x:+.4}"));
-                        writeln!(
-                            stdout,
-                            "{plant:<12} k={:<8} {:<9} dir={:<8} delta_model={} ±{} delta_ann={} cons={}",
-                            v["k"].as_u64().unwrap_or(0),
-                            v["state"].as_str().unwrap_or("-"),
-                            v["direction"].as_str().unwrap_or("-"),
-                            num("delta_model"),
-                            v["delta_model_stderr"].as_f64().map_or("-".to_string(), |x| format!("{x:.1e}")),
-                            num("delta_ann"),
-                            v["consistency"].as_f64().map_or("-".to_string(), |x| format!("{x:.1e}")),
-                        )?;
+                    let mut stop = false;
+                    for v in &items {
+                        seen += 1;
+                        if let Some(r) = record.as_mut() {
+                            writeln!(r, "{{\"key\":{},\"estimate\":{v}}}", serde_json::to_string(&key)?)?;
+                        }
+                        let due = last_line.get(&plant).is_none_or(|t| t.elapsed() >= every);
+                        if due {
+                            last_line.insert(plant.clone(), std::time::Instant::now());
+                            let num = |f: &str| v[f].as_f64().map_or("-".to_string(), |x| format!("{x:+.4}"));
+                            writeln!(
+                                stdout,
+                                "{plant:<12} k={:<8} {:<9} dir={:<8} delta_model={} ±{} delta_ann={} cons={}",
+                                v["k"].as_u64().unwrap_or(0),
+                                v["state"].as_str().unwrap_or("-"),
+                                v["direction"].as_str().unwrap_or("-"),
+                                num("delta_model"),
+                                v["delta_model_stderr"].as_f64().map_or("-".to_string(), |x| format!("{x:.1e}")),
+                                num("delta_ann"),
+                                v["consistency"].as_f64().map_or("-".to_string(), |x| format!("{x:.1e}")),
+                            )?;
+                        }
+                        if args.count.is_some_and(|n| seen >= n) {
+                            stop = true;
+                            break;
+                        }
                     }
-                    if args.count.is_some_and(|n| seen >= n) {
+                    if stop {
                         break;
                     }
                 }

@@ -207,12 +207,75 @@ impl Receiver {
                 }
             }
         };
-        let mut de = serde_json::Deserializer::from_slice(&payload);
-        if de::Deserializer::deserialize_any(&mut de, KVisitor(&mut each_k)).is_err() {
-            self.unexpected.fetch_add(1, Relaxed);
+        if !scan_ks(&payload, &mut each_k) {
+            // Not the layout the scan expects (k first in each object): parse it.
+            let mut de = serde_json::Deserializer::from_slice(&payload);
+            if de::Deserializer::deserialize_any(&mut de, KVisitor(&mut each_k)).is_err() {
+                self.unexpected.fetch_add(1, Relaxed);
+            }
         }
         self.last_arrival_ns.fetch_max(now, Relaxed);
     }
+}
+
+/// The fast path of reading estimates: an Estimate object, or an array of them, each
+/// serialised with `k` as its first field (as serde writes the struct). Calls `f` with
+/// each k and returns true, or returns false without calling `f` when the payload does
+/// not have that shape (the caller then parses it properly).
+fn scan_ks(p: &[u8], f: &mut impl FnMut(u64)) -> bool {
+    let mut ks = [0u64; 256];
+    let mut n = 0usize;
+    let (mut depth, mut in_str, mut esc) = (0usize, false, false);
+    let base = match p.first() {
+        Some(b'{') => 0,
+        Some(b'[') => 1,
+        _ => return false,
+    };
+    let mut i = 0;
+    while i < p.len() {
+        let c = p[i];
+        if in_str {
+            if esc {
+                esc = false;
+            } else if c == b'\\' {
+                esc = true;
+            } else if c == b'"' {
+                in_str = false;
+            }
+        } else {
+            match c {
+                b'"' => in_str = true,
+                b'{' | b'[' => {
+                    if c == b'{' && depth == base {
+                        let Some(rest) = p[i + 1..].strip_prefix(b"\"k\":") else {
+                            return false;
+                        };
+                        let digits = rest.iter().take_while(|d| d.is_ascii_digit()).count();
+                        let Some(k) = std::str::from_utf8(&rest[..digits])
+                            .ok()
+                            .and_then(|d| d.parse::<u64>().ok())
+                        else {
+                            return false;
+                        };
+                        if n == ks.len() {
+                            return false;
+                        }
+                        ks[n] = k;
+                        n += 1;
+                    }
+                    depth += 1;
+                }
+                b'}' | b']' => depth = depth.saturating_sub(1),
+                _ => {}
+            }
+        }
+        i += 1;
+    }
+    if n == 0 || depth != 0 {
+        return false;
+    }
+    ks[..n].iter().for_each(|&k| f(k));
+    true
 }
 
 /// Calls the closure with the `k` of an Estimate object, or of each object of an array.
@@ -387,7 +450,7 @@ pub async fn run_load(
         publish_s,
         estimated,
         sustained_per_s: if span > 0.0 {
-            estimated as f64 / span.max(publish_s)
+            estimated as f64 / span.max(opts.duration.as_secs_f64())
         } else {
             0.0
         },
@@ -437,7 +500,9 @@ fn publish_loop(
     while j < total {
         let due = (j as f64 * step_ns) as u64;
         let now = start.elapsed().as_nanos() as u64;
-        if due > now + 50_000 {
+        // Sleep only for gaps of 0.2 ms or more (a message may go up to 0.2 ms early):
+        // a wake-up per message would cost the generator more than the message.
+        if due > now + 200_000 {
             std::thread::sleep(Duration::from_nanos(due - now));
             continue;
         }
@@ -529,4 +594,32 @@ pub fn time_push(
     }
     per.sort_by(f64::total_cmp);
     Ok((per[0], per[2]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_k_scan_reads_objects_and_arrays_or_declines() {
+        let mut got = Vec::new();
+        assert!(scan_ks(
+            br#"{"k":12,"state":null,"error":"a { \" ] b"}"#,
+            &mut |k| got.push(k)
+        ));
+        assert_eq!(got, [12]);
+        got.clear();
+        let arr = br#"[{"k":3,"markov":[[[1.0]]],"e":"}"},{"k":4,"x":{"k":99}}]"#;
+        assert!(scan_ks(arr, &mut |k| got.push(k)));
+        assert_eq!(got, [3, 4]);
+        got.clear();
+        assert!(!scan_ks(br#"{"state":null,"k":1}"#, &mut |k| got.push(k)));
+        assert!(!scan_ks(b"[]", &mut |k| got.push(k)));
+        assert!(!scan_ks(b"{\"k\":1", &mut |k| got.push(k)));
+        assert!(got.is_empty());
+        // The slow path agrees.
+        let mut de = serde_json::Deserializer::from_slice(arr);
+        de::Deserializer::deserialize_any(&mut de, KVisitor(&mut |k| got.push(k))).unwrap();
+        assert_eq!(got, [3, 4]);
+    }
 }

@@ -492,3 +492,118 @@ pub fn write_binary_batch(out: &mut Vec<u8>, k0: u64, m: usize, l: usize, values
         out.extend_from_slice(&v.to_le_bytes());
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(n: usize, m: usize, l: usize) -> Vec<f64> {
+        (0..n * (m + l)).map(|i| i as f64 * 0.25 - 3.0).collect()
+    }
+
+    fn check(d: &IoDecoder, k0: u64, m: usize, l: usize, values: &[f64]) {
+        assert_eq!(d.len(), values.len() / (m + l));
+        for (i, row) in values.chunks(m + l).enumerate() {
+            assert_eq!(d.k(i), k0 + i as u64);
+            assert_eq!(d.u(i), &row[..m]);
+            assert_eq!(d.y(i), &row[m..]);
+        }
+    }
+
+    #[test]
+    fn batches_round_trip() {
+        let mut d = IoDecoder::new();
+        for (m, l, n) in [(1, 1, 1), (2, 3, 7), (1, 2, 100)] {
+            let v = rows(n, m, l);
+            let mut out = Vec::new();
+            write_json_batch(&mut out, 40, m, l, &v);
+            assert_eq!(d.decode(&out, m, l), Ok(Form::JsonBatch));
+            check(&d, 40, m, l, &v);
+            out.clear();
+            write_binary_batch(&mut out, 9, m, l, &v);
+            assert_eq!(out.len(), BINARY_HEADER + 8 * v.len());
+            assert_eq!(d.decode(&out, m, l), Ok(Form::Binary));
+            check(&d, 9, m, l, &v);
+        }
+        let one = br#"{"k": 5, "t": 0.5, "u": [1, 2.5], "y": [-1e3]}"#;
+        assert_eq!(d.decode(one, 2, 1), Ok(Form::Sample));
+        check(&d, 5, 2, 1, &[1.0, 2.5, -1e3]);
+        // Lengths are the estimator's to check: a short row decodes as given.
+        let short = br#"{"k0": 0, "u": [[1], [2, 3]], "y": [[1], [2]]}"#;
+        assert_eq!(d.decode(short, 1, 1), Ok(Form::JsonBatch));
+        assert_eq!((d.u(0), d.u(1)), (&[1.0][..], &[2.0, 3.0][..]));
+    }
+
+    #[test]
+    fn malformed_payloads_are_refused_with_a_reason() {
+        let mut d = IoDecoder::new();
+        let mut good = Vec::new();
+        write_binary_batch(&mut good, 0, 1, 1, &rows(3, 1, 1));
+        let mut bad_version = good.clone();
+        bad_version[4] = 2;
+        let mut reserved = good.clone();
+        reserved[10] = 1;
+        let mut zero_n = good.clone();
+        zero_n[12..16].copy_from_slice(&0u32.to_le_bytes());
+        let cases: Vec<(&[u8], &str)> = vec![
+            (b"", "EOF"),
+            (b"not json", "expected"),
+            (b"[1, 2]", "io object"),
+            (
+                br#"{"k": 1, "t": 0, "u": [1], "y": [1], "z": 1}"#,
+                "unknown field",
+            ),
+            (br#"{"k": 1, "u": [1], "y": [1]}"#, "missing field \"t\""),
+            (br#"{"t": 1, "u": [1], "y": [1]}"#, "missing field \"k\""),
+            (br#"{"k": 1, "k0": 1, "t": 0, "u": [1], "y": [1]}"#, "both"),
+            (
+                br#"{"k": 1, "k": 2, "t": 0, "u": [1], "y": [1]}"#,
+                "duplicate",
+            ),
+            (br#"{"k": -1, "t": 0, "u": [1], "y": [1]}"#, "invalid value"),
+            (br#"{"k": 1, "t": 0, "u": [[1]], "y": [[1]]}"#, "flat"),
+            (
+                br#"{"k0": 1, "u": [[1]], "y": [[1], [2]]}"#,
+                "1 rows of u and 2",
+            ),
+            (br#"{"k0": 1, "u": [1], "y": [1]}"#, "arrays of rows"),
+            (br#"{"k0": 1, "u": [], "y": []}"#, "0 samples"),
+            (br#"{"k0": 1, "t": 0, "u": [[1]], "y": [[1]]}"#, "no \"t\""),
+            (br#"{"k0": 1, "u": [[1], 2], "y": [[1], [2]]}"#, "mixing"),
+            (br#"{"k0": 1, "u": [["a"]], "y": [[1]]}"#, "invalid type"),
+            (
+                br#"{"k": 1, "t": 0, "u": [1e999], "y": [1]}"#,
+                "out of range",
+            ),
+            (&good[..good.len() - 1], "bytes, expected"),
+            (&good[..10], "header"),
+            (&bad_version, "version 2"),
+            (&reserved, "reserved"),
+            (&zero_n, "n = 0"),
+        ];
+        for (p, want) in cases {
+            match d.decode(p, 1, 1) {
+                Err(WireError::Malformed(why)) => {
+                    assert!(
+                        why.contains(want),
+                        "{:?}: '{why}' lacks '{want}'",
+                        String::from_utf8_lossy(p)
+                    )
+                }
+                other => panic!("{:?}: {other:?}", String::from_utf8_lossy(p)),
+            }
+            assert!(d.is_empty());
+        }
+        assert!(matches!(
+            d.decode(&good, 2, 1),
+            Err(WireError::Dimension {
+                n: 3,
+                m: 1,
+                l: 1,
+                ..
+            })
+        ));
+        assert_eq!(count_samples(&good, 2, 1), 3);
+        assert_eq!(count_samples(b"junk", 1, 1), 1);
+    }
+}

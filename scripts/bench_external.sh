@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Run `markov-fdi bench` against a separate diagnoser process on tcp/127.0.0.1, so that
+# the diagnoser's CPU per sample is its own (the bench reads it from the status).
+#
+#   scripts/bench_external.sh [--config FILE] [--workers N] -- BENCH-ARGS...
+#   e.g. scripts/bench_external.sh --config scripts/bench_tiny.toml -- --plants 100 --rate-hz 500 --duration-s 10
+#
+# Trains a model for the config once (kept in target/bench-models/), starts
+# `markov-fdi diagnose` listening on a free loopback port, runs the bench as a zenoh
+# client of it, then stops the diagnoser (SIGTERM) and prints its final totals.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+config=config/paper.toml
+workers=()
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --config) config=$2; shift 2 ;;
+    --workers) workers=(--workers "$2"); shift 2 ;;
+    --) shift; break ;;
+    *) echo "unknown option $1 (bench arguments go after --)" >&2; exit 2 ;;
+  esac
+done
+bin=target/release/markov-fdi
+[[ -x $bin ]] || cargo build --release --quiet
+mkdir -p target/bench-models
+model=target/bench-models/$(basename "$config" .toml).json
+[[ -f $model ]] || $bin train --config "$config" --out "$model" --quiet > /dev/null
+port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+log=$(mktemp)
+$bin diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" "${workers[@]}" 2> "$log" &
+diag=$!
+trap 'kill -TERM $diag 2>/dev/null || true; wait $diag 2>/dev/null || true; rm -f "$log"' EXIT
+$bin bench --config "$config" --model "$model" --mode client --connect "tcp/127.0.0.1:$port" "$@"
+kill -TERM $diag
+wait $diag || true
+tail -n 1 "$log" | python3 -c 'import json,sys; s=json.loads(sys.stdin.read()); print("diagnoser final totals:", json.dumps(s["totals"]), "cpu_s", s.get("cpu_s"), "rss_bytes", s.get("rss_bytes"))' || true
