@@ -30,6 +30,12 @@ log=$(mktemp)
 $bin diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" "${workers[@]}" 2> "$log" &
 diag=$!
 trap 'kill -TERM $diag 2>/dev/null || true; wait $diag 2>/dev/null || true; rm -f "$log"' EXIT
+# Wait (at most 20 s) until the diagnoser listens.
+for _ in $(seq 400); do
+  (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
+  kill -0 $diag 2>/dev/null || { cat "$log" >&2; exit 1; }
+  sleep 0.05
+done
 $bin bench --config "$config" --model "$model" --mode client --connect "tcp/127.0.0.1:$port" "$@"
 kill -TERM $diag
 wait $diag || true

@@ -102,7 +102,8 @@ struct DiagnoserView {
     cpu_s: Option<f64>,
     /// That per sample it processed (µs).
     cpu_us_per_sample: Option<f64>,
-    /// Resident memory after the trial (bytes).
+    /// Resident memory before and after the trial (bytes).
+    rss_bytes_before: Option<u64>,
     rss_bytes: Option<u64>,
     /// Plants of this trial the diagnoser knows.
     plants: u64,
@@ -416,6 +417,7 @@ async fn run_trial(
     let diagnoser = DiagnoserView {
         cpu_s,
         cpu_us_per_sample: cpu_s.filter(|_| done > 0).map(|c| c * 1e6 / done as f64),
+        rss_bytes_before: before["rss_bytes"].as_u64(),
         rss_bytes: after["rss_bytes"].as_u64(),
         plants: num(&t["plants"]),
         received: num(&t["received"]),

@@ -244,6 +244,10 @@ impl Router {
 }
 
 struct Slot {
+    /// The plant's io key, declared so that zenoh finds a resource for the incoming
+    /// messages and caches their route: without it every message is matched against
+    /// every resource of the session (two per plant), which grows with the plants.
+    _io_key: zenoh::key_expr::KeyExpr<'static>,
     estimator: Estimator,
     estimate_pub: Publisher<'static>,
     alarm_pub: Publisher<'static>,
@@ -295,7 +299,13 @@ impl Worker {
 
     fn make_slot(&self, name: &str) -> Result<Slot, ServiceError> {
         let keys = PlantKeys::new(&self.prefix, name);
+        let io_key = self
+            .session
+            .declare_keyexpr(keys.io())
+            .wait()
+            .map_err(zenoh_err("declare io key"))?;
         Ok(Slot {
+            _io_key: io_key,
             estimator: Estimator::new(&self.config, &self.model)?,
             estimate_pub: declare(&self.session, keys.estimate())?,
             alarm_pub: declare(&self.session, keys.alarm())?,

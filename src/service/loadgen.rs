@@ -369,9 +369,19 @@ pub async fn run_load(
     };
     let mut plants = Vec::with_capacity(opts.plants);
     let mut pubs = Vec::with_capacity(opts.plants);
+    // Each estimate key is declared so that zenoh caches the route of its messages
+    // (see the diagnoser's io keys).
+    let mut estimate_keys = Vec::with_capacity(opts.plants);
     for i in 0..opts.plants {
         plants.push(config.plant(opts.seed.wrapping_add(i as u64))?);
-        let key = PlantKeys::new(&opts.prefix, &format!("{}{i}", opts.names)).io();
+        let keys = PlantKeys::new(&opts.prefix, &format!("{}{i}", opts.names));
+        estimate_keys.push(
+            session
+                .declare_keyexpr(keys.estimate())
+                .await
+                .map_err(zenoh_err("declare estimate key"))?,
+        );
+        let key = keys.io();
         let p = session
             .declare_publisher(key)
             .encoding(encoding.clone())
@@ -423,6 +433,7 @@ pub async fn run_load(
     }
     let cpu1 = super::stats::process_usage().0;
     drop(sub);
+    drop(estimate_keys);
     let estimated: u64 = tracks.iter().map(|t| t.estimated.load(Relaxed)).sum();
     let lost: u64 = tracks
         .iter()
