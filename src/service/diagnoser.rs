@@ -9,6 +9,9 @@
 //! per batch) and each change of state on `<prefix>/<plant>/alarm`. Nothing heavy runs
 //! in the zenoh callback; a full queue makes it wait (for at most the enqueue timeout),
 //! which is the same back-pressure a subscriber FIFO would apply to zenoh's RX thread.
+//! Once a wait has timed out, messages for that worker are dropped at once (counted as
+//! `queue_full`) until its queue has room again, so that an overloaded diagnoser sheds
+//! load instead of stalling the link.
 //!
 //! Counters live per plant in atomics ([`super::stats`]), written by the router and the
 //! plant's worker and summed only when the status is queried: no lock is shared per
@@ -26,14 +29,16 @@ use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
-use zenoh::pubsub::Publisher;
+use zenoh::bytes::Encoding;
+use zenoh::key_expr::KeyExpr;
+use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
 use super::keys::{self, PlantKeys, check_name, check_prefix};
 use super::messages::Alarm;
 use super::stats::{PlantEntry, PlantStats, Reject, Totals, process_usage};
 use super::wire::{Form, IoDecoder, WireError, count_samples};
-use super::{ServiceError, json_publisher, reply_error, reply_json, zenoh_err};
+use super::{ServiceError, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::detect::{HealthState, Thresholds};
@@ -218,6 +223,11 @@ struct Job {
 struct Router {
     shared: Arc<Shared>,
     senders: Vec<flume::Sender<Job>>,
+    /// Per worker: its queue stayed full for a whole enqueue timeout, and has not had
+    /// room since. While set, messages for that worker are dropped at once instead of
+    /// each waiting the timeout: waiting per message would hold zenoh's RX thread for
+    /// seconds, the sender's Block puts would stall, and zenoh would close the link.
+    overflowing: Vec<AtomicBool>,
     prefix: String,
     enqueue_timeout: Duration,
     m: usize,
@@ -233,8 +243,16 @@ impl Router {
         let plant = self.shared.entry(name);
         plant.stats.message(self.shared.started);
         let w = plant.worker;
-        if let Err(e) = self.senders[w].send_timeout(Job { plant, sample }, self.enqueue_timeout) {
-            let job = e.into_inner();
+        let job = Job { plant, sample };
+        let sent = if self.overflowing[w].load(Ordering::Relaxed) {
+            self.senders[w].try_send(job).map_err(|e| e.into_inner())
+        } else {
+            self.senders[w]
+                .send_timeout(job, self.enqueue_timeout)
+                .map_err(|e| e.into_inner())
+        };
+        self.overflowing[w].store(sent.is_err(), Ordering::Relaxed);
+        if let Err(job) = sent {
             let n = count_samples(&job.sample.payload().to_bytes(), self.m, self.l) as u64;
             tracing::warn!(plant = %job.plant.name, samples = n, "worker queue full: message dropped");
             job.plant.stats.received(n);
@@ -243,22 +261,31 @@ impl Router {
     }
 }
 
+/// One plant's pipeline and keys. The keys are not declared to zenoh (no publisher per
+/// plant): each zenoh declaration costs time proportional to the resources the session
+/// already has, and every resource makes the routing of undeclared keys slower, so
+/// per-plant declarations grow quadratically with the plants (with 10 000 plants the
+/// setup stalled the link for seconds and zenoh closed it). With no per-plant
+/// resource, routing a put matches its key against the session's few resources.
 struct Slot {
-    /// The plant's io key, declared so that zenoh finds a resource for the incoming
-    /// messages and caches their route: without it every message is matched against
-    /// every resource of the session (two per plant), which grows with the plants.
-    _io_key: zenoh::key_expr::KeyExpr<'static>,
     estimator: Estimator,
-    estimate_pub: Publisher<'static>,
-    alarm_pub: Publisher<'static>,
+    estimate_key: KeyExpr<'static>,
+    alarm_key: KeyExpr<'static>,
     state: Option<HealthState>,
     last_k: Option<u64>,
 }
 
-fn declare(session: &Session, key: String) -> Result<Publisher<'static>, ServiceError> {
-    json_publisher(session, key)
+fn key(k: String) -> Result<KeyExpr<'static>, ServiceError> {
+    KeyExpr::try_from(k).map_err(|e| ServiceError::Name(e.to_string()))
+}
+
+/// Publish JSON on `key` with congestion control Block (lossless), from a worker thread.
+fn put_json(session: &Session, key: &KeyExpr<'static>, body: Vec<u8>) -> zenoh::Result<()> {
+    session
+        .put(key, body)
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
         .wait()
-        .map_err(zenoh_err("declare publisher"))
 }
 
 fn state_name(s: Option<HealthState>) -> Option<String> {
@@ -299,16 +326,10 @@ impl Worker {
 
     fn make_slot(&self, name: &str) -> Result<Slot, ServiceError> {
         let keys = PlantKeys::new(&self.prefix, name);
-        let io_key = self
-            .session
-            .declare_keyexpr(keys.io())
-            .wait()
-            .map_err(zenoh_err("declare io key"))?;
         Ok(Slot {
-            _io_key: io_key,
             estimator: Estimator::new(&self.config, &self.model)?,
-            estimate_pub: declare(&self.session, keys.estimate())?,
-            alarm_pub: declare(&self.session, keys.alarm())?,
+            estimate_key: key(keys.estimate())?,
+            alarm_key: key(keys.alarm())?,
             state: None,
             last_k: None,
         })
@@ -338,6 +359,7 @@ impl Worker {
             slots,
             decoder,
             out,
+            session,
             ..
         } = self;
         let Some(slot) = slots[plant.slot].as_mut() else {
@@ -400,7 +422,7 @@ impl Worker {
             in_batch += 1;
             if !batch {
                 // The payload must be owned by zenoh: one copy of a reused buffer.
-                if let Err(e) = slot.estimate_pub.put(out.as_slice().to_vec()).wait() {
+                if let Err(e) = put_json(session, &slot.estimate_key, out.as_slice().to_vec()) {
                     tracing::warn!(plant = %plant.name, error = %e, "publish estimate failed");
                 }
             }
@@ -418,11 +440,8 @@ impl Worker {
                 if new_state.is_some() || slot.state.is_some() {
                     tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
                 }
-                if let Err(e) = slot
-                    .alarm_pub
-                    .put(serde_json::to_vec(&alarm).unwrap_or_default())
-                    .wait()
-                {
+                let body = serde_json::to_vec(&alarm).unwrap_or_default();
+                if let Err(e) = put_json(session, &slot.alarm_key, body) {
                     tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
                 }
                 slot.state = new_state;
@@ -432,7 +451,7 @@ impl Worker {
         }
         if batch && in_batch > 0 {
             out.push(b']');
-            if let Err(e) = slot.estimate_pub.put(out.as_slice().to_vec()).wait() {
+            if let Err(e) = put_json(session, &slot.estimate_key, out.as_slice().to_vec()) {
                 tracing::warn!(plant = %plant.name, error = %e, "publish estimates failed");
             }
         }
@@ -497,6 +516,7 @@ pub async fn run_diagnoser(
     }
     let router = Router {
         shared: shared.clone(),
+        overflowing: senders.iter().map(|_| AtomicBool::new(false)).collect(),
         senders,
         prefix: opts.prefix.clone(),
         enqueue_timeout: opts.enqueue_timeout,

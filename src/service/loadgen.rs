@@ -20,6 +20,7 @@ use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, SeqAccess, Visitor
 use zenoh::Session;
 use zenoh::Wait;
 use zenoh::bytes::Encoding;
+use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 
 use super::histogram::Histogram;
@@ -367,45 +368,32 @@ pub async fn run_load(
             .await
             .map_err(zenoh_err("declare estimate subscriber"))?
     };
+    // No publisher per plant (see the diagnoser's Slot: per-plant zenoh declarations
+    // grow quadratically); one publisher on plant 0's key waits until the diagnoser's
+    // wildcard subscription matches, which then covers every plant.
     let mut plants = Vec::with_capacity(opts.plants);
-    let mut pubs = Vec::with_capacity(opts.plants);
-    // Each estimate key is declared so that zenoh caches the route of its messages
-    // (see the diagnoser's io keys).
-    let mut estimate_keys = Vec::with_capacity(opts.plants);
+    let mut keys = Vec::with_capacity(opts.plants);
     for i in 0..opts.plants {
         plants.push(config.plant(opts.seed.wrapping_add(i as u64))?);
-        let keys = PlantKeys::new(&opts.prefix, &format!("{}{i}", opts.names));
-        estimate_keys.push(
-            session
-                .declare_keyexpr(keys.estimate())
-                .await
-                .map_err(zenoh_err("declare estimate key"))?,
-        );
-        let key = keys.io();
-        let p = session
-            .declare_publisher(key)
-            .encoding(encoding.clone())
-            .congestion_control(CongestionControl::Block)
+        let k = PlantKeys::new(&opts.prefix, &format!("{}{i}", opts.names)).io();
+        keys.push(KeyExpr::try_from(k).map_err(|e| ServiceError::Name(e.to_string()))?);
+    }
+    {
+        let probe = session
+            .declare_publisher(keys[0].clone())
             .await
             .map_err(zenoh_err("declare io publisher"))?;
-        pubs.push(p);
-    }
-    // Samples published before the diagnoser's subscription matches would be lost.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    for p in &pubs {
-        loop {
-            let matched = p
-                .matching_status()
-                .await
-                .map_err(zenoh_err("matching status"))?
-                .matching();
-            if matched {
-                break;
-            }
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !probe
+            .matching_status()
+            .await
+            .map_err(zenoh_err("matching status"))?
+            .matching()
+        {
             if Instant::now() > deadline {
                 return Err(ServiceError::Config(format!(
                     "no diagnoser subscribes to {} (is one running on this prefix?)",
-                    p.key_expr()
+                    probe.key_expr()
                 )));
             }
             tokio::time::sleep(Duration::from_millis(5)).await;
@@ -416,8 +404,14 @@ pub async fn run_load(
     let tracks2 = tracks.clone();
     let start = Instant::now();
     let start_ns = t0.elapsed().as_nanos() as u64;
+    let session2 = session.clone();
     let published = tokio::task::spawn_blocking(move || {
-        publish_loop(&opts2, batch, m, l, plants, &pubs, &tracks2, t0, start)
+        let out = Output {
+            session: &session2,
+            keys: &keys,
+            encoding,
+        };
+        publish_loop(&opts2, batch, m, l, plants, &out, &tracks2, t0, start)
     })
     .await
     .map_err(|e| ServiceError::Config(format!("publisher thread: {e}")))??;
@@ -433,7 +427,6 @@ pub async fn run_load(
     }
     let cpu1 = super::stats::process_usage().0;
     drop(sub);
-    drop(estimate_keys);
     let estimated: u64 = tracks.iter().map(|t| t.estimated.load(Relaxed)).sum();
     let lost: u64 = tracks
         .iter()
@@ -474,6 +467,13 @@ pub async fn run_load(
     })
 }
 
+/// Where the publishing thread puts its messages.
+struct Output<'a> {
+    session: &'a Session,
+    keys: &'a [KeyExpr<'static>],
+    encoding: Encoding,
+}
+
 struct Published {
     scheduled: u64,
     samples: u64,
@@ -490,7 +490,7 @@ fn publish_loop(
     m: usize,
     l: usize,
     mut plants: Vec<crate::sim::Plant>,
-    pubs: &[zenoh::pubsub::Publisher<'static>],
+    out: &Output<'_>,
     tracks: &[Track],
     t0: Instant,
     start: Instant,
@@ -540,8 +540,10 @@ fn publish_loop(
             tracks[i].ring.set(k0 + s, t_pub);
         }
         tracks[i].published.fetch_add(batch as u64, Relaxed);
-        pubs[i]
-            .put(buf.clone())
+        out.session
+            .put(&out.keys[i], buf.clone())
+            .encoding(out.encoding.clone())
+            .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(zenoh_err("publish sample"))?;
         ks[i] += batch as u64;
