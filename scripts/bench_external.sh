@@ -7,7 +7,9 @@
 #
 # Trains a model for the config once (kept in target/bench-models/), starts
 # `markov-fdi diagnose` listening on a free loopback port, runs the bench as a zenoh
-# client of it, then stops the diagnoser (SIGTERM) and prints its final totals.
+# client of it, then stops the diagnoser (SIGTERM) and prints its final totals and its
+# whole-run CPU from /proc. DIAGNOSER_BIN=path runs another build of the diagnoser
+# (e.g. an older one, for a before/after comparison with the same generator).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 config=config/paper.toml
@@ -27,7 +29,7 @@ model=target/bench-models/$(basename "$config" .toml).json
 [[ -f $model ]] || $bin train --config "$config" --out "$model" --quiet > /dev/null
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
 log=$(mktemp)
-$bin diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" "${workers[@]}" 2> "$log" &
+${DIAGNOSER_BIN:-$bin} diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" "${workers[@]}" 2> "$log" &
 diag=$!
 trap 'kill -TERM $diag 2>/dev/null || true; wait $diag 2>/dev/null || true; rm -f "$log"' EXIT
 # Wait (at most 20 s) until the diagnoser listens.
@@ -37,6 +39,16 @@ for _ in $(seq 400); do
   sleep 0.05
 done
 $bin bench --config "$config" --model "$model" --mode client --connect "tcp/127.0.0.1:$port" "$@"
+cpu=$(awk -v hz="$(getconf CLK_TCK)" '{ sub(/^.*\) /, ""); print ($12 + $13) / hz }' /proc/$diag/stat)
 kill -TERM $diag
 wait $diag || true
-tail -n 1 "$log" | python3 -c 'import json,sys; s=json.loads(sys.stdin.read()); print("diagnoser final totals:", json.dumps(s["totals"]), "cpu_s", s.get("cpu_s"), "rss_bytes", s.get("rss_bytes"))' || true
+tail -n 1 "$log" | CPU=$cpu python3 -c '
+import json, os, sys
+s = json.loads(sys.stdin.read())
+plants = s.get("plants", {}).values()
+processed = sum(p.get("processed", 0) for p in plants)
+rejected = sum(sum(p.get("rejected", {}).values()) for p in plants)
+cpu = float(os.environ["CPU"])
+print(f"diagnoser whole run: {processed} samples processed, {rejected} rejected, process CPU {cpu:.2f} s"
+      + (f" = {cpu * 1e6 / processed:.1f} us/sample (startup and idle included)" if processed else ""))
+' || true

@@ -102,6 +102,10 @@ struct DiagnoserView {
     cpu_s: Option<f64>,
     /// That per sample it processed (µs).
     cpu_us_per_sample: Option<f64>,
+    /// Of that, time inside Estimator::push (the diagnoser's own measure, µs/sample).
+    push_us_per_sample: Option<f64>,
+    /// CPU per sample outside push: cpu_us_per_sample − push_us_per_sample.
+    outside_push_us_per_sample: Option<f64>,
     /// Resident memory before and after the trial (bytes).
     rss_bytes_before: Option<u64>,
     rss_bytes: Option<u64>,
@@ -414,9 +418,16 @@ async fn run_trial(
         .map(|(a, b)| b - a);
     let after_all = query_status(s, &format!("{status_key}?plants=none")).await?;
     let done = processed_all(&after_all).saturating_sub(processed_all(&before));
+    let push_s = before["push_s"]
+        .as_f64()
+        .zip(after_all["push_s"].as_f64())
+        .map(|(a, b)| b - a);
+    let per = |v: Option<f64>| v.filter(|_| done > 0).map(|c| c * 1e6 / done as f64);
     let diagnoser = DiagnoserView {
         cpu_s,
-        cpu_us_per_sample: cpu_s.filter(|_| done > 0).map(|c| c * 1e6 / done as f64),
+        cpu_us_per_sample: per(cpu_s),
+        push_us_per_sample: per(push_s),
+        outside_push_us_per_sample: per(cpu_s.zip(push_s).map(|(c, p)| c - p)),
         rss_bytes_before: before["rss_bytes"].as_u64(),
         rss_bytes: after["rss_bytes"].as_u64(),
         plants: num(&t["plants"]),
@@ -469,31 +480,30 @@ fn print_progress(args: &BenchArgs, t: &Trial) {
 fn print_table(r: &Report, in_process: bool) {
     println!("mode {}, encoding {}", r.mode, r.encoding);
     if let (Some(min), Some(med)) = (r.push_us_min, r.push_us_median) {
-        println!("Estimator::push alone: {min:.2} µs/sample (min), {med:.2} (median)");
+        println!(
+            "Estimator::push alone, timed in the bench before the load: {min:.2} µs/sample (min), {med:.2} (median of 5)"
+        );
     }
     println!(
-        "| plants | rate Hz | batch | offered/s | published | estimated | sustained/s | lost | p50 ms | p99 ms | p99.9 ms | max ms | lag ms | {} µs/sample | outside push µs | gen. µs/sample | RSS MB | accounted |",
+        "| plants | rate Hz | batch | offered/s | published | estimated | sustained/s | lost | p50 ms | p99 ms | p99.9 ms | max ms | lag ms | {} µs/sample | of which push µs | outside push µs | gen. µs/sample | RSS MB | accounted |",
         if in_process {
             "process CPU"
         } else {
             "diagnoser CPU"
         }
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for t in &r.trials {
         let l = &t.load;
         let d = &t.diagnoser;
         let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
-        let outside = d
-            .cpu_us_per_sample
-            .zip(r.push_us_median)
-            .map(|(c, p)| c - p);
+        let outside = d.outside_push_us_per_sample;
         let gen_us = l
             .generator_cpu_s
             .filter(|_| l.published > 0 && !in_process)
             .map(|c| c * 1e6 / l.published as f64);
         println!(
-            "| {} | {} | {} | {:.0} | {} | {} | {:.0} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {:.0} | {} | {} | {:.0} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {} | {} | {} | {} | {} | {} |",
             l.plants,
             l.rate_hz,
             l.batch,
@@ -508,6 +518,7 @@ fn print_table(r: &Report, in_process: bool) {
             l.latency.max_us / 1e3,
             l.max_lag_ms,
             opt(d.cpu_us_per_sample),
+            opt(d.push_us_per_sample),
             opt(outside),
             opt(gen_us),
             d.rss_bytes

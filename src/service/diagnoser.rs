@@ -101,6 +101,10 @@ pub struct DiagnoserStatus {
     pub cpu_s: Option<f64>,
     /// Resident set size of the process (bytes; null off Linux).
     pub rss_bytes: Option<u64>,
+    /// Wall time the workers spent inside `Estimator::push` (seconds, all workers):
+    /// `cpu_s − push_s` is the service's own cost (decode, route, encode, zenoh),
+    /// up to preemption inside push on a loaded machine.
+    pub push_s: f64,
     /// Messages on io keys outside any plant (cannot happen with the wildcard; kept
     /// so that every message is counted).
     pub unroutable: u64,
@@ -138,6 +142,8 @@ struct Registry {
 struct Shared {
     registry: Mutex<Registry>,
     started: Instant,
+    /// Nanoseconds inside `Estimator::push`, per worker.
+    push_ns: Vec<AtomicU64>,
     unroutable: AtomicU64,
     id: String,
     workers: usize,
@@ -201,6 +207,11 @@ impl Shared {
             uptime_s: self.started.elapsed().as_secs_f64(),
             cpu_s,
             rss_bytes,
+            push_s: self
+                .push_ns
+                .iter()
+                .map(|n| n.load(Ordering::Relaxed) as f64 * 1e-9)
+                .sum(),
             unroutable: self.unroutable.load(Ordering::Relaxed),
             totals: Totals::of(plants.values()),
             plants: if q.omit_plants {
@@ -294,6 +305,8 @@ fn state_name(s: Option<HealthState>) -> Option<String> {
 
 /// One worker thread: the pipelines of the plants routed to it.
 struct Worker {
+    index: usize,
+    shared: Arc<Shared>,
     session: Session,
     config: Arc<Config>,
     model: Arc<FaultModel>,
@@ -360,8 +373,11 @@ impl Worker {
             decoder,
             out,
             session,
+            shared,
+            index,
             ..
         } = self;
+        let mut push_ns = 0u64;
         let Some(slot) = slots[plant.slot].as_mut() else {
             return;
         };
@@ -400,7 +416,10 @@ impl Worker {
                     gap = true;
                 }
             }
-            let estimate = match slot.estimator.push(k, decoder.u(i), decoder.y(i)) {
+            let t_push = Instant::now();
+            let pushed = slot.estimator.push(k, decoder.u(i), decoder.y(i));
+            push_ns += t_push.elapsed().as_nanos() as u64;
+            let estimate = match pushed {
                 Ok(e) => e,
                 Err(e) => {
                     let reason = match e {
@@ -455,6 +474,7 @@ impl Worker {
                 tracing::warn!(plant = %plant.name, error = %e, "publish estimates failed");
             }
         }
+        shared.push_ns[*index].fetch_add(push_ns, Ordering::Relaxed);
         stats.window(
             slot.estimator.window_fill(),
             slot.estimator.window_len(),
@@ -483,6 +503,7 @@ pub async fn run_diagnoser(
     let shared = Arc::new(Shared {
         registry: Mutex::new(Registry::default()),
         started: Instant::now(),
+        push_ns: (0..workers).map(|_| AtomicU64::new(0)).collect(),
         unroutable: AtomicU64::new(0),
         id: opts.id.clone(),
         workers,
@@ -499,6 +520,8 @@ pub async fn run_diagnoser(
         let (tx, rx) = flume::bounded(opts.queue_capacity.max(1));
         senders.push(tx);
         let worker = Worker {
+            index: w,
+            shared: shared.clone(),
             session: session.clone(),
             config: config.clone(),
             model: model.clone(),
