@@ -227,7 +227,38 @@ impl Shared {
 /// A message on its way to its plant's worker.
 struct Job {
     plant: Arc<PlantEntry>,
-    sample: Sample,
+    /// The payload, copied out of zenoh's receive buffer (see [`Router::route`]).
+    payload: Vec<u8>,
+}
+
+/// Payload buffers handed back by the workers for the router to reuse, so that the
+/// copy of each payload allocates nothing in steady state.
+struct BufferPool {
+    tx: flume::Sender<Vec<u8>>,
+    rx: flume::Receiver<Vec<u8>>,
+}
+
+impl BufferPool {
+    fn new(capacity: usize) -> Self {
+        let (tx, rx) = flume::bounded(capacity);
+        Self { tx, rx }
+    }
+
+    /// A copy of `bytes` in a reused buffer.
+    fn copy(&self, bytes: &[u8]) -> Vec<u8> {
+        let mut b = self.rx.try_recv().unwrap_or_default();
+        b.clear();
+        b.extend_from_slice(bytes);
+        b
+    }
+
+    /// Hand a buffer back (dropped if the pool is full, or if it grew past 64 KiB for
+    /// an unusually large message, so that the pool's memory stays bounded).
+    fn give_back(&self, b: Vec<u8>) {
+        if b.capacity() <= 1 << 16 {
+            let _ = self.tx.try_send(b);
+        }
+    }
 }
 
 /// The subscriber callback's state: find the plant, count, enqueue.
@@ -239,6 +270,7 @@ struct Router {
     /// each waiting the timeout: waiting per message would hold zenoh's RX thread for
     /// seconds, the sender's Block puts would stall, and zenoh would close the link.
     overflowing: Vec<AtomicBool>,
+    pool: Arc<BufferPool>,
     prefix: String,
     enqueue_timeout: Duration,
     m: usize,
@@ -254,7 +286,14 @@ impl Router {
         let plant = self.shared.entry(name);
         plant.stats.message(self.shared.started);
         let w = plant.worker;
-        let job = Job { plant, sample };
+        // Copy the payload and drop the sample here: a sample keeps zenoh's whole
+        // 64 KiB receive buffer alive, and the link has one such buffer in its pool, so
+        // a queued sample made zenoh allocate (and zero) a new 64 KiB buffer for the
+        // next read — most of the receive cost of a small message, and up to 64 MiB
+        // per full queue.
+        let payload = self.pool.copy(&sample.payload().to_bytes());
+        drop(sample);
+        let job = Job { plant, payload };
         let sent = if self.overflowing[w].load(Ordering::Relaxed) {
             self.senders[w].try_send(job).map_err(|e| e.into_inner())
         } else {
@@ -264,7 +303,7 @@ impl Router {
         };
         self.overflowing[w].store(sent.is_err(), Ordering::Relaxed);
         if let Err(job) = sent {
-            let n = count_samples(&job.sample.payload().to_bytes(), self.m, self.l) as u64;
+            let n = count_samples(&job.payload, self.m, self.l) as u64;
             tracing::warn!(plant = %job.plant.name, samples = n, "worker queue full: message dropped");
             job.plant.stats.received(n);
             job.plant.stats.reject(Reject::QueueFull, n);
@@ -306,6 +345,7 @@ fn state_name(s: Option<HealthState>) -> Option<String> {
 /// One worker thread: the pipelines of the plants routed to it.
 struct Worker {
     index: usize,
+    pool: Arc<BufferPool>,
     shared: Arc<Shared>,
     session: Session,
     config: Arc<Config>,
@@ -349,10 +389,14 @@ impl Worker {
     }
 
     fn handle(&mut self, job: Job) {
-        let Job { plant, sample } = job;
+        let Job { plant, payload } = job;
+        self.handle_payload(&plant, &payload);
+        self.pool.give_back(payload);
+    }
+
+    fn handle_payload(&mut self, plant: &PlantEntry, payload: &[u8]) {
         let stats = &plant.stats;
         let (m, l) = (self.config.model.n_inputs(), self.config.model.n_outputs());
-        let payload = sample.payload().to_bytes();
         if self.slots.len() <= plant.slot {
             self.slots.resize_with(plant.slot + 1, || None);
         }
@@ -361,7 +405,7 @@ impl Worker {
                 Ok(slot) => self.slots[plant.slot] = Some(slot),
                 Err(e) => {
                     tracing::error!(plant = %plant.name, error = %e, "cannot serve plant");
-                    let n = count_samples(&payload, m, l) as u64;
+                    let n = count_samples(payload, m, l) as u64;
                     stats.received(n);
                     stats.reject(Reject::Setup, n);
                     return;
@@ -381,7 +425,7 @@ impl Worker {
         let Some(slot) = slots[plant.slot].as_mut() else {
             return;
         };
-        let form = match decoder.decode(&payload, m, l) {
+        let form = match decoder.decode(payload, m, l) {
             Ok(form) => form,
             Err(WireError::Malformed(why)) => {
                 tracing::debug!(plant = %plant.name, %why, "malformed io message");
@@ -514,6 +558,9 @@ pub async fn run_diagnoser(
         },
     });
     let stop = Arc::new(AtomicBool::new(false));
+    let pool = Arc::new(BufferPool::new(
+        workers * opts.queue_capacity.max(1) + 2 * workers,
+    ));
     let mut senders = Vec::with_capacity(workers);
     let mut threads = Vec::with_capacity(workers);
     for w in 0..workers {
@@ -521,6 +568,7 @@ pub async fn run_diagnoser(
         senders.push(tx);
         let worker = Worker {
             index: w,
+            pool: pool.clone(),
             shared: shared.clone(),
             session: session.clone(),
             config: config.clone(),
@@ -540,6 +588,7 @@ pub async fn run_diagnoser(
     let router = Router {
         shared: shared.clone(),
         overflowing: senders.iter().map(|_| AtomicBool::new(false)).collect(),
+        pool,
         senders,
         prefix: opts.prefix.clone(),
         enqueue_timeout: opts.enqueue_timeout,

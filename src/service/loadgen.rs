@@ -363,7 +363,7 @@ pub async fn run_load(
     let sub = {
         let r = receiver.clone();
         session
-            .declare_subscriber(format!("{}/{}$*/estimate", opts.prefix, opts.names))
+            .declare_subscriber(format!("{}/*/estimate", opts.prefix))
             .callback(move |s| r.on_estimate(s))
             .await
             .map_err(zenoh_err("declare estimate subscriber"))?
