@@ -963,3 +963,50 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
     assert_eq!(final_status.totals.received, 90 + 90 + 27);
     let _ = s.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
+    use markov_fdi::service::loadgen::write_json_sample;
+    use zenoh::bytes::Encoding;
+    let s = local_session().await;
+    let cancel = CancellationToken::new();
+    // One worker with a queue of one message and no enqueue timeout: whether
+    // messages are dropped depends on the machine's speed, the accounting must not.
+    let diag = tokio::spawn(run_diagnoser(
+        s.clone(),
+        Arc::new(Config::paper()),
+        Arc::new(paper_model().clone()),
+        DiagnoserOptions {
+            workers: 1,
+            queue_capacity: 1,
+            enqueue_timeout: Duration::ZERO,
+            ..DiagnoserOptions::default()
+        },
+        cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let n = 2000u64;
+    let payloads: Vec<_> = (0..n)
+        .map(|k| {
+            let mut b = Vec::new();
+            let x = (k as f64 * 0.37).sin();
+            write_json_sample(&mut b, k, k as f64, &[x], &[0.5 * x]);
+            (b, Encoding::APPLICATION_JSON)
+        })
+        .collect();
+    publish_raw(&s, "q", &payloads).await;
+    let st = accounted(&s, "q", n).await;
+    let rejected = st["rejected"].as_object().unwrap();
+    assert!(
+        rejected.keys().all(|r| r == "queue_full"),
+        "only queue_full can refuse these samples: {st}"
+    );
+    let dropped = rejected
+        .get("queue_full")
+        .map_or(0, |v| v.as_u64().unwrap());
+    assert_eq!(st["processed"].as_u64().unwrap() + dropped, n, "{st}");
+    eprintln!("queue_full: {dropped} of {n}");
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}

@@ -294,7 +294,8 @@ impl Router {
         let payload = self.pool.copy(&sample.payload().to_bytes());
         drop(sample);
         let job = Job { plant, payload };
-        let sent = if self.overflowing[w].load(Ordering::Relaxed) {
+        let was_overflowing = self.overflowing[w].load(Ordering::Relaxed);
+        let sent = if was_overflowing {
             self.senders[w].try_send(job).map_err(|e| e.into_inner())
         } else {
             self.senders[w]
@@ -304,7 +305,12 @@ impl Router {
         self.overflowing[w].store(sent.is_err(), Ordering::Relaxed);
         if let Err(job) = sent {
             let n = count_samples(&job.payload, self.m, self.l) as u64;
-            tracing::warn!(plant = %job.plant.name, samples = n, "worker queue full: message dropped");
+            if was_overflowing {
+                tracing::debug!(plant = %job.plant.name, samples = n, "worker queue full: message dropped");
+            } else {
+                tracing::warn!(worker = w, plant = %job.plant.name, samples = n,
+                    "worker queue full: dropping its messages until it has room (counted as queue_full)");
+            }
             job.plant.stats.received(n);
             job.plant.stats.reject(Reject::QueueFull, n);
         }
