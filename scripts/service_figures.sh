@@ -8,14 +8,16 @@
 #   series: json tiny per-sample JSON, 100 plants, 100–300 Hz
 #           binary tiny binary batches of 50, 100 plants, 250–1000 Hz
 #           jsonbatch tiny JSON batches of 50, 100 plants, 250–750 Hz
-#           paper paper config, per-sample JSON and binary batches of 50
+#           paper paper config, per-sample JSON and binary batches of 50 (rates for a
+#                 push of ~60 µs)
+#           paper-fast paper config at the rates a push of ~5 µs carries
 # Raw reports: target/service-figures/<series>-<n>.json
 set -euo pipefail
 cd "$(dirname "$0")/.."
 repeat=${1:-3}
 shift || true
 series=("$@")
-[[ ${#series[@]} -gt 0 ]] || series=(json binary jsonbatch paper)
+[[ ${#series[@]} -gt 0 ]] || series=(json binary jsonbatch paper paper-fast)
 out=target/service-figures
 mkdir -p "$out"
 cargo build --release --quiet
@@ -71,6 +73,10 @@ for s in "${series[@]}"; do
     paper)
       run paper-json config/paper.toml --plants 100 --sweep 50,100,150
       run paper-binary config/paper.toml --plants 100 --batch 50 --encoding binary --sweep 100,150,200
+      ;;
+    paper-fast)
+      run paper-fast-json config/paper.toml --plants 100 --sweep 100,200,300,400
+      run paper-fast-binary config/paper.toml --plants 100 --batch 50 --encoding binary --sweep 250,500,750,1000
       ;;
     *) echo "unknown series $s" >&2; exit 2 ;;
   esac
