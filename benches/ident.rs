@@ -151,7 +151,7 @@ fn sliding(c: &mut Criterion) {
             push(&mut id, &mut t);
         }
         let name = format!("m{m}_l{l}_n{n}_i{i}_j{j}");
-        group.bench_function(BenchmarkId::from_parameter(name), |bench| {
+        group.bench_function(BenchmarkId::from_parameter(&name), |bench| {
             bench.iter(|| {
                 push(&mut id, &mut t);
                 let result = id.identify().expect("identifiable");
@@ -159,6 +159,19 @@ fn sliding(c: &mut Criterion) {
                 std::hint::black_box(&markov);
             })
         });
+        // Which path the measured samples took (the figure is only the tracked path's
+        // if nearly all of them were tracked).
+        let st = id.stats();
+        eprintln!(
+            "{name}: tracked {}, batch {} (not converged {}, breakdown {}, singular {}), \
+             steps per tracked sample {:.2}",
+            st.tracked,
+            st.batch,
+            st.not_converged,
+            st.breakdown,
+            st.singular,
+            st.steps as f64 / st.tracked.max(1) as f64
+        );
     }
     group.finish();
 }
