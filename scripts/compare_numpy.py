@@ -27,8 +27,10 @@ machine, each timed over all windows (NumPy: time.perf_counter around the loop).
 
 Run from the repository root (builds nothing itself):
     cargo build --release
-    python3 scripts/compare_numpy.py                    # noise-free, default cases
-    python3 scripts/compare_numpy.py --sigma 0.01       # with output noise
+    OPENBLAS_NUM_THREADS=1 python3 scripts/compare_numpy.py               # noise-free
+    OPENBLAS_NUM_THREADS=1 python3 scripts/compare_numpy.py --sigma 0.01  # output noise
+One BLAS thread: on 2 cores the threaded BLAS only slows these small products down (it
+favours NumPy). Each side runs --repeat times (default 3); medians are printed.
 Needs numpy only. Versions and seeds are printed with the results.
 """
 
@@ -36,6 +38,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -130,7 +133,7 @@ def identify(h, m, l, n, i, variant):
     return np.array(hs)
 
 
-def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp):
+def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp, repeat):
     rng = np.random.default_rng(seed)
     if (m, l, n) == (1, 1, 2):
         a, b, c, d = A_PAPER, B_PAPER, C_PAPER, np.zeros((1, 1))
@@ -154,18 +157,25 @@ def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp):
         cost[variant] = time.perf_counter() - t0
     variant = min(cost, key=cost.get)
     ref = np.empty((windows, K + 1, l, m))
-    t0 = time.perf_counter()
-    for s in range(windows):
-        ref[s] = identify(hankel(z, s, i, j), m, l, n, i, variant)
-    numpy_us = 1e6 * (time.perf_counter() - t0) / windows
+    numpy_runs = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for s in range(windows):
+            ref[s] = identify(hankel(z, s, i, j), m, l, n, i, variant)
+        numpy_runs.append(1e6 * (time.perf_counter() - t0) / windows)
+    numpy_us = statistics.median(numpy_runs)
 
     cmd = [binary, "identify", "--data", path, "--inputs", str(m), "--outputs", str(l),
            "--block-rows", str(i), "--order", str(n), "--sliding", "--window", str(big_t),
            "--markov", str(K), "--timing"]
-    t0 = time.perf_counter()
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True)
-    wall_us = 1e6 * (time.perf_counter() - t0) / windows
-    summary = json.loads(out.stderr.strip().splitlines()[-1])
+    rust_runs, wall_runs = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        wall_runs.append(1e6 * (time.perf_counter() - t0) / windows)
+        summary = json.loads(out.stderr.strip().splitlines()[-1])
+        rust_runs.append(summary["identify_ns_per_window"] / 1000.0)
+    wall_us = statistics.median(wall_runs)
     lines = [json.loads(line) for line in out.stdout.splitlines()]
     assert len(lines) == windows, (len(lines), windows)
     diff = 0.0
@@ -173,12 +183,13 @@ def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp):
         got = np.array(line["markov"])
         scale = max(1.0, np.abs(ref[s]).max())
         diff = max(diff, np.abs(got - ref[s]).max() / scale)
-    rust_us = summary["identify_ns_per_window"] / 1000.0
+    rust_us = statistics.median(rust_runs)
     return {
         "case": (m, l, n, i, j), "windows": windows, "numpy_variant": variant,
         "numpy_us": numpy_us, "rust_us": rust_us, "ratio": numpy_us / rust_us,
         "rust_wall_us": wall_us, "max_diff": diff,
         "tracked": summary["tracked"], "batch": summary["batch"],
+        "steps": summary["steps_per_tracked_window"],
     }
 
 
@@ -188,25 +199,32 @@ def main():
     ap.add_argument("--sigma", type=float, default=0.0, help="output noise std")
     ap.add_argument("--windows", type=int, default=2000, help="windows per case")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="runs of each side per case; the medians are reported")
     ap.add_argument("--case", action="append", default=[],
                     help="m,l,n,i,j (repeatable); default: the four sizes of the issue")
     args = ap.parse_args()
     if not os.path.exists(args.binary):
         sys.exit(f"{args.binary} not found: run `cargo build --release` first")
     cases = [tuple(int(v) for v in c.split(",")) for c in args.case] or DEFAULT_CASES
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
     print(f"# numpy {np.__version__}, python {platform.python_version()}, "
-          f"sigma {args.sigma}, seed {args.seed}, {args.windows} windows per case, K = {K}")
+          f"OPENBLAS_NUM_THREADS={threads}, sigma {args.sigma}, seed {args.seed}, "
+          f"{args.windows} windows per case, K = {K}, median of {args.repeat} runs")
     print("| m, l, n, i, j | NumPy µs/window (variant) | markov-fdi µs/window | ratio "
-          "| markov-fdi whole command µs/window | max rel. difference | tracked / batch |")
-    print("|---|---|---|---|---|---|---|")
+          "| markov-fdi whole command µs/window | max rel. difference | tracked / batch "
+          "| steps per tracked window |")
+    print("|---|---|---|---|---|---|---|---|")
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for (m, l, n, i, j) in cases:
-            res = run_case(args.binary, m, l, n, i, j, args.windows, args.sigma, args.seed, tmp)
+            res = run_case(args.binary, m, l, n, i, j, args.windows, args.sigma, args.seed, tmp,
+                           args.repeat)
             results.append(res)
             print(f"| {m}, {l}, {n}, {i}, {j} | {res['numpy_us']:.1f} ({res['numpy_variant']}) "
                   f"| {res['rust_us']:.2f} | {res['ratio']:.0f}x | {res['rust_wall_us']:.1f} "
-                  f"| {res['max_diff']:.1e} | {res['tracked']} / {res['batch']} |", flush=True)
+                  f"| {res['max_diff']:.1e} | {res['tracked']} / {res['batch']} "
+                  f"| {res['steps']:.2f} |", flush=True)
     by_case = {r["case"][:4] + (r["case"][4],): r for r in results}
     short, long_ = by_case.get((1, 1, 2, 4, 16)), by_case.get((1, 1, 2, 4, 1000))
     if short and long_:

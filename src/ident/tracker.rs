@@ -42,7 +42,7 @@ use crate::ident::{IdentPath, IdentReport, OrderCriterion, write_model};
 use crate::ident::{TrackingReport, TrackingSettings};
 use crate::linalg::{
     axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
-    mat_tmul, orthonormalize, project_out, symmetric_eigen,
+    mat_tmul, orthonormalize, project_out, symmetric_eigen, symmetric_eigenvalues,
 };
 use crate::model::StateSpace;
 
@@ -580,7 +580,7 @@ impl Tracker {
                 self.rtr[row * nm + c] = v;
             }
         }
-        symmetric_eigen(&mut self.rtr, nm, &mut self.rtr_v, &mut self.rtr_w);
+        symmetric_eigenvalues(&mut self.rtr, nm, &mut self.rtr_v, &mut self.rtr_w);
         let (l_max, l_min) = (self.rtr_w[0], self.rtr_w[nm - 1]);
         self.ls_condition = (l_max / l_min).sqrt();
         if l_min.is_nan() || l_min <= 0.0 || self.ls_condition > MAX_TRACKED_LS_CONDITION {
@@ -664,7 +664,7 @@ impl Tracker {
                 .sum();
             let kept: f64 = (0..n).map(|k| self.bq[k * n + k]).sum();
             self.bq_work.copy_from_slice(&self.bq);
-            symmetric_eigen(&mut self.bq_work, n, &mut self.bq_v, &mut self.bq_w);
+            symmetric_eigenvalues(&mut self.bq_work, n, &mut self.bq_v, &mut self.bq_w);
             let mu_n = self.bq_w[n - 1];
             let rest = (trace - kept).max(0.0);
             let gap = mu_n - rest;

@@ -325,6 +325,48 @@ pub fn cholesky_solve(l: &[f64], x: &mut [f64], n: usize) {
     }
 }
 
+/// Eigenvalues of the symmetric `n × n` matrix `a` (destroyed), in decreasing order, into
+/// `w`: closed forms for n ≤ 3 (the 3 × 3 one trigonometric, absolute accuracy ~eps·‖A‖),
+/// cyclic Jacobi beyond (`v`, n × n, is then its scratch).
+pub fn symmetric_eigenvalues(a: &mut [f64], n: usize, v: &mut [f64], w: &mut [f64]) {
+    match n {
+        0 => {}
+        1 => w[0] = a[0],
+        2 => {
+            let (p, q, c) = (a[0], a[2], a[3]);
+            let mean = 0.5 * (p + c);
+            let radius = (0.5 * (p - c)).hypot(q);
+            w[0] = mean + radius;
+            w[1] = mean - radius;
+        }
+        3 => {
+            let (a11, a22, a33) = (a[0], a[4], a[8]);
+            let (a12, a13, a23) = (a[3], a[6], a[7]);
+            let off = a12 * a12 + a13 * a13 + a23 * a23;
+            if off == 0.0 {
+                w[..3].copy_from_slice(&[a11, a22, a33]);
+                w[..3].sort_by(|x, y| y.total_cmp(x));
+                return;
+            }
+            let q = (a11 + a22 + a33) / 3.0;
+            let (b11, b22, b33) = (a11 - q, a22 - q, a33 - q);
+            let p = ((b11 * b11 + b22 * b22 + b33 * b33 + 2.0 * off) / 6.0).sqrt();
+            let det = b11 * (b22 * b33 - a23 * a23) - a12 * (a12 * b33 - a23 * a13)
+                + a13 * (a12 * a23 - b22 * a13);
+            let half = (det / (2.0 * p * p * p)).clamp(-1.0, 1.0);
+            let phi = half.acos() / 3.0;
+            let l1 = q + 2.0 * p * phi.cos();
+            let l3 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+            w[0] = l1;
+            w[1] = 3.0 * q - l1 - l3;
+            w[2] = l3;
+        }
+        _ => {
+            symmetric_eigen(a, n, v, w);
+        }
+    }
+}
+
 /// Eigen-decomposition of the symmetric `n × n` matrix `a` (destroyed) by cyclic Jacobi:
 /// on return `w` holds the eigenvalues in decreasing order and the columns of `v` the
 /// eigenvectors. Returns the sweeps used (at most 50).
@@ -506,6 +548,31 @@ mod tests {
         let mut indefinite = spd.clone();
         indefinite[(2, 2)] = -1.0;
         assert!(!cholesky(&mut l, indefinite.as_slice(), 5));
+    }
+
+    #[test]
+    fn closed_form_eigenvalues_match_jacobi() {
+        for n in 1..=4 {
+            for seed in 0..20u64 {
+                let a = pseudo_random(n + 2, n, 70 + seed);
+                let mut sym = a.transpose() * &a;
+                if seed == 0 && n > 1 {
+                    sym = DMatrix::from_diagonal(&DVector::from_fn(n, |k, _| (k + 1) as f64));
+                }
+                let mut work = sym.as_slice().to_vec();
+                let (mut v, mut w) = (vec![0.0; n * n], vec![0.0; n]);
+                symmetric_eigen(&mut work, n, &mut v, &mut w);
+                let mut work2 = sym.as_slice().to_vec();
+                let mut w2 = vec![0.0; n];
+                symmetric_eigenvalues(&mut work2, n, &mut v, &mut w2);
+                for k in 0..n {
+                    assert!(
+                        (w[k] - w2[k]).abs() <= 1e-13 * w[0].abs().max(1e-300),
+                        "n={n} {k}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -13,7 +13,7 @@ mod kernels;
 
 pub use kernels::{
     axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
-    mat_tmul, orthonormalize, project_out, symmetric_eigen,
+    mat_tmul, orthonormalize, project_out, symmetric_eigen, symmetric_eigenvalues,
 };
 
 /// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
