@@ -245,7 +245,10 @@ impl SlidingIdentifier {
 
     /// The current window (the last T samples).
     pub fn window(&self) -> WindowView<'_> {
-        WindowView { id: self }
+        WindowView {
+            ring: &self.ring,
+            len: self.window_fill(),
+        }
     }
 
     /// Bytes of state held for one stream (buffers, not counting the struct itself).
@@ -473,10 +476,9 @@ impl SlidingIdentifier {
             Fallback::Singular => self.stats.singular += 1,
             Fallback::Refresh => self.stats.refresh += 1,
         }
-        let start = self.ring.len() - self.settings.window_len();
-        let window = Offset {
+        let window = WindowView {
             ring: &self.ring,
-            start,
+            len: self.settings.window_len(),
         };
         if let Err(e) = self.batch.identify(&window) {
             self.seeded = false;
@@ -494,35 +496,14 @@ impl SlidingIdentifier {
     }
 }
 
-/// The last T samples of a [`SlidingIdentifier`].
+/// The last T samples of a [`SlidingIdentifier`] (fewer before its window is full).
 #[derive(Debug, Clone, Copy)]
 pub struct WindowView<'a> {
-    id: &'a SlidingIdentifier,
+    ring: &'a Window,
+    len: usize,
 }
 
 impl Samples for WindowView<'_> {
-    fn n_inputs(&self) -> usize {
-        self.id.settings.n_inputs
-    }
-    fn n_outputs(&self) -> usize {
-        self.id.settings.n_outputs
-    }
-    fn len(&self) -> usize {
-        self.id.window_fill()
-    }
-    fn sample(&self, t: usize) -> &[f64] {
-        let skip = self.id.ring.len() - self.len();
-        self.id.ring.sample(skip + t)
-    }
-}
-
-/// The ring from `start` on.
-struct Offset<'a> {
-    ring: &'a Window,
-    start: usize,
-}
-
-impl Samples for Offset<'_> {
     fn n_inputs(&self) -> usize {
         self.ring.n_inputs()
     }
@@ -530,10 +511,10 @@ impl Samples for Offset<'_> {
         self.ring.n_outputs()
     }
     fn len(&self) -> usize {
-        self.ring.len() - self.start
+        self.len
     }
     fn sample(&self, t: usize) -> &[f64] {
-        self.ring.sample(self.start + t)
+        self.ring.sample(self.ring.len() - self.len + t)
     }
 }
 

@@ -219,31 +219,8 @@ pub fn orthonormalize(q: &mut [f64], z: &[f64], rows: usize, cols: usize, c: &mu
     q[..rows * cols].copy_from_slice(&z[..rows * cols]);
     for k in 0..cols {
         let (done, rest) = q.split_at_mut(k * rows);
-        let qk = &mut rest[..rows];
-        let original = dot_fast(qk, qk).sqrt();
-        if original == 0.0 || !original.is_finite() {
+        if !project_out(&mut rest[..rows], done, rows, k, c) {
             return false;
-        }
-        let mut before = original;
-        let mut after = original;
-        for _pass in 0..2 {
-            if k == 0 {
-                break;
-            }
-            gemv_t(c, done, qk, rows, k);
-            gemv_sub(qk, done, c, rows, k);
-            after = dot_fast(qk, qk).sqrt();
-            if after > REORTHOGONALIZE_BELOW * before {
-                break;
-            }
-            before = after;
-        }
-        if after.is_nan() || after <= 1e-10 * original {
-            return false;
-        }
-        let inv = 1.0 / after;
-        for x in qk.iter_mut() {
-            *x *= inv;
         }
     }
     true
@@ -443,17 +420,8 @@ pub fn symmetric_eigen(a: &mut [f64], n: usize, v: &mut [f64], w: &mut [f64]) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::linalg::tests::pseudo_random;
     use nalgebra::{DMatrix, DVector};
-
-    fn pseudo_random(rows: usize, cols: usize, seed: u64) -> DMatrix<f64> {
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-        DMatrix::from_fn(rows, cols, |_, _| {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        })
-    }
 
     #[test]
     fn products_match_nalgebra_for_every_remainder() {

@@ -207,10 +207,11 @@ fn rotate(data: &mut [f64], p: std::ops::Range<usize>, q: std::ops::Range<usize>
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn pseudo_random(rows: usize, cols: usize, seed: u64) -> DMatrix<f64> {
+    /// A seeded pseudo-random matrix with entries in [−0.5, 0.5).
+    pub(crate) fn pseudo_random(rows: usize, cols: usize, seed: u64) -> DMatrix<f64> {
         // A tiny LCG is enough for a kernel test and keeps it independent of rand.
         let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
         DMatrix::from_fn(rows, cols, |_, _| {
