@@ -4,9 +4,11 @@
 //! A sample travels one way through the numeric core:
 //!
 //! ```text
-//! samples ──► window ──► ident ──► model::Markov ──► residue ──► (estimator)
-//!            (ring of T)  (block Hankel,   (h_k = C A^(k-1) B)   (vs nominal)
-//!                          SVD intersection → A, B, C, D)
+//! samples ──► ident::SlidingIdentifier ──► model::Markov ──► residue ──► estimator
+//!            (ring of T + 1, G = H Hᵀ slid;   (h_k = C A^(k-1) B)  (vs nominal)  (detect,
+//!             tracked subspace, or the batch                                    isolate, δ)
+//!             Identifier: block Hankel, SVD
+//!             intersection → A, B, C, D)
 //! ```
 //!
 //! - [`model`]: the state-space model, simulation, Markov parameters, eigenvalues.
@@ -14,12 +16,15 @@
 //! - [`excitation`]: seeded uniform, Gaussian and PRBS inputs.
 //! - [`sim`]: a simulated plant with noise and a fault schedule.
 //! - [`window`]: the per-plant sliding window of the last T samples.
-//! - [`ident`]: the Moonen SVD intersection identification, allocation-free per sample.
+//! - [`ident`]: the Moonen SVD intersection identification, allocation-free per sample:
+//!   the batch [`Identifier`] of one window, and the [`SlidingIdentifier`] of a stream
+//!   (tracked subspace of H Hᵀ, cost flat in the window length, batch fallback).
 //! - [`residue`]: R_k = h_k(nominal) − h_k(identified).
 //! - [`nn`]: the paper's K:10:1 network, trained by Levenberg–Marquardt.
 //! - [`data`]: parsing recorded data files; [`config`]: the TOML configuration.
 //! - [`fit`]: held-out validation (simulation fit, VAF).
-//! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD).
+//! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD; the
+//!   tracked path's column-major products, Gram–Schmidt, Cholesky).
 //!
 //! - [`estimator`]: SBT training, model-based fit, isolation, detection, the per-plant
 //!   Estimator and the model file.

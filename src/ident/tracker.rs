@@ -21,7 +21,8 @@
 //!
 //! # Tracking and its trust test
 //!
-//! Each step is Q ← orth(G Q) (classical Gram–Schmidt twice), then Y = G Q, B = Qᵀ Y and
+//! Each step is Q ← orth(G Q) (classical Gram–Schmidt, a second pass where the first
+//! cancelled more than 1 − 1/√2 of a column), then Y = G Q, B = Qᵀ Y and
 //! the residual ‖Y − Q B‖_F. A Davis–Kahan bound turns the residual into a bound on the
 //! angle between Q and the dominant subspace of G:
 //!
@@ -32,7 +33,9 @@
 //! λ_(r+1) comes from one vector v kept in the complement and power-iterated there (its
 //! Rayleigh quotient), λ_min(B) and λ_max(B) from inverse and direct power iteration on B.
 //! Steps repeat until the bound is below max(absolute, relative · s_(r+1)/s_r) (see
-//! [`crate::ident::TrackingSettings`]), or the caller falls back to the batch path. In
+//! [`crate::ident::TrackingSettings`]), or the caller falls back to the batch path. Step
+//! 0 tries the previous Q first, bounding its residual through the rank-two change of G
+//! without a product with G ([`Tracker::advance`]). In
 //! floating point the residual cannot fall below ~eps·λ₁, so the bound itself refuses the
 //! windows whose dynamic range G cannot resolve (G squares the condition number).
 
