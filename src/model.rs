@@ -314,7 +314,7 @@ pub fn spectral_radius(a: &DMatrix<f64>) -> f64 {
 /// Markov parameters h₀ … h_K of a model, each an l×m matrix.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Markov {
-    /// h[k] for k = 0..=K; h[0] = D.
+    /// `h[k]` for k = 0..=K; `h[0]` = D.
     pub h: Vec<DMatrix<f64>>,
 }
 

@@ -21,7 +21,7 @@ impl Residue {
         }
     }
 
-    /// R_k = nominal.h[k] − identified.h[k] for k = 1..=K, in place.
+    /// R_k = `nominal.h[k] − identified.h[k]` for k = 1..=K, in place.
     /// Panics if either holds fewer than K + 1 parameters (a programming error).
     pub fn compute_into(&mut self, nominal: &Markov, identified: &Markov) {
         for (k, rk) in self.r.iter_mut().enumerate() {

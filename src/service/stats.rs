@@ -31,7 +31,7 @@ pub enum Reject {
 }
 
 impl Reject {
-    /// Every reason, in the order of [`Reject::index`].
+    /// Every reason, in the order of their indices.
     pub const ALL: [Reject; 7] = [
         Reject::Malformed,
         Reject::Dimension,
