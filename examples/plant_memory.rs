@@ -1,8 +1,7 @@
 //! Memory of one plant's diagnosis state: the heap bytes an `Estimator` holds after its
 //! window has filled and its buffers have taken their shapes (measured with a counting
 //! global allocator: live bytes before and after building 100 of them, divided by 100),
-//! beside the estimate of `Estimator::state_bytes`, for the paper's window (j = 16) and
-//! for j = 100 and j = 1000.
+//! for the paper's window (j = 16) and for j = 100 and j = 1000.
 //!
 //! Run: `cargo run --release --example plant_memory`
 
@@ -41,8 +40,8 @@ static GLOBAL: Counting = Counting;
 const PLANTS: usize = 100;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    println!("| window | T | heap bytes per plant (measured) | Estimator::state_bytes |");
-    println!("|---|---|---|---|");
+    println!("| window | T | heap bytes per plant |");
+    println!("|---|---|---|");
     for columns in [16usize, 100, 1000] {
         let mut config = Config::paper();
         config.ident.columns = columns;
@@ -63,13 +62,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             estimators.push(est);
         }
         let after = LIVE.load(Ordering::Relaxed);
-        let vec_overhead = PLANTS * std::mem::size_of::<Estimator>();
+        // The Vec of estimators counts too: its share is the struct itself, per plant.
         let measured = (after - before) as usize / PLANTS;
-        let _ = vec_overhead;
-        println!(
-            "| i = 4, j = {columns} | {big_t} | {measured} | {} |",
-            estimators[0].state_bytes()
-        );
+        println!("| i = 4, j = {columns} | {big_t} | {measured} |");
+        drop(estimators);
     }
     Ok(())
 }

@@ -19,12 +19,12 @@ use tokio_util::sync::CancellationToken;
 use markov_fdi::config::{Config, PAPER_TOML};
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::train::train_model;
-use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
+use markov_fdi::service::diagnoser::run_diagnoser;
 use markov_fdi::service::keys::{check_name, check_prefix};
 use markov_fdi::service::loadgen::{LoadOptions, LoadReport, WireForm, run_load, time_push};
 use markov_fdi::service::session::{self, SessionOptions};
 
-use super::net::runtime;
+use super::net::{diagnoser_options, runtime};
 use super::zargs::ZenohArgs;
 
 /// Payload form of the generated samples.
@@ -197,15 +197,7 @@ async fn run(
             ..SessionOptions::default()
         })
         .await?;
-        let mut opts = DiagnoserOptions {
-            prefix: args.zenoh.prefix.clone(),
-            id: args.id.clone(),
-            queue_capacity: args.queue,
-            ..DiagnoserOptions::default()
-        };
-        if let Some(w) = args.workers {
-            opts.workers = w;
-        }
+        let opts = diagnoser_options(&args.zenoh.prefix, &args.id, args.queue, args.workers);
         diag = Some(tokio::spawn(run_diagnoser(
             ds.clone(),
             Arc::new(config.clone()),

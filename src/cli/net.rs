@@ -171,19 +171,28 @@ pub struct DiagnoseArgs {
     zenoh: ZenohArgs,
 }
 
+/// The diagnoser's options from the command line (`diagnose`, `bench --in-process`).
+pub fn diagnoser_options(
+    prefix: &str,
+    id: &str,
+    queue: usize,
+    workers: Option<usize>,
+) -> DiagnoserOptions {
+    let defaults = DiagnoserOptions::default();
+    DiagnoserOptions {
+        prefix: prefix.to_string(),
+        id: id.to_string(),
+        queue_capacity: queue,
+        workers: workers.unwrap_or(defaults.workers),
+        ..defaults
+    }
+}
+
 /// Run `diagnose` until SIGINT/SIGTERM; prints the final counters (JSON) on stderr.
 pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
     let config = Arc::new(super::load_config(&args.config)?);
     let model = Arc::new(super::replay::load_model(&args.model)?);
-    let mut opts = DiagnoserOptions {
-        prefix: args.zenoh.prefix.clone(),
-        id: args.id.clone(),
-        queue_capacity: args.queue,
-        ..DiagnoserOptions::default()
-    };
-    if let Some(w) = args.workers {
-        opts.workers = w;
-    }
+    let opts = diagnoser_options(&args.zenoh.prefix, &args.id, args.queue, args.workers);
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let cancel = CancellationToken::new();

@@ -174,7 +174,6 @@ pub enum FitError {
 #[derive(Debug, Clone)]
 struct Direction {
     target: FaultTarget,
-    e: DMatrix<f64>,
     lo: f64,
     hi: f64,
 }
@@ -360,7 +359,6 @@ impl MarkovFitter {
             }
             dirs.push(Direction {
                 target: dir.target,
-                e: dir.e.clone(),
                 lo,
                 hi,
             });
@@ -380,7 +378,7 @@ impl MarkovFitter {
             a: nominal.a().as_slice().to_vec(),
             b: nominal.b().as_slice().to_vec(),
             c: nominal.c().as_slice().to_vec(),
-            e: dirs.iter().map(|d| d.e.as_slice().to_vec()).collect(),
+            e: directions.iter().map(|d| d.e.as_slice().to_vec()).collect(),
             a_d: vec![0.0; n * n],
             b_d: vec![0.0; n * m],
             c_d: vec![0.0; l * n],
@@ -415,32 +413,6 @@ impl MarkovFitter {
     /// K, the number of Markov parameters fitted.
     pub fn k_max(&self) -> usize {
         self.h.len()
-    }
-
-    /// Bytes of the buffers.
-    pub fn state_bytes(&self) -> usize {
-        let f = &self.flat;
-        let flat = f.a.len()
-            + f.b.len()
-            + f.c.len()
-            + f.e.iter().map(Vec::len).sum::<usize>()
-            + f.a_d.len()
-            + f.b_d.len()
-            + f.c_d.len()
-            + 4 * f.p.len()
-            + 2 * f.h.len()
-            + self.target.len()
-            + self.previous.len();
-        let mats = self
-            .h
-            .iter()
-            .chain(&self.dh)
-            .map(|m| m.len())
-            .sum::<usize>()
-            + self.directions.iter().map(|d| d.e.len()).sum::<usize>();
-        (flat + mats) * std::mem::size_of::<f64>()
-            + self.fits.len() * std::mem::size_of::<DirectionFit>()
-            + std::mem::size_of::<Self>()
     }
 
     /// The latest fits, one per direction (NaN before the first [`MarkovFitter::fit`]).

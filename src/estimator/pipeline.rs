@@ -14,7 +14,7 @@ use crate::estimator::detect::{HealthState, Thresholds, residue_norm};
 use crate::estimator::fit::{DirectionFit, FitError, MarkovFitter};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
 use crate::estimator::sbt::features_into;
-use crate::ident::{IdentPath, SlidingIdentifier, SlidingStats};
+use crate::ident::{IdentPath, SlidingIdentifier};
 use crate::model::{Markov, MarkovScratch};
 use crate::nn::Mlp;
 use crate::residue::Residue;
@@ -220,25 +220,6 @@ impl Estimator {
     /// Window length T.
     pub fn window_len(&self) -> usize {
         self.identifier.window_len()
-    }
-
-    /// Which path identified the windows so far (counters of the identifier).
-    pub fn ident_stats(&self) -> &SlidingStats {
-        self.identifier.stats()
-    }
-
-    /// Bytes of per-plant state (identification buffers, fit, networks, message).
-    pub fn state_bytes(&self) -> usize {
-        let f = std::mem::size_of::<f64>();
-        let markov = self.markov.h.len() * self.markov.h.first().map_or(0, |h| h.len());
-        let nominal = self.nominal.h.len() * self.nominal.h.first().map_or(0, |h| h.len());
-        let residue = self.residue.r.len() * self.residue.r.first().map_or(0, |h| h.len());
-        let nets: usize = self.networks.iter().map(Mlp::parameter_count).sum();
-        self.identifier.state_bytes()
-            + (markov + nominal + residue + nets + self.features.capacity()) * f
-            + self.fitter.state_bytes()
-            + 2 * (markov + residue) * f
-            + std::mem::size_of::<Self>()
     }
 
     /// Forget the window (e.g. after a gap in the sample stream).

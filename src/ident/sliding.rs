@@ -251,19 +251,6 @@ impl SlidingIdentifier {
         }
     }
 
-    /// Bytes of state held for one stream (buffers, not counting the struct itself).
-    pub fn state_bytes(&self) -> usize {
-        let f = std::mem::size_of::<f64>();
-        let d = self.settings.hankel_rows();
-        let (m, l) = (self.settings.n_inputs, self.settings.n_outputs);
-        let ring = self.ring.capacity() * (m + l) * f;
-        let gram = (self.g.len() + self.shadow.len() + self.g_scaled.len()) * f;
-        // Batch workspace: Hᵀ (j × 2p), U (2p × 2p) and the small ones.
-        let batch = (self.settings.columns * d + d * d + 4 * d * d) * f;
-        let tracker = self.tracker.state_bytes();
-        ring + gram + batch + tracker + std::mem::size_of::<Self>()
-    }
-
     /// Forget the window (e.g. after a gap in the stream).
     pub fn reset(&mut self) {
         self.ring.clear();

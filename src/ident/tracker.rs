@@ -764,50 +764,6 @@ impl Tracker {
         });
         report.fallback = None;
     }
-
-    /// Bytes of the buffers.
-    pub(crate) fn state_bytes(&self) -> usize {
-        let vecs = [
-            &self.q,
-            &self.y,
-            &self.z,
-            &self.b,
-            &self.chol,
-            &self.v,
-            &self.gv,
-            &self.x1,
-            &self.xr,
-            &self.tmp_r,
-            &self.coef,
-            &self.alpha,
-            &self.beta,
-            &self.k,
-            &self.kn,
-            &self.mtm,
-            &self.rr,
-            &self.eig_v,
-            &self.eig_w,
-            &self.vq,
-            &self.vq_z,
-            &self.bq,
-            &self.bq_work,
-            &self.bq_v,
-            &self.bq_w,
-            &self.intersection,
-            &self.f1,
-            &self.f2,
-            &self.qf,
-        ];
-        let floats: usize = vecs.iter().map(|v| v.len()).sum::<usize>()
-            + self.w.len()
-            + self.rhs_t.len()
-            + self.lhs_t.len()
-            + self.x.len()
-            + self.rtr.len()
-            + self.rtr_v.len()
-            + self.rtr_w.len();
-        floats * std::mem::size_of::<f64>()
-    }
 }
 
 fn normalize_into(dst: &mut [f64], src: &[f64]) {

@@ -355,12 +355,6 @@ impl Mlp {
         self.hidden_biases.len()
     }
 
-    /// Weights, biases and scaling numbers held: H(K + 1) + q(H + 1) + 2(K + q).
-    pub fn parameter_count(&self) -> usize {
-        let (k, h, q) = (self.n_inputs(), self.hidden(), self.n_outputs());
-        h * (k + 1) + q * (h + 1) + 2 * (k + q)
-    }
-
     /// Checks shapes (K, q ≥ 1, 1 ≤ H ≤ [`MAX_HIDDEN`], consistent weight matrices), that
     /// every number is finite and that each scaler has min ≤ max.
     ///
