@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use markov_fdi::config::Config;
 use markov_fdi::estimator::train::train_model;
+use markov_fdi::message::DiagnoserStatus;
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
@@ -71,14 +72,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 && let Ok(sample) = r.result()
             {
                 {
-                    let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())?;
-                    let plants = v["plants"].as_object().cloned().unwrap_or_default();
-                    processed = plants.values().map(|c| c["processed"].as_u64().unwrap_or(0)).sum();
-                    let rejected: u64 = plants
-                        .values()
-                        .flat_map(|c| c["rejected"].as_object().cloned().unwrap_or_default())
-                        .map(|(_, n)| n.as_u64().unwrap_or(0))
-                        .sum();
+                    let v: DiagnoserStatus = serde_json::from_slice(&sample.payload().to_bytes())?;
+                    processed = v.totals.processed;
+                    let rejected: u64 = v.totals.rejected.values().sum();
                     if processed + rejected >= published {
                         break;
                     }
@@ -91,7 +87,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let status = diag.await??;
         let rejected: u64 = status
             .plants
-            .values()
+            .iter()
+            .flat_map(|p| p.values())
             .flat_map(|c| c.rejected.values())
             .sum();
         println!(

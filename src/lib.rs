@@ -41,6 +41,7 @@ pub mod fault;
 pub mod fit;
 pub mod ident;
 pub mod linalg;
+pub mod message;
 pub mod model;
 pub mod nn;
 pub mod residue;

@@ -6,6 +6,7 @@ mod common;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+use markov_fdi::message::{Estimate, HealthState};
 use serde_json::Value;
 
 fn bin() -> Command {
@@ -389,12 +390,13 @@ fn train_then_replay_a_recorded_fault() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let lines: Vec<Value> = String::from_utf8(out.stdout)
+    let raw: Vec<Value> = String::from_utf8(out.stdout)
         .unwrap()
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(lines.len(), 130);
+    assert_eq!(raw.len(), 130);
+    // Undefined fields are written as null, not left out.
     for key in [
         "k",
         "state",
@@ -407,19 +409,23 @@ fn train_then_replay_a_recorded_fault() {
         "direction",
         "margin",
     ] {
-        assert!(lines[0].get(key).is_some(), "field {key} missing");
+        assert!(raw[0].get(key).is_some(), "field {key} missing");
     }
-    assert!(lines[0]["state"].is_null(), "window not full yet");
+    let lines: Vec<Estimate> = raw
+        .into_iter()
+        .map(|v| serde_json::from_value(v).unwrap())
+        .collect();
+    assert!(lines[0].state.is_none(), "window not full yet");
     let at = |k: usize| &lines[k];
-    assert_eq!(at(30)["state"], "healthy");
-    assert_eq!(at(41)["state"], "transient");
-    assert_eq!(at(70)["state"], "faulty");
-    assert!((at(70)["delta_model"].as_f64().unwrap() - 0.3).abs() < 1e-6);
-    assert!((at(70)["delta_ann"].as_f64().unwrap() - 0.3).abs() < 1e-3);
-    assert_eq!(at(70)["markov"].as_array().unwrap().len(), 6, "h0..h5");
-    assert_eq!(at(70)["residue"].as_array().unwrap().len(), 5, "R1..R5");
-    assert_eq!(at(91)["state"], "transient");
-    assert_eq!(at(125)["state"], "healthy");
+    assert_eq!(at(30).state, Some(HealthState::Healthy));
+    assert_eq!(at(41).state, Some(HealthState::Transient));
+    assert_eq!(at(70).state, Some(HealthState::Faulty));
+    assert!((at(70).delta_model.unwrap() - 0.3).abs() < 1e-6);
+    assert!((at(70).delta_ann.unwrap() - 0.3).abs() < 1e-3);
+    assert_eq!(at(70).markov.as_ref().unwrap().len(), 6, "h0..h5");
+    assert_eq!(at(70).residue.as_ref().unwrap().len(), 5, "R1..R5");
+    assert_eq!(at(91).state, Some(HealthState::Transient));
+    assert_eq!(at(125).state, Some(HealthState::Healthy));
     // The same model with another window length is refused with the reason.
     let other = write(
         "other.toml",

@@ -5,11 +5,11 @@
 mod common;
 
 use markov_fdi::config::Config;
-use markov_fdi::estimator::detect::HealthState;
 use markov_fdi::estimator::model_file::{FaultModel, ModelFileError};
 use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::estimator::sbt::{Simulator, features_into, window_seed};
 use markov_fdi::estimator::train::{ModelBuildError, TrainError, train_model};
+use markov_fdi::message::{Estimate, HealthState};
 use markov_fdi::nn::StopReason;
 use serde_json::Value;
 
@@ -142,8 +142,9 @@ fn fig8_in_the_papers_quasi_static_setting() {
     }
 }
 
-/// Run a plant with a scripted fault through the Estimator; returns the estimates.
-fn stream(config: &Config, model: &FaultModel, samples: usize, seed: u64) -> Vec<Value> {
+/// Run a plant with a scripted fault through the Estimator; returns the estimates as
+/// a reader of the published JSON sees them.
+fn stream(config: &Config, model: &FaultModel, samples: usize, seed: u64) -> Vec<Estimate> {
     let mut plant = config.plant(seed).unwrap();
     let mut est = Estimator::new(config, model).unwrap();
     let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
@@ -151,7 +152,8 @@ fn stream(config: &Config, model: &FaultModel, samples: usize, seed: u64) -> Vec
     (0..samples)
         .map(|_| {
             let k = plant.step(&mut u, &mut y);
-            serde_json::to_value(est.push(k, &u, &y).unwrap()).unwrap()
+            let text = serde_json::to_string(est.push(k, &u, &y).unwrap()).unwrap();
+            serde_json::from_str(&text).unwrap()
         })
         .collect()
 }
@@ -166,28 +168,25 @@ fn noise_free_stream_detects_at_once_and_estimates_exactly() {
     let estimates = stream(&config, paper_model_file(), 140, 5);
     let big_t = 23u64;
     for e in &estimates {
-        let k = e["k"].as_u64().unwrap();
+        let k = e.k;
         if k + 1 < big_t {
-            assert!(
-                e["state"].is_null() && e["delta_model"].is_null(),
-                "k={k}: {e}"
-            );
+            assert!(e.state.is_none() && e.delta_model.is_none(), "k={k}: {e:?}");
             continue;
         }
-        let state = e["state"].as_str().unwrap();
+        let state = e.state.unwrap();
         if k <= onset {
-            assert_eq!(state, "healthy", "k={k}");
-            assert!(e["delta_model"].as_f64().unwrap().abs() < 1e-8);
+            assert_eq!(state, HealthState::Healthy, "k={k}");
+            assert!(e.delta_model.unwrap().abs() < 1e-8);
         } else if k < onset + big_t - 1 {
             // An A fault set at `onset` first shows in y(onset + 1).
-            assert_eq!(state, "transient", "k={k}");
+            assert_eq!(state, HealthState::Transient, "k={k}");
         } else {
-            assert_eq!(state, "faulty", "k={k}");
-            let dm = e["delta_model"].as_f64().unwrap();
-            let da = e["delta_ann"].as_f64().unwrap();
+            assert_eq!(state, HealthState::Faulty, "k={k}");
+            let dm = e.delta_model.unwrap();
+            let da = e.delta_ann.unwrap();
             assert!((dm - 0.2).abs() < 1e-6, "k={k}: model {dm}");
             assert!((da - 0.2).abs() < 1e-3, "k={k}: ann {da}");
-            assert_eq!(e["direction"], "a_row1");
+            assert_eq!(e.direction.as_deref(), Some("a_row1"));
         }
     }
 }

@@ -70,6 +70,8 @@ fn paper_example_is_recovered_to_machine_precision() {
     assert!(rep.consistency < 1e-14, "consistency {:e}", rep.consistency);
     assert!(rep.order_gap > 1e12);
     assert_eq!(rep.singular_values.len(), 16);
+    let svd = rep.svd.expect("the batch path reports its SVDs");
+    assert!(svd.converged && svd.sweeps >= 1, "{svd:?}");
 }
 
 fn matrix3(v: &Value) -> Vec<DMatrix<f64>> {
@@ -705,7 +707,12 @@ fn sliding_tracks_random_mimo_systems() {
         for row in data.chunks_exact(m + l) {
             id.push(&row[..m], &row[m..]).unwrap();
             if id.is_full() {
-                let got = id.identify().unwrap().model.markov(10);
+                let result = id.identify().unwrap();
+                // Only the batch path runs Jacobi SVDs, and each one converged.
+                let report = &result.report;
+                assert_eq!(report.svd.is_some(), report.path == IdentPath::Batch);
+                assert!(report.svd.is_none_or(|s| s.converged), "{:?}", report.svd);
+                let got = result.model.markov(10);
                 let err = markov_rel_error(&truth, &got, 0);
                 // The batch bound of the MIMO property test.
                 assert!(err < 1e-8, "seed {seed} (n={n}, m={m}, l={l}): {err:e}");

@@ -14,10 +14,14 @@ use std::time::Duration;
 use markov_fdi::config::Config;
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::train::train_model;
-use markov_fdi::service::diagnoser::{DiagnoserOptions, DiagnoserStatus, run_diagnoser};
-use markov_fdi::service::keys::PlantKeys;
-use markov_fdi::service::plant::{PlantOptions, PlantStatus, run_plant};
+use markov_fdi::message::{
+    DiagnoserStatus, Estimate, FaultAck, HealthState, PlantCounters, PlantStatus,
+};
+use markov_fdi::service::client::{Client, QueryError, parse_estimates};
+use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
+use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
+use serde::de::DeserializeOwned;
 use serde_json::Value;
 use tokio_util::sync::CancellationToken;
 
@@ -125,14 +129,14 @@ async fn wait_alive(s: &zenoh::Session, key: &str) {
         .unwrap();
 }
 
-/// Query a JSON status.
-async fn status(s: &zenoh::Session, key: &str) -> Value {
+/// Query a status message of type `T`.
+async fn status<T: DeserializeOwned>(s: &zenoh::Session, key: &str) -> T {
     try_status(s, key).await.expect("status reply")
 }
 
-/// Query a JSON status; `None` when the service answers with an error (e.g. a plant it
-/// has not seen yet).
-async fn try_status(s: &zenoh::Session, key: &str) -> Option<Value> {
+/// Query a status message of type `T`; `None` when the service answers with an error
+/// (e.g. a plant it has not seen yet).
+async fn try_status<T: DeserializeOwned>(s: &zenoh::Session, key: &str) -> Option<T> {
     let replies = s.get(key).timeout(Duration::from_secs(5)).await.unwrap();
     let reply = tokio::time::timeout(PATIENCE, replies.recv_async())
         .await
@@ -142,20 +146,26 @@ async fn try_status(s: &zenoh::Session, key: &str) -> Option<Value> {
     Some(serde_json::from_slice(&sample.payload().to_bytes()).unwrap())
 }
 
+type SampleSub =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// The estimates of the next message on `sub` (bounded by PATIENCE).
+async fn next_estimates(sub: &SampleSub, deadline: tokio::time::Instant) -> Vec<Estimate> {
+    let s = tokio::time::timeout_at(deadline, sub.recv_async())
+        .await
+        .expect("estimates stopped arriving")
+        .unwrap();
+    parse_estimates(&s.payload().to_bytes()).unwrap()
+}
+
 /// Collect estimates of one plant until `done` says so (bounded by PATIENCE).
-async fn estimates_until(
-    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    mut done: impl FnMut(&Value) -> bool,
-) -> Value {
+async fn estimates_until(sub: &SampleSub, mut done: impl FnMut(&Estimate) -> bool) -> Estimate {
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
-        let s = tokio::time::timeout_at(deadline, sub.recv_async())
-            .await
-            .expect("estimates stopped arriving")
-            .unwrap();
-        let v: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
-        if done(&v) {
-            return v;
+        for e in next_estimates(sub, deadline).await {
+            if done(&e) {
+                return e;
+            }
         }
     }
 }
@@ -235,14 +245,14 @@ async fn two_processes(router: bool) {
         "--record",
         record.to_str().unwrap(),
     ]);
-    estimates_until(&est, |v| v["k"].as_u64().unwrap() >= 60).await;
+    estimates_until(&est, |v| v.k >= 60).await;
     let (ok, out, err) = inject(
         port,
         &["--plant", "p1", "--direction", "a_row1", "--delta", "0.3"],
     );
     assert!(ok, "inject failed: {err}");
-    let ack: Value = serde_json::from_str(out.trim()).unwrap();
-    let from_k = ack["from_k"].as_u64().unwrap();
+    let ack: FaultAck = serde_json::from_str(out.trim()).unwrap();
+    let from_k = ack.from_k;
     let (ok, _, err) = inject(
         port,
         &["--plant", "p1", "--direction", "nope", "--delta", "0.1"],
@@ -262,54 +272,59 @@ async fn two_processes(router: bool) {
         ],
     );
     assert!(!ok && err.contains("no plant answered"), "{err}");
-    assert_eq!(ack["applied"]["a_row1"], 0.3);
+    assert_eq!(ack.applied["a_row1"], 0.3);
     // Once the window (T = 23) holds post-fault data only, δ is estimated exactly.
-    let v = estimates_until(&est, |v| v["k"].as_u64().unwrap() >= from_k + 30).await;
-    assert_eq!(v["state"], "faulty", "{v}");
-    assert!(
-        (v["delta_model"].as_f64().unwrap() - 0.3).abs() < 1e-6,
-        "{v}"
-    );
-    assert!((v["delta_ann"].as_f64().unwrap() - 0.3).abs() < 1e-3, "{v}");
+    let v = estimates_until(&est, |v| v.k >= from_k + 30).await;
+    assert_eq!(v.state, Some(HealthState::Faulty), "{v:?}");
+    assert!((v.delta_model.unwrap() - 0.3).abs() < 1e-6, "{v:?}");
+    assert!((v.delta_ann.unwrap() - 0.3).abs() < 1e-3, "{v:?}");
     // Stop reading: an undrained subscriber would block the Block-mode publisher.
     drop(est);
     let (watch_ok, watch_err) = wait_exit(&mut watch);
     assert!(watch_ok, "watch: {watch_err}");
     let recorded = std::fs::read_to_string(&record).unwrap();
-    let estimates = recorded
+    // Each line: {"key": …, "estimate": Estimate} or {"key": …, "alarm": Alarm}.
+    let estimates: Vec<Estimate> = recorded
         .lines()
         .map(|l| serde_json::from_str::<Value>(l).unwrap())
-        .filter(|v| v["estimate"]["k"].is_u64())
-        .count();
-    assert_eq!(estimates, 50, "watch --count 50 --record");
+        .filter_map(|v| v.get("estimate").cloned())
+        .map(|e| serde_json::from_value(e).unwrap())
+        .collect();
+    assert!(
+        estimates.windows(2).all(|w| w[1].k == w[0].k + 1),
+        "in order, none lost"
+    );
+    assert_eq!(estimates.len(), 50, "watch --count 50 --record");
     let (plant_ok, plant_err) = wait_exit(&mut plant);
     assert!(plant_ok, "{plant_err}");
-    let plant_final: Value = serde_json::from_str(plant_err.lines().last().unwrap()).unwrap();
-    assert_eq!(plant_final["published"], 500);
+    let plant_final: PlantStatus = serde_json::from_str(plant_err.lines().last().unwrap()).unwrap();
+    assert_eq!(plant_final.published, 500);
     // Nothing lost: every published sample received and processed.
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
-        let st = try_status(&s, "fdi/p1/status/diagnoser")
+        // Not seen yet: the diagnoser answers with an error, counted as nothing.
+        let st: PlantCounters = try_status(&s, "fdi/p1/status/diagnoser")
             .await
             .unwrap_or_default();
-        if st["processed"] == 500 {
-            assert_eq!(st["received"], 500, "{st}");
-            assert!(st["rejected"].as_object().unwrap().is_empty(), "{st}");
+        if st.processed == 500 {
+            assert_eq!(st.received, 500, "{st:?}");
+            assert!(st.rejected.is_empty(), "{st:?}");
             break;
         }
         assert!(
             tokio::time::Instant::now() < deadline,
-            "diagnoser stuck at {st}"
+            "diagnoser stuck at {st:?}"
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     let _ = s.close().await;
     let (ok, err) = terminate(diag);
     assert!(ok, "diagnoser exit: {err}");
-    let last: Value = serde_json::from_str(err.lines().last().unwrap()).unwrap();
+    let last: DiagnoserStatus = serde_json::from_str(err.lines().last().unwrap()).unwrap();
     assert_eq!(
-        last["plants"]["p1"]["processed"], 500,
-        "final counters: {last}"
+        last.plants.as_ref().unwrap()["p1"].processed,
+        500,
+        "final counters: {last:?}"
     );
 }
 
@@ -330,24 +345,16 @@ async fn local_session() -> zenoh::Session {
     zenoh::open(c).await.unwrap()
 }
 
-async fn command(s: &zenoh::Session, plant: &str, payload: &str) -> Result<Value, String> {
-    let key = PlantKeys::new("fdi", plant).control_fault();
-    let replies = s
-        .get(&key)
-        .payload(payload.to_string())
-        .timeout(Duration::from_secs(5))
+/// Send `payload` as a fault command: the ack, or the plant's reason.
+async fn command(s: &zenoh::Session, plant: &str, payload: &str) -> Result<FaultAck, String> {
+    let client = Client::new(s.clone(), "fdi").unwrap();
+    match client
+        .inject_raw(plant, payload.as_bytes().to_vec(), Duration::from_secs(5))
         .await
-        .unwrap();
-    let reply = tokio::time::timeout(PATIENCE, replies.recv_async())
-        .await
-        .unwrap()
-        .unwrap();
-    match reply.result() {
-        Ok(s) => Ok(serde_json::from_slice(&s.payload().to_bytes()).unwrap()),
-        Err(e) => {
-            let v: Value = serde_json::from_slice(&e.payload().to_bytes()).unwrap();
-            Err(v["error"].as_str().unwrap().to_string())
-        }
+    {
+        Ok(ack) => Ok(ack),
+        Err(QueryError::Refused { reason, .. }) => Err(reason),
+        Err(e) => panic!("{plant}: {e}"),
     }
 }
 
@@ -404,9 +411,9 @@ async fn bad_commands_are_refused_and_leave_the_plant_unchanged() {
         let err = command(&s, "bad", payload).await.expect_err(payload);
         assert!(err.contains(want), "{payload}: '{err}' lacks '{want}'");
     }
-    let st = status(&s, "fdi/bad/status/plant").await;
-    assert_eq!(st["deltas"]["a_row1"], 0.0, "plant unchanged: {st}");
-    assert_eq!(st["commands_rejected"], cases.len() as u64);
+    let st: PlantStatus = status(&s, "fdi/bad/status/plant").await;
+    assert_eq!(st.deltas["a_row1"], 0.0, "plant unchanged: {st:?}");
+    assert_eq!(st.commands_rejected, cases.len() as u64);
     // A good command, then a clear.
     let ack = command(
         &s,
@@ -415,10 +422,10 @@ async fn bad_commands_are_refused_and_leave_the_plant_unchanged() {
     )
     .await
     .unwrap();
-    assert_eq!(ack["applied"]["a_row1"], 0.25);
-    assert_eq!(ack["until_k"], ack["from_k"].as_u64().unwrap() + 10);
+    assert_eq!(ack.applied["a_row1"], 0.25);
+    assert_eq!(ack.until_k, Some(ack.from_k + 10));
     let ack = command(&s, "bad", r#"{"clear": true}"#).await.unwrap();
-    assert_eq!(ack["applied"]["a_row1"], 0.0);
+    assert_eq!(ack.applied["a_row1"], 0.0);
     cancel.cancel();
     plant.await.unwrap().unwrap();
     let _ = s.close().await;
@@ -465,10 +472,10 @@ async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
         )
         .await
         .unwrap();
-        from.insert(name, ack["from_k"].as_u64().unwrap());
+        from.insert(name, ack.from_k);
     }
     // Wait until every plant has an estimate from a window of post-fault data only.
-    let mut last: BTreeMap<String, Value> = BTreeMap::new();
+    let mut last: BTreeMap<String, Estimate> = BTreeMap::new();
     let deadline = tokio::time::Instant::now() + PATIENCE;
     while last.len() < n {
         let sample = tokio::time::timeout_at(deadline, est.recv_async())
@@ -477,26 +484,26 @@ async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
             .unwrap();
         let key = sample.key_expr().to_string();
         let plant = key.split('/').nth(1).unwrap().to_string();
-        let v: Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-        if v["k"].as_u64().unwrap() >= from[&plant] + 30 && v["k"].as_u64().unwrap() < samples - 1 {
+        let v: Estimate = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+        if v.k >= from[&plant] + 30 && v.k < samples - 1 {
             last.insert(plant, v);
         }
     }
     drop(est);
     for (i, (plant, v)) in last.iter().enumerate() {
-        let got = v["delta_model"].as_f64().unwrap();
+        let got = v.delta_model.unwrap();
         assert!(
             (got - delta(i)).abs() < 1e-6,
             "{plant}: {got} vs {}",
             delta(i)
         );
         assert_eq!(
-            v["state"],
-            if delta(i).abs() > 1e-9 {
-                "faulty"
+            v.state,
+            Some(if delta(i).abs() > 1e-9 {
+                HealthState::Faulty
             } else {
-                "healthy"
-            }
+                HealthState::Healthy
+            })
         );
     }
     let statuses: Vec<PlantStatus> = futures_join(plants).await;
@@ -504,25 +511,25 @@ async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
     // Nothing lost: every sample of every plant received and processed.
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
-        let st = status(&s, "fdi/_diagnoser/diagnoser/status").await;
-        let plants = st["plants"].as_object().unwrap();
-        let done = plants.len() == n && plants.values().all(|c| c["processed"] == samples);
+        let st: DiagnoserStatus = status(&s, "fdi/_diagnoser/diagnoser/status").await;
+        let plants = st.plants.as_ref().unwrap();
+        let done = plants.len() == n && plants.values().all(|c| c.processed == samples);
         if done {
             for (name, c) in plants {
-                assert_eq!(c["received"], samples, "{name}: {c}");
-                assert!(c["rejected"].as_object().unwrap().is_empty(), "{name}: {c}");
+                assert_eq!(c.received, samples, "{name}: {c:?}");
+                assert!(c.rejected.is_empty(), "{name}: {c:?}");
             }
             break;
         }
         assert!(
             tokio::time::Instant::now() < deadline,
-            "diagnoser behind: {st}"
+            "diagnoser behind: {st:?}"
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     cancel.cancel();
     let final_status: DiagnoserStatus = diag.await.unwrap().unwrap();
-    assert_eq!(final_status.plants.len(), n);
+    assert_eq!(final_status.plants.unwrap().len(), n);
     let _ = s.close().await;
 }
 
@@ -572,21 +579,18 @@ async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
         // The first status query may arrive before the diagnoser has seen plant x.
-        let st = try_status(&s, "fdi/x/status/diagnoser")
+        let st: PlantCounters = try_status(&s, "fdi/x/status/diagnoser")
             .await
             .unwrap_or_default();
-        let rejected: u64 = st["rejected"]
-            .as_object()
-            .map_or(0, |r| r.values().map(|v| v.as_u64().unwrap()).sum());
-        if st["received"] == 6 && st["processed"].as_u64().unwrap() + rejected == 6 {
-            assert_eq!(st["processed"], 3, "{st}");
-            assert_eq!(st["rejected"]["malformed"], 1, "{st}");
-            assert_eq!(st["rejected"]["dimension"], 1, "{st}");
-            assert_eq!(st["rejected"]["out_of_order"], 1, "{st}");
-            assert_eq!(st["gaps"], 1, "{st}");
+        if st.received == 6 && st.processed + st.rejected_total() == 6 {
+            assert_eq!(st.processed, 3, "{st:?}");
+            assert_eq!(st.rejected["malformed"], 1, "{st:?}");
+            assert_eq!(st.rejected["dimension"], 1, "{st:?}");
+            assert_eq!(st.rejected["out_of_order"], 1, "{st:?}");
+            assert_eq!(st.gaps, 1, "{st:?}");
             break;
         }
-        assert!(tokio::time::Instant::now() < deadline, "{st}");
+        assert!(tokio::time::Instant::now() < deadline, "{st:?}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     cancel.cancel();
@@ -819,20 +823,16 @@ async fn publish_raw(
 }
 
 /// Wait until the diagnoser has accounted for `total` samples of `plant`.
-async fn accounted(s: &zenoh::Session, plant: &str, total: u64) -> Value {
+async fn accounted(s: &zenoh::Session, plant: &str, total: u64) -> PlantCounters {
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
-        let st = try_status(s, &format!("fdi/{plant}/status/diagnoser"))
+        let st: PlantCounters = try_status(s, &format!("fdi/{plant}/status/diagnoser"))
             .await
             .unwrap_or_default();
-        let rejected: u64 = st["rejected"]
-            .as_object()
-            .map_or(0, |r| r.values().map(|v| v.as_u64().unwrap()).sum());
-        let processed = st["processed"].as_u64().unwrap_or(0);
-        if st["received"] == total && processed + rejected == total {
+        if st.received == total && st.processed + st.rejected_total() == total {
             return st;
         }
-        assert!(tokio::time::Instant::now() < deadline, "{plant}: {st}");
+        assert!(tokio::time::Instant::now() < deadline, "{plant}: {st:?}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -884,34 +884,32 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
         &[(jb, Encoding::APPLICATION_JSON), (bb, binary_encoding())],
     )
     .await;
+    let deadline = tokio::time::Instant::now() + PATIENCE;
     let mut one = Vec::new();
     while one.len() < 90 {
-        let m = tokio::time::timeout(PATIENCE, one_est.recv_async())
+        let m = tokio::time::timeout_at(deadline, one_est.recv_async())
             .await
             .unwrap()
             .unwrap();
-        one.push(serde_json::from_slice::<Value>(&m.payload().to_bytes()).unwrap());
+        one.push(serde_json::from_slice::<Estimate>(&m.payload().to_bytes()).unwrap());
     }
     let mut many = Vec::new();
     let mut sizes = Vec::new();
     while many.len() < 90 {
-        let m = tokio::time::timeout(PATIENCE, many_est.recv_async())
+        let m = tokio::time::timeout_at(deadline, many_est.recv_async())
             .await
             .unwrap()
             .unwrap();
-        let v: Value = serde_json::from_slice(&m.payload().to_bytes()).unwrap();
-        let arr = v
-            .as_array()
-            .expect("a batch is answered with an array")
-            .clone();
-        sizes.push(arr.len());
-        many.extend(arr);
+        let batch: Vec<Estimate> = serde_json::from_slice(&m.payload().to_bytes())
+            .expect("a batch is answered with an array");
+        sizes.push(batch.len());
+        many.extend(batch);
     }
     assert_eq!(sizes, [40, 50]);
-    // Same samples, same estimates, field for field (whatever fields Estimate has).
+    // Same samples, same estimates, field for field.
     assert_eq!(one, many);
-    assert!(many.iter().enumerate().all(|(k, e)| e["k"] == k as u64));
-    assert_eq!(many[89]["state"], "healthy");
+    assert!(many.iter().enumerate().all(|(k, e)| e.k == k as u64));
+    assert_eq!(many[89].state, Some(HealthState::Healthy));
     drop((one_est, many_est));
     // Malformed and refused variants on "bad": each counted, nothing fatal.
     let bin = |k0: u64, m: usize, vals: &[f64]| {
@@ -938,26 +936,24 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
     ];
     publish_raw(&s, "bad", &payloads).await;
     let st = accounted(&s, "bad", 10 + 5 + 3 + 4 + 3 + 2).await;
-    assert_eq!(st["messages"], payloads.len() as u64, "{st}");
-    assert_eq!(st["processed"], 10 + 2 + 1, "{st}");
-    assert_eq!(st["rejected"]["malformed"], 5, "{st}");
-    assert_eq!(st["rejected"]["dimension"], 3 + 1, "{st}");
-    assert_eq!(st["rejected"]["out_of_order"], 4, "{st}");
-    assert_eq!(st["rejected"]["non_finite"], 1, "{st}");
-    assert_eq!(st["gaps"], 2, "{st}");
-    assert_eq!(st["last_k"], 14, "{st}");
-    let all = status(
-        &s,
-        "fdi/_diagnoser/diagnoser/status?plants=none;plants_prefix=ba",
-    )
-    .await;
-    assert!(all.get("plants").is_none(), "{all}");
-    assert_eq!(all["totals"]["plants"], 1, "{all}");
-    assert_eq!(all["totals"]["received"], 27, "{all}");
+    assert_eq!(st.messages, payloads.len() as u64, "{st:?}");
+    assert_eq!(st.processed, 10 + 2 + 1, "{st:?}");
+    assert_eq!(st.rejected["malformed"], 5, "{st:?}");
+    assert_eq!(st.rejected["dimension"], 3 + 1, "{st:?}");
+    assert_eq!(st.rejected["out_of_order"], 4, "{st:?}");
+    assert_eq!(st.rejected["non_finite"], 1, "{st:?}");
+    assert_eq!(st.gaps, 2, "{st:?}");
+    assert_eq!(st.last_k, Some(14), "{st:?}");
+    let selector = "fdi/_diagnoser/diagnoser/status?plants=none;plants_prefix=ba";
+    let raw: Value = status(&s, selector).await;
     assert!(
-        all["cpu_s"].as_f64().is_some() && all["rss_bytes"].as_u64().is_some(),
-        "{all}"
+        raw.get("plants").is_none(),
+        "plants=none leaves the key out: {raw}"
     );
+    let all: DiagnoserStatus = status(&s, selector).await;
+    assert_eq!(all.totals.plants, 1, "{all:?}");
+    assert_eq!(all.totals.received, 27, "{all:?}");
+    assert!(all.cpu_s.is_some() && all.rss_bytes.is_some(), "{all:?}");
     cancel.cancel();
     let final_status = diag.await.unwrap().unwrap();
     assert_eq!(final_status.totals.received, 90 + 90 + 27);
@@ -996,15 +992,12 @@ async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
         .collect();
     publish_raw(&s, "q", &payloads).await;
     let st = accounted(&s, "q", n).await;
-    let rejected = st["rejected"].as_object().unwrap();
     assert!(
-        rejected.keys().all(|r| r == "queue_full"),
-        "only queue_full can refuse these samples: {st}"
+        st.rejected.keys().all(|r| r == "queue_full"),
+        "only queue_full can refuse these samples: {st:?}"
     );
-    let dropped = rejected
-        .get("queue_full")
-        .map_or(0, |v| v.as_u64().unwrap());
-    assert_eq!(st["processed"].as_u64().unwrap() + dropped, n, "{st}");
+    let dropped = st.rejected.get("queue_full").copied().unwrap_or(0);
+    assert_eq!(st.processed + dropped, n, "{st:?}");
     eprintln!("queue_full: {dropped} of {n}");
     cancel.cancel();
     diag.await.unwrap().unwrap();

@@ -12,8 +12,9 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
+use markov_fdi::message::DiagnoserStatus;
+use markov_fdi::service::client::Client;
 use serde::Serialize;
-use serde_json::Value;
 use tokio_util::sync::CancellationToken;
 
 use markov_fdi::config::{Config, PAPER_TOML};
@@ -215,8 +216,11 @@ async fn run(
         args.zenoh.session_options()
     };
     let s = session::open(&gen_opts).await?;
-    let status_key = format!("{}/_diagnoser/{}/status", args.zenoh.prefix, args.id);
-    wait_for_diagnoser(&s, &status_key).await?;
+    let status = Status {
+        client: Client::new(s.clone(), &args.zenoh.prefix)?,
+        id: args.id.clone(),
+    };
+    status.wait_for_diagnoser().await?;
     let rates: Vec<f64> = if args.sweep.is_empty() {
         vec![args.rate_hz]
     } else {
@@ -225,7 +229,7 @@ async fn run(
     let mut trials = Vec::new();
     let mut runner = Runner {
         s: &s,
-        status_key: &status_key,
+        status: &status,
         config: &config,
         args,
         next: 0,
@@ -310,7 +314,7 @@ async fn run(
 /// Runs the trials, each with plant names of its own.
 struct Runner<'a> {
     s: &'a zenoh::Session,
-    status_key: &'a str,
+    status: &'a Status,
     config: &'a Config,
     args: &'a BenchArgs,
     next: usize,
@@ -335,99 +339,88 @@ impl Runner<'_> {
             grace: Duration::from_secs_f64(args.grace_s),
             seed: 1,
         };
-        run_trial(self.s, self.status_key, self.config, &opts, args).await
+        run_trial(self.s, self.status, self.config, &opts, args).await
     }
 }
 
-async fn wait_for_diagnoser(s: &zenoh::Session, key: &str) -> anyhow::Result<()> {
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-    loop {
-        if query_status(s, &format!("{key}?plants=none")).await.is_ok() {
-            return Ok(());
-        }
-        if tokio::time::Instant::now() > deadline {
-            bail!(
-                "no diagnoser answers on {key} (start one with `markov-fdi diagnose`, or use --in-process)"
-            );
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+/// The diagnoser's status queries.
+struct Status {
+    client: Client,
+    id: String,
 }
 
-async fn query_status(s: &zenoh::Session, selector: &str) -> anyhow::Result<Value> {
-    let replies = s
-        .get(selector)
-        .timeout(Duration::from_secs(10))
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let reply = replies
-        .recv_async()
-        .await
-        .map_err(|_| anyhow::anyhow!("no reply to {selector}"))?;
-    let sample = reply
-        .result()
-        .map_err(|e| anyhow::anyhow!("{selector}: {:?}", e.payload().try_to_string()))?;
-    Ok(serde_json::from_slice(&sample.payload().to_bytes())?)
+impl Status {
+    async fn wait_for_diagnoser(&self) -> anyhow::Result<()> {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+        loop {
+            if self.get("plants=none").await.is_ok() {
+                return Ok(());
+            }
+            if tokio::time::Instant::now() > deadline {
+                bail!(
+                    "no diagnoser '{}' answers (start one with `markov-fdi diagnose`, or use --in-process)",
+                    self.id
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    async fn get(&self, parameters: &str) -> anyhow::Result<DiagnoserStatus> {
+        Ok(self
+            .client
+            .diagnoser_status(&self.id, parameters, Duration::from_secs(10))
+            .await?)
+    }
 }
 
 async fn run_trial(
     s: &zenoh::Session,
-    status_key: &str,
+    status: &Status,
     config: &Config,
     opts: &LoadOptions,
     args: &BenchArgs,
 ) -> anyhow::Result<Trial> {
-    let before = query_status(s, &format!("{status_key}?plants=none")).await?;
+    let before = status.get("plants=none").await?;
     let load = run_load(s, config, opts).await?;
     // The last counters may be updated just after the last estimate went out: read
     // the status until it accounts for every published sample (or 2 s pass).
-    let selector = format!("{status_key}?plants=none;plants_prefix={}", opts.names);
+    let selector = format!("plants=none;plants_prefix={}", opts.names);
     let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
     let after = loop {
-        let v = query_status(s, &selector).await?;
-        let t = &v["totals"];
-        let rejected: u64 = t["rejected"]
-            .as_object()
-            .map_or(0, |r| r.values().filter_map(Value::as_u64).sum());
-        let done = t["received"].as_u64() == Some(load.published)
-            && t["processed"].as_u64().unwrap_or(0) + rejected == load.published;
+        let v = status.get(&selector).await?;
+        let t = &v.totals;
+        let rejected: u64 = t.rejected.values().sum();
+        let done = t.received == load.published && t.processed + rejected == load.published;
         if done || tokio::time::Instant::now() > deadline {
             break v;
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
-    let t = &after["totals"];
-    let num = |v: &Value| v.as_u64().unwrap_or(0);
-    let rejected: u64 = t["rejected"]
-        .as_object()
-        .map_or(0, |r| r.values().map(num).sum());
-    let processed_all = |v: &Value| num(&v["totals"]["processed"]);
+    let t = &after.totals;
+    let rejected: u64 = t.rejected.values().sum();
     // CPU per sample: the process's CPU over the trial / all samples it processed in
     // that time (with an external diagnoser serving nobody else, this trial's).
-    let cpu_s = before["cpu_s"]
-        .as_f64()
-        .zip(after["cpu_s"].as_f64())
-        .map(|(a, b)| b - a);
-    let after_all = query_status(s, &format!("{status_key}?plants=none")).await?;
-    let done = processed_all(&after_all).saturating_sub(processed_all(&before));
-    let push_s = before["push_s"]
-        .as_f64()
-        .zip(after_all["push_s"].as_f64())
-        .map(|(a, b)| b - a);
+    let cpu_s = before.cpu_s.zip(after.cpu_s).map(|(a, b)| b - a);
+    let after_all = status.get("plants=none").await?;
+    let done = after_all
+        .totals
+        .processed
+        .saturating_sub(before.totals.processed);
+    let push_s = Some(after_all.push_s - before.push_s);
     let per = |v: Option<f64>| v.filter(|_| done > 0).map(|c| c * 1e6 / done as f64);
     let diagnoser = DiagnoserView {
         cpu_s,
         cpu_us_per_sample: per(cpu_s),
         push_us_per_sample: per(push_s),
         outside_push_us_per_sample: per(cpu_s.zip(push_s).map(|(c, p)| c - p)),
-        rss_bytes_before: before["rss_bytes"].as_u64(),
-        rss_bytes: after["rss_bytes"].as_u64(),
-        plants: num(&t["plants"]),
-        received: num(&t["received"]),
-        processed: num(&t["processed"]),
+        rss_bytes_before: before.rss_bytes,
+        rss_bytes: after.rss_bytes,
+        plants: t.plants as u64,
+        received: t.received,
+        processed: t.processed,
         rejected,
-        accounted: num(&t["received"]) == load.published
-            && num(&t["processed"]) + rejected == num(&t["received"]),
+        accounted: t.received == load.published && t.processed + rejected == t.received,
     };
     let broke = if load.lost > 0 {
         Some(format!("{} samples lost", load.lost))

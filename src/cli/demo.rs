@@ -13,10 +13,12 @@ use tokio_util::sync::CancellationToken;
 
 use markov_fdi::config::{Config, PAPER_TOML};
 use markov_fdi::estimator::train::train_model;
+use markov_fdi::message::HealthState;
+use markov_fdi::service::client::{Client, Event};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
-use markov_fdi::service::keys::PlantKeys;
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session;
+use markov_fdi::service::shutdown::cancel_on_signal;
 use markov_fdi::sim::ScheduledFault;
 
 use super::net::runtime;
@@ -50,7 +52,7 @@ struct Segment {
 
 /// What the demo saw of one estimate.
 struct Row {
-    state: Option<String>,
+    state: Option<HealthState>,
     delta_model: Option<f64>,
     delta_ann: Option<f64>,
 }
@@ -125,15 +127,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     let t_window = config.ident.window_len() as u64;
     let report = runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
-        let keys = PlantKeys::new(&prefix, &name);
-        let estimates = session
-            .declare_subscriber(keys.estimate())
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let alarms = session
-            .declare_subscriber(keys.alarm())
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut watch = Client::new(session.clone(), &prefix)?.watch(&name).await?;
         let cancel = CancellationToken::new();
         let diag_cancel = CancellationToken::new();
         let diag = tokio::spawn(run_diagnoser(
@@ -161,43 +155,48 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             },
             cancel.clone(),
         ));
-        let signal = {
-            let cancel = cancel.clone();
-            tokio::spawn(async move {
-                super::net::shutdown_signal().await;
-                cancel.cancel();
-            })
-        };
+        let signal = cancel_on_signal(&cancel);
         let mut seen = Seen::default();
         let deadline = tokio::time::Instant::now() + Duration::from_secs(50);
         while (seen.rows.len() as u64) < total {
-            tokio::select! {
+            let event = tokio::select! {
                 _ = cancel.cancelled() => break,
                 _ = tokio::time::sleep_until(deadline) => {
                     eprintln!("demo: stopped waiting after 50 s");
                     break;
                 }
-                a = alarms.recv_async() => if let Ok(a) = a {
-                    let v: serde_json::Value = serde_json::from_slice(&a.payload().to_bytes()).unwrap_or_default();
-                    if !v["from"].is_null() {
+                e = watch.next() => match e {
+                    Some(e) => e,
+                    None => break,
+                },
+            };
+            match event {
+                Event::Alarm { alarm, .. } => {
+                    if let Some(from) = alarm.from {
                         eprintln!(
                             "  k={:<5} {} -> {}  (direction {}, delta_model {})",
-                            v["k"], v["from"].as_str().unwrap_or("-"), v["to"].as_str().unwrap_or("-"),
-                            v["direction"].as_str().unwrap_or("-"),
-                            v["delta_model"].as_f64().map_or("-".into(), |x| format!("{x:.4}")),
+                            alarm.k,
+                            from.as_str(),
+                            alarm.to.map_or("-", |s| s.as_str()),
+                            alarm.direction.as_deref().unwrap_or("-"),
+                            alarm.delta_model.map_or("-".into(), |x| format!("{x:.4}")),
                         );
                     }
-                },
-                e = estimates.recv_async() => {
-                    let Ok(e) = e else { break };
-                    let v: serde_json::Value = serde_json::from_slice(&e.payload().to_bytes()).unwrap_or_default();
-                    if let Some(k) = v["k"].as_u64() {
-                        seen.rows.insert(k, Row {
-                            state: v["state"].as_str().map(str::to_string),
-                            delta_model: v["delta_model"].as_f64(),
-                            delta_ann: v["delta_ann"].as_f64(),
-                        });
+                }
+                Event::Estimates { estimates, .. } => {
+                    for e in estimates {
+                        seen.rows.insert(
+                            e.k,
+                            Row {
+                                state: e.state,
+                                delta_model: e.delta_model,
+                                delta_ann: e.delta_ann,
+                            },
+                        );
                     }
+                }
+                Event::Unreadable { key, reason } => {
+                    bail!("unreadable message on {key}: {reason}");
                 }
             }
         }
@@ -210,7 +209,13 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     })?;
     let (seen, plant_status, diag_status) = report;
     print_table(&segments, &seen, t_window);
-    let counters = diag_status.plants.get(&name).cloned().unwrap_or_default();
+    // The final status lists every plant the diagnoser saw; an absent plant saw nothing.
+    let counters = diag_status
+        .plants
+        .as_ref()
+        .and_then(|p| p.get(&name))
+        .cloned()
+        .unwrap_or_default();
     println!(
         "\nsamples: published {}, received {}, processed {}, identified {}, rejected {:?}",
         plant_status.published,
@@ -263,7 +268,7 @@ fn print_table(segments: &[Segment], seen: &Seen, t_window: u64) {
         } else {
             seen.rows
                 .range(s.start + 1..s.end)
-                .find(|(_, v)| v.state.as_deref() != Some("healthy"))
+                .find(|(_, v)| v.state != Some(HealthState::Healthy))
                 .map_or("not detected".into(), |(k, _)| {
                     format!("k={k} (+{})", k - s.start)
                 })
@@ -282,7 +287,7 @@ fn print_table(segments: &[Segment], seen: &Seen, t_window: u64) {
             let from = if i == 0 { 0 } else { s.start + t_window - 1 };
             seen.rows
                 .range(from..s.end)
-                .filter(|(_, v)| v.state.as_deref().is_some_and(|st| st != "healthy"))
+                .filter(|(_, v)| v.state.is_some_and(|st| st != HealthState::Healthy))
                 .count()
                 .to_string()
         } else {

@@ -1,65 +1,30 @@
-//! The networked subcommands: `plant`, `diagnose`, `inject`, `watch`. Each builds a
-//! multi-threaded tokio runtime (zenoh needs one), opens its session, and stops cleanly
-//! on SIGINT or SIGTERM.
+//! The networked subcommands: `plant`, `diagnose`, `inject`, `watch`: their arguments
+//! and what they print. The work is the library's ([`markov_fdi::service`]: the plants,
+//! the diagnoser, the client, the runtime and its stop on SIGINT or SIGTERM).
 
+use std::collections::HashMap;
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
 use tokio_util::sync::CancellationToken;
 
+use markov_fdi::message::{DeltaValue, Estimate, FaultCommand};
+use markov_fdi::service::client::{Client, Event, QueryError};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
-use markov_fdi::service::keys::{PlantKeys, check_name, check_prefix};
-use markov_fdi::service::plant::{PlantOptions, run_plant};
+use markov_fdi::service::keys::{check_name, check_prefix};
+use markov_fdi::service::plant::{PlantOptions, run_plants};
 use markov_fdi::service::session;
+use markov_fdi::service::shutdown::cancel_on_signal;
 
 use super::zargs::ZenohArgs;
 
-/// A runtime for one networked command.
+/// The runtime of a networked command.
 pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("cannot start the tokio runtime")
-}
-
-/// Resolves on SIGINT or SIGTERM.
-pub async fn shutdown_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        let mut term =
-            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                Ok(s) => s,
-                Err(e) => {
-                    tracing::warn!(error = %e, "no SIGTERM handler");
-                    let _ = ctrl_c.await;
-                    return;
-                }
-            };
-        tokio::select! {
-            _ = ctrl_c => {}
-            _ = term.recv() => {}
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = ctrl_c.await;
-    }
-}
-
-/// Cancel `token` on SIGINT/SIGTERM.
-fn cancel_on_signal(token: &CancellationToken) {
-    let token = token.clone();
-    tokio::spawn(async move {
-        shutdown_signal().await;
-        tracing::info!("shutting down");
-        token.cancel();
-    });
+    markov_fdi::service::shutdown::runtime().context("cannot start the tokio runtime")
 }
 
 /// Arguments of `plant`.
@@ -124,27 +89,15 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
         let session = session::open(&args.zenoh.session_options()).await?;
         let cancel = CancellationToken::new();
         cancel_on_signal(&cancel);
-        let mut tasks = Vec::new();
-        for (i, name) in names.into_iter().enumerate() {
-            let fut = run_plant(
-                session.clone(),
-                name,
-                config.clone(),
-                seed.wrapping_add(i as u64),
-                opts.clone(),
-                cancel.clone(),
-            );
-            tasks.push(tokio::spawn(fut));
-        }
+        let results = run_plants(&session, &names, &config, seed, &opts, &cancel).await;
+        let _ = session.close().await;
         let mut failed = None;
-        for t in tasks {
-            match t.await {
-                Ok(Ok(status)) => eprintln!("{}", serde_json::to_string(&status)?),
-                Ok(Err(e)) => failed = Some(anyhow::Error::from(e)),
-                Err(e) => failed = Some(anyhow::anyhow!("plant task failed: {e}")),
+        for r in results {
+            match r {
+                Ok(status) => eprintln!("{}", serde_json::to_string(&status)?),
+                Err(e) => failed = Some(anyhow::Error::from(e)),
             }
         }
-        let _ = session.close().await;
         failed.map_or(Ok(()), Err)
     })
 }
@@ -237,72 +190,39 @@ pub struct InjectArgs {
 pub fn inject(args: &InjectArgs) -> anyhow::Result<()> {
     check_prefix(&args.zenoh.prefix)?;
     check_name("plant", &args.plant)?;
-    let payload = match &args.raw {
-        Some(raw) => raw.clone(),
-        None => {
-            let mut cmd = serde_json::Map::new();
-            if let Some(d) = &args.direction {
-                cmd.insert("direction".into(), d.clone().into());
-            }
-            if let Some(delta) = &args.delta {
-                // Numbers go as numbers; anything else (NaN, inf) as text, which the
-                // plant refuses with its reason.
-                let v = match delta.parse::<f64>() {
-                    Ok(x) if x.is_finite() => serde_json::json!(x),
-                    _ => serde_json::json!(delta),
-                };
-                cmd.insert("delta".into(), v);
-            }
-            if let Some(n) = args.duration_samples {
-                cmd.insert("duration_samples".into(), n.into());
-            }
-            if args.clear {
-                cmd.insert("clear".into(), true.into());
-            }
-            serde_json::Value::Object(cmd).to_string()
-        }
+    let command = FaultCommand {
+        direction: args.direction.clone(),
+        delta: args.delta.as_deref().map(DeltaValue::from_text),
+        duration_samples: args.duration_samples,
+        clear: args.clear,
+        ..FaultCommand::default()
     };
-    let key = PlantKeys::new(&args.zenoh.prefix, &args.plant).control_fault();
+    let timeout = Duration::from_millis(args.timeout_ms);
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
-        let replies = session
-            .get(&key)
-            .payload(payload)
-            .timeout(Duration::from_millis(args.timeout_ms))
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("query {key}"))?;
-        let mut outcome = Err(anyhow::anyhow!(
-            "no plant answered on {key} within {} ms",
-            args.timeout_ms
-        ));
-        while let Ok(reply) = replies.recv_async().await {
-            match reply.result() {
-                Ok(sample) => {
-                    let text = sample
-                        .payload()
-                        .try_to_string()
-                        .unwrap_or_default()
-                        .to_string();
-                    println!("{text}");
-                    outcome = Ok(());
-                }
-                Err(err) => {
-                    let text = err
-                        .payload()
-                        .try_to_string()
-                        .unwrap_or_default()
-                        .to_string();
-                    let reason = serde_json::from_str::<serde_json::Value>(&text)
-                        .ok()
-                        .and_then(|v| v["error"].as_str().map(str::to_string))
-                        .unwrap_or(text);
-                    outcome = Err(anyhow::anyhow!("plant {} refused: {reason}", args.plant));
-                }
+        let client = Client::new(session.clone(), &args.zenoh.prefix)?;
+        let answer = match &args.raw {
+            Some(raw) => {
+                client
+                    .inject_raw(&args.plant, raw.clone().into_bytes(), timeout)
+                    .await
             }
-        }
+            None => client.inject(&args.plant, &command, timeout).await,
+        };
         let _ = session.close().await;
-        outcome
+        match answer {
+            Ok(ack) => {
+                println!("{}", serde_json::to_string(&ack)?);
+                Ok(())
+            }
+            Err(QueryError::Refused { reason, .. }) => {
+                bail!("plant {} refused: {reason}", args.plant)
+            }
+            Err(QueryError::NoAnswer { key, timeout_ms }) => {
+                bail!("no plant answered on {key} within {timeout_ms} ms")
+            }
+            Err(e) => Err(e.into()),
+        }
     })
 }
 
@@ -334,90 +254,80 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
     if args.plant != "*" {
         check_name("plant", &args.plant)?;
     }
-    let prefix = args.zenoh.prefix.clone();
     let mut record = match &args.record {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
         )),
         None => None,
     };
+    let every = Duration::from_secs_f64(args.every_s.max(0.0));
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
-        let estimates = session
-            .declare_subscriber(format!("{prefix}/{}/estimate", args.plant))
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let alarms = session
-            .declare_subscriber(format!("{prefix}/{}/alarm", args.plant))
-            .await
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let client = Client::new(session.clone(), &args.zenoh.prefix)?;
+        let mut watch = client.watch(&args.plant).await?;
         let cancel = CancellationToken::new();
         cancel_on_signal(&cancel);
-        let deadline = args.duration_ms.map(|ms| tokio::time::Instant::now() + Duration::from_millis(ms));
-        let mut last_line: std::collections::HashMap<String, std::time::Instant> = Default::default();
+        let deadline = args
+            .duration_ms
+            .map(|ms| tokio::time::Instant::now() + Duration::from_millis(ms));
+        let mut last_line: HashMap<String, Instant> = HashMap::new();
         let mut seen = 0u64;
-        let every = Duration::from_secs_f64(args.every_s.max(0.0));
         let mut stdout = std::io::stdout();
-        loop {
+        'events: loop {
             let sleep = async {
                 match deadline {
                     Some(d) => tokio::time::sleep_until(d).await,
                     None => std::future::pending().await,
                 }
             };
-            tokio::select! {
+            let event = tokio::select! {
                 _ = cancel.cancelled() => break,
                 _ = sleep => break,
-                s = alarms.recv_async() => {
-                    let Ok(s) = s else { break };
-                    let key = s.key_expr().to_string();
-                    let text = s.payload().try_to_string().unwrap_or_default().to_string();
+                e = watch.next() => match e {
+                    Some(e) => e,
+                    None => break,
+                },
+            };
+            match event {
+                Event::Alarm { key, alarm, .. } => {
+                    let text = serde_json::to_string(&alarm)?;
                     writeln!(stdout, "ALARM {key} {text}")?;
                     if let Some(r) = record.as_mut() {
-                        writeln!(r, "{{\"key\":{},\"alarm\":{text}}}", serde_json::to_string(&key)?)?;
+                        writeln!(
+                            r,
+                            "{{\"key\":{},\"alarm\":{text}}}",
+                            serde_json::to_string(&key)?
+                        )?;
                     }
                 }
-                s = estimates.recv_async() => {
-                    let Ok(s) = s else { break };
-                    let key = s.key_expr().to_string();
-                    let text = s.payload().try_to_string().unwrap_or_default().to_string();
-                    // A batch of samples is answered with an array of estimates: one
-                    // recorded line and one count per estimate either way.
-                    let parsed: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
-                    let items: Vec<serde_json::Value> = match parsed {
-                        serde_json::Value::Array(a) => a,
-                        v => vec![v],
-                    };
-                    let plant = markov_fdi::service::keys::plant_of(&prefix, &key).unwrap_or("?").to_string();
-                    let mut stop = false;
-                    for v in &items {
+                Event::Unreadable { key, reason } => {
+                    tracing::warn!(%key, %reason, "unreadable message");
+                    eprintln!("watch: unreadable message on {key}: {reason}");
+                }
+                // A batch of samples is answered with an array of estimates: one
+                // recorded line and one count per estimate either way.
+                Event::Estimates {
+                    plant,
+                    key,
+                    estimates,
+                } => {
+                    for e in &estimates {
                         seen += 1;
                         if let Some(r) = record.as_mut() {
-                            writeln!(r, "{{\"key\":{},\"estimate\":{v}}}", serde_json::to_string(&key)?)?;
-                        }
-                        let due = last_line.get(&plant).is_none_or(|t| t.elapsed() >= every);
-                        if due {
-                            last_line.insert(plant.clone(), std::time::Instant::now());
-                            let num = |f: &str| v[f].as_f64().map_or("-".to_string(), |x| format!("{x:+.4}"));
                             writeln!(
-                                stdout,
-                                "{plant:<12} k={:<8} {:<9} dir={:<8} delta_model={} ±{} delta_ann={} cons={}",
-                                v["k"].as_u64().unwrap_or(0),
-                                v["state"].as_str().unwrap_or("-"),
-                                v["direction"].as_str().unwrap_or("-"),
-                                num("delta_model"),
-                                v["delta_model_stderr"].as_f64().map_or("-".to_string(), |x| format!("{x:.1e}")),
-                                num("delta_ann"),
-                                v["consistency"].as_f64().map_or("-".to_string(), |x| format!("{x:.1e}")),
+                                r,
+                                "{{\"key\":{},\"estimate\":{}}}",
+                                serde_json::to_string(&key)?,
+                                serde_json::to_string(e)?
                             )?;
                         }
-                        if args.count.is_some_and(|n| seen >= n) {
-                            stop = true;
-                            break;
+                        if last_line.get(&plant).is_none_or(|t| t.elapsed() >= every) {
+                            last_line.insert(plant.clone(), Instant::now());
+                            writeln!(stdout, "{}", live_line(&plant, e))?;
                         }
-                    }
-                    if stop {
-                        break;
+                        if args.count.is_some_and(|n| seen >= n) {
+                            break 'events;
+                        }
                     }
                 }
             }
@@ -428,4 +338,20 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
         let _ = session.close().await;
         Ok(())
     })
+}
+
+/// One live line of `watch`.
+fn live_line(plant: &str, e: &Estimate) -> String {
+    let signed = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:+.4}"));
+    let small = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.1e}"));
+    format!(
+        "{plant:<12} k={:<8} {:<9} dir={:<8} delta_model={} ±{} delta_ann={} cons={}",
+        e.k,
+        e.state.map_or("-", |s| s.as_str()),
+        e.direction.as_deref().unwrap_or("-"),
+        signed(e.delta_model),
+        small(e.delta_model_stderr),
+        signed(e.delta_ann),
+        small(e.consistency),
+    )
 }

@@ -12,36 +12,12 @@
 //! Floors keep noise-free thresholds above rounding: [`CONSISTENCY_FLOOR`] and
 //! [`RESIDUE_FLOOR`] (relative to the largest |h_k| of the nominal model).
 
-use serde::{Deserialize, Serialize};
-
 use crate::config::Config;
 use crate::error::IdentError;
 use crate::ident::{IdentPath, SlidingIdentifier};
+pub use crate::message::{HealthState, Thresholds};
 use crate::model::{Markov, MarkovScratch};
 use crate::residue::Residue;
-
-/// The detection state of one window.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum HealthState {
-    /// Both statistics below threshold.
-    Healthy,
-    /// The window mixes two systems (a change inside the window).
-    Transient,
-    /// The window holds one system that differs from the nominal model.
-    Faulty,
-}
-
-impl HealthState {
-    /// The name used in messages: "healthy", "transient" or "faulty".
-    pub fn as_str(self) -> &'static str {
-        match self {
-            HealthState::Healthy => "healthy",
-            HealthState::Transient => "transient",
-            HealthState::Faulty => "faulty",
-        }
-    }
-}
 
 /// Lowest consistency threshold on the batch path: noise-free healthy windows sit near
 /// 1e-16 there.
@@ -56,50 +32,6 @@ pub const CONSISTENCY_FLOOR: f64 = 1e-12;
 pub const TRACKED_CONSISTENCY_FLOOR: f64 = 1e-6;
 /// Lowest residue threshold, relative to max_k |h_k| of the nominal model.
 pub const RESIDUE_FLOOR: f64 = 1e-9;
-
-/// Calibrated thresholds (stored in the model file).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Thresholds {
-    /// Target false-alarm probability per window.
-    pub false_alarm: f64,
-    /// Consistency-ratio threshold.
-    pub consistency: f64,
-    /// Residue-norm threshold.
-    pub residue: f64,
-    /// Healthy windows used.
-    pub windows: usize,
-    /// Measurement noise std of the calibration plant.
-    pub measurement_std: f64,
-    /// Process noise std of the calibration plant.
-    pub process_std: f64,
-    /// Block rows i of the identification calibrated for.
-    pub block_rows: usize,
-    /// Columns j of the identification calibrated for.
-    pub columns: usize,
-    /// The identification path the statistics were calibrated on (their distributions
-    /// differ: the tracked path reads the consistency ratio from H Hᵀ). Model files
-    /// written before the tracked path existed were calibrated on the batch path.
-    #[serde(default = "batch_path")]
-    pub path: IdentPath,
-}
-
-fn batch_path() -> IdentPath {
-    IdentPath::Batch
-}
-
-impl Thresholds {
-    /// The state of a window with these statistics.
-    pub fn classify(&self, consistency: f64, residue_norm: f64) -> HealthState {
-        if consistency > self.consistency {
-            HealthState::Transient
-        } else if residue_norm > self.residue {
-            HealthState::Faulty
-        } else {
-            HealthState::Healthy
-        }
-    }
-}
 
 /// ‖R‖ over k = 1..K.
 pub fn residue_norm(residue: &Residue) -> f64 {

@@ -5,124 +5,17 @@
 
 use std::sync::Arc;
 
-use serde::Serialize;
-use serde::ser::{SerializeSeq, Serializer};
-
 use crate::config::Config;
 use crate::error::IdentError;
-use crate::estimator::detect::{HealthState, Thresholds, residue_norm};
+use crate::estimator::detect::{Thresholds, residue_norm};
 use crate::estimator::fit::{DirectionFit, FitError, MarkovFitter};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
 use crate::estimator::sbt::features_into;
-use crate::ident::{IdentPath, SlidingIdentifier};
+use crate::ident::SlidingIdentifier;
+use crate::message::{Estimate, MatrixList};
 use crate::model::{Markov, MarkovScratch};
 use crate::nn::Mlp;
 use crate::residue::Residue;
-
-/// A list of K matrices of one shape, stored flat (k-major, row-major) and serialised
-/// as nested arrays `[[[..]..]..]`, one l×m array per k.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct MatrixList {
-    rows: usize,
-    cols: usize,
-    data: Vec<f64>,
-}
-
-impl MatrixList {
-    fn set_from(&mut self, mats: &[nalgebra::DMatrix<f64>]) {
-        self.data.clear();
-        if let Some(first) = mats.first() {
-            self.rows = first.nrows();
-            self.cols = first.ncols();
-        }
-        for m in mats {
-            for r in 0..m.nrows() {
-                self.data.extend((0..m.ncols()).map(|c| m[(r, c)]));
-            }
-        }
-    }
-
-    /// Entry (row, col) of matrix k.
-    pub fn get(&self, k: usize, row: usize, col: usize) -> f64 {
-        self.data[(k * self.rows + row) * self.cols + col]
-    }
-
-    /// Number of matrices.
-    pub fn len(&self) -> usize {
-        self.data
-            .len()
-            .checked_div(self.rows * self.cols)
-            .unwrap_or(0)
-    }
-
-    /// Whether there are none.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
-impl Serialize for MatrixList {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        struct Row<'a>(&'a [f64]);
-        impl Serialize for Row<'_> {
-            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.collect_seq(self.0)
-            }
-        }
-        struct Mat<'a>(&'a [f64], usize);
-        impl Serialize for Mat<'_> {
-            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.collect_seq(self.0.chunks(self.1).map(Row))
-            }
-        }
-        let mut seq = serializer.serialize_seq(Some(self.len()))?;
-        let per = (self.rows * self.cols).max(1);
-        for chunk in self.data.chunks(per) {
-            seq.serialize_element(&Mat(chunk, self.cols.max(1)))?;
-        }
-        seq.end()
-    }
-}
-
-/// The per-sample Estimate message (`replay` output, `fdi/<plant>/estimate` payload).
-/// Fields that are not defined yet (before the window is full, or when the window could
-/// not be identified) are `null`.
-#[derive(Debug, Clone, PartialEq, Serialize, Default)]
-pub struct Estimate {
-    /// Index of the newest sample.
-    pub k: u64,
-    /// Detection state of the window.
-    pub state: Option<HealthState>,
-    /// Consistency ratio s_(r+1)/s₁.
-    pub consistency: Option<f64>,
-    /// Order of the identified model.
-    pub n: Option<usize>,
-    /// Which computation identified this window: "tracked" (the subspace followed from
-    /// the previous window) or "batch" (SVD from scratch: the first window, or where the
-    /// tracked one could not be trusted).
-    pub path: Option<IdentPath>,
-    /// Identified h_0..h_K (h_0 = D), each l×m.
-    pub markov: Option<MatrixList>,
-    /// Residues R_1..R_K = h_k(nominal) − ĥ_k, each l×m.
-    pub residue: Option<MatrixList>,
-    /// ‖R‖ (the detection statistic).
-    pub residue_norm: Option<f64>,
-    /// The network's δ for the isolated direction.
-    pub delta_ann: Option<f64>,
-    /// The model-based δ for the isolated direction.
-    pub delta_model: Option<f64>,
-    /// Its standard error.
-    pub delta_model_stderr: Option<f64>,
-    /// The direction whose model explains ĥ best (smallest residual).
-    pub direction: Option<Arc<str>>,
-    /// √(ssr of the runner-up / ssr of the winner), capped at [`MARGIN_CAP`]; null with
-    /// one direction. Above ~3 the isolation is clear.
-    pub margin: Option<f64>,
-    /// The runner-up direction.
-    pub runner_up: Option<Arc<str>>,
-    /// Why this window could not be identified.
-    pub error: Option<String>,
-}
 
 /// Markov parameters in the model-based fit: max(K, 2i). The identified model carries
 /// only n(m+l) numbers, but more terms weigh the slowly decaying modes; the fit's

@@ -54,7 +54,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use crate::error::IdentError;
-use crate::linalg::{ensure_len, ensure_shape, householder_r, jacobi_svd};
+use crate::linalg::{JacobiReport, ensure_len, ensure_shape, householder_r, jacobi_svd};
 use crate::model::StateSpace;
 use crate::window::Samples;
 
@@ -101,6 +101,11 @@ pub struct IdentReport {
     pub tracking: Option<TrackingReport>,
     /// A sliding identifier that used the batch path: why.
     pub fallback: Option<Fallback>,
+    /// The batch path's Jacobi SVDs (of H, of the intersection and of the least
+    /// squares): the most sweeps one needed and whether all converged within the
+    /// sweep limit (a result that did not is the best one found, not an exact SVD).
+    /// `None` on the tracked path, which runs none, and before the SVDs ran.
+    pub svd: Option<JacobiReport>,
 }
 
 /// The latest identified model and its report, owned by the [`Identifier`].
@@ -178,6 +183,7 @@ impl Identifier {
             path: IdentPath::Batch,
             tracking: None,
             fallback: None,
+            svd: None,
         };
         Ok(Self {
             ws: Workspace {
@@ -223,7 +229,10 @@ impl Identifier {
         &self.ws.scale
     }
 
-    /// Identify from the most recent T samples of `data`.
+    /// Identify from the most recent T samples of `data`: the block Hankel matrix and
+    /// its SVD ([`Identifier::decompose`]), the order ([`Identifier::choose_order`]),
+    /// the intersection of past and future ([`Identifier::intersect`]), and the least
+    /// squares for (A, B, C, D) ([`least_squares`]).
     ///
     /// # Errors
     /// [`IdentError::NotEnoughSamples`], [`IdentError::Dimension`], [`IdentError::NonFinite`],
@@ -232,14 +241,52 @@ impl Identifier {
         &mut self,
         data: &S,
     ) -> Result<&Identification, IdentError> {
+        let start = self.check_window(data)?;
+        let report = &mut self.result.report;
+        report.path = IdentPath::Batch;
+        report.tracking = None;
+        report.fallback = None;
+        let mut svd = self.decompose(data, start)?;
+        let n = self.choose_order(data, start)?;
+        svd = svd.and(self.intersect(n));
         let st = &self.settings;
         let (m, l, i) = (st.n_inputs, st.n_outputs, st.block_rows);
-        if data.n_inputs() != m || data.n_outputs() != l {
+        let (ws, report) = (&mut self.ws, &mut self.result.report);
+        let r = report.r;
+        // W = U[:, 0:r] S11, then the least squares for [A B; C D].
+        ensure_shape(&mut ws.w, 2 * (m + l) * i, r);
+        for col in 0..r {
+            for k in 0..ws.w.nrows() {
+                ws.w[(k, col)] = ws.u[(k, col)] * ws.s[col];
+            }
+        }
+        // Recorded before the least squares so that a singular one still reports it.
+        report.svd = Some(svd);
+        let ls = least_squares(
+            &mut ws.ls,
+            &ws.w,
+            &ws.t,
+            (m, l, i, n),
+            &ws.scale,
+            &mut self.result.model,
+            report,
+        )?;
+        report.svd = Some(svd.and(ls));
+        if !svd.and(ls).converged {
+            tracing::debug!(sweeps = svd.and(ls).sweeps, "a Jacobi SVD did not converge");
+        }
+        Ok(&self.result)
+    }
+
+    /// Check the data's shape and length; the first sample of the window.
+    fn check_window<S: Samples + ?Sized>(&self, data: &S) -> Result<usize, IdentError> {
+        let st = &self.settings;
+        if data.n_inputs() != st.n_inputs || data.n_outputs() != st.n_outputs {
             return Err(IdentError::Dimension {
                 got_inputs: data.n_inputs(),
                 got_outputs: data.n_outputs(),
-                want_inputs: m,
-                want_outputs: l,
+                want_inputs: st.n_inputs,
+                want_outputs: st.n_outputs,
             });
         }
         let big_t = st.window_len();
@@ -249,12 +296,21 @@ impl Identifier {
                 need: big_t,
             });
         }
-        let start = data.len() - big_t;
-        let j = st.columns;
+        Ok(data.len() - big_t)
+    }
+
+    /// Hᵀ of the (channel-scaled) window, its Householder triangle and the Jacobi SVD of
+    /// that: U and s of H, the singular values and the rank in the report.
+    fn decompose<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+        start: usize,
+    ) -> Result<JacobiReport, IdentError> {
+        let st = &self.settings;
+        let (m, l, i, j) = (st.n_inputs, st.n_outputs, st.block_rows, st.columns);
         let p = (m + l) * i;
         let ws = &mut self.ws;
-
-        channel_scales(data, start, big_t, st.scaling, &mut ws.scale)?;
+        channel_scales(data, start, st.window_len(), st.scaling, &mut ws.scale)?;
         ensure_shape(&mut ws.ht, j, 2 * p);
         for t in 0..j {
             for b in 0..2 * i {
@@ -267,12 +323,8 @@ impl Identifier {
         householder_r(&mut ws.ht);
         ensure_shape(&mut ws.u, 2 * p, 2 * p);
         ensure_len(&mut ws.s, 2 * p);
-        jacobi_svd(&mut ws.ht, j.min(2 * p), &mut ws.u, &mut ws.s);
-
+        let svd = jacobi_svd(&mut ws.ht, j.min(2 * p), &mut ws.u, &mut ws.s);
         let report = &mut self.result.report;
-        report.path = IdentPath::Batch;
-        report.tracking = None;
-        report.fallback = None;
         report.singular_values.clear();
         report.singular_values.extend(ws.s.iter());
         let s1 = ws.s[0];
@@ -282,11 +334,22 @@ impl Identifier {
                 need: 2 * m * i,
             });
         }
-        let rank = ws.s.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
-        report.rank = rank;
+        report.rank = ws.s.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
+        Ok(svd)
+    }
 
-        // Order.
-        let max_order = st.max_order();
+    /// The order n (given, or from the rank or the largest gap), checked against the
+    /// rank; n, r, the consistency ratio and the gap in the report.
+    fn choose_order<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+        start: usize,
+    ) -> Result<usize, IdentError> {
+        let st = &self.settings;
+        let (m, i, j) = (st.n_inputs, st.block_rows, st.columns);
+        let p = (m + st.n_outputs) * i;
+        let (s, report) = (&self.ws.s, &mut self.result.report);
+        let rank = report.rank;
         report.order_gaps.clear();
         let n = match st.order {
             Order::Fixed(n) => {
@@ -294,10 +357,10 @@ impl Identifier {
                 n
             }
             Order::Auto { max } => {
-                let max = max.min(max_order);
+                let max = max.min(st.max_order());
                 for k in 1..=max {
                     let r = 2 * m * i + k;
-                    report.order_gaps.push(ws.s[r - 1] / ws.s[r]);
+                    report.order_gaps.push(s[r - 1] / s[r]);
                 }
                 // Noise-free data leave H rank deficient: the order is then exact.
                 if rank > 2 * m * i && rank < j.min(2 * p) {
@@ -317,13 +380,30 @@ impl Identifier {
         };
         let r = 2 * m * i + n;
         if rank < r {
-            return Err(rank_deficiency(data, start, st, &ws.scale, s1, rank, n));
+            return Err(rank_deficiency(
+                data,
+                start,
+                st,
+                &self.ws.scale,
+                s[0],
+                rank,
+                n,
+            ));
         }
         report.n_states = n;
         report.r = r;
-        report.consistency = ws.s[r] / s1;
-        report.order_gap = ws.s[r - 1] / ws.s[r];
+        report.consistency = s[r] / s[0];
+        report.order_gap = s[r - 1] / s[r];
+        Ok(n)
+    }
 
+    /// The intersection of the past and future row spaces: the SVD of U12ᵀ U11 S11 and
+    /// 𝒯 = Uqᵀ U12ᵀ (n × p), whose rows span the state sequence's row space.
+    fn intersect(&mut self, n: usize) -> JacobiReport {
+        let st = &self.settings;
+        let p = (st.n_inputs + st.n_outputs) * st.block_rows;
+        let r = self.result.report.r;
+        let ws = &mut self.ws;
         // U12ᵀ U11 S11, transposed: mt[a, b] = s_a Σ_k U[k, a] U[k, r + b].
         let q = 2 * p - r;
         ensure_shape(&mut ws.mt, r, q);
@@ -338,13 +418,12 @@ impl Identifier {
         }
         ensure_shape(&mut ws.v2, q, q);
         ensure_len(&mut ws.s2, q);
-        jacobi_svd(&mut ws.mt, r, &mut ws.v2, &mut ws.s2);
+        let svd = jacobi_svd(&mut ws.mt, r, &mut ws.v2, &mut ws.s2);
+        let report = &mut self.result.report;
         report.intersection_singular_values.clear();
         report
             .intersection_singular_values
             .extend(ws.s2.iter().take(q.min(r)));
-
-        // 𝒯 = Uqᵀ U12ᵀ (n × p).
         ensure_shape(&mut ws.t, n, p);
         for a in 0..n {
             for k in 0..p {
@@ -355,24 +434,7 @@ impl Identifier {
                 ws.t[(a, k)] = acc;
             }
         }
-
-        // W = U[:, 0:r] S11, then the least squares for [A B; C D].
-        ensure_shape(&mut ws.w, 2 * p, r);
-        for col in 0..r {
-            for k in 0..2 * p {
-                ws.w[(k, col)] = ws.u[(k, col)] * ws.s[col];
-            }
-        }
-        least_squares(
-            &mut ws.ls,
-            &ws.w,
-            &ws.t,
-            (m, l, i, n),
-            &ws.scale,
-            &mut self.result.model,
-            report,
-        )?;
-        Ok(&self.result)
+        svd
     }
 }
 
@@ -388,6 +450,8 @@ impl Identifier {
 /// invertible n × n factor (a change of state coordinates) and on W up to an orthogonal
 /// factor on the right, which is what lets the tracked path feed it its own bases.
 ///
+/// Returns the report of its Jacobi SVD.
+///
 /// # Errors
 /// [`IdentError::Singular`] when the right-hand factor is numerically singular.
 pub(crate) fn least_squares(
@@ -398,7 +462,7 @@ pub(crate) fn least_squares(
     scale: &[f64],
     model: &mut StateSpace,
     report: &mut IdentReport,
-) -> Result<(), IdentError> {
+) -> Result<JacobiReport, IdentError> {
     let p = (m + l) * i;
     let r = w.ncols();
     ensure_shape(&mut ls.rhs_t, r, n + m);
@@ -422,7 +486,7 @@ pub(crate) fn least_squares(
     }
     ensure_shape(&mut ls.v3, n + m, n + m);
     ensure_len(&mut ls.s3, n + m);
-    jacobi_svd(&mut ls.rhs_t, r, &mut ls.v3, &mut ls.s3);
+    let svd = jacobi_svd(&mut ls.rhs_t, r, &mut ls.v3, &mut ls.s3);
 
     let (s_max, s_min) = (ls.s3[0], ls.s3[n + m - 1]);
     report.ls_condition = s_max / s_min;
@@ -446,7 +510,7 @@ pub(crate) fn least_squares(
     }
     let x = &ls.x;
     write_model(|row, col| x[(row, col)], (m, l, n), scale, model);
-    Ok(())
+    Ok(svd)
 }
 
 /// (A, B, C, D) from the solution X = [A B; C D] of the scaled data, mapped back through

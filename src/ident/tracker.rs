@@ -763,6 +763,7 @@ impl Tracker {
             intersection_steps: self.intersection_steps,
         });
         report.fallback = None;
+        report.svd = None;
     }
 }
 

@@ -60,12 +60,22 @@ pub fn householder_r(a: &mut DMatrix<f64>) {
 }
 
 /// Outcome of [`jacobi_svd`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct JacobiReport {
     /// Sweeps used.
     pub sweeps: usize,
     /// Whether the off-diagonal criterion was met within the sweep limit.
     pub converged: bool,
+}
+
+impl JacobiReport {
+    /// The report of two SVDs together: the most sweeps, and converged if both did.
+    pub fn and(self, other: JacobiReport) -> JacobiReport {
+        JacobiReport {
+            sweeps: self.sweeps.max(other.sweeps),
+            converged: self.converged && other.converged,
+        }
+    }
 }
 
 /// Maximum number of Jacobi sweeps (quadratic convergence needs 6-10 in practice).

@@ -25,7 +25,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::Wait;
@@ -35,17 +34,16 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 
 use super::keys::{self, PlantKeys, check_name, check_prefix};
-use super::messages::Alarm;
-use super::stats::{PlantEntry, PlantStats, Reject, Totals, process_usage};
+use super::stats::{PlantEntry, PlantStats, Reject, process_usage};
 use super::wire::{Form, IoDecoder, WireError, count_samples};
 use super::{ServiceError, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::error::IdentError;
-use crate::estimator::detect::{HealthState, Thresholds};
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
-
-pub use super::stats::PlantCounters;
+use crate::message::{
+    Alarm, DiagnoserStatus, HealthState, ModelInfo, PlantCounters, Schema, Totals,
+};
 
 /// How the diagnoser runs.
 #[derive(Debug, Clone)]
@@ -73,47 +71,6 @@ impl Default for DiagnoserOptions {
             enqueue_timeout: Duration::from_millis(500),
         }
     }
-}
-
-/// The model in use, as reported in the status.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ModelInfo {
-    /// Writer of the model file.
-    pub created_by: String,
-    /// Fault directions.
-    pub directions: Vec<String>,
-    /// Detection thresholds.
-    pub thresholds: Thresholds,
-}
-
-/// The diagnoser's status (its status queryable and its final report).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct DiagnoserStatus {
-    /// "diagnoser".
-    pub role: &'static str,
-    /// Id.
-    pub id: String,
-    /// Worker threads.
-    pub workers: usize,
-    /// Seconds since start.
-    pub uptime_s: f64,
-    /// CPU time of the whole process (user + system, seconds; null off Linux).
-    pub cpu_s: Option<f64>,
-    /// Resident set size of the process (bytes; null off Linux).
-    pub rss_bytes: Option<u64>,
-    /// Wall time the workers spent inside `Estimator::push` (seconds, all workers):
-    /// `cpu_s − push_s` is the service's own cost (decode, route, encode, zenoh),
-    /// up to preemption inside push on a loaded machine.
-    pub push_s: f64,
-    /// Messages on io keys outside any plant (cannot happen with the wildcard; kept
-    /// so that every message is counted).
-    pub unroutable: u64,
-    /// Sums over the plants reported (all, or those the query selected).
-    pub totals: Totals,
-    /// Per plant (the key is left out of a reply to a query with `plants=none`).
-    pub plants: BTreeMap<String, PlantCounters>,
-    /// The model.
-    pub model: ModelInfo,
 }
 
 /// Which plants a status covers (query parameters `plants=none` and `plants_prefix=P`).
@@ -201,7 +158,8 @@ impl Shared {
             .collect();
         let (cpu_s, rss_bytes) = process_usage();
         DiagnoserStatus {
-            role: "diagnoser",
+            schema: Schema,
+            role: "diagnoser".into(),
             id: self.id.clone(),
             workers: self.workers,
             uptime_s: self.started.elapsed().as_secs_f64(),
@@ -214,11 +172,7 @@ impl Shared {
                 .sum(),
             unroutable: self.unroutable.load(Ordering::Relaxed),
             totals: Totals::of(plants.values()),
-            plants: if q.omit_plants {
-                BTreeMap::new()
-            } else {
-                plants
-            },
+            plants: (!q.omit_plants).then_some(plants),
             model: self.model.clone(),
         }
     }
@@ -311,8 +265,7 @@ impl Router {
                 tracing::warn!(worker = w, plant = %job.plant.name, samples = n,
                     "worker queue full: dropping its messages until it has room (counted as queue_full)");
             }
-            job.plant.stats.received(n);
-            job.plant.stats.reject(Reject::QueueFull, n);
+            job.plant.stats.refuse(Reject::QueueFull, n);
         }
     }
 }
@@ -342,10 +295,6 @@ fn put_json(session: &Session, key: &KeyExpr<'static>, body: Vec<u8>) -> zenoh::
         .encoding(Encoding::APPLICATION_JSON)
         .congestion_control(CongestionControl::Block)
         .wait()
-}
-
-fn state_name(s: Option<HealthState>) -> Option<String> {
-    s.map(|s| s.as_str().to_string())
 }
 
 /// One worker thread: the pipelines of the plants routed to it.
@@ -400,24 +349,27 @@ impl Worker {
         self.pool.give_back(payload);
     }
 
+    /// Decode one io message, run its samples through the plant's pipeline, publish the
+    /// estimates (one object, or one array for a batch) and the alarms.
     fn handle_payload(&mut self, plant: &PlantEntry, payload: &[u8]) {
         let stats = &plant.stats;
         let (m, l) = (self.config.model.n_inputs(), self.config.model.n_outputs());
-        if self.slots.len() <= plant.slot {
-            self.slots.resize_with(plant.slot + 1, || None);
+        if !self.ensure_slot(plant, payload, m, l) {
+            return;
         }
-        if self.slots[plant.slot].is_none() {
-            match self.make_slot(&plant.name) {
-                Ok(slot) => self.slots[plant.slot] = Some(slot),
-                Err(e) => {
-                    tracing::error!(plant = %plant.name, error = %e, "cannot serve plant");
-                    let n = count_samples(payload, m, l) as u64;
-                    stats.received(n);
-                    stats.reject(Reject::Setup, n);
-                    return;
-                }
+        let form = match self.decoder.decode(payload, m, l) {
+            Ok(form) => form,
+            Err(e) => {
+                let (why, n) = match &e {
+                    WireError::Malformed(_) => (Reject::Malformed, 1),
+                    WireError::Dimension { n, .. } => (Reject::Dimension, *n as u64),
+                };
+                tracing::debug!(plant = %plant.name, error = %e, "io message refused");
+                stats.refuse(why, n);
+                return;
             }
-        }
+        };
+        stats.received(self.decoder.len() as u64);
         let Self {
             slots,
             decoder,
@@ -427,102 +379,31 @@ impl Worker {
             index,
             ..
         } = self;
-        let mut push_ns = 0u64;
+        // Made by ensure_slot above.
         let Some(slot) = slots[plant.slot].as_mut() else {
             return;
         };
-        let form = match decoder.decode(payload, m, l) {
-            Ok(form) => form,
-            Err(WireError::Malformed(why)) => {
-                tracing::debug!(plant = %plant.name, %why, "malformed io message");
-                stats.received(1);
-                stats.reject(Reject::Malformed, 1);
-                return;
-            }
-            Err(e @ WireError::Dimension { n, .. }) => {
-                tracing::debug!(plant = %plant.name, error = %e, "io batch refused");
-                stats.received(n as u64);
-                stats.reject(Reject::Dimension, n as u64);
-                return;
-            }
-        };
-        stats.received(decoder.len() as u64);
         let batch = form != Form::Sample;
+        let mut push_ns = 0u64;
         out.clear();
-        if batch {
-            out.push(b'[');
-        }
         let mut in_batch = 0usize;
         for i in 0..decoder.len() {
-            let k = decoder.k(i);
-            let mut gap = false;
-            if let Some(last) = slot.last_k {
-                if k <= last {
-                    stats.reject(Reject::OutOfOrder, 1);
-                    continue;
-                }
-                if k > last + 1 {
-                    slot.estimator.reset();
-                    gap = true;
-                }
-            }
-            let t_push = Instant::now();
-            let pushed = slot.estimator.push(k, decoder.u(i), decoder.y(i));
-            push_ns += t_push.elapsed().as_nanos() as u64;
-            let estimate = match pushed {
-                Ok(e) => e,
-                Err(e) => {
-                    let reason = match e {
-                        IdentError::Dimension { .. } => Reject::Dimension,
-                        IdentError::NonFinite { .. } => Reject::NonFinite,
-                        _ => Reject::Invalid,
-                    };
-                    tracing::debug!(plant = %plant.name, k, error = %e, "sample refused");
-                    stats.reject(reason, 1);
-                    continue;
-                }
+            let separator = if batch {
+                Some(if in_batch == 0 { b'[' } else { b',' })
+            } else {
+                None
             };
-            if batch && in_batch > 0 {
-                out.push(b',');
-            }
-            if let Err(e) = serde_json::to_writer(&mut *out, estimate) {
-                tracing::warn!(plant = %plant.name, error = %e, "cannot encode the estimate");
-            }
-            in_batch += 1;
-            if !batch {
-                // The payload must be owned by zenoh: one copy of a reused buffer.
-                if let Err(e) = put_json(session, &slot.estimate_key, out.as_slice().to_vec()) {
-                    tracing::warn!(plant = %plant.name, error = %e, "publish estimate failed");
+            let sample = (decoder.k(i), decoder.u(i), decoder.y(i));
+            if slot.step(session, plant, sample, separator, out, &mut push_ns) {
+                in_batch += 1;
+                if !batch {
+                    publish(session, &slot.estimate_key, out, &plant.name, "estimate");
                 }
             }
-            let new_state = estimate.state;
-            let changed = new_state != slot.state;
-            if changed {
-                let alarm = Alarm {
-                    k,
-                    from: state_name(slot.state),
-                    to: state_name(new_state),
-                    direction: estimate.direction.as_deref().map(str::to_string),
-                    delta_model: estimate.delta_model,
-                    delta_ann: estimate.delta_ann,
-                };
-                if new_state.is_some() || slot.state.is_some() {
-                    tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
-                }
-                let body = serde_json::to_vec(&alarm).unwrap_or_default();
-                if let Err(e) = put_json(session, &slot.alarm_key, body) {
-                    tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
-                }
-                slot.state = new_state;
-            }
-            slot.last_k = Some(k);
-            stats.processed(k, new_state.is_some(), changed, gap);
         }
         if batch && in_batch > 0 {
             out.push(b']');
-            if let Err(e) = put_json(session, &slot.estimate_key, out.as_slice().to_vec()) {
-                tracing::warn!(plant = %plant.name, error = %e, "publish estimates failed");
-            }
+            publish(session, &slot.estimate_key, out, &plant.name, "estimates");
         }
         shared.push_ns[*index].fetch_add(push_ns, Ordering::Relaxed);
         stats.window(
@@ -530,6 +411,106 @@ impl Worker {
             slot.estimator.window_len(),
             slot.state,
         );
+    }
+
+    /// Make the plant's slot on its first message; false (the message's samples refused
+    /// as `setup`) when its estimator cannot be built.
+    fn ensure_slot(&mut self, plant: &PlantEntry, payload: &[u8], m: usize, l: usize) -> bool {
+        if self.slots.len() <= plant.slot {
+            self.slots.resize_with(plant.slot + 1, || None);
+        }
+        if self.slots[plant.slot].is_some() {
+            return true;
+        }
+        match self.make_slot(&plant.name) {
+            Ok(slot) => {
+                self.slots[plant.slot] = Some(slot);
+                true
+            }
+            Err(e) => {
+                tracing::error!(plant = %plant.name, error = %e, "cannot serve plant");
+                plant
+                    .stats
+                    .refuse(Reject::Setup, count_samples(payload, m, l) as u64);
+                false
+            }
+        }
+    }
+}
+
+impl Slot {
+    /// Take one sample: refuse it (out of order, or refused by the estimator), or run
+    /// the pipeline, append its Estimate to `out` (after `separator`, inside a batch)
+    /// and publish an alarm on a change of state. True when an Estimate was appended.
+    fn step(
+        &mut self,
+        session: &Session,
+        plant: &PlantEntry,
+        (k, u, y): (u64, &[f64], &[f64]),
+        separator: Option<u8>,
+        out: &mut Vec<u8>,
+        push_ns: &mut u64,
+    ) -> bool {
+        let stats = &plant.stats;
+        let mut gap = false;
+        if let Some(last) = self.last_k {
+            if k <= last {
+                stats.reject(Reject::OutOfOrder, 1);
+                return false;
+            }
+            if k > last + 1 {
+                self.estimator.reset();
+                gap = true;
+            }
+        }
+        let t_push = Instant::now();
+        let pushed = self.estimator.push(k, u, y);
+        *push_ns += t_push.elapsed().as_nanos() as u64;
+        let estimate = match pushed {
+            Ok(e) => e,
+            Err(e) => {
+                let reason = match e {
+                    IdentError::Dimension { .. } => Reject::Dimension,
+                    IdentError::NonFinite { .. } => Reject::NonFinite,
+                    _ => Reject::Invalid,
+                };
+                tracing::debug!(plant = %plant.name, k, error = %e, "sample refused");
+                stats.reject(reason, 1);
+                return false;
+            }
+        };
+        out.extend(separator);
+        if let Err(e) = serde_json::to_writer(&mut *out, estimate) {
+            tracing::warn!(plant = %plant.name, error = %e, "cannot encode the estimate");
+        }
+        let new_state = estimate.state;
+        let changed = new_state != self.state;
+        if changed {
+            let alarm = Alarm::of_change(self.state, estimate);
+            if new_state.is_some() || self.state.is_some() {
+                tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
+            }
+            match super::encode("alarm", &alarm) {
+                Ok(body) => {
+                    if let Err(e) = put_json(session, &self.alarm_key, body) {
+                        tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
+                    }
+                }
+                Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
+            }
+            self.state = new_state;
+        }
+        self.last_k = Some(k);
+        stats.processed(k, new_state.is_some(), changed, gap);
+        true
+    }
+}
+
+/// Publish the encoded `body` on `key` (one copy of the reused buffer: zenoh must own
+/// the payload); a failure is logged, the service goes on.
+fn publish(session: &Session, key: &KeyExpr<'static>, body: &[u8], plant: &str, what: &str) {
+    if let Err(e) = put_json(session, key, body.to_vec()) {
+        tracing::warn!(plant, error = %e, "publish {what} failed");
     }
 }
 
@@ -626,16 +607,7 @@ pub async fn run_diagnoser(
             q = status_q.recv_async() => if let Ok(q) = q {
                 let key = q.key_expr().to_string();
                 let sq = StatusQuery::from_parameters(q.parameters());
-                let snap = shared.snapshot(&sq);
-                if sq.omit_plants {
-                    let mut v = serde_json::to_value(&snap).unwrap_or_default();
-                    if let Some(o) = v.as_object_mut() {
-                        o.remove("plants");
-                    }
-                    reply_json(&q, &key, &v).await;
-                } else {
-                    reply_json(&q, &key, &snap).await;
-                }
+                reply_json(&q, &key, &shared.snapshot(&sq)).await;
             },
             q = plant_status_q.recv_async() => if let Ok(q) = q {
                 reply_plant_status(&q, &shared, &opts.prefix).await;

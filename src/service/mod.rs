@@ -1,9 +1,11 @@
 //! The service layer: the only part of the crate that knows zenoh and tokio. It is thin:
 //! decode a message, hand it to the numeric core, encode the result.
 //!
+//! - [`client`]: the library API of a user: fault commands, estimate and alarm
+//!   subscriptions, status queries, parsed into [`crate::message`] types.
+//! - [`shutdown`]: the runtime of a networked command and its stop on SIGINT/SIGTERM.
 //! - [`session`]: zenoh sessions from a config file plus overrides, loopback by default.
 //! - [`keys`]: the key space under a prefix (default `fdi`).
-//! - [`messages`]: the JSON payloads.
 //! - [`wire`]: decoding io payloads (one sample in JSON, batches in JSON or binary)
 //!   into reused buffers, and encoding the batches.
 //! - [`stats`]: per-plant counters in atomics, process CPU and memory.
@@ -12,13 +14,14 @@
 //! - [`diagnoser`]: the diagnosis service: one [`crate::estimator::pipeline::Estimator`]
 //!   per plant on worker threads fed by bounded channels, publishing estimates and alarms.
 
+pub mod client;
 pub mod diagnoser;
 pub mod histogram;
 pub mod keys;
 pub mod loadgen;
-pub mod messages;
 pub mod plant;
 pub mod session;
+pub mod shutdown;
 pub mod stats;
 pub mod wire;
 
@@ -45,6 +48,26 @@ pub enum ServiceError {
     /// A key or name that cannot be used.
     #[error("{0}")]
     Name(String),
+    /// A message could not be encoded (a map key that is not a string, or a value
+    /// serde_json refuses; none of the message types has either).
+    #[error("cannot encode the {what}: {source}")]
+    Encode {
+        /// Which message.
+        what: &'static str,
+        /// serde_json's error.
+        source: serde_json::Error,
+    },
+}
+
+/// `value` as JSON.
+///
+/// # Errors
+/// [`ServiceError::Encode`] naming `what`.
+pub(crate) fn encode<T: serde::Serialize>(
+    what: &'static str,
+    value: &T,
+) -> Result<Vec<u8>, ServiceError> {
+    serde_json::to_vec(value).map_err(|source| ServiceError::Encode { what, source })
 }
 
 /// Map a zenoh error into [`ServiceError::Zenoh`] with context.
@@ -73,7 +96,13 @@ pub(crate) async fn reply_json<T: serde::Serialize>(
     key: &str,
     value: &T,
 ) {
-    let body = serde_json::to_vec(value).unwrap_or_default();
+    let body = match encode("reply", value) {
+        Ok(body) => body,
+        Err(e) => {
+            tracing::error!(error = %e, "cannot encode a reply: answering with the error");
+            return reply_error(query, e.to_string()).await;
+        }
+    };
     if let Err(e) = query
         .reply(key.to_string(), body)
         .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
@@ -83,9 +112,16 @@ pub(crate) async fn reply_json<T: serde::Serialize>(
     }
 }
 
-/// Refuse a query with `reply_err` and an [`messages::ErrorReply`].
+/// Refuse a query with `reply_err` and an [`crate::message::ErrorReply`].
 pub(crate) async fn reply_error(query: &zenoh::query::Query, message: String) {
-    let body = serde_json::to_vec(&messages::ErrorReply::new(message)).unwrap_or_default();
+    // An ErrorReply is a bool and a string: serde_json cannot fail on it.
+    let body = match encode("error reply", &crate::message::ErrorReply::new(message)) {
+        Ok(body) => body,
+        Err(e) => {
+            tracing::error!(error = %e, "cannot encode an error reply");
+            return;
+        }
+    };
     if let Err(e) = query
         .reply_err(body)
         .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)

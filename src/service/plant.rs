@@ -6,15 +6,14 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 use zenoh::query::Query;
 
 use super::keys::{PlantKeys, check_name};
-use super::messages::{FaultAck, FaultCommand, IoSample, Truth};
-use super::{ServiceError, json_publisher, reply_error, reply_json, zenoh_err};
+use super::{ServiceError, encode, json_publisher, reply_error, reply_json, zenoh_err};
 use crate::config::Config;
+use crate::message::{FaultAck, FaultCommand, IoSample, PlantStatus, Schema, Truth};
 use crate::sim::Plant;
 
 /// How a plant runs.
@@ -31,27 +30,6 @@ pub struct PlantOptions {
     pub wait_for_subscriber: bool,
     /// Publish `.../truth` with every sample.
     pub publish_truth: bool,
-}
-
-/// What a plant did, for its status and its final report.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct PlantStatus {
-    /// "plant".
-    pub role: &'static str,
-    /// Plant name.
-    pub plant: String,
-    /// Next sample index.
-    pub k: u64,
-    /// Samples published.
-    pub published: u64,
-    /// Measured publishing rate since the first sample (samples/s).
-    pub rate_hz: f64,
-    /// δ in force per direction.
-    pub deltas: BTreeMap<String, f64>,
-    /// Fault commands applied.
-    pub commands_applied: u64,
-    /// Fault commands refused.
-    pub commands_rejected: u64,
 }
 
 struct Runner {
@@ -134,6 +112,7 @@ impl Runner {
 
     fn ack(&self, from_k: u64, until_k: Option<u64>) -> FaultAck {
         FaultAck {
+            schema: Schema,
             ok: true,
             plant: self.name.clone(),
             applied: self.deltas(),
@@ -153,6 +132,44 @@ impl Runner {
         };
         self.status.clone()
     }
+}
+
+/// Run the plants `names` (plant i with seed `seed + i`) on one session until each has
+/// published `opts.samples` or `cancel` fires; their final statuses in the order of
+/// `names`.
+///
+/// # Errors
+/// Per plant, as [`run_plant`] (a task that panicked gives [`ServiceError::Config`]).
+pub async fn run_plants(
+    session: &Session,
+    names: &[String],
+    config: &Config,
+    seed: u64,
+    opts: &PlantOptions,
+    cancel: &CancellationToken,
+) -> Vec<Result<PlantStatus, ServiceError>> {
+    let tasks: Vec<_> = names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            tokio::spawn(run_plant(
+                session.clone(),
+                name.clone(),
+                config.clone(),
+                seed.wrapping_add(i as u64),
+                opts.clone(),
+                cancel.clone(),
+            ))
+        })
+        .collect();
+    let mut out = Vec::with_capacity(tasks.len());
+    for t in tasks {
+        out.push(match t.await {
+            Ok(r) => r,
+            Err(e) => Err(ServiceError::Config(format!("plant task failed: {e}"))),
+        });
+    }
+    out
 }
 
 /// Run one simulated plant until `opts.samples` are published or `cancel` fires.
@@ -191,7 +208,7 @@ pub async fn run_plant(
     let plant = config.plant(seed)?;
     let mut runner = Runner {
         status: PlantStatus {
-            role: "plant",
+            role: "plant".into(),
             plant: name.clone(),
             ..PlantStatus::default()
         },
@@ -267,13 +284,13 @@ pub async fn run_plant(
                 }
                 let k = runner.plant.step(&mut u, &mut y);
                 let t = period.map_or(k as f64, |p| k as f64 * p.as_secs_f64());
-                let sample = IoSample { k, t, u: u.clone(), y: y.clone() };
+                let sample = IoSample { schema: Schema, k, t, u: u.clone(), y: y.clone() };
                 if opts.publish_truth {
-                    let msg = Truth { k, deltas: runner.deltas() };
-                    truth.put(serde_json::to_vec(&msg).unwrap_or_default()).await
+                    let msg = Truth { schema: Schema, k, deltas: runner.deltas() };
+                    truth.put(encode("truth", &msg)?).await
                         .map_err(zenoh_err("publish truth"))?;
                 }
-                io.put(serde_json::to_vec(&sample).unwrap_or_default()).await
+                io.put(encode("sample", &sample)?).await
                     .map_err(zenoh_err("publish sample"))?;
                 runner.started.get_or_insert_with(Instant::now);
                 runner.status.published += 1;

@@ -2,14 +2,13 @@
 //! each plant has its own atomics (written by the one router or worker that handles the
 //! plant, read by status queries), and the status is aggregated only when asked.
 
-use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering::Relaxed};
 use std::time::Instant;
 
-use serde::Serialize;
-
-use crate::estimator::detect::HealthState;
+#[cfg(test)]
+use crate::message::Totals;
+use crate::message::{HealthState, PlantCounters, Schema};
 
 /// Why a sample was refused (the keys of `rejected` in the status).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -139,6 +138,13 @@ impl PlantStats {
         self.rejected[why.index()].fetch_add(n, Relaxed);
     }
 
+    /// `n` samples arrived and were refused for `why` without entering the pipeline
+    /// (undecodable, wrong dimensions, no estimator, a full queue).
+    pub fn refuse(&self, why: Reject, n: u64) {
+        self.received(n);
+        self.reject(why, n);
+    }
+
     /// One sample went through the pipeline.
     pub fn processed(&self, k: u64, identified: bool, alarm: bool, gap: bool) {
         self.processed.fetch_add(1, Relaxed);
@@ -175,6 +181,7 @@ impl PlantStats {
         };
         let last_k = self.last_k.load(Relaxed);
         PlantCounters {
+            schema: Schema,
             messages: self.messages.load(Relaxed),
             received,
             processed: self.processed.load(Relaxed),
@@ -187,105 +194,6 @@ impl PlantStats {
             window_len: self.window_len.load(Relaxed) as usize,
             state: state_of(self.state.load(Relaxed)),
             rate_hz,
-        }
-    }
-}
-
-/// Counters of one plant, as reported.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct PlantCounters {
-    /// io messages received on the plant's key (a batch is one message).
-    pub messages: u64,
-    /// Samples received: one per one-sample message, n per batch of n, and one for a
-    /// message that could not be decoded. received = processed + Σ rejected once the
-    /// queues are empty.
-    pub received: u64,
-    /// Samples that went through the pipeline (one Estimate published each).
-    pub processed: u64,
-    /// Of those, windows that were identified (full window, no identification error).
-    pub identified: u64,
-    /// Alarms (state changes) published.
-    pub alarms: u64,
-    /// Gaps in k (each resets the window).
-    pub gaps: u64,
-    /// Samples refused, per reason.
-    pub rejected: BTreeMap<String, u64>,
-    /// Last k processed.
-    pub last_k: Option<u64>,
-    /// Samples in the window.
-    pub window_fill: usize,
-    /// Window length T.
-    pub window_len: usize,
-    /// Detection state of the last window.
-    pub state: Option<HealthState>,
-    /// Receive rate since the plant's first message (samples/s).
-    pub rate_hz: f64,
-}
-
-impl PlantCounters {
-    /// Add another plant's counters (for totals; `last_k`, the window and the state
-    /// are not summed and stay as they are).
-    pub fn add(&mut self, o: &PlantCounters) {
-        self.messages += o.messages;
-        self.received += o.received;
-        self.processed += o.processed;
-        self.identified += o.identified;
-        self.alarms += o.alarms;
-        self.gaps += o.gaps;
-        for (r, n) in &o.rejected {
-            *self.rejected.entry(r.clone()).or_default() += n;
-        }
-        self.rate_hz += o.rate_hz;
-    }
-
-    /// Σ rejected.
-    pub fn rejected_total(&self) -> u64 {
-        self.rejected.values().sum()
-    }
-}
-
-/// Totals over plants (the sums of [`PlantCounters`]).
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct Totals {
-    /// Plants seen.
-    pub plants: usize,
-    /// io messages.
-    pub messages: u64,
-    /// Samples received.
-    pub received: u64,
-    /// Samples processed.
-    pub processed: u64,
-    /// Identified windows.
-    pub identified: u64,
-    /// Alarms.
-    pub alarms: u64,
-    /// Gaps.
-    pub gaps: u64,
-    /// Refused samples per reason.
-    pub rejected: BTreeMap<String, u64>,
-    /// Sum of the plants' receive rates (samples/s).
-    pub rate_hz: f64,
-}
-
-impl Totals {
-    /// Sum `plants`.
-    pub fn of<'a>(plants: impl IntoIterator<Item = &'a PlantCounters>) -> Self {
-        let mut sum = PlantCounters::default();
-        let mut count = 0;
-        for p in plants {
-            sum.add(p);
-            count += 1;
-        }
-        Totals {
-            plants: count,
-            messages: sum.messages,
-            received: sum.received,
-            processed: sum.processed,
-            identified: sum.identified,
-            alarms: sum.alarms,
-            gaps: sum.gaps,
-            rejected: sum.rejected,
-            rate_hz: sum.rate_hz,
         }
     }
 }

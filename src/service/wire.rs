@@ -6,8 +6,8 @@
 //!
 //! | form | zenoh encoding | payload |
 //! |---|---|---|
-//! | one sample (the default) | `application/json` | `{"k": u64, "t": f64, "u": [m], "y": [l]}` |
-//! | JSON batch | `application/json` | `{"k0": u64, "u": [[m]; n], "y": [[l]; n]}`: samples k0 … k0+n−1 |
+//! | one sample (the default) | `application/json` | `{"schema": 1, "k": u64, "t": f64, "u": [m], "y": [l]}` ([`crate::message::IoSample`]) |
+//! | JSON batch | `application/json` | `{"schema": 1, "k0": u64, "u": [[m]; n], "y": [[l]; n]}`: samples k0 … k0+n−1 |
 //! | binary batch, version 1 | `application/octet-stream;markov-fdi/io/1` | the little-endian layout below |
 //!
 //! Binary batch, version 1 (all integers and floats little-endian):
@@ -25,7 +25,9 @@
 //! | 24 | 8·n·(m+l) | f64 values, sample by sample: u₁..u_m, y₁..y_l |
 //!
 //! The length must be exactly 24 + 8·n·(m+l). A batch carries no time stamps (the
-//! diagnoser does not use them). Anything else — bad JSON, unknown or missing fields,
+//! diagnoser does not use them). `schema` may be left out of the JSON forms (the
+//! current version); any other version than [`crate::message::SCHEMA_VERSION`] is
+//! malformed, with the reason. Anything else — bad JSON, unknown or missing fields,
 //! `k` and `k0` together, u and y of different lengths, a wrong magic, version or
 //! length — is malformed; m or l different from the plant's is a dimension error of
 //! every sample of the message.
@@ -272,6 +274,7 @@ fn row<'a>(values: &'a [f64], ends: &[usize], i: usize) -> &'a [f64] {
 /// What the object held, besides the values written into the decoder.
 #[derive(Default)]
 struct Parts {
+    schema: Option<crate::message::Schema>,
     k: Option<u64>,
     k0: Option<u64>,
     t: Option<f64>,
@@ -281,6 +284,7 @@ struct Parts {
 }
 
 enum Field {
+    Schema,
     K,
     K0,
     T,
@@ -294,16 +298,19 @@ impl<'de> serde::Deserialize<'de> for Field {
         impl Visitor<'_> for V {
             type Value = Field;
             fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-                f.write_str("one of k, t, u, y, k0")
+                f.write_str("one of schema, k, t, u, y, k0")
             }
             fn visit_str<E: de::Error>(self, s: &str) -> Result<Field, E> {
                 Ok(match s {
+                    "schema" => Field::Schema,
                     "k" => Field::K,
                     "k0" => Field::K0,
                     "t" => Field::T,
                     "u" => Field::U,
                     "y" => Field::Y,
-                    _ => return Err(E::unknown_field(s, &["k", "t", "u", "y", "k0"])),
+                    _ => {
+                        return Err(E::unknown_field(s, &["schema", "k", "t", "u", "y", "k0"]));
+                    }
                 })
             }
         }
@@ -325,6 +332,8 @@ impl<'de> Visitor<'de> for ObjectVisitor<'_> {
         let dup = |f: &'static str| A::Error::duplicate_field(f);
         while let Some(field) = map.next_key::<Field>()? {
             match field {
+                Field::Schema if p.schema.is_some() => return Err(dup("schema")),
+                Field::Schema => p.schema = Some(map.next_value()?),
                 Field::K if p.k.is_some() => return Err(dup("k")),
                 Field::K => p.k = Some(map.next_value()?),
                 Field::K0 if p.k0.is_some() => return Err(dup("k0")),

@@ -1,0 +1,178 @@
+//! Status replies: the plant's, the diagnoser's per plant, and the diagnoser's own.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use super::{HealthState, Schema, Thresholds};
+
+/// What a plant did, for its status and its final report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PlantStatus {
+    /// Message schema version.
+    #[serde(default)]
+    pub schema: Schema,
+    /// "plant".
+    pub role: String,
+    /// Plant name.
+    pub plant: String,
+    /// Next sample index.
+    pub k: u64,
+    /// Samples published.
+    pub published: u64,
+    /// Measured publishing rate since the first sample (samples/s).
+    pub rate_hz: f64,
+    /// δ in force per direction.
+    pub deltas: BTreeMap<String, f64>,
+    /// Fault commands applied.
+    pub commands_applied: u64,
+    /// Fault commands refused.
+    pub commands_rejected: u64,
+}
+
+/// Counters of one plant, as reported.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PlantCounters {
+    /// Message schema version.
+    #[serde(default)]
+    pub schema: Schema,
+    /// io messages received on the plant's key (a batch is one message).
+    pub messages: u64,
+    /// Samples received: one per one-sample message, n per batch of n, and one for a
+    /// message that could not be decoded. received = processed + Σ rejected once the
+    /// queues are empty.
+    pub received: u64,
+    /// Samples that went through the pipeline (one Estimate published each).
+    pub processed: u64,
+    /// Of those, windows that were identified (full window, no identification error).
+    pub identified: u64,
+    /// Alarms (state changes) published.
+    pub alarms: u64,
+    /// Gaps in k (each resets the window).
+    pub gaps: u64,
+    /// Samples refused, per reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// Last k processed.
+    pub last_k: Option<u64>,
+    /// Samples in the window.
+    pub window_fill: usize,
+    /// Window length T.
+    pub window_len: usize,
+    /// Detection state of the last window.
+    pub state: Option<HealthState>,
+    /// Receive rate since the plant's first message (samples/s).
+    pub rate_hz: f64,
+}
+
+impl PlantCounters {
+    /// Add another plant's counters (for totals; `last_k`, the window and the state
+    /// are not summed and stay as they are).
+    pub fn add(&mut self, o: &PlantCounters) {
+        self.messages += o.messages;
+        self.received += o.received;
+        self.processed += o.processed;
+        self.identified += o.identified;
+        self.alarms += o.alarms;
+        self.gaps += o.gaps;
+        for (r, n) in &o.rejected {
+            *self.rejected.entry(r.clone()).or_default() += n;
+        }
+        self.rate_hz += o.rate_hz;
+    }
+
+    /// Σ rejected.
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.values().sum()
+    }
+}
+
+/// Totals over plants (the sums of [`PlantCounters`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Totals {
+    /// Plants seen.
+    pub plants: usize,
+    /// io messages.
+    pub messages: u64,
+    /// Samples received.
+    pub received: u64,
+    /// Samples processed.
+    pub processed: u64,
+    /// Identified windows.
+    pub identified: u64,
+    /// Alarms.
+    pub alarms: u64,
+    /// Gaps.
+    pub gaps: u64,
+    /// Refused samples per reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// Sum of the plants' receive rates (samples/s).
+    pub rate_hz: f64,
+}
+
+impl Totals {
+    /// Sum `plants`.
+    pub fn of<'a>(plants: impl IntoIterator<Item = &'a PlantCounters>) -> Self {
+        let mut sum = PlantCounters::default();
+        let mut count = 0;
+        for p in plants {
+            sum.add(p);
+            count += 1;
+        }
+        Totals {
+            plants: count,
+            messages: sum.messages,
+            received: sum.received,
+            processed: sum.processed,
+            identified: sum.identified,
+            alarms: sum.alarms,
+            gaps: sum.gaps,
+            rejected: sum.rejected,
+            rate_hz: sum.rate_hz,
+        }
+    }
+}
+
+/// The model in use, as reported in the status.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    /// Writer of the model file.
+    pub created_by: String,
+    /// Fault directions.
+    pub directions: Vec<String>,
+    /// Detection thresholds.
+    pub thresholds: Thresholds,
+}
+
+/// The diagnoser's status (its status queryable and its final report).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DiagnoserStatus {
+    /// Message schema version.
+    #[serde(default)]
+    pub schema: Schema,
+    /// "diagnoser".
+    pub role: String,
+    /// Id.
+    pub id: String,
+    /// Worker threads.
+    pub workers: usize,
+    /// Seconds since start.
+    pub uptime_s: f64,
+    /// CPU time of the whole process (user + system, seconds; null off Linux).
+    pub cpu_s: Option<f64>,
+    /// Resident set size of the process (bytes; null off Linux).
+    pub rss_bytes: Option<u64>,
+    /// Wall time the workers spent inside `Estimator::push` (seconds, all workers):
+    /// `cpu_s − push_s` is the service's own cost (decode, route, encode, zenoh),
+    /// up to preemption inside push on a loaded machine.
+    pub push_s: f64,
+    /// Messages on io keys outside any plant (cannot happen with the wildcard; kept
+    /// so that every message is counted).
+    pub unroutable: u64,
+    /// Sums over the plants reported (all, or those the query selected).
+    pub totals: Totals,
+    /// Per plant (left out of a reply to a query with `plants=none`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plants: Option<BTreeMap<String, PlantCounters>>,
+    /// The model.
+    pub model: ModelInfo,
+}

@@ -1,0 +1,324 @@
+//! A client of the service for Rust programs: send fault commands to a plant, follow
+//! estimates and alarms, and read status — each message parsed into its
+//! [`crate::message`] type. `markov-fdi inject` and `watch`, the demo and the tests use
+//! it; a program of your own can too:
+//!
+//! ```no_run
+//! # async fn f(session: zenoh::Session) -> Result<(), Box<dyn std::error::Error>> {
+//! use markov_fdi::message::FaultCommand;
+//! use markov_fdi::service::client::{Client, Event};
+//! use std::time::Duration;
+//!
+//! let client = Client::new(session, "fdi")?;
+//! let mut watch = client.watch("p1").await?;
+//! let ack = client
+//!     .inject("p1", &FaultCommand::set("a_row1", 0.3), Duration::from_secs(5))
+//!     .await?;
+//! while let Some(event) = watch.next().await {
+//!     if let Event::Estimates { estimates, .. } = event {
+//!         if estimates.iter().any(|e| e.k > ack.from_k + 30) {
+//!             break;
+//!         }
+//!     }
+//! }
+//! # Ok(()) }
+//! ```
+
+use std::time::Duration;
+
+use zenoh::Session;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+
+use super::keys::{self, PlantKeys, check_name, check_prefix};
+use super::{ServiceError, encode, zenoh_err};
+use crate::message::{
+    Alarm, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand, PlantStatus,
+};
+
+/// Why a query got no usable answer.
+#[derive(Debug, thiserror::Error)]
+pub enum QueryError {
+    /// The other side refused, with its reason ([`ErrorReply`]).
+    #[error("{key} refused: {reason}")]
+    Refused {
+        /// The key asked.
+        key: String,
+        /// The reason given.
+        reason: String,
+    },
+    /// Nobody answered in time.
+    #[error("no answer on {key} within {timeout_ms} ms")]
+    NoAnswer {
+        /// The key asked.
+        key: String,
+        /// The time waited.
+        timeout_ms: u128,
+    },
+    /// An answer came that is not the expected message.
+    #[error("unreadable answer on {key}: {reason}")]
+    BadReply {
+        /// The key asked.
+        key: String,
+        /// What was wrong with it.
+        reason: String,
+    },
+    /// zenoh, a name or the encoding failed.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+}
+
+/// One thing seen by a [`Watch`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// The estimates of one io message (one, or one per sample of a batch).
+    Estimates {
+        /// Plant name.
+        plant: String,
+        /// The key they came on.
+        key: String,
+        /// The estimates, in sample order.
+        estimates: Vec<Estimate>,
+    },
+    /// A change of detection state.
+    Alarm {
+        /// Plant name.
+        plant: String,
+        /// The key it came on.
+        key: String,
+        /// The alarm.
+        alarm: Alarm,
+    },
+    /// A message on an estimate or alarm key that is not a valid message of this
+    /// schema: reported, not dropped silently.
+    Unreadable {
+        /// The key it came on.
+        key: String,
+        /// Why it could not be read.
+        reason: String,
+    },
+}
+
+/// A subscription to the estimates and alarms of one plant or of all (`"*"`).
+pub struct Watch {
+    prefix: String,
+    estimates: Subscriber<FifoChannelHandler<Sample>>,
+    alarms: Subscriber<FifoChannelHandler<Sample>>,
+}
+
+impl Watch {
+    /// The next event; `None` once the session is closed.
+    pub async fn next(&mut self) -> Option<Event> {
+        tokio::select! {
+            s = self.alarms.recv_async() => s.ok().map(|s| self.alarm(&s)),
+            s = self.estimates.recv_async() => s.ok().map(|s| self.estimates(&s)),
+        }
+    }
+
+    fn plant(&self, key: &str) -> String {
+        keys::plant_of(&self.prefix, key).unwrap_or("?").to_string()
+    }
+
+    fn alarm(&self, s: &Sample) -> Event {
+        let key = s.key_expr().to_string();
+        match serde_json::from_slice::<Alarm>(&s.payload().to_bytes()) {
+            Ok(alarm) => Event::Alarm {
+                plant: self.plant(&key),
+                key,
+                alarm,
+            },
+            Err(e) => Event::Unreadable {
+                key,
+                reason: e.to_string(),
+            },
+        }
+    }
+
+    fn estimates(&self, s: &Sample) -> Event {
+        let key = s.key_expr().to_string();
+        match parse_estimates(&s.payload().to_bytes()) {
+            Ok(estimates) => Event::Estimates {
+                plant: self.plant(&key),
+                key,
+                estimates,
+            },
+            Err(e) => Event::Unreadable {
+                key,
+                reason: e.to_string(),
+            },
+        }
+    }
+}
+
+/// The payload of an estimate key: one Estimate, or an array of them (a batch).
+///
+/// # Errors
+/// serde_json's reason when it is neither.
+pub fn parse_estimates(payload: &[u8]) -> Result<Vec<Estimate>, serde_json::Error> {
+    let first = payload.iter().find(|b| !b.is_ascii_whitespace());
+    if first == Some(&b'[') {
+        serde_json::from_slice(payload)
+    } else {
+        serde_json::from_slice(payload).map(|e| vec![e])
+    }
+}
+
+/// A client on an open zenoh session, for the plants and diagnosers under one prefix.
+#[derive(Clone)]
+pub struct Client {
+    session: Session,
+    prefix: String,
+}
+
+impl Client {
+    /// A client for `prefix` on `session`.
+    ///
+    /// # Errors
+    /// [`ServiceError::Name`] for a bad prefix.
+    pub fn new(session: Session, prefix: &str) -> Result<Self, ServiceError> {
+        check_prefix(prefix)?;
+        Ok(Self {
+            session,
+            prefix: prefix.to_string(),
+        })
+    }
+
+    /// The session.
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// Send `command` to `plant` and wait for its answer.
+    ///
+    /// # Errors
+    /// [`QueryError::Refused`] with the plant's reason (the plant is then unchanged),
+    /// [`QueryError::NoAnswer`] after `timeout`, or another [`QueryError`].
+    pub async fn inject(
+        &self,
+        plant: &str,
+        command: &FaultCommand,
+        timeout: Duration,
+    ) -> Result<FaultAck, QueryError> {
+        self.inject_raw(plant, encode("fault command", command)?, timeout)
+            .await
+    }
+
+    /// Send `payload` as the command (for testing the plant's checks with text that
+    /// is not a valid [`FaultCommand`]).
+    ///
+    /// # Errors
+    /// As [`Client::inject`].
+    pub async fn inject_raw(
+        &self,
+        plant: &str,
+        payload: Vec<u8>,
+        timeout: Duration,
+    ) -> Result<FaultAck, QueryError> {
+        check_name("plant", plant)?;
+        let key = PlantKeys::new(&self.prefix, plant).control_fault();
+        self.query(&key, Some(payload), timeout).await
+    }
+
+    /// The status of `plant` (its `status/plant` queryable).
+    ///
+    /// # Errors
+    /// As [`Client::inject`].
+    pub async fn plant_status(
+        &self,
+        plant: &str,
+        timeout: Duration,
+    ) -> Result<PlantStatus, QueryError> {
+        check_name("plant", plant)?;
+        let key = PlantKeys::new(&self.prefix, plant).plant_status();
+        self.query(&key, None, timeout).await
+    }
+
+    /// The status of diagnoser `id`; `parameters` as in the README (`plants=none`,
+    /// `plants_prefix=P`, joined by `;`), or empty.
+    ///
+    /// # Errors
+    /// As [`Client::inject`].
+    pub async fn diagnoser_status(
+        &self,
+        id: &str,
+        parameters: &str,
+        timeout: Duration,
+    ) -> Result<DiagnoserStatus, QueryError> {
+        check_name("diagnoser id", id)?;
+        let mut key = keys::diagnoser_status(&self.prefix, id);
+        if !parameters.is_empty() {
+            key = format!("{key}?{parameters}");
+        }
+        self.query(&key, None, timeout).await
+    }
+
+    /// Follow the estimates and alarms of `plant`, or of every plant with `"*"`.
+    ///
+    /// # Errors
+    /// [`ServiceError`] for a bad name or when zenoh cannot subscribe.
+    pub async fn watch(&self, plant: &str) -> Result<Watch, ServiceError> {
+        if plant != "*" {
+            check_name("plant", plant)?;
+        }
+        let keys = PlantKeys::new(&self.prefix, plant);
+        let estimates = self
+            .session
+            .declare_subscriber(keys.estimate())
+            .await
+            .map_err(zenoh_err("subscribe to estimates"))?;
+        let alarms = self
+            .session
+            .declare_subscriber(keys.alarm())
+            .await
+            .map_err(zenoh_err("subscribe to alarms"))?;
+        Ok(Watch {
+            prefix: self.prefix.clone(),
+            estimates,
+            alarms,
+        })
+    }
+
+    /// One query answered by one message of type `T` (or an [`ErrorReply`]); the first
+    /// answer counts.
+    async fn query<T: serde::de::DeserializeOwned>(
+        &self,
+        selector: &str,
+        payload: Option<Vec<u8>>,
+        timeout: Duration,
+    ) -> Result<T, QueryError> {
+        let key = selector.split('?').next().unwrap_or(selector).to_string();
+        let get = self.session.get(selector).timeout(timeout);
+        let replies = match payload {
+            Some(p) => get.payload(p).await,
+            None => get.await,
+        }
+        .map_err(zenoh_err("query"))?;
+        let no_answer = || QueryError::NoAnswer {
+            key: key.clone(),
+            timeout_ms: timeout.as_millis(),
+        };
+        // zenoh ends the reply channel at the query's timeout; the outer timeout is
+        // only a guard with slack above it.
+        let reply = tokio::time::timeout(timeout + Duration::from_secs(1), replies.recv_async())
+            .await
+            .map_err(|_| no_answer())?
+            .map_err(|_| no_answer())?;
+        match reply.result() {
+            Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes()).map_err(|e| {
+                QueryError::BadReply {
+                    key: key.clone(),
+                    reason: e.to_string(),
+                }
+            }),
+            Err(err) => {
+                let bytes = err.payload().to_bytes();
+                let reason = match serde_json::from_slice::<ErrorReply>(&bytes) {
+                    Ok(r) => r.error,
+                    Err(_) => String::from_utf8_lossy(&bytes).into_owned(),
+                };
+                Err(QueryError::Refused { key, reason })
+            }
+        }
+    }
+}
