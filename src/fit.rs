@@ -32,6 +32,8 @@ pub fn simulate_fitted<S: Samples + ?Sized>(
         }
         cat = &cat * model.a();
     }
+    // `solve` fails only when U or V was not computed, and both are: the zero state
+    // is never used.
     let x0 = phi
         .svd(true, true)
         .solve(&resid, 1e-12)

@@ -127,17 +127,19 @@ fn the_counter_counts() {
 
 #[test]
 fn estimator_pipeline_allocates_nothing_per_sample() {
-    use markov_fdi::config::Config;
     use markov_fdi::estimator::pipeline::Estimator;
     use markov_fdi::estimator::train::train_model;
     // Two directions so that isolation and its margin run too.
-    let text = markov_fdi::config::PAPER_TOML.replace(
-        "[identification]",
-        "[[fault]]\nname = \"c1\"\ntarget = \"c\"\ne = [[1.0, 0.0]]\ninterval = [-1.0, 1.0]\n\n[identification]",
-    );
-    let mut config = Config::from_toml(&text).unwrap();
-    config.detection.calibration_windows = 10_000;
-    config.training.points = 60;
+    let config = common::paper_toml()
+        .push(
+            "fault",
+            common::table(
+                "name = \"c1\"\ntarget = \"c\"\ne = [[1.0, 0.0]]\ninterval = [-1.0, 1.0]",
+            ),
+        )
+        .set("detection.calibration_windows", 10_000)
+        .set("training.points", 60)
+        .config();
     let model = train_model(&config, |_, _| {}).unwrap();
     let mut est = Estimator::new(&config, &model).unwrap();
     let mut plant = config.plant(3).unwrap();

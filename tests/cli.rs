@@ -3,6 +3,8 @@
 
 mod common;
 
+use common::{paper_toml, schedule};
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
@@ -252,42 +254,56 @@ fn bad_data_gives_clear_errors() {
 
 #[test]
 fn bad_config_gives_clear_errors() {
-    let base = std::fs::read_to_string(PAPER).unwrap();
+    let base = paper_toml();
     let cases = [
-        (base.replace("columns = 16", "colums = 16"), "unknown field"),
         (
-            base.replace("b = [[1.0], [0.0]]", "b = [[1.0]]"),
-            "B is 1x1",
+            base.clone()
+                .remove("identification.columns")
+                .insert("identification.colums", 16)
+                .text(),
+            "unknown field",
         ),
+        (base.clone().set("plant.b", [[1.0]]).text(), "B is 1x1"),
         (
-            base.replace("e = [[1.0, 1.0], [0.0, 0.0]]", "e = [[1.0, 1.0]]"),
+            base.clone().set("fault.0.e", [[1.0, 1.0]]).text(),
             "E (on A)",
         ),
-        (base.replace("order = 2 ", "order = 9 "), "block rows"),
-        (base.replace("high = 1.0", "high = -1.0"), "low < high"),
-        (base.replace("d = [[0.0]]", "d = [[nan]]"), "non-finite"),
         (
-            base.replace("process_std = 0.0", "process_std = -1.0"),
+            base.clone().set("identification.order", 9).text(),
+            "block rows",
+        ),
+        (
+            base.clone().set("excitation.high", -1.0).text(),
+            "low < high",
+        ),
+        (
+            base.clone().set("plant.d", [[f64::NAN]]).text(),
+            "non-finite",
+        ),
+        (
+            base.clone().set("noise.process_std", -1.0).text(),
             "noise std",
         ),
         (
-            base.replace("measurement_std = 0.0 ", "measurement_std = -1.0 "),
+            base.clone().set("training.measurement_std", -1.0).text(),
             "training.measurement_std",
         ),
         (
-            base.replace("false_alarm = 1e-3", "false_alarm = 1e-6"),
+            base.clone().set("detection.false_alarm", 1e-6).text(),
             "calibration_windows",
         ),
         (
-            base.replace("# interval = [-0.3, 3.5]", "interval = [-0.3, 3.5]"),
+            base.clone().insert("fault.0.interval", [-0.3, 3.5]).text(),
             "allow_unstable = true",
         ),
         (
-            base.replace("hidden = 10 ", "hidden = 0 "),
+            base.clone().set("training.network.hidden", 0).text(),
             "training.network",
         ),
         (
-            base + "\n[[schedule]]\nfault = \"a_row1\"\nstart = 5\ndelta = 0.6\n",
+            base.clone()
+                .push("schedule", schedule("a_row1", 5, None, 0.6))
+                .text(),
             "stable interval",
         ),
     ];
@@ -429,9 +445,7 @@ fn train_then_replay_a_recorded_fault() {
     // The same model with another window length is refused with the reason.
     let other = write(
         "other.toml",
-        &std::fs::read_to_string(PAPER)
-            .unwrap()
-            .replace("columns = 16 ", "columns = 20 "),
+        &paper_toml().set("identification.columns", 20).text(),
     );
     let e = err_text(&[
         "replay",

@@ -40,6 +40,9 @@ pub enum EstimatorError {
     /// Bad fit settings.
     #[error(transparent)]
     Fit(#[from] FitError),
+    /// Nothing to isolate or size.
+    #[error("the config has no [[fault]] direction: the estimator needs at least one")]
+    NoDirections,
 }
 
 /// The diagnosis state of one plant.
@@ -68,6 +71,9 @@ impl Estimator {
     /// # Errors
     /// [`EstimatorError`] when the model file does not fit the config.
     pub fn new(config: &Config, model: &FaultModel) -> Result<Self, EstimatorError> {
+        if config.faults.is_empty() {
+            return Err(EstimatorError::NoDirections);
+        }
         model.check_against(config)?;
         let identifier = SlidingIdentifier::new(config.ident.clone())?;
         let (m, l, k) = (
@@ -207,6 +213,7 @@ pub fn isolate(fits: &[DirectionFit]) -> Isolation {
             second = Some(d);
         }
     }
+    // `fits` has one entry per direction, and Estimator::new refuses a config without.
     let winner = first.unwrap_or(0);
     let margin = second.map(|r| {
         let (best, next) = (fits[winner].ssr, fits[r].ssr);

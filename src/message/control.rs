@@ -19,11 +19,18 @@ pub enum DeltaValue {
 }
 
 impl DeltaValue {
-    /// The value as f64 (text that is not a number gives NaN, which the plant refuses).
-    pub fn value(&self) -> f64 {
+    /// The value as f64: a number, or text that parses as one (such as "NaN" or
+    /// "inf", which the plant then refuses as not finite).
+    ///
+    /// # Errors
+    /// Text that is not a number, with the reason.
+    pub fn value(&self) -> Result<f64, String> {
         match self {
-            DeltaValue::Number(v) => *v,
-            DeltaValue::Text(s) => s.trim().parse().unwrap_or(f64::NAN),
+            DeltaValue::Number(v) => Ok(*v),
+            DeltaValue::Text(s) => s
+                .trim()
+                .parse()
+                .map_err(|_| format!("delta '{s}' is not a number")),
         }
     }
 

@@ -621,8 +621,10 @@ pub async fn run_diagnoser(
     }
     stop.store(true, Ordering::Release);
     let joined = tokio::task::spawn_blocking(move || {
-        for t in threads {
-            let _ = t.join();
+        for (w, t) in threads.into_iter().enumerate() {
+            if t.join().is_err() {
+                tracing::error!(worker = w, "a worker thread panicked: its plants stopped");
+            }
         }
     })
     .await;

@@ -585,9 +585,10 @@ pub fn time_push(
     let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
     let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     let mut k = 0u64;
+    let mut refused = 0u64;
     let mut step = |est: &mut Estimator| {
         plant.step(&mut u, &mut y);
-        let _ = est.push(k, &u, &y);
+        refused += u64::from(est.push(k, &u, &y).is_err());
         k += 1;
     };
     for _ in 0..est.window_len() * 2 {
@@ -604,6 +605,12 @@ pub fn time_push(
             n += 64;
         }
         per.push(t.elapsed().as_secs_f64() * 1e6 / n as f64);
+    }
+    drop(step);
+    if refused > 0 {
+        return Err(ServiceError::Config(format!(
+            "the push timing is void: the estimator refused {refused} simulated samples"
+        )));
     }
     per.sort_by(f64::total_cmp);
     Ok((per[0], per[2]))

@@ -88,7 +88,7 @@ impl Runner {
             return Ok(self.ack(from_k, None));
         }
         let name = cmd.direction.ok_or("missing \"direction\"")?;
-        let delta = cmd.delta.ok_or("missing \"delta\"")?.value();
+        let delta = cmd.delta.ok_or("missing \"delta\"")?.value()?;
         self.config
             .check_delta(&name, delta)
             .map_err(|e| e.to_string())?;
@@ -280,7 +280,10 @@ pub async fn run_plant(
                 for d in expired {
                     runner.until.remove(&d);
                     let name = runner.plant.directions()[d].name.clone();
-                    let _ = runner.plant.set_fault(&name, 0.0);
+                    // A known direction set to 0: cannot be refused.
+                    if let Err(e) = runner.plant.set_fault(&name, 0.0) {
+                        tracing::error!(plant = %runner.name, error = %e, "cannot clear an expired fault");
+                    }
                 }
                 let k = runner.plant.step(&mut u, &mut y);
                 let t = period.map_or(k as f64, |p| k as f64 * p.as_secs_f64());

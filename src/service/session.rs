@@ -19,6 +19,7 @@ pub struct SessionOptions {
 }
 
 fn json_list(items: &[String]) -> String {
+    // A list of strings always serialises; the fallback is unreachable.
     serde_json::to_string(items).unwrap_or_else(|_| "[]".into())
 }
 

@@ -113,3 +113,117 @@ pub fn shared_dir() -> Option<std::path::PathBuf> {
         .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
     dir.join("data/daisy").is_dir().then_some(dir)
 }
+
+/// The shipped `config/paper.toml` as a TOML table, edited by key path: a fixture builder
+/// for tests that need another configuration. Every edit names the key it changes and
+/// fails the test if that key (or its parent) is not there, so a change of the shipped
+/// file cannot silently turn an edit into a no-op.
+///
+/// Paths are dotted keys; a number indexes an array of tables (`fault.0.interval`).
+#[derive(Debug, Clone)]
+pub struct PaperToml(toml::Table);
+
+/// [`PaperToml`] of the shipped file.
+pub fn paper_toml() -> PaperToml {
+    PaperToml(toml::from_str(markov_fdi::config::PAPER_TOML).expect("paper.toml parses"))
+}
+
+fn to_toml(value: impl serde::Serialize) -> toml::Value {
+    toml::Value::try_from(value).expect("a TOML value")
+}
+
+impl PaperToml {
+    fn parent(&mut self, path: &str) -> (&mut toml::Table, String) {
+        let mut keys: Vec<&str> = path.split('.').collect();
+        let last = keys.pop().expect("a non-empty path").to_string();
+        let mut table = &mut self.0;
+        let mut i = 0;
+        while i < keys.len() {
+            let key = keys[i];
+            let next = table
+                .get_mut(key)
+                .unwrap_or_else(|| panic!("{path}: no '{key}' in the config"));
+            table = match next {
+                toml::Value::Table(t) => t,
+                toml::Value::Array(a) => {
+                    i += 1;
+                    let index: usize = keys
+                        .get(i)
+                        .and_then(|s| s.parse().ok())
+                        .unwrap_or_else(|| panic!("{path}: '{key}' is an array, give an index"));
+                    a.get_mut(index)
+                        .and_then(toml::Value::as_table_mut)
+                        .unwrap_or_else(|| panic!("{path}: no table {key}[{index}]"))
+                }
+                _ => panic!("{path}: '{key}' is not a table"),
+            };
+            i += 1;
+        }
+        (table, last)
+    }
+
+    /// Replace the value of an existing key.
+    pub fn set(mut self, path: &str, value: impl serde::Serialize) -> Self {
+        let (table, key) = self.parent(path);
+        assert!(table.contains_key(&key), "{path}: no such key to set");
+        table.insert(key, to_toml(value));
+        self
+    }
+
+    /// Add a key that is not there yet (e.g. one commented out in the shipped file).
+    pub fn insert(mut self, path: &str, value: impl serde::Serialize) -> Self {
+        let (table, key) = self.parent(path);
+        assert!(!table.contains_key(&key), "{path}: already set, use set");
+        table.insert(key, to_toml(value));
+        self
+    }
+
+    /// Remove an existing key (or a whole table or array of tables).
+    pub fn remove(mut self, path: &str) -> Self {
+        let (table, key) = self.parent(path);
+        assert!(
+            table.remove(&key).is_some(),
+            "{path}: no such key to remove"
+        );
+        self
+    }
+
+    /// Append a table to an array of tables (`fault`, `schedule`), made if absent.
+    pub fn push(mut self, array: &str, table: toml::Table) -> Self {
+        let entry = self
+            .0
+            .entry(array.to_string())
+            .or_insert_with(|| toml::Value::Array(Vec::new()));
+        entry
+            .as_array_mut()
+            .unwrap_or_else(|| panic!("{array} is not an array of tables"))
+            .push(toml::Value::Table(table));
+        self
+    }
+
+    /// The TOML text.
+    pub fn text(&self) -> String {
+        toml::to_string(&self.0).expect("a TOML table serialises")
+    }
+
+    /// The validated configuration.
+    pub fn config(&self) -> markov_fdi::config::Config {
+        markov_fdi::config::Config::from_toml(&self.text()).unwrap_or_else(|e| panic!("{e}"))
+    }
+}
+
+/// A TOML table from `key = value` text, for [`PaperToml::push`].
+pub fn table(text: &str) -> toml::Table {
+    toml::from_str(text).expect("a TOML table")
+}
+
+/// One `[[schedule]]` entry: δ along `fault` from `start` on (until `end`).
+pub fn schedule(fault: &str, start: u64, end: Option<u64>, delta: f64) -> toml::Table {
+    let mut t = table(&format!(
+        "fault = \"{fault}\"\nstart = {start}\ndelta = {delta:?}"
+    ));
+    if let Some(end) = end {
+        t.insert("end".into(), to_toml(end));
+    }
+    t
+}
