@@ -207,7 +207,7 @@ fn svd_step(c: &mut Criterion) {
 fn estimator(c: &mut Criterion) {
     use markov_fdi::config::{Config, PAPER_TOML};
     use markov_fdi::estimator::pipeline::Estimator;
-    use markov_fdi::estimator::train::train_model;
+    use markov_fdi::training::train::train_model;
     let four = PAPER_TOML.replace(
         "[identification]",
         "[[fault]]\nname = \"a11\"\ntarget = \"a\"\ne = [[1.0, 0.0], [0.0, 0.0]]\n\n\

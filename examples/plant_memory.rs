@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicIsize, Ordering};
 
 use markov_fdi::config::Config;
 use markov_fdi::estimator::pipeline::Estimator;
-use markov_fdi::estimator::train::train_model;
+use markov_fdi::training::train::train_model;
 
 struct Counting;
 

@@ -26,8 +26,10 @@
 //! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD; the
 //!   tracked path's column-major products, Gram–Schmidt, Cholesky).
 //!
-//! - [`estimator`]: SBT training, model-based fit, isolation, detection, the per-plant
-//!   Estimator and the model file.
+//! - [`estimator`]: the per-sample path: features, model-based fit, isolation,
+//!   detection, the per-plant Estimator, and the model file schema it reads.
+//! - [`training`]: the SBT sweep, network training and threshold calibration that write
+//!   the model file.
 //! - [`service`]: the zenoh shell — simulated plants and the diagnosis service.
 //!
 //! Everything but [`service`] is synchronous and does no I/O; the binary adds the CLI.
@@ -46,6 +48,7 @@ pub mod nn;
 pub mod residue;
 pub mod service;
 pub mod sim;
+pub mod training;
 pub mod window;
 
 pub use error::{DataError, IdentError, ModelError};

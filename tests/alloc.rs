@@ -129,7 +129,7 @@ fn the_counter_counts() {
 fn estimator_pipeline_allocates_nothing_per_sample() {
     use markov_fdi::config::Config;
     use markov_fdi::estimator::pipeline::Estimator;
-    use markov_fdi::estimator::train::train_model;
+    use markov_fdi::training::train::train_model;
     // Two directions so that isolation and its margin run too.
     let text = markov_fdi::config::PAPER_TOML.replace(
         "[identification]",

@@ -6,11 +6,12 @@ mod common;
 
 use markov_fdi::config::Config;
 use markov_fdi::estimator::detect::HealthState;
+use markov_fdi::estimator::features::features_into;
 use markov_fdi::estimator::model_file::{FaultModel, ModelFileError};
 use markov_fdi::estimator::pipeline::Estimator;
-use markov_fdi::estimator::sbt::{Simulator, features_into, window_seed};
-use markov_fdi::estimator::train::{ModelBuildError, TrainError, train_model};
 use markov_fdi::nn::StopReason;
+use markov_fdi::training::sbt::{Simulator, window_seed};
+use markov_fdi::training::train::{ModelBuildError, TrainError, train_model};
 use serde_json::Value;
 
 fn paper_with(extra: &str, replace: &[(&str, &str)]) -> Config {

@@ -13,11 +13,11 @@ use std::time::Duration;
 
 use markov_fdi::config::Config;
 use markov_fdi::estimator::model_file::FaultModel;
-use markov_fdi::estimator::train::train_model;
 use markov_fdi::service::diagnoser::{DiagnoserOptions, DiagnoserStatus, run_diagnoser};
 use markov_fdi::service::keys::PlantKeys;
 use markov_fdi::service::plant::{PlantOptions, PlantStatus, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
+use markov_fdi::training::train::train_model;
 use serde_json::Value;
 use tokio_util::sync::CancellationToken;
 

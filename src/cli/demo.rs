@@ -12,12 +12,12 @@ use clap::Args;
 use tokio_util::sync::CancellationToken;
 
 use markov_fdi::config::{Config, PAPER_TOML};
-use markov_fdi::estimator::train::train_model;
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::keys::PlantKeys;
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session;
 use markov_fdi::sim::ScheduledFault;
+use markov_fdi::training::train::train_model;
 
 use super::net::runtime;
 use super::zargs::ZenohArgs;

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::Args;
 
-use markov_fdi::estimator::sbt::{Simulator, grid};
+use markov_fdi::training::sbt::{Simulator, grid};
 
 /// Arguments of `sbt`.
 #[derive(Debug, Args)]

@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::Args;
 use serde_json::json;
 
-use markov_fdi::estimator::train::train_model;
+use markov_fdi::training::train::train_model;
 
 use super::progress::Progress;
 

@@ -1,11 +1,12 @@
-//! Fault estimation from identified Markov parameters: the Simulation-Before-Test sweep
-//! ([`sbt`]), network training ([`train`]), the model-based fit per direction ([`fit`]),
-//! detection thresholds ([`detect`]), the model file ([`model_file`]) and the per-sample
-//! pipeline that makes the Estimate message ([`pipeline`]).
+//! The per-sample path of fault estimation, from identified Markov parameters to the
+//! Estimate message: the network's input pattern ([`features`]), the model-based fit per
+//! direction ([`fit`]), detection with calibrated thresholds ([`detect`]), the model file
+//! schema it reads ([`model_file`]) and the per-plant [`pipeline`] that makes the
+//! Estimate message. Training the model file is [`crate::training`]'s job; nothing here
+//! imports it.
 
 pub mod detect;
+pub mod features;
 pub mod fit;
 pub mod model_file;
 pub mod pipeline;
-pub mod sbt;
-pub mod train;

@@ -2,12 +2,14 @@
 //! networks, their scaling and training curves, the fault directions and ranges, the
 //! nominal model they were trained for, and the detection thresholds. Loading checks the
 //! format, the version, the nominal model and the feature layout against the config.
+//!
+//! This is the schema only (the serde types, load and validation): [`crate::training`]
+//! writes it and the [`crate::estimator::pipeline::Estimator`] reads it.
 
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
 use crate::estimator::detect::Thresholds;
-use crate::estimator::train::HeldOut;
 use crate::fault::FaultTarget;
 use crate::ident::Scaling;
 use crate::model::{ModelRows, matrix_to_rows};
@@ -73,6 +75,17 @@ pub struct DirectionModel {
     pub heldout: HeldOut,
     /// The Levenberg–Marquardt report with its per-epoch mse curves.
     pub training: TrainReport,
+}
+
+/// Accuracy of a trained network on δ values it was not trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HeldOut {
+    /// Held-out δ values evaluated (midpoints of an even grid, fresh input windows).
+    pub points: usize,
+    /// max |δ̂ − δ|.
+    pub max_abs_error: f64,
+    /// √(mean (δ̂ − δ)²).
+    pub rms_error: f64,
 }
 
 /// A trained model file.

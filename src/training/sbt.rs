@@ -4,6 +4,7 @@
 
 use crate::config::Config;
 use crate::error::IdentError;
+use crate::estimator::features::features_into;
 use crate::excitation::Excitation;
 use crate::fault::FaultDirection;
 use crate::ident::Identifier;
@@ -38,17 +39,6 @@ pub struct Sweep {
     pub patterns: Vec<Pattern>,
     /// δ values whose window could not be identified, with the reason.
     pub skipped: Vec<(f64, IdentError)>,
-}
-
-/// h_1..h_K of `markov` (K = `k_max`, at most its last index), flattened k-major then
-/// row-major, into `out`.
-pub fn features_into(markov: &Markov, k_max: usize, out: &mut Vec<f64>) {
-    out.clear();
-    for h in &markov.h[1..=k_max.min(markov.k_max())] {
-        for r in 0..h.nrows() {
-            out.extend((0..h.ncols()).map(|c| h[(r, c)]));
-        }
-    }
 }
 
 /// `points` evenly spaced values from `lo` to `hi` inclusive.

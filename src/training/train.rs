@@ -1,23 +1,17 @@
 //! Training the paper's network for one fault direction: SBT sweep over the direction's
-//! range, Levenberg–Marquardt training, and the accuracy on fresh held-out δ values.
+//! range, Levenberg–Marquardt training, and the accuracy on fresh held-out δ values; and
+//! [`train_model`], which trains every direction, calibrates the thresholds and assembles
+//! the model file.
 
-use serde::{Deserialize, Serialize};
-
-use crate::config::{FaultSpec, Training};
+use crate::config::{Config, FaultSpec, Training};
 use crate::error::IdentError;
-use crate::estimator::sbt::{Simulator, grid, midpoints};
+use crate::estimator::model_file::{
+    DirectionModel, FaultModel, FeatureSpec, HeldOut, IdentRecord, MODEL_FORMAT, MODEL_VERSION,
+};
+use crate::model::matrix_to_rows;
 use crate::nn::{self, EpochRecord, Mlp, NnError, TrainReport};
-
-/// Accuracy of a trained network on δ values it was not trained on.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct HeldOut {
-    /// Held-out δ values evaluated (midpoints of an even grid, fresh input windows).
-    pub points: usize,
-    /// max |δ̂ − δ|.
-    pub max_abs_error: f64,
-    /// √(mean (δ̂ − δ)²).
-    pub rms_error: f64,
-}
+use crate::training::calibrate::calibrate;
+use crate::training::sbt::{Simulator, grid, midpoints};
 
 /// A trained network and how it came about.
 #[derive(Debug, Clone)]
@@ -168,12 +162,9 @@ pub enum ModelBuildError {
 /// # Errors
 /// [`ModelBuildError`].
 pub fn train_model(
-    config: &crate::config::Config,
+    config: &Config,
     mut on_epoch: impl FnMut(&str, &EpochRecord),
-) -> Result<crate::estimator::model_file::FaultModel, ModelBuildError> {
-    use crate::estimator::model_file::{
-        DirectionModel, FaultModel, FeatureSpec, IdentRecord, MODEL_FORMAT, MODEL_VERSION,
-    };
+) -> Result<FaultModel, ModelBuildError> {
     let mut sim = Simulator::from_config(config)?;
     let mut directions = Vec::with_capacity(config.faults.len());
     for spec in &config.faults {
@@ -182,7 +173,7 @@ pub fn train_model(
         directions.push(DirectionModel {
             name,
             target: spec.direction.target,
-            e: crate::model::matrix_to_rows(&spec.direction.e),
+            e: matrix_to_rows(&spec.direction.e),
             range: [spec.range.0, spec.range.1],
             allow_unstable: spec.allow_unstable,
             network: trained.network,
@@ -192,7 +183,7 @@ pub fn train_model(
             training: trained.report,
         });
     }
-    let thresholds = crate::estimator::detect::calibrate(config)?;
+    let thresholds = calibrate(config)?;
     let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
     Ok(FaultModel {
         format: MODEL_FORMAT.to_string(),
