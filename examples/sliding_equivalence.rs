@@ -109,7 +109,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if one_system {
             lti.push(diff);
             if sigma > 0.0 {
-                dir.apply(&nominal, delta)
+                dir.apply(&nominal, delta)?
                     .markov_into(&mut truth, &mut scratch);
                 let err = |m: &Markov| {
                     (1..=5)

@@ -25,7 +25,8 @@ fn main() {
             let model = paper_model();
             let faulty = FaultDirection::a_row1(&model)
                 .expect("paper direction")
-                .apply(&model, delta);
+                .apply(&model, delta)
+                .expect("a finite delta gives a finite model");
             let truth = faulty.markov(5);
             let mut settings = IdentSettings::new(1, 1, 4, 16, Order::Fixed(2));
             settings.scaling = scaling;

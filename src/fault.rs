@@ -43,26 +43,13 @@ impl FaultDirection {
         e: DMatrix<f64>,
         model: &StateSpace,
     ) -> Result<Self, ModelError> {
-        let (want_rows, want_cols, label) = match target {
-            FaultTarget::A => (model.n_states(), model.n_states(), "E (on A)"),
-            FaultTarget::B => (model.n_states(), model.n_inputs(), "E (on B)"),
-            FaultTarget::C => (model.n_outputs(), model.n_states(), "E (on C)"),
-        };
-        if e.shape() != (want_rows, want_cols) {
-            return Err(ModelError::Shape {
-                name: label,
-                got_rows: e.nrows(),
-                got_cols: e.ncols(),
-                want_rows,
-                want_cols,
-            });
-        }
+        check_e(target, &e, model)?;
         let name = name.into();
         if let Some(idx) = e.iter().position(|v| !v.is_finite()) {
             return Err(ModelError::NonFinite {
                 name: format!("E of {name}"),
-                row: idx % want_rows,
-                col: idx / want_rows,
+                row: idx % e.nrows(),
+                col: idx / e.nrows(),
             });
         }
         Ok(Self { name, target, e })
@@ -79,15 +66,35 @@ impl FaultDirection {
     }
 
     /// The model with δ·E added to the target matrix.
-    pub fn apply(&self, model: &StateSpace, delta: f64) -> StateSpace {
+    ///
+    /// # Errors
+    /// [`ModelError::Shape`] when E does not fit `model` (a direction made for another
+    /// model), [`ModelError::NonFinite`] when δ is not finite or δ·E overflows.
+    pub fn apply(&self, model: &StateSpace, delta: f64) -> Result<StateSpace, ModelError> {
+        check_e(self.target, &self.e, model)?;
         let (mut a, mut b, mut c) = (model.a().clone(), model.b().clone(), model.c().clone());
-        match self.target {
-            FaultTarget::A => a += &self.e * delta,
-            FaultTarget::B => b += &self.e * delta,
-            FaultTarget::C => c += &self.e * delta,
-        }
-        // Shapes were checked at construction; only a non-finite δ could fail here.
-        StateSpace::new(a, b, c, model.d().clone()).unwrap_or_else(|_| model.clone())
+        let label = match self.target {
+            FaultTarget::A => {
+                a += &self.e * delta;
+                "A"
+            }
+            FaultTarget::B => {
+                b += &self.e * delta;
+                "B"
+            }
+            FaultTarget::C => {
+                c += &self.e * delta;
+                "C"
+            }
+        };
+        StateSpace::new(a, b, c, model.d().clone()).map_err(|e| match e {
+            ModelError::NonFinite { row, col, .. } => ModelError::NonFinite {
+                name: format!("{label} + δ·E of {} (δ = {delta})", self.name),
+                row,
+                col,
+            },
+            other => other,
+        })
     }
 
     /// The largest open interval (low, high) around 0 on which the faulty model stays
@@ -145,6 +152,25 @@ impl FaultDirection {
     }
 }
 
+/// Check that E has the shape of its target matrix in `model`.
+fn check_e(target: FaultTarget, e: &DMatrix<f64>, model: &StateSpace) -> Result<(), ModelError> {
+    let (want_rows, want_cols, name) = match target {
+        FaultTarget::A => (model.n_states(), model.n_states(), "E (on A)"),
+        FaultTarget::B => (model.n_states(), model.n_inputs(), "E (on B)"),
+        FaultTarget::C => (model.n_outputs(), model.n_states(), "E (on C)"),
+    };
+    if e.shape() != (want_rows, want_cols) {
+        return Err(ModelError::Shape {
+            name,
+            got_rows: e.nrows(),
+            got_cols: e.ncols(),
+            want_rows,
+            want_cols,
+        });
+    }
+    Ok(())
+}
+
 /// An open interval of fault magnitudes (bounds may be infinite).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Interval {
@@ -174,7 +200,7 @@ mod tests {
     use super::*;
 
     fn paper() -> StateSpace {
-        crate::sim::paper_model()
+        crate::model::paper_model()
     }
 
     #[test]
@@ -210,9 +236,45 @@ mod tests {
     fn apply_adds_delta_times_e() {
         let model = paper();
         let dir = FaultDirection::a_row1(&model).unwrap();
-        let f = dir.apply(&model, 0.2);
+        let f = dir.apply(&model, 0.2).unwrap();
         assert!((f.a()[(0, 0)] - 0.0).abs() < 1e-15 && (f.a()[(0, 1)] - 0.5).abs() < 1e-15);
         let h = f.markov(2);
         assert!((h.h[2][(0, 0)] - (-1.2 + 0.2)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn apply_reports_what_it_cannot_build() {
+        let model = paper();
+        let dir = FaultDirection::a_row1(&model).unwrap();
+        let err = dir.apply(&model, f64::NAN).unwrap_err();
+        assert!(
+            matches!(err, ModelError::NonFinite { row: 0, col: 0, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("a_row1"), "{err}");
+        // A finite δ whose δ·E overflows (E = 2 on A(0, 0)).
+        let twice = FaultDirection::new(
+            "a11x2",
+            FaultTarget::A,
+            DMatrix::from_row_slice(2, 2, &[2.0, 0.0, 0.0, 0.0]),
+            &model,
+        )
+        .unwrap();
+        let err = twice.apply(&model, f64::MAX).unwrap_err();
+        assert!(matches!(err, ModelError::NonFinite { .. }), "{err}");
+        // A direction made for a three-state model does not fit the paper's.
+        let wrong = FaultDirection {
+            name: "a3".into(),
+            target: FaultTarget::A,
+            e: DMatrix::identity(3, 3),
+        };
+        assert!(matches!(
+            wrong.apply(&model, 0.1),
+            Err(ModelError::Shape {
+                got_rows: 3,
+                want_rows: 2,
+                ..
+            })
+        ));
     }
 }

@@ -371,12 +371,26 @@ impl Markov {
     }
 }
 
+/// The paper's nominal model (eq. 17): A = [[−0.2, 0.3], [1, 0]], B = [1, 0]ᵀ,
+/// C = [1, −1], D = 0. The fixture of the tests, examples and benchmarks; its
+/// excitation is [`crate::excitation::PAPER_INPUTS`].
+pub fn paper_model() -> StateSpace {
+    StateSpace::new(
+        DMatrix::from_row_slice(2, 2, &[-0.2, 0.3, 1.0, 0.0]),
+        DMatrix::from_row_slice(2, 1, &[1.0, 0.0]),
+        DMatrix::from_row_slice(1, 2, &[1.0, -1.0]),
+        DMatrix::zeros(1, 1),
+    )
+    // Invariant: fixed 2×2, 2×1, 1×2, 1×1 matrices of finite entries, a valid model.
+    .expect("the paper model is well formed")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn paper() -> StateSpace {
-        crate::sim::paper_model()
+        paper_model()
     }
 
     #[test]

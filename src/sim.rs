@@ -6,15 +6,20 @@
 //! x(k+1) = A(k) x(k) + B(k) u(k) + w(k), where (A, B, C)(k) include the faults active at
 //! k. An A or B fault starting at k₀ therefore first shows in y(k₀ + 1); a C fault in y(k₀).
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+use crate::error::ModelError;
 use crate::excitation::{Excitation, ExcitationError, InputGenerator};
 use crate::fault::FaultDirection;
 use crate::model::StateSpace;
+
+/// The paper's nominal model (eq. 17), owned by [`crate::model`] so that the tests of the
+/// lower modules need not import `sim`; re-exported here where plants are built.
+pub use crate::model::paper_model;
 
 /// Gaussian noise levels (standard deviations); zero means none.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -69,6 +74,17 @@ pub enum PlantError {
         /// Measurement std.
         measurement: f64,
     },
+    /// A fault direction does not fit the nominal model, or δ along it (with the other
+    /// faults in force then) makes a model that is not finite.
+    #[error("fault '{fault}' at delta {delta}: {source}")]
+    Fault {
+        /// Direction.
+        fault: String,
+        /// Magnitude.
+        delta: f64,
+        /// Why the faulty model is not valid.
+        source: ModelError,
+    },
     /// A scheduled fault ends before it starts.
     #[error("scheduled fault '{fault}' ends at {end} before it starts at {start}")]
     Schedule {
@@ -101,7 +117,8 @@ impl Plant {
     /// A plant at x(0) = 0 with no fault active.
     ///
     /// # Errors
-    /// [`PlantError::Excitation`] or [`PlantError::Noise`].
+    /// [`PlantError::Excitation`], [`PlantError::Noise`], or [`PlantError::Fault`] when a
+    /// direction does not fit the nominal model.
     pub fn new(
         nominal: StateSpace,
         directions: Vec<FaultDirection>,
@@ -115,6 +132,14 @@ impl Plant {
                 process: noise.process_std,
                 measurement: noise.measurement_std,
             });
+        }
+        for dir in &directions {
+            dir.apply(&nominal, 0.0)
+                .map_err(|source| PlantError::Fault {
+                    fault: dir.name.clone(),
+                    delta: 0.0,
+                    source,
+                })?;
         }
         let input = InputGenerator::new(excitation, nominal.n_inputs(), seed)?;
         let n = nominal.n_states();
@@ -137,7 +162,9 @@ impl Plant {
     /// Script faults; each entry sets its δ at `start` and clears it at `end`.
     ///
     /// # Errors
-    /// [`PlantError::UnknownDirection`], [`PlantError::NonFiniteDelta`], [`PlantError::Schedule`].
+    /// [`PlantError::UnknownDirection`], [`PlantError::NonFiniteDelta`],
+    /// [`PlantError::Schedule`], or [`PlantError::Fault`] when a model the schedule passes
+    /// through is not finite.
     pub fn with_schedule(mut self, schedule: &[ScheduledFault]) -> Result<Self, PlantError> {
         for entry in schedule {
             let idx = self.direction_index(&entry.fault)?;
@@ -153,6 +180,7 @@ impl Plant {
             }
             self.schedule.push((idx, entry.clone()));
         }
+        self.check_ahead(&self.deltas)?;
         Ok(self)
     }
 
@@ -178,28 +206,69 @@ impl Plant {
     /// Set δ along a direction from the next sample on.
     ///
     /// # Errors
-    /// [`PlantError::UnknownDirection`], [`PlantError::NonFiniteDelta`].
+    /// [`PlantError::UnknownDirection`], [`PlantError::NonFiniteDelta`], or
+    /// [`PlantError::Fault`] when δ, with the other faults now in force or later
+    /// scheduled, makes a model that is not finite; the plant is then left as it was.
     pub fn set_fault(&mut self, name: &str, delta: f64) -> Result<(), PlantError> {
         let idx = self.direction_index(name)?;
         if !delta.is_finite() {
             return Err(PlantError::NonFiniteDelta(delta));
         }
-        self.set_delta(idx, delta);
+        if self.deltas[idx] == delta {
+            return Ok(());
+        }
+        let mut deltas = self.deltas.clone();
+        deltas[idx] = delta;
+        let model = self.model_for(&deltas)?;
+        self.check_ahead(&deltas)?;
+        self.current = model;
+        self.deltas = deltas;
         Ok(())
     }
 
-    fn set_delta(&mut self, idx: usize, delta: f64) {
-        if self.deltas[idx] == delta {
-            return;
-        }
-        self.deltas[idx] = delta;
+    /// The nominal model with δ along each direction (in order; zeros skipped).
+    fn model_for(&self, deltas: &[f64]) -> Result<StateSpace, PlantError> {
         let mut model = self.nominal.clone();
-        for (dir, &d) in self.directions.iter().zip(&self.deltas) {
-            if d != 0.0 {
-                model = dir.apply(&model, d);
+        for (dir, &delta) in self.directions.iter().zip(deltas) {
+            if delta != 0.0 {
+                model = dir
+                    .apply(&model, delta)
+                    .map_err(|source| PlantError::Fault {
+                        fault: dir.name.clone(),
+                        delta,
+                        source,
+                    })?;
             }
         }
-        self.current = model;
+        Ok(model)
+    }
+
+    /// Check every model the schedule will put in force from sample k on, starting from
+    /// `deltas` and applying the entries of each sample as [`Plant::step`] does. With
+    /// this check in [`Plant::with_schedule`] and [`Plant::set_fault`] (the only other
+    /// changes of δ), no scheduled change in `step` can give an invalid model.
+    fn check_ahead(&self, deltas: &[f64]) -> Result<(), PlantError> {
+        let mut times: Vec<u64> = self
+            .schedule
+            .iter()
+            .flat_map(|(_, e)| std::iter::once(e.start).chain(e.end))
+            .filter(|&t| t >= self.k)
+            .collect();
+        times.sort_unstable();
+        times.dedup();
+        let mut deltas = deltas.to_vec();
+        for t in times {
+            for (idx, entry) in &self.schedule {
+                if entry.start == t {
+                    deltas[*idx] = entry.delta;
+                } else if entry.end == Some(t) {
+                    deltas[*idx] = 0.0;
+                }
+            }
+            // Only the validity is needed here; the model is rebuilt when the time comes.
+            self.model_for(&deltas)?;
+        }
+        Ok(())
     }
 
     /// The next sample index k.
@@ -230,14 +299,25 @@ impl Plant {
     /// Produce sample k into `u` (m) and `y` (l); returns k.
     pub fn step(&mut self, u: &mut [f64], y: &mut [f64]) -> u64 {
         let k = self.k;
-        for e in 0..self.schedule.len() {
-            let (idx, ref entry) = self.schedule[e];
-            if entry.start == k {
-                let delta = entry.delta;
-                self.set_delta(idx, delta);
+        let mut changed = false;
+        for (idx, entry) in &self.schedule {
+            let delta = if entry.start == k {
+                entry.delta
             } else if entry.end == Some(k) {
-                self.set_delta(idx, 0.0);
-            }
+                0.0
+            } else {
+                continue;
+            };
+            changed |= self.deltas[*idx] != delta;
+            self.deltas[*idx] = delta;
+        }
+        if changed {
+            // Invariant: `check_ahead` (run by `with_schedule` and `set_fault`, the only
+            // other changes of δ) built the models of every later scheduled sample from
+            // the δ then in force, this one included, and found them valid.
+            self.current = self
+                .model_for(&self.deltas)
+                .expect("check_ahead validated every scheduled model");
         }
         self.input.next_into(u);
         self.current.step(&mut self.x, u, y, &mut self.scratch);
@@ -269,21 +349,10 @@ impl Plant {
     }
 }
 
-/// Convenience: the nominal paper model (eq. 17).
-pub fn paper_model() -> StateSpace {
-    StateSpace::new(
-        DMatrix::from_row_slice(2, 2, &[-0.2, 0.3, 1.0, 0.0]),
-        DMatrix::from_row_slice(2, 1, &[1.0, 0.0]),
-        DMatrix::from_row_slice(1, 2, &[1.0, -1.0]),
-        DMatrix::zeros(1, 1),
-    )
-    .expect("the paper model is well formed")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fault::FaultDirection;
+    use nalgebra::DMatrix;
 
     fn plant(seed: u64, noise: f64) -> Plant {
         let model = paper_model();
@@ -343,5 +412,84 @@ mod tests {
             plant(1, 0.0).set_fault("a_row1", f64::NAN),
             Err(PlantError::NonFiniteDelta(_))
         ));
+    }
+
+    #[test]
+    fn faults_that_give_no_valid_model_are_refused() {
+        // Two directions on A(0, 0): each alone at f64::MAX is finite, both overflow.
+        let model = paper_model();
+        let a11 = FaultDirection::new(
+            "a11",
+            crate::fault::FaultTarget::A,
+            DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]),
+            &model,
+        )
+        .unwrap();
+        let dirs = vec![FaultDirection::a_row1(&model).unwrap(), a11];
+        let make = || {
+            Plant::new(
+                model.clone(),
+                dirs.clone(),
+                Excitation::Uniform {
+                    low: 0.0,
+                    high: 1.0,
+                },
+                Noise::default(),
+                1,
+            )
+            .unwrap()
+        };
+        let mut p = make();
+        p.set_fault("a_row1", f64::MAX).unwrap();
+        let before = p.current().clone();
+        assert!(matches!(
+            p.set_fault("a11", f64::MAX),
+            Err(PlantError::Fault { ref fault, .. }) if fault == "a11"
+        ));
+        // Refused: the plant is as it was.
+        assert_eq!((p.deltas(), p.current()), (&[f64::MAX, 0.0][..], &before));
+        let at = |fault: &str, start, end| ScheduledFault {
+            fault: fault.into(),
+            start,
+            end,
+            delta: f64::MAX,
+        };
+        // A schedule that puts both in force at once.
+        assert!(matches!(
+            make().with_schedule(&[at("a_row1", 2, None), at("a11", 5, None)]),
+            Err(PlantError::Fault { .. })
+        ));
+        // One that never does is accepted, but a fault set now that would meet a later
+        // scheduled one is refused before the schedule gets there.
+        let mut p = make()
+            .with_schedule(&[at("a_row1", 2, Some(4)), at("a11", 5, None)])
+            .unwrap();
+        assert!(matches!(
+            p.set_fault("a11", f64::MAX),
+            Err(PlantError::Fault { .. })
+        ));
+        let (mut u, mut y) = ([0.0], [0.0]);
+        for _ in 0..8 {
+            p.step(&mut u, &mut y);
+        }
+        assert_eq!(p.deltas(), [0.0, f64::MAX]);
+        // A direction made for another model is refused at construction.
+        let wrong = FaultDirection {
+            name: "a3".into(),
+            target: crate::fault::FaultTarget::A,
+            e: DMatrix::identity(3, 3),
+        };
+        let err = Plant::new(
+            model.clone(),
+            vec![wrong],
+            Excitation::Uniform {
+                low: 0.0,
+                high: 1.0,
+            },
+            Noise::default(),
+            1,
+        )
+        .unwrap_err();
+        assert!(matches!(err, PlantError::Fault { .. }), "{err}");
     }
 }

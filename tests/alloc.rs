@@ -177,7 +177,8 @@ fn sliding_path_allocates_nothing(n: usize, m: usize, l: usize, i: usize, j: usi
     let e = DMatrix::from_fn(n, n, |r, c| if r == 0 && c == 0 { 1.0 } else { 0.0 });
     let faulty = FaultDirection::new("a11", markov_fdi::fault::FaultTarget::A, e, &model)
         .unwrap()
-        .apply(&model, 0.05);
+        .apply(&model, 0.05)
+        .unwrap();
     let settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
     let mut settings_refresh = settings.clone();
     settings_refresh.tracking.refresh_interval = 50;

@@ -355,7 +355,7 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
         let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let bound = if sign > 0.0 { hi } else { -lo };
         let delta = sign * rng.random_range(0.1..0.9 * bound);
-        let model = dirs[d].apply(&config.model, delta);
+        let model = dirs[d].apply(&config.model, delta).unwrap();
         let mut plant = Plant::new(
             model,
             vec![],

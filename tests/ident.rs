@@ -165,6 +165,7 @@ fn faulty_markov(delta: f64, k: usize) -> markov_fdi::Markov {
     FaultDirection::a_row1(&model)
         .unwrap()
         .apply(&model, delta)
+        .unwrap()
         .markov(k)
 }
 
@@ -200,7 +201,10 @@ fn table_ii_direction_and_identification() {
         // Identify from a fresh 23-sample random window of the faulty plant.
         if delta <= 3.0 + 1e-9 {
             let model = paper_model();
-            let faulty = FaultDirection::a_row1(&model).unwrap().apply(&model, delta);
+            let faulty = FaultDirection::a_row1(&model)
+                .unwrap()
+                .apply(&model, delta)
+                .unwrap();
             let u: Vec<f64> = (0..23).map(|_| rng.random_range(0.0..1.0)).collect();
             let data = simulate_siso(&faulty, &u);
             let got = id
@@ -495,7 +499,10 @@ fn non_finite_data_is_an_error() {
 fn exploding_data_is_a_dynamic_range_error_not_a_model() {
     // δ = 4: the output grows ~1e15 over the 23-sample window.
     let model = paper_model();
-    let faulty = FaultDirection::a_row1(&model).unwrap().apply(&model, 4.0);
+    let faulty = FaultDirection::a_row1(&model)
+        .unwrap()
+        .apply(&model, 4.0)
+        .unwrap();
     let mut rng = rng(1);
     let u: Vec<f64> = (0..23).map(|_| rng.random_range(0.0..1.0)).collect();
     let data = simulate_siso(&faulty, &u);
@@ -632,7 +639,7 @@ fn compare_on_stream(j: usize, sigma: f64, hold: usize, slides: usize) -> Stream
         if last_change + big_t <= k + 1 {
             out.one_system.push(diff);
             if sigma > 0.0 {
-                let truth = dir.apply(&nominal, delta).markov(8);
+                let truth = dir.apply(&nominal, delta).unwrap().markov(8);
                 out.error_tracked.push(truth.max_abs_diff(&tracked, 1));
                 out.error_batch.push(truth.max_abs_diff(&reference, 1));
             }
@@ -752,7 +759,8 @@ fn sliding_sends_unstable_windows_to_the_batch_path() {
     let nominal = paper_model();
     let faulty = FaultDirection::a_row1(&nominal)
         .unwrap()
-        .apply(&nominal, 3.0);
+        .apply(&nominal, 3.0)
+        .unwrap();
     let mut sliding = SlidingIdentifier::new(paper_settings(Order::Fixed(2))).unwrap();
     let mut batch = Identifier::new(paper_settings(Order::Fixed(2))).unwrap();
     let mut rng = rng(9);

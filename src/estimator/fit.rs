@@ -640,7 +640,8 @@ mod tests {
     use super::*;
     use crate::excitation::Excitation;
     use crate::ident::{IdentSettings, Identifier, Order};
-    use crate::sim::{Noise, Plant, paper_model};
+    use crate::model::paper_model;
+    use crate::sim::{Noise, Plant};
     use crate::window::SampleRows;
     use nalgebra::DVector;
     use rand::{Rng, SeedableRng};
@@ -814,7 +815,7 @@ mod tests {
                 let (h, g) = fitter.markov_and_derivative(d, delta);
                 let (h, g) = (h.to_vec(), g.to_vec());
                 // h agrees with the model's own Markov parameters.
-                let want = dir.apply(&model, delta).markov(k_max);
+                let want = dir.apply(&model, delta).unwrap().markov(k_max);
                 for k in 1..=k_max {
                     assert!((&h[k - 1] - &want.h[k]).amax() < 1e-12 * want.h[k].amax().max(1.0));
                 }

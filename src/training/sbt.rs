@@ -129,7 +129,9 @@ impl Simulator {
         delta: f64,
         seed: u64,
     ) -> Result<&Markov, IdentError> {
-        let model = direction.apply(&self.nominal, delta);
+        let model = direction
+            .apply(&self.nominal, delta)
+            .map_err(|e| IdentError::Settings(e.to_string()))?;
         let mut plant = Plant::new(
             model,
             Vec::new(),
@@ -191,7 +193,11 @@ mod tests {
         let sweep = sim.sweep(&spec.direction, &deltas, 3);
         assert!(sweep.skipped.is_empty());
         for p in &sweep.patterns {
-            let exact = spec.direction.apply(&config.model, p.delta).markov(5);
+            let exact = spec
+                .direction
+                .apply(&config.model, p.delta)
+                .unwrap()
+                .markov(5);
             let mut want = Vec::new();
             features_into(&exact, 5, &mut want);
             for (a, b) in p.features.iter().zip(&want) {
