@@ -8,7 +8,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use super::{EpochRecord, MinMax, Mlp, NnError, StopReason, TrainConfig, TrainReport, dot};
+use super::mlp::{MinMax, dot};
+use super::{EpochRecord, Mlp, NnError, StopReason, TrainConfig, TrainReport};
 
 /// Fewest training patterns left after the validation split.
 const MIN_TRAIN: usize = 2;

@@ -382,10 +382,7 @@ fn markov_error_covariance_has_rank_n_m_plus_l() {
         // Rank n(m + l) = 4: the doc's "fifth eigenvalue over 1000 times below the fourth"
         // (measured 1.2e3 at δ = 0.42, next to the instability, 5e3..2e6 elsewhere). The
         // runs are seeded, so the figures reproduce; the bound is the doc's claim.
-        assert!(
-            eig[3] > 1000.0 * eig[4],
-            "δ = {delta}: eigenvalues {eig:?}"
-        );
+        assert!(eig[3] > 1000.0 * eig[4], "δ = {delta}: eigenvalues {eig:?}");
         // Isotropy inside that space: 0.99..1.19 measured away from the instability, 2.66
         // at δ = 0.42. A variance from 2000 runs has a relative sd of √(2/2000) ≈ 3 %, so
         // the bands sit 3 sd or more outside the measured values.
