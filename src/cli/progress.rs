@@ -1,15 +1,20 @@
 //! A one-line progress bar on stderr while a network trains (only on a terminal; in
-//! pipes and CI the per-direction summary lines are enough).
+//! pipes and CI the per-direction summary lines are enough), drawn by `indicatif`.
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use markov_fdi::nn::EpochRecord;
 
-/// Draws `[#####.....] epoch e/max  mse …` in place.
+/// `  {name} [#####.....] epoch e/max  mse …  val …  mu …`, 30 cells wide.
+const TEMPLATE: &str = "  {prefix} [{bar:30}] epoch {pos:>4}/{len}  {msg}";
+
+/// One bar per fault direction, redrawn in place.
 pub struct Progress {
     enabled: bool,
-    max_epochs: usize,
-    last_drawn: usize,
+    max_epochs: u64,
+    style: ProgressStyle,
+    bar: Option<ProgressBar>,
 }
 
 impl Progress {
@@ -17,41 +22,63 @@ impl Progress {
     pub fn new(max_epochs: usize, quiet: bool) -> Self {
         Self {
             enabled: !quiet && std::io::stderr().is_terminal(),
-            max_epochs: max_epochs.max(1),
-            last_drawn: usize::MAX,
+            max_epochs: max_epochs.max(1) as u64,
+            // Invariant: TEMPLATE is a constant (parsed by the test below).
+            style: ProgressStyle::with_template(TEMPLATE)
+                .expect("the progress template is valid")
+                .progress_chars("#."),
+            bar: None,
         }
     }
 
-    /// Redraw for one epoch.
+    /// Redraw for one epoch of direction `name`.
     pub fn update(&mut self, name: &str, rec: &EpochRecord) {
-        if !self.enabled || rec.epoch == self.last_drawn {
+        if !self.enabled {
             return;
         }
-        self.last_drawn = rec.epoch;
-        const WIDTH: usize = 30;
-        let filled = (rec.epoch * WIDTH / self.max_epochs).min(WIDTH);
+        let bar = self.bar.get_or_insert_with(|| {
+            let bar =
+                ProgressBar::with_draw_target(Some(self.max_epochs), ProgressDrawTarget::stderr())
+                    .with_style(self.style.clone())
+                    .with_prefix(name.to_string());
+            bar.set_position(0);
+            bar
+        });
         let val = rec
             .val_mse
             .map_or(String::new(), |v| format!("  val {v:.2e}"));
-        let mut err = std::io::stderr().lock();
-        let _ = write!(
-            err,
-            "\r  {name} [{}{}] epoch {:>4}/{}  mse {:.2e}{val}  mu {:.0e}   ",
-            "#".repeat(filled),
-            ".".repeat(WIDTH - filled),
-            rec.epoch,
-            self.max_epochs,
-            rec.train_mse,
-            rec.mu
-        );
-        let _ = err.flush();
+        bar.set_message(format!("mse {:.2e}{val}  mu {:.0e}", rec.train_mse, rec.mu));
+        bar.set_position(rec.epoch as u64);
     }
 
-    /// End the bar's line.
+    /// End the bar's line where it stands (the next [`Progress::update`] starts a new bar).
     pub fn finish(&mut self) {
-        if self.enabled && self.last_drawn != usize::MAX {
-            eprintln!();
+        if let Some(bar) = self.bar.take() {
+            bar.abandon();
         }
-        self.last_drawn = usize::MAX;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn template_parses() {
+        assert!(ProgressStyle::with_template(TEMPLATE).is_ok());
+    }
+
+    #[test]
+    fn quiet_bar_draws_nothing() {
+        let mut p = Progress::new(10, true);
+        let rec = EpochRecord {
+            epoch: 1,
+            train_mse: 1e-3,
+            val_mse: None,
+            mu: 1e-3,
+        };
+        p.update("a_row1", &rec);
+        assert!(p.bar.is_none());
+        p.finish();
     }
 }
