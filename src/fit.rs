@@ -67,7 +67,7 @@ pub fn vaf<S: Samples + ?Sized>(data: &S, start: usize, simulated: &[Vec<f64>]) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::paper_model;
+    use crate::model::paper_model;
     use crate::window::SampleRows;
 
     #[test]

@@ -128,7 +128,7 @@ fn the_counter_counts() {
 #[test]
 fn estimator_pipeline_allocates_nothing_per_sample() {
     use markov_fdi::estimator::pipeline::Estimator;
-    use markov_fdi::estimator::train::train_model;
+    use markov_fdi::training::train::train_model;
     // Two directions so that isolation and its margin run too.
     let config = common::paper_toml()
         .push(
@@ -179,7 +179,8 @@ fn sliding_path_allocates_nothing(n: usize, m: usize, l: usize, i: usize, j: usi
     let e = DMatrix::from_fn(n, n, |r, c| if r == 0 && c == 0 { 1.0 } else { 0.0 });
     let faulty = FaultDirection::new("a11", markov_fdi::fault::FaultTarget::A, e, &model)
         .unwrap()
-        .apply(&model, 0.05);
+        .apply(&model, 0.05)
+        .unwrap();
     let settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
     let mut settings_refresh = settings.clone();
     settings_refresh.tracking.refresh_interval = 50;

@@ -7,12 +7,13 @@ mod common;
 use common::{paper_toml, schedule, table};
 
 use markov_fdi::config::Config;
+use markov_fdi::estimator::features::features_into;
 use markov_fdi::estimator::model_file::{FaultModel, ModelFileError};
 use markov_fdi::estimator::pipeline::Estimator;
-use markov_fdi::estimator::sbt::{Simulator, features_into, window_seed};
-use markov_fdi::estimator::train::{ModelBuildError, TrainError, train_model};
 use markov_fdi::message::{Estimate, HealthState};
 use markov_fdi::nn::StopReason;
+use markov_fdi::training::sbt::{Simulator, window_seed};
+use markov_fdi::training::train::{ModelBuildError, TrainError, train_model};
 use serde_json::Value;
 
 fn trained(config: &Config) -> FaultModel {
@@ -329,7 +330,7 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
         let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let bound = if sign > 0.0 { hi } else { -lo };
         let delta = sign * rng.random_range(0.1..0.9 * bound);
-        let model = dirs[d].apply(&config.model, delta);
+        let model = dirs[d].apply(&config.model, delta).unwrap();
         let mut plant = Plant::new(
             model,
             vec![],

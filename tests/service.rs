@@ -13,7 +13,6 @@ use std::time::Duration;
 
 use markov_fdi::config::Config;
 use markov_fdi::estimator::model_file::FaultModel;
-use markov_fdi::estimator::train::train_model;
 use markov_fdi::message::{
     DiagnoserStatus, Estimate, FaultAck, HealthState, PlantCounters, PlantStatus,
 };
@@ -21,6 +20,7 @@ use markov_fdi::service::client::{Client, QueryError, parse_estimates};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
+use markov_fdi::training::train::train_model;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 use tokio_util::sync::CancellationToken;

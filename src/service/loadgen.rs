@@ -606,7 +606,6 @@ pub fn time_push(
         }
         per.push(t.elapsed().as_secs_f64() * 1e6 / n as f64);
     }
-    drop(step);
     if refused > 0 {
         return Err(ServiceError::Config(format!(
             "the push timing is void: the estimator refused {refused} simulated samples"
