@@ -205,7 +205,7 @@ fn svd_step(c: &mut Criterion) {
 /// residue, detection, model-based fit of every direction, network) with the paper's
 /// window, for one fault direction and for four.
 fn estimator(c: &mut Criterion) {
-    use markov_fdi::config::{Config, PAPER_TOML};
+    use markov_fdi::config::{Config, PAPER_TOML, Training};
     use markov_fdi::estimator::pipeline::Estimator;
     use markov_fdi::training::train::train_model;
     let four = PAPER_TOML.replace(
@@ -220,8 +220,12 @@ fn estimator(c: &mut Criterion) {
         ("paper_1_direction", PAPER_TOML.to_string()),
         ("paper_4_directions", four),
     ] {
-        let mut config = Config::from_toml(&text).expect("valid config");
-        config.training.points = 60;
+        let config = Config::from_toml(&text).expect("valid config");
+        let training = Training {
+            points: 60,
+            ..config.training().clone()
+        };
+        let config = config.with_training(training).expect("valid training");
         let model = train_model(&config, |_, _| {}).expect("trains");
         let mut est = Estimator::new(&config, &model).expect("fits the config");
         let mut plant = config.plant(1).expect("valid plant");

@@ -8,8 +8,9 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicIsize, Ordering};
 
-use markov_fdi::config::Config;
+use markov_fdi::config::{Config, Detection, Training};
 use markov_fdi::estimator::pipeline::Estimator;
+use markov_fdi::ident::IdentSettings;
 use markov_fdi::training::train::train_model;
 
 struct Counting;
@@ -43,14 +44,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("| window | T | heap bytes per plant |");
     println!("|---|---|---|");
     for columns in [16usize, 100, 1000] {
-        let mut config = Config::paper();
-        config.ident.columns = columns;
-        config.training.points = 40;
-        config.training.heldout_points = 10;
-        config.detection.calibration_windows = 2000;
+        // Small training and calibration runs: the memory of a plant does not depend
+        // on them.
+        let paper = Config::paper();
+        let ident = IdentSettings {
+            columns,
+            ..paper.ident().clone()
+        };
+        let training = Training {
+            points: 40,
+            heldout_points: 10,
+            ..paper.training().clone()
+        };
+        let detection = Detection {
+            false_alarm: 5e-3,
+            calibration_windows: 2000,
+            ..paper.detection().clone()
+        };
+        let config = paper
+            .with_ident(ident)?
+            .with_training(training)?
+            .with_detection(detection)?;
         let model = train_model(&config, |_, _| {})?;
         let mut plant = config.plant(1)?;
-        let big_t = config.ident.window_len();
+        let big_t = config.ident().window_len();
         let samples = plant.run(big_t + 50);
         let before = LIVE.load(Ordering::Relaxed);
         let mut estimators = Vec::with_capacity(PLANTS);

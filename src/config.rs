@@ -237,31 +237,33 @@ impl Default for Detection {
     }
 }
 
-/// A validated configuration.
+/// A validated configuration: built only by [`Config::from_toml`] (or
+/// [`Config::paper`]) and changed only through the `with_*` builders, each of which
+/// validates again, so that a `Config` in hand is always a valid one.
 #[derive(Debug, Clone)]
 pub struct Config {
     /// Plant name (the key in topics).
-    pub name: String,
+    name: String,
     /// The nominal model.
-    pub model: StateSpace,
+    model: StateSpace,
     /// Fault directions.
-    pub faults: Vec<FaultSpec>,
+    faults: Vec<FaultSpec>,
     /// Identification settings (sizes, order, tolerance).
-    pub ident: IdentSettings,
+    ident: IdentSettings,
     /// K, the number of Markov parameters compared.
-    pub markov: usize,
+    markov: usize,
     /// Input signal.
-    pub excitation: Excitation,
+    excitation: Excitation,
     /// Noise levels.
-    pub noise: Noise,
+    noise: Noise,
     /// Seed of the simulation.
-    pub seed: u64,
+    seed: u64,
     /// Scripted faults.
-    pub schedule: Vec<ScheduledFault>,
+    schedule: Vec<ScheduledFault>,
     /// SBT sweep and network training.
-    pub training: Training,
+    training: Training,
     /// Threshold calibration.
-    pub detection: Detection,
+    detection: Detection,
 }
 
 /// How far out the stable-interval search looks, in units of δ.
@@ -425,10 +427,8 @@ impl Config {
             ill_separated: id.tracking.ill_separated,
             refresh_interval: id.tracking.refresh_interval,
         };
-        ident.validate()?;
         raw.excitation.validate(model.n_inputs())?;
-        validate_training(&raw.training, &raw.detection)?;
-        let config = Self {
+        Self {
             name: p.name,
             model,
             faults,
@@ -440,13 +440,133 @@ impl Config {
             schedule: raw.schedule,
             training: raw.training,
             detection: raw.detection,
-        };
-        for s in &config.schedule {
-            config.check_delta(&s.fault, s.delta)?;
+        }
+        .validated()
+    }
+
+    /// The checks every configuration passes, after parsing or after a `with_*` change.
+    fn validated(mut self) -> Result<Self, ConfigError> {
+        if self.ident.n_inputs != self.model.n_inputs()
+            || self.ident.n_outputs != self.model.n_outputs()
+        {
+            return Err(ConfigError::Invalid {
+                key: "identification".into(),
+                message: format!(
+                    "settings for {} inputs and {} outputs, the plant has {} and {}",
+                    self.ident.n_inputs,
+                    self.ident.n_outputs,
+                    self.model.n_inputs(),
+                    self.model.n_outputs()
+                ),
+            });
+        }
+        self.ident.validate()?;
+        validate_training(&self.training, &self.detection)?;
+        for s in &self.schedule {
+            self.check_delta(&s.fault, s.delta)?;
         }
         // Builds the plant once to check noise and schedule.
-        config.plant(config.seed)?;
-        Ok(config)
+        self.plant(self.seed)?;
+        Ok(self)
+    }
+
+    /// Plant name (the key in topics).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The nominal model.
+    pub fn model(&self) -> &StateSpace {
+        &self.model
+    }
+
+    /// Fault directions, in the order of the file.
+    pub fn faults(&self) -> &[FaultSpec] {
+        &self.faults
+    }
+
+    /// Identification settings (sizes, order, tolerance, path).
+    pub fn ident(&self) -> &IdentSettings {
+        &self.ident
+    }
+
+    /// K, the number of Markov parameters compared.
+    pub fn markov(&self) -> usize {
+        self.markov
+    }
+
+    /// Input signal of the simulated plant.
+    pub fn excitation(&self) -> &Excitation {
+        &self.excitation
+    }
+
+    /// Noise levels of the simulated plant.
+    pub fn noise(&self) -> Noise {
+        self.noise
+    }
+
+    /// Seed of the simulation.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// Scripted faults of the simulated plant.
+    pub fn schedule(&self) -> &[ScheduledFault] {
+        &self.schedule
+    }
+
+    /// SBT sweep and network training.
+    pub fn training(&self) -> &Training {
+        &self.training
+    }
+
+    /// Threshold calibration.
+    pub fn detection(&self) -> &Detection {
+        &self.detection
+    }
+
+    /// The same configuration with another fault schedule.
+    ///
+    /// # Errors
+    /// [`ConfigError`] for an unknown direction or a δ outside its stable interval.
+    pub fn with_schedule(mut self, schedule: Vec<ScheduledFault>) -> Result<Self, ConfigError> {
+        self.schedule = schedule;
+        self.validated()
+    }
+
+    /// The same configuration with other identification settings (for the same plant
+    /// dimensions).
+    ///
+    /// # Errors
+    /// [`ConfigError`] for settings that cannot identify this plant.
+    pub fn with_ident(mut self, ident: IdentSettings) -> Result<Self, ConfigError> {
+        self.ident = ident;
+        self.validated()
+    }
+
+    /// The same configuration with other training settings.
+    ///
+    /// # Errors
+    /// [`ConfigError`] for invalid training settings.
+    pub fn with_training(mut self, training: Training) -> Result<Self, ConfigError> {
+        if training.margin != self.training.margin {
+            return Err(ConfigError::Invalid {
+                key: "training.margin".into(),
+                message: "it sets the fault ranges when the file is loaded: change it in the file"
+                    .into(),
+            });
+        }
+        self.training = training;
+        self.validated()
+    }
+
+    /// The same configuration with other calibration settings.
+    ///
+    /// # Errors
+    /// [`ConfigError`] for invalid detection settings.
+    pub fn with_detection(mut self, detection: Detection) -> Result<Self, ConfigError> {
+        self.detection = detection;
+        self.validated()
     }
 
     /// The paper's benchmark (`config/paper.toml`).
@@ -504,5 +624,56 @@ impl Config {
             seed,
         )?
         .with_schedule(&self.schedule)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_builders_validate_again() {
+        let paper = Config::paper();
+        let fault = |delta: f64| ScheduledFault {
+            fault: "a_row1".into(),
+            start: 5,
+            end: Some(10),
+            delta,
+        };
+        let ok = paper.clone().with_schedule(vec![fault(0.2)]).unwrap();
+        assert_eq!(ok.schedule().len(), 1);
+        let e = paper.clone().with_schedule(vec![fault(0.6)]).unwrap_err();
+        assert!(e.to_string().contains("stable interval"), "{e}");
+        let wrong_plant = IdentSettings::new(2, 1, 4, 16, Order::Fixed(2));
+        let e = paper.clone().with_ident(wrong_plant).unwrap_err();
+        assert!(e.to_string().contains("the plant has 1 and 1"), "{e}");
+        let too_high = IdentSettings {
+            order: Order::Fixed(9),
+            ..paper.ident().clone()
+        };
+        assert!(paper.clone().with_ident(too_high).is_err());
+        let e = paper
+            .clone()
+            .with_training(Training {
+                margin: 0.2,
+                ..paper.training().clone()
+            })
+            .unwrap_err();
+        assert!(e.to_string().contains("training.margin"), "{e}");
+        let e = paper
+            .clone()
+            .with_detection(Detection {
+                calibration_windows: 100,
+                ..paper.detection().clone()
+            })
+            .unwrap_err();
+        assert!(e.to_string().contains("calibration_windows"), "{e}");
+        let fewer = paper
+            .with_training(Training {
+                points: 40,
+                ..Training::default()
+            })
+            .unwrap();
+        assert_eq!(fewer.training().points, 40);
     }
 }

@@ -137,7 +137,7 @@ fn fig8_in_the_papers_quasi_static_setting() {
 fn stream(config: &Config, model: &FaultModel, samples: usize, seed: u64) -> Vec<Estimate> {
     let mut plant = config.plant(seed).unwrap();
     let mut est = Estimator::new(config, model).unwrap();
-    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     (0..samples)
         .map(|_| {
@@ -303,8 +303,8 @@ fn four_direction_config(noise: f64, columns: usize) -> Config {
         .set("excitation.high", 0.5)
         .set("noise.measurement_std", noise)
         .config();
-    assert_eq!(config.noise.measurement_std, noise);
-    assert_eq!(config.ident.columns, columns);
+    assert_eq!(config.noise().measurement_std, noise);
+    assert_eq!(config.ident().columns, columns);
     config
 }
 
@@ -317,11 +317,15 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
     use markov_fdi::sim::Plant;
     use markov_fdi::window::SampleRows;
     use rand::Rng;
-    let dirs: Vec<_> = config.faults.iter().map(|f| f.direction.clone()).collect();
-    let ranges: Vec<(f64, f64)> = config.faults.iter().map(|f| f.range).collect();
+    let dirs: Vec<_> = config
+        .faults()
+        .iter()
+        .map(|f| f.direction.clone())
+        .collect();
+    let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
     let k_fit = fit_markov_count(config);
-    let mut fitter = MarkovFitter::new(&config.model, &dirs, &ranges, k_fit).unwrap();
-    let mut id = Identifier::new(config.ident.clone()).unwrap();
+    let mut fitter = MarkovFitter::new(config.model(), &dirs, &ranges, k_fit).unwrap();
+    let mut id = Identifier::new(config.ident().clone()).unwrap();
     let mut rng = common::rng(seed);
     let mut confusion = vec![vec![0usize; dirs.len()]; dirs.len()];
     for t in 0..trials {
@@ -330,12 +334,12 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
         let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let bound = if sign > 0.0 { hi } else { -lo };
         let delta = sign * rng.random_range(0.1..0.9 * bound);
-        let model = dirs[d].apply(&config.model, delta).unwrap();
+        let model = dirs[d].apply(config.model(), delta).unwrap();
         let mut plant = Plant::new(
             model,
             vec![],
-            config.excitation.clone(),
-            config.noise,
+            config.excitation().clone(),
+            config.noise(),
             window_seed(seed, t),
         )
         .unwrap();
@@ -387,7 +391,7 @@ fn noisy_paper() -> (Config, FaultModel) {
         .set("identification.columns", 100)
         .set("noise.measurement_std", 0.01)
         .config();
-    assert_eq!(config.noise.measurement_std, 0.01);
+    assert_eq!(config.noise().measurement_std, 0.01);
     let model = trained(&config);
     (config, model)
 }

@@ -64,18 +64,18 @@ struct Seen {
 
 /// Run `demo`.
 pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
-    let mut config = match &args.config {
+    let config = match &args.config {
         Some(p) => super::load_config(p)?,
         None => Config::from_toml(PAPER_TOML).context("built-in config")?,
     };
     let direction = config
-        .faults
+        .faults()
         .first()
         .context("the config has no [[fault]] direction")?
         .direction
         .name
         .clone();
-    let seg = args.segment.max(2 * config.ident.window_len() as u64);
+    let seg = args.segment.max(2 * config.ident().window_len() as u64);
     // δ = 0, 0.2, 0.35, 0 (stable magnitudes, eq. 27's shape).
     let plan = [0.0, 0.2, 0.35, 0.0];
     let segments: Vec<Segment> = plan
@@ -90,7 +90,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     for s in &segments {
         config.check_delta(&direction, s.delta)?;
     }
-    config.schedule = segments
+    let schedule = segments
         .iter()
         .filter(|s| s.delta != 0.0)
         .map(|s| ScheduledFault {
@@ -100,6 +100,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             delta: s.delta,
         })
         .collect();
+    let config = config.with_schedule(schedule)?;
     let total = segments.last().map_or(0, |s| s.end);
     let t0 = Instant::now();
     let model = match &args.model {
@@ -112,7 +113,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     eprintln!(
         "model ready in {:.1} s; plant '{}' runs {total} samples at {} Hz: {}",
         t0.elapsed().as_secs_f64(),
-        config.name,
+        config.name(),
         args.rate_hz,
         segments
             .iter()
@@ -121,10 +122,10 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             .join(", ")
     );
     let prefix = args.zenoh.prefix.clone();
-    let name = config.name.clone();
+    let name = config.name().to_string();
     let config = Arc::new(config);
     let model = Arc::new(model);
-    let t_window = config.ident.window_len() as u64;
+    let t_window = config.ident().window_len() as u64;
     let report = runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let mut watch = Client::new(session.clone(), &prefix)?.watch(&name).await?;
@@ -145,7 +146,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             session.clone(),
             name.clone(),
             (*config).clone(),
-            config.seed,
+            config.seed(),
             PlantOptions {
                 prefix: prefix.clone(),
                 rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),

@@ -68,7 +68,10 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
             args.rate_hz
         );
     }
-    let base = args.name.clone().unwrap_or_else(|| config.name.clone());
+    let base = args
+        .name
+        .clone()
+        .unwrap_or_else(|| config.name().to_string());
     let names: Vec<String> = if args.count <= 1 {
         vec![base]
     } else {
@@ -77,7 +80,7 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
     for n in &names {
         check_name("plant", n)?;
     }
-    let seed = args.seed.unwrap_or(config.seed);
+    let seed = args.seed.unwrap_or(config.seed());
     let opts = PlantOptions {
         prefix: args.zenoh.prefix.clone(),
         rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),

@@ -50,7 +50,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
             args.config.display()
         )
     })?;
-    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let text = std::fs::read_to_string(&args.data)
         .with_context(|| format!("cannot read data file {}", args.data.display()))?;
     let opts = DataOptions {

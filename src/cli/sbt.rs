@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::Args;
 
+use markov_fdi::ident::IdentSettings;
 use markov_fdi::training::sbt::{Simulator, grid};
 
 /// Arguments of `sbt`.
@@ -43,16 +44,18 @@ pub struct SbtArgs {
 pub fn run(args: &SbtArgs) -> anyhow::Result<()> {
     let mut config = super::load_config(&args.config)?;
     if let Some(tol) = args.rank_tolerance {
-        config.ident.rank_tolerance = tol;
-        config.ident.validate()?;
+        let ident = IdentSettings {
+            rank_tolerance: tol,
+            ..config.ident().clone()
+        };
+        config = config.with_ident(ident)?;
     }
-    let config = config;
     let spec = match &args.fault {
         Some(name) => config
             .fault(name)
             .with_context(|| format!("no fault direction '{name}' in the config"))?,
         None => config
-            .faults
+            .faults()
             .first()
             .context("the config has no [[fault]]")?,
     };
@@ -70,7 +73,7 @@ pub fn run(args: &SbtArgs) -> anyhow::Result<()> {
                 .collect()
         }
         Some(step) => bail!("--step {step} must be positive"),
-        None => grid(lo, hi, config.training.points),
+        None => grid(lo, hi, config.training().points),
     };
     let allow = args.allow_unstable || spec.allow_unstable;
     if let Some(bad) = deltas.iter().find(|&&d| !spec.stable.contains(d))
@@ -84,10 +87,10 @@ pub fn run(args: &SbtArgs) -> anyhow::Result<()> {
         );
     }
     let mut sim = Simulator::from_config(&config)?;
-    let sweep = sim.sweep(&spec.direction, &deltas, config.training.seed);
+    let sweep = sim.sweep(&spec.direction, &deltas, config.training().seed);
     let mut out = std::io::stdout().lock();
-    let k = config.markov;
-    let per = config.model.n_inputs() * config.model.n_outputs();
+    let k = config.markov();
+    let per = config.model().n_inputs() * config.model().n_outputs();
     if !args.json {
         write!(out, "{:>4} {:>8}", "row", "delta")?;
         for kk in 1..=k {

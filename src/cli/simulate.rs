@@ -29,14 +29,15 @@ pub struct SimulateArgs {
 /// Run `simulate`.
 pub fn run(args: &SimulateArgs) -> anyhow::Result<()> {
     let config = super::load_config(&args.config)?;
-    let seed = args.seed.unwrap_or(config.seed);
+    let seed = args.seed.unwrap_or(config.seed());
     let mut plant = config.plant(seed)?;
-    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let data = IoData::from_values(m, l, plant.run(args.samples))
         .context("simulated data have the plant's width")?;
     let header = format!(
         "# markov-fdi simulate: plant {}, seed {seed}, {} samples, {m} inputs then {l} outputs\n",
-        config.name, args.samples
+        config.name(),
+        args.samples
     );
     let body = data.to_text();
     match &args.out {

@@ -29,13 +29,16 @@ pub struct TrainArgs {
 /// Run `train`.
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let config = super::load_config(&args.config)?;
-    for f in &config.faults {
+    for f in config.faults() {
         eprintln!(
             "fault {}: {} SBT windows over delta in [{:.6}, {:.6}]",
-            f.direction.name, config.training.points, f.range.0, f.range.1
+            f.direction.name,
+            config.training().points,
+            f.range.0,
+            f.range.1
         );
     }
-    let mut bar = Progress::new(config.training.network.max_epochs, args.quiet);
+    let mut bar = Progress::new(config.training().network.max_epochs, args.quiet);
     let mut current = String::new();
     let model = train_model(&config, |name, rec| {
         if name != current {

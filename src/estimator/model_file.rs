@@ -213,7 +213,7 @@ impl FaultModel {
     /// # Errors
     /// [`ModelFileError`] naming the mismatch.
     pub fn check_against(&self, config: &Config) -> Result<(), ModelFileError> {
-        let nominal = config.model.to_rows();
+        let nominal = config.model().to_rows();
         for (name, a, b) in [
             ("A", &self.nominal.a, &nominal.a),
             ("B", &self.nominal.b, &nominal.b),
@@ -226,17 +226,19 @@ impl FaultModel {
                 )));
             }
         }
-        let want = config.markov * config.model.n_inputs() * config.model.n_outputs();
-        if self.features.count != want || self.features.k_max != config.markov {
+        let want = config.markov() * config.model().n_inputs() * config.model().n_outputs();
+        if self.features.count != want || self.features.k_max != config.markov() {
             return Err(ModelFileError::Features(format!(
                 "the file has {} features (K = {}), the config needs {want} (K = {})",
-                self.features.count, self.features.k_max, config.markov
+                self.features.count,
+                self.features.k_max,
+                config.markov()
             )));
         }
         let names = |v: Vec<&str>| v.join(", ");
         let file_names: Vec<&str> = self.directions.iter().map(|d| d.name.as_str()).collect();
         let config_names: Vec<&str> = config
-            .faults
+            .faults()
             .iter()
             .map(|f| f.direction.name.as_str())
             .collect();
@@ -247,7 +249,7 @@ impl FaultModel {
                 names(config_names)
             )));
         }
-        for (d, f) in self.directions.iter().zip(&config.faults) {
+        for (d, f) in self.directions.iter().zip(config.faults()) {
             if d.target != f.direction.target || !close(&d.e, &matrix_to_rows(&f.direction.e)) {
                 return Err(ModelFileError::Directions(format!(
                     "{} has another target or E",
@@ -255,21 +257,24 @@ impl FaultModel {
                 )));
             }
         }
-        if self.thresholds.path != config.ident.path {
+        if self.thresholds.path != config.ident().path {
             return Err(ModelFileError::Identification(format!(
                 "the thresholds were calibrated on the {} identification path, the config \
                  uses the {} path; retrain (`markov-fdi train`) or set \
                  [identification] path = \"{}\"",
                 self.thresholds.path.as_str(),
-                config.ident.path.as_str(),
+                config.ident().path.as_str(),
                 self.thresholds.path.as_str()
             )));
         }
         let id = &self.identification;
-        if id.block_rows != config.ident.block_rows || id.columns != config.ident.columns {
+        if id.block_rows != config.ident().block_rows || id.columns != config.ident().columns {
             return Err(ModelFileError::Identification(format!(
                 "i = {}, j = {} in the file, i = {}, j = {} in the config",
-                id.block_rows, id.columns, config.ident.block_rows, config.ident.columns
+                id.block_rows,
+                id.columns,
+                config.ident().block_rows,
+                config.ident().columns
             )));
         }
         Ok(())

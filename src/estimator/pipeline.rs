@@ -22,7 +22,7 @@ use crate::residue::Residue;
 /// standard error was validated with K = 2i = 8 on the paper plant (see
 /// [`crate::estimator::fit`]).
 pub fn fit_markov_count(config: &Config) -> usize {
-    config.markov.max(2 * config.ident.block_rows)
+    config.markov().max(2 * config.ident().block_rows)
 }
 
 /// Largest reported isolation margin (noise-free data make the ratio unbounded).
@@ -71,30 +71,34 @@ impl Estimator {
     /// # Errors
     /// [`EstimatorError`] when the model file does not fit the config.
     pub fn new(config: &Config, model: &FaultModel) -> Result<Self, EstimatorError> {
-        if config.faults.is_empty() {
+        if config.faults().is_empty() {
             return Err(EstimatorError::NoDirections);
         }
         model.check_against(config)?;
-        let identifier = SlidingIdentifier::new(config.ident.clone())?;
+        let identifier = SlidingIdentifier::new(config.ident().clone())?;
         let (m, l, k) = (
-            config.model.n_inputs(),
-            config.model.n_outputs(),
-            config.markov,
+            config.model().n_inputs(),
+            config.model().n_outputs(),
+            config.markov(),
         );
         let k_fit = fit_markov_count(config);
-        let directions: Vec<_> = config.faults.iter().map(|f| f.direction.clone()).collect();
-        let ranges: Vec<(f64, f64)> = config.faults.iter().map(|f| f.range).collect();
-        let fitter = MarkovFitter::new(&config.model, &directions, &ranges, k_fit)?;
+        let directions: Vec<_> = config
+            .faults()
+            .iter()
+            .map(|f| f.direction.clone())
+            .collect();
+        let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
+        let fitter = MarkovFitter::new(config.model(), &directions, &ranges, k_fit)?;
         Ok(Self {
             identifier,
-            nominal: config.model.markov(k_fit),
+            nominal: config.model().markov(k_fit),
             markov: Markov::new(l, m, k_fit),
             scratch: MarkovScratch::default(),
             residue: Residue::new(l, m, k),
             fitter,
             networks: model.directions.iter().map(|d| d.network.clone()).collect(),
             names: config
-                .faults
+                .faults()
                 .iter()
                 .map(|f| Arc::from(f.direction.name.as_str()))
                 .collect(),

@@ -353,7 +353,10 @@ impl Worker {
     /// estimates (one object, or one array for a batch) and the alarms.
     fn handle_payload(&mut self, plant: &PlantEntry, payload: &[u8]) {
         let stats = &plant.stats;
-        let (m, l) = (self.config.model.n_inputs(), self.config.model.n_outputs());
+        let (m, l) = (
+            self.config.model().n_inputs(),
+            self.config.model().n_outputs(),
+        );
         if !self.ensure_slot(plant, payload, m, l) {
             return;
         }
@@ -579,8 +582,8 @@ pub async fn run_diagnoser(
         senders,
         prefix: opts.prefix.clone(),
         enqueue_timeout: opts.enqueue_timeout,
-        m: config.model.n_inputs(),
-        l: config.model.n_outputs(),
+        m: config.model().n_inputs(),
+        l: config.model().n_outputs(),
     };
     let subscriber = session
         .declare_subscriber(keys::all_io(&opts.prefix))

@@ -332,7 +332,7 @@ pub async fn run_load(
             opts.plants, opts.rate_hz
         )));
     }
-    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let encoding = match opts.form {
         WireForm::Json => Encoding::APPLICATION_JSON,
         WireForm::Binary => wire::binary_encoding(),
@@ -581,8 +581,8 @@ pub fn time_push(
     round: Duration,
 ) -> Result<(f64, f64), ServiceError> {
     let mut est = Estimator::new(config, model)?;
-    let mut plant = config.plant(config.seed)?;
-    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let mut plant = config.plant(config.seed())?;
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     let mut k = 0u64;
     let mut refused = 0u64;

@@ -247,8 +247,8 @@ pub async fn run_plant(
         }
     }
     let (m, l) = (
-        runner.config.model.n_inputs(),
-        runner.config.model.n_outputs(),
+        runner.config.model().n_inputs(),
+        runner.config.model().n_outputs(),
     );
     let period = opts.rate_hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
     let mut ticker = period.map(tokio::time::interval);

@@ -52,23 +52,23 @@ fn upper_quantile(values: &mut [f64], q: f64) -> f64 {
 /// # Errors
 /// The first [`IdentError`] of a healthy window (healthy data must identify).
 pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
-    let det = &config.detection;
-    let mut identifier = SlidingIdentifier::new(config.ident.clone())?;
-    let tracked = config.ident.path == IdentPath::Tracked;
-    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let det = &config.detection();
+    let mut identifier = SlidingIdentifier::new(config.ident().clone())?;
+    let tracked = config.ident().path == IdentPath::Tracked;
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let big_t = identifier.window_len();
-    let nominal = config.model.markov(config.markov);
-    let mut markov = Markov::new(l, m, config.markov);
+    let nominal = config.model().markov(config.markov());
+    let mut markov = Markov::new(l, m, config.markov());
     let mut scratch = MarkovScratch::default();
-    let mut residue = Residue::new(l, m, config.markov);
+    let mut residue = Residue::new(l, m, config.markov());
     let mut cons = Vec::with_capacity(det.calibration_windows);
     let mut res = Vec::with_capacity(det.calibration_windows);
     for w in 0..det.calibration_windows {
         let mut plant = Plant::new(
-            config.model.clone(),
+            config.model().clone(),
             Vec::new(),
-            config.excitation.clone(),
-            config.noise,
+            config.excitation().clone(),
+            config.noise(),
             window_seed(det.seed, w),
         )
         .map_err(|e| IdentError::Settings(e.to_string()))?;
@@ -98,17 +98,19 @@ pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
         }),
         residue: upper_quantile(&mut res, half).max(RESIDUE_FLOOR * scale),
         windows: det.calibration_windows,
-        measurement_std: config.noise.measurement_std,
-        process_std: config.noise.process_std,
-        block_rows: config.ident.block_rows,
-        columns: config.ident.columns,
-        path: config.ident.path,
+        measurement_std: config.noise().measurement_std,
+        process_std: config.noise().process_std,
+        block_rows: config.ident().block_rows,
+        columns: config.ident().columns,
+        path: config.ident().path,
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Detection;
+    use crate::ident::IdentSettings;
 
     #[test]
     fn quantile_by_nearest_rank() {
@@ -118,11 +120,25 @@ mod tests {
         assert_eq!(upper_quantile(&mut v, 0.0), 100.0);
     }
 
+    /// 2000 calibration windows (enough for a false-alarm target of 5e-3; noise-free
+    /// thresholds sit on their floors whatever the target).
+    fn quick(config: Config) -> Config {
+        let detection = Detection {
+            false_alarm: 5e-3,
+            calibration_windows: 2000,
+            ..config.detection().clone()
+        };
+        config.with_detection(detection).unwrap()
+    }
+
     #[test]
     fn noise_free_calibration_sits_on_the_floors() {
-        let mut config = Config::paper();
-        config.detection.calibration_windows = 2000;
-        config.ident.path = IdentPath::Batch;
+        let config = quick(Config::paper());
+        let ident = IdentSettings {
+            path: IdentPath::Batch,
+            ..config.ident().clone()
+        };
+        let config = config.with_ident(ident).unwrap();
         let t = calibrate(&config).unwrap();
         assert_eq!(t.consistency, CONSISTENCY_FLOOR);
         assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
@@ -133,8 +149,7 @@ mod tests {
     fn noise_free_tracked_calibration_sits_on_its_floors() {
         // The tracked path reads s_(r+1)/s₁ from H Hᵀ: rounding keeps it far below the
         // floor, which in turn is far below any real change.
-        let mut config = Config::paper();
-        config.detection.calibration_windows = 2000;
+        let config = quick(Config::paper());
         let t = calibrate(&config).unwrap();
         assert_eq!(t.path, IdentPath::Tracked);
         assert_eq!(t.consistency, TRACKED_CONSISTENCY_FLOOR);

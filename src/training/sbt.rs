@@ -73,11 +73,11 @@ impl Simulator {
     /// [`IdentError::Settings`] if the identification settings are unusable.
     pub fn from_config(config: &Config) -> Result<Self, IdentError> {
         Self::new(
-            config.model.clone(),
-            config.excitation.clone(),
-            config.training.measurement_std,
-            Identifier::new(config.ident.clone())?,
-            config.markov,
+            config.model().clone(),
+            config.excitation().clone(),
+            config.training().measurement_std,
+            Identifier::new(config.ident().clone())?,
+            config.markov(),
         )
     }
 
@@ -195,7 +195,7 @@ mod tests {
         for p in &sweep.patterns {
             let exact = spec
                 .direction
-                .apply(&config.model, p.delta)
+                .apply(config.model(), p.delta)
                 .unwrap()
                 .markov(5);
             let mut want = Vec::new();

@@ -166,10 +166,10 @@ pub fn train_model(
     mut on_epoch: impl FnMut(&str, &EpochRecord),
 ) -> Result<FaultModel, ModelBuildError> {
     let mut sim = Simulator::from_config(config)?;
-    let mut directions = Vec::with_capacity(config.faults.len());
-    for spec in &config.faults {
+    let mut directions = Vec::with_capacity(config.faults().len());
+    for spec in config.faults() {
         let name = spec.direction.name.clone();
-        let trained = train_direction(&mut sim, spec, &config.training, |r| on_epoch(&name, r))?;
+        let trained = train_direction(&mut sim, spec, config.training(), |r| on_epoch(&name, r))?;
         directions.push(DirectionModel {
             name,
             target: spec.direction.target,
@@ -184,24 +184,24 @@ pub fn train_model(
         });
     }
     let thresholds = calibrate(config)?;
-    let (m, l) = (config.model.n_inputs(), config.model.n_outputs());
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     Ok(FaultModel {
         format: MODEL_FORMAT.to_string(),
         version: MODEL_VERSION,
         created_by: format!("markov-fdi {}", env!("CARGO_PKG_VERSION")),
-        nominal: config.model.to_rows(),
+        nominal: config.model().to_rows(),
         identification: IdentRecord {
-            block_rows: config.ident.block_rows,
-            columns: config.ident.columns,
-            order: config.ident.order.to_string(),
-            scaling: config.ident.scaling,
+            block_rows: config.ident().block_rows,
+            columns: config.ident().columns,
+            order: config.ident().order.to_string(),
+            scaling: config.ident().scaling,
         },
         features: FeatureSpec {
             kind: "markov".into(),
-            k_max: config.markov,
+            k_max: config.markov(),
             n_inputs: m,
             n_outputs: l,
-            count: config.markov * m * l,
+            count: config.markov() * m * l,
         },
         directions,
         thresholds,
