@@ -34,6 +34,8 @@
 //!
 //! Everything but [`service`] is synchronous and does no I/O; the binary adds the CLI.
 
+#![warn(missing_docs)]
+
 pub mod config;
 pub mod data;
 pub mod error;

@@ -23,9 +23,13 @@ pub struct StateSpace {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelRows {
+    /// A, n×n.
     pub a: Vec<Vec<f64>>,
+    /// B, n×m.
     pub b: Vec<Vec<f64>>,
+    /// C, l×n.
     pub c: Vec<Vec<f64>>,
+    /// D, l×m.
     pub d: Vec<Vec<f64>>,
 }
 
