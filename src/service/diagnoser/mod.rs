@@ -1,0 +1,192 @@
+//! The diagnosis service. It subscribes to `<prefix>/*/io` with a callback that only
+//! routes: it looks the plant up (its name is the key's chunk after the prefix), counts
+//! the message, and hands the undecoded sample — by plant, so that each plant's samples
+//! stay in order — to one of N worker threads through a bounded channel. Each worker owns
+//! the [`Estimator`]s of its plants (created on a plant's first message), decodes the
+//! payload into buffers it reuses ([`super::wire`]: one sample in JSON, or a batch in
+//! JSON or binary), runs the per-sample pipeline and publishes every Estimate on
+//! `<prefix>/<plant>/estimate` (one JSON object per one-sample message, one JSON array
+//! per batch) and each change of state on `<prefix>/<plant>/alarm`. Nothing heavy runs
+//! in the zenoh callback; a full queue makes it wait (for at most the enqueue timeout),
+//! which is the same back-pressure a subscriber FIFO would apply to zenoh's RX thread.
+//! Once a wait has timed out, messages for that worker are dropped at once (counted as
+//! `queue_full`) until its queue has room again, so that an overloaded diagnoser sheds
+//! load instead of stalling the link.
+//!
+//! Counters live per plant in atomics ([`super::stats`]), written by the router and the
+//! plant's worker and summed only when the status is queried: no lock is shared per
+//! sample. Every sample is accounted for: per plant, `received` = `processed` + the sum
+//! of `rejected` (malformed payload, wrong dimensions, non-finite values, out-of-order
+//! or duplicate k, a full worker queue) once the queues are empty. A gap in k resets
+//! that plant's window (counted in `gaps`): a window must hold consecutive samples.
+
+mod registry;
+mod router;
+mod worker;
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio_util::sync::CancellationToken;
+use zenoh::Session;
+
+use super::keys::{self, check_name, check_prefix};
+use super::wire::IoDecoder;
+use super::{ServiceError, reply_json, zenoh_err};
+use crate::config::Config;
+use crate::estimator::model_file::FaultModel;
+use crate::estimator::pipeline::Estimator;
+use crate::message::{DiagnoserStatus, ModelInfo};
+
+use registry::{Registry, Shared, StatusQuery, reply_plant_status};
+use router::{BufferPool, Router};
+use worker::Worker;
+
+/// How the diagnoser runs.
+#[derive(Debug, Clone)]
+pub struct DiagnoserOptions {
+    /// Key prefix.
+    pub prefix: String,
+    /// Diagnoser id (in its status and liveliness keys).
+    pub id: String,
+    /// Worker threads.
+    pub workers: usize,
+    /// Capacity of each worker's queue (messages).
+    pub queue_capacity: usize,
+    /// How long the router waits for room in a full queue before dropping the message
+    /// (its samples counted as `queue_full`).
+    pub enqueue_timeout: Duration,
+}
+
+impl Default for DiagnoserOptions {
+    fn default() -> Self {
+        Self {
+            prefix: "fdi".into(),
+            id: "diagnoser".into(),
+            workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
+            queue_capacity: 1024,
+            enqueue_timeout: Duration::from_millis(500),
+        }
+    }
+}
+
+/// Run the diagnoser until `cancel` fires; returns the final status (every counter).
+///
+/// # Errors
+/// [`ServiceError`] when the model does not fit the config or zenoh entities cannot be
+/// declared.
+pub async fn run_diagnoser(
+    session: Session,
+    config: Arc<Config>,
+    model: Arc<FaultModel>,
+    opts: DiagnoserOptions,
+    cancel: CancellationToken,
+) -> Result<DiagnoserStatus, ServiceError> {
+    check_prefix(&opts.prefix)?;
+    check_name("diagnoser id", &opts.id)?;
+    // Fail before subscribing if the model does not belong to the config.
+    Estimator::new(&config, &model)?;
+    let workers = opts.workers.max(1);
+    let shared = Arc::new(Shared {
+        registry: Mutex::new(Registry::default()),
+        started: Instant::now(),
+        push_ns: (0..workers).map(|_| AtomicU64::new(0)).collect(),
+        unroutable: AtomicU64::new(0),
+        id: opts.id.clone(),
+        workers,
+        model: ModelInfo {
+            created_by: model.created_by.clone(),
+            directions: model.directions.iter().map(|d| d.name.clone()).collect(),
+            thresholds: model.thresholds,
+        },
+    });
+    let stop = Arc::new(AtomicBool::new(false));
+    let pool = Arc::new(BufferPool::new(
+        workers * opts.queue_capacity.max(1) + 2 * workers,
+    ));
+    let mut senders = Vec::with_capacity(workers);
+    let mut threads = Vec::with_capacity(workers);
+    for w in 0..workers {
+        let (tx, rx) = flume::bounded(opts.queue_capacity.max(1));
+        senders.push(tx);
+        let worker = Worker {
+            index: w,
+            pool: pool.clone(),
+            shared: shared.clone(),
+            session: session.clone(),
+            config: config.clone(),
+            model: model.clone(),
+            prefix: opts.prefix.clone(),
+            slots: Vec::new(),
+            decoder: IoDecoder::new(),
+            out: Vec::new(),
+        };
+        let stop = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name(format!("fdi-worker-{w}"))
+            .spawn(move || worker.run(rx, stop))
+            .map_err(|e| ServiceError::Config(format!("cannot start worker thread: {e}")))?;
+        threads.push(handle);
+    }
+    let router = Router {
+        shared: shared.clone(),
+        overflowing: senders.iter().map(|_| AtomicBool::new(false)).collect(),
+        pool,
+        senders,
+        prefix: opts.prefix.clone(),
+        enqueue_timeout: opts.enqueue_timeout,
+        m: config.model().n_inputs(),
+        l: config.model().n_outputs(),
+    };
+    let subscriber = session
+        .declare_subscriber(keys::all_io(&opts.prefix))
+        .callback(move |sample| router.route(sample))
+        .await
+        .map_err(zenoh_err("declare io subscriber"))?;
+    let status_q = session
+        .declare_queryable(keys::diagnoser_status(&opts.prefix, &opts.id))
+        .await
+        .map_err(zenoh_err("declare status queryable"))?;
+    let plant_status_q = session
+        .declare_queryable(keys::all_diagnoser_status(&opts.prefix))
+        .await
+        .map_err(zenoh_err("declare plant status queryable"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::diagnoser_alive(&opts.prefix, &opts.id))
+        .await
+        .map_err(zenoh_err("declare liveliness token"))?;
+    tracing::info!(prefix = %opts.prefix, workers, "diagnoser running");
+    loop {
+        tokio::select! {
+            _ = cancel.cancelled() => break,
+            q = status_q.recv_async() => if let Ok(q) = q {
+                let key = q.key_expr().to_string();
+                let sq = StatusQuery::from_parameters(q.parameters());
+                reply_json(&q, &key, &shared.snapshot(&sq)).await;
+            },
+            q = plant_status_q.recv_async() => if let Ok(q) = q {
+                reply_plant_status(&q, &shared, &opts.prefix).await;
+            },
+        }
+    }
+    // No more messages after the undeclaration; each worker finishes what its queue
+    // holds, sees the stop flag once idle, and stops.
+    if let Err(e) = subscriber.undeclare().await {
+        tracing::warn!(error = %e, "undeclare io subscriber");
+    }
+    stop.store(true, Ordering::Release);
+    let joined = tokio::task::spawn_blocking(move || {
+        for (w, t) in threads.into_iter().enumerate() {
+            if t.join().is_err() {
+                tracing::error!(worker = w, "a worker thread panicked: its plants stopped");
+            }
+        }
+    })
+    .await;
+    if joined.is_err() {
+        tracing::error!("a worker thread panicked");
+    }
+    Ok(shared.snapshot(&StatusQuery::default()))
+}

@@ -1,0 +1,106 @@
+//! The io subscriber's callback: find the plant, count, copy the payload into a reused
+//! buffer and hand it to the plant's worker through a bounded queue.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use zenoh::sample::Sample;
+
+use crate::service::keys;
+use crate::service::stats::{PlantEntry, Reject};
+use crate::service::wire::count_samples;
+
+use super::registry::Shared;
+
+/// A message on its way to its plant's worker.
+pub(super) struct Job {
+    pub(super) plant: Arc<PlantEntry>,
+    /// The payload, copied out of zenoh's receive buffer (see [`Router::route`]).
+    pub(super) payload: Vec<u8>,
+}
+
+/// Payload buffers handed back by the workers for the router to reuse, so that the
+/// copy of each payload allocates nothing in steady state.
+pub(super) struct BufferPool {
+    pub(super) tx: flume::Sender<Vec<u8>>,
+    pub(super) rx: flume::Receiver<Vec<u8>>,
+}
+
+impl BufferPool {
+    pub(super) fn new(capacity: usize) -> Self {
+        let (tx, rx) = flume::bounded(capacity);
+        Self { tx, rx }
+    }
+
+    /// A copy of `bytes` in a reused buffer.
+    pub(super) fn copy(&self, bytes: &[u8]) -> Vec<u8> {
+        let mut b = self.rx.try_recv().unwrap_or_default();
+        b.clear();
+        b.extend_from_slice(bytes);
+        b
+    }
+
+    /// Hand a buffer back (dropped if the pool is full, or if it grew past 64 KiB for
+    /// an unusually large message, so that the pool's memory stays bounded).
+    pub(super) fn give_back(&self, b: Vec<u8>) {
+        if b.capacity() <= 1 << 16 {
+            let _ = self.tx.try_send(b);
+        }
+    }
+}
+
+/// The subscriber callback's state: find the plant, count, enqueue.
+pub(super) struct Router {
+    pub(super) shared: Arc<Shared>,
+    pub(super) senders: Vec<flume::Sender<Job>>,
+    /// Per worker: its queue stayed full for a whole enqueue timeout, and has not had
+    /// room since. While set, messages for that worker are dropped at once instead of
+    /// each waiting the timeout: waiting per message would hold zenoh's RX thread for
+    /// seconds, the sender's Block puts would stall, and zenoh would close the link.
+    pub(super) overflowing: Vec<AtomicBool>,
+    pub(super) pool: Arc<BufferPool>,
+    pub(super) prefix: String,
+    pub(super) enqueue_timeout: Duration,
+    pub(super) m: usize,
+    pub(super) l: usize,
+}
+
+impl Router {
+    pub(super) fn route(&self, sample: Sample) {
+        let Some(name) = keys::plant_of(&self.prefix, sample.key_expr().as_str()) else {
+            self.shared.unroutable.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        let plant = self.shared.entry(name);
+        plant.stats.message(self.shared.started);
+        let w = plant.worker;
+        // Copy the payload and drop the sample here: a sample keeps zenoh's whole
+        // 64 KiB receive buffer alive, and the link has one such buffer in its pool, so
+        // a queued sample made zenoh allocate (and zero) a new 64 KiB buffer for the
+        // next read — most of the receive cost of a small message, and up to 64 MiB
+        // per full queue.
+        let payload = self.pool.copy(&sample.payload().to_bytes());
+        drop(sample);
+        let job = Job { plant, payload };
+        let was_overflowing = self.overflowing[w].load(Ordering::Relaxed);
+        let sent = if was_overflowing {
+            self.senders[w].try_send(job).map_err(|e| e.into_inner())
+        } else {
+            self.senders[w]
+                .send_timeout(job, self.enqueue_timeout)
+                .map_err(|e| e.into_inner())
+        };
+        self.overflowing[w].store(sent.is_err(), Ordering::Relaxed);
+        if let Err(job) = sent {
+            let n = count_samples(&job.payload, self.m, self.l) as u64;
+            if was_overflowing {
+                tracing::debug!(plant = %job.plant.name, samples = n, "worker queue full: message dropped");
+            } else {
+                tracing::warn!(worker = w, plant = %job.plant.name, samples = n,
+                    "worker queue full: dropping its messages until it has room (counted as queue_full)");
+            }
+            job.plant.stats.refuse(Reject::QueueFull, n);
+        }
+    }
+}

@@ -1,0 +1,288 @@
+//! The worker threads: each owns the Estimators of its plants, decodes their messages,
+//! runs the pipeline and publishes the estimates and alarms.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use zenoh::Session;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::key_expr::KeyExpr;
+use zenoh::qos::CongestionControl;
+
+use crate::config::Config;
+use crate::error::IdentError;
+use crate::estimator::model_file::FaultModel;
+use crate::estimator::pipeline::Estimator;
+use crate::message::{Alarm, HealthState};
+use crate::service::ServiceError;
+use crate::service::keys::PlantKeys;
+use crate::service::stats::{PlantEntry, Reject};
+use crate::service::wire::{Form, IoDecoder, WireError, count_samples};
+
+use super::registry::Shared;
+use super::router::{BufferPool, Job};
+
+/// One plant's pipeline and keys. The keys are not declared to zenoh (no publisher per
+/// plant): each zenoh declaration costs time proportional to the resources the session
+/// already has, and every resource makes the routing of undeclared keys slower, so
+/// per-plant declarations grow quadratically with the plants (with 10 000 plants the
+/// setup stalled the link for seconds and zenoh closed it). With no per-plant
+/// resource, routing a put matches its key against the session's few resources.
+pub(super) struct Slot {
+    pub(super) estimator: Estimator,
+    pub(super) estimate_key: KeyExpr<'static>,
+    pub(super) alarm_key: KeyExpr<'static>,
+    pub(super) state: Option<HealthState>,
+    pub(super) last_k: Option<u64>,
+}
+
+pub(super) fn key(k: String) -> Result<KeyExpr<'static>, ServiceError> {
+    KeyExpr::try_from(k).map_err(|e| ServiceError::Name(e.to_string()))
+}
+
+/// Publish JSON on `key` with congestion control Block (lossless), from a worker thread.
+pub(super) fn put_json(
+    session: &Session,
+    key: &KeyExpr<'static>,
+    body: Vec<u8>,
+) -> zenoh::Result<()> {
+    session
+        .put(key, body)
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+}
+
+/// One worker thread: the pipelines of the plants routed to it.
+pub(super) struct Worker {
+    pub(super) index: usize,
+    pub(super) pool: Arc<BufferPool>,
+    pub(super) shared: Arc<Shared>,
+    pub(super) session: Session,
+    pub(super) config: Arc<Config>,
+    pub(super) model: Arc<FaultModel>,
+    pub(super) prefix: String,
+    /// By [`PlantEntry::slot`]; `None` until the plant's first message (or when its
+    /// estimator could not be built).
+    pub(super) slots: Vec<Option<Slot>>,
+    pub(super) decoder: IoDecoder,
+    /// The encoded estimate(s) of the message in hand.
+    pub(super) out: Vec<u8>,
+}
+
+/// How often an idle worker looks at the stop flag.
+pub(super) const IDLE_POLL: Duration = Duration::from_millis(50);
+
+impl Worker {
+    pub(super) fn run(mut self, rx: flume::Receiver<Job>, stop: Arc<AtomicBool>) {
+        loop {
+            match rx.recv_timeout(IDLE_POLL) {
+                Ok(job) => self.handle(job),
+                Err(flume::RecvTimeoutError::Timeout) => {
+                    if stop.load(Ordering::Acquire) {
+                        break;
+                    }
+                }
+                Err(flume::RecvTimeoutError::Disconnected) => break,
+            }
+        }
+    }
+
+    pub(super) fn make_slot(&self, name: &str) -> Result<Slot, ServiceError> {
+        let keys = PlantKeys::new(&self.prefix, name);
+        Ok(Slot {
+            estimator: Estimator::new(&self.config, &self.model)?,
+            estimate_key: key(keys.estimate())?,
+            alarm_key: key(keys.alarm())?,
+            state: None,
+            last_k: None,
+        })
+    }
+
+    pub(super) fn handle(&mut self, job: Job) {
+        let Job { plant, payload } = job;
+        self.handle_payload(&plant, &payload);
+        self.pool.give_back(payload);
+    }
+
+    /// Decode one io message, run its samples through the plant's pipeline, publish the
+    /// estimates (one object, or one array for a batch) and the alarms.
+    pub(super) fn handle_payload(&mut self, plant: &PlantEntry, payload: &[u8]) {
+        let stats = &plant.stats;
+        let (m, l) = (
+            self.config.model().n_inputs(),
+            self.config.model().n_outputs(),
+        );
+        if !self.ensure_slot(plant, payload, m, l) {
+            return;
+        }
+        let form = match self.decoder.decode(payload, m, l) {
+            Ok(form) => form,
+            Err(e) => {
+                let (why, n) = match &e {
+                    WireError::Malformed(_) => (Reject::Malformed, 1),
+                    WireError::Dimension { n, .. } => (Reject::Dimension, *n as u64),
+                };
+                tracing::debug!(plant = %plant.name, error = %e, "io message refused");
+                stats.refuse(why, n);
+                return;
+            }
+        };
+        stats.received(self.decoder.len() as u64);
+        let Self {
+            slots,
+            decoder,
+            out,
+            session,
+            shared,
+            index,
+            ..
+        } = self;
+        // Made by ensure_slot above.
+        let Some(slot) = slots[plant.slot].as_mut() else {
+            return;
+        };
+        let batch = form != Form::Sample;
+        let mut push_ns = 0u64;
+        out.clear();
+        let mut in_batch = 0usize;
+        for i in 0..decoder.len() {
+            let separator = if batch {
+                Some(if in_batch == 0 { b'[' } else { b',' })
+            } else {
+                None
+            };
+            let sample = (decoder.k(i), decoder.u(i), decoder.y(i));
+            if slot.step(session, plant, sample, separator, out, &mut push_ns) {
+                in_batch += 1;
+                if !batch {
+                    publish(session, &slot.estimate_key, out, &plant.name, "estimate");
+                }
+            }
+        }
+        if batch && in_batch > 0 {
+            out.push(b']');
+            publish(session, &slot.estimate_key, out, &plant.name, "estimates");
+        }
+        shared.push_ns[*index].fetch_add(push_ns, Ordering::Relaxed);
+        stats.window(
+            slot.estimator.window_fill(),
+            slot.estimator.window_len(),
+            slot.state,
+        );
+    }
+
+    /// Make the plant's slot on its first message; false (the message's samples refused
+    /// as `setup`) when its estimator cannot be built.
+    pub(super) fn ensure_slot(
+        &mut self,
+        plant: &PlantEntry,
+        payload: &[u8],
+        m: usize,
+        l: usize,
+    ) -> bool {
+        if self.slots.len() <= plant.slot {
+            self.slots.resize_with(plant.slot + 1, || None);
+        }
+        if self.slots[plant.slot].is_some() {
+            return true;
+        }
+        match self.make_slot(&plant.name) {
+            Ok(slot) => {
+                self.slots[plant.slot] = Some(slot);
+                true
+            }
+            Err(e) => {
+                tracing::error!(plant = %plant.name, error = %e, "cannot serve plant");
+                plant
+                    .stats
+                    .refuse(Reject::Setup, count_samples(payload, m, l) as u64);
+                false
+            }
+        }
+    }
+}
+
+impl Slot {
+    /// Take one sample: refuse it (out of order, or refused by the estimator), or run
+    /// the pipeline, append its Estimate to `out` (after `separator`, inside a batch)
+    /// and publish an alarm on a change of state. True when an Estimate was appended.
+    pub(super) fn step(
+        &mut self,
+        session: &Session,
+        plant: &PlantEntry,
+        (k, u, y): (u64, &[f64], &[f64]),
+        separator: Option<u8>,
+        out: &mut Vec<u8>,
+        push_ns: &mut u64,
+    ) -> bool {
+        let stats = &plant.stats;
+        let mut gap = false;
+        if let Some(last) = self.last_k {
+            if k <= last {
+                stats.reject(Reject::OutOfOrder, 1);
+                return false;
+            }
+            if k > last + 1 {
+                self.estimator.reset();
+                gap = true;
+            }
+        }
+        let t_push = Instant::now();
+        let pushed = self.estimator.push(k, u, y);
+        *push_ns += t_push.elapsed().as_nanos() as u64;
+        let estimate = match pushed {
+            Ok(e) => e,
+            Err(e) => {
+                let reason = match e {
+                    IdentError::Dimension { .. } => Reject::Dimension,
+                    IdentError::NonFinite { .. } => Reject::NonFinite,
+                    _ => Reject::Invalid,
+                };
+                tracing::debug!(plant = %plant.name, k, error = %e, "sample refused");
+                stats.reject(reason, 1);
+                return false;
+            }
+        };
+        out.extend(separator);
+        if let Err(e) = serde_json::to_writer(&mut *out, estimate) {
+            tracing::warn!(plant = %plant.name, error = %e, "cannot encode the estimate");
+        }
+        let new_state = estimate.state;
+        let changed = new_state != self.state;
+        if changed {
+            let alarm = Alarm::of_change(self.state, estimate);
+            if new_state.is_some() || self.state.is_some() {
+                tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
+            }
+            match crate::service::encode("alarm", &alarm) {
+                Ok(body) => {
+                    if let Err(e) = put_json(session, &self.alarm_key, body) {
+                        tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
+                    }
+                }
+                Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
+            }
+            self.state = new_state;
+        }
+        self.last_k = Some(k);
+        stats.processed(k, new_state.is_some(), changed, gap);
+        true
+    }
+}
+
+/// Publish the encoded `body` on `key` (one copy of the reused buffer: zenoh must own
+/// the payload); a failure is logged, the service goes on.
+pub(super) fn publish(
+    session: &Session,
+    key: &KeyExpr<'static>,
+    body: &[u8],
+    plant: &str,
+    what: &str,
+) {
+    if let Err(e) = put_json(session, key, body.to_vec()) {
+        tracing::warn!(plant, error = %e, "publish {what} failed");
+    }
+}
