@@ -19,14 +19,8 @@ fn data(model: &StateSpace, samples: usize) -> Vec<f64> {
     let mut plant = Plant::new(
         model.clone(),
         vec![],
-        Excitation::Uniform {
-            low: -0.5,
-            high: 0.5,
-        },
-        Noise {
-            process_std: 0.0,
-            measurement_std: 0.01,
-        },
+        Excitation::uniform(-0.5, 0.5),
+        Noise::measurement(0.01),
         1,
     )
     .expect("valid plant");

@@ -27,14 +27,8 @@ fn main() {
                     let mut plant = Plant::new(
                         paper_model(),
                         vec![],
-                        Excitation::Uniform {
-                            low: -0.5,
-                            high: 0.5,
-                        },
-                        Noise {
-                            process_std: 0.0,
-                            measurement_std: sigma,
-                        },
+                        Excitation::uniform(-0.5, 0.5),
+                        Noise::measurement(sigma),
                         seed,
                     )
                     .expect("valid plant");

@@ -73,8 +73,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             {
                 {
                     let v: DiagnoserStatus = serde_json::from_slice(&sample.payload().to_bytes())?;
-                    processed = v.totals.processed;
-                    let rejected: u64 = v.totals.rejected.values().sum();
+                    processed = v.totals.counts.processed;
+                    let rejected: u64 = v.totals.counts.rejected_total();
                     if processed + rejected >= published {
                         break;
                     }
@@ -89,7 +89,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .plants
             .iter()
             .flat_map(|p| p.values())
-            .flat_map(|c| c.rejected.values())
+            .flat_map(|c| c.counts.rejected.values())
             .sum();
         println!(
             "{plants} plants x {samples} samples: published {published} in {:.2} s, processed {processed} \

@@ -41,10 +41,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             low: std::env::var("INPUT_LOW").map_or(Ok(0.0), |v| v.parse())?,
             high: 1.0,
         },
-        Noise {
-            process_std: 0.0,
-            measurement_std: sigma,
-        },
+        Noise::measurement(sigma),
         1,
     )?;
     let settings = IdentSettings::new(1, 1, 4, j, Order::Fixed(2));

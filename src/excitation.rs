@@ -136,6 +136,10 @@ impl Lfsr {
 pub struct ExcitationError(pub String);
 
 impl Excitation {
+    /// Independent uniform samples in [low, high).
+    pub fn uniform(low: f64, high: f64) -> Self {
+        Excitation::Uniform { low, high }
+    }
     /// Check parameters against the number of inputs.
     ///
     /// # Errors

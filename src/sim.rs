@@ -33,6 +33,16 @@ pub struct Noise {
     pub measurement_std: f64,
 }
 
+impl Noise {
+    /// Measurement noise of std `std` on every output, no process noise.
+    pub fn measurement(std: f64) -> Self {
+        Self {
+            process_std: 0.0,
+            measurement_std: std,
+        }
+    }
+}
+
 /// One scripted fault: δ along `fault` from sample `start` until `end` (exclusive; none =
 /// for good).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -360,10 +370,7 @@ mod tests {
         Plant::new(
             model,
             vec![dir],
-            Excitation::Uniform {
-                low: 0.0,
-                high: 1.0,
-            },
+            Excitation::uniform(0.0, 1.0),
             Noise {
                 process_std: noise,
                 measurement_std: noise,
@@ -430,10 +437,7 @@ mod tests {
             Plant::new(
                 model.clone(),
                 dirs.clone(),
-                Excitation::Uniform {
-                    low: 0.0,
-                    high: 1.0,
-                },
+                Excitation::uniform(0.0, 1.0),
                 Noise::default(),
                 1,
             )
@@ -482,10 +486,7 @@ mod tests {
         let err = Plant::new(
             model.clone(),
             vec![wrong],
-            Excitation::Uniform {
-                low: 0.0,
-                high: 1.0,
-            },
+            Excitation::uniform(0.0, 1.0),
             Noise::default(),
             1,
         )

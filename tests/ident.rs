@@ -305,14 +305,8 @@ fn noisy_median(j: usize) -> f64 {
             let mut plant = Plant::new(
                 paper_model(),
                 vec![],
-                markov_fdi::excitation::Excitation::Uniform {
-                    low: -0.5,
-                    high: 0.5,
-                },
-                Noise {
-                    process_std: 0.0,
-                    measurement_std: 0.01,
-                },
+                markov_fdi::excitation::Excitation::uniform(-0.5, 0.5),
+                Noise::measurement(0.01),
                 1000 + seed,
             )
             .unwrap();
@@ -363,14 +357,8 @@ fn auto_order_is_exact_on_noise_free_data_and_finds_two_on_noisy() {
     let mut plant = Plant::new(
         paper_model(),
         vec![],
-        markov_fdi::excitation::Excitation::Uniform {
-            low: -0.5,
-            high: 0.5,
-        },
-        Noise {
-            process_std: 0.0,
-            measurement_std: 0.01,
-        },
+        markov_fdi::excitation::Excitation::uniform(-0.5, 0.5),
+        Noise::measurement(0.01),
         3,
     )
     .unwrap();
@@ -412,10 +400,7 @@ fn sliding_window_consistency_jumps_at_first_sample_after_a_change() {
     let mut plant = Plant::new(
         model,
         vec![dir],
-        markov_fdi::excitation::Excitation::Uniform {
-            low: 0.0,
-            high: 1.0,
-        },
+        markov_fdi::excitation::Excitation::uniform(0.0, 1.0),
         Noise::default(),
         11,
     )
@@ -599,14 +584,8 @@ fn compare_on_stream(j: usize, sigma: f64, hold: usize, slides: usize) -> Stream
     let mut plant = Plant::new(
         nominal.clone(),
         vec![dir.clone()],
-        markov_fdi::excitation::Excitation::Uniform {
-            low: 0.0,
-            high: 1.0,
-        },
-        Noise {
-            process_std: 0.0,
-            measurement_std: sigma,
-        },
+        markov_fdi::excitation::Excitation::uniform(0.0, 1.0),
+        Noise::measurement(sigma),
         3,
     )
     .unwrap();

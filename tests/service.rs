@@ -306,9 +306,9 @@ async fn two_processes(router: bool) {
         let st: PlantCounters = try_status(&s, "fdi/p1/status/diagnoser")
             .await
             .unwrap_or_default();
-        if st.processed == 500 {
-            assert_eq!(st.received, 500, "{st:?}");
-            assert!(st.rejected.is_empty(), "{st:?}");
+        if st.counts.processed == 500 {
+            assert_eq!(st.counts.received, 500, "{st:?}");
+            assert!(st.counts.rejected.is_empty(), "{st:?}");
             break;
         }
         assert!(
@@ -322,7 +322,7 @@ async fn two_processes(router: bool) {
     assert!(ok, "diagnoser exit: {err}");
     let last: DiagnoserStatus = serde_json::from_str(err.lines().last().unwrap()).unwrap();
     assert_eq!(
-        last.plants.as_ref().unwrap()["p1"].processed,
+        last.plants.as_ref().unwrap()["p1"].counts.processed,
         500,
         "final counters: {last:?}"
     );
@@ -356,6 +356,27 @@ async fn command(s: &zenoh::Session, plant: &str, payload: &str) -> Result<Fault
         Err(QueryError::Refused { reason, .. }) => Err(reason),
         Err(e) => panic!("{plant}: {e}"),
     }
+}
+
+/// A diagnoser of the paper plant on `s` with `opts`, once its liveliness token is up;
+/// cancel the token to stop it.
+async fn start_diagnoser(
+    s: &zenoh::Session,
+    opts: DiagnoserOptions,
+) -> (
+    CancellationToken,
+    tokio::task::JoinHandle<Result<DiagnoserStatus, markov_fdi::service::ServiceError>>,
+) {
+    let cancel = CancellationToken::new();
+    let diag = tokio::spawn(run_diagnoser(
+        s.clone(),
+        Arc::new(Config::paper()),
+        Arc::new(paper_model().clone()),
+        opts,
+        cancel.clone(),
+    ));
+    wait_alive(s, "fdi/_diagnoser/diagnoser/alive").await;
+    (cancel, diag)
 }
 
 fn plant_opts(samples: u64, rate: f64) -> PlantOptions {
@@ -435,15 +456,7 @@ async fn bad_commands_are_refused_and_leave_the_plant_unchanged() {
 async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
     let s = local_session().await;
     let config = Config::paper();
-    let cancel = CancellationToken::new();
-    let diag = tokio::spawn(run_diagnoser(
-        s.clone(),
-        Arc::new(config.clone()),
-        Arc::new(paper_model().clone()),
-        DiagnoserOptions::default(),
-        cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
     let n = 20;
     let samples = 400u64;
     let plant_cancel = CancellationToken::new();
@@ -513,11 +526,11 @@ async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
     loop {
         let st: DiagnoserStatus = status(&s, "fdi/_diagnoser/diagnoser/status").await;
         let plants = st.plants.as_ref().unwrap();
-        let done = plants.len() == n && plants.values().all(|c| c.processed == samples);
+        let done = plants.len() == n && plants.values().all(|c| c.counts.processed == samples);
         if done {
             for (name, c) in plants {
-                assert_eq!(c.received, samples, "{name}: {c:?}");
-                assert!(c.rejected.is_empty(), "{name}: {c:?}");
+                assert_eq!(c.counts.received, samples, "{name}: {c:?}");
+                assert!(c.counts.rejected.is_empty(), "{name}: {c:?}");
             }
             break;
         }
@@ -546,15 +559,7 @@ async fn futures_join(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
     let s = local_session().await;
-    let cancel = CancellationToken::new();
-    let diag = tokio::spawn(run_diagnoser(
-        s.clone(),
-        Arc::new(Config::paper()),
-        Arc::new(paper_model().clone()),
-        DiagnoserOptions::default(),
-        cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
     let publisher = s.declare_publisher("fdi/x/io").await.unwrap();
     // Samples published before the diagnoser's subscriber matches would be lost.
     let listener = publisher.matching_listener().await.unwrap();
@@ -582,12 +587,12 @@ async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
         let st: PlantCounters = try_status(&s, "fdi/x/status/diagnoser")
             .await
             .unwrap_or_default();
-        if st.received == 6 && st.processed + st.rejected_total() == 6 {
-            assert_eq!(st.processed, 3, "{st:?}");
-            assert_eq!(st.rejected["malformed"], 1, "{st:?}");
-            assert_eq!(st.rejected["dimension"], 1, "{st:?}");
-            assert_eq!(st.rejected["out_of_order"], 1, "{st:?}");
-            assert_eq!(st.gaps, 1, "{st:?}");
+        if st.counts.received == 6 && st.counts.processed + st.counts.rejected_total() == 6 {
+            assert_eq!(st.counts.processed, 3, "{st:?}");
+            assert_eq!(st.counts.rejected["malformed"], 1, "{st:?}");
+            assert_eq!(st.counts.rejected["dimension"], 1, "{st:?}");
+            assert_eq!(st.counts.rejected["out_of_order"], 1, "{st:?}");
+            assert_eq!(st.counts.gaps, 1, "{st:?}");
             break;
         }
         assert!(tokio::time::Instant::now() < deadline, "{st:?}");
@@ -829,7 +834,8 @@ async fn accounted(s: &zenoh::Session, plant: &str, total: u64) -> PlantCounters
         let st: PlantCounters = try_status(s, &format!("fdi/{plant}/status/diagnoser"))
             .await
             .unwrap_or_default();
-        if st.received == total && st.processed + st.rejected_total() == total {
+        if st.counts.received == total && st.counts.processed + st.counts.rejected_total() == total
+        {
             return st;
         }
         assert!(tokio::time::Instant::now() < deadline, "{plant}: {st:?}");
@@ -843,16 +849,8 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
     use markov_fdi::service::wire::{binary_encoding, write_binary_batch, write_json_batch};
     use zenoh::bytes::Encoding;
     let s = local_session().await;
-    let cancel = CancellationToken::new();
     let config = Config::paper();
-    let diag = tokio::spawn(run_diagnoser(
-        s.clone(),
-        Arc::new(config.clone()),
-        Arc::new(paper_model().clone()),
-        DiagnoserOptions::default(),
-        cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
     // 90 samples of the simulated paper plant: one per message to plant "one", the
     // same as a JSON batch of 40 and a binary batch of 50 to plant "many".
     let mut plant = config.plant(3).unwrap();
@@ -936,13 +934,13 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
     ];
     publish_raw(&s, "bad", &payloads).await;
     let st = accounted(&s, "bad", 10 + 5 + 3 + 4 + 3 + 2).await;
-    assert_eq!(st.messages, payloads.len() as u64, "{st:?}");
-    assert_eq!(st.processed, 10 + 2 + 1, "{st:?}");
-    assert_eq!(st.rejected["malformed"], 5, "{st:?}");
-    assert_eq!(st.rejected["dimension"], 3 + 1, "{st:?}");
-    assert_eq!(st.rejected["out_of_order"], 4, "{st:?}");
-    assert_eq!(st.rejected["non_finite"], 1, "{st:?}");
-    assert_eq!(st.gaps, 2, "{st:?}");
+    assert_eq!(st.counts.messages, payloads.len() as u64, "{st:?}");
+    assert_eq!(st.counts.processed, 10 + 2 + 1, "{st:?}");
+    assert_eq!(st.counts.rejected["malformed"], 5, "{st:?}");
+    assert_eq!(st.counts.rejected["dimension"], 3 + 1, "{st:?}");
+    assert_eq!(st.counts.rejected["out_of_order"], 4, "{st:?}");
+    assert_eq!(st.counts.rejected["non_finite"], 1, "{st:?}");
+    assert_eq!(st.counts.gaps, 2, "{st:?}");
     assert_eq!(st.last_k, Some(14), "{st:?}");
     let selector = "fdi/_diagnoser/diagnoser/status?plants=none;plants_prefix=ba";
     let raw: Value = status(&s, selector).await;
@@ -952,11 +950,11 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
     );
     let all: DiagnoserStatus = status(&s, selector).await;
     assert_eq!(all.totals.plants, 1, "{all:?}");
-    assert_eq!(all.totals.received, 27, "{all:?}");
+    assert_eq!(all.totals.counts.received, 27, "{all:?}");
     assert!(all.cpu_s.is_some() && all.rss_bytes.is_some(), "{all:?}");
     cancel.cancel();
     let final_status = diag.await.unwrap().unwrap();
-    assert_eq!(final_status.totals.received, 90 + 90 + 27);
+    assert_eq!(final_status.totals.counts.received, 90 + 90 + 27);
     let _ = s.close().await;
 }
 
@@ -965,22 +963,18 @@ async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
     use markov_fdi::service::loadgen::write_json_sample;
     use zenoh::bytes::Encoding;
     let s = local_session().await;
-    let cancel = CancellationToken::new();
     // One worker with a queue of one message and no enqueue timeout: whether
     // messages are dropped depends on the machine's speed, the accounting must not.
-    let diag = tokio::spawn(run_diagnoser(
-        s.clone(),
-        Arc::new(Config::paper()),
-        Arc::new(paper_model().clone()),
+    let (cancel, diag) = start_diagnoser(
+        &s,
         DiagnoserOptions {
             workers: 1,
             queue_capacity: 1,
             enqueue_timeout: Duration::ZERO,
             ..DiagnoserOptions::default()
         },
-        cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    )
+    .await;
     let n = 2000u64;
     let payloads: Vec<_> = (0..n)
         .map(|k| {
@@ -993,11 +987,11 @@ async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
     publish_raw(&s, "q", &payloads).await;
     let st = accounted(&s, "q", n).await;
     assert!(
-        st.rejected.keys().all(|r| r == "queue_full"),
+        st.counts.rejected.keys().all(|r| r == "queue_full"),
         "only queue_full can refuse these samples: {st:?}"
     );
-    let dropped = st.rejected.get("queue_full").copied().unwrap_or(0);
-    assert_eq!(st.processed + dropped, n, "{st:?}");
+    let dropped = st.counts.rejected.get("queue_full").copied().unwrap_or(0);
+    assert_eq!(st.counts.processed + dropped, n, "{st:?}");
     eprintln!("queue_full: {dropped} of {n}");
     cancel.cancel();
     diag.await.unwrap().unwrap();

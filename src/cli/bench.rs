@@ -390,23 +390,25 @@ async fn run_trial(
     let after = loop {
         let v = status.get(&selector).await?;
         let t = &v.totals;
-        let rejected: u64 = t.rejected.values().sum();
-        let done = t.received == load.published && t.processed + rejected == load.published;
+        let rejected: u64 = t.counts.rejected_total();
+        let done =
+            t.counts.received == load.published && t.counts.processed + rejected == load.published;
         if done || tokio::time::Instant::now() > deadline {
             break v;
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
     let t = &after.totals;
-    let rejected: u64 = t.rejected.values().sum();
+    let rejected: u64 = t.counts.rejected_total();
     // CPU per sample: the process's CPU over the trial / all samples it processed in
     // that time (with an external diagnoser serving nobody else, this trial's).
     let cpu_s = before.cpu_s.zip(after.cpu_s).map(|(a, b)| b - a);
     let after_all = status.get("plants=none").await?;
     let done = after_all
         .totals
+        .counts
         .processed
-        .saturating_sub(before.totals.processed);
+        .saturating_sub(before.totals.counts.processed);
     let push_s = Some(after_all.push_s - before.push_s);
     let per = |v: Option<f64>| v.filter(|_| done > 0).map(|c| c * 1e6 / done as f64);
     let diagnoser = DiagnoserView {
@@ -417,10 +419,11 @@ async fn run_trial(
         rss_bytes_before: before.rss_bytes,
         rss_bytes: after.rss_bytes,
         plants: t.plants as u64,
-        received: t.received,
-        processed: t.processed,
+        received: t.counts.received,
+        processed: t.counts.processed,
         rejected,
-        accounted: t.received == load.published && t.processed + rejected == t.received,
+        accounted: t.counts.received == load.published
+            && t.counts.processed + rejected == t.counts.received,
     };
     let broke = if load.lost > 0 {
         Some(format!("{} samples lost", load.lost))

@@ -220,13 +220,13 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     println!(
         "\nsamples: published {}, received {}, processed {}, identified {}, rejected {:?}",
         plant_status.published,
-        counters.received,
-        counters.processed,
-        counters.identified,
-        counters.rejected
+        counters.counts.received,
+        counters.counts.processed,
+        counters.counts.identified,
+        counters.counts.rejected
     );
     println!("total time {:.1} s", t0.elapsed().as_secs_f64());
-    if seen.rows.len() as u64 != total || counters.processed != plant_status.published {
+    if seen.rows.len() as u64 != total || counters.counts.processed != plant_status.published {
         bail!(
             "the demo lost samples: {} published, {} estimates seen",
             plant_status.published,

@@ -36,7 +36,7 @@ pub use control::{DeltaValue, ErrorReply, FaultAck, FaultCommand};
 pub use detection::{HealthState, Thresholds};
 pub use estimate::{Alarm, Estimate, MatrixList};
 pub use io::{IoSample, Truth};
-pub use status::{DiagnoserStatus, ModelInfo, PlantCounters, PlantStatus, Totals};
+pub use status::{Counts, DiagnoserStatus, ModelInfo, PlantCounters, PlantStatus, Totals};
 
 /// The version of the message schema this build reads and writes.
 pub const SCHEMA_VERSION: u32 = 1;

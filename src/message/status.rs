@@ -30,12 +30,9 @@ pub struct PlantStatus {
     pub commands_rejected: u64,
 }
 
-/// Counters of one plant, as reported.
+/// The counts of samples and messages, per plant and summed over plants.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct PlantCounters {
-    /// Message schema version.
-    #[serde(default)]
-    pub schema: Schema,
+pub struct Counts {
     /// io messages received on the plant's key (a batch is one message).
     pub messages: u64,
     /// Samples received: one per one-sample message, n per batch of n, and one for a
@@ -52,22 +49,13 @@ pub struct PlantCounters {
     pub gaps: u64,
     /// Samples refused, per reason.
     pub rejected: BTreeMap<String, u64>,
-    /// Last k processed.
-    pub last_k: Option<u64>,
-    /// Samples in the window.
-    pub window_fill: usize,
-    /// Window length T.
-    pub window_len: usize,
-    /// Detection state of the last window.
-    pub state: Option<HealthState>,
-    /// Receive rate since the plant's first message (samples/s).
+    /// Receive rate since the plant's first message (samples/s; summed for totals).
     pub rate_hz: f64,
 }
 
-impl PlantCounters {
-    /// Add another plant's counters (for totals; `last_k`, the window and the state
-    /// are not summed and stay as they are).
-    pub fn add(&mut self, o: &PlantCounters) {
+impl Counts {
+    /// Add another's counts.
+    pub fn add(&mut self, o: &Counts) {
         self.messages += o.messages;
         self.received += o.received;
         self.processed += o.processed;
@@ -84,51 +72,52 @@ impl PlantCounters {
     pub fn rejected_total(&self) -> u64 {
         self.rejected.values().sum()
     }
+
+    /// Whether every received sample is accounted for: received = processed + Σ
+    /// rejected.
+    pub fn accounted(&self) -> bool {
+        self.received == self.processed + self.rejected_total()
+    }
 }
 
-/// Totals over plants (the sums of [`PlantCounters`]).
+/// Counters of one plant, as reported.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PlantCounters {
+    /// Message schema version.
+    #[serde(default)]
+    pub schema: Schema,
+    /// Samples and messages (their fields sit at the top level of the JSON object).
+    #[serde(flatten)]
+    pub counts: Counts,
+    /// Last k processed.
+    pub last_k: Option<u64>,
+    /// Samples in the window.
+    pub window_fill: usize,
+    /// Window length T.
+    pub window_len: usize,
+    /// Detection state of the last window.
+    pub state: Option<HealthState>,
+}
+
+/// Totals over plants (the sums of their [`Counts`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Totals {
-    /// Plants seen.
+    /// Plants summed.
     pub plants: usize,
-    /// io messages.
-    pub messages: u64,
-    /// Samples received.
-    pub received: u64,
-    /// Samples processed.
-    pub processed: u64,
-    /// Identified windows.
-    pub identified: u64,
-    /// Alarms.
-    pub alarms: u64,
-    /// Gaps.
-    pub gaps: u64,
-    /// Refused samples per reason.
-    pub rejected: BTreeMap<String, u64>,
-    /// Sum of the plants' receive rates (samples/s).
-    pub rate_hz: f64,
+    /// Their summed counts (at the top level of the JSON object).
+    #[serde(flatten)]
+    pub counts: Counts,
 }
 
 impl Totals {
     /// Sum `plants`.
     pub fn of<'a>(plants: impl IntoIterator<Item = &'a PlantCounters>) -> Self {
-        let mut sum = PlantCounters::default();
-        let mut count = 0;
+        let mut t = Totals::default();
         for p in plants {
-            sum.add(p);
-            count += 1;
+            t.counts.add(&p.counts);
+            t.plants += 1;
         }
-        Totals {
-            plants: count,
-            messages: sum.messages,
-            received: sum.received,
-            processed: sum.processed,
-            identified: sum.identified,
-            alarms: sum.alarms,
-            gaps: sum.gaps,
-            rejected: sum.rejected,
-            rate_hz: sum.rate_hz,
-        }
+        t
     }
 }
 

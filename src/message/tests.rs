@@ -81,18 +81,20 @@ fn estimate() -> Estimate {
 fn counters() -> PlantCounters {
     PlantCounters {
         schema: Schema,
-        messages: 10,
-        received: 12,
-        processed: 11,
-        identified: 9,
-        alarms: 2,
-        gaps: 1,
-        rejected: BTreeMap::from([("malformed".to_string(), 1)]),
+        counts: Counts {
+            messages: 10,
+            received: 12,
+            processed: 11,
+            identified: 9,
+            alarms: 2,
+            gaps: 1,
+            rejected: BTreeMap::from([("malformed".to_string(), 1)]),
+            rate_hz: 99.5,
+        },
         last_k: Some(11),
         window_fill: 12,
         window_len: 23,
         state: Some(HealthState::Healthy),
-        rate_hz: 99.5,
     }
 }
 

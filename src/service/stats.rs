@@ -8,7 +8,7 @@ use std::time::Instant;
 
 #[cfg(test)]
 use crate::message::Totals;
-use crate::message::{HealthState, PlantCounters, Schema};
+use crate::message::{Counts, HealthState, PlantCounters, Schema};
 
 /// Why a sample was refused (the keys of `rejected` in the status).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -182,18 +182,20 @@ impl PlantStats {
         let last_k = self.last_k.load(Relaxed);
         PlantCounters {
             schema: Schema,
-            messages: self.messages.load(Relaxed),
-            received,
-            processed: self.processed.load(Relaxed),
-            identified: self.identified.load(Relaxed),
-            alarms: self.alarms.load(Relaxed),
-            gaps: self.gaps.load(Relaxed),
-            rejected,
+            counts: Counts {
+                messages: self.messages.load(Relaxed),
+                received,
+                processed: self.processed.load(Relaxed),
+                identified: self.identified.load(Relaxed),
+                alarms: self.alarms.load(Relaxed),
+                gaps: self.gaps.load(Relaxed),
+                rejected,
+                rate_hz,
+            },
             last_k: (last_k != u64::MAX).then_some(last_k),
             window_fill: self.window_fill.load(Relaxed) as usize,
             window_len: self.window_len.load(Relaxed) as usize,
             state: state_of(self.state.load(Relaxed)),
-            rate_hz,
         }
     }
 }
@@ -253,15 +255,27 @@ mod tests {
         s.processed(7, true, true, false);
         s.processed(8, false, false, true);
         let c = s.snapshot(Instant::now());
-        assert_eq!((c.messages, c.received, c.processed), (1, 3, 2));
-        assert_eq!(c.rejected["out_of_order"], 1);
         assert_eq!(
-            (c.identified, c.alarms, c.gaps, c.last_k),
+            (c.counts.messages, c.counts.received, c.counts.processed),
+            (1, 3, 2)
+        );
+        assert_eq!(c.counts.rejected["out_of_order"], 1);
+        assert_eq!(
+            (
+                c.counts.identified,
+                c.counts.alarms,
+                c.counts.gaps,
+                c.last_k
+            ),
             (1, 1, 1, Some(8))
         );
         let t = Totals::of([&c, &c]);
         assert_eq!(
-            (t.plants, t.received, t.rejected["out_of_order"]),
+            (
+                t.plants,
+                t.counts.received,
+                t.counts.rejected["out_of_order"]
+            ),
             (2, 6, 2)
         );
         let (cpu, rss) = process_usage();

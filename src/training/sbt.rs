@@ -136,10 +136,7 @@ impl Simulator {
             model,
             Vec::new(),
             self.excitation.clone(),
-            Noise {
-                process_std: 0.0,
-                measurement_std: self.measurement_std,
-            },
+            Noise::measurement(self.measurement_std),
             seed,
         )
         .map_err(|e| IdentError::Settings(e.to_string()))?;

@@ -77,14 +77,8 @@ fn warm_start_matches_the_grid_on_streams() {
         let mut plant = Plant::new(
             model.clone(),
             dirs.clone(),
-            Excitation::Uniform {
-                low: 0.0,
-                high: 1.0,
-            },
-            Noise {
-                process_std: 0.0,
-                measurement_std: sigma,
-            },
+            Excitation::uniform(0.0, 1.0),
+            Noise::measurement(sigma),
             5,
         )
         .unwrap();
@@ -213,10 +207,7 @@ fn noise_free_fit_recovers_delta() {
         let mut plant = Plant::new(
             model.clone(),
             vec![dir.clone()],
-            Excitation::Uniform {
-                low: 0.0,
-                high: 1.0,
-            },
+            Excitation::uniform(0.0, 1.0),
             Noise::default(),
             100 + u64::from(q),
         )
@@ -264,10 +255,7 @@ fn coverage(trials: u64, k_max: usize, low: f64, high: f64) -> Coverage {
             model.clone(),
             vec![dir.clone()],
             Excitation::Uniform { low, high },
-            Noise {
-                process_std: 0.0,
-                measurement_std: 0.01,
-            },
+            Noise::measurement(0.01),
             7000 + trial,
         )
         .unwrap();
@@ -352,14 +340,8 @@ fn markov_error_covariance_has_rank_n_m_plus_l() {
             let mut plant = Plant::new(
                 model.clone(),
                 vec![dir.clone()],
-                Excitation::Uniform {
-                    low: -0.5,
-                    high: 0.5,
-                },
-                Noise {
-                    process_std: 0.0,
-                    measurement_std: 0.01,
-                },
+                Excitation::uniform(-0.5, 0.5),
+                Noise::measurement(0.01),
                 9000 + run as u64,
             )
             .unwrap();
@@ -427,10 +409,7 @@ fn the_faulty_direction_has_the_smallest_residual() {
         let mut plant = Plant::new(
             model.clone(),
             dirs.clone(),
-            Excitation::Uniform {
-                low: -0.5,
-                high: 0.5,
-            },
+            Excitation::uniform(-0.5, 0.5),
             Noise::default(),
             5,
         )
