@@ -22,12 +22,10 @@ while [[ $# -gt 0 ]]; do
     *) echo "unknown option $1 (bench arguments go after --)" >&2; exit 2 ;;
   esac
 done
-bin=target/release/markov-fdi
-[[ -x $bin ]] || cargo build --release --quiet
-mkdir -p target/bench-models
-model=target/bench-models/$(basename "$config" .toml).json
-[[ -f $model ]] || $bin train --config "$config" --out "$model" --quiet > /dev/null
-port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+source scripts/lib.sh
+ensure_release_bin
+model=$(model_for "$config")
+port=$(free_port)
 log=$(mktemp)
 ${DIAGNOSER_BIN:-$bin} diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" "${workers[@]}" 2> "$log" &
 diag=$!

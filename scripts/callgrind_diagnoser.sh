@@ -20,12 +20,11 @@ while [[ $# -gt 0 ]]; do
     *) echo "unknown option $1" >&2; exit 2 ;;
   esac
 done
-bin=target/release/markov-fdi
-[[ -x $bin ]] || cargo build --release --quiet
-mkdir -p target/bench-models target/profiles
-model=target/bench-models/$(basename "$config" .toml).json
-[[ -f $model ]] || $bin train --config "$config" --out "$model" --quiet > /dev/null
-port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+source scripts/lib.sh
+ensure_release_bin
+mkdir -p target/profiles
+model=$(model_for "$config")
+port=$(free_port)
 out=target/profiles/callgrind-$(date +%H%M%S).out
 valgrind --tool=callgrind --callgrind-out-file="$out" \
   $bin diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" 2> /dev/null &

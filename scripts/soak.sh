@@ -30,12 +30,10 @@ bench_args=("$@")
 if [[ ${#bench_args[@]} -eq 0 ]]; then
   bench_args=(--plants 100 --rate-hz 500 --batch 50 --encoding binary)
 fi
-bin=target/release/markov-fdi
-[[ -x $bin ]] || cargo build --release --quiet
-mkdir -p target/bench-models
-model=target/bench-models/$(basename "$config" .toml).json
-[[ -f $model ]] || $bin train --config "$config" --out "$model" --quiet > /dev/null
-port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+source scripts/lib.sh
+ensure_release_bin
+model=$(model_for "$config")
+port=$(free_port)
 log=$(mktemp)
 $bin diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" 2> "$log" &
 diag=$!

@@ -300,23 +300,9 @@ async fn two_processes(router: bool) {
     let plant_final: PlantStatus = serde_json::from_str(plant_err.lines().last().unwrap()).unwrap();
     assert_eq!(plant_final.published, 500);
     // Nothing lost: every published sample received and processed.
-    let deadline = tokio::time::Instant::now() + PATIENCE;
-    loop {
-        // Not seen yet: the diagnoser answers with an error, counted as nothing.
-        let st: PlantCounters = try_status(&s, "fdi/p1/status/diagnoser")
-            .await
-            .unwrap_or_default();
-        if st.counts.processed == 500 {
-            assert_eq!(st.counts.received, 500, "{st:?}");
-            assert!(st.counts.rejected.is_empty(), "{st:?}");
-            break;
-        }
-        assert!(
-            tokio::time::Instant::now() < deadline,
-            "diagnoser stuck at {st:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let st = accounted(&s, "p1", 500).await;
+    assert_eq!(st.counts.processed, 500, "{st:?}");
+    assert!(st.counts.rejected.is_empty(), "{st:?}");
     let _ = s.close().await;
     let (ok, err) = terminate(diag);
     assert!(ok, "diagnoser exit: {err}");
@@ -581,23 +567,12 @@ async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
     ] {
         publisher.put(payload).await.unwrap();
     }
-    let deadline = tokio::time::Instant::now() + PATIENCE;
-    loop {
-        // The first status query may arrive before the diagnoser has seen plant x.
-        let st: PlantCounters = try_status(&s, "fdi/x/status/diagnoser")
-            .await
-            .unwrap_or_default();
-        if st.counts.received == 6 && st.counts.processed + st.counts.rejected_total() == 6 {
-            assert_eq!(st.counts.processed, 3, "{st:?}");
-            assert_eq!(st.counts.rejected["malformed"], 1, "{st:?}");
-            assert_eq!(st.counts.rejected["dimension"], 1, "{st:?}");
-            assert_eq!(st.counts.rejected["out_of_order"], 1, "{st:?}");
-            assert_eq!(st.counts.gaps, 1, "{st:?}");
-            break;
-        }
-        assert!(tokio::time::Instant::now() < deadline, "{st:?}");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let st = accounted(&s, "x", 6).await;
+    assert_eq!(st.counts.processed, 3, "{st:?}");
+    assert_eq!(st.counts.rejected["malformed"], 1, "{st:?}");
+    assert_eq!(st.counts.rejected["dimension"], 1, "{st:?}");
+    assert_eq!(st.counts.rejected["out_of_order"], 1, "{st:?}");
+    assert_eq!(st.counts.gaps, 1, "{st:?}");
     cancel.cancel();
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
@@ -827,15 +802,16 @@ async fn publish_raw(
     }
 }
 
-/// Wait until the diagnoser has accounted for `total` samples of `plant`.
+/// Wait until the diagnoser has accounted for `total` samples of `plant`: received them
+/// all, and processed or refused each.
 async fn accounted(s: &zenoh::Session, plant: &str, total: u64) -> PlantCounters {
     let deadline = tokio::time::Instant::now() + PATIENCE;
     loop {
+        // Not seen yet: the diagnoser answers with an error, counted as nothing.
         let st: PlantCounters = try_status(s, &format!("fdi/{plant}/status/diagnoser"))
             .await
             .unwrap_or_default();
-        if st.counts.received == total && st.counts.processed + st.counts.rejected_total() == total
-        {
+        if st.counts.received == total && st.counts.accounted() {
             return st;
         }
         assert!(tokio::time::Instant::now() < deadline, "{plant}: {st:?}");
