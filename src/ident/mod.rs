@@ -229,10 +229,10 @@ impl Identifier {
         &self.ws.scale
     }
 
-    /// Identify from the most recent T samples of `data`: the block Hankel matrix and
-    /// its SVD ([`Identifier::decompose`]), the order ([`Identifier::choose_order`]),
-    /// the intersection of past and future ([`Identifier::intersect`]), and the least
-    /// squares for (A, B, C, D) ([`least_squares`]).
+    /// Identify from the most recent T samples of `data`, in four steps: the block
+    /// Hankel matrix and its SVD (`decompose`), the order (`choose_order`), the
+    /// intersection of past and future (`intersect`), and the least squares for
+    /// (A, B, C, D) (`least_squares`).
     ///
     /// # Errors
     /// [`IdentError::NotEnoughSamples`], [`IdentError::Dimension`], [`IdentError::NonFinite`],
