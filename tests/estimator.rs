@@ -184,7 +184,7 @@ fn noise_free_stream_detects_at_once_and_estimates_exactly() {
 fn model_file_round_trip_and_refusals() {
     let config = Config::paper();
     let model = paper_model_file();
-    let text = model.to_json();
+    let text = model.to_json().unwrap();
     let back = FaultModel::from_json(&text).unwrap();
     assert_eq!(&back, model);
     back.check_against(&config).unwrap();

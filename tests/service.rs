@@ -44,7 +44,7 @@ fn model_file() -> PathBuf {
     static PATH: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     PATH.get_or_init(|| {
         let p = tmp("model.json");
-        std::fs::write(&p, paper_model().to_json()).unwrap();
+        std::fs::write(&p, paper_model().to_json().unwrap()).unwrap();
         p
     })
     .clone()

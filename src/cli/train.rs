@@ -49,7 +49,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     })
     .context("training failed")?;
     bar.finish();
-    std::fs::write(&args.out, model.to_json())
+    let text = model.to_json().context("cannot encode the model file")?;
+    std::fs::write(&args.out, text)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     let directions: Vec<_> = model
         .directions

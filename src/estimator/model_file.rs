@@ -177,9 +177,12 @@ impl FaultModel {
     }
 
     /// The file as pretty JSON.
-    pub fn to_json(&self) -> String {
-        // Serialising plain data (no maps with non-string keys) cannot fail.
-        serde_json::to_string_pretty(self).unwrap_or_default()
+    ///
+    /// # Errors
+    /// serde_json's, which plain data such as this (no map with non-string keys) never
+    /// gives; it is passed on rather than written as an empty file.
+    pub fn to_json(&self) -> Result<String, serde_json::Error> {
+        serde_json::to_string_pretty(self)
     }
 
     fn check_self(&self) -> Result<(), ModelFileError> {

@@ -23,13 +23,13 @@ use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 
-use super::histogram::Histogram;
 use super::keys::{self, PlantKeys};
 use super::wire::{self, MAX_BATCH};
 use super::{ServiceError, zenoh_err};
 use crate::config::Config;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
+use hdrhistogram::Histogram;
 
 /// How samples are put on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -82,13 +82,13 @@ pub struct Latency {
 }
 
 impl Latency {
-    fn of(h: &Histogram) -> Self {
+    fn of(h: &Histogram<u64>) -> Self {
         let us = |ns: u64| ns as f64 / 1e3;
         Self {
-            count: h.count(),
-            p50_us: us(h.quantile(0.5)),
-            p99_us: us(h.quantile(0.99)),
-            p999_us: us(h.quantile(0.999)),
+            count: h.len(),
+            p50_us: us(h.value_at_quantile(0.5)),
+            p99_us: us(h.value_at_quantile(0.99)),
+            p999_us: us(h.value_at_quantile(0.999)),
             max_us: us(h.max()),
             mean_us: h.mean() / 1e3,
         }
@@ -169,12 +169,17 @@ struct Track {
     next_k: AtomicU64,
 }
 
+/// Largest latency the histogram resolves: an hour.
+const LATENCY_MAX_NS: u64 = 3_600_000_000_000;
+
 struct Receiver {
     prefix: String,
     names: String,
     tracks: Arc<Vec<Track>>,
     t0: Instant,
-    hist: Mutex<Histogram>,
+    /// Latencies in ns: 3 significant digits, up to an hour; larger values are
+    /// recorded as the largest (saturating).
+    hist: Mutex<Histogram<u64>>,
     unexpected: AtomicU64,
     unmatched: AtomicU64,
     last_arrival_ns: AtomicU64,
@@ -202,7 +207,7 @@ impl Receiver {
             track.next_k.store(k + 1, Relaxed);
             track.estimated.fetch_add(1, Relaxed);
             match track.ring.get(k) {
-                Some(t) => hist.record(now.saturating_sub(t)),
+                Some(t) => hist.saturating_record(now.saturating_sub(t)),
                 None => {
                     self.unmatched.fetch_add(1, Relaxed);
                 }
@@ -355,7 +360,10 @@ pub async fn run_load(
         names: opts.names.clone(),
         tracks: tracks.clone(),
         t0,
-        hist: Mutex::new(Histogram::new()),
+        hist: Mutex::new(
+            Histogram::new_with_bounds(1, LATENCY_MAX_NS, 3)
+                .map_err(|e| ServiceError::Config(format!("latency histogram: {e}")))?,
+        ),
         unexpected: AtomicU64::new(0),
         unmatched: AtomicU64::new(0),
         last_arrival_ns: AtomicU64::new(0),

@@ -9,14 +9,14 @@
 //! - [`wire`]: decoding io payloads (one sample in JSON, batches in JSON or binary)
 //!   into reused buffers, and encoding the batches.
 //! - [`stats`]: per-plant counters in atomics, process CPU and memory.
-//! - [`loadgen`] (with [`histogram`]): the load generator behind `markov-fdi bench`.
+//! - [`loadgen`]: the load generator behind `markov-fdi bench` (latency percentiles by
+//!   hdrhistogram).
 //! - [`plant`]: simulated plants publishing samples, taking fault commands.
 //! - [`diagnoser`]: the diagnosis service: one [`crate::estimator::pipeline::Estimator`]
 //!   per plant on worker threads fed by bounded channels, publishing estimates and alarms.
 
 pub mod client;
 pub mod diagnoser;
-pub mod histogram;
 pub mod keys;
 pub mod loadgen;
 pub mod plant;
