@@ -9,6 +9,7 @@ mod replay;
 mod sbt;
 mod simulate;
 mod train;
+mod watch;
 mod zargs;
 
 use std::io::Write;
@@ -45,7 +46,7 @@ enum Command {
     /// Send a fault command to a plant and print its answer.
     Inject(net::InjectArgs),
     /// Print live estimates and alarms (optionally record them as JSON lines).
-    Watch(net::WatchArgs),
+    Watch(watch::WatchArgs),
     /// The whole thing in one process on a loopback zenoh peer, ending with a table.
     Demo(demo::DemoArgs),
     /// Load a diagnoser with simulated plants and report rates, latency, loss, CPU, memory.
@@ -65,7 +66,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Plant(args) => net::plant(&args),
         Command::Diagnose(args) => net::diagnose(&args),
         Command::Inject(args) => net::inject(&args),
-        Command::Watch(args) => net::watch(&args),
+        Command::Watch(args) => watch::watch(&args),
         Command::Demo(args) => demo::demo(&args),
         Command::Bench(args) => bench::bench(&args),
         Command::PrintConfig => {

@@ -1,19 +1,18 @@
-//! The networked subcommands: `plant`, `diagnose`, `inject`, `watch`: their arguments
-//! and what they print. The work is the library's ([`markov_fdi::service`]: the plants,
-//! the diagnoser, the client, the runtime and its stop on SIGINT or SIGTERM).
+//! The networked subcommands `plant`, `diagnose` and `inject` (`watch` has a room of its
+//! own): their arguments and what they print. The work is the library's
+//! ([`markov_fdi::service`]: the plants, the diagnoser, the client, the runtime and its
+//! stop on SIGINT or SIGTERM).
 
-use std::collections::HashMap;
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::Args;
 use tokio_util::sync::CancellationToken;
 
-use markov_fdi::message::{DeltaValue, Estimate, FaultCommand};
-use markov_fdi::service::client::{Client, Event, QueryError};
+use markov_fdi::message::{DeltaValue, FaultCommand};
+use markov_fdi::service::client::{Client, QueryError};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::keys::{check_name, check_prefix};
 use markov_fdi::service::plant::{PlantOptions, run_plants};
@@ -227,134 +226,4 @@ pub fn inject(args: &InjectArgs) -> anyhow::Result<()> {
             Err(e) => Err(e.into()),
         }
     })
-}
-
-/// Arguments of `watch`.
-#[derive(Debug, Args)]
-pub struct WatchArgs {
-    /// Plant to watch (default: all).
-    #[arg(long, default_value = "*")]
-    plant: String,
-    /// Also write every estimate and alarm as JSON lines to this file.
-    #[arg(long)]
-    record: Option<PathBuf>,
-    /// Stop after this many estimates.
-    #[arg(long)]
-    count: Option<u64>,
-    /// Stop after this long.
-    #[arg(long)]
-    duration_ms: Option<u64>,
-    /// Seconds between live lines per plant.
-    #[arg(long, default_value_t = 0.5)]
-    every_s: f64,
-    #[command(flatten)]
-    zenoh: ZenohArgs,
-}
-
-/// Run `watch`.
-pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
-    check_prefix(&args.zenoh.prefix)?;
-    if args.plant != "*" {
-        check_name("plant", &args.plant)?;
-    }
-    let mut record = match &args.record {
-        Some(p) => Some(std::io::BufWriter::new(
-            std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
-        )),
-        None => None,
-    };
-    let every = Duration::from_secs_f64(args.every_s.max(0.0));
-    runtime()?.block_on(async {
-        let session = session::open(&args.zenoh.session_options()).await?;
-        let client = Client::new(session.clone(), &args.zenoh.prefix)?;
-        let mut watch = client.watch(&args.plant).await?;
-        let cancel = CancellationToken::new();
-        cancel_on_signal(&cancel);
-        let deadline = args
-            .duration_ms
-            .map(|ms| tokio::time::Instant::now() + Duration::from_millis(ms));
-        let mut last_line: HashMap<String, Instant> = HashMap::new();
-        let mut seen = 0u64;
-        let mut stdout = std::io::stdout();
-        'events: loop {
-            let sleep = async {
-                match deadline {
-                    Some(d) => tokio::time::sleep_until(d).await,
-                    None => std::future::pending().await,
-                }
-            };
-            let event = tokio::select! {
-                _ = cancel.cancelled() => break,
-                _ = sleep => break,
-                e = watch.next() => match e {
-                    Some(e) => e,
-                    None => break,
-                },
-            };
-            match event {
-                Event::Alarm { key, alarm, .. } => {
-                    let text = serde_json::to_string(&alarm)?;
-                    writeln!(stdout, "ALARM {key} {text}")?;
-                    if let Some(r) = record.as_mut() {
-                        writeln!(
-                            r,
-                            "{{\"key\":{},\"alarm\":{text}}}",
-                            serde_json::to_string(&key)?
-                        )?;
-                    }
-                }
-                Event::Unreadable { key, reason } => {
-                    tracing::warn!(%key, %reason, "unreadable message");
-                    eprintln!("watch: unreadable message on {key}: {reason}");
-                }
-                // A batch of samples is answered with an array of estimates: one
-                // recorded line and one count per estimate either way.
-                Event::Estimates {
-                    plant,
-                    key,
-                    estimates,
-                } => {
-                    for e in &estimates {
-                        seen += 1;
-                        if let Some(r) = record.as_mut() {
-                            writeln!(
-                                r,
-                                "{{\"key\":{},\"estimate\":{}}}",
-                                serde_json::to_string(&key)?,
-                                serde_json::to_string(e)?
-                            )?;
-                        }
-                        if last_line.get(&plant).is_none_or(|t| t.elapsed() >= every) {
-                            last_line.insert(plant.clone(), Instant::now());
-                            writeln!(stdout, "{}", live_line(&plant, e))?;
-                        }
-                        if args.count.is_some_and(|n| seen >= n) {
-                            break 'events;
-                        }
-                    }
-                }
-            }
-        }
-        if let Some(r) = record.as_mut() {
-            r.flush()?;
-        }
-        let _ = session.close().await;
-        Ok(())
-    })
-}
-
-/// One live line of `watch`.
-fn live_line(plant: &str, e: &Estimate) -> String {
-    let signed = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:+.4}"));
-    let small = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.1e}"));
-    format!(
-        "{plant:<12} k={:<8} {:<9} dir={:<8} delta_model={} ±{} delta_ann={} cons={}",
-        e.k,
-        e.state.map_or("-", |s| s.as_str()),
-        e.direction.as_deref().unwrap_or("-"),
-        signed(e.delta_model),
-        small(e.delta_model_stderr),
-        signed(e.delta_ann),
-        small(e.consistency),
-    )
 }

@@ -111,38 +111,37 @@ impl Watch {
     /// The next event; `None` once the session is closed.
     pub async fn next(&mut self) -> Option<Event> {
         tokio::select! {
-            s = self.alarms.recv_async() => s.ok().map(|s| self.alarm(&s)),
-            s = self.estimates.recv_async() => s.ok().map(|s| self.estimates(&s)),
+            s = self.alarms.recv_async() => s.ok().map(|s| {
+                self.event(&s, |b| serde_json::from_slice(b), |plant, key, alarm| {
+                    Event::Alarm { plant, key, alarm }
+                })
+            }),
+            s = self.estimates.recv_async() => s.ok().map(|s| {
+                self.event(&s, parse_estimates, |plant, key, estimates| {
+                    Event::Estimates { plant, key, estimates }
+                })
+            }),
         }
     }
 
-    fn plant(&self, key: &str) -> String {
-        keys::plant_of(&self.prefix, key).unwrap_or("?").to_string()
-    }
-
-    fn alarm(&self, s: &Sample) -> Event {
+    /// The event of sample `s`: `parse` reads its payload, `make` wraps the message
+    /// with the plant and the key; an unreadable payload is an [`Event::Unreadable`].
+    fn event<T>(
+        &self,
+        s: &Sample,
+        parse: impl FnOnce(&[u8]) -> Result<T, serde_json::Error>,
+        make: impl FnOnce(String, String, T) -> Event,
+    ) -> Event {
         let key = s.key_expr().to_string();
-        match serde_json::from_slice::<Alarm>(&s.payload().to_bytes()) {
-            Ok(alarm) => Event::Alarm {
-                plant: self.plant(&key),
+        match parse(&s.payload().to_bytes()) {
+            // The subscribed keys are <prefix>/<plant>/…: the plant is always found.
+            Ok(m) => make(
+                keys::plant_of(&self.prefix, &key)
+                    .unwrap_or("?")
+                    .to_string(),
                 key,
-                alarm,
-            },
-            Err(e) => Event::Unreadable {
-                key,
-                reason: e.to_string(),
-            },
-        }
-    }
-
-    fn estimates(&self, s: &Sample) -> Event {
-        let key = s.key_expr().to_string();
-        match parse_estimates(&s.payload().to_bytes()) {
-            Ok(estimates) => Event::Estimates {
-                plant: self.plant(&key),
-                key,
-                estimates,
-            },
+                m,
+            ),
             Err(e) => Event::Unreadable {
                 key,
                 reason: e.to_string(),
