@@ -14,11 +14,12 @@ use std::time::Duration;
 use markov_fdi::config::Config;
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::message::{
-    DiagnoserStatus, Estimate, FaultAck, HealthState, PlantCounters, PlantStatus,
+    DiagnoserStatus, Estimate, FaultAck, FaultCommand, HealthState, IoSample, PlantCounters,
+    PlantStatus,
 };
 use markov_fdi::service::client::{Client, QueryError, parse_estimates};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
-use markov_fdi::service::plant::{PlantOptions, run_plant};
+use markov_fdi::service::plant::{DIVERGENCE_LIMIT, PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
 use markov_fdi::training::train::train_model;
 use serde::de::DeserializeOwned;
@@ -971,5 +972,83 @@ async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
     eprintln!("queue_full: {dropped} of {n}");
     cancel.cancel();
     diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_diverging_plant_warns_stops_and_never_publishes_non_finite_samples() {
+    let s = local_session().await;
+    let config = common::paper_toml()
+        .set("fault.0.allow_unstable", true)
+        .config();
+    let io = s.declare_subscriber("fdi/div/io").await.unwrap();
+    let cancel = CancellationToken::new();
+    let plant = tokio::spawn(run_plant(
+        s.clone(),
+        "div".into(),
+        config,
+        1,
+        // 1 kHz: the test does not read io while it sends the two commands, and a
+        // plant running flat out would fill the subscriber's queue meanwhile.
+        PlantOptions {
+            publish_truth: false,
+            ..plant_opts(1_000_000, 1000.0)
+        },
+        cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/div/alive/plant").await;
+    let client = Client::new(s.clone(), "fdi").unwrap();
+    // Inside the stable interval: no warning.
+    let ack = client
+        .inject("div", &FaultCommand::set("a_row1", 0.3), PATIENCE)
+        .await
+        .unwrap();
+    assert!(ack.warning.is_none(), "{ack:?}");
+    // δ = 2 is far outside (−1.3, 0.45): allowed by the config, with a warning.
+    let ack = client
+        .inject("div", &FaultCommand::set("a_row1", 2.0), PATIENCE)
+        .await
+        .unwrap();
+    let warning = ack.warning.clone().expect("an unstable plant is announced");
+    assert!(warning.contains("unstable"), "{warning}");
+    // Read every sample until the plant stops (reading meanwhile: a full subscriber
+    // queue would hold the plant's Block puts); each one finite and within the limit.
+    let check = |m: zenoh::sample::Sample| {
+        let sample: IoSample = serde_json::from_slice(&m.payload().to_bytes()).unwrap();
+        assert!(
+            sample
+                .y
+                .iter()
+                .chain(&sample.u)
+                .all(|v| v.abs() <= DIVERGENCE_LIMIT),
+            "{sample:?}"
+        );
+        sample.k
+    };
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let mut plant = plant;
+    let mut ks = Vec::new();
+    let status = loop {
+        tokio::select! {
+            r = &mut plant => break r.unwrap().unwrap(),
+            m = tokio::time::timeout_at(deadline, io.recv_async()) => {
+                ks.push(check(m.expect("the plant stops within PATIENCE").unwrap()));
+            }
+        }
+    };
+    // Local delivery is done when the put returns: what is left is queued already.
+    while let Ok(Some(m)) = io.try_recv() {
+        ks.push(check(m));
+    }
+    let diverged = status.diverged_at_k.expect("the plant diverged");
+    assert!(status.published < 1_000_000, "{status:?}");
+    assert_eq!(status.published, diverged, "{status:?}");
+    assert_eq!(
+        ks.len() as u64,
+        status.published,
+        "every published sample read"
+    );
+    assert_eq!(ks.last(), Some(&(diverged - 1)));
+    cancel.cancel();
     let _ = s.close().await;
 }

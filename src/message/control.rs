@@ -106,6 +106,10 @@ pub struct FaultAck {
     pub from_k: u64,
     /// First sample without it again, with `duration_samples`.
     pub until_k: Option<u64>,
+    /// Set when the plant is unstable after the change (a δ outside the stable interval,
+    /// allowed by `allow_unstable`): what will happen (it diverges and stops publishing).
+    #[serde(default)]
+    pub warning: Option<String>,
 }
 
 /// The `reply_err` payload of a refused command or query.

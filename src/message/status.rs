@@ -28,6 +28,10 @@ pub struct PlantStatus {
     pub commands_applied: u64,
     /// Fault commands refused.
     pub commands_rejected: u64,
+    /// The sample at which the plant diverged (an output beyond ±1e12 or not finite)
+    /// and stopped publishing; null while it runs.
+    #[serde(default)]
+    pub diverged_at_k: Option<u64>,
 }
 
 /// The counts of samples and messages, per plant and summed over plants.

@@ -111,6 +111,16 @@ impl Runner {
     }
 
     fn ack(&self, from_k: u64, until_k: Option<u64>) -> FaultAck {
+        let rho = self.plant.current().spectral_radius();
+        let warning = (rho >= 1.0).then(|| {
+            format!(
+                "the plant is now unstable (spectral radius {rho:.4}): its outputs will grow \
+                 until |y| > {DIVERGENCE_LIMIT:e}, where it stops publishing (status: diverged_at_k)"
+            )
+        });
+        if let Some(w) = &warning {
+            tracing::warn!(plant = %self.name, "{w}");
+        }
         FaultAck {
             schema: Schema,
             ok: true,
@@ -118,6 +128,7 @@ impl Runner {
             applied: self.deltas(),
             from_k,
             until_k,
+            warning,
         }
     }
 
@@ -172,7 +183,14 @@ pub async fn run_plants(
     out
 }
 
-/// Run one simulated plant until `opts.samples` are published or `cancel` fires.
+/// Largest |y| a simulated plant publishes. A plant driven unstable on purpose (a δ
+/// outside the stable interval with `allow_unstable`) grows geometrically; once an
+/// output passes this bound (or is not finite) the plant stops publishing, its status
+/// says `diverged_at_k`, and [`run_plant`] returns.
+pub const DIVERGENCE_LIMIT: f64 = 1e12;
+
+/// Run one simulated plant until `opts.samples` are published, `cancel` fires, or it
+/// diverges (see [`DIVERGENCE_LIMIT`]).
 ///
 /// # Errors
 /// [`ServiceError`] when the plant or its zenoh entities cannot be made.
@@ -286,6 +304,13 @@ pub async fn run_plant(
                     }
                 }
                 let k = runner.plant.step(&mut u, &mut y);
+                if !y.iter().all(|v| v.abs() <= DIVERGENCE_LIMIT) {
+                    // NaN fails the test too. The sample is not published: JSON has no
+                    // inf or NaN, and a reader would only see the plant blow up.
+                    tracing::warn!(plant = %runner.name, k, "the plant diverged: it stops publishing");
+                    runner.status.diverged_at_k = Some(k);
+                    break;
+                }
                 let t = period.map_or(k as f64, |p| k as f64 * p.as_secs_f64());
                 let sample = IoSample { schema: Schema, k, t, u: u.clone(), y: y.clone() };
                 if opts.publish_truth {
