@@ -1052,3 +1052,129 @@ async fn a_diverging_plant_warns_stops_and_never_publishes_non_finite_samples() 
     cancel.cancel();
     let _ = s.close().await;
 }
+
+/// Publish one valid sample on `fdi/<plant>/io` from `s` (no declaration per key).
+async fn put_sample(s: &zenoh::Session, plant: &str, k: u64) {
+    let mut b = Vec::new();
+    markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[0.5], &[0.1]);
+    s.put(format!("fdi/{plant}/io"), b)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_of_plant_ids_is_capped_and_the_real_plant_keeps_its_estimates() {
+    let s = local_session().await;
+    let cap = 50usize;
+    let (cancel, diag) = start_diagnoser(
+        &s,
+        DiagnoserOptions {
+            max_plants: cap,
+            ..DiagnoserOptions::default()
+        },
+    )
+    .await;
+    let est = s.declare_subscriber("fdi/real/estimate").await.unwrap();
+    let plant_cancel = CancellationToken::new();
+    let plant = tokio::spawn(run_plant(
+        s.clone(),
+        "real".into(),
+        Config::paper(),
+        11,
+        plant_opts(100_000, 200.0),
+        plant_cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/real/alive/plant").await;
+    estimates_until(&est, |e| e.k >= 30).await;
+    let rss = |st: &DiagnoserStatus| st.rss_bytes.unwrap_or(0) as f64 / (1 << 20) as f64;
+    let before: DiagnoserStatus = status(&s, "fdi/_diagnoser/diagnoser/status?plants=none").await;
+    // 10⁴ forged plant ids, one valid sample each.
+    let ids = 10_000u64;
+    for i in 0..ids {
+        put_sample(&s, &format!("flood{i}"), 0).await;
+    }
+    let ack = command(&s, "real", r#"{"direction": "a_row1", "delta": 0.3}"#)
+        .await
+        .unwrap();
+    let e = estimates_until(&est, |e| e.k >= ack.from_k + 30).await;
+    assert!((e.delta_model.unwrap() - 0.3).abs() < 1e-6, "{e:?}");
+    assert_eq!(e.state, Some(HealthState::Faulty));
+    // Every forged message is either refused at the cap or accounted to its plant.
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let after = loop {
+        let st: DiagnoserStatus =
+            status(&s, "fdi/_diagnoser/diagnoser/status?plants_prefix=flood").await;
+        if st.refused_plants + st.totals.counts.messages == ids {
+            break st;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{st:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let grown = rss(&after) - rss(&before);
+    eprintln!(
+        "RSS {:.1} MiB -> {:.1} MiB after {ids} forged ids",
+        rss(&before),
+        rss(&after)
+    );
+    let plants = after.plants.as_ref().unwrap();
+    assert_eq!(
+        plants.len(),
+        cap - 1,
+        "the real plant holds one of the {cap} places"
+    );
+    assert_eq!(after.refused_plants, ids - (cap as u64 - 1), "{after:?}");
+    // Unbounded, 10⁴ estimators of this plant would take ~330 MiB (34.5 KB each,
+    // examples/plant_memory); the cap keeps that to 49 of them.
+    assert!(grown < 64.0, "RSS grew by {grown:.1} MiB");
+    plant_cancel.cancel();
+    plant.await.unwrap().unwrap();
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_plants_are_evicted_and_start_afresh() {
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(
+        &s,
+        DiagnoserOptions {
+            idle_timeout: Some(Duration::from_millis(300)),
+            ..DiagnoserOptions::default()
+        },
+    )
+    .await;
+    for k in 0..5 {
+        put_sample(&s, "sleepy", k).await;
+    }
+    let st = accounted(&s, "sleepy", 5).await;
+    assert_eq!(st.counts.processed, 5);
+    // Nothing more for "sleepy": it leaves the status once the idle timeout has passed.
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        let st: DiagnoserStatus = status(&s, "fdi/_diagnoser/diagnoser/status").await;
+        if st.evicted_plants == 1 {
+            assert!(st.plants.unwrap().is_empty());
+            assert_eq!(st.evicted_samples, 0);
+            break;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{st:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(
+        try_status::<PlantCounters>(&s, "fdi/sleepy/status/diagnoser")
+            .await
+            .is_none()
+    );
+    // It comes back as a new plant: a fresh window, k may start anywhere.
+    put_sample(&s, "sleepy", 1000).await;
+    let st = accounted(&s, "sleepy", 1).await;
+    assert_eq!(
+        (st.counts.processed, st.window_fill, st.counts.gaps),
+        (1, 1, 0)
+    );
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}

@@ -122,6 +122,13 @@ pub struct DiagnoseArgs {
     /// Queue capacity per worker, in samples.
     #[arg(long, default_value_t = 1024)]
     queue: usize,
+    /// Most plants served at once; messages for new plants beyond it are refused
+    /// (counted as refused_plants in the status).
+    #[arg(long, default_value_t = 10_000)]
+    max_plants: usize,
+    /// Evict a plant after this many seconds without a message (0 = never).
+    #[arg(long, default_value_t = 600.0)]
+    idle_timeout_s: f64,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -147,7 +154,19 @@ pub fn diagnoser_options(
 pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
     let config = Arc::new(super::load_config(&args.config)?);
     let model = Arc::new(super::replay::load_model(&args.model)?);
-    let opts = diagnoser_options(&args.zenoh.prefix, &args.id, args.queue, args.workers);
+    if !(args.idle_timeout_s >= 0.0 && args.idle_timeout_s.is_finite()) || args.max_plants == 0 {
+        bail!(
+            "--idle-timeout-s {} must be finite and >= 0 (0 = never), --max-plants {} at least 1",
+            args.idle_timeout_s,
+            args.max_plants
+        );
+    }
+    let opts = DiagnoserOptions {
+        max_plants: args.max_plants,
+        idle_timeout: (args.idle_timeout_s > 0.0)
+            .then(|| Duration::from_secs_f64(args.idle_timeout_s)),
+        ..diagnoser_options(&args.zenoh.prefix, &args.id, args.queue, args.workers)
+    };
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let cancel = CancellationToken::new();

@@ -161,6 +161,19 @@ pub struct DiagnoserStatus {
     /// Messages on io keys outside any plant (cannot happen with the wildcard; kept
     /// so that every message is counted).
     pub unroutable: u64,
+    /// Most plants served at once.
+    #[serde(default)]
+    pub max_plants: usize,
+    /// io messages refused because a new plant would have exceeded `max_plants`.
+    #[serde(default)]
+    pub refused_plants: u64,
+    /// Plants evicted after no message for the idle timeout (their counters leave the
+    /// status with them).
+    #[serde(default)]
+    pub evicted_plants: u64,
+    /// Samples that reached their worker just as their plant was evicted, not processed.
+    #[serde(default)]
+    pub evicted_samples: u64,
     /// Sums over the plants reported (all, or those the query selected).
     pub totals: Totals,
     /// Per plant (left out of a reply to a query with `plants=none`).

@@ -177,6 +177,10 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
                 rss_bytes: Some(1 << 24),
                 push_s: 0.1,
                 unroutable: 0,
+                max_plants: 10_000,
+                refused_plants: 3,
+                evicted_plants: 1,
+                evicted_samples: 0,
                 totals: Totals::of([&counters()]),
                 plants: Some(BTreeMap::from([("p1".to_string(), counters())])),
                 model: ModelInfo {

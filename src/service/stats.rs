@@ -77,6 +77,8 @@ pub struct PlantStats {
     state: AtomicU8,
     /// Nanoseconds after the diagnoser's start of the first message + 1 (0 = none yet).
     first_seen_ns: AtomicU64,
+    /// Nanoseconds after the diagnoser's start of the last message.
+    last_seen_ns: AtomicU64,
 }
 
 fn state_code(s: Option<HealthState>) -> u8 {
@@ -112,6 +114,7 @@ impl Default for PlantStats {
             window_len: AtomicU64::new(0),
             state: AtomicU8::new(0),
             first_seen_ns: AtomicU64::new(0),
+            last_seen_ns: AtomicU64::new(0),
         }
     }
 }
@@ -120,12 +123,19 @@ impl PlantStats {
     /// One io message arrived (`started`: the diagnoser's start, for the first one).
     pub fn message(&self, started: Instant) {
         self.messages.fetch_add(1, Relaxed);
+        let at_ns = started.elapsed().as_nanos() as u64;
+        self.last_seen_ns.store(at_ns, Relaxed);
         if self.first_seen_ns.load(Relaxed) == 0 {
-            let at_ns = started.elapsed().as_nanos() as u64;
+            // The first writer wins; a concurrent second one is a later message.
             let _ = self
                 .first_seen_ns
                 .compare_exchange(0, at_ns + 1, Relaxed, Relaxed);
         }
+    }
+
+    /// Nanoseconds after the diagnoser's start of the last message.
+    pub fn last_seen_ns(&self) -> u64 {
+        self.last_seen_ns.load(Relaxed)
     }
 
     /// `n` samples arrived (decoded, or one for an undecodable message).
@@ -212,6 +222,9 @@ pub struct PlantEntry {
     pub slot: usize,
     /// Counters.
     pub stats: PlantStats,
+    /// Set when the plant is evicted (idle too long): a message still on its way to the
+    /// worker with this entry is then not processed (see the diagnoser's `evicted_samples`).
+    pub evicted: std::sync::atomic::AtomicBool,
 }
 
 /// Process CPU time (user + system, seconds) and resident set size (bytes), from

@@ -40,7 +40,7 @@ use crate::estimator::pipeline::Estimator;
 use crate::message::{DiagnoserStatus, ModelInfo};
 
 use registry::{Registry, Shared, StatusQuery, reply_plant_status};
-use router::{BufferPool, Router};
+use router::{BufferPool, Job, Router};
 use worker::Worker;
 
 /// How the diagnoser runs.
@@ -57,6 +57,13 @@ pub struct DiagnoserOptions {
     /// How long the router waits for room in a full queue before dropping the message
     /// (its samples counted as `queue_full`).
     pub enqueue_timeout: Duration,
+    /// Most plants served at once: messages for a new plant beyond it are refused
+    /// (counted as `refused_plants`), so a flood of forged plant ids cannot grow the
+    /// diagnoser's memory without bound.
+    pub max_plants: usize,
+    /// Evict a plant after this long without a message (its pipeline and counters are
+    /// dropped; a later message starts it afresh); `None` keeps plants for ever.
+    pub idle_timeout: Option<Duration>,
 }
 
 impl Default for DiagnoserOptions {
@@ -67,6 +74,8 @@ impl Default for DiagnoserOptions {
             workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
             queue_capacity: 1024,
             enqueue_timeout: Duration::from_millis(500),
+            max_plants: 10_000,
+            idle_timeout: Some(Duration::from_secs(600)),
         }
     }
 }
@@ -93,6 +102,10 @@ pub async fn run_diagnoser(
         started: Instant::now(),
         push_ns: (0..workers).map(|_| AtomicU64::new(0)).collect(),
         unroutable: AtomicU64::new(0),
+        max_plants: opts.max_plants,
+        refused_plants: AtomicU64::new(0),
+        evicted_plants: AtomicU64::new(0),
+        evicted_samples: AtomicU64::new(0),
         id: opts.id.clone(),
         workers,
         model: ModelInfo {
@@ -129,6 +142,7 @@ pub async fn run_diagnoser(
             .map_err(|e| ServiceError::Config(format!("cannot start worker thread: {e}")))?;
         threads.push(handle);
     }
+    let evict_to = senders.clone();
     let router = Router {
         shared: shared.clone(),
         overflowing: senders.iter().map(|_| AtomicBool::new(false)).collect(),
@@ -158,9 +172,31 @@ pub async fn run_diagnoser(
         .await
         .map_err(zenoh_err("declare liveliness token"))?;
     tracing::info!(prefix = %opts.prefix, workers, "diagnoser running");
+    // The idle sweep: a few times per idle timeout (at most once per second).
+    let mut sweep = opts.idle_timeout.map(|idle| {
+        let every = (idle / 4).clamp(Duration::from_millis(10), Duration::from_secs(1));
+        tokio::time::interval(every)
+    });
     loop {
         tokio::select! {
             _ = cancel.cancelled() => break,
+            _ = async {
+                match sweep.as_mut() {
+                    Some(t) => { t.tick().await; }
+                    None => std::future::pending().await,
+                }
+            } => {
+                if let Some(idle) = opts.idle_timeout {
+                    for plant in shared.evict_idle(idle) {
+                        let w = plant.worker;
+                        let job = Job { plant, payload: Vec::new(), evict: true };
+                        // Waits for room: the worker is draining its queue.
+                        if evict_to[w].send_async(job).await.is_err() {
+                            tracing::error!(worker = w, "worker gone: eviction not delivered");
+                        }
+                    }
+                }
+            },
             q = status_q.recv_async() => if let Ok(q) = q {
                 let key = q.key_expr().to_string();
                 let sq = StatusQuery::from_parameters(q.parameters());

@@ -1,7 +1,7 @@
 //! The plants a diagnoser knows, their counters, and the status replies built from them.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -26,11 +26,18 @@ impl StatusQuery {
     }
 }
 
-/// Plants by name, in the order first seen.
+/// The plants being served, by name; per worker the number of its plants and its slot
+/// indices (those of evicted plants are reused, so a worker's slots stay bounded by the
+/// cap on plants).
 #[derive(Default)]
 pub(super) struct Registry {
     pub(super) by_name: HashMap<Arc<str>, Arc<PlantEntry>>,
-    pub(super) per_worker: Vec<usize>,
+    /// Plants per worker.
+    pub(super) live: Vec<usize>,
+    /// Slot indices given out per worker so far.
+    pub(super) next_slot: Vec<usize>,
+    /// Slot indices of evicted plants, free again once their worker dropped the slot.
+    pub(super) free_slots: Vec<Vec<usize>>,
 }
 
 pub(super) struct Shared {
@@ -39,6 +46,14 @@ pub(super) struct Shared {
     /// Nanoseconds inside `Estimator::push`, per worker.
     pub(super) push_ns: Vec<AtomicU64>,
     pub(super) unroutable: AtomicU64,
+    /// Most plants served at once; messages for a new plant beyond it are refused.
+    pub(super) max_plants: usize,
+    /// Messages refused because a new plant would exceed `max_plants`.
+    pub(super) refused_plants: AtomicU64,
+    /// Plants evicted for idleness.
+    pub(super) evicted_plants: AtomicU64,
+    /// Samples of messages that reached their worker just after their plant was evicted.
+    pub(super) evicted_samples: AtomicU64,
     pub(super) id: String,
     pub(super) workers: usize,
     pub(super) model: ModelInfo,
@@ -51,27 +66,80 @@ impl Shared {
         self.registry.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// The plant's entry, made (and given the next worker in turn) on first sight.
-    pub(super) fn entry(&self, name: &str) -> Arc<PlantEntry> {
+    /// The plant's entry, made on first sight and given the worker with the fewest
+    /// plants; `None` (the message refused, counted in `refused_plants`) when a new
+    /// plant would exceed `max_plants`.
+    pub(super) fn entry(&self, name: &str) -> Option<Arc<PlantEntry>> {
         let mut reg = self.registry();
         if let Some(e) = reg.by_name.get(name) {
-            return e.clone();
+            return Some(e.clone());
         }
-        let worker = reg.by_name.len() % self.workers;
-        if reg.per_worker.len() < self.workers {
-            reg.per_worker.resize(self.workers, 0);
+        if reg.by_name.len() >= self.max_plants {
+            let first = self.refused_plants.fetch_add(1, Ordering::Relaxed) == 0;
+            if first {
+                tracing::warn!(
+                    max_plants = self.max_plants,
+                    plant = name,
+                    "plant cap reached: messages for new plants are refused (counted as refused_plants)"
+                );
+            }
+            return None;
         }
-        let slot = reg.per_worker[worker];
-        reg.per_worker[worker] += 1;
+        if reg.live.len() < self.workers {
+            reg.live.resize(self.workers, 0);
+            reg.next_slot.resize(self.workers, 0);
+            reg.free_slots.resize_with(self.workers, Vec::new);
+        }
+        let worker = (0..self.workers).min_by_key(|&w| reg.live[w]).unwrap_or(0);
+        reg.live[worker] += 1;
+        let slot = match reg.free_slots[worker].pop() {
+            Some(s) => s,
+            None => {
+                reg.next_slot[worker] += 1;
+                reg.next_slot[worker] - 1
+            }
+        };
         let name: Arc<str> = Arc::from(name);
         let e = Arc::new(PlantEntry {
             name: name.clone(),
             worker,
             slot,
             stats: PlantStats::default(),
+            evicted: AtomicBool::new(false),
         });
         reg.by_name.insert(name, e.clone());
-        e
+        Some(e)
+    }
+
+    /// Take the plants whose last message is older than `idle` out of the registry and
+    /// mark them evicted; their workers drop their pipelines and then free their slots
+    /// ([`Shared::free_slot`]).
+    pub(super) fn evict_idle(&self, idle: std::time::Duration) -> Vec<Arc<PlantEntry>> {
+        let now_ns = self.started.elapsed().as_nanos() as u64;
+        let idle_ns = idle.as_nanos() as u64;
+        let mut reg = self.registry();
+        let idle_names: Vec<Arc<str>> = reg
+            .by_name
+            .values()
+            .filter(|e| now_ns.saturating_sub(e.stats.last_seen_ns()) > idle_ns)
+            .map(|e| e.name.clone())
+            .collect();
+        let mut out = Vec::with_capacity(idle_names.len());
+        for name in idle_names {
+            if let Some(e) = reg.by_name.remove(&name) {
+                e.evicted.store(true, Ordering::Release);
+                reg.live[e.worker] -= 1;
+                out.push(e);
+            }
+        }
+        self.evicted_plants
+            .fetch_add(out.len() as u64, Ordering::Relaxed);
+        out
+    }
+
+    /// An evicted plant's slot is free again (called by its worker once dropped).
+    pub(super) fn free_slot(&self, worker: usize, slot: usize) {
+        self.registry().free_slots[worker].push(slot);
     }
 
     pub(super) fn entries(&self) -> Vec<Arc<PlantEntry>> {
@@ -108,6 +176,10 @@ impl Shared {
                 .map(|n| n.load(Ordering::Relaxed) as f64 * 1e-9)
                 .sum(),
             unroutable: self.unroutable.load(Ordering::Relaxed),
+            max_plants: self.max_plants,
+            refused_plants: self.refused_plants.load(Ordering::Relaxed),
+            evicted_plants: self.evicted_plants.load(Ordering::Relaxed),
+            evicted_samples: self.evicted_samples.load(Ordering::Relaxed),
             totals: Totals::of(plants.values()),
             plants: (!q.omit_plants).then_some(plants),
             model: self.model.clone(),

@@ -13,11 +13,13 @@ use crate::service::wire::count_samples;
 
 use super::registry::Shared;
 
-/// A message on its way to its plant's worker.
+/// A message on its way to its plant's worker, or the plant's eviction.
 pub(super) struct Job {
     pub(super) plant: Arc<PlantEntry>,
     /// The payload, copied out of zenoh's receive buffer (see [`Router::route`]).
     pub(super) payload: Vec<u8>,
+    /// Drop the plant's pipeline and free its slot (no payload).
+    pub(super) evict: bool,
 }
 
 /// Payload buffers handed back by the workers for the router to reuse, so that the
@@ -72,7 +74,9 @@ impl Router {
             self.shared.unroutable.fetch_add(1, Ordering::Relaxed);
             return;
         };
-        let plant = self.shared.entry(name);
+        let Some(plant) = self.shared.entry(name) else {
+            return; // beyond the plant cap: counted in refused_plants
+        };
         plant.stats.message(self.shared.started);
         let w = plant.worker;
         // Copy the payload and drop the sample here: a sample keeps zenoh's whole
@@ -82,7 +86,11 @@ impl Router {
         // per full queue.
         let payload = self.pool.copy(&sample.payload().to_bytes());
         drop(sample);
-        let job = Job { plant, payload };
+        let job = Job {
+            plant,
+            payload,
+            evict: false,
+        };
         let was_overflowing = self.overflowing[w].load(Ordering::Relaxed);
         let sent = if was_overflowing {
             self.senders[w].try_send(job).map_err(|e| e.into_inner())

@@ -102,8 +102,30 @@ impl Worker {
     }
 
     pub(super) fn handle(&mut self, job: Job) {
-        let Job { plant, payload } = job;
-        self.handle_payload(&plant, &payload);
+        let Job {
+            plant,
+            payload,
+            evict,
+        } = job;
+        if evict {
+            if let Some(slot) = self.slots.get_mut(plant.slot) {
+                *slot = None;
+            }
+            self.shared.free_slot(self.index, plant.slot);
+            tracing::info!(plant = %plant.name, "idle plant evicted");
+            return;
+        }
+        if plant.evicted.load(Ordering::Acquire) {
+            // Routed just before the eviction: its slot may already serve another plant.
+            let (m, l) = (
+                self.config.model().n_inputs(),
+                self.config.model().n_outputs(),
+            );
+            let n = count_samples(&payload, m, l) as u64;
+            self.shared.evicted_samples.fetch_add(n, Ordering::Relaxed);
+        } else {
+            self.handle_payload(&plant, &payload);
+        }
         self.pool.give_back(payload);
     }
 
