@@ -1178,3 +1178,48 @@ async fn idle_plants_are_evicted_and_start_afresh() {
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plant_that_dies_goes_stale_with_a_final_alarm() {
+    use markov_fdi::message::Alarm;
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let alarms = s.declare_subscriber("fdi/mortal/alarm").await.unwrap();
+    let est = s.declare_subscriber("fdi/mortal/estimate").await.unwrap();
+    let plant_cancel = CancellationToken::new();
+    let plant = tokio::spawn(run_plant(
+        s.clone(),
+        "mortal".into(),
+        Config::paper(),
+        5,
+        plant_opts(100_000, 200.0),
+        plant_cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/mortal/alive/plant").await;
+    let last = estimates_until(&est, |e| e.state.is_some()).await;
+    drop(est);
+    // The plant stops: its liveliness token goes with it.
+    plant_cancel.cancel();
+    let status = plant.await.unwrap().unwrap();
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let stale = loop {
+        let m = tokio::time::timeout_at(deadline, alarms.recv_async())
+            .await
+            .expect("a stale alarm")
+            .unwrap();
+        let a: Alarm = serde_json::from_slice(&m.payload().to_bytes()).unwrap();
+        if a.to == Some(HealthState::Stale) {
+            break a;
+        }
+    };
+    assert_eq!(stale.from, Some(HealthState::Healthy), "{stale:?}");
+    assert!(
+        stale.k >= last.k && stale.k < status.published,
+        "{stale:?} {status:?}"
+    );
+    let st = accounted(&s, "mortal", status.published).await;
+    assert_eq!(st.state, Some(HealthState::Stale), "{st:?}");
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}

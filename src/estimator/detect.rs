@@ -35,6 +35,7 @@ mod tests {
             HealthState::Healthy,
             HealthState::Transient,
             HealthState::Faulty,
+            HealthState::Stale,
         ] {
             assert_eq!(serde_json::to_value(s).unwrap(), s.as_str());
         }

@@ -15,6 +15,10 @@ pub enum HealthState {
     Transient,
     /// The window holds one system that differs from the nominal model.
     Faulty,
+    /// Not a window's state: the plant's liveliness token is gone (it died, or it left
+    /// the network), so no estimate will come until it is back. Set by the diagnoser,
+    /// announced by a final alarm, left by the next estimate.
+    Stale,
 }
 
 impl HealthState {
@@ -24,6 +28,7 @@ impl HealthState {
             HealthState::Healthy => "healthy",
             HealthState::Transient => "transient",
             HealthState::Faulty => "faulty",
+            HealthState::Stale => "stale",
         }
     }
 }

@@ -91,6 +91,11 @@ pub fn all_io(prefix: &str) -> String {
     format!("{prefix}/*/io")
 }
 
+/// `<prefix>/*/alive/plant`: the liveliness tokens of all plants.
+pub fn all_plants_alive(prefix: &str) -> String {
+    format!("{prefix}/*/alive/plant")
+}
+
 /// `<prefix>/*/status/diagnoser`.
 pub fn all_diagnoser_status(prefix: &str) -> String {
     format!("{prefix}/*/status/diagnoser")

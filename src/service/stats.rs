@@ -87,6 +87,7 @@ fn state_code(s: Option<HealthState>) -> u8 {
         Some(HealthState::Healthy) => 1,
         Some(HealthState::Transient) => 2,
         Some(HealthState::Faulty) => 3,
+        Some(HealthState::Stale) => 4,
     }
 }
 
@@ -95,6 +96,7 @@ fn state_of(code: u8) -> Option<HealthState> {
         1 => Some(HealthState::Healthy),
         2 => Some(HealthState::Transient),
         3 => Some(HealthState::Faulty),
+        4 => Some(HealthState::Stale),
         _ => None,
     }
 }
@@ -162,6 +164,11 @@ impl PlantStats {
         self.alarms.fetch_add(u64::from(alarm), Relaxed);
         self.gaps.fetch_add(u64::from(gap), Relaxed);
         self.last_k.store(k, Relaxed);
+    }
+
+    /// An alarm published outside the pipeline (the plant went stale).
+    pub fn alarm(&self) {
+        self.alarms.fetch_add(1, Relaxed);
     }
 
     /// The window and state after the last sample of a message.

@@ -40,7 +40,7 @@ use crate::estimator::pipeline::Estimator;
 use crate::message::{DiagnoserStatus, ModelInfo};
 
 use registry::{Registry, Shared, StatusQuery, reply_plant_status};
-use router::{BufferPool, Job, Router};
+use router::{BufferPool, Job, Router, Task};
 use worker::Worker;
 
 /// How the diagnoser runs.
@@ -171,6 +171,12 @@ pub async fn run_diagnoser(
         .declare_token(keys::diagnoser_alive(&opts.prefix, &opts.id))
         .await
         .map_err(zenoh_err("declare liveliness token"))?;
+    // Plants' liveliness: a token that goes away makes its plant stale.
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys::all_plants_alive(&opts.prefix))
+        .await
+        .map_err(zenoh_err("declare liveliness subscriber"))?;
     tracing::info!(prefix = %opts.prefix, workers, "diagnoser running");
     // The idle sweep: a few times per idle timeout (at most once per second).
     let mut sweep = opts.idle_timeout.map(|idle| {
@@ -189,7 +195,7 @@ pub async fn run_diagnoser(
                 if let Some(idle) = opts.idle_timeout {
                     for plant in shared.evict_idle(idle) {
                         let w = plant.worker;
-                        let job = Job { plant, payload: Vec::new(), evict: true };
+                        let job = Job { plant, payload: Vec::new(), task: Task::Evict };
                         // Waits for room: the worker is draining its queue.
                         if evict_to[w].send_async(job).await.is_err() {
                             tracing::error!(worker = w, "worker gone: eviction not delivered");
@@ -204,6 +210,18 @@ pub async fn run_diagnoser(
             },
             q = plant_status_q.recv_async() => if let Ok(q) = q {
                 reply_plant_status(&q, &shared, &opts.prefix).await;
+            },
+            a = alive.recv_async() => if let Ok(a) = a {
+                let gone = a.kind() == zenoh::sample::SampleKind::Delete;
+                let plant = keys::plant_of(&opts.prefix, a.key_expr().as_str())
+                    .and_then(|name| shared.find(name));
+                if let (true, Some(plant)) = (gone, plant) {
+                    let w = plant.worker;
+                    let job = Job { plant, payload: Vec::new(), task: Task::Stale };
+                    if evict_to[w].send_async(job).await.is_err() {
+                        tracing::error!(worker = w, "worker gone: stale alarm not delivered");
+                    }
+                }
             },
         }
     }

@@ -13,13 +13,23 @@ use crate::service::wire::count_samples;
 
 use super::registry::Shared;
 
-/// A message on its way to its plant's worker, or the plant's eviction.
+/// What a worker is asked to do for one plant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Task {
+    /// Run the io message in `payload` through the plant's pipeline.
+    Io,
+    /// Drop the plant's pipeline and free its slot (no payload).
+    Evict,
+    /// The plant's liveliness token is gone: publish the final `stale` alarm.
+    Stale,
+}
+
+/// A message on its way to its plant's worker, or another task for that plant.
 pub(super) struct Job {
     pub(super) plant: Arc<PlantEntry>,
     /// The payload, copied out of zenoh's receive buffer (see [`Router::route`]).
     pub(super) payload: Vec<u8>,
-    /// Drop the plant's pipeline and free its slot (no payload).
-    pub(super) evict: bool,
+    pub(super) task: Task,
 }
 
 /// Payload buffers handed back by the workers for the router to reuse, so that the
@@ -89,7 +99,7 @@ impl Router {
         let job = Job {
             plant,
             payload,
-            evict: false,
+            task: Task::Io,
         };
         let was_overflowing = self.overflowing[w].load(Ordering::Relaxed);
         let sent = if was_overflowing {

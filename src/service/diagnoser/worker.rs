@@ -15,14 +15,14 @@ use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
-use crate::message::{Alarm, HealthState};
+use crate::message::{Alarm, HealthState, Schema};
 use crate::service::ServiceError;
 use crate::service::keys::PlantKeys;
 use crate::service::stats::{PlantEntry, Reject};
 use crate::service::wire::{Form, IoDecoder, WireError, count_samples};
 
 use super::registry::Shared;
-use super::router::{BufferPool, Job};
+use super::router::{BufferPool, Job, Task};
 
 /// One plant's pipeline and keys. The keys are not declared to zenoh (no publisher per
 /// plant): each zenoh declaration costs time proportional to the resources the session
@@ -105,15 +105,26 @@ impl Worker {
         let Job {
             plant,
             payload,
-            evict,
+            task,
         } = job;
-        if evict {
-            if let Some(slot) = self.slots.get_mut(plant.slot) {
-                *slot = None;
+        match task {
+            Task::Evict => {
+                if let Some(slot) = self.slots.get_mut(plant.slot) {
+                    *slot = None;
+                }
+                self.shared.free_slot(self.index, plant.slot);
+                tracing::info!(plant = %plant.name, "idle plant evicted");
+                return;
             }
-            self.shared.free_slot(self.index, plant.slot);
-            tracing::info!(plant = %plant.name, "idle plant evicted");
-            return;
+            Task::Stale => {
+                if !plant.evicted.load(Ordering::Acquire)
+                    && let Some(Some(slot)) = self.slots.get_mut(plant.slot)
+                {
+                    slot.go_stale(&self.session, &plant);
+                }
+                return;
+            }
+            Task::Io => {}
         }
         if plant.evicted.load(Ordering::Acquire) {
             // Routed just before the eviction: its slot may already serve another plant.
@@ -228,6 +239,38 @@ impl Worker {
 }
 
 impl Slot {
+    /// The plant is gone: publish the final alarm to `stale` (once) and show the state.
+    fn go_stale(&mut self, session: &Session, plant: &PlantEntry) {
+        if self.state == Some(HealthState::Stale) {
+            return;
+        }
+        let alarm = Alarm {
+            schema: Schema,
+            k: self.last_k.unwrap_or(0),
+            from: self.state,
+            to: Some(HealthState::Stale),
+            direction: None,
+            delta_model: None,
+            delta_ann: None,
+        };
+        tracing::info!(plant = %plant.name, k = alarm.k, from = ?alarm.from, "plant gone: stale");
+        match crate::service::encode("alarm", &alarm) {
+            Ok(body) => {
+                if let Err(e) = put_json(session, &self.alarm_key, body) {
+                    tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
+                }
+            }
+            Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
+        }
+        self.state = Some(HealthState::Stale);
+        plant.stats.alarm();
+        plant.stats.window(
+            self.estimator.window_fill(),
+            self.estimator.window_len(),
+            self.state,
+        );
+    }
+
     /// Take one sample: refuse it (out of order, or refused by the estimator), or run
     /// the pipeline, append its Estimate to `out` (after `separator`, inside a batch)
     /// and publish an alarm on a change of state. True when an Estimate was appended.
