@@ -1223,3 +1223,68 @@ async fn a_plant_that_dies_goes_stale_with_a_final_alarm() {
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_stated() {
+    use markov_fdi::message::WindowReset;
+    use markov_fdi::service::wire::{MAX_BATCH, binary_encoding, write_binary_batch};
+    let s = local_session().await;
+    // One worker, a queue that never fills, a 5 ms budget.
+    let (cancel, diag) = start_diagnoser(
+        &s,
+        DiagnoserOptions {
+            workers: 1,
+            queue_capacity: 100_000,
+            latency_budget: Some(Duration::from_millis(5)),
+            ..DiagnoserOptions::default()
+        },
+    )
+    .await;
+    let est = s.declare_subscriber("fdi/b/estimate").await.unwrap();
+    let sample = |k: u64| {
+        let x = (k as f64 * 0.37).sin();
+        let mut b = Vec::new();
+        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[x], &[0.5 * x]);
+        (b, zenoh::bytes::Encoding::APPLICATION_JSON)
+    };
+    publish_raw(&s, "b", &(0..30).map(sample).collect::<Vec<_>>()).await;
+    accounted(&s, "b", 30).await;
+    // Plant a's batch of 16 384 samples keeps the worker busy for well over 5 ms (even
+    // at 1 µs a sample, below the method's floor: 16 ms); b's messages queued behind it
+    // wait that long and are shed.
+    let n_a = MAX_BATCH / 4;
+    let values: Vec<f64> = (0..n_a * 2).map(|i| (i as f64 * 0.01).sin()).collect();
+    let mut batch = Vec::new();
+    write_binary_batch(&mut batch, 0, 1, 1, &values);
+    publish_raw(&s, "a", &[(batch, binary_encoding())]).await;
+    publish_raw(&s, "b", &(30..60).map(sample).collect::<Vec<_>>()).await;
+    let st = accounted(&s, "b", 60).await;
+    assert_eq!(st.counts.processed, 30, "{st:?}");
+    assert_eq!(st.counts.rejected.get("late"), Some(&30), "{st:?}");
+    // The stream goes on: the first estimate after the shed samples says why the window
+    // is empty again.
+    publish_raw(&s, "b", &(60..70).map(sample).collect::<Vec<_>>()).await;
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let mut after = Vec::new();
+    while after.len() < 10 {
+        for e in next_estimates(&est, deadline).await {
+            if e.k >= 60 {
+                after.push(e);
+            }
+        }
+    }
+    assert_eq!(after[0].k, 60);
+    assert_eq!(
+        after[0].reset,
+        Some(WindowReset::Overload),
+        "{:?}",
+        after[0]
+    );
+    assert!(after[1..].iter().all(|e| e.reset.is_none()));
+    let st = accounted(&s, "b", 70).await;
+    assert_eq!(st.counts.gaps, 1, "{st:?}");
+    cancel.cancel();
+    let fin = diag.await.unwrap().unwrap();
+    assert_eq!(fin.plants.unwrap()["a"].counts.processed, n_a as u64);
+    let _ = s.close().await;
+}

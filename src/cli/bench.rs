@@ -73,6 +73,9 @@ pub struct BenchArgs {
     /// With --in-process: queue capacity per worker (messages).
     #[arg(long, default_value_t = 1024)]
     queue: usize,
+    /// With --in-process: the diagnoser's latency budget (0 = none).
+    #[arg(long, default_value_t = 100.0)]
+    latency_budget_ms: f64,
     /// Id of the diagnoser (its status key).
     #[arg(long, default_value = "diagnoser")]
     id: String,
@@ -198,7 +201,13 @@ async fn run(
             ..SessionOptions::default()
         })
         .await?;
-        let opts = diagnoser_options(&args.zenoh.prefix, &args.id, args.queue, args.workers);
+        let opts = diagnoser_options(
+            &args.zenoh.prefix,
+            &args.id,
+            args.queue,
+            args.workers,
+            args.latency_budget_ms,
+        )?;
         diag = Some(tokio::spawn(run_diagnoser(
             ds.clone(),
             Arc::new(config.clone()),

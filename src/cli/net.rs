@@ -126,6 +126,10 @@ pub struct DiagnoseArgs {
     /// (counted as refused_plants in the status).
     #[arg(long, default_value_t = 10_000)]
     max_plants: usize,
+    /// Shed messages that waited longer than this in a worker queue (the plant's window
+    /// resets; 0 = no budget).
+    #[arg(long, default_value_t = 100.0)]
+    latency_budget_ms: f64,
     /// Evict a plant after this many seconds without a message (0 = never).
     #[arg(long, default_value_t = 600.0)]
     idle_timeout_s: f64,
@@ -133,21 +137,28 @@ pub struct DiagnoseArgs {
     zenoh: ZenohArgs,
 }
 
-/// The diagnoser's options from the command line (`diagnose`, `bench --in-process`).
+/// The diagnoser's options from the command line (`diagnose`, `bench --in-process`);
+/// `latency_budget_ms` 0 = no budget.
 pub fn diagnoser_options(
     prefix: &str,
     id: &str,
     queue: usize,
     workers: Option<usize>,
-) -> DiagnoserOptions {
+    latency_budget_ms: f64,
+) -> anyhow::Result<DiagnoserOptions> {
+    if !(latency_budget_ms >= 0.0 && latency_budget_ms.is_finite()) {
+        bail!("--latency-budget-ms {latency_budget_ms}: give a time >= 0 (0 = no budget)");
+    }
     let defaults = DiagnoserOptions::default();
-    DiagnoserOptions {
+    Ok(DiagnoserOptions {
         prefix: prefix.to_string(),
         id: id.to_string(),
         queue_capacity: queue,
         workers: workers.unwrap_or(defaults.workers),
+        latency_budget: (latency_budget_ms > 0.0)
+            .then(|| Duration::from_secs_f64(latency_budget_ms * 1e-3)),
         ..defaults
-    }
+    })
 }
 
 /// Run `diagnose` until SIGINT/SIGTERM; prints the final counters (JSON) on stderr.
@@ -165,7 +176,13 @@ pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
         max_plants: args.max_plants,
         idle_timeout: (args.idle_timeout_s > 0.0)
             .then(|| Duration::from_secs_f64(args.idle_timeout_s)),
-        ..diagnoser_options(&args.zenoh.prefix, &args.id, args.queue, args.workers)
+        ..diagnoser_options(
+            &args.zenoh.prefix,
+            &args.id,
+            args.queue,
+            args.workers,
+            args.latency_budget_ms,
+        )?
     };
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;

@@ -12,7 +12,7 @@ use crate::estimator::features::features_into;
 use crate::estimator::fit::{DirectionFit, FitError, MarkovFitter};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
 use crate::ident::SlidingIdentifier;
-use crate::message::{Estimate, MatrixList};
+use crate::message::{Estimate, MatrixList, WindowReset};
 use crate::model::{Markov, MarkovScratch};
 use crate::nn::Mlp;
 use crate::residue::Residue;
@@ -63,6 +63,8 @@ pub struct Estimator {
     estimate: Estimate,
     /// Buffers of `estimate.markov` / `.residue` while those are null.
     spare: [MatrixList; 2],
+    /// Why the window was last emptied, for the next Estimate.
+    pending_reset: Option<WindowReset>,
 }
 
 impl Estimator {
@@ -107,6 +109,7 @@ impl Estimator {
             features: Vec::with_capacity(k * l * m),
             estimate: Estimate::default(),
             spare: Default::default(),
+            pending_reset: None,
         })
     }
 
@@ -131,6 +134,12 @@ impl Estimator {
         self.fitter.reset();
     }
 
+    /// Forget the window for `why`, which the next Estimate states in `reset`.
+    pub fn reset_for(&mut self, why: WindowReset) {
+        self.reset();
+        self.pending_reset = Some(why);
+    }
+
     /// Take sample `k` and return the Estimate of the window ending at it.
     ///
     /// # Errors
@@ -142,6 +151,7 @@ impl Estimator {
         let est = &mut self.estimate;
         est.k = k;
         est.error = None;
+        est.reset = self.pending_reset.take();
         if !self.identifier.is_full() {
             clear_numbers(est, &mut self.spare);
             return Ok(&self.estimate);

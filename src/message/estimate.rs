@@ -137,6 +137,20 @@ pub struct Estimate {
     pub runner_up: Option<Arc<str>>,
     /// Why this window could not be identified.
     pub error: Option<String>,
+    /// Set on the first Estimate after the plant's window was emptied: why (the window
+    /// then fills again over T − 1 samples, with null numbers meanwhile).
+    #[serde(default)]
+    pub reset: Option<WindowReset>,
+}
+
+/// Why a plant's window was emptied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WindowReset {
+    /// A jump in k: samples are missing, and a window must hold consecutive ones.
+    Gap,
+    /// Samples were shed under overload (they waited longer than the latency budget).
+    Overload,
 }
 
 /// `<prefix>/<plant>/alarm`: a change of detection state (published on changes only).

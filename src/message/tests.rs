@@ -75,6 +75,7 @@ fn estimate() -> Estimate {
         margin: Some(12.5),
         runner_up: Some("b2".into()),
         error: Some("not identified".into()),
+        reset: Some(WindowReset::Overload),
     }
 }
 

@@ -23,6 +23,9 @@ pub enum Reject {
     OutOfOrder,
     /// The worker queue stayed full for the enqueue timeout.
     QueueFull,
+    /// The message waited in the worker queue longer than the latency budget: shed,
+    /// and the plant's window reset.
+    Late,
     /// No estimator could be built for the plant.
     Setup,
     /// Any other refusal of the estimator.
@@ -31,12 +34,13 @@ pub enum Reject {
 
 impl Reject {
     /// Every reason, in the order of their indices.
-    pub const ALL: [Reject; 7] = [
+    pub const ALL: [Reject; 8] = [
         Reject::Malformed,
         Reject::Dimension,
         Reject::NonFinite,
         Reject::OutOfOrder,
         Reject::QueueFull,
+        Reject::Late,
         Reject::Setup,
         Reject::Invalid,
     ];
@@ -49,6 +53,7 @@ impl Reject {
             Reject::NonFinite => "non_finite",
             Reject::OutOfOrder => "out_of_order",
             Reject::QueueFull => "queue_full",
+            Reject::Late => "late",
             Reject::Setup => "setup",
             Reject::Invalid => "invalid",
         }

@@ -55,8 +55,14 @@ pub struct DiagnoserOptions {
     /// Capacity of each worker's queue (messages).
     pub queue_capacity: usize,
     /// How long the router waits for room in a full queue before dropping the message
-    /// (its samples counted as `queue_full`).
+    /// (its samples counted as `queue_full`). The wait holds zenoh's receive thread, so
+    /// it is kept short.
     pub enqueue_timeout: Duration,
+    /// The most a message may wait in its worker's queue: older ones are shed when the
+    /// worker reaches them (counted as `late`, the plant's window reset and the next
+    /// Estimate saying `reset: overload`), so that an overloaded diagnoser keeps its
+    /// latency near the budget instead of letting it grow. `None`: no budget.
+    pub latency_budget: Option<Duration>,
     /// Most plants served at once: messages for a new plant beyond it are refused
     /// (counted as `refused_plants`), so a flood of forged plant ids cannot grow the
     /// diagnoser's memory without bound.
@@ -73,7 +79,8 @@ impl Default for DiagnoserOptions {
             id: "diagnoser".into(),
             workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
             queue_capacity: 1024,
-            enqueue_timeout: Duration::from_millis(500),
+            enqueue_timeout: Duration::from_millis(10),
+            latency_budget: Some(Duration::from_millis(100)),
             max_plants: 10_000,
             idle_timeout: Some(Duration::from_secs(600)),
         }
@@ -132,6 +139,7 @@ pub async fn run_diagnoser(
             model: model.clone(),
             prefix: opts.prefix.clone(),
             slots: Vec::new(),
+            latency_budget: opts.latency_budget,
             decoder: IoDecoder::new(),
             out: Vec::new(),
         };
@@ -195,7 +203,7 @@ pub async fn run_diagnoser(
                 if let Some(idle) = opts.idle_timeout {
                     for plant in shared.evict_idle(idle) {
                         let w = plant.worker;
-                        let job = Job { plant, payload: Vec::new(), task: Task::Evict };
+                        let job = Job { plant, payload: Vec::new(), task: Task::Evict, arrived: Instant::now() };
                         // Waits for room: the worker is draining its queue.
                         if evict_to[w].send_async(job).await.is_err() {
                             tracing::error!(worker = w, "worker gone: eviction not delivered");
@@ -217,7 +225,7 @@ pub async fn run_diagnoser(
                     .and_then(|name| shared.find(name));
                 if let (true, Some(plant)) = (gone, plant) {
                     let w = plant.worker;
-                    let job = Job { plant, payload: Vec::new(), task: Task::Stale };
+                    let job = Job { plant, payload: Vec::new(), task: Task::Stale, arrived: Instant::now() };
                     if evict_to[w].send_async(job).await.is_err() {
                         tracing::error!(worker = w, "worker gone: stale alarm not delivered");
                     }

@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use zenoh::sample::Sample;
 
@@ -30,6 +30,8 @@ pub(super) struct Job {
     /// The payload, copied out of zenoh's receive buffer (see [`Router::route`]).
     pub(super) payload: Vec<u8>,
     pub(super) task: Task,
+    /// When the router handed it over (for the latency budget).
+    pub(super) arrived: Instant,
 }
 
 /// Payload buffers handed back by the workers for the router to reuse, so that the
@@ -100,6 +102,7 @@ impl Router {
             plant,
             payload,
             task: Task::Io,
+            arrived: Instant::now(),
         };
         let was_overflowing = self.overflowing[w].load(Ordering::Relaxed);
         let sent = if was_overflowing {

@@ -15,7 +15,7 @@ use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
-use crate::message::{Alarm, HealthState, Schema};
+use crate::message::{Alarm, HealthState, Schema, WindowReset};
 use crate::service::ServiceError;
 use crate::service::keys::PlantKeys;
 use crate::service::stats::{PlantEntry, Reject};
@@ -36,6 +36,9 @@ pub(super) struct Slot {
     pub(super) alarm_key: KeyExpr<'static>,
     pub(super) state: Option<HealthState>,
     pub(super) last_k: Option<u64>,
+    /// Samples of this plant were shed since its last processed one: the next sample
+    /// resets the window, stated as an overload.
+    pub(super) shed: bool,
 }
 
 pub(super) fn key(k: String) -> Result<KeyExpr<'static>, ServiceError> {
@@ -67,6 +70,8 @@ pub(super) struct Worker {
     /// By [`PlantEntry::slot`]; `None` until the plant's first message (or when its
     /// estimator could not be built).
     pub(super) slots: Vec<Option<Slot>>,
+    /// Shed messages that waited longer (see `DiagnoserOptions::latency_budget`).
+    pub(super) latency_budget: Option<Duration>,
     pub(super) decoder: IoDecoder,
     /// The encoded estimate(s) of the message in hand.
     pub(super) out: Vec<u8>,
@@ -98,6 +103,7 @@ impl Worker {
             alarm_key: key(keys.alarm())?,
             state: None,
             last_k: None,
+            shed: false,
         })
     }
 
@@ -106,6 +112,7 @@ impl Worker {
             plant,
             payload,
             task,
+            arrived,
         } = job;
         match task {
             Task::Evict => {
@@ -126,14 +133,21 @@ impl Worker {
             }
             Task::Io => {}
         }
+        let (m, l) = (
+            self.config.model().n_inputs(),
+            self.config.model().n_outputs(),
+        );
         if plant.evicted.load(Ordering::Acquire) {
             // Routed just before the eviction: its slot may already serve another plant.
-            let (m, l) = (
-                self.config.model().n_inputs(),
-                self.config.model().n_outputs(),
-            );
             let n = count_samples(&payload, m, l) as u64;
             self.shared.evicted_samples.fetch_add(n, Ordering::Relaxed);
+        } else if self.latency_budget.is_some_and(|b| arrived.elapsed() > b) {
+            // Shed: the samples are late, and the window cannot skip them.
+            let n = count_samples(&payload, m, l) as u64;
+            plant.stats.refuse(Reject::Late, n);
+            if let Some(Some(slot)) = self.slots.get_mut(plant.slot) {
+                slot.shed = true;
+            }
         } else {
             self.handle_payload(&plant, &payload);
         }
@@ -291,10 +305,16 @@ impl Slot {
                 return false;
             }
             if k > last + 1 {
-                self.estimator.reset();
+                let why = if self.shed {
+                    WindowReset::Overload
+                } else {
+                    WindowReset::Gap
+                };
+                self.estimator.reset_for(why);
                 gap = true;
             }
         }
+        self.shed = false;
         let t_push = Instant::now();
         let pushed = self.estimator.push(k, u, y);
         *push_ns += t_push.elapsed().as_nanos() as u64;
