@@ -20,13 +20,21 @@ pub struct DataOptions {
     pub skip_rows: usize,
 }
 
+/// Most columns a selection may name: a range such as `0-4294967296` would otherwise
+/// allocate its indices before any data row could refuse them.
+pub const MAX_COLUMNS: usize = 1 << 16;
+
 /// Parse a column selection such as `1,2`, `1-3` or `0,2-3,5` (0-based, ranges inclusive).
 ///
 /// # Errors
-/// [`DataError::Columns`] for malformed text.
+/// [`DataError::Columns`] for malformed text or more than [`MAX_COLUMNS`] columns.
 pub fn parse_columns(spec: &str) -> Result<Vec<usize>, DataError> {
     let mut out = Vec::new();
+    let too_many =
+        || DataError::Columns(format!("'{spec}' selects more than {MAX_COLUMNS} columns"));
     for part in spec.split(',').map(str::trim) {
+        // out.len() <= MAX_COLUMNS: every addition below is checked against the room.
+        let room = MAX_COLUMNS - out.len();
         let num = |s: &str| {
             s.trim().parse::<usize>().map_err(|_| {
                 DataError::Columns(format!(
@@ -40,9 +48,18 @@ pub fn parse_columns(spec: &str) -> Result<Vec<usize>, DataError> {
                 if a > b {
                     return Err(DataError::Columns(format!("range {a}-{b} is reversed")));
                 }
+                if b - a >= room {
+                    return Err(too_many());
+                }
                 out.extend(a..=b);
             }
-            None => out.push(num(part)?),
+            None => {
+                let c = num(part)?;
+                if room == 0 {
+                    return Err(too_many());
+                }
+                out.push(c);
+            }
         }
     }
     Ok(out)
@@ -74,7 +91,12 @@ impl IoData {
     /// # Errors
     /// [`DataError`] naming the line and column of the problem.
     pub fn parse(text: &str, opts: &DataOptions) -> Result<Self, DataError> {
-        let width = opts.n_inputs + opts.n_outputs;
+        let width = opts.n_inputs.checked_add(opts.n_outputs).ok_or_else(|| {
+            DataError::Columns(format!(
+                "{} inputs + {} outputs are more columns than a row can hold",
+                opts.n_inputs, opts.n_outputs
+            ))
+        })?;
         if let Some(cols) = &opts.columns
             && cols.len() != width
         {
@@ -139,23 +161,26 @@ impl IoData {
                     want,
                 });
             }
-            let need = opts
-                .columns
-                .as_ref()
-                .map_or(width, |c| c.iter().max().map_or(0, |m| m + 1));
-            if want < need {
-                return match &opts.columns {
-                    Some(_) => Err(DataError::Columns(format!(
-                        "column {} is out of range: the data have {want} columns (0-based indices)",
-                        need - 1
-                    ))),
-                    None => Err(DataError::TooFewColumns {
+            match &opts.columns {
+                // Compared, not incremented: a selected column may be usize::MAX.
+                Some(cols) => {
+                    if let Some(&last) = cols.iter().max()
+                        && last >= want
+                    {
+                        return Err(DataError::Columns(format!(
+                            "column {last} is out of range: the data have {want} columns (0-based indices)"
+                        )));
+                    }
+                }
+                None if want < width => {
+                    return Err(DataError::TooFewColumns {
                         have: want,
                         need: width,
                         inputs: opts.n_inputs,
                         outputs: opts.n_outputs,
-                    }),
-                };
+                    });
+                }
+                None => {}
             }
             if skipped < opts.skip_rows {
                 skipped += 1;
