@@ -187,7 +187,12 @@ impl FaultModel {
 
     fn check_self(&self) -> Result<(), ModelFileError> {
         let f = &self.features;
-        if f.kind != "markov" || f.count != f.k_max * f.n_inputs * f.n_outputs || f.count == 0 {
+        // Checked: the sizes are the file's, and K·m·l of hostile ones overflows.
+        let count = f
+            .k_max
+            .checked_mul(f.n_inputs)
+            .and_then(|x| x.checked_mul(f.n_outputs));
+        if f.kind != "markov" || count != Some(f.count) || f.count == 0 {
             return Err(ModelFileError::Features(format!(
                 "kind '{}', count {} for K={}, m={}, l={}",
                 f.kind, f.count, f.k_max, f.n_inputs, f.n_outputs
