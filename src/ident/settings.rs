@@ -266,6 +266,18 @@ impl IdentSettings {
             ));
         }
         let (m, l, i) = (self.n_inputs, self.n_outputs, self.block_rows);
+        // The sizes below (l·i, 2mi + n + 1, T = j + 2i − 1, the 2(m+l)i rows of H) are
+        // usize: i and j that overflow them are refused here rather than wrapping.
+        let fits = m
+            .checked_add(l)
+            .and_then(|w| w.checked_mul(2)?.checked_mul(i))
+            .and_then(|rows| rows.checked_add(self.columns)?.checked_add(2 * i));
+        if fits.is_none() {
+            return bad(format!(
+                "block rows i = {i} and columns j = {} are too large to size the window",
+                self.columns
+            ));
+        }
         let n = match self.order {
             Order::Fixed(0) | Order::Auto { max: 0 } => {
                 return bad("order must be at least 1".into());
