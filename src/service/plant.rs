@@ -95,6 +95,12 @@ impl Runner {
         if cmd.duration_samples == Some(0) {
             return Err("duration_samples must be at least 1".into());
         }
+        let until_k = match cmd.duration_samples {
+            Some(d) => Some(from_k.checked_add(d).ok_or_else(|| {
+                format!("duration_samples {d} from sample {from_k} runs past the last sample index")
+            })?),
+            None => None,
+        };
         let idx = self
             .plant
             .direction_index(&name)
@@ -102,7 +108,6 @@ impl Runner {
         self.plant
             .set_fault(&name, delta)
             .map_err(|e| e.to_string())?;
-        let until_k = cmd.duration_samples.map(|d| from_k + d);
         match until_k {
             Some(u) => self.until.insert(idx, u),
             None => self.until.remove(&idx),
@@ -132,6 +137,31 @@ impl Runner {
         };
         self.status.clone()
     }
+}
+
+/// What the control queryable of `plant` (built from `config`) answers to the command
+/// `payload` at sample `plant.k()`: the ack, with the command applied to `plant`, or the
+/// reason it was refused, with `plant` unchanged. The plant task's own path, without
+/// zenoh (for tests and fuzzing).
+///
+/// # Errors
+/// The refusal's reason, as sent in the `reply_err`.
+pub fn apply_command(
+    config: &Config,
+    plant: &mut Plant,
+    payload: &[u8],
+) -> Result<FaultAck, String> {
+    let mut runner = Runner {
+        name: config.name().to_string(),
+        config: config.clone(),
+        plant: plant.clone(),
+        until: BTreeMap::new(),
+        status: PlantStatus::default(),
+        started: None,
+    };
+    let result = runner.apply(Some(payload));
+    *plant = runner.plant;
+    result
 }
 
 /// Run the plants `names` (plant i with seed `seed + i`) on one session until each has
