@@ -82,6 +82,11 @@ impl<'de> Deserialize<'de> for MatrixList {
         let rows = nested.first().map_or(0, Vec::len);
         let cols = nested.first().and_then(|m| m.first()).map_or(0, Vec::len);
         let mut data = Vec::with_capacity(nested.len() * rows * cols);
+        if !nested.is_empty() && rows * cols == 0 {
+            return Err(D::Error::custom(
+                "matrix 0 is empty: each one is l×m with l, m ≥ 1",
+            ));
+        }
         for (k, m) in nested.iter().enumerate() {
             if m.len() != rows || m.iter().any(|r| r.len() != cols) {
                 return Err(D::Error::custom(format!(

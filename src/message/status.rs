@@ -58,29 +58,32 @@ pub struct Counts {
 }
 
 impl Counts {
-    /// Add another's counts.
+    /// Add another's counts (saturating: counts read from the bus may be anything).
     pub fn add(&mut self, o: &Counts) {
-        self.messages += o.messages;
-        self.received += o.received;
-        self.processed += o.processed;
-        self.identified += o.identified;
-        self.alarms += o.alarms;
-        self.gaps += o.gaps;
+        let add = |a: &mut u64, b: u64| *a = a.saturating_add(b);
+        add(&mut self.messages, o.messages);
+        add(&mut self.received, o.received);
+        add(&mut self.processed, o.processed);
+        add(&mut self.identified, o.identified);
+        add(&mut self.alarms, o.alarms);
+        add(&mut self.gaps, o.gaps);
         for (r, n) in &o.rejected {
-            *self.rejected.entry(r.clone()).or_default() += n;
+            add(self.rejected.entry(r.clone()).or_default(), *n);
         }
         self.rate_hz += o.rate_hz;
     }
 
-    /// Σ rejected.
+    /// Σ rejected (saturating).
     pub fn rejected_total(&self) -> u64 {
-        self.rejected.values().sum()
+        self.rejected
+            .values()
+            .fold(0u64, |a, &n| a.saturating_add(n))
     }
 
     /// Whether every received sample is accounted for: received = processed + Σ
     /// rejected.
     pub fn accounted(&self) -> bool {
-        self.received == self.processed + self.rejected_total()
+        Some(self.received) == self.processed.checked_add(self.rejected_total())
     }
 }
 
