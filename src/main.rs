@@ -10,11 +10,11 @@ use clap::Parser;
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(
+        .with_env_filter(markov_fdi::service::session::hide_secrets(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
                 tracing_subscriber::EnvFilter::new("warn,zenoh::net::routing=error")
             }),
-        )
+        ))
         .with_writer(std::io::stderr)
         .init();
     let args = cli::Cli::parse();

@@ -1,5 +1,6 @@
 //! Opening zenoh sessions: the config file first, then command-line overrides, and
-//! loopback-only defaults (no multicast or gossip scouting, listen on 127.0.0.1 only).
+//! loopback-only defaults (no multicast or gossip scouting, listen on 127.0.0.1 only);
+//! and a log filter that keeps zenoh from writing a session's credentials.
 
 use std::path::Path;
 
@@ -88,4 +89,20 @@ pub async fn open(opts: &SessionOptions) -> Result<zenoh::Session, ServiceError>
     zenoh::open(config)
         .await
         .map_err(super::zenoh_err("cannot open the zenoh session"))
+}
+
+/// zenoh's module that logs, at `debug`, the whole config of every session it opens —
+/// a usrpwd password in plain text with it (zenoh 1.10: `Config: {:?}` in
+/// `Session::new`).
+pub const CONFIG_LOGGING_TARGET: &str = "zenoh::api::session";
+
+/// `filter` with [`CONFIG_LOGGING_TARGET`] held at `info`, whatever `RUST_LOG` asks, so
+/// that a debug log never holds a password from the zenoh config. (Nothing in this crate
+/// logs a config.) The binary installs its subscriber through it.
+pub fn hide_secrets(filter: tracing_subscriber::EnvFilter) -> tracing_subscriber::EnvFilter {
+    match format!("{CONFIG_LOGGING_TARGET}=info").parse() {
+        Ok(directive) => filter.add_directive(directive),
+        // A constant, valid directive: unreachable.
+        Err(_) => filter,
+    }
 }
