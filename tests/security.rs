@@ -8,6 +8,8 @@
 //! of scripts/make_test_certs.sh. Every session is loopback-only with multicast and
 //! gossip scouting off; every wait is bounded.
 
+mod common;
+
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, OnceLock};
@@ -144,18 +146,9 @@ async fn open_role(role: &str, port: u16) -> zenoh::Session {
         .unwrap_or_else(|e| panic!("{role} cannot open: {e}"))
 }
 
-/// Wait until a liveliness token matching `key` exists.
+/// Wait until a liveliness token matching `key` exists (bounded by PATIENCE).
 async fn wait_alive(s: &zenoh::Session, key: &str) {
-    let sub = s
-        .liveliness()
-        .declare_subscriber(key)
-        .history(true)
-        .await
-        .unwrap();
-    tokio::time::timeout(PATIENCE, sub.recv_async())
-        .await
-        .unwrap_or_else(|_| panic!("no liveliness token on {key}"))
-        .unwrap();
+    common::wait_alive(s, key, PATIENCE).await;
 }
 
 type Task<T> = tokio::task::JoinHandle<Result<T, markov_fdi::service::ServiceError>>;

@@ -116,18 +116,9 @@ async fn client(port: u16) -> zenoh::Session {
     zenoh::open(c).await.unwrap()
 }
 
-/// Wait until a liveliness token matching `key` exists.
+/// Wait until a liveliness token matching `key` exists (bounded by PATIENCE).
 async fn wait_alive(s: &zenoh::Session, key: &str) {
-    let sub = s
-        .liveliness()
-        .declare_subscriber(key)
-        .history(true)
-        .await
-        .unwrap();
-    tokio::time::timeout(PATIENCE, sub.recv_async())
-        .await
-        .unwrap_or_else(|_| panic!("no liveliness token on {key}"))
-        .unwrap();
+    common::wait_alive(s, key, PATIENCE).await;
 }
 
 /// Query a status message of type `T`.

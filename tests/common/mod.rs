@@ -227,3 +227,18 @@ pub fn schedule(fault: &str, start: u64, end: Option<u64>, delta: f64) -> toml::
     }
     t
 }
+
+/// Wait until a liveliness token matching `key` exists on the session's network
+/// (bounded by `patience`).
+pub async fn wait_alive(s: &zenoh::Session, key: &str, patience: std::time::Duration) {
+    let sub = s
+        .liveliness()
+        .declare_subscriber(key)
+        .history(true)
+        .await
+        .unwrap();
+    tokio::time::timeout(patience, sub.recv_async())
+        .await
+        .unwrap_or_else(|_| panic!("no liveliness token on {key}"))
+        .unwrap();
+}
