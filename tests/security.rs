@@ -129,15 +129,12 @@ fn router_config(port: u16) -> zenoh::Config {
 /// config/security/client-`role`.json5 connected to `port`; it gives up after a few
 /// seconds instead of waiting for ever, as the shipped file does.
 fn role_config(role: &str, port: u16) -> zenoh::Config {
-    let mut c = session::zenoh_config(&SessionOptions {
+    let opts = SessionOptions {
         config_file: Some(security_file(&format!("client-{role}.json5"))),
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         ..SessionOptions::default()
-    })
-    .unwrap();
-    c.insert_json5("connect/timeout_ms", "3000").unwrap();
-    c.insert_json5("connect/exit_on_failure", "true").unwrap();
-    c
+    };
+    common::giving_up_config(&opts, 3000)
 }
 
 async fn open_role(role: &str, port: u16) -> zenoh::Session {
@@ -556,14 +553,12 @@ async fn tls_client_talks_to_tls_router() {
     .unwrap();
     let pong = router.declare_queryable("fdi/tls/ping").await.unwrap();
     let client_config = |cert: bool| {
-        let mut c = session::zenoh_config(&SessionOptions {
+        let opts = SessionOptions {
             config_file: Some(security_file("client-operator-tls.json5")),
             connect: vec![endpoint.clone()],
             ..SessionOptions::default()
-        })
-        .unwrap();
-        c.insert_json5("connect/timeout_ms", "3000").unwrap();
-        c.insert_json5("connect/exit_on_failure", "true").unwrap();
+        };
+        let mut c = common::giving_up_config(&opts, 3000);
         if !cert {
             // A client that trusts the router but has no certificate to show.
             for key in ["connect_certificate", "connect_private_key"] {
@@ -594,17 +589,16 @@ async fn tls_client_talks_to_tls_router() {
     // mTLS: without a client certificate there is no session.
     assert!(zenoh::open(client_config(false)).await.is_err());
     // Plain tcp to the TLS router's port gets no session either.
-    let mut plain = session::zenoh_config(&SessionOptions {
+    let plain = SessionOptions {
         mode: Some("client".into()),
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         ..SessionOptions::default()
-    })
-    .unwrap();
-    plain.insert_json5("connect/timeout_ms", "3000").unwrap();
-    plain
-        .insert_json5("connect/exit_on_failure", "true")
-        .unwrap();
-    assert!(zenoh::open(plain).await.is_err());
+    };
+    assert!(
+        zenoh::open(common::giving_up_config(&plain, 3000))
+            .await
+            .is_err()
+    );
     client.close().await.unwrap();
     router.close().await.unwrap();
 }

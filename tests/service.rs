@@ -105,15 +105,14 @@ fn wait_exit(p: &mut Proc) -> (bool, String) {
 
 /// A client session connected to `port` (waits for the listener).
 async fn client(port: u16) -> zenoh::Session {
-    let mut c = session::zenoh_config(&SessionOptions {
+    let opts = SessionOptions {
         mode: Some("client".into()),
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         ..SessionOptions::default()
-    })
-    .unwrap();
-    c.insert_json5("connect/timeout_ms", "10000").unwrap();
-    c.insert_json5("connect/exit_on_failure", "true").unwrap();
-    zenoh::open(c).await.unwrap()
+    };
+    zenoh::open(common::giving_up_config(&opts, 10_000))
+        .await
+        .unwrap()
 }
 
 /// Wait until a liveliness token matching `key` exists (bounded by PATIENCE).

@@ -271,9 +271,10 @@ impl Identifier {
             &mut self.result.model,
             report,
         )?;
-        report.svd = Some(svd.and(ls));
-        if !svd.and(ls).converged {
-            tracing::debug!(sweeps = svd.and(ls).sweeps, "a Jacobi SVD did not converge");
+        let svd = svd.and(ls);
+        report.svd = Some(svd);
+        if !svd.converged {
+            tracing::debug!(sweeps = svd.sweeps, "a Jacobi SVD did not converge");
         }
         Ok(&self.result)
     }

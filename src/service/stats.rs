@@ -127,10 +127,9 @@ impl Default for PlantStats {
 }
 
 impl PlantStats {
-    /// One io message arrived (`started`: the diagnoser's start, for the first one).
-    pub fn message(&self, started: Instant) {
+    /// One io message arrived, `at_ns` nanoseconds after the diagnoser's start.
+    pub fn message(&self, at_ns: u64) {
         self.messages.fetch_add(1, Relaxed);
-        let at_ns = started.elapsed().as_nanos() as u64;
         self.last_seen_ns.store(at_ns, Relaxed);
         if self.first_seen_ns.load(Relaxed) == 0 {
             // The first writer wins; a concurrent second one is a later message.
@@ -274,7 +273,7 @@ mod tests {
     #[test]
     fn counters_and_usage() {
         let s = PlantStats::default();
-        s.message(Instant::now());
+        s.message(1);
         s.received(3);
         s.reject(Reject::OutOfOrder, 1);
         s.processed(7, true, true, false);

@@ -242,3 +242,16 @@ pub async fn wait_alive(s: &zenoh::Session, key: &str, patience: std::time::Dura
         .unwrap_or_else(|_| panic!("no liveliness token on {key}"))
         .unwrap();
 }
+
+/// A zenoh config from `opts` (as the binary builds it) that gives up connecting after
+/// `timeout_ms` instead of retrying for ever.
+pub fn giving_up_config(
+    opts: &markov_fdi::service::session::SessionOptions,
+    timeout_ms: u64,
+) -> zenoh::Config {
+    let mut c = markov_fdi::service::session::zenoh_config(opts).unwrap();
+    c.insert_json5("connect/timeout_ms", &timeout_ms.to_string())
+        .unwrap();
+    c.insert_json5("connect/exit_on_failure", "true").unwrap();
+    c
+}

@@ -89,7 +89,11 @@ impl Router {
         let Some(plant) = self.shared.entry(name) else {
             return; // beyond the plant cap: counted in refused_plants
         };
-        plant.stats.message(self.shared.started);
+        // One clock read per message: its arrival, for the counters and the budget.
+        let now = Instant::now();
+        plant
+            .stats
+            .message(now.duration_since(self.shared.started).as_nanos() as u64);
         let w = plant.worker;
         // Copy the payload and drop the sample here: a sample keeps zenoh's whole
         // 64 KiB receive buffer alive, and the link has one such buffer in its pool, so
@@ -102,7 +106,7 @@ impl Router {
             plant,
             payload,
             task: Task::Io,
-            arrived: Instant::now(),
+            arrived: now,
         };
         let was_overflowing = self.overflowing[w].load(Ordering::Relaxed);
         let sent = if was_overflowing {

@@ -253,6 +253,18 @@ impl Worker {
 }
 
 impl Slot {
+    /// Encode and publish `alarm` on the plant's alarm key; a failure is logged.
+    fn publish_alarm(&self, session: &Session, plant: &PlantEntry, alarm: &Alarm) {
+        match crate::service::encode("alarm", alarm) {
+            Ok(body) => {
+                if let Err(e) = put_json(session, &self.alarm_key, body) {
+                    tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
+                }
+            }
+            Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
+        }
+    }
+
     /// The plant is gone: publish the final alarm to `stale` (once) and show the state.
     fn go_stale(&mut self, session: &Session, plant: &PlantEntry) {
         if self.state == Some(HealthState::Stale) {
@@ -268,14 +280,7 @@ impl Slot {
             delta_ann: None,
         };
         tracing::info!(plant = %plant.name, k = alarm.k, from = ?alarm.from, "plant gone: stale");
-        match crate::service::encode("alarm", &alarm) {
-            Ok(body) => {
-                if let Err(e) = put_json(session, &self.alarm_key, body) {
-                    tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
-                }
-            }
-            Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
-        }
+        self.publish_alarm(session, plant, &alarm);
         self.state = Some(HealthState::Stale);
         plant.stats.alarm();
         plant.stats.window(
@@ -342,14 +347,7 @@ impl Slot {
             if new_state.is_some() || self.state.is_some() {
                 tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
             }
-            match crate::service::encode("alarm", &alarm) {
-                Ok(body) => {
-                    if let Err(e) = put_json(session, &self.alarm_key, body) {
-                        tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
-                    }
-                }
-                Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
-            }
+            self.publish_alarm(session, plant, &alarm);
             self.state = new_state;
         }
         self.last_k = Some(k);
