@@ -53,6 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     samples: Some(samples),
                     wait_for_subscriber: true,
                     publish_truth: false,
+                    history: 0,
                 },
                 CancellationToken::new(),
             )));

@@ -191,6 +191,7 @@ async fn secured(samples: Option<u64>, rate_hz: Option<f64>) -> Secured {
             // plant learn of the diagnoser's subscriber.
             wait_for_subscriber: true,
             publish_truth: true,
+            history: 64,
         },
         cancel.clone(),
     ));

@@ -363,6 +363,7 @@ fn plant_opts(samples: u64, rate: f64) -> PlantOptions {
         samples: Some(samples),
         wait_for_subscriber: true,
         publish_truth: true,
+        history: 256,
     }
 }
 
@@ -982,6 +983,7 @@ async fn a_diverging_plant_warns_stops_and_never_publishes_non_finite_samples() 
         // plant running flat out would fill the subscriber's queue meanwhile.
         PlantOptions {
             publish_truth: false,
+            history: 256,
             ..plant_opts(1_000_000, 1000.0)
         },
         cancel.clone(),
@@ -1252,29 +1254,202 @@ async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_state
     assert_eq!(st.counts.processed, 30, "{st:?}");
     assert_eq!(st.counts.rejected.get("late"), Some(&30), "{st:?}");
     // The stream goes on: the first estimate after the shed samples says why the window
-    // is empty again.
+    // is empty again. (On a loaded machine one of these may wait past 5 ms as well: it is
+    // then shed too, and the next estimate states that reset.)
     publish_raw(&s, "b", &(60..70).map(sample).collect::<Vec<_>>()).await;
+    let st = accounted(&s, "b", 70).await;
+    let n_after = st.counts.processed - 30;
+    assert!(n_after >= 1, "all ten shed: {st:?}");
+    assert_eq!(st.counts.rejected["late"], 30 + 10 - n_after, "{st:?}");
     let deadline = tokio::time::Instant::now() + PATIENCE;
     let mut after = Vec::new();
-    while after.len() < 10 {
+    while (after.len() as u64) < n_after {
         for e in next_estimates(&est, deadline).await {
             if e.k >= 60 {
                 after.push(e);
             }
         }
     }
-    assert_eq!(after[0].k, 60);
     assert_eq!(
         after[0].reset,
         Some(WindowReset::Overload),
         "{:?}",
         after[0]
     );
-    assert!(after[1..].iter().all(|e| e.reset.is_none()));
-    let st = accounted(&s, "b", 70).await;
-    assert_eq!(st.counts.gaps, 1, "{st:?}");
+    assert!(
+        after
+            .iter()
+            .all(|e| matches!(e.reset, None | Some(WindowReset::Overload))),
+        "{after:?}"
+    );
+    let resets = after.iter().filter(|e| e.reset.is_some()).count() as u64;
+    assert_eq!(st.counts.gaps, resets, "one gap per reset: {st:?}");
     cancel.cancel();
     let fin = diag.await.unwrap().unwrap();
     assert_eq!(fin.plants.unwrap()["a"].counts.processed, n_a as u64);
+    let _ = s.close().await;
+}
+
+/// A kill -9 of a diagnoser, in process: its tasks stop and its windows are gone (a
+/// separate process is killed for real in scripts/restart_figures.sh). A new diagnoser
+/// fills the window from the plant's history: its first Estimate is a full window with
+/// the exact δ, not T − 1 samples of nulls.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let est = s.declare_subscriber("fdi/warm/estimate").await.unwrap();
+    let plant_cancel = CancellationToken::new();
+    let plant = tokio::spawn(run_plant(
+        s.clone(),
+        "warm".into(),
+        Config::paper(),
+        3,
+        plant_opts(100_000, 500.0),
+        plant_cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/warm/alive/plant").await;
+    estimates_until(&est, |e| e.k >= 30).await;
+    let ack = command(&s, "warm", r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    let e = estimates_until(&est, |e| e.k >= ack.from_k + 30).await;
+    assert!((e.delta_model.unwrap() - 0.2).abs() < 1e-6, "{e:?}");
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    // The plant goes on without a diagnoser for at least a window's worth of samples.
+    let stopped_at = e.k;
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    loop {
+        let st: PlantStatus = status(&s, "fdi/warm/status/plant").await;
+        if st.k > stopped_at + 50 {
+            break;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{st:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // Estimates of the first diagnoser still in the subscriber's queue are skipped.
+    while est.try_recv().ok().flatten().is_some() {}
+    let restart = std::time::Instant::now();
+    let k_restart = status::<PlantStatus>(&s, "fdi/warm/status/plant").await.k;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let first = next_estimates(&est, tokio::time::Instant::now() + PATIENCE).await[0].clone();
+    let waited = restart.elapsed();
+    eprintln!(
+        "restart: first estimate at k = {} ({} samples after k = {k_restart}), {:.1} ms",
+        first.k,
+        first.k.saturating_sub(k_restart),
+        waited.as_secs_f64() * 1e3
+    );
+    assert!(first.k >= k_restart, "{first:?}");
+    assert_eq!(first.state, Some(HealthState::Faulty), "{first:?}");
+    assert!((first.delta_model.unwrap() - 0.2).abs() < 1e-6, "{first:?}");
+    assert_eq!(first.reset, None, "{first:?}");
+    let st: PlantCounters = status(&s, "fdi/warm/status/diagnoser").await;
+    assert_eq!(st.counts.history_fills, 1, "{st:?}");
+    assert_eq!(st.counts.replayed, 22, "T − 1 = 22 samples: {st:?}");
+    assert_eq!(st.counts.gaps, 0, "{st:?}");
+    drop(est);
+    plant_cancel.cancel();
+    let published = plant.await.unwrap().unwrap().published;
+    let st = accounted(&s, "warm", published - first.k).await;
+    assert_eq!(st.counts.processed, published - first.k, "{st:?}");
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}
+
+/// Samples lost on the way (a link or router outage): the gap is filled from the plant's
+/// history, so the window does not reset; without a usable history it resets as before.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gap_is_filled_from_the_history_or_resets_the_window() {
+    use markov_fdi::message::WindowReset;
+    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let row = |k: u64| {
+        let x = (k as f64 * 0.37).sin();
+        [x, 0.5 * x + 0.1 * (k as f64 * 1.3).cos()]
+    };
+    let sample = |k: u64| {
+        let [u, y] = row(k);
+        let mut b = Vec::new();
+        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[u], &[y]);
+        (b, zenoh::bytes::Encoding::APPLICATION_JSON)
+    };
+    // The history of plant "lossy" (the test answers for it): samples 30..35 only, the
+    // ones the diagnoser will miss. Plant "cold" has no history queryable.
+    let history = s.declare_queryable("fdi/lossy/history").await.unwrap();
+    let answered = tokio::spawn(async move {
+        let q = tokio::time::timeout(PATIENCE, history.recv_async())
+            .await
+            .expect("a history query")
+            .unwrap();
+        let values: Vec<f64> = (30..35).flat_map(row).collect();
+        let mut b = Vec::new();
+        write_binary_batch(&mut b, 30, 1, 1, &values);
+        q.reply(q.key_expr().clone(), b)
+            .encoding(binary_encoding())
+            .await
+            .unwrap();
+        q.parameters().to_string()
+    });
+    let est = s.declare_subscriber("fdi/*/estimate").await.unwrap();
+    for plant in ["lossy", "cold"] {
+        let sent: Vec<_> = (0..30).chain(35..60).map(sample).collect();
+        publish_raw(&s, plant, &sent).await;
+    }
+    assert_eq!(
+        answered.await.unwrap(),
+        "from=30",
+        "only the missing samples asked for"
+    );
+    let lossy = accounted(&s, "lossy", 55).await;
+    assert_eq!(lossy.counts.processed, 55, "{lossy:?}");
+    assert_eq!(
+        (
+            lossy.counts.gaps,
+            lossy.counts.replayed,
+            lossy.counts.history_fills
+        ),
+        (0, 5, 1),
+        "{lossy:?}"
+    );
+    let cold = accounted(&s, "cold", 55).await;
+    assert_eq!(
+        (
+            cold.counts.gaps,
+            cold.counts.replayed,
+            cold.counts.history_fills
+        ),
+        (1, 0, 0),
+        "{cold:?}"
+    );
+    // The Estimate at k = 35 of each: the filled window goes on, the other restarts.
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let mut at35 = BTreeMap::new();
+    while at35.len() < 2 {
+        let m = tokio::time::timeout_at(deadline, est.recv_async())
+            .await
+            .expect("estimates")
+            .unwrap();
+        let e: Estimate = serde_json::from_slice(&m.payload().to_bytes()).unwrap();
+        if e.k == 35 {
+            at35.insert(m.key_expr().to_string(), e);
+        }
+    }
+    let (lossy35, cold35) = (&at35["fdi/lossy/estimate"], &at35["fdi/cold/estimate"]);
+    assert_eq!(lossy35.reset, None, "{lossy35:?}");
+    assert_eq!(cold35.reset, Some(WindowReset::Gap), "{cold35:?}");
+    assert!(
+        lossy35.state.is_some() || lossy35.error.is_some(),
+        "a full window: {lossy35:?}"
+    );
+    assert!(
+        cold35.state.is_none() && cold35.error.is_none(),
+        "an empty window: {cold35:?}"
+    );
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
     let _ = s.close().await;
 }

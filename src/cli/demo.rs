@@ -153,6 +153,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
                 samples: Some(total),
                 wait_for_subscriber: true,
                 publish_truth: true,
+                history: config.ident().window_len(),
             },
             cancel.clone(),
         ));

@@ -53,6 +53,10 @@ pub struct PlantArgs {
     /// Do not publish the truth topic.
     #[arg(long)]
     no_truth: bool,
+    /// Samples kept for the history queryable, from which a diagnoser that starts
+    /// mid-stream fills its window (default: the window length T of the config; 0 = none).
+    #[arg(long)]
+    history: Option<usize>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -86,6 +90,7 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
         samples: args.samples,
         wait_for_subscriber: !args.no_wait,
         publish_truth: !args.no_truth,
+        history: args.history.unwrap_or(config.ident().window_len()),
     };
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
@@ -133,6 +138,10 @@ pub struct DiagnoseArgs {
     /// Evict a plant after this many seconds without a message (0 = never).
     #[arg(long, default_value_t = 600.0)]
     idle_timeout_s: f64,
+    /// How long to wait for a plant's history when its samples come mid-stream (a
+    /// restart, a gap); 0 = no history queries (cold starts: T − 1 samples to a full window).
+    #[arg(long, default_value_t = 500.0)]
+    history_timeout_ms: f64,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -172,8 +181,16 @@ pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
             args.max_plants
         );
     }
+    if !(args.history_timeout_ms >= 0.0 && args.history_timeout_ms.is_finite()) {
+        bail!(
+            "--history-timeout-ms {}: give a time >= 0 (0 = no history queries)",
+            args.history_timeout_ms
+        );
+    }
     let opts = DiagnoserOptions {
         max_plants: args.max_plants,
+        history_timeout: (args.history_timeout_ms > 0.0)
+            .then(|| Duration::from_secs_f64(args.history_timeout_ms * 1e-3)),
         idle_timeout: (args.idle_timeout_s > 0.0)
             .then(|| Duration::from_secs_f64(args.idle_timeout_s)),
         ..diagnoser_options(

@@ -51,6 +51,13 @@ pub struct Counts {
     pub alarms: u64,
     /// Gaps in k (each resets the window).
     pub gaps: u64,
+    /// Samples taken from the plant's history (`<prefix>/<plant>/history`) to fill the
+    /// window after a start mid-stream or a gap; no Estimate is published for them.
+    #[serde(default)]
+    pub replayed: u64,
+    /// Times the window was filled from the plant's history.
+    #[serde(default)]
+    pub history_fills: u64,
     /// Samples refused, per reason.
     pub rejected: BTreeMap<String, u64>,
     /// Receive rate since the plant's first message (samples/s; summed for totals).
@@ -67,6 +74,8 @@ impl Counts {
         add(&mut self.identified, o.identified);
         add(&mut self.alarms, o.alarms);
         add(&mut self.gaps, o.gaps);
+        add(&mut self.replayed, o.replayed);
+        add(&mut self.history_fills, o.history_fills);
         for (r, n) in &o.rejected {
             add(self.rejected.entry(r.clone()).or_default(), *n);
         }

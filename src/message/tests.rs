@@ -89,6 +89,8 @@ fn counters() -> PlantCounters {
             identified: 9,
             alarms: 2,
             gaps: 1,
+            replayed: 22,
+            history_fills: 1,
             rejected: BTreeMap::from([("malformed".to_string(), 1)]),
             rate_hz: 99.5,
         },

@@ -6,6 +6,7 @@
 //! | `fdi/p/truth` | δ in force (simulated plants) |
 //! | `fdi/p/control/fault` | queryable on the plant: fault commands |
 //! | `fdi/p/status/plant` | queryable on the plant: its status |
+//! | `fdi/p/history` | queryable on the plant: its last samples (one binary io batch) |
 //! | `fdi/p/alive/plant` | liveliness token of the plant |
 //! | `fdi/p/estimate` | the Estimate of every sample, from the diagnoser |
 //! | `fdi/p/alarm` | detection state changes |
@@ -68,6 +69,10 @@ impl PlantKeys {
     pub fn plant_status(&self) -> String {
         format!("{}/status/plant", self.base)
     }
+    /// `<prefix>/<plant>/history`.
+    pub fn history(&self) -> String {
+        format!("{}/history", self.base)
+    }
     /// `<prefix>/<plant>/alive/plant`.
     pub fn plant_alive(&self) -> String {
         format!("{}/alive/plant", self.base)
@@ -127,6 +132,7 @@ mod tests {
         let k = PlantKeys::new("fdi", "p1");
         assert_eq!(k.io(), "fdi/p1/io");
         assert_eq!(k.control_fault(), "fdi/p1/control/fault");
+        assert_eq!(k.history(), "fdi/p1/history");
         assert_eq!(plant_of("fdi", "fdi/p1/io"), Some("p1"));
         assert_eq!(plant_of("a/b", "a/b/x/io"), Some("x"));
         assert_eq!(plant_of("fdi", "other/p1/io"), None);

@@ -73,6 +73,8 @@ pub struct PlantStats {
     identified: AtomicU64,
     alarms: AtomicU64,
     gaps: AtomicU64,
+    replayed: AtomicU64,
+    history_fills: AtomicU64,
     rejected: [AtomicU64; Reject::ALL.len()],
     /// u64::MAX = none yet.
     last_k: AtomicU64,
@@ -115,6 +117,8 @@ impl Default for PlantStats {
             identified: AtomicU64::new(0),
             alarms: AtomicU64::new(0),
             gaps: AtomicU64::new(0),
+            replayed: AtomicU64::new(0),
+            history_fills: AtomicU64::new(0),
             rejected: Default::default(),
             last_k: AtomicU64::new(u64::MAX),
             window_fill: AtomicU64::new(0),
@@ -170,6 +174,15 @@ impl PlantStats {
         self.last_k.store(k, Relaxed);
     }
 
+    /// `n` samples of the plant's history went into its window (`gap`: one of them
+    /// followed a gap and reset the window).
+    pub fn replayed(&self, k: u64, n: u64, gap: bool) {
+        self.replayed.fetch_add(n, Relaxed);
+        self.history_fills.fetch_add(1, Relaxed);
+        self.gaps.fetch_add(u64::from(gap), Relaxed);
+        self.last_k.store(k, Relaxed);
+    }
+
     /// An alarm published outside the pipeline (the plant went stale).
     pub fn alarm(&self) {
         self.alarms.fetch_add(1, Relaxed);
@@ -210,6 +223,8 @@ impl PlantStats {
                 identified: self.identified.load(Relaxed),
                 alarms: self.alarms.load(Relaxed),
                 gaps: self.gaps.load(Relaxed),
+                replayed: self.replayed.load(Relaxed),
+                history_fills: self.history_fills.load(Relaxed),
                 rejected,
                 rate_hz,
             },

@@ -19,6 +19,15 @@
 //! of `rejected` (malformed payload, wrong dimensions, non-finite values, out-of-order
 //! or duplicate k, a full worker queue) once the queues are empty. A gap in k resets
 //! that plant's window (counted in `gaps`): a window must hold consecutive samples.
+//!
+//! Warm starts: when a plant's samples come mid-stream — its first message has k > 0
+//! (this diagnoser restarted, or the plant started earlier), or a gap not caused by
+//! shedding — its worker holds the message and asks the plant's `<prefix>/<plant>/history`
+//! queryable for the samples it lacks (an async query made by the diagnoser's loop, at
+//! most [`HISTORY_IN_FLIGHT`] at a time). The reply's samples fill the window without
+//! publishing Estimates (counted in `replayed`), then the held messages run: the first
+//! Estimate after a restart has a full window. No reply within the history timeout, or
+//! none that joins the held samples, and the plant starts cold as before.
 
 mod registry;
 mod router;
@@ -41,7 +50,7 @@ use crate::message::{DiagnoserStatus, ModelInfo};
 
 use registry::{Registry, Shared, StatusQuery, reply_plant_status};
 use router::{BufferPool, Job, Router, Task};
-use worker::Worker;
+use worker::{HistoryRequest, Worker};
 
 /// How the diagnoser runs.
 #[derive(Debug, Clone)]
@@ -70,7 +79,14 @@ pub struct DiagnoserOptions {
     /// Evict a plant after this long without a message (its pipeline and counters are
     /// dropped; a later message starts it afresh); `None` keeps plants for ever.
     pub idle_timeout: Option<Duration>,
+    /// How long to wait for a plant's history when its samples come mid-stream (see the
+    /// module doc); `None`: no history queries, cold starts only.
+    pub history_timeout: Option<Duration>,
 }
+
+/// Most history queries in flight at once; beyond, a plant starts cold (so that a flood
+/// of new plant ids cannot make the diagnoser query without bound).
+pub const HISTORY_IN_FLIGHT: usize = 64;
 
 impl Default for DiagnoserOptions {
     fn default() -> Self {
@@ -83,6 +99,7 @@ impl Default for DiagnoserOptions {
             latency_budget: Some(Duration::from_millis(100)),
             max_plants: 10_000,
             idle_timeout: Some(Duration::from_secs(600)),
+            history_timeout: Some(Duration::from_millis(500)),
         }
     }
 }
@@ -127,6 +144,8 @@ pub async fn run_diagnoser(
     ));
     let mut senders = Vec::with_capacity(workers);
     let mut threads = Vec::with_capacity(workers);
+    let (history_tx, history_rx) = flume::bounded::<HistoryRequest>(HISTORY_IN_FLIGHT);
+    let in_flight = Arc::new(tokio::sync::Semaphore::new(HISTORY_IN_FLIGHT));
     for w in 0..workers {
         let (tx, rx) = flume::bounded(opts.queue_capacity.max(1));
         senders.push(tx);
@@ -142,6 +161,7 @@ pub async fn run_diagnoser(
             latency_budget: opts.latency_budget,
             decoder: IoDecoder::new(),
             out: Vec::new(),
+            history: opts.history_timeout.map(|_| history_tx.clone()),
         };
         let stop = stop.clone();
         let handle = std::thread::Builder::new()
@@ -219,6 +239,23 @@ pub async fn run_diagnoser(
             q = plant_status_q.recv_async() => if let Ok(q) = q {
                 reply_plant_status(&q, &shared, &opts.prefix).await;
             },
+            r = history_rx.recv_async() => if let Ok(request) = r {
+                let to = evict_to[request.plant.worker].clone();
+                // The channel is as deep as the permits: one is free unless a query
+                // outlived its timeout; then this plant starts cold.
+                let permit = in_flight.clone().try_acquire_owned().ok();
+                let timeout = opts.history_timeout.unwrap_or_default();
+                let (session, prefix) = (session.clone(), opts.prefix.clone());
+                tokio::spawn(async move {
+                    let payload = match permit {
+                        Some(_permit) => fetch_history(&session, &prefix, &request, timeout).await,
+                        None => Vec::new(),
+                    };
+                    let job = Job { plant: request.plant, payload, task: Task::History, arrived: Instant::now() };
+                    // Waits for room; fails only once the worker has stopped.
+                    let _ = to.send_async(job).await;
+                });
+            },
             a = alive.recv_async() => if let Ok(a) = a {
                 let gone = a.kind() == zenoh::sample::SampleKind::Delete;
                 let plant = keys::plant_of(&opts.prefix, a.key_expr().as_str())
@@ -251,4 +288,35 @@ pub async fn run_diagnoser(
         tracing::error!("a worker thread panicked");
     }
     Ok(shared.snapshot(&StatusQuery::default()))
+}
+
+/// Ask the plant's history queryable for its samples from `request.from`: the first
+/// good reply's payload, or empty (no reply in time, or an error reply).
+async fn fetch_history(
+    session: &Session,
+    prefix: &str,
+    request: &HistoryRequest,
+    timeout: Duration,
+) -> Vec<u8> {
+    let key = keys::PlantKeys::new(prefix, &request.plant.name).history();
+    let replies = match session
+        .get(format!("{key}?from={}", request.from))
+        .timeout(timeout)
+        .await
+    {
+        Ok(replies) => replies,
+        Err(e) => {
+            tracing::debug!(%key, error = %e, "history query failed");
+            return Vec::new();
+        }
+    };
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => return sample.payload().to_bytes().into_owned(),
+            Err(e) => {
+                tracing::debug!(%key, reply = %String::from_utf8_lossy(&e.payload().to_bytes()), "history refused");
+            }
+        }
+    }
+    Vec::new()
 }

@@ -22,6 +22,9 @@ pub(super) enum Task {
     Evict,
     /// The plant's liveliness token is gone: publish the final `stale` alarm.
     Stale,
+    /// The reply to the plant's history query (a binary io batch; empty when the plant
+    /// had none to give): fill the window from it, then run the held messages.
+    History,
 }
 
 /// A message on its way to its plant's worker, or another task for that plant.

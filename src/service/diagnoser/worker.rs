@@ -39,7 +39,32 @@ pub(super) struct Slot {
     /// Samples of this plant were shed since its last processed one: the next sample
     /// resets the window, stated as an overload.
     pub(super) shed: bool,
+    /// The messages held while the plant's history is fetched.
+    pub(super) held: Option<Held>,
+    /// The history was just tried for the next message: do not ask again for it.
+    pub(super) history_tried: bool,
 }
+
+/// io messages of a plant held while its history is fetched: they run once the history
+/// has filled the window (or brought nothing).
+pub(super) struct Held {
+    pub(super) plant: Arc<PlantEntry>,
+    /// k of the first held sample: the history fills the window up to just before it.
+    pub(super) until: u64,
+    pub(super) messages: Vec<Vec<u8>>,
+}
+
+/// A history query for the diagnoser's async side to make (`<prefix>/<plant>/history`,
+/// `from=<k>`); its reply comes back to the worker as a [`Task::History`] job.
+pub(super) struct HistoryRequest {
+    pub(super) plant: Arc<PlantEntry>,
+    /// First k wanted.
+    pub(super) from: u64,
+}
+
+/// Most io messages of one plant held while its history is fetched; one more starts the
+/// plant cold (the held messages run at once, without the history).
+pub(super) const MAX_HELD: usize = 256;
 
 pub(super) fn key(k: String) -> Result<KeyExpr<'static>, ServiceError> {
     KeyExpr::try_from(k).map_err(|e| ServiceError::Name(e.to_string()))
@@ -75,6 +100,9 @@ pub(super) struct Worker {
     pub(super) decoder: IoDecoder,
     /// The encoded estimate(s) of the message in hand.
     pub(super) out: Vec<u8>,
+    /// Where to ask for a plant's history when it starts mid-stream or after a gap;
+    /// `None`: cold starts only.
+    pub(super) history: Option<flume::Sender<HistoryRequest>>,
 }
 
 /// How often an idle worker looks at the stop flag.
@@ -93,6 +121,12 @@ impl Worker {
                 Err(flume::RecvTimeoutError::Disconnected) => break,
             }
         }
+        // Histories still on their way are not waited for: run what is held.
+        for i in 0..self.slots.len() {
+            if let Some(held) = self.slots[i].as_mut().and_then(|s| s.held.take()) {
+                self.release(held);
+            }
+        }
     }
 
     pub(super) fn make_slot(&self, name: &str) -> Result<Slot, ServiceError> {
@@ -104,6 +138,8 @@ impl Worker {
             state: None,
             last_k: None,
             shed: false,
+            held: None,
+            history_tried: false,
         })
     }
 
@@ -117,6 +153,16 @@ impl Worker {
         match task {
             Task::Evict => {
                 if let Some(slot) = self.slots.get_mut(plant.slot) {
+                    if let Some(held) = slot.as_mut().and_then(|s| s.held.take()) {
+                        let (m, l) = (
+                            self.config.model().n_inputs(),
+                            self.config.model().n_outputs(),
+                        );
+                        let n: usize = held.messages.iter().map(|p| count_samples(p, m, l)).sum();
+                        self.shared
+                            .evicted_samples
+                            .fetch_add(n as u64, Ordering::Relaxed);
+                    }
                     *slot = None;
                 }
                 self.shared.free_slot(self.index, plant.slot);
@@ -129,6 +175,11 @@ impl Worker {
                 {
                     slot.go_stale(&self.session, &plant);
                 }
+                return;
+            }
+            Task::History => {
+                self.fill_from_history(&plant, &payload);
+                self.pool.give_back(payload);
                 return;
             }
             Task::Io => {}
@@ -148,15 +199,110 @@ impl Worker {
             if let Some(Some(slot)) = self.slots.get_mut(plant.slot) {
                 slot.shed = true;
             }
+        } else if let Some(Some(Slot {
+            held: Some(held), ..
+        })) = self.slots.get_mut(plant.slot)
+        {
+            // Waiting for the plant's history: hold the message (its own buffer).
+            held.messages.push(payload);
+            if held.messages.len() > MAX_HELD {
+                tracing::warn!(plant = %plant.name, "history too slow: the plant starts cold");
+                if let Some(held) = self.slots[plant.slot].as_mut().and_then(|s| s.held.take()) {
+                    self.release(held);
+                }
+            }
+            return;
         } else {
             self.handle_payload(&plant, &payload);
         }
         self.pool.give_back(payload);
     }
 
+    /// Ask for the plant's history when its message starting at `k0` comes mid-stream
+    /// (a new plant at k0 > 0, or a gap not caused by shedding): true when the message
+    /// is held until the history's reply.
+    fn ask_history(&mut self, plant: &Arc<PlantEntry>, k0: u64, payload: &[u8]) -> bool {
+        let Some(tx) = &self.history else {
+            return false;
+        };
+        let Some(Some(slot)) = self.slots.get_mut(plant.slot) else {
+            return false;
+        };
+        if std::mem::take(&mut slot.history_tried) || slot.shed {
+            return false;
+        }
+        let back = slot.estimator.window_len().saturating_sub(1) as u64;
+        let from = match slot.last_k {
+            None if k0 > 0 => k0.saturating_sub(back),
+            Some(last) if k0 > last.saturating_add(1) => (last + 1).max(k0.saturating_sub(back)),
+            _ => return false,
+        };
+        let request = HistoryRequest {
+            plant: plant.clone(),
+            from,
+        };
+        if tx.try_send(request).is_err() {
+            return false; // too many queries in flight: this one starts cold
+        }
+        slot.held = Some(Held {
+            plant: plant.clone(),
+            until: k0,
+            messages: vec![self.pool.copy(payload)],
+        });
+        true
+    }
+
+    /// The plant's history arrived (`payload`, empty when none): put its samples before
+    /// the first held one into the window, then run the held messages.
+    fn fill_from_history(&mut self, plant: &Arc<PlantEntry>, payload: &[u8]) {
+        if plant.evicted.load(Ordering::Acquire) {
+            return;
+        }
+        let (m, l) = (
+            self.config.model().n_inputs(),
+            self.config.model().n_outputs(),
+        );
+        let Self { slots, decoder, .. } = self;
+        let Some(Some(slot)) = slots.get_mut(plant.slot) else {
+            return;
+        };
+        let Some(held) = slot.held.take() else {
+            return; // given up waiting: the plant started cold
+        };
+        let (mut n, mut gap, mut last) = (0u64, false, 0u64);
+        if !payload.is_empty() && decoder.decode(payload, m, l).is_ok() {
+            for i in 0..decoder.len() {
+                let k = decoder.k(i);
+                if k >= held.until {
+                    break;
+                }
+                if let Some(g) = slot.replay((k, decoder.u(i), decoder.y(i))) {
+                    (n, gap, last) = (n + 1, gap || g, k);
+                }
+            }
+        }
+        if n > 0 {
+            plant.stats.replayed(last, n, gap);
+            tracing::debug!(plant = %plant.name, samples = n, until = held.until, "window filled from the plant's history");
+        }
+        slot.history_tried = true;
+        self.release(held);
+    }
+
+    /// Run held messages in order.
+    fn release(&mut self, held: Held) {
+        if let Some(Some(slot)) = self.slots.get_mut(held.plant.slot) {
+            slot.history_tried = true;
+        }
+        for p in held.messages {
+            self.handle_payload(&held.plant, &p);
+            self.pool.give_back(p);
+        }
+    }
+
     /// Decode one io message, run its samples through the plant's pipeline, publish the
     /// estimates (one object, or one array for a batch) and the alarms.
-    pub(super) fn handle_payload(&mut self, plant: &PlantEntry, payload: &[u8]) {
+    pub(super) fn handle_payload(&mut self, plant: &Arc<PlantEntry>, payload: &[u8]) {
         let stats = &plant.stats;
         let (m, l) = (
             self.config.model().n_inputs(),
@@ -177,6 +323,9 @@ impl Worker {
                 return;
             }
         };
+        if !self.decoder.is_empty() && self.ask_history(plant, self.decoder.k(0), payload) {
+            return; // counted when it runs
+        }
         stats.received(self.decoder.len() as u64);
         let Self {
             slots,
@@ -253,6 +402,24 @@ impl Worker {
 }
 
 impl Slot {
+    /// Put sample k of the plant's history into the window without publishing (the
+    /// state follows): `Some(true)` when it came after a gap (the window reset), `None`
+    /// when it is out of order or refused.
+    fn replay(&mut self, (k, u, y): (u64, &[f64], &[f64])) -> Option<bool> {
+        let gap = match self.last_k {
+            Some(last) if k <= last => return None,
+            Some(last) => k > last + 1,
+            None => false,
+        };
+        if gap {
+            self.estimator.reset_for(WindowReset::Gap);
+        }
+        let estimate = self.estimator.push(k, u, y).ok()?;
+        self.state = estimate.state;
+        self.last_k = Some(k);
+        Some(gap)
+    }
+
     /// Encode and publish `alarm` on the plant's alarm key; a failure is logged.
     fn publish_alarm(&self, session: &Session, plant: &PlantEntry, alarm: &Alarm) {
         match crate::service::encode("alarm", alarm) {
