@@ -1453,3 +1453,109 @@ async fn a_gap_is_filled_from_the_history_or_resets_the_window() {
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
 }
+
+/// A router-mode session listening on `endpoint` (a real zenoh router).
+async fn open_router(endpoint: &str) -> zenoh::Session {
+    let c = session::zenoh_config(&SessionOptions {
+        mode: Some("router".into()),
+        listen: vec![endpoint.to_string()],
+        ..SessionOptions::default()
+    })
+    .unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
+/// The router topology: plant, diagnoser and observer are clients of one router. The
+/// router is closed and a new one opened on the same port; nobody is restarted: the
+/// clients reconnect by themselves (their sessions retry after 0.1 s, then every second
+/// at most), the samples lost meanwhile are filled from the plant's history, and the
+/// observer's estimates and commands work again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plants_diagnoser_and_clients_survive_a_router_restart() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let router = open_router(&endpoint).await;
+    let member = || {
+        session::zenoh_config(&SessionOptions {
+            mode: Some("client".into()),
+            connect: vec![endpoint.clone()],
+            ..SessionOptions::default()
+        })
+        .unwrap()
+    };
+    let (sp, sd, so) = (
+        zenoh::open(member()).await.unwrap(),
+        zenoh::open(member()).await.unwrap(),
+        zenoh::open(member()).await.unwrap(),
+    );
+    let (cancel, diag) = start_diagnoser(&sd, DiagnoserOptions::default()).await;
+    let est = so.declare_subscriber("fdi/r/estimate").await.unwrap();
+    let plant_cancel = CancellationToken::new();
+    let plant = tokio::spawn(run_plant(
+        sp.clone(),
+        "r".into(),
+        Config::paper(),
+        8,
+        PlantOptions {
+            history: 8192,
+            ..plant_opts(1_000_000, 500.0)
+        },
+        plant_cancel.clone(),
+    ));
+    wait_alive(&so, "fdi/r/alive/plant").await;
+    let before = estimates_until(&est, |e| e.k >= 50).await;
+    router.close().await.unwrap();
+    let down = std::time::Instant::now();
+    // The outage itself (the scenario, not a synchronisation): 0.3 s without a router,
+    // about 150 samples that reach nobody.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let router = open_router(&endpoint).await;
+    let up = std::time::Instant::now();
+    // Skip what was queued before the outage; the next estimate comes after it.
+    let first = estimates_until(&est, |e| e.k > before.k + 50).await;
+    let resumed = up.elapsed();
+    assert!(first.state.is_some(), "a full window at once: {first:?}");
+    assert_eq!(first.reset, None, "{first:?}");
+    // Commands reach the plant again.
+    let ack = command(&so, "r", r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    let e = estimates_until(&est, |e| e.k >= ack.from_k + 30).await;
+    assert!((e.delta_model.unwrap() - 0.2).abs() < 1e-6, "{e:?}");
+    eprintln!(
+        "router down {:.0} ms; stream back {:.0} ms after the new router opened",
+        (up - down).as_secs_f64() * 1e3,
+        resumed.as_secs_f64() * 1e3
+    );
+    // More than a window was lost: the window restarted (one gap) and was filled at once
+    // with the T − 1 samples before the first one after the outage.
+    let st: PlantCounters = status(&so, "fdi/r/status/diagnoser").await;
+    assert_eq!(
+        (st.counts.gaps, st.counts.history_fills, st.counts.replayed),
+        (1, 1, 22),
+        "{st:?}"
+    );
+    drop(est);
+    plant_cancel.cancel();
+    let published = plant.await.unwrap().unwrap().published;
+    // Every sample that reached the diagnoser is accounted for; the lost ones are not
+    // counted as received (they never arrived).
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let st = loop {
+        let st: PlantCounters = status(&so, "fdi/r/status/diagnoser").await;
+        if st.last_k == Some(published - 1) && st.counts.accounted() {
+            break st;
+        }
+        assert!(tokio::time::Instant::now() < deadline, "{st:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert!(st.counts.rejected.is_empty(), "{st:?}");
+    assert!(
+        st.counts.processed + st.counts.replayed < published,
+        "{st:?}"
+    );
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    for s in [sp, sd, so, router] {
+        let _ = s.close().await;
+    }
+}

@@ -47,6 +47,14 @@ pub fn zenoh_config(opts: &SessionOptions) -> Result<zenoh::Config, ServiceError
         set(&mut config, "scouting/multicast/enabled", "false")?;
         set(&mut config, "scouting/gossip/enabled", "false")?;
         set(&mut config, "scouting/delay", "0")?;
+        // A lost router or peer is tried again after 0.1 s, then at most every second
+        // (zenoh's defaults: 1 s, then up to 4 s), so that a router restart costs about
+        // a second of samples rather than up to four.
+        set(
+            &mut config,
+            "connect/retry",
+            "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}",
+        )?;
     }
     if let Some(mode) = &opts.mode {
         if !matches!(mode.as_str(), "peer" | "client" | "router") {
