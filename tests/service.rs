@@ -1559,3 +1559,62 @@ async fn plants_diagnoser_and_clients_survive_a_router_restart() {
         let _ = s.close().await;
     }
 }
+
+/// The latency budget counts from a sample's publication time stamp (plants and `bench`
+/// stamp theirs): a sample that spent longer than the budget upstream — in a sender's or
+/// a router's queue — is shed at once, even if the diagnoser itself is idle. A stamp
+/// over a minute old is taken for a clock problem: that sample is aged from its arrival.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn samples_older_than_the_budget_since_publication_are_shed() {
+    use markov_fdi::message::WindowReset;
+    use zenoh::time::{NTP64, Timestamp};
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let est = s.declare_subscriber("fdi/aged/estimate").await.unwrap();
+    let publisher = s
+        .declare_publisher("fdi/aged/io")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .unwrap();
+    let id = *s.new_timestamp().get_id();
+    let stamp = |ago: Duration| {
+        let at = std::time::SystemTime::now() - ago;
+        Timestamp::new(
+            NTP64::from(at.duration_since(std::time::UNIX_EPOCH).unwrap()),
+            id,
+        )
+    };
+    let put = |k: u64, ago: Duration| {
+        let x = (k as f64 * 0.37).sin();
+        let mut b = Vec::new();
+        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[x], &[0.5 * x]);
+        publisher.put(b).timestamp(stamp(ago))
+    };
+    for k in 0..10 {
+        put(k, Duration::ZERO).await.unwrap();
+    }
+    accounted(&s, "aged", 10).await;
+    // Published 1 s ago (10× the default budget of 100 ms): shed as late.
+    for k in 10..15 {
+        put(k, Duration::from_secs(1)).await.unwrap();
+    }
+    // Two minutes old: a clock problem, not a wait; aged from the arrival.
+    put(15, Duration::from_secs(120)).await.unwrap();
+    let st = accounted(&s, "aged", 16).await;
+    assert_eq!(st.counts.rejected.get("late"), Some(&5), "{st:?}");
+    assert_eq!(st.counts.processed, 11, "{st:?}");
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let e15 = loop {
+        if let Some(e) = next_estimates(&est, deadline)
+            .await
+            .into_iter()
+            .find(|e| e.k == 15)
+        {
+            break e;
+        }
+    };
+    assert_eq!(e15.reset, Some(WindowReset::Overload), "{e15:?}");
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}

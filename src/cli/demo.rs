@@ -153,7 +153,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
                 samples: Some(total),
                 wait_for_subscriber: true,
                 publish_truth: true,
-                history: config.ident().window_len(),
+                history: markov_fdi::service::plant::default_history(&config),
             },
             cancel.clone(),
         ));

@@ -54,7 +54,8 @@ pub struct PlantArgs {
     #[arg(long)]
     no_truth: bool,
     /// Samples kept for the history queryable, from which a diagnoser that starts
-    /// mid-stream fills its window (default: the window length T of the config; 0 = none).
+    /// mid-stream fills its window (default: the window length T of the config + 2048;
+    /// 0 = none).
     #[arg(long)]
     history: Option<usize>,
     #[command(flatten)]
@@ -90,7 +91,9 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
         samples: args.samples,
         wait_for_subscriber: !args.no_wait,
         publish_truth: !args.no_truth,
-        history: args.history.unwrap_or(config.ident().window_len()),
+        history: args
+            .history
+            .unwrap_or(markov_fdi::service::plant::default_history(&config)),
     };
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
@@ -142,6 +145,10 @@ pub struct DiagnoseArgs {
     /// restart, a gap); 0 = no history queries (cold starts: T − 1 samples to a full window).
     #[arg(long, default_value_t = 500.0)]
     history_timeout_ms: f64,
+    /// Count the latency budget from a message's arrival, not from its publication time
+    /// stamp (for senders whose clocks are not synchronised with this machine's).
+    #[arg(long)]
+    age_from_arrival: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -189,6 +196,7 @@ pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
     }
     let opts = DiagnoserOptions {
         max_plants: args.max_plants,
+        age_from_publication: !args.age_from_arrival,
         history_timeout: (args.history_timeout_ms > 0.0)
             .then(|| Duration::from_secs_f64(args.history_timeout_ms * 1e-3)),
         idle_timeout: (args.idle_timeout_s > 0.0)

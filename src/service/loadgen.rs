@@ -551,6 +551,7 @@ fn publish_loop(
         out.session
             .put(&out.keys[i], buf.clone())
             .encoding(out.encoding.clone())
+            .timestamp(out.session.new_timestamp())
             .congestion_control(CongestionControl::Block)
             .wait()
             .map_err(zenoh_err("publish sample"))?;

@@ -39,6 +39,13 @@ pub struct PlantOptions {
     pub history: usize,
 }
 
+/// The history a plant keeps unless told otherwise: the window length T, plus 2048
+/// samples so that the T − 1 a diagnoser asks for are still there when its query
+/// arrives (the plant goes on publishing meanwhile) and a short outage can be filled.
+pub fn default_history(config: &Config) -> usize {
+    (config.ident().window_len() + 2048).min(MAX_BATCH)
+}
+
 /// The last samples a plant published, for its `.../history` queryable: a ring of at
 /// most `cap` consecutive samples.
 #[derive(Debug, Clone)]
@@ -475,7 +482,8 @@ pub async fn run_plant(
                     truth.put(encode("truth", &msg)?).await
                         .map_err(zenoh_err("publish truth"))?;
                 }
-                io.put(encode("sample", &sample)?).await
+                // Time-stamped, so that a diagnoser ages the sample from its publication.
+                io.put(encode("sample", &sample)?).timestamp(session.new_timestamp()).await
                     .map_err(zenoh_err("publish sample"))?;
                 runner.history.push(k, &u, &y);
                 runner.started.get_or_insert_with(Instant::now);

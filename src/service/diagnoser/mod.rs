@@ -79,6 +79,13 @@ pub struct DiagnoserOptions {
     /// Evict a plant after this long without a message (its pipeline and counters are
     /// dropped; a later message starts it afresh); `None` keeps plants for ever.
     pub idle_timeout: Option<Duration>,
+    /// Count a message's wait against the latency budget from its publication when its
+    /// sender time-stamped it (plants and `bench` do), so that time spent in zenoh's
+    /// queues upstream counts as well; false: from its arrival in the diagnoser. Needs
+    /// the senders' clocks synchronised well within the budget (one machine, or NTP);
+    /// a stamp over a minute old or in the future is taken for a clock problem and the
+    /// arrival is used.
+    pub age_from_publication: bool,
     /// How long to wait for a plant's history when its samples come mid-stream (see the
     /// module doc); `None`: no history queries, cold starts only.
     pub history_timeout: Option<Duration>,
@@ -100,6 +107,7 @@ impl Default for DiagnoserOptions {
             max_plants: 10_000,
             idle_timeout: Some(Duration::from_secs(600)),
             history_timeout: Some(Duration::from_millis(500)),
+            age_from_publication: true,
         }
     }
 }
@@ -180,6 +188,7 @@ pub async fn run_diagnoser(
         enqueue_timeout: opts.enqueue_timeout,
         m: config.model().n_inputs(),
         l: config.model().n_outputs(),
+        age_from_publication: opts.age_from_publication,
     };
     let subscriber = session
         .declare_subscriber(keys::all_io(&opts.prefix))

@@ -81,6 +81,21 @@ pub(super) struct Router {
     pub(super) enqueue_timeout: Duration,
     pub(super) m: usize,
     pub(super) l: usize,
+    /// Age a time-stamped sample from its publication rather than its arrival.
+    pub(super) age_from_publication: bool,
+}
+
+/// Older than this, a sample's time stamp is taken for a clock problem (the sender's
+/// clock far behind) and the sample is aged from its arrival instead.
+pub(super) const MAX_PLAUSIBLE_AGE: Duration = Duration::from_secs(60);
+
+/// How long ago a time-stamped sample was published, by this machine's clock; `None`
+/// when the stamp is in the future or implausibly old.
+fn age_of(ts: &zenoh::time::Timestamp) -> Option<Duration> {
+    std::time::SystemTime::now()
+        .duration_since(ts.get_time().to_system_time())
+        .ok()
+        .filter(|age| *age < MAX_PLAUSIBLE_AGE)
 }
 
 impl Router {
@@ -94,6 +109,14 @@ impl Router {
         };
         // One clock read per message: its arrival, for the counters and the budget.
         let now = Instant::now();
+        // The budget counts from the publication when the sender stamped the sample
+        // (plants and `bench` do): time spent in zenoh's queues upstream counts too.
+        let arrived = sample
+            .timestamp()
+            .filter(|_| self.age_from_publication)
+            .and_then(age_of)
+            .and_then(|age| now.checked_sub(age))
+            .unwrap_or(now);
         plant
             .stats
             .message(now.duration_since(self.shared.started).as_nanos() as u64);
@@ -109,7 +132,7 @@ impl Router {
             plant,
             payload,
             task: Task::Io,
-            arrived: now,
+            arrived,
         };
         let was_overflowing = self.overflowing[w].load(Ordering::Relaxed);
         let sent = if was_overflowing {
