@@ -158,6 +158,11 @@ impl PlantStats {
         self.rejected[why.index()].fetch_add(n, Relaxed);
     }
 
+    /// Samples refused so far for `why`.
+    pub fn rejected(&self, why: Reject) -> u64 {
+        self.rejected[why.index()].load(Relaxed)
+    }
+
     /// `n` samples arrived and were refused for `why` without entering the pipeline
     /// (undecodable, wrong dimensions, no estimator, a full queue).
     pub fn refuse(&self, why: Reject, n: u64) {

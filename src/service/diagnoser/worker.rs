@@ -43,6 +43,9 @@ pub(super) struct Slot {
     pub(super) held: Option<Held>,
     /// The history was just tried for the next message: do not ask again for it.
     pub(super) history_tried: bool,
+    /// The plant's `queue_full` count when last looked at: a gap after the router
+    /// dropped messages is an overload (no history query).
+    pub(super) drops_seen: u64,
 }
 
 /// io messages of a plant held while its history is fetched: they run once the history
@@ -140,6 +143,7 @@ impl Worker {
             shed: false,
             held: None,
             history_tried: false,
+            drops_seen: 0,
         })
     }
 
@@ -228,15 +232,22 @@ impl Worker {
         let Some(Some(slot)) = self.slots.get_mut(plant.slot) else {
             return false;
         };
-        if std::mem::take(&mut slot.history_tried) || slot.shed {
-            return false;
-        }
+        let tried = std::mem::take(&mut slot.history_tried);
         let back = slot.estimator.window_len().saturating_sub(1) as u64;
         let from = match slot.last_k {
             None if k0 > 0 => k0.saturating_sub(back),
             Some(last) if k0 > last.saturating_add(1) => (last + 1).max(k0.saturating_sub(back)),
             _ => return false,
         };
+        // Dropped here (a full worker queue) rather than lost upstream: an overload.
+        let drops = plant.stats.rejected(Reject::QueueFull);
+        if drops != slot.drops_seen {
+            slot.drops_seen = drops;
+            slot.shed = true;
+        }
+        if tried || slot.shed {
+            return false;
+        }
         let request = HistoryRequest {
             plant: plant.clone(),
             from,
