@@ -214,28 +214,48 @@ impl Default for Training {
     }
 }
 
-/// The `[detection]` table: threshold calibration on healthy data.
+/// The `[detection]` table: which detection rule decides, and the calibration of its
+/// thresholds on simulated healthy data.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Detection {
-    /// Target false-alarm probability per window (split evenly between the
-    /// consistency test and the residue test).
+    /// The rule that raises and clears alarms: `sequential` (the default; its one knob is
+    /// `mean_samples_between_false_alarms`) or `window` (each window on its own, with
+    /// the per-window probability `false_alarm`; kept for comparison).
+    pub rule: DetectionRule,
+    /// Target mean run length between false alarms of the sequential rule, ARL₀, in
+    /// samples (e.g. 1e6 is one false alarm in about 17 minutes at 1 kHz).
+    pub mean_samples_between_false_alarms: f64,
+    /// Healthy stream samples simulated to calibrate the sequential rule (half for the
+    /// statistics' healthy distributions, half for the run lengths).
+    pub calibration_samples: usize,
+    /// Target false-alarm probability per window of the `window` rule (split evenly
+    /// between the consistency test and the residue test); its consistency threshold
+    /// also tells `transient` from `faulty` inside a sequential alarm.
     pub false_alarm: f64,
-    /// Healthy windows simulated to calibrate the thresholds.
+    /// Healthy windows simulated to calibrate the per-window thresholds.
     pub calibration_windows: usize,
-    /// Seed of the calibration run.
+    /// Seed of the calibration runs.
     pub seed: u64,
 }
+
+pub use crate::message::DetectionRule;
 
 impl Default for Detection {
     fn default() -> Self {
         Self {
+            rule: DetectionRule::Sequential,
+            mean_samples_between_false_alarms: 1e6,
+            calibration_samples: 400_000,
             false_alarm: 1e-3,
             calibration_windows: 20_000,
             seed: 7,
         }
     }
 }
+
+/// Fewest calibration samples of the sequential rule.
+pub const MIN_CALIBRATION_SAMPLES: usize = 20_000;
 
 /// A validated configuration: built only by [`Config::from_toml`] (or
 /// [`Config::paper`]) and changed only through the `with_*` builders, each of which
@@ -330,6 +350,23 @@ fn validate_training(training: &Training, detection: &Detection) -> Result<(), C
         return invalid(
             "detection.false_alarm",
             format!("{} must lie in (0, 0.5)", detection.false_alarm),
+        );
+    }
+    let arl = detection.mean_samples_between_false_alarms;
+    if !(arl.is_finite() && (10.0..=1e15).contains(&arl)) {
+        return invalid(
+            "detection.mean_samples_between_false_alarms",
+            format!("{arl} must be a finite number of samples in [10, 1e15]"),
+        );
+    }
+    if detection.calibration_samples < MIN_CALIBRATION_SAMPLES {
+        return invalid(
+            "detection.calibration_samples",
+            format!(
+                "{} samples are too few to calibrate the sequential rule: need at least \
+                 {MIN_CALIBRATION_SAMPLES}",
+                detection.calibration_samples
+            ),
         );
     }
     let need = (10.0 / detection.false_alarm).ceil() as usize;

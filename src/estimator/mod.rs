@@ -10,3 +10,4 @@ pub mod features;
 pub mod fit;
 pub mod model_file;
 pub mod pipeline;
+pub mod sequential;

@@ -9,7 +9,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
+use crate::config::DetectionRule;
 use crate::estimator::detect::Thresholds;
+use crate::estimator::sequential::SequentialCalibration;
 use crate::fault::FaultTarget;
 use crate::ident::Scaling;
 use crate::model::{ModelRows, matrix_to_rows};
@@ -106,8 +108,12 @@ pub struct FaultModel {
     pub features: FeatureSpec,
     /// One entry per fault direction.
     pub directions: Vec<DirectionModel>,
-    /// Detection thresholds.
+    /// Detection thresholds of the per-window rule.
     pub thresholds: Thresholds,
+    /// The calibrated sequential rule (null in files written before it existed, which
+    /// serve only `[detection] rule = "window"`).
+    #[serde(default)]
+    pub sequential: Option<SequentialCalibration>,
 }
 
 /// Why a model file cannot be used.
@@ -212,6 +218,10 @@ impl FaultModel {
         if self.directions.is_empty() {
             return Err(ModelFileError::Directions("the file has none".into()));
         }
+        if let Some(seq) = &self.sequential {
+            seq.check(f.count, self.directions.len())
+                .map_err(|e| ModelFileError::Malformed(format!("sequential detection: {e}")))?;
+        }
         Ok(())
     }
 
@@ -274,6 +284,26 @@ impl FaultModel {
                 config.ident().path.as_str(),
                 self.thresholds.path.as_str()
             )));
+        }
+        let det = config.detection();
+        if det.rule == DetectionRule::Sequential {
+            let Some(seq) = &self.sequential else {
+                return Err(ModelFileError::Identification(
+                    "the file has no calibration of the sequential detection rule; retrain \
+                     (`markov-fdi train`) or set [detection] rule = \"window\""
+                        .into(),
+                ));
+            };
+            let (got, want) = (
+                seq.mean_samples_between_false_alarms,
+                det.mean_samples_between_false_alarms,
+            );
+            if (got - want).abs() > 1e-9 * want {
+                return Err(ModelFileError::Identification(format!(
+                    "the sequential rule was calibrated for {got:e} samples between false \
+                     alarms, the config asks for {want:e}; retrain (`markov-fdi train`)"
+                )));
+            }
         }
         let id = &self.identification;
         if id.block_rows != config.ident().block_rows || id.columns != config.ident().columns {

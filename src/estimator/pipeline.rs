@@ -11,8 +11,11 @@ use crate::estimator::detect::{Thresholds, residue_norm};
 use crate::estimator::features::features_into;
 use crate::estimator::fit::{DirectionFit, FitError, MarkovFitter};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
+use crate::estimator::sequential::{Detector, SequentialCalibration, Step};
 use crate::ident::SlidingIdentifier;
-use crate::message::{Estimate, MatrixList, WindowReset};
+use crate::message::{
+    Alarm, AlarmEvent, DetectionRule, Estimate, HealthState, MatrixList, WindowReset,
+};
 use crate::model::{Markov, MarkovScratch};
 use crate::nn::Mlp;
 use crate::residue::Residue;
@@ -65,6 +68,17 @@ pub struct Estimator {
     spare: [MatrixList; 2],
     /// Why the window was last emptied, for the next Estimate.
     pending_reset: Option<WindowReset>,
+    rule: DetectionRule,
+    /// The sequential rule's calibration (with `rule` = sequential).
+    sequential: Option<SequentialCalibration>,
+    detector: Detector,
+    /// The id (sample of the raise) of the active alarm.
+    active: Option<u64>,
+    /// State of the last identified window.
+    last_state: Option<HealthState>,
+    /// The alarm of the last sample, when `alarm_ready`.
+    alarm: Alarm,
+    alarm_ready: bool,
 }
 
 impl Estimator {
@@ -91,7 +105,24 @@ impl Estimator {
             .collect();
         let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
         let fitter = MarkovFitter::new(config.model(), &directions, &ranges, k_fit)?;
+        let rule = config.detection().rule;
+        // check_against refused a sequential rule without its calibration.
+        let sequential = match rule {
+            DetectionRule::Sequential => model.sequential.clone(),
+            DetectionRule::Window => None,
+        };
+        let threshold = sequential.as_ref().map_or(1.0, |s| s.threshold);
         Ok(Self {
+            rule,
+            sequential,
+            detector: Detector::new(threshold),
+            active: None,
+            last_state: None,
+            alarm: Alarm {
+                rule: Some(rule),
+                ..Alarm::stale(0, None, None)
+            },
+            alarm_ready: false,
             identifier,
             nominal: config.model().markov(k_fit),
             markov: Markov::new(l, m, k_fit),
@@ -116,6 +147,31 @@ impl Estimator {
     /// The thresholds in use.
     pub fn thresholds(&self) -> &Thresholds {
         &self.thresholds
+    }
+
+    /// The rule that raises and clears alarms.
+    pub fn rule(&self) -> DetectionRule {
+        self.rule
+    }
+
+    /// The score at which the rule raises an alarm (κ; 1 for the window rule, whose
+    /// score is a ratio to the per-window thresholds).
+    pub fn score_threshold(&self) -> f64 {
+        match self.rule {
+            DetectionRule::Sequential => self.detector.threshold(),
+            DetectionRule::Window => 1.0,
+        }
+    }
+
+    /// The id (sample of the raise) of the active alarm, if any.
+    pub fn active_alarm(&self) -> Option<u64> {
+        self.active
+    }
+
+    /// The alarm raised, updated or cleared by the last [`Estimator::push`], if it made
+    /// one: the service publishes it as it is.
+    pub fn alarm(&self) -> Option<&Alarm> {
+        self.alarm_ready.then_some(&self.alarm)
     }
 
     /// Samples held (up to the window length T).
@@ -148,8 +204,10 @@ impl Estimator {
     /// an error: the Estimate carries it in `error`.
     pub fn push(&mut self, k: u64, u: &[f64], y: &[f64]) -> Result<&Estimate, IdentError> {
         self.identifier.push(u, y)?;
+        self.alarm_ready = false;
         let est = &mut self.estimate;
         est.k = k;
+        est.alarm_id = self.active;
         est.error = None;
         est.reset = self.pending_reset.take();
         if !self.identifier.is_full() {
@@ -175,7 +233,32 @@ impl Estimator {
         let norm = residue_norm(&self.residue);
         est.consistency = Some(consistency);
         est.residue_norm = Some(norm);
-        est.state = Some(self.thresholds.classify(consistency, norm));
+        let (state, score, active) = match &self.sequential {
+            Some(seq) => {
+                let r = self.residue.r.iter().flat_map(|m| {
+                    (0..m.nrows()).flat_map(move |row| (0..m.ncols()).map(move |c| m[(row, c)]))
+                });
+                let z = seq.score(consistency, r);
+                let step = self.detector.step(z);
+                let state = if !self.detector.active() {
+                    HealthState::Healthy
+                } else if consistency > self.thresholds.consistency {
+                    HealthState::Transient
+                } else {
+                    HealthState::Faulty
+                };
+                debug_assert!(step != Step::Raise || self.active.is_none());
+                (state, z, self.detector.active())
+            }
+            None => {
+                let t = &self.thresholds;
+                let state = t.classify(consistency, norm);
+                let ratio = (consistency / t.consistency).max(norm / t.residue);
+                (state, ratio, state != HealthState::Healthy)
+            }
+        };
+        est.state = Some(state);
+        est.score = Some(score);
         let [spare_markov, spare_residue] = &mut self.spare;
         est.markov
             .get_or_insert_with(|| std::mem::take(spare_markov))
@@ -196,6 +279,31 @@ impl Estimator {
         let mut out = [0.0];
         self.networks[iso.winner].predict_into(&self.features, &mut out);
         est.delta_ann = Some(out[0]);
+        let event = match (self.active, active) {
+            (None, true) => {
+                self.active = Some(k);
+                Some(AlarmEvent::Raise)
+            }
+            (Some(_), false) => Some(AlarmEvent::Clear),
+            (Some(_), true) if self.last_state != Some(state) => Some(AlarmEvent::Update),
+            _ => None,
+        };
+        if let Some(event) = event {
+            let threshold = Some(self.score_threshold());
+            self.alarm.fill(
+                event,
+                self.active,
+                self.last_state,
+                &self.estimate,
+                threshold,
+            );
+            self.alarm_ready = true;
+        }
+        if !active {
+            self.active = None;
+        }
+        self.last_state = Some(state);
+        self.estimate.alarm_id = self.active;
         Ok(&self.estimate)
     }
 }
@@ -263,4 +371,6 @@ fn clear_numbers(est: &mut Estimate, spare: &mut [MatrixList; 2]) {
     est.direction = None;
     est.margin = None;
     est.runner_up = None;
+    est.isolated = None;
+    est.score = None;
 }

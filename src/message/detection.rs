@@ -1,9 +1,166 @@
 //! The detection vocabulary shared by the Estimate, the alarm, the status and the model
-//! file: the state of a window and the calibrated thresholds that decide it.
+//! file: the state of a window, the calibrated thresholds that decide it, the rule in
+//! force, and the alarm message.
+
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use super::{Estimate, Schema};
 use crate::ident::IdentPath;
+
+/// Which rule raises and clears alarms (`[detection] rule`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DetectionRule {
+    /// The calibrated sequential test of `estimator::sequential`.
+    #[default]
+    Sequential,
+    /// The per-window thresholds of `estimator::detect`.
+    Window,
+}
+
+impl DetectionRule {
+    /// The name used in the config and in messages.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DetectionRule::Sequential => "sequential",
+            DetectionRule::Window => "window",
+        }
+    }
+}
+
+/// What an [`Alarm`] announces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmEvent {
+    /// A new alarm: its `id` is the sample of this message.
+    Raise,
+    /// The state of an active alarm changed (`transient` ↔ `faulty`): new evidence, e.g.
+    /// the first δ̂ of a window that holds post-change data only.
+    Update,
+    /// The alarm `id` is over.
+    Clear,
+    /// The plant's liveliness token is gone (with the `id` of the alarm then active).
+    Stale,
+}
+
+/// `<prefix>/<plant>/alarm`: an alarm raised, updated or cleared, with its evidence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Alarm {
+    /// Message schema version.
+    #[serde(default)]
+    pub schema: Schema,
+    /// Sample of the event.
+    pub k: u64,
+    /// What happened.
+    pub event: AlarmEvent,
+    /// The alarm's id: the sample at which it was raised (unique per plant); the clear
+    /// and the updates carry the id of their raise. Null for a stale plant without an
+    /// active alarm.
+    pub id: Option<u64>,
+    /// The rule that decided.
+    pub rule: Option<DetectionRule>,
+    /// Previous state.
+    pub from: Option<HealthState>,
+    /// New state.
+    pub to: Option<HealthState>,
+    /// Isolated direction at that sample.
+    pub direction: Option<Arc<str>>,
+    /// The runner-up direction.
+    pub runner_up: Option<Arc<str>>,
+    /// √(ssr runner-up / ssr winner).
+    pub margin: Option<f64>,
+    /// Whether the margin passes the calibrated isolation level (false: `undecided`).
+    pub isolated: Option<bool>,
+    /// Model-based δ̂ along `direction` at that sample.
+    pub delta_model: Option<f64>,
+    /// Its standard error.
+    pub delta_model_stderr: Option<f64>,
+    /// Network δ̂ at that sample.
+    pub delta_ann: Option<f64>,
+    /// The detection score of the window (sequential rule: −ln of its healthy exceedance
+    /// probability; window rule: the largest statistic / threshold ratio).
+    pub score: Option<f64>,
+    /// The score at which an alarm is raised.
+    pub threshold: Option<f64>,
+}
+
+impl Alarm {
+    /// An alarm for `event` at the Estimate's sample, with its numbers.
+    pub fn of_estimate(
+        event: AlarmEvent,
+        id: Option<u64>,
+        from: Option<HealthState>,
+        estimate: &Estimate,
+        threshold: Option<f64>,
+    ) -> Self {
+        let mut a = Self::stale(estimate.k, None, None);
+        a.fill(event, id, from, estimate, threshold);
+        a
+    }
+
+    /// The alarm of a change from `from` to the state of `estimate` (raise from healthy,
+    /// clear to healthy, update otherwise), without id or threshold.
+    pub fn of_change(from: Option<HealthState>, estimate: &Estimate) -> Self {
+        let bad = |s: Option<HealthState>| s.is_some_and(|s| s != HealthState::Healthy);
+        let event = match (bad(from), bad(estimate.state)) {
+            (false, true) => AlarmEvent::Raise,
+            (true, false) => AlarmEvent::Clear,
+            _ => AlarmEvent::Update,
+        };
+        Self::of_estimate(event, None, from, estimate, None)
+    }
+
+    /// The final alarm of a plant gone stale, from state `from`, `id` the active alarm.
+    pub fn stale(k: u64, from: Option<HealthState>, id: Option<u64>) -> Self {
+        Self {
+            schema: Schema,
+            k,
+            event: AlarmEvent::Stale,
+            id,
+            rule: None,
+            from,
+            to: Some(HealthState::Stale),
+            direction: None,
+            runner_up: None,
+            margin: None,
+            isolated: None,
+            delta_model: None,
+            delta_model_stderr: None,
+            delta_ann: None,
+            score: None,
+            threshold: None,
+        }
+    }
+
+    /// Overwrite with `event` at the Estimate's sample (no allocation: the names are
+    /// shared).
+    pub fn fill(
+        &mut self,
+        event: AlarmEvent,
+        id: Option<u64>,
+        from: Option<HealthState>,
+        estimate: &Estimate,
+        threshold: Option<f64>,
+    ) {
+        self.k = estimate.k;
+        self.event = event;
+        self.id = id;
+        self.from = from;
+        self.to = estimate.state;
+        self.direction.clone_from(&estimate.direction);
+        self.runner_up.clone_from(&estimate.runner_up);
+        self.margin = estimate.margin;
+        self.isolated = estimate.isolated;
+        self.delta_model = estimate.delta_model;
+        self.delta_model_stderr = estimate.delta_model_stderr;
+        self.delta_ann = estimate.delta_ann;
+        self.score = estimate.score;
+        self.threshold = threshold;
+    }
+}
 
 /// The detection state of one window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -1,4 +1,4 @@
-//! The diagnoser's side: the per-sample Estimate and the alarm of a state change.
+//! The diagnoser's side: the per-sample Estimate (the alarm is in `detection`).
 
 use std::sync::Arc;
 
@@ -140,6 +140,18 @@ pub struct Estimate {
     pub margin: Option<f64>,
     /// The runner-up direction.
     pub runner_up: Option<Arc<str>>,
+    /// Whether `margin` passes the calibrated isolation level (false: the direction is
+    /// `undecided`; null with one direction or no calibration).
+    #[serde(default)]
+    pub isolated: Option<bool>,
+    /// The detection score of the window: sequential rule, z = −ln of the healthy
+    /// exceedance probability of its most extreme statistic; window rule, the largest
+    /// ratio statistic / per-window threshold.
+    #[serde(default)]
+    pub score: Option<f64>,
+    /// The id of the alarm active at this sample (the sample of its raise), if any.
+    #[serde(default)]
+    pub alarm_id: Option<u64>,
     /// Why this window could not be identified.
     pub error: Option<String>,
     /// Set on the first Estimate after the plant's window was emptied: why (the window
@@ -156,40 +168,4 @@ pub enum WindowReset {
     Gap,
     /// Samples were shed under overload (they waited longer than the latency budget).
     Overload,
-}
-
-/// `<prefix>/<plant>/alarm`: a change of detection state (published on changes only).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Alarm {
-    /// Message schema version.
-    #[serde(default)]
-    pub schema: Schema,
-    /// Sample of the change.
-    pub k: u64,
-    /// Previous state (null before the first full window).
-    pub from: Option<HealthState>,
-    /// New state (null when the window is not full or not identified).
-    pub to: Option<HealthState>,
-    /// Isolated direction at that sample.
-    pub direction: Option<String>,
-    /// Model-based δ̂ at that sample.
-    pub delta_model: Option<f64>,
-    /// Network δ̂ at that sample.
-    pub delta_ann: Option<f64>,
-}
-
-impl Alarm {
-    /// The alarm of a change from `from` to the state of `estimate`.
-    pub fn of_change(from: Option<HealthState>, estimate: &Estimate) -> Self {
-        Self {
-            schema: Schema,
-            k: estimate.k,
-            from,
-            to: estimate.state,
-            direction: estimate.direction.as_deref().map(str::to_string),
-            delta_model: estimate.delta_model,
-            delta_ann: estimate.delta_ann,
-        }
-    }
 }

@@ -33,8 +33,8 @@ mod status;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 pub use control::{DeltaValue, ErrorReply, FaultAck, FaultCommand};
-pub use detection::{HealthState, Thresholds};
-pub use estimate::{Alarm, Estimate, MatrixList, WindowReset};
+pub use detection::{Alarm, AlarmEvent, DetectionRule, HealthState, Thresholds};
+pub use estimate::{Estimate, MatrixList, WindowReset};
 pub use io::{IoSample, Truth};
 pub use status::{Counts, DiagnoserStatus, ModelInfo, PlantCounters, PlantStatus, Totals};
 

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::{HealthState, Schema, Thresholds};
+use super::{Alarm, HealthState, Schema, Thresholds};
 
 /// What a plant did, for its status and its final report.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -104,6 +104,9 @@ pub struct PlantCounters {
     pub window_len: usize,
     /// Detection state of the last window.
     pub state: Option<HealthState>,
+    /// The active alarm (its raise, or its latest update), null when none is.
+    #[serde(default)]
+    pub active_alarm: Option<Alarm>,
 }
 
 /// Totals over plants (the sums of their [`Counts`]).

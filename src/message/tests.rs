@@ -74,6 +74,9 @@ fn estimate() -> Estimate {
         direction: Some("a_row1".into()),
         margin: Some(12.5),
         runner_up: Some("b2".into()),
+        isolated: Some(true),
+        score: Some(31.5),
+        alarm_id: Some(30),
         error: Some("not identified".into()),
         reset: Some(WindowReset::Overload),
     }
@@ -95,8 +98,22 @@ fn counters() -> PlantCounters {
         last_k: Some(11),
         window_fill: 12,
         window_len: 23,
-        state: Some(HealthState::Healthy),
+        state: Some(HealthState::Faulty),
+        active_alarm: Some(alarm()),
     }
+}
+
+/// An update of alarm 30 with every field set.
+fn alarm() -> Alarm {
+    let mut a = Alarm::of_estimate(
+        AlarmEvent::Update,
+        Some(30),
+        Some(HealthState::Transient),
+        &estimate(),
+        Some(14.2),
+    );
+    a.rule = Some(DetectionRule::Sequential);
+    a
 }
 
 /// One fully populated value of every message, by its type name.
@@ -146,10 +163,7 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
         ),
         ("ErrorReply", v(&ErrorReply::new("unknown direction 'x'"))),
         ("Estimate", v(&est)),
-        (
-            "Alarm",
-            v(&Alarm::of_change(Some(HealthState::Transient), &est)),
-        ),
+        ("Alarm", v(&alarm())),
         (
             "PlantStatus",
             v(&PlantStatus {

@@ -2,13 +2,13 @@
 //! each plant has its own atomics (written by the one router or worker that handles the
 //! plant, read by status queries), and the status is aggregated only when asked.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 #[cfg(test)]
 use crate::message::Totals;
-use crate::message::{Counts, HealthState, PlantCounters, Schema};
+use crate::message::{Alarm, AlarmEvent, Counts, HealthState, PlantCounters, Schema};
 
 /// Why a sample was refused (the keys of `rejected` in the status).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,6 +84,9 @@ pub struct PlantStats {
     first_seen_ns: AtomicU64,
     /// Nanoseconds after the diagnoser's start of the last message.
     last_seen_ns: AtomicU64,
+    /// The raise (or latest update) of the active alarm: set and cleared by its worker
+    /// on alarm events only, so the lock is taken on those and on status queries.
+    active_alarm: Mutex<Option<Alarm>>,
 }
 
 fn state_code(s: Option<HealthState>) -> u8 {
@@ -122,6 +125,7 @@ impl Default for PlantStats {
             state: AtomicU8::new(0),
             first_seen_ns: AtomicU64::new(0),
             last_seen_ns: AtomicU64::new(0),
+            active_alarm: Mutex::new(None),
         }
     }
 }
@@ -175,6 +179,17 @@ impl PlantStats {
         self.alarms.fetch_add(1, Relaxed);
     }
 
+    /// An alarm was published: a raise or update is the plant's active alarm, a clear
+    /// ends it.
+    pub fn alarm_state(&self, alarm: &Alarm) {
+        let mut active = self.active_alarm.lock().unwrap_or_else(|p| p.into_inner());
+        match alarm.event {
+            AlarmEvent::Raise | AlarmEvent::Update => *active = Some(alarm.clone()),
+            AlarmEvent::Clear => *active = None,
+            AlarmEvent::Stale => {}
+        }
+    }
+
     /// The window and state after the last sample of a message.
     pub fn window(&self, fill: usize, len: usize, state: Option<HealthState>) {
         self.window_fill.store(fill as u64, Relaxed);
@@ -217,6 +232,11 @@ impl PlantStats {
             window_fill: self.window_fill.load(Relaxed) as usize,
             window_len: self.window_len.load(Relaxed) as usize,
             state: state_of(self.state.load(Relaxed)),
+            active_alarm: self
+                .active_alarm
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone(),
         }
     }
 }

@@ -15,7 +15,7 @@ use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
-use crate::message::{Alarm, HealthState, Schema, WindowReset};
+use crate::message::{Alarm, HealthState, WindowReset};
 use crate::service::ServiceError;
 use crate::service::keys::PlantKeys;
 use crate::service::stats::{PlantEntry, Reject};
@@ -270,15 +270,8 @@ impl Slot {
         if self.state == Some(HealthState::Stale) {
             return;
         }
-        let alarm = Alarm {
-            schema: Schema,
-            k: self.last_k.unwrap_or(0),
-            from: self.state,
-            to: Some(HealthState::Stale),
-            direction: None,
-            delta_model: None,
-            delta_ann: None,
-        };
+        let active = self.estimator.active_alarm();
+        let alarm = Alarm::stale(self.last_k.unwrap_or(0), self.state, active);
         tracing::info!(plant = %plant.name, k = alarm.k, from = ?alarm.from, "plant gone: stale");
         self.publish_alarm(session, plant, &alarm);
         self.state = Some(HealthState::Stale);
@@ -341,17 +334,16 @@ impl Slot {
             tracing::warn!(plant = %plant.name, error = %e, "cannot encode the estimate");
         }
         let new_state = estimate.state;
-        let changed = new_state != self.state;
-        if changed {
-            let alarm = Alarm::of_change(self.state, estimate);
-            if new_state.is_some() || self.state.is_some() {
-                tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
-            }
-            self.publish_alarm(session, plant, &alarm);
-            self.state = new_state;
+        // The estimator decides raise, update and clear; the service publishes them.
+        let alarm = self.estimator.alarm();
+        if let Some(alarm) = alarm {
+            tracing::info!(plant = %plant.name, k, event = ?alarm.event, id = ?alarm.id, to = ?alarm.to, "alarm");
+            self.publish_alarm(session, plant, alarm);
+            stats.alarm_state(alarm);
         }
+        self.state = new_state;
         self.last_k = Some(k);
-        stats.processed(k, new_state.is_some(), changed, gap);
+        stats.processed(k, new_state.is_some(), alarm.is_some(), gap);
         true
     }
 }

@@ -1,0 +1,208 @@
+//! The detection figures of the README (section Detection), measured on the paper plant
+//! with σ = 0.01 output noise and j = 100 (T = 107):
+//!
+//! - `arl SAMPLES`: the mean run length between false alarms measured directly on
+//!   healthy streams (SAMPLES in all, on two threads) for targets 1e4, 1e5 and 1e6; the
+//!   sequential rule's κ for each target comes from `train`'s calibration, and the
+//!   detectors of the three targets run on the same Estimates (their scores do not
+//!   depend on the target, only κ does; checked).
+//! - `delay SEEDS`: detection delays of δ steps on `a_row1` at the 1e6 setting, and of
+//!   the per-window rule at 1e-3 on the same streams.
+//! - `isolation TRIALS`: confusion matrices of four directions with an abstaining rule.
+//!
+//! Run: `bash scripts/detection_figures.sh` (release build, `nice`).
+
+use std::time::Instant;
+
+use markov_fdi::config::{Config, DetectionRule};
+use markov_fdi::estimator::model_file::FaultModel;
+use markov_fdi::estimator::pipeline::Estimator;
+use markov_fdi::estimator::sequential::{Detector, Step};
+use markov_fdi::message::AlarmEvent;
+use markov_fdi::training::calibrate::calibrate_sequential;
+use markov_fdi::training::train::train_model;
+
+const PAPER: &str = include_str!("../config/paper.toml");
+
+fn table() -> toml::Table {
+    PAPER.parse().expect("config/paper.toml parses")
+}
+
+fn set(t: &mut toml::Table, section: &str, key: &str, value: toml::Value) {
+    t.entry(section)
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+        .as_table_mut()
+        .expect("a table")
+        .insert(key.into(), value);
+}
+
+/// The paper plant at σ = 0.01, j = 100, with `rule` and ARL₀ `arl`.
+fn noisy(rule: DetectionRule, arl: f64) -> Config {
+    let mut t = table();
+    set(&mut t, "identification", "columns", 100.into());
+    set(&mut t, "noise", "measurement_std", 0.01.into());
+    set(&mut t, "detection", "rule", rule.as_str().into());
+    set(
+        &mut t,
+        "detection",
+        "mean_samples_between_false_alarms",
+        arl.into(),
+    );
+    Config::from_toml(&t.to_string()).expect("valid config")
+}
+
+fn model(config: &Config) -> FaultModel {
+    let t0 = Instant::now();
+    let model = train_model(config, |_, _| {}).expect("trains");
+    let seq = model.sequential.as_ref().expect("calibrated");
+    eprintln!(
+        "trained in {:.1} s; kappa {:.3} ({}; {} episodes, base {:.2}, rate {:?})",
+        t0.elapsed().as_secs_f64(),
+        seq.threshold,
+        seq.method,
+        seq.episodes,
+        seq.base_level,
+        seq.tail_rate
+    );
+    model
+}
+
+fn arl(samples: u64) {
+    let targets = [1e4, 1e5, 1e6];
+    let config = noisy(DetectionRule::Sequential, 1e6);
+    let model = model(&config);
+    let base = model.sequential.clone().expect("calibrated");
+    let kappas: Vec<f64> = targets
+        .iter()
+        .map(|&a| {
+            let c = noisy(DetectionRule::Sequential, a);
+            let cal = calibrate_sequential(&c).expect("calibrates");
+            assert!(
+                cal.consistency == base.consistency
+                    && cal.residue == base.residue
+                    && cal.directional == base.directional,
+                "the score must not depend on the target"
+            );
+            cal.threshold
+        })
+        .collect();
+    let threads = 2u64;
+    let t0 = Instant::now();
+    let counts: Vec<(u64, Vec<u64>)> = std::thread::scope(|s| {
+        let hs: Vec<_> = (0..threads)
+            .map(|w| {
+                let (config, model, kappas) = (&config, &model, &kappas);
+                s.spawn(move || {
+                    let mut plant = config.plant(1000 + w).expect("plant");
+                    let mut est = Estimator::new(config, model).expect("estimator");
+                    let mut dets: Vec<Detector> =
+                        kappas.iter().map(|&k| Detector::new(k)).collect();
+                    let mut raises = vec![0u64; dets.len()];
+                    let (mut u, mut y) = ([0.0], [0.0]);
+                    let mut windows = 0u64;
+                    for _ in 0..samples / threads {
+                        let k = plant.step(&mut u, &mut y);
+                        let e = est.push(k, &u, &y).expect("sample");
+                        let Some(z) = e.score else { continue };
+                        windows += 1;
+                        let mut raised = false;
+                        for (d, r) in dets.iter_mut().zip(raises.iter_mut()) {
+                            raised = d.step(z) == Step::Raise;
+                            *r += u64::from(raised);
+                        }
+                        // The Estimator's own detector is the last (1e6) one.
+                        let own = est.alarm().is_some_and(|a| a.event == AlarmEvent::Raise);
+                        assert_eq!(own, raised, "k {k}");
+                    }
+                    (windows, raises)
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().expect("thread")).collect()
+    });
+    let windows: u64 = counts.iter().map(|c| c.0).sum();
+    eprintln!(
+        "{windows} healthy windows in {:.0} s",
+        t0.elapsed().as_secs_f64()
+    );
+    println!(
+        "| target ARL0 | kappa | false alarms | samples | measured ARL0 | measured / target |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (i, &target) in targets.iter().enumerate() {
+        let n: u64 = counts.iter().map(|c| c.1[i]).sum();
+        let measured = windows as f64 / n.max(1) as f64;
+        println!(
+            "| {target:.0e} | {:.2} | {n} | {windows} | {}{measured:.3e} | {:.2} |",
+            kappas[i],
+            if n == 0 { "> " } else { "" },
+            measured / target
+        );
+    }
+}
+
+/// Delay of the first alarm raised after `onset` (None within `horizon`), per seed.
+fn delays(
+    config: &Config,
+    model: &FaultModel,
+    delta: f64,
+    seeds: std::ops::Range<u64>,
+) -> Vec<Option<u64>> {
+    let (onset, horizon) = (400u64, 600u64);
+    seeds
+        .map(|seed| {
+            let mut plant = config.plant(seed).expect("plant");
+            let mut est = Estimator::new(config, model).expect("estimator");
+            let (mut u, mut y) = ([0.0], [0.0]);
+            for _ in 0..onset + horizon {
+                if plant.k() == onset {
+                    plant.set_fault("a_row1", delta).expect("fault");
+                }
+                let k = plant.step(&mut u, &mut y);
+                est.push(k, &u, &y).expect("sample");
+                if k > onset && est.active_alarm().is_some_and(|id| id > onset) {
+                    return Some(k - onset);
+                }
+            }
+            None
+        })
+        .collect()
+}
+
+fn delay(seeds: u64) {
+    let seq = noisy(DetectionRule::Sequential, 1e6);
+    let model = model(&seq);
+    let win = noisy(DetectionRule::Window, 1e6);
+    println!("| δ | rule | detected | median | p90 | max |");
+    println!("|---|---|---|---|---|---|");
+    for delta in [0.02, 0.05, 0.1, 0.2] {
+        for (name, config) in [("sequential, ARL0 1e6", &seq), ("window, 1e-3", &win)] {
+            let d = delays(config, &model, delta, 100..100 + seeds);
+            let mut found: Vec<u64> = d.iter().flatten().copied().collect();
+            found.sort_unstable();
+            let q = |p: f64| {
+                found
+                    .get(((found.len().max(1) - 1) as f64 * p).round() as usize)
+                    .map_or("-".to_string(), u64::to_string)
+            };
+            println!(
+                "| {delta} | {name} | {}/{} | {} | {} | {} |",
+                found.len(),
+                d.len(),
+                q(0.5),
+                q(0.9),
+                q(1.0)
+            );
+        }
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let n = |i: usize, default: u64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(default);
+    match args.get(1).map(String::as_str) {
+        Some("arl") => arl(n(2, 10_000_000)),
+        Some("delay") => delay(n(2, 100)),
+        _ => eprintln!("usage: detection_figures arl SAMPLES | delay SEEDS"),
+    }
+}
