@@ -197,12 +197,147 @@ fn delay(seeds: u64) {
     }
 }
 
+const FOUR: [(&str, &str, &str, Option<[f64; 2]>); 4] = [
+    ("a11", "a", "[[1.0, 0.0], [0.0, 0.0]]", None),
+    ("a12", "a", "[[0.0, 1.0], [0.0, 0.0]]", None),
+    ("b2", "b", "[[0.0], [1.0]]", Some([-1.0, 1.0])),
+    ("c1", "c", "[[1.0, 0.0]]", Some([-1.0, 1.0])),
+];
+
+fn four_directions(sigma: f64) -> Config {
+    let mut t = table();
+    let faults: Vec<toml::Value> = FOUR
+        .iter()
+        .map(|(name, target, e, interval)| {
+            let mut text = format!("name = \"{name}\"\ntarget = \"{target}\"\ne = {e}\n");
+            if let Some([lo, hi]) = interval {
+                text += &format!("interval = [{lo:?}, {hi:?}]\n");
+            }
+            toml::Value::Table(text.parse().expect("fault table"))
+        })
+        .collect();
+    t.insert("fault".into(), toml::Value::Array(faults));
+    set(&mut t, "identification", "columns", 100.into());
+    set(&mut t, "excitation", "low", (-0.5).into());
+    set(&mut t, "excitation", "high", 0.5.into());
+    set(&mut t, "noise", "measurement_std", sigma.into());
+    Config::from_toml(&t.to_string()).expect("valid config")
+}
+
+/// (true direction, isolated direction, margin) of `trials` fresh windows per
+/// direction with δ = ±`size`.
+fn isolation_trials(
+    config: &Config,
+    size: f64,
+    trials: usize,
+    seed: u64,
+) -> Vec<(usize, usize, f64)> {
+    use markov_fdi::Identifier;
+    use markov_fdi::estimator::fit::MarkovFitter;
+    use markov_fdi::estimator::pipeline::{fit_markov_count, isolate};
+    use markov_fdi::sim::Plant;
+    use markov_fdi::training::sbt::window_seed;
+    use markov_fdi::window::SampleRows;
+    let dirs: Vec<_> = config
+        .faults()
+        .iter()
+        .map(|f| f.direction.clone())
+        .collect();
+    let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
+    let k_fit = fit_markov_count(config);
+    let mut fitter = MarkovFitter::new(config.model(), &dirs, &ranges, k_fit).expect("fitter");
+    let mut id = Identifier::new(config.ident().clone()).expect("identifier");
+    let mut out = Vec::new();
+    for t in 0..trials * dirs.len() {
+        let d = t % dirs.len();
+        let delta = if (t / dirs.len()) % 2 == 0 {
+            size
+        } else {
+            -size
+        };
+        let model = dirs[d].apply(config.model(), delta).expect("fault");
+        let mut plant = Plant::new(
+            model,
+            vec![],
+            config.excitation().clone(),
+            config.noise(),
+            window_seed(seed, t),
+        )
+        .expect("plant");
+        let data = plant.run(2 * id.window_len());
+        let Ok(r) = id.identify(&SampleRows::new(1, 1, &data)) else {
+            continue;
+        };
+        let markov = r.model.markov(k_fit);
+        let iso = isolate(fitter.fit(&markov));
+        out.push((d, iso.winner, iso.margin.unwrap_or(f64::INFINITY)));
+    }
+    out
+}
+
+/// The smallest margin level above which at most 2 % of the calibration trials are
+/// wrong (the abstaining rule: below it, `undecided`).
+fn margin_level(trials: &[(usize, usize, f64)]) -> f64 {
+    let mut sorted: Vec<(f64, bool)> = trials.iter().map(|&(d, w, m)| (m, d == w)).collect();
+    sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let (mut wrong, mut level) = (0usize, f64::INFINITY);
+    for (i, &(m, ok)) in sorted.iter().enumerate() {
+        wrong += usize::from(!ok);
+        if wrong as f64 <= 0.02 * (i + 1) as f64 {
+            level = m;
+        }
+    }
+    level
+}
+
+fn isolation(trials: usize) {
+    println!(
+        "| σ | abstain below margin | \\|δ\\| | a11 | a12 | b2 | c1 | correct among decided | undecided |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for sigma in [0.01, 0.05] {
+        let config = four_directions(sigma);
+        let sizes = [0.02, 0.05, 0.1];
+        let calibration: Vec<_> = sizes
+            .iter()
+            .enumerate()
+            .flat_map(|(i, &s)| isolation_trials(&config, s, trials, 9000 + i as u64))
+            .collect();
+        let level = margin_level(&calibration);
+        for (i, &size) in sizes.iter().enumerate() {
+            let test = isolation_trials(&config, size, trials, 100 + i as u64);
+            let mut confusion = [[0usize; 5]; 4];
+            for &(d, w, m) in &test {
+                confusion[d][if m >= level { w } else { 4 }] += 1;
+            }
+            let decided: usize = confusion.iter().map(|r| r[..4].iter().sum::<usize>()).sum();
+            let correct: usize = (0..4).map(|d| confusion[d][d]).sum();
+            let rows: Vec<String> = confusion
+                .iter()
+                .map(|r| {
+                    format!(
+                        "{}, {}, {}, {} (+{} undecided)",
+                        r[0], r[1], r[2], r[3], r[4]
+                    )
+                })
+                .collect();
+            println!(
+                "| {sigma} | {level:.2} | {size} | {} | {:.1} % ({correct}/{decided}) | {:.1} % |",
+                rows.join(" | "),
+                100.0 * correct as f64 / decided.max(1) as f64,
+                100.0 * (test.len() - decided) as f64 / test.len().max(1) as f64
+            );
+        }
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let n = |i: usize, default: u64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(default);
     match args.get(1).map(String::as_str) {
         Some("arl") => arl(n(2, 10_000_000)),
         Some("delay") => delay(n(2, 100)),
-        _ => eprintln!("usage: detection_figures arl SAMPLES | delay SEEDS"),
+        Some("isolation") => isolation(n(2, 200) as usize),
+        _ => eprintln!("usage: detection_figures arl SAMPLES | delay SEEDS | isolation TRIALS"),
     }
 }

@@ -479,3 +479,131 @@ fn noisy_stream_detection_figures() {
     }
     assert!((1e-3 / 3.0..=3e-3).contains(&rate), "{rate}");
 }
+
+/// The alarms of a stream with a scripted fault (noise-free): raised at the first
+/// affected sample, updated when the window holds post-change data only (with the exact
+/// δ̂) and again when the fault goes, cleared at the first window that holds healthy
+/// data only, every event carrying the id of its raise.
+#[test]
+fn noise_free_alarms_raise_update_and_clear_once() {
+    use markov_fdi::message::AlarmEvent;
+    let (start, end) = (60u64, 140u64);
+    let config = paper_toml()
+        .push("schedule", schedule("a_row1", start, Some(end), 0.2))
+        .config();
+    let mut plant = config.plant(5).unwrap();
+    let mut est = Estimator::new(&config, paper_model_file()).unwrap();
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let mut events = Vec::new();
+    for _ in 0..260 {
+        let k = plant.step(&mut u, &mut y);
+        est.push(k, &u, &y).unwrap();
+        if let Some(a) = est.alarm() {
+            events.push(a.clone());
+        }
+    }
+    let big_t = 23u64;
+    let seen: Vec<(AlarmEvent, u64, Option<u64>, Option<HealthState>)> =
+        events.iter().map(|a| (a.event, a.k, a.id, a.to)).collect();
+    let id = Some(start + 1);
+    assert_eq!(
+        seen,
+        vec![
+            (
+                AlarmEvent::Raise,
+                start + 1,
+                id,
+                Some(HealthState::Transient)
+            ),
+            (
+                AlarmEvent::Update,
+                start + big_t - 1,
+                id,
+                Some(HealthState::Faulty)
+            ),
+            (
+                AlarmEvent::Update,
+                end + 1,
+                id,
+                Some(HealthState::Transient)
+            ),
+            (
+                AlarmEvent::Clear,
+                end + big_t - 1,
+                id,
+                Some(HealthState::Healthy)
+            ),
+        ]
+    );
+    let update = &events[1];
+    assert!(
+        (update.delta_model.unwrap() - 0.2).abs() < 1e-9,
+        "{update:?}"
+    );
+    assert!(update.delta_model_stderr.unwrap() < 1e-6, "{update:?}");
+    assert_eq!(update.direction.as_deref(), Some("a_row1"));
+    assert!(update.score.unwrap() > update.threshold.unwrap());
+    assert!(events[3].score.unwrap() < events[3].threshold.unwrap());
+    assert_eq!(est.active_alarm(), None);
+}
+
+/// A quick check of the sequential rule under noise (j = 16 so that it takes seconds):
+/// calibrated for ARL₀ = 2000 samples, 2e5 healthy samples give about 100 false alarms,
+/// measured within a factor 2 of the target; each raise is cleared before the next, by
+/// its id; and δ = 0.2 steps are detected.
+#[test]
+fn sequential_rule_meets_a_quick_target_under_noise() {
+    use markov_fdi::message::AlarmEvent;
+    let target = 2000.0;
+    let config = paper_toml()
+        .set("noise.measurement_std", 0.01)
+        .set("detection.mean_samples_between_false_alarms", target)
+        .set("detection.calibration_samples", 100_000)
+        .set("detection.calibration_windows", 10_000)
+        .set("training.points", 60)
+        .config();
+    let model = trained(&config);
+    let seq = model.sequential.as_ref().unwrap();
+    println!(
+        "kappa {:.2} ({}, {} episodes)",
+        seq.threshold, seq.method, seq.episodes
+    );
+    assert!(seq.tail_rate.is_some(), "{seq:?}");
+    let mut plant = config.plant(77).unwrap();
+    let mut est = Estimator::new(&config, &model).unwrap();
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let (mut windows, mut raises, mut open) = (0u64, 0u64, None);
+    for _ in 0..200_000 {
+        let k = plant.step(&mut u, &mut y);
+        let e = est.push(k, &u, &y).unwrap();
+        windows += u64::from(e.state.is_some());
+        if let Some(a) = est.alarm() {
+            match a.event {
+                AlarmEvent::Raise => {
+                    assert_eq!(open, None, "raise {a:?} while {open:?} is active");
+                    assert_eq!(a.id, Some(k));
+                    open = a.id;
+                    raises += 1;
+                }
+                AlarmEvent::Update => assert_eq!(a.id, open),
+                AlarmEvent::Clear => {
+                    assert_eq!(a.id, open, "{a:?}");
+                    open = None;
+                }
+                AlarmEvent::Stale => panic!("{a:?}"),
+            }
+        }
+    }
+    let measured = windows as f64 / raises.max(1) as f64;
+    println!("{raises} false alarms in {windows} windows: ARL0 {measured:.0} (target {target})");
+    assert!(
+        (target / 2.0..=target * 2.0).contains(&measured),
+        "{measured}"
+    );
+    let delays = detection_delays(&config, &model, 0.2, 0..10, 200);
+    println!("delta 0.2 delays: {delays:?}");
+    assert!(
+        delays.iter().all(|d| d.is_some_and(|d| d < 23)),
+        "{delays:?}"
+    );
+}

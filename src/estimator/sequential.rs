@@ -19,9 +19,14 @@
 //!
 //! Each statistic x is mapped to z = −ln P₀(X > x), its healthy exceedance probability
 //! on the log scale, by a [`TailMap`] fitted on healthy windows: piecewise linear between
-//! empirical quantiles, and beyond the last one (exceeded by 50 calibration windows) an
-//! exponential tail, z = z_n + (x − x_n)/b with b the mean excess over x_n (the maximum
-//! likelihood scale of an exponential tail). The window's score is z = max(z_c, z_t).
+//! empirical quantiles down to the 1 % tail (at least [`TAIL_EXCEEDANCES`] windows
+//! beyond), and beyond the last one an exponential tail, z = z_n + (x − x_n)/b with b
+//! the mean excess over x_n (the maximum likelihood scale of an exponential tail). The
+//! window's score is z = max(z_c, z_t). The empirical part ends early on purpose: the
+//! calibration below fits the episode maxima above the 99.5 % score and extrapolates
+//! them, and fit and target must lie in one regime of the map. With the empirical part
+//! running to 50 exceedances, the kink where it ends sat between the fitted maxima and
+//! the targets, and the measured ARL₀ of the 10⁵ target came out 7 times too short.
 //!
 //! # The test
 //!
@@ -46,8 +51,10 @@
 //! κ comes from healthy simulated *streams* ([`crate::training::calibrate`]): their
 //! alarm episodes at a base level u₀ (the 99.5 % quantile of z), run through this very
 //! test, give cluster maxima M_i of z; their tail above the (n+1)-th largest, u, is
-//! exponential with a rate θ fitted by maximum likelihood on the n largest, so that the
-//! rate of episodes whose maximum passes κ is (n / L) e^(−θ(κ − u)) for L samples, and
+//! exponential with a rate θ fitted by maximum likelihood on the n largest (and taken at
+//! its lower 95 % confidence limit, θ̂(1 − 1.96/√n), erring towards fewer false alarms),
+//! so that the rate of episodes whose maximum passes κ is (n / L) e^(−θ(κ − u)) for L
+//! samples, and
 //!
 //! ```text
 //! κ = u + ln(ARL₀ · n / L) / θ
@@ -63,9 +70,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Windows that must exceed the last knot of a [`TailMap`] (the empirical part ends
-/// where fewer would make its quantile noisy).
-pub const TAIL_EXCEEDANCES: usize = 50;
+/// Fewest windows beyond the last knot of a [`TailMap`] (with the calibration's 2·10⁵
+/// windows the empirical part ends at the 1 % tail; module doc).
+pub const TAIL_EXCEEDANCES: usize = 2000;
 
 /// Fewest alarm episodes at the base level for the exponential extrapolation of κ.
 pub const MIN_EPISODES: usize = 20;
@@ -361,7 +368,11 @@ pub fn extrapolate_threshold(
     if mean_excess <= 0.0 || !mean_excess.is_finite() {
         return (fallback, None);
     }
-    let theta = 1.0 / mean_excess;
+    // The lower 95 % confidence limit of the rate estimated from n maxima (its relative
+    // standard error is 1/√n): a tail heavier than fitted would otherwise make the
+    // extrapolated run length too long (measured: with θ̂ itself the 10⁶ target came out
+    // at 0.31 of its target on the paper plant at j = 100).
+    let theta = (1.0 - 1.96 / (n as f64).sqrt()) / mean_excess;
     let kappa = u + (target * n as f64 / samples as f64).ln() / theta;
     (kappa.max(base_level), Some(theta))
 }
@@ -378,7 +389,7 @@ mod tests {
         let n = 100_000;
         let mut v: Vec<f64> = (1..=n).map(f64::from).collect();
         let map = TailMap::fit(&mut v, 1e-9);
-        for x in [5_000.0, 50_000.0, 90_000.0, 99_000.0] {
+        for x in [5_000.0, 50_000.0, 90_000.0, 96_000.0] {
             let want = -(1.0 - x / f64::from(n)).ln();
             // Linear interpolation between knots a quarter decade apart.
             assert!(
@@ -442,9 +453,12 @@ mod tests {
         let max = *sorted.last().unwrap();
         let (kappa, theta) = extrapolate_threshold(&mut maxima, scores.len(), 1e6, base, max);
         let theta = theta.unwrap();
-        // θ from 200 maxima: ±7 % (1/√200); κ within 0.7 of ln 1e6 = 13.8.
-        assert!((theta - 1.0).abs() < 0.25, "theta {theta}");
-        assert!((kappa - 1e6f64.ln()).abs() < 0.7, "kappa {kappa}");
+        // θ̂ from 200 maxima: ±7 % (1/√200), reported at its lower limit, 0.86 θ̂; κ
+        // then sits up to ~2 above ln 1e6 = 13.8 (conservative), never below it by more
+        // than the noise.
+        assert!((theta - 0.861).abs() < 0.2, "theta {theta}");
+        let want = 1e6f64.ln();
+        assert!(kappa > want - 0.7 && kappa < want + 2.5, "kappa {kappa}");
     }
 
     #[test]
