@@ -1618,3 +1618,59 @@ async fn samples_older_than_the_budget_since_publication_are_shed() {
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
 }
+
+/// Two gaps, the second among the messages held while the first one's history is
+/// fetched: the second hold takes the rest of the held messages in order, and both gaps
+/// are filled (a regression test: the second hold used to replace the first's messages).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gap_among_held_messages_is_filled_too() {
+    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let row = |k: u64| {
+        let x = (k as f64 * 0.37).sin();
+        [x, 0.5 * x + 0.1 * (k as f64 * 1.3).cos()]
+    };
+    let sample = |k: u64| {
+        let [u, y] = row(k);
+        let mut b = Vec::new();
+        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[u], &[y]);
+        (b, zenoh::bytes::Encoding::APPLICATION_JSON)
+    };
+    let history = s.declare_queryable("fdi/twice/history").await.unwrap();
+    publish_raw(&s, "twice", &(0..10).map(sample).collect::<Vec<_>>()).await;
+    accounted(&s, "twice", 10).await;
+    // k = 15 (a gap: held, history asked), then 20 (a second gap, among the held ones)
+    // and 21..26, all published before the first query is answered.
+    let later: Vec<_> = [15].into_iter().chain(20..26).map(sample).collect();
+    publish_raw(&s, "twice", &later).await;
+    let mut asked = Vec::new();
+    for _ in 0..2 {
+        let q = tokio::time::timeout(PATIENCE, history.recv_async())
+            .await
+            .expect("a history query")
+            .unwrap();
+        let from: u64 = q.parameters().get("from").unwrap().parse().unwrap();
+        let until = if from == 10 { 15 } else { 20 };
+        let values: Vec<f64> = (from..until).flat_map(row).collect();
+        let mut b = Vec::new();
+        write_binary_batch(&mut b, from, 1, 1, &values);
+        q.reply(q.key_expr().clone(), b)
+            .encoding(binary_encoding())
+            .await
+            .unwrap();
+        asked.push(from);
+    }
+    assert_eq!(asked, [10, 16]);
+    let st = accounted(&s, "twice", 17).await;
+    assert_eq!(st.counts.processed, 17, "{st:?}");
+    assert_eq!(
+        (st.counts.gaps, st.counts.replayed, st.counts.history_fills),
+        (0, 9, 2),
+        "{st:?}"
+    );
+    assert_eq!(st.last_k, Some(25), "{st:?}");
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}

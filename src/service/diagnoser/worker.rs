@@ -15,7 +15,7 @@ use crate::config::Config;
 use crate::error::IdentError;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
-use crate::message::{Alarm, HealthState, Schema, WindowReset};
+use crate::message::{Alarm, HealthState, WindowReset};
 use crate::service::ServiceError;
 use crate::service::keys::PlantKeys;
 use crate::service::stats::{PlantEntry, Reject};
@@ -232,6 +232,11 @@ impl Worker {
         let Some(Some(slot)) = self.slots.get_mut(plant.slot) else {
             return false;
         };
+        if let Some(held) = slot.held.as_mut() {
+            // Already waiting (a message released from an earlier hold): keep the order.
+            held.messages.push(self.pool.copy(payload));
+            return true;
+        }
         let tried = std::mem::take(&mut slot.history_tried);
         let back = slot.estimator.window_len().saturating_sub(1) as u64;
         let from = match slot.last_k {
@@ -300,14 +305,24 @@ impl Worker {
         self.release(held);
     }
 
-    /// Run held messages in order.
+    /// Run held messages in order. If one of them starts a new hold (a gap among the held
+    /// messages: the router dropped some meanwhile, or the history stopped short), the
+    /// rest join that hold, in order.
     fn release(&mut self, held: Held) {
         if let Some(Some(slot)) = self.slots.get_mut(held.plant.slot) {
             slot.history_tried = true;
         }
-        for p in held.messages {
+        let mut messages = held.messages.into_iter();
+        for p in messages.by_ref() {
             self.handle_payload(&held.plant, &p);
             self.pool.give_back(p);
+            if let Some(Some(Slot {
+                held: Some(again), ..
+            })) = self.slots.get_mut(held.plant.slot)
+            {
+                again.messages.extend(messages.by_ref());
+                break;
+            }
         }
     }
 
@@ -448,15 +463,8 @@ impl Slot {
         if self.state == Some(HealthState::Stale) {
             return;
         }
-        let alarm = Alarm {
-            schema: Schema,
-            k: self.last_k.unwrap_or(0),
-            from: self.state,
-            to: Some(HealthState::Stale),
-            direction: None,
-            delta_model: None,
-            delta_ann: None,
-        };
+        let active = self.estimator.active_alarm();
+        let alarm = Alarm::stale(self.last_k.unwrap_or(0), self.state, active);
         tracing::info!(plant = %plant.name, k = alarm.k, from = ?alarm.from, "plant gone: stale");
         self.publish_alarm(session, plant, &alarm);
         self.state = Some(HealthState::Stale);
@@ -519,17 +527,16 @@ impl Slot {
             tracing::warn!(plant = %plant.name, error = %e, "cannot encode the estimate");
         }
         let new_state = estimate.state;
-        let changed = new_state != self.state;
-        if changed {
-            let alarm = Alarm::of_change(self.state, estimate);
-            if new_state.is_some() || self.state.is_some() {
-                tracing::info!(plant = %plant.name, k, from = ?alarm.from, to = ?alarm.to, "state change");
-            }
-            self.publish_alarm(session, plant, &alarm);
-            self.state = new_state;
+        // The estimator decides raise, update and clear; the service publishes them.
+        let alarm = self.estimator.alarm();
+        if let Some(alarm) = alarm {
+            tracing::info!(plant = %plant.name, k, event = ?alarm.event, id = ?alarm.id, to = ?alarm.to, "alarm");
+            self.publish_alarm(session, plant, alarm);
+            stats.alarm_state(alarm);
         }
+        self.state = new_state;
         self.last_k = Some(k);
-        stats.processed(k, new_state.is_some(), changed, gap);
+        stats.processed(k, new_state.is_some(), alarm.is_some(), gap);
         true
     }
 }
