@@ -8,13 +8,14 @@ ensure_release_bin() {
   [[ -x $bin ]] || cargo build --release --quiet
 }
 
-# Print the path of the model of config $1, training it once (kept in
+# Print the path of the model of config $1, training it once per build (kept in
 # target/bench-models/).
 model_for() {
   mkdir -p target/bench-models
   local model
   model=target/bench-models/$(basename "$1" .toml).json
-  [[ -f $model ]] || $bin train --config "$1" --out "$model" --quiet > /dev/null
+  # Trained again when the binary is newer (the model file's schema may have changed).
+  [[ $model -nt $bin ]] || $bin train --config "$1" --out "$model" --quiet > /dev/null
   echo "$model"
 }
 

@@ -148,7 +148,8 @@ def main() -> int:
     args = ap.parse_args()
 
     subprocess.run(["cargo", "build", "--release", "--quiet"], cwd=ROOT, check=True)
-    if not os.path.exists(MODEL):
+    # Trained again when the binary is newer (the model file's schema may have changed).
+    if not os.path.exists(MODEL) or os.path.getmtime(MODEL) < os.path.getmtime(BIN):
         os.makedirs(os.path.dirname(MODEL), exist_ok=True)
         subprocess.run([BIN, "train", "--config", CONFIG, "--out", MODEL, "--quiet"],
                        check=True, stdout=subprocess.DEVNULL)

@@ -1332,6 +1332,7 @@ async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
     while est.try_recv().ok().flatten().is_some() {}
     let restart = std::time::Instant::now();
     let k_restart = status::<PlantStatus>(&s, "fdi/warm/status/plant").await.k;
+    let alarms = s.declare_subscriber("fdi/warm/alarm").await.unwrap();
     let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
     let first = next_estimates(&est, tokio::time::Instant::now() + PATIENCE).await[0].clone();
     let waited = restart.elapsed();
@@ -1349,6 +1350,25 @@ async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
     assert_eq!(st.counts.history_fills, 1, "{st:?}");
     assert_eq!(st.counts.replayed, 22, "T − 1 = 22 samples: {st:?}");
     assert_eq!(st.counts.gaps, 0, "{st:?}");
+    // The fault's alarm is raised again by the new diagnoser (at its first full window,
+    // the first live sample), and shown in its status.
+    let m = tokio::time::timeout(PATIENCE, alarms.recv_async())
+        .await
+        .expect("the active alarm, announced")
+        .unwrap();
+    let alarm: markov_fdi::message::Alarm =
+        serde_json::from_slice(&m.payload().to_bytes()).unwrap();
+    assert_eq!(
+        alarm.event,
+        markov_fdi::message::AlarmEvent::Raise,
+        "{alarm:?}"
+    );
+    assert_eq!((alarm.id, alarm.k), (Some(first.k), first.k), "{alarm:?}");
+    assert_eq!(
+        st.active_alarm.as_ref().and_then(|a| a.id),
+        alarm.id,
+        "{st:?}"
+    );
     drop(est);
     plant_cancel.cancel();
     let published = plant.await.unwrap().unwrap().published;

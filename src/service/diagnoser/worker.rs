@@ -278,7 +278,12 @@ impl Worker {
             self.config.model().n_inputs(),
             self.config.model().n_outputs(),
         );
-        let Self { slots, decoder, .. } = self;
+        let Self {
+            slots,
+            decoder,
+            session,
+            ..
+        } = self;
         let Some(Some(slot)) = slots.get_mut(plant.slot) else {
             return;
         };
@@ -286,6 +291,9 @@ impl Worker {
             return; // given up waiting: the plant started cold
         };
         let (mut n, mut gap, mut last) = (0u64, false, 0u64);
+        // The replayed samples' alarm events go to the status; the last one is published
+        // if its alarm is still active at the end (a restarted diagnoser announces it).
+        let mut event = None;
         if !payload.is_empty() && decoder.decode(payload, m, l).is_ok() {
             for i in 0..decoder.len() {
                 let k = decoder.k(i);
@@ -294,8 +302,16 @@ impl Worker {
                 }
                 if let Some(g) = slot.replay((k, decoder.u(i), decoder.y(i))) {
                     (n, gap, last) = (n + 1, gap || g, k);
+                    if let Some(alarm) = slot.estimator.alarm() {
+                        plant.stats.alarm_state(alarm);
+                        event = Some(alarm.clone());
+                    }
                 }
             }
+        }
+        if let Some(alarm) = event.filter(|_| slot.estimator.active_alarm().is_some()) {
+            slot.publish_alarm(session, plant, &alarm);
+            plant.stats.alarm();
         }
         if n > 0 {
             plant.stats.replayed(last, n, gap);
@@ -429,7 +445,7 @@ impl Worker {
 
 impl Slot {
     /// Put sample k of the plant's history into the window without publishing (the
-    /// state follows): `Some(true)` when it came after a gap (the window reset), `None`
+    /// state and the estimator's alarm follow): `Some(true)` when it came after a gap (the window reset), `None`
     /// when it is out of order or refused.
     fn replay(&mut self, (k, u, y): (u64, &[f64], &[f64])) -> Option<bool> {
         let gap = match self.last_k {
