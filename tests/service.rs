@@ -1233,13 +1233,7 @@ async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_state
     )
     .await;
     let est = s.declare_subscriber("fdi/b/estimate").await.unwrap();
-    let sample = |k: u64| {
-        let x = (k as f64 * 0.37).sin();
-        let mut b = Vec::new();
-        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[x], &[0.5 * x]);
-        (b, zenoh::bytes::Encoding::APPLICATION_JSON)
-    };
-    publish_raw(&s, "b", &(0..30).map(sample).collect::<Vec<_>>()).await;
+    publish_raw(&s, "b", &(0..30).map(made_up).collect::<Vec<_>>()).await;
     accounted(&s, "b", 30).await;
     // Plant a's batch of 16 384 samples keeps the worker busy for well over 5 ms (even
     // at 1 µs a sample, below the method's floor: 16 ms); b's messages queued behind it
@@ -1249,14 +1243,14 @@ async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_state
     let mut batch = Vec::new();
     write_binary_batch(&mut batch, 0, 1, 1, &values);
     publish_raw(&s, "a", &[(batch, binary_encoding())]).await;
-    publish_raw(&s, "b", &(30..60).map(sample).collect::<Vec<_>>()).await;
+    publish_raw(&s, "b", &(30..60).map(made_up).collect::<Vec<_>>()).await;
     let st = accounted(&s, "b", 60).await;
     assert_eq!(st.counts.processed, 30, "{st:?}");
     assert_eq!(st.counts.rejected.get("late"), Some(&30), "{st:?}");
     // The stream goes on: the first estimate after the shed samples says why the window
     // is empty again. (On a loaded machine one of these may wait past 5 ms as well: it is
     // then shed too, and the next estimate states that reset.)
-    publish_raw(&s, "b", &(60..70).map(sample).collect::<Vec<_>>()).await;
+    publish_raw(&s, "b", &(60..70).map(made_up).collect::<Vec<_>>()).await;
     let st = accounted(&s, "b", 70).await;
     let n_after = st.counts.processed - 30;
     assert!(n_after >= 1, "all ten shed: {st:?}");
@@ -1288,6 +1282,31 @@ async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_state
     let fin = diag.await.unwrap().unwrap();
     assert_eq!(fin.plants.unwrap()["a"].counts.processed, n_a as u64);
     let _ = s.close().await;
+}
+
+/// Sample k of a made-up one-input one-output stream, as a one-sample JSON payload.
+fn made_up(k: u64) -> (Vec<u8>, zenoh::bytes::Encoding) {
+    let [u, y] = made_up_row(k);
+    let mut b = Vec::new();
+    markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[u], &[y]);
+    (b, zenoh::bytes::Encoding::APPLICATION_JSON)
+}
+
+fn made_up_row(k: u64) -> [f64; 2] {
+    let x = (k as f64 * 0.37).sin();
+    [x, 0.5 * x + 0.1 * (k as f64 * 1.3).cos()]
+}
+
+/// Answer a history query with the made-up samples `from..until` (one binary batch).
+async fn reply_history(q: &zenoh::query::Query, from: u64, until: u64) {
+    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
+    let values: Vec<f64> = (from..until).flat_map(made_up_row).collect();
+    let mut b = Vec::new();
+    write_binary_batch(&mut b, from, 1, 1, &values);
+    q.reply(q.key_expr().clone(), b)
+        .encoding(binary_encoding())
+        .await
+        .unwrap();
 }
 
 /// A kill -9 of a diagnoser, in process: its tasks stop and its windows are gone (a
@@ -1384,19 +1403,8 @@ async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_gap_is_filled_from_the_history_or_resets_the_window() {
     use markov_fdi::message::WindowReset;
-    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
     let s = local_session().await;
     let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
-    let row = |k: u64| {
-        let x = (k as f64 * 0.37).sin();
-        [x, 0.5 * x + 0.1 * (k as f64 * 1.3).cos()]
-    };
-    let sample = |k: u64| {
-        let [u, y] = row(k);
-        let mut b = Vec::new();
-        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[u], &[y]);
-        (b, zenoh::bytes::Encoding::APPLICATION_JSON)
-    };
     // The history of plant "lossy" (the test answers for it): samples 30..35 only, the
     // ones the diagnoser will miss. Plant "cold" has no history queryable.
     let history = s.declare_queryable("fdi/lossy/history").await.unwrap();
@@ -1405,18 +1413,12 @@ async fn a_gap_is_filled_from_the_history_or_resets_the_window() {
             .await
             .expect("a history query")
             .unwrap();
-        let values: Vec<f64> = (30..35).flat_map(row).collect();
-        let mut b = Vec::new();
-        write_binary_batch(&mut b, 30, 1, 1, &values);
-        q.reply(q.key_expr().clone(), b)
-            .encoding(binary_encoding())
-            .await
-            .unwrap();
+        reply_history(&q, 30, 35).await;
         q.parameters().to_string()
     });
     let est = s.declare_subscriber("fdi/*/estimate").await.unwrap();
     for plant in ["lossy", "cold"] {
-        let sent: Vec<_> = (0..30).chain(35..60).map(sample).collect();
+        let sent: Vec<_> = (0..30).chain(35..60).map(made_up).collect();
         publish_raw(&s, plant, &sent).await;
     }
     assert_eq!(
@@ -1644,25 +1646,14 @@ async fn samples_older_than_the_budget_since_publication_are_shed() {
 /// are filled (a regression test: the second hold used to replace the first's messages).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_gap_among_held_messages_is_filled_too() {
-    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
     let s = local_session().await;
     let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
-    let row = |k: u64| {
-        let x = (k as f64 * 0.37).sin();
-        [x, 0.5 * x + 0.1 * (k as f64 * 1.3).cos()]
-    };
-    let sample = |k: u64| {
-        let [u, y] = row(k);
-        let mut b = Vec::new();
-        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[u], &[y]);
-        (b, zenoh::bytes::Encoding::APPLICATION_JSON)
-    };
     let history = s.declare_queryable("fdi/twice/history").await.unwrap();
-    publish_raw(&s, "twice", &(0..10).map(sample).collect::<Vec<_>>()).await;
+    publish_raw(&s, "twice", &(0..10).map(made_up).collect::<Vec<_>>()).await;
     accounted(&s, "twice", 10).await;
     // k = 15 (a gap: held, history asked), then 20 (a second gap, among the held ones)
     // and 21..26, all published before the first query is answered.
-    let later: Vec<_> = [15].into_iter().chain(20..26).map(sample).collect();
+    let later: Vec<_> = [15].into_iter().chain(20..26).map(made_up).collect();
     publish_raw(&s, "twice", &later).await;
     let mut asked = Vec::new();
     for _ in 0..2 {
@@ -1672,13 +1663,7 @@ async fn a_gap_among_held_messages_is_filled_too() {
             .unwrap();
         let from: u64 = q.parameters().get("from").unwrap().parse().unwrap();
         let until = if from == 10 { 15 } else { 20 };
-        let values: Vec<f64> = (from..until).flat_map(row).collect();
-        let mut b = Vec::new();
-        write_binary_batch(&mut b, from, 1, 1, &values);
-        q.reply(q.key_expr().clone(), b)
-            .encoding(binary_encoding())
-            .await
-            .unwrap();
+        reply_history(&q, from, until).await;
         asked.push(from);
     }
     assert_eq!(asked, [10, 16]);
