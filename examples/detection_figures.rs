@@ -8,7 +8,8 @@
 //!   depend on the target, only κ does; checked).
 //! - `delay SEEDS`: detection delays of δ steps on `a_row1` at the 1e6 setting, and of
 //!   the per-window rule at 1e-3 on the same streams.
-//! - `isolation TRIALS`: confusion matrices of four directions with an abstaining rule.
+//! - `isolation TRIALS [WINDOWS]`: confusion matrices of four directions (a11, a12, b2,
+//!   c1) with the abstaining rule, from one window or from the ssr summed over WINDOWS.
 //!
 //! Run: `bash scripts/detection_figures.sh` (release build, `nice`).
 
@@ -204,7 +205,7 @@ const FOUR: [(&str, &str, &str, Option<[f64; 2]>); 4] = [
     ("c1", "c", "[[1.0, 0.0]]", Some([-1.0, 1.0])),
 ];
 
-fn four_directions(sigma: f64) -> Config {
+fn four_directions(sigma: f64, trials: usize) -> Config {
     let mut t = table();
     let faults: Vec<toml::Value> = FOUR
         .iter()
@@ -221,20 +222,29 @@ fn four_directions(sigma: f64) -> Config {
     set(&mut t, "excitation", "low", (-0.5).into());
     set(&mut t, "excitation", "high", 0.5.into());
     set(&mut t, "noise", "measurement_std", sigma.into());
+    set(
+        &mut t,
+        "detection",
+        "isolation_trials",
+        (trials as i64).into(),
+    );
     Config::from_toml(&t.to_string()).expect("valid config")
 }
 
-/// (true direction, isolated direction, margin) of `trials` fresh windows per
-/// direction with δ = ±`size`.
+/// (true direction, isolated direction, margin) of `trials` faulty streams per
+/// direction with δ = ±`size` (alternating): of the first fully faulty window
+/// (`windows` = 1), or of the ssr of each direction summed over `windows` consecutive
+/// windows (the evidence accumulated over an alarm's samples).
 fn isolation_trials(
     config: &Config,
     size: f64,
     trials: usize,
     seed: u64,
+    windows: usize,
 ) -> Vec<(usize, usize, f64)> {
     use markov_fdi::Identifier;
     use markov_fdi::estimator::fit::MarkovFitter;
-    use markov_fdi::estimator::pipeline::{fit_markov_count, isolate};
+    use markov_fdi::estimator::pipeline::{fit_markov_count, isolate_sums};
     use markov_fdi::sim::Plant;
     use markov_fdi::training::sbt::window_seed;
     use markov_fdi::window::SampleRows;
@@ -247,7 +257,9 @@ fn isolation_trials(
     let k_fit = fit_markov_count(config);
     let mut fitter = MarkovFitter::new(config.model(), &dirs, &ranges, k_fit).expect("fitter");
     let mut id = Identifier::new(config.ident().clone()).expect("identifier");
+    let big_t = id.window_len();
     let mut out = Vec::new();
+    let mut sums = vec![0.0; dirs.len()];
     for t in 0..trials * dirs.len() {
         let d = t % dirs.len();
         let delta = if (t / dirs.len()) % 2 == 0 {
@@ -264,48 +276,59 @@ fn isolation_trials(
             window_seed(seed, t),
         )
         .expect("plant");
-        let data = plant.run(2 * id.window_len());
-        let Ok(r) = id.identify(&SampleRows::new(1, 1, &data)) else {
+        let data = plant.run(2 * big_t + windows - 1);
+        sums.iter_mut().for_each(|s| *s = 0.0);
+        fitter.reset();
+        let mut used = 0;
+        for w in 0..windows {
+            let rows = SampleRows::new(1, 1, &data[..2 * (2 * big_t + w)]);
+            let Ok(r) = id.identify(&rows) else {
+                continue;
+            };
+            let markov = r.model.markov(k_fit);
+            for (s, f) in sums.iter_mut().zip(fitter.fit(&markov)) {
+                *s += f.ssr;
+            }
+            used += 1;
+        }
+        if used == 0 {
             continue;
-        };
-        let markov = r.model.markov(k_fit);
-        let iso = isolate(fitter.fit(&markov));
+        }
+        let iso = isolate_sums(&sums);
         out.push((d, iso.winner, iso.margin.unwrap_or(f64::INFINITY)));
     }
     out
 }
 
-/// The smallest margin level above which at most 2 % of the calibration trials are
-/// wrong (the abstaining rule: below it, `undecided`).
-fn margin_level(trials: &[(usize, usize, f64)]) -> f64 {
-    let mut sorted: Vec<(f64, bool)> = trials.iter().map(|&(d, w, m)| (m, d == w)).collect();
-    sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let (mut wrong, mut level) = (0usize, f64::INFINITY);
-    for (i, &(m, ok)) in sorted.iter().enumerate() {
-        wrong += usize::from(!ok);
-        if wrong as f64 <= 0.02 * (i + 1) as f64 {
-            level = m;
-        }
-    }
-    level
-}
-
-fn isolation(trials: usize) {
+/// Confusion matrices with the abstaining rule: with `windows` = 1 the rule of the
+/// Estimate (the level calibrated as `train` does, with `trials` windows per direction
+/// and size), tested on other seeds; with more windows, the ssr summed over that many
+/// consecutive windows, its level calibrated the same way on accumulated trials.
+fn isolation(trials: usize, windows: usize) {
+    use markov_fdi::training::calibrate::{calibrate_isolation, margin_level};
     println!(
-        "| σ | abstain below margin | \\|δ\\| | a11 | a12 | b2 | c1 | correct among decided | undecided |"
+        "| σ | windows | abstain below margin | \\|δ\\| | a11 | a12 | b2 | c1 | correct among decided | undecided |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for sigma in [0.01, 0.05] {
-        let config = four_directions(sigma);
+        let config = four_directions(sigma, trials);
         let sizes = [0.02, 0.05, 0.1];
-        let calibration: Vec<_> = sizes
-            .iter()
-            .enumerate()
-            .flat_map(|(i, &s)| isolation_trials(&config, s, trials, 9000 + i as u64))
-            .collect();
-        let level = margin_level(&calibration);
+        let error = config.detection().isolation_error;
+        let level = if windows == 1 {
+            calibrate_isolation(&config)
+                .expect("calibrates")
+                .expect("four directions")
+                .level
+        } else {
+            let calibration: Vec<_> = sizes
+                .iter()
+                .enumerate()
+                .flat_map(|(i, &s)| isolation_trials(&config, s, trials, 9000 + i as u64, windows))
+                .collect();
+            margin_level(&calibration, error).0
+        };
         for (i, &size) in sizes.iter().enumerate() {
-            let test = isolation_trials(&config, size, trials, 100 + i as u64);
+            let test = isolation_trials(&config, size, trials, 100 + i as u64, windows);
             let mut confusion = [[0usize; 5]; 4];
             for &(d, w, m) in &test {
                 confusion[d][if m >= level { w } else { 4 }] += 1;
@@ -322,7 +345,7 @@ fn isolation(trials: usize) {
                 })
                 .collect();
             println!(
-                "| {sigma} | {level:.2} | {size} | {} | {:.1} % ({correct}/{decided}) | {:.1} % |",
+                "| {sigma} | {windows} | {level:.2} | {size} | {} | {:.1} % ({correct}/{decided}) | {:.1} % |",
                 rows.join(" | "),
                 100.0 * correct as f64 / decided.max(1) as f64,
                 100.0 * (test.len() - decided) as f64 / test.len().max(1) as f64
@@ -337,7 +360,9 @@ fn main() {
     match args.get(1).map(String::as_str) {
         Some("arl") => arl(n(2, 10_000_000)),
         Some("delay") => delay(n(2, 100)),
-        Some("isolation") => isolation(n(2, 200) as usize),
-        _ => eprintln!("usage: detection_figures arl SAMPLES | delay SEEDS | isolation TRIALS"),
+        Some("isolation") => isolation(n(2, 200) as usize, n(3, 1) as usize),
+        _ => eprintln!(
+            "usage: detection_figures arl SAMPLES | delay SEEDS | isolation TRIALS [WINDOWS]"
+        ),
     }
 }

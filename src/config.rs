@@ -235,6 +235,14 @@ pub struct Detection {
     pub false_alarm: f64,
     /// Healthy windows simulated to calibrate the per-window thresholds.
     pub calibration_windows: usize,
+    /// Isolation may abstain: the Estimate's `isolated` names a direction only when the
+    /// window's isolation margin reaches a level calibrated by `train` so that at most
+    /// this fraction of the decided calibration windows is wrong.
+    pub isolation_error: f64,
+    /// Fault sizes |δ| of the isolation calibration (each direction, both signs).
+    pub isolation_deltas: Vec<f64>,
+    /// Faulty windows simulated per direction and size for the isolation calibration.
+    pub isolation_trials: usize,
     /// Seed of the calibration runs.
     pub seed: u64,
 }
@@ -249,6 +257,9 @@ impl Default for Detection {
             calibration_samples: 400_000,
             false_alarm: 1e-3,
             calibration_windows: 20_000,
+            isolation_error: 0.01,
+            isolation_deltas: vec![0.02, 0.05, 0.1],
+            isolation_trials: 200,
             seed: 7,
         }
     }
@@ -366,6 +377,37 @@ fn validate_training(training: &Training, detection: &Detection) -> Result<(), C
                 "{} samples are too few to calibrate the sequential rule: need at least \
                  {MIN_CALIBRATION_SAMPLES}",
                 detection.calibration_samples
+            ),
+        );
+    }
+    if !(detection.isolation_error > 0.0 && detection.isolation_error < 0.5) {
+        return invalid(
+            "detection.isolation_error",
+            format!("{} must lie in (0, 0.5)", detection.isolation_error),
+        );
+    }
+    if detection.isolation_deltas.is_empty()
+        || detection
+            .isolation_deltas
+            .iter()
+            .any(|d| !(d.is_finite() && *d > 0.0))
+    {
+        return invalid(
+            "detection.isolation_deltas",
+            format!(
+                "{:?} must be a non-empty list of finite sizes > 0",
+                detection.isolation_deltas
+            ),
+        );
+    }
+    let need = (1.0 / detection.isolation_error).ceil() as usize;
+    if detection.isolation_trials * detection.isolation_deltas.len() < need {
+        return invalid(
+            "detection.isolation_trials",
+            format!(
+                "{} trials per size cannot calibrate an isolation error of {}: need at least \
+                 {need} windows per direction in all",
+                detection.isolation_trials, detection.isolation_error
             ),
         );
     }

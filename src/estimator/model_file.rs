@@ -114,6 +114,55 @@ pub struct FaultModel {
     /// serve only `[detection] rule = "window"`).
     #[serde(default)]
     pub sequential: Option<SequentialCalibration>,
+    /// The calibrated abstaining level of isolation (null in files written before it
+    /// existed and with one direction: the Estimate's `isolated` is then null).
+    #[serde(default)]
+    pub isolation: Option<IsolationCalibration>,
+}
+
+/// The abstaining isolation rule, calibrated by `train` on simulated faulty windows: a
+/// detected fault is isolated to the direction of smallest residual when the margin
+/// √(ssr of the runner-up / ssr of the winner) reaches `level`, else left undecided.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IsolationCalibration {
+    /// The margin level: the smallest at which at most `error` of the decided
+    /// calibration windows are wrong (1 when none needs leaving undecided).
+    pub level: f64,
+    /// The target fraction of wrong decisions (`[detection] isolation_error`).
+    pub error: f64,
+    /// Fault sizes |δ| simulated (each direction, both signs).
+    pub deltas: Vec<f64>,
+    /// Faulty windows simulated (all directions and sizes).
+    pub windows: usize,
+    /// Of those, decided (margin at or above `level`) ...
+    pub decided: usize,
+    /// ... and wrongly decided.
+    pub wrong: usize,
+    /// Output noise standard deviation of the simulated windows.
+    pub measurement_std: f64,
+}
+
+impl IsolationCalibration {
+    /// Check the numbers (a hand-edited file).
+    ///
+    /// # Errors
+    /// A description of the first bad number.
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.level.is_finite() && self.level >= 1.0) {
+            return Err(format!("level {} must be finite and >= 1", self.level));
+        }
+        if !(self.error > 0.0 && self.error < 0.5) {
+            return Err(format!("error {} must lie in (0, 0.5)", self.error));
+        }
+        if self.decided > self.windows || self.wrong > self.decided {
+            return Err(format!(
+                "wrong {} <= decided {} <= windows {} does not hold",
+                self.wrong, self.decided, self.windows
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Why a model file cannot be used.
@@ -221,6 +270,10 @@ impl FaultModel {
         if let Some(seq) = &self.sequential {
             seq.check(f.count, self.directions.len())
                 .map_err(|e| ModelFileError::Malformed(format!("sequential detection: {e}")))?;
+        }
+        if let Some(iso) = &self.isolation {
+            iso.check()
+                .map_err(|e| ModelFileError::Malformed(format!("isolation: {e}")))?;
         }
         Ok(())
     }

@@ -69,6 +69,8 @@ pub struct Estimator {
     /// Why the window was last emptied, for the next Estimate.
     pending_reset: Option<WindowReset>,
     rule: DetectionRule,
+    /// The calibrated isolation margin level (None: `isolated` stays null).
+    isolation_level: Option<f64>,
     /// The sequential rule's calibration (with `rule` = sequential).
     sequential: Option<SequentialCalibration>,
     detector: Detector,
@@ -114,6 +116,7 @@ impl Estimator {
         let threshold = sequential.as_ref().map_or(1.0, |s| s.threshold);
         Ok(Self {
             rule,
+            isolation_level: model.isolation.as_ref().map(|c| c.level),
             sequential,
             detector: Detector::new(threshold),
             active: None,
@@ -147,6 +150,11 @@ impl Estimator {
     /// The thresholds in use.
     pub fn thresholds(&self) -> &Thresholds {
         &self.thresholds
+    }
+
+    /// The calibrated isolation margin level, if the model file has one.
+    pub fn isolation_level(&self) -> Option<f64> {
+        self.isolation_level
     }
 
     /// The rule that raises and clears alarms.
@@ -275,6 +283,12 @@ impl Estimator {
         est.direction = Some(self.names[iso.winner].clone());
         est.margin = iso.margin;
         est.runner_up = iso.runner_up.map(|d| self.names[d].clone());
+        est.isolated = match (self.isolation_level, iso.margin) {
+            (Some(level), Some(margin)) if state != HealthState::Healthy && margin >= level => {
+                Some(self.names[iso.winner].clone())
+            }
+            _ => None,
+        };
         features_into(&self.markov, self.k_max, &mut self.features);
         let mut out = [0.0];
         self.networks[iso.winner].predict_into(&self.features, &mut out);
@@ -325,9 +339,20 @@ pub struct Isolation {
 /// (ssr ≈ 1e-30 for the true direction against ≥ 1e-3 for the others on the paper
 /// plant), needs no training, and gives the margin as a likelihood-like ratio.
 pub fn isolate(fits: &[DirectionFit]) -> Isolation {
+    isolate_by(fits.len(), |d| fits[d].ssr)
+}
+
+/// Isolation by the smallest of per-direction sums of squared residuals (`ssr`
+/// non-empty), e.g. the ssr of each direction summed over the windows of an alarm.
+pub fn isolate_sums(ssr: &[f64]) -> Isolation {
+    isolate_by(ssr.len(), |d| ssr[d])
+}
+
+fn isolate_by(count: usize, ssr: impl Fn(usize) -> f64) -> Isolation {
     let (mut first, mut second): (Option<usize>, Option<usize>) = (None, None);
-    for (d, f) in fits.iter().enumerate() {
-        let better = |o: Option<usize>| o.is_none_or(|i| f.ssr < fits[i].ssr);
+    for d in 0..count {
+        let s = ssr(d);
+        let better = |o: Option<usize>| o.is_none_or(|i| s < ssr(i));
         if better(first) {
             second = first;
             first = Some(d);
@@ -335,10 +360,10 @@ pub fn isolate(fits: &[DirectionFit]) -> Isolation {
             second = Some(d);
         }
     }
-    // `fits` has one entry per direction, and Estimator::new refuses a config without.
+    // One entry per direction, and Estimator::new refuses a config without.
     let winner = first.unwrap_or(0);
     let margin = second.map(|r| {
-        let (best, next) = (fits[winner].ssr, fits[r].ssr);
+        let (best, next) = (ssr(winner), ssr(r));
         if best > 0.0 {
             (next / best).sqrt().min(MARGIN_CAP)
         } else {

@@ -72,8 +72,9 @@ pub struct Alarm {
     pub runner_up: Option<Arc<str>>,
     /// √(ssr runner-up / ssr winner).
     pub margin: Option<f64>,
-    /// Whether the margin passes the calibrated isolation level (false: `undecided`).
-    pub isolated: Option<bool>,
+    /// The decided direction: `direction` when the margin reaches the isolation level
+    /// calibrated by `train`; null when undecided (or not calibrated).
+    pub isolated: Option<Arc<str>>,
     /// Model-based δ̂ along `direction` at that sample.
     pub delta_model: Option<f64>,
     /// Its standard error.
@@ -153,7 +154,7 @@ impl Alarm {
         self.direction.clone_from(&estimate.direction);
         self.runner_up.clone_from(&estimate.runner_up);
         self.margin = estimate.margin;
-        self.isolated = estimate.isolated;
+        self.isolated.clone_from(&estimate.isolated);
         self.delta_model = estimate.delta_model;
         self.delta_model_stderr = estimate.delta_model_stderr;
         self.delta_ann = estimate.delta_ann;

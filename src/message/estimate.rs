@@ -140,10 +140,11 @@ pub struct Estimate {
     pub margin: Option<f64>,
     /// The runner-up direction.
     pub runner_up: Option<Arc<str>>,
-    /// Whether `margin` passes the calibrated isolation level (false: the direction is
-    /// `undecided`; null with one direction or no calibration).
+    /// The decided direction: `direction` when the window is not healthy and `margin`
+    /// reaches the isolation level calibrated by `train`; null otherwise (undecided, a
+    /// healthy window, one direction, or a model file without that calibration).
     #[serde(default)]
-    pub isolated: Option<bool>,
+    pub isolated: Option<Arc<str>>,
     /// The detection score of the window: sequential rule, z = −ln of the healthy
     /// exceedance probability of its most extreme statistic; window rule, the largest
     /// ratio statistic / per-window threshold.

@@ -74,7 +74,7 @@ fn estimate() -> Estimate {
         direction: Some("a_row1".into()),
         margin: Some(12.5),
         runner_up: Some("b2".into()),
-        isolated: Some(true),
+        isolated: Some("a_row1".into()),
         score: Some(31.5),
         alarm_id: Some(30),
         error: Some("not identified".into()),

@@ -10,7 +10,7 @@ use crate::estimator::model_file::{
 };
 use crate::model::matrix_to_rows;
 use crate::nn::{self, EpochRecord, Mlp, NnError, TrainReport};
-use crate::training::calibrate::{calibrate, calibrate_sequential};
+use crate::training::calibrate::{calibrate, calibrate_isolation, calibrate_sequential};
 use crate::training::sbt::{Simulator, grid, midpoints};
 
 /// A trained network and how it came about.
@@ -185,6 +185,7 @@ pub fn train_model(
     }
     let thresholds = calibrate(config)?;
     let sequential = Some(calibrate_sequential(config)?);
+    let isolation = calibrate_isolation(config)?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     Ok(FaultModel {
         format: MODEL_FORMAT.to_string(),
@@ -207,5 +208,6 @@ pub fn train_model(
         directions,
         thresholds,
         sequential,
+        isolation,
     })
 }
