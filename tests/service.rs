@@ -1674,3 +1674,88 @@ async fn a_gap_among_held_messages_is_filled_too() {
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_alarm_is_raised_listed_in_the_status_and_cleared_with_its_id() {
+    use markov_fdi::message::{Alarm, AlarmEvent};
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let alarms = s.declare_subscriber("fdi/alarmed/alarm").await.unwrap();
+    let est = s.declare_subscriber("fdi/alarmed/estimate").await.unwrap();
+    let plant_cancel = CancellationToken::new();
+    let plant = tokio::spawn(run_plant(
+        s.clone(),
+        "alarmed".into(),
+        Config::paper(),
+        3,
+        plant_opts(1_000_000, 500.0),
+        plant_cancel.clone(),
+    ));
+    wait_alive(&s, "fdi/alarmed/alive/plant").await;
+    estimates_until(&est, |e| e.state == Some(HealthState::Healthy)).await;
+    let next_alarm = |event: AlarmEvent| {
+        let alarms = &alarms;
+        async move {
+            let deadline = tokio::time::Instant::now() + PATIENCE;
+            loop {
+                let m = tokio::time::timeout_at(deadline, alarms.recv_async())
+                    .await
+                    .unwrap_or_else(|_| panic!("no {event:?} alarm"))
+                    .unwrap();
+                let a: Alarm = serde_json::from_slice(&m.payload().to_bytes()).unwrap();
+                if a.event == event {
+                    return a;
+                }
+            }
+        }
+    };
+    // The status of the plant until `done` holds (bounded by PATIENCE).
+    let status_until = |done: fn(&PlantCounters) -> bool| {
+        let s = &s;
+        async move {
+            let deadline = tokio::time::Instant::now() + PATIENCE;
+            loop {
+                let st: PlantCounters = status(s, "fdi/alarmed/status/diagnoser").await;
+                if done(&st) {
+                    return st;
+                }
+                assert!(tokio::time::Instant::now() < deadline, "{st:?}");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+    };
+    command(&s, "alarmed", r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    let raise = next_alarm(AlarmEvent::Raise).await;
+    let id = raise.id.expect("a raise carries its id");
+    assert_eq!(id, raise.k, "the id is the sample of the raise: {raise:?}");
+    assert_eq!(raise.from, Some(HealthState::Healthy), "{raise:?}");
+    assert!(
+        matches!(raise.to, Some(HealthState::Transient | HealthState::Faulty)),
+        "{raise:?}"
+    );
+    let st = status_until(|st| st.active_alarm.is_some()).await;
+    let active = st.active_alarm.expect("an active alarm");
+    assert_eq!(active.id, Some(id), "{active:?}");
+    assert_ne!(active.event, AlarmEvent::Clear, "{active:?}");
+
+    command(&s, "alarmed", r#"{"clear": true}"#).await.unwrap();
+    let clear = next_alarm(AlarmEvent::Clear).await;
+    assert_eq!(
+        clear.id,
+        Some(id),
+        "the clear refers to the raise: {clear:?}"
+    );
+    assert!(clear.k > id, "{clear:?}");
+    assert_eq!(clear.to, Some(HealthState::Healthy), "{clear:?}");
+    let st = status_until(|st| st.active_alarm.is_none()).await;
+    assert!(st.active_alarm.is_none(), "{st:?}");
+    assert_eq!(st.state, Some(HealthState::Healthy), "{st:?}");
+
+    plant_cancel.cancel();
+    plant.await.unwrap().unwrap();
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}

@@ -369,57 +369,6 @@ pub fn calibrate_sequential(config: &Config) -> Result<SequentialCalibration, Id
     Ok(cal)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::config::Detection;
-    use crate::ident::IdentSettings;
-
-    #[test]
-    fn quantile_by_nearest_rank() {
-        let mut v: Vec<f64> = (1..=100).map(f64::from).collect();
-        assert_eq!(upper_quantile(&mut v, 0.01), 99.0);
-        assert_eq!(upper_quantile(&mut v, 0.5), 50.0);
-        assert_eq!(upper_quantile(&mut v, 0.0), 100.0);
-    }
-
-    /// 2000 calibration windows (enough for a false-alarm target of 5e-3; noise-free
-    /// thresholds sit on their floors whatever the target).
-    fn quick(config: Config) -> Config {
-        let detection = Detection {
-            false_alarm: 5e-3,
-            calibration_windows: 2000,
-            ..config.detection().clone()
-        };
-        config.with_detection(detection).unwrap()
-    }
-
-    #[test]
-    fn noise_free_calibration_sits_on_the_floors() {
-        let config = quick(Config::paper());
-        let ident = IdentSettings {
-            path: IdentPath::Batch,
-            ..config.ident().clone()
-        };
-        let config = config.with_ident(ident).unwrap();
-        let t = calibrate(&config).unwrap();
-        assert_eq!(t.consistency, CONSISTENCY_FLOOR);
-        assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
-        assert_eq!(t.path, IdentPath::Batch);
-    }
-
-    #[test]
-    fn noise_free_tracked_calibration_sits_on_its_floors() {
-        // The tracked path reads s_(r+1)/s₁ from H Hᵀ: rounding keeps it far below the
-        // floor, which in turn is far below any real change.
-        let config = quick(Config::paper());
-        let t = calibrate(&config).unwrap();
-        assert_eq!(t.path, IdentPath::Tracked);
-        assert_eq!(t.consistency, TRACKED_CONSISTENCY_FLOOR);
-        assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
-    }
-}
-
 /// Seed offset of the isolation calibration windows (apart from the healthy ones).
 const ISOLATION_SEED_OFFSET: u64 = 0x150_1a7e;
 
@@ -536,4 +485,55 @@ pub fn calibrate_isolation(config: &Config) -> Result<Option<IsolationCalibratio
         wrong,
         measurement_std: config.noise().measurement_std,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Detection;
+    use crate::ident::IdentSettings;
+
+    #[test]
+    fn quantile_by_nearest_rank() {
+        let mut v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(upper_quantile(&mut v, 0.01), 99.0);
+        assert_eq!(upper_quantile(&mut v, 0.5), 50.0);
+        assert_eq!(upper_quantile(&mut v, 0.0), 100.0);
+    }
+
+    /// 2000 calibration windows (enough for a false-alarm target of 5e-3; noise-free
+    /// thresholds sit on their floors whatever the target).
+    fn quick(config: Config) -> Config {
+        let detection = Detection {
+            false_alarm: 5e-3,
+            calibration_windows: 2000,
+            ..config.detection().clone()
+        };
+        config.with_detection(detection).unwrap()
+    }
+
+    #[test]
+    fn noise_free_calibration_sits_on_the_floors() {
+        let config = quick(Config::paper());
+        let ident = IdentSettings {
+            path: IdentPath::Batch,
+            ..config.ident().clone()
+        };
+        let config = config.with_ident(ident).unwrap();
+        let t = calibrate(&config).unwrap();
+        assert_eq!(t.consistency, CONSISTENCY_FLOOR);
+        assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
+        assert_eq!(t.path, IdentPath::Batch);
+    }
+
+    #[test]
+    fn noise_free_tracked_calibration_sits_on_its_floors() {
+        // The tracked path reads s_(r+1)/s₁ from H Hᵀ: rounding keeps it far below the
+        // floor, which in turn is far below any real change.
+        let config = quick(Config::paper());
+        let t = calibrate(&config).unwrap();
+        assert_eq!(t.path, IdentPath::Tracked);
+        assert_eq!(t.consistency, TRACKED_CONSISTENCY_FLOOR);
+        assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
+    }
 }
