@@ -607,3 +607,39 @@ fn sequential_rule_meets_a_quick_target_under_noise() {
         "{delays:?}"
     );
 }
+
+#[test]
+fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
+    use markov_fdi::training::calibrate::{calibrate_isolation, isolation_trials, margin_level};
+    // Constructed: wrong decisions only at margins below 2.
+    let trials = [
+        (0, 0, 9.0),
+        (1, 1, 5.0),
+        (0, 1, 1.9),
+        (1, 1, 1.5),
+        (1, 0, 1.2),
+    ];
+    assert_eq!(margin_level(&trials, 0.01), (5.0, 2, 0));
+    assert_eq!(margin_level(&trials, 0.4), (1.0, 5, 2));
+    assert_eq!(margin_level(&trials[..2], 0.01), (1.0, 2, 0));
+    // Calibrated on the four directions under noise, it holds on fresh windows.
+    let config = four_direction_config(0.01, 16);
+    let cal = calibrate_isolation(&config)
+        .unwrap()
+        .expect("four directions");
+    assert!(
+        cal.level >= 1.0 && cal.wrong as f64 <= cal.error * cal.decided as f64,
+        "{cal:?}"
+    );
+    let fresh = isolation_trials(&config, 0.1, 100, 4242).unwrap();
+    let decided: Vec<_> = fresh.iter().filter(|t| t.2 >= cal.level).collect();
+    let wrong = decided.iter().filter(|t| t.0 != t.1).count();
+    assert!(!decided.is_empty(), "{cal:?}");
+    assert!(
+        wrong as f64 <= 0.05 * decided.len() as f64,
+        "{wrong}/{} {cal:?}",
+        decided.len()
+    );
+    // One direction: nothing to calibrate.
+    assert!(calibrate_isolation(&Config::paper()).unwrap().is_none());
+}
