@@ -1117,8 +1117,11 @@ async fn a_flood_of_plant_ids_is_capped_and_the_real_plant_keeps_its_estimates()
     );
     assert_eq!(after.refused_plants, ids - (cap as u64 - 1), "{after:?}");
     // Unbounded, 10⁴ estimators of this plant would take ~330 MiB (34.5 KB each,
-    // examples/plant_memory); the cap keeps that to 49 of them.
-    assert!(grown < 64.0, "RSS grew by {grown:.1} MiB");
+    // examples/plant_memory; measured 293 MiB); the cap keeps that to 49 of them. The
+    // process RSS also carries the other tests of this binary running alongside
+    // (sessions, plants, queues), hence a bound well above the capped growth (~1.5 MiB
+    // alone) and well below the uncapped one.
+    assert!(grown < 128.0, "RSS grew by {grown:.1} MiB");
     plant_cancel.cancel();
     plant.await.unwrap().unwrap();
     cancel.cancel();

@@ -482,7 +482,7 @@ impl Slot {
         let active = self.estimator.active_alarm();
         let alarm = Alarm::stale(self.last_k.unwrap_or(0), self.state, active);
         tracing::info!(plant = %plant.name, k = alarm.k, from = ?alarm.from, "plant gone: stale");
-        self.publish_alarm(session, plant, &alarm);
+        // The status first: whoever sees the alarm and then asks finds the plant stale.
         self.state = Some(HealthState::Stale);
         plant.stats.alarm();
         plant.stats.window(
@@ -490,6 +490,7 @@ impl Slot {
             self.estimator.window_len(),
             self.state,
         );
+        self.publish_alarm(session, plant, &alarm);
     }
 
     /// Take one sample: refuse it (out of order, or refused by the estimator), or run
