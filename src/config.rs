@@ -72,6 +72,37 @@ struct RawPlant {
     b: Vec<Vec<f64>>,
     c: Vec<Vec<f64>>,
     d: Vec<Vec<f64>>,
+    #[serde(default)]
+    input_offset: Option<Vec<f64>>,
+    #[serde(default)]
+    output_offset: Option<Vec<f64>>,
+}
+
+/// The operating point the model describes: channel means of the commissioning record,
+/// subtracted from every sample before it enters a window (zeros when not configured).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct OperatingPoint {
+    /// Per input.
+    pub input: Vec<f64>,
+    /// Per output.
+    pub output: Vec<f64>,
+}
+
+fn offset(key: &str, given: Option<Vec<f64>>, len: usize) -> Result<Vec<f64>, ConfigError> {
+    let v = given.unwrap_or_else(|| vec![0.0; len]);
+    if v.len() != len {
+        return Err(ConfigError::Invalid {
+            key: format!("plant.{key}"),
+            message: format!("{} values for {len} channels", v.len()),
+        });
+    }
+    if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+        return Err(ConfigError::Invalid {
+            key: format!("plant.{key}"),
+            message: format!("{x} is not finite"),
+        });
+    }
+    Ok(v)
 }
 
 fn default_name() -> String {
@@ -266,6 +297,8 @@ pub struct Config {
     name: String,
     /// The nominal model.
     model: StateSpace,
+    /// Channel offsets removed before identification.
+    operating_point: OperatingPoint,
     /// Fault directions.
     faults: Vec<FaultSpec>,
     /// Identification settings (sizes, order, tolerance).
@@ -402,6 +435,10 @@ impl Config {
             matrix_from_rows("c", &p.c)?,
             matrix_from_rows("d", &p.d)?,
         )?;
+        let operating_point = OperatingPoint {
+            input: offset("input_offset", p.input_offset, model.n_inputs())?,
+            output: offset("output_offset", p.output_offset, model.n_outputs())?,
+        };
         if p.name.is_empty() || p.name.contains(['/', '*', '$', '?', '#']) {
             return Err(ConfigError::Invalid {
                 key: "plant.name".into(),
@@ -468,6 +505,7 @@ impl Config {
         Self {
             name: p.name,
             model,
+            operating_point,
             faults,
             ident,
             markov: id.markov,
@@ -515,6 +553,11 @@ impl Config {
     /// The nominal model.
     pub fn model(&self) -> &StateSpace {
         &self.model
+    }
+
+    /// The operating point (`[plant] input_offset`, `output_offset`; zeros by default).
+    pub fn operating_point(&self) -> &OperatingPoint {
+        &self.operating_point
     }
 
     /// Fault directions, in the order of the file.
@@ -712,5 +755,19 @@ mod tests {
             })
             .unwrap();
         assert_eq!(fewer.training().points, 40);
+    }
+
+    #[test]
+    fn offsets_default_to_zero_and_are_checked() {
+        let paper = Config::paper();
+        assert_eq!(paper.operating_point().input, vec![0.0]);
+        assert_eq!(paper.operating_point().output, vec![0.0]);
+        let with = |line: &str| PAPER_TOML.replace("d = [[0.0]]", &format!("d = [[0.0]]\n{line}"));
+        let c = Config::from_toml(&with("input_offset = [5.0]\noutput_offset = [-2.5]")).unwrap();
+        assert_eq!(c.operating_point().input, vec![5.0]);
+        assert_eq!(c.operating_point().output, vec![-2.5]);
+        let e = Config::from_toml(&with("output_offset = [1.0, 2.0]")).unwrap_err();
+        assert!(e.to_string().contains("plant.output_offset"), "{e}");
+        assert!(e.to_string().contains("2 values for 1 channels"), "{e}");
     }
 }

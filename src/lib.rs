@@ -42,7 +42,8 @@
 //! - [`estimator`]: the per-sample path — features, model-based fit, isolation,
 //!   detection, the per-plant Estimator — and the model file schema it reads.
 //! - [`config`]: the validated TOML configuration; [`data`]: recorded data files;
-//!   [`fit`]: held-out validation (simulation fit, VAF).
+//!   [`fit`]: held-out validation (simulation fit, VAF); [`commission`]: a config
+//!   (model, operating point, gain directions, window) from a recorded healthy file.
 //! - [`sim`]: a simulated plant with noise and a fault schedule.
 //! - [`ident`]: the Moonen SVD intersection identification, allocation-free per sample:
 //!   the batch [`Identifier`] of one window, and the [`SlidingIdentifier`] of a stream
@@ -62,6 +63,7 @@
 
 #![warn(missing_docs)]
 
+pub mod commission;
 pub mod config;
 pub mod data;
 pub mod error;

@@ -1,6 +1,7 @@
 //! Subcommands. Each returns `anyhow::Result`; `main` prints the error chain once.
 
 mod bench;
+mod commission;
 mod demo;
 mod identify;
 mod net;
@@ -31,6 +32,8 @@ pub struct Cli {
 enum Command {
     /// Identify (A, B, C, D) and the Markov parameters from a recorded data file.
     Identify(identify::IdentifyArgs),
+    /// Write a configuration (model, operating point, gain faults, window) from healthy data.
+    Commission(commission::CommissionArgs),
     /// Simulate the configured plant and write a data file.
     Simulate(simulate::SimulateArgs),
     /// Print the Simulation-Before-Test table: identified h_1..h_K over a grid of δ.
@@ -59,6 +62,7 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Identify(args) => identify::run(&args),
+        Command::Commission(args) => commission::run(&args),
         Command::Simulate(args) => simulate::run(&args),
         Command::Sbt(args) => sbt::run(&args),
         Command::Train(args) => train::run(&args),

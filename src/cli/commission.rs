@@ -1,0 +1,223 @@
+//! `markov-fdi commission`: a configuration from a recorded file of healthy data (the
+//! steps are in [`markov_fdi::commission`]). The config goes to `--out`, the report
+//! (orders tried, fit, noise, window trade-off, directions) to stderr, and one JSON
+//! summary line to stdout.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use serde_json::json;
+
+use markov_fdi::commission::{CommissionSettings, commission};
+use markov_fdi::data::{DataOptions, IoData, parse_columns};
+use markov_fdi::window::Samples;
+
+/// Arguments of `commission`.
+#[derive(Debug, Args)]
+pub struct CommissionArgs {
+    /// Healthy data file: inputs, then outputs (or --columns).
+    #[arg(long)]
+    data: PathBuf,
+    /// Number of inputs m.
+    #[arg(long)]
+    inputs: usize,
+    /// Number of outputs l.
+    #[arg(long)]
+    outputs: usize,
+    /// 0-based columns to use, inputs first then outputs, e.g. `1,2`.
+    #[arg(long)]
+    columns: Option<String>,
+    /// Data rows to skip at the start.
+    #[arg(long, default_value_t = 0)]
+    skip_rows: usize,
+    /// Use only the first this many data rows (after --skip-rows).
+    #[arg(long)]
+    rows: Option<usize>,
+    /// Model order n, or `auto` (the held-out fit chooses among 1..=--max-order).
+    #[arg(long, default_value = "auto")]
+    order: String,
+    /// Largest order tried by `--order auto`.
+    #[arg(long, default_value_t = 8)]
+    max_order: usize,
+    /// Block rows i (default: 2n, at least n + 2).
+    #[arg(long)]
+    block_rows: Option<usize>,
+    /// Fraction of the data held out to choose the order and measure fit and noise.
+    #[arg(long, default_value_t = 0.3)]
+    holdout: f64,
+    /// Range of every gain direction's delta: `LO,HI` (gain 1 + delta).
+    #[arg(long, default_value = "-0.5,0.5", allow_hyphen_values = true)]
+    delta_range: String,
+    /// The gain change one window should resolve: picks the window length j.
+    #[arg(long, default_value_t = 0.1)]
+    target_delta: f64,
+    /// Sample rate, for delays in seconds.
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Plant name in the config (topic keys).
+    #[arg(long, default_value = "plant")]
+    name: String,
+    /// Where to write the configuration (TOML).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn read(args: &CommissionArgs) -> anyhow::Result<IoData> {
+    let text = std::fs::read_to_string(&args.data)
+        .with_context(|| format!("cannot read data file {}", args.data.display()))?;
+    let opts = DataOptions {
+        n_inputs: args.inputs,
+        n_outputs: args.outputs,
+        columns: args.columns.as_deref().map(parse_columns).transpose()?,
+        skip_rows: args.skip_rows,
+    };
+    let data =
+        IoData::parse(&text, &opts).with_context(|| format!("in {}", args.data.display()))?;
+    Ok(match args.rows {
+        Some(r) if r < data.len() => {
+            let w = args.inputs + args.outputs;
+            IoData::from_values(args.inputs, args.outputs, data.values()[..r * w].to_vec())
+                .context("--rows")?
+        }
+        _ => data,
+    })
+}
+
+/// Run `commission`.
+pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
+    let data = read(args)?;
+    let mut s = CommissionSettings::new(args.inputs, args.outputs);
+    s.order = match args.order.as_str() {
+        "auto" => None,
+        n => Some(
+            n.parse()
+                .ok()
+                .filter(|&n: &usize| n > 0)
+                .with_context(|| format!("--order '{n}': give a positive integer or auto"))?,
+        ),
+    };
+    s.max_order = args.max_order;
+    s.block_rows = args.block_rows;
+    s.holdout = args.holdout;
+    let range: Vec<f64> = args
+        .delta_range
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--delta-range '{}': give LO,HI", args.delta_range))?;
+    let [lo, hi] = range[..] else {
+        bail!("--delta-range '{}': give LO,HI", args.delta_range);
+    };
+    s.delta_range = (lo, hi);
+    if !(args.target_delta > 0.0 && args.target_delta.is_finite()) {
+        bail!("--target-delta {} must be positive", args.target_delta);
+    }
+    s.target_delta = args.target_delta;
+    if let Some(r) = args.rate_hz
+        && !(r > 0.0 && r.is_finite())
+    {
+        bail!("--rate-hz {r} must be positive");
+    }
+    s.rate_hz = args.rate_hz;
+    s.name = args.name.clone();
+    let c = commission(&data, &s)
+        .with_context(|| format!("cannot commission from {}", args.data.display()))?;
+    let text = c.to_toml();
+    let config = markov_fdi::config::Config::from_toml(&text)
+        .context("the written config does not validate (a bug)")?;
+    std::fs::write(&args.out, &text)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    let mut err = std::io::stderr().lock();
+    writeln!(
+        err,
+        "{} samples: {} identify, {} validate; means removed: inputs {:?}, outputs {:?}",
+        c.samples,
+        c.identification_samples,
+        c.samples - c.identification_samples,
+        c.input_mean,
+        c.output_mean
+    )?;
+    for o in &c.orders {
+        writeln!(
+            err,
+            "  order {}: held-out VAF {} spectral radius {}",
+            o.n,
+            o.vaf_mean.map_or("failed".into(), |v| format!("{v:6.2} %")),
+            o.spectral_radius.map_or("-".into(), |r| format!("{r:.4}"))
+        )?;
+    }
+    writeln!(
+        err,
+        "order {} (i = {}): held-out VAF {:?} %, output noise std {:?}",
+        c.model.n_states(),
+        c.block_rows,
+        c.vaf,
+        c.noise_std
+    )?;
+    writeln!(
+        err,
+        "window trade-off (delay T samples against the smallest gain change one window resolves):"
+    )?;
+    for w in &c.windows {
+        let secs = args
+            .rate_hz
+            .map(|r| format!(" = {:.2} s", w.window_samples as f64 / r))
+            .unwrap_or_default();
+        writeln!(
+            err,
+            "  j = {:4}  T = {:4}{secs}  residue RMS {:.3e}  resolvable delta {:.3}{}",
+            w.columns,
+            w.window_samples,
+            w.residue_rms,
+            w.resolvable_delta,
+            if w.columns == c.columns {
+                "  <- chosen"
+            } else {
+                ""
+            }
+        )?;
+    }
+    if !c.resolves_target {
+        writeln!(
+            err,
+            "warning: no window the record allows resolves a gain change of {}; the chosen one resolves the least",
+            s.target_delta
+        )?;
+    }
+    for f in &c.faults {
+        writeln!(
+            err,
+            "fault {}: {}, delta in [{lo}, {hi}]",
+            f.name, f.meaning
+        )?;
+    }
+    writeln!(
+        err,
+        "thresholds: `markov-fdi train --config {}` calibrates them on the model simulated with \
+         this noise, not on the record's own windows",
+        args.out.display()
+    )?;
+    let summary = json!({
+        "out": args.out,
+        "samples": c.samples,
+        "identification_samples": c.identification_samples,
+        "n": c.model.n_states(),
+        "block_rows": c.block_rows,
+        "columns": c.columns,
+        "window_samples": config.ident().window_len(),
+        "vaf_percent": c.vaf,
+        "noise_std": c.noise_std,
+        "input_mean": c.input_mean,
+        "output_mean": c.output_mean,
+        "orders": c.orders,
+        "windows": c.windows,
+        "faults": c.faults.iter().map(|f| &f.name).collect::<Vec<_>>(),
+        "calibration": "simulated",
+    });
+    let mut out = std::io::stdout().lock();
+    serde_json::to_writer(&mut out, &summary)?;
+    writeln!(out)?;
+    Ok(())
+}
