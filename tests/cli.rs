@@ -502,3 +502,160 @@ fn sbt_prints_table_ii_and_guards_instability() {
     ]);
     assert!(e.contains("--allow-unstable"), "{e}");
 }
+
+/// Alarm raises (a new alarm id) in `replay` output, and the last estimate.
+fn replay_alarms(args: &[&str]) -> (Vec<u64>, Value) {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON estimate per line"))
+        .collect();
+    let mut raises = Vec::new();
+    let mut prev = None;
+    for e in &lines {
+        let id = e["alarm_id"].as_u64();
+        if id.is_some() && id != prev {
+            raises.push(e["k"].as_u64().unwrap());
+        }
+        prev = id;
+    }
+    (raises, lines.last().expect("estimates").clone())
+}
+
+#[test]
+fn commissioned_dryer_trains_replays_and_finds_a_sensor_gain_fault() {
+    let Some(shared) = common::shared_dir() else {
+        eprintln!("skipped: ../shared/data/daisy not present");
+        return;
+    };
+    let dryer = shared.join("data/daisy/dryer.dat");
+    let dryer = dryer.to_str().unwrap();
+    let (config, model) = (tmp("dryer.toml"), tmp("dryer.json"));
+    let c = ok_json(&[
+        "commission",
+        "--data",
+        dryer,
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--rows",
+        "500",
+        "--rate-hz",
+        "12.5",
+        "--out",
+        config.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(&config).unwrap();
+    let cfg = markov_fdi::config::Config::from_toml(&text).expect("the written config loads");
+    assert_eq!(cfg.faults().len(), 1, "SISO: one gain direction");
+    let vaf = c["vaf_percent"][0].as_f64().unwrap();
+    // The dryer is nearly linear (held-out VAF 99 % in the DaISy table).
+    assert!(vaf > 95.0, "VAF {vaf}");
+    ok_json(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        model.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let replay = |data: &str, skip: &str| {
+        replay_alarms(&[
+            "replay",
+            "--config",
+            config.to_str().unwrap(),
+            "--model",
+            model.to_str().unwrap(),
+            "--data",
+            data,
+            "--skip-rows",
+            skip,
+        ])
+    };
+    // Healthy second half: 500 samples, calibrated to 1e4 samples between false alarms
+    // (0.05 expected); the bound allows one.
+    let (healthy, _) = replay(dryer, "500");
+    // The same half with output k ≥ 250 scaled by 1.1 about the operating point (the
+    // direction's meaning: the deviation's gain).
+    let mean = c["output_mean"][0].as_f64().unwrap();
+    let rows: Vec<String> = std::fs::read_to_string(&dryer)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .skip(500)
+        .enumerate()
+        .map(|(t, l)| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            let y = if t >= 250 {
+                mean + 1.1 * (v[1] - mean)
+            } else {
+                v[1]
+            };
+            format!("{} {y:?}", v[0])
+        })
+        .collect();
+    let faulty = tmp("dryer_fault.dat");
+    std::fs::write(&faulty, rows.join("\n")).unwrap();
+    let (raised, last) = replay(faulty.to_str().unwrap(), "0");
+    let delta = last["delta_model"].as_f64().unwrap();
+    let t = c["window_samples"].as_u64().unwrap();
+    eprintln!(
+        "| file | order | VAF % | noise std | T | false alarms (500) | delay | delta_hat vs truth |"
+    );
+    eprintln!(
+        "| dryer.dat 1..500 -> 501..1000 | {} | {vaf:.1} | {:.3} | {t} | {} | {} | {delta:.3} vs 0.1 |",
+        c["n"],
+        c["noise_std"][0].as_f64().unwrap(),
+        healthy.len(),
+        raised
+            .iter()
+            .find(|&&k| k >= 250)
+            .map_or("missed".into(), |k| format!("{} samples", k - 250)),
+    );
+    assert!(healthy.len() <= 1, "false alarms at {healthy:?}");
+    assert!(
+        raised.iter().any(|&k| k >= 250),
+        "the fault is detected: raises {raised:?}"
+    );
+    assert!(
+        raised.iter().all(|&k| k >= 250),
+        "no raise before the fault: {raised:?}"
+    );
+    assert_eq!(last["direction"], "gain");
+    // The last window holds post-fault data only (250 > T); 0.05 is 2 standard errors
+    // of one window's delta_model at this noise (about 0.025 there).
+    assert!((delta - 0.1).abs() < 0.05, "delta_hat {delta}");
+}
+
+#[test]
+fn commission_refuses_unusable_records_with_a_reason() {
+    let flat = tmp("flat.dat");
+    let rows: Vec<String> = (0..400)
+        .map(|t| format!("1.0 {}", (t as f64).sin()))
+        .collect();
+    std::fs::write(&flat, rows.join("\n")).unwrap();
+    let out = tmp("flat.toml");
+    let args = [
+        "commission",
+        "--data",
+        flat.to_str().unwrap(),
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let e = err_text(&args);
+    assert!(
+        e.contains("not exciting: input column 0 is constant"),
+        "{e}"
+    );
+    assert!(!out.exists(), "no config written");
+}
