@@ -584,7 +584,7 @@ fn commissioned_dryer_trains_replays_and_finds_a_sensor_gain_fault() {
     // The same half with output k ≥ 250 scaled by 1.1 about the operating point (the
     // direction's meaning: the deviation's gain).
     let mean = c["output_mean"][0].as_f64().unwrap();
-    let rows: Vec<String> = std::fs::read_to_string(&dryer)
+    let rows: Vec<String> = std::fs::read_to_string(dryer)
         .unwrap()
         .lines()
         .filter(|l| !l.trim().is_empty())
