@@ -129,6 +129,23 @@ pub enum CommissionError {
         /// At which order.
         n: usize,
     },
+    /// No window the record allows resolves a gain change inside the δ range.
+    #[error(
+        "not monitorable: the best window the record allows (j = {columns}, T = {window_samples}) \
+         resolves only gain changes of {resolvable:.3}, beyond the delta range (largest |delta| \
+         {range:.3}): healthy windows spread too far around the model (try a fixed --order, \
+         --block-rows, or a longer record)"
+    )]
+    NotMonitorable {
+        /// j.
+        columns: usize,
+        /// T.
+        window_samples: usize,
+        /// Its resolvable δ.
+        resolvable: f64,
+        /// max |δ| of the range.
+        range: f64,
+    },
     /// Bad settings.
     #[error("{0}")]
     Settings(String),
@@ -425,6 +442,15 @@ pub fn commission(
             need: 2 * (COLUMN_CANDIDATES[0] + 2 * block_rows),
             why: format!("identification samples for two windows at i = {block_rows}"),
         })?;
+    let widest = lo.abs().max(hi);
+    if chosen.resolvable_delta > widest {
+        return Err(CommissionError::NotMonitorable {
+            columns: chosen.columns,
+            window_samples: chosen.window_samples,
+            resolvable: chosen.resolvable_delta,
+            range: widest,
+        });
+    }
     Ok(Commissioning {
         settings: s.clone(),
         samples: total,
