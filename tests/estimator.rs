@@ -643,3 +643,35 @@ fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
     // One direction: nothing to calibrate.
     assert!(calibrate_isolation(&Config::paper()).unwrap().is_none());
 }
+
+/// A commissioned plant's samples are in its own units: the estimator takes the
+/// configured operating point off each, so its Estimates are those of the deviations.
+#[test]
+fn the_operating_point_is_taken_off_every_sample() {
+    let plain = Config::paper();
+    let shifted = paper_toml()
+        .insert("plant.input_offset", vec![5.0])
+        .insert("plant.output_offset", vec![-2.5])
+        .config();
+    let model = paper_model_file();
+    let mut a = Estimator::new(&plain, model).unwrap();
+    let mut b = Estimator::new(&shifted, model).unwrap();
+    let mut plant = plain.plant(3).unwrap();
+    plant.set_fault("a_row1", 0.2).unwrap();
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let mut compared = 0;
+    for _ in 0..100 {
+        let k = plant.step(&mut u, &mut y);
+        let ea = a.push(k, &u, &y).unwrap().clone();
+        let eb = b.push(k, &[u[0] + 5.0], &[y[0] - 2.5]).unwrap();
+        assert_eq!(ea.state, eb.state, "k = {k}");
+        if let (Some(da), Some(db)) = (ea.delta_model, eb.delta_model) {
+            assert!(
+                (da - 0.2).abs() < 1e-6 && (da - db).abs() < 1e-9,
+                "k = {k}: {da} {db}"
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared > 50, "{compared} full windows compared");
+}

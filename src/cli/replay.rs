@@ -61,15 +61,10 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     };
     let data =
         IoData::parse(&text, &opts).with_context(|| format!("in {}", args.data.display()))?;
-    // The model describes deviations from the configured operating point.
-    let op = config.operating_point();
-    let offset: Vec<f64> = op.input.iter().chain(&op.output).copied().collect();
-    let mut sample = vec![0.0; m + l];
+    // The estimator takes the configured operating point off each sample.
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     for t in 0..data.len() {
-        for ((s, v), o) in sample.iter_mut().zip(data.sample(t)).zip(&offset) {
-            *s = v - o;
-        }
+        let sample = data.sample(t);
         let estimate = estimator
             .push(t as u64, &sample[..m], &sample[m..])
             .with_context(|| format!("sample {t}"))?;

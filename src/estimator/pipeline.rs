@@ -81,6 +81,10 @@ pub struct Estimator {
     /// The alarm of the last sample, when `alarm_ready`.
     alarm: Alarm,
     alarm_ready: bool,
+    /// The operating point (u then y) taken off every sample, and the sample centred on
+    /// it (reused); empty when the operating point is zero.
+    offset: Vec<f64>,
+    centred: Vec<f64>,
 }
 
 impl Estimator {
@@ -114,7 +118,16 @@ impl Estimator {
             DetectionRule::Window => None,
         };
         let threshold = sequential.as_ref().map_or(1.0, |s| s.threshold);
+        let op = config.operating_point();
+        let offset: Vec<f64> = op.input.iter().chain(&op.output).copied().collect();
+        let offset = if offset.iter().all(|&o| o == 0.0) {
+            Vec::new()
+        } else {
+            offset
+        };
         Ok(Self {
+            centred: vec![0.0; offset.len()],
+            offset,
             rule,
             isolation_level: model.isolation.as_ref().map(|c| c.level),
             sequential,
@@ -204,14 +217,32 @@ impl Estimator {
         self.pending_reset = Some(why);
     }
 
-    /// Take sample `k` and return the Estimate of the window ending at it.
+    /// Take sample `k` (in the plant's units: the configured operating point, `[plant]
+    /// input_offset` and `output_offset`, is taken off) and return the Estimate of the
+    /// window ending at it.
     ///
     /// # Errors
     /// [`IdentError::Dimension`] or [`IdentError::NonFinite`] for a sample that cannot
     /// enter the window; the window is then unchanged. An identification failure is not
     /// an error: the Estimate carries it in `error`.
     pub fn push(&mut self, k: u64, u: &[f64], y: &[f64]) -> Result<&Estimate, IdentError> {
-        self.identifier.push(u, y)?;
+        let m = u.len();
+        if !self.offset.is_empty() && m + y.len() == self.offset.len() {
+            // The model describes deviations from the operating point ([plant] offsets).
+            // (A sample of the wrong size goes on unchanged, to be refused with the reason.)
+            for ((c, v), o) in self
+                .centred
+                .iter_mut()
+                .zip(u.iter().chain(y))
+                .zip(&self.offset)
+            {
+                *c = v - o;
+            }
+            self.identifier
+                .push(&self.centred[..m], &self.centred[m..])?;
+        } else {
+            self.identifier.push(u, y)?;
+        }
         self.alarm_ready = false;
         let est = &mut self.estimate;
         est.k = k;

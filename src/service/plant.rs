@@ -476,6 +476,11 @@ pub async fn run_plant(
                     break;
                 }
                 let t = period.map_or(k as f64, |p| k as f64 * p.as_secs_f64());
+                // Published in the plant's units: the model's deviations plus the
+                // configured operating point (zero unless commissioned).
+                let op = runner.config.operating_point();
+                let at = |v: &[f64], o: &[f64]| -> Vec<f64> { v.iter().zip(o).map(|(v, o)| v + o).collect() };
+                let (u, y) = (at(&u, &op.input), at(&y, &op.output));
                 let sample = IoSample { schema: Schema, k, t, u: u.clone(), y: y.clone() };
                 if opts.publish_truth {
                     let msg = Truth { schema: Schema, k, deltas: runner.deltas() };
