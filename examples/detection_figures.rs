@@ -248,26 +248,24 @@ fn isolation_trials(
     use markov_fdi::sim::Plant;
     use markov_fdi::training::sbt::window_seed;
     use markov_fdi::window::SampleRows;
-    let dirs: Vec<_> = config
-        .faults()
-        .iter()
-        .map(|f| f.direction.clone())
-        .collect();
-    let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
+    let dirs = config.faults();
     let k_fit = fit_markov_count(config);
-    let mut fitter = MarkovFitter::new(config.model(), &dirs, &ranges, k_fit).expect("fitter");
+    let mut fitter = MarkovFitter::for_config(config).expect("fitter");
     let mut id = Identifier::new(config.ident().clone()).expect("identifier");
     let big_t = id.window_len();
     let mut out = Vec::new();
     let mut sums = vec![0.0; dirs.len()];
     for t in 0..trials * dirs.len() {
         let d = t % dirs.len();
-        let delta = if (t / dirs.len()) % 2 == 0 {
+        let delta = if (t / dirs.len()).is_multiple_of(2) {
             size
         } else {
             -size
         };
-        let model = dirs[d].apply(config.model(), delta).expect("fault");
+        let model = dirs[d]
+            .direction
+            .apply(config.model(), delta)
+            .expect("fault");
         let mut plant = Plant::new(
             model,
             vec![],

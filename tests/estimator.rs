@@ -317,24 +317,19 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
     use markov_fdi::sim::Plant;
     use markov_fdi::window::SampleRows;
     use rand::Rng;
-    let dirs: Vec<_> = config
-        .faults()
-        .iter()
-        .map(|f| f.direction.clone())
-        .collect();
-    let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
+    let dirs = config.faults();
     let k_fit = fit_markov_count(config);
-    let mut fitter = MarkovFitter::new(config.model(), &dirs, &ranges, k_fit).unwrap();
+    let mut fitter = MarkovFitter::for_config(config).unwrap();
     let mut id = Identifier::new(config.ident().clone()).unwrap();
     let mut rng = common::rng(seed);
     let mut confusion = vec![vec![0usize; dirs.len()]; dirs.len()];
     for t in 0..trials {
         let d = t % dirs.len();
-        let (lo, hi) = ranges[d];
+        let (lo, hi) = dirs[d].range;
         let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let bound = if sign > 0.0 { hi } else { -lo };
         let delta = sign * rng.random_range(0.1..0.9 * bound);
-        let model = dirs[d].apply(config.model(), delta).unwrap();
+        let model = dirs[d].direction.apply(config.model(), delta).unwrap();
         let mut plant = Plant::new(
             model,
             vec![],
@@ -354,10 +349,12 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
     }
     println!(
         "true \\ isolated: {:?}",
-        dirs.iter().map(|d| d.name.as_str()).collect::<Vec<_>>()
+        dirs.iter()
+            .map(|d| d.direction.name.as_str())
+            .collect::<Vec<_>>()
     );
     for (d, row) in confusion.iter().enumerate() {
-        println!("{:>4}: {row:?}", dirs[d].name);
+        println!("{:>4}: {row:?}", dirs[d].direction.name);
     }
     confusion
 }

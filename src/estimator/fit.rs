@@ -215,6 +215,23 @@ struct Eval {
 }
 
 impl MarkovFitter {
+    /// The fitter of `config`'s fault directions and search intervals over its first
+    /// [`fit_markov_count`](crate::estimator::pipeline::fit_markov_count) Markov
+    /// parameters: the one the Estimator, the isolation calibration and the figures use.
+    ///
+    /// # Errors
+    /// As [`MarkovFitter::new`].
+    pub fn for_config(config: &crate::config::Config) -> Result<Self, FitError> {
+        let directions: Vec<_> = config
+            .faults()
+            .iter()
+            .map(|f| f.direction.clone())
+            .collect();
+        let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
+        let k_fit = crate::estimator::pipeline::fit_markov_count(config);
+        Self::new(config.model(), &directions, &ranges, k_fit)
+    }
+
     /// A fitter for `directions` of `nominal`, fitting h_1..h_K with K = `k_max`.
     /// `search[d]` is a finite interval [lo, hi] for direction d (the caller passes the
     /// stable interval, or a configured one when that is unbounded).

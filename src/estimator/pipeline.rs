@@ -104,13 +104,7 @@ impl Estimator {
             config.markov(),
         );
         let k_fit = fit_markov_count(config);
-        let directions: Vec<_> = config
-            .faults()
-            .iter()
-            .map(|f| f.direction.clone())
-            .collect();
-        let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
-        let fitter = MarkovFitter::new(config.model(), &directions, &ranges, k_fit)?;
+        let fitter = MarkovFitter::for_config(config)?;
         let rule = config.detection().rule;
         // check_against refused a sequential rule without its calibration.
         let sequential = match rule {

@@ -390,27 +390,22 @@ pub fn isolation_trials(
     use crate::estimator::pipeline::{fit_markov_count, isolate};
     use crate::window::SampleRows;
     let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
-    let dirs: Vec<_> = config
-        .faults()
-        .iter()
-        .map(|f| f.direction.clone())
-        .collect();
-    let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
+    let dirs = config.faults();
     let k_fit = fit_markov_count(config);
-    let mut fitter =
-        MarkovFitter::new(config.model(), &dirs, &ranges, k_fit).map_err(|e| settings(&e))?;
+    let mut fitter = MarkovFitter::for_config(config).map_err(|e| settings(&e))?;
     let mut id = Identifier::new(config.ident().clone())?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let mut out = Vec::with_capacity(trials * dirs.len());
     for t in 0..trials * dirs.len() {
         let d = t % dirs.len();
-        let (lo, hi) = ranges[d];
-        let delta = if (t / dirs.len()) % 2 == 0 {
+        let (lo, hi) = dirs[d].range;
+        let delta = if (t / dirs.len()).is_multiple_of(2) {
             size.min(hi)
         } else {
             (-size).max(lo)
         };
         let model = dirs[d]
+            .direction
             .apply(config.model(), delta)
             .map_err(|e| settings(&e))?;
         let mut plant = Plant::new(
