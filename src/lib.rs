@@ -23,6 +23,7 @@
 //!       │  model::Markov             h_k = C A^(k−1) B
 //!       │  residue                   R_k = h_k(nominal) − ĥ_k
 //!       │  estimator::detect         healthy / transient / faulty
+//!       │  estimator::sequential     window score, CUSUM raise / update / clear
 //!       │  estimator::fit            δ̂ per direction by Levenberg–Marquardt; isolation
 //!       │  nn::Mlp                   δ̂ of the paper's network (estimator::features)
 //!       ▼
@@ -31,6 +32,8 @@
 //!  offline:  training::{sbt, train, calibrate} ──► estimator::model_file::FaultModel
 //!            (config::Config, sim::Plant)          (JSON) ──► Estimator::new
 //!  users:    service::client (inject, watch, status) ◄── bus ──► service::plant
+//!  restarts: a plant that comes mid-stream is held; the diagnoser asks
+//!            <prefix>/<plant>/history for the samples its window lacks
 //! ```
 //!
 //! The rooms, from the contract down:
