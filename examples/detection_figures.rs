@@ -245,7 +245,6 @@ fn isolation_trials(
     use markov_fdi::Identifier;
     use markov_fdi::estimator::fit::MarkovFitter;
     use markov_fdi::estimator::pipeline::{fit_markov_count, isolate_sums};
-    use markov_fdi::sim::Plant;
     use markov_fdi::training::sbt::window_seed;
     use markov_fdi::window::SampleRows;
     let dirs = config.faults();
@@ -262,18 +261,12 @@ fn isolation_trials(
         } else {
             -size
         };
-        let model = dirs[d]
-            .direction
-            .apply(config.model(), delta)
+        let mut plant = config
+            .unscheduled_plant(window_seed(seed, t))
+            .expect("plant");
+        plant
+            .set_fault(&dirs[d].direction.name, delta)
             .expect("fault");
-        let mut plant = Plant::new(
-            model,
-            vec![],
-            config.excitation().clone(),
-            config.noise(),
-            window_seed(seed, t),
-        )
-        .expect("plant");
         let data = plant.run(2 * big_t + windows - 1);
         sums.iter_mut().for_each(|s| *s = 0.0);
         fitter.reset();

@@ -733,19 +733,27 @@ impl Config {
         Ok(())
     }
 
-    /// A simulated plant for this configuration.
+    /// A simulated plant for this configuration, with its fault schedule.
     ///
     /// # Errors
     /// [`PlantError`] for bad noise or schedule.
     pub fn plant(&self, seed: u64) -> Result<Plant, PlantError> {
+        self.unscheduled_plant(seed)?.with_schedule(&self.schedule)
+    }
+
+    /// A simulated plant for this configuration without its schedule: healthy until a
+    /// fault is set ([`Plant::set_fault`]), as the calibrations simulate it.
+    ///
+    /// # Errors
+    /// [`PlantError`] for bad noise.
+    pub fn unscheduled_plant(&self, seed: u64) -> Result<Plant, PlantError> {
         Plant::new(
             self.model.clone(),
             self.faults.iter().map(|f| f.direction.clone()).collect(),
             self.excitation.clone(),
             self.noise,
             seed,
-        )?
-        .with_schedule(&self.schedule)
+        )
     }
 }
 

@@ -314,7 +314,6 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
     use markov_fdi::Identifier;
     use markov_fdi::estimator::fit::MarkovFitter;
     use markov_fdi::estimator::pipeline::{fit_markov_count, isolate};
-    use markov_fdi::sim::Plant;
     use markov_fdi::window::SampleRows;
     use rand::Rng;
     let dirs = config.faults();
@@ -329,15 +328,8 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
         let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let bound = if sign > 0.0 { hi } else { -lo };
         let delta = sign * rng.random_range(0.1..0.9 * bound);
-        let model = dirs[d].direction.apply(config.model(), delta).unwrap();
-        let mut plant = Plant::new(
-            model,
-            vec![],
-            config.excitation().clone(),
-            config.noise(),
-            window_seed(seed, t),
-        )
-        .unwrap();
+        let mut plant = config.unscheduled_plant(window_seed(seed, t)).unwrap();
+        plant.set_fault(&dirs[d].direction.name, delta).unwrap();
         let data = plant.run(2 * id.window_len());
         let markov = id
             .identify(&SampleRows::new(1, 1, &data))

@@ -10,19 +10,19 @@
 
 mod common;
 
+use common::{free_port, paper_model};
+
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
 use markov_fdi::config::Config;
-use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::message::{DiagnoserStatus, FaultCommand, IoSample, PlantCounters, Schema};
 use markov_fdi::service::client::{Client, QueryError};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
-use markov_fdi::training::train::train_model;
 use tokio_util::sync::CancellationToken;
 use zenoh::Wait;
 
@@ -48,19 +48,6 @@ fn passwords() -> Vec<String> {
         .filter_map(|l| l.split_once(':'))
         .map(|(_, p)| p.trim().to_string())
         .collect()
-}
-
-fn paper_model() -> &'static FaultModel {
-    static MODEL: OnceLock<FaultModel> = OnceLock::new();
-    MODEL.get_or_init(|| train_model(&Config::paper(), |_, _| {}).unwrap())
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// Everything logged by this test binary (debug and above; the access-control decisions

@@ -5,6 +5,8 @@
 
 mod common;
 
+use common::{free_port, paper_model};
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -12,7 +14,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use markov_fdi::config::Config;
-use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::message::{
     DiagnoserStatus, Estimate, FaultAck, FaultCommand, HealthState, IoSample, PlantCounters,
     PlantStatus,
@@ -21,7 +22,6 @@ use markov_fdi::service::client::{Client, QueryError, parse_estimates};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{DIVERGENCE_LIMIT, PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
-use markov_fdi::training::train::train_model;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 use tokio_util::sync::CancellationToken;
@@ -29,11 +29,6 @@ use tokio_util::sync::CancellationToken;
 const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
 /// Upper bound of every wait in these tests.
 const PATIENCE: Duration = Duration::from_secs(30);
-
-fn paper_model() -> &'static FaultModel {
-    static MODEL: std::sync::OnceLock<FaultModel> = std::sync::OnceLock::new();
-    MODEL.get_or_init(|| train_model(&Config::paper(), |_, _| {}).unwrap())
-}
 
 fn tmp(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("service");
@@ -49,14 +44,6 @@ fn model_file() -> PathBuf {
         p
     })
     .clone()
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// A child process killed when dropped (so a failing test leaves nothing running).

@@ -11,7 +11,7 @@ use clap::Args;
 use serde_json::json;
 
 use markov_fdi::commission::{CommissionSettings, commission};
-use markov_fdi::data::{DataOptions, IoData, parse_columns};
+use markov_fdi::data::IoData;
 use markov_fdi::window::Samples;
 
 /// Arguments of `commission`.
@@ -65,16 +65,12 @@ pub struct CommissionArgs {
 }
 
 fn read(args: &CommissionArgs) -> anyhow::Result<IoData> {
-    let text = std::fs::read_to_string(&args.data)
-        .with_context(|| format!("cannot read data file {}", args.data.display()))?;
-    let opts = DataOptions {
-        n_inputs: args.inputs,
-        n_outputs: args.outputs,
-        columns: args.columns.as_deref().map(parse_columns).transpose()?,
-        skip_rows: args.skip_rows,
-    };
-    let data =
-        IoData::parse(&text, &opts).with_context(|| format!("in {}", args.data.display()))?;
+    let data = super::read_data(
+        &args.data,
+        (args.inputs, args.outputs),
+        args.columns.as_deref(),
+        args.skip_rows,
+    )?;
     Ok(match args.rows {
         Some(r) if r < data.len() => {
             let w = args.inputs + args.outputs;

@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
 
-use markov_fdi::data::{DataOptions, IoData, parse_columns};
+use markov_fdi::data::IoData;
 use markov_fdi::fit::{simulate_fitted, vaf};
 use markov_fdi::ident::{Fallback, IdentPath, IdentReport, OrderCriterion, Scaling};
 use markov_fdi::model::{Markov, MarkovScratch, matrix_to_rows};
@@ -185,16 +185,12 @@ struct SlidingError {
 }
 
 fn read_data(args: &IdentifyArgs) -> anyhow::Result<IoData> {
-    let columns = args.columns.as_deref().map(parse_columns).transpose()?;
-    let text = std::fs::read_to_string(&args.data)
-        .with_context(|| format!("cannot read data file {}", args.data.display()))?;
-    let opts = DataOptions {
-        n_inputs: args.inputs,
-        n_outputs: args.outputs,
-        columns,
-        skip_rows: args.skip_rows,
-    };
-    IoData::parse(&text, &opts).with_context(|| format!("in {}", args.data.display()))
+    super::read_data(
+        &args.data,
+        (args.inputs, args.outputs),
+        args.columns.as_deref(),
+        args.skip_rows,
+    )
 }
 
 fn settings(args: &IdentifyArgs, samples: usize) -> IdentSettings {

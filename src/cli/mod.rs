@@ -86,3 +86,23 @@ fn load_config(path: &std::path::Path) -> anyhow::Result<Config> {
         .with_context(|| format!("cannot read config {}", path.display()))?;
     Config::from_toml(&text).with_context(|| format!("invalid config {}", path.display()))
 }
+
+/// Read a data file of m inputs and l outputs: `columns` (e.g. `1,2` or `1-4`) picks
+/// them, inputs first, after `skip_rows` data rows.
+fn read_data(
+    path: &std::path::Path,
+    (n_inputs, n_outputs): (usize, usize),
+    columns: Option<&str>,
+    skip_rows: usize,
+) -> anyhow::Result<markov_fdi::data::IoData> {
+    use markov_fdi::data::{DataOptions, IoData, parse_columns};
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read data file {}", path.display()))?;
+    let opts = DataOptions {
+        n_inputs,
+        n_outputs,
+        columns: columns.map(parse_columns).transpose()?,
+        skip_rows,
+    };
+    IoData::parse(&text, &opts).with_context(|| format!("in {}", path.display()))
+}

@@ -7,7 +7,6 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use markov_fdi::data::{DataOptions, IoData, parse_columns};
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::window::Samples;
@@ -51,16 +50,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         )
     })?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
-    let text = std::fs::read_to_string(&args.data)
-        .with_context(|| format!("cannot read data file {}", args.data.display()))?;
-    let opts = DataOptions {
-        n_inputs: m,
-        n_outputs: l,
-        columns: args.columns.as_deref().map(parse_columns).transpose()?,
-        skip_rows: args.skip_rows,
-    };
-    let data =
-        IoData::parse(&text, &opts).with_context(|| format!("in {}", args.data.display()))?;
+    let data = super::read_data(&args.data, (m, l), args.columns.as_deref(), args.skip_rows)?;
     // The estimator takes the configured operating point off each sample.
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     for t in 0..data.len() {

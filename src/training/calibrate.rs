@@ -25,7 +25,6 @@ use crate::estimator::sequential::{
 use crate::ident::{IdentPath, SlidingIdentifier};
 use crate::model::{Markov, MarkovScratch};
 use crate::residue::Residue;
-use crate::sim::Plant;
 use crate::training::sbt::window_seed;
 
 /// Lowest consistency threshold on the batch path: noise-free healthy windows sit near
@@ -75,14 +74,9 @@ pub fn calibrate(config: &Config) -> Result<Thresholds, IdentError> {
     let mut cons = Vec::with_capacity(det.calibration_windows);
     let mut res = Vec::with_capacity(det.calibration_windows);
     for w in 0..det.calibration_windows {
-        let mut plant = Plant::new(
-            config.model().clone(),
-            Vec::new(),
-            config.excitation().clone(),
-            config.noise(),
-            window_seed(det.seed, w),
-        )
-        .map_err(|e| IdentError::Settings(e.to_string()))?;
+        let mut plant = config
+            .unscheduled_plant(window_seed(det.seed, w))
+            .map_err(|e| IdentError::Settings(e.to_string()))?;
         // A burn-in of T samples lets the state leave x(0) = 0, as in a running plant.
         let data = plant.run(2 * big_t);
         identifier.reset();
@@ -148,14 +142,9 @@ fn healthy_stream(config: &Config, seed: u64, samples: usize) -> Result<StreamSt
     let mut markov = Markov::new(l, m, k);
     let mut scratch = MarkovScratch::default();
     let mut residue = Residue::new(l, m, k);
-    let mut plant = Plant::new(
-        config.model().clone(),
-        Vec::new(),
-        config.excitation().clone(),
-        config.noise(),
-        seed,
-    )
-    .map_err(|e| IdentError::Settings(e.to_string()))?;
+    let mut plant = config
+        .unscheduled_plant(seed)
+        .map_err(|e| IdentError::Settings(e.to_string()))?;
     let burn_in = 2 * identifier.window_len();
     let mut out = StreamStats {
         consistency: Vec::with_capacity(samples),
@@ -404,18 +393,12 @@ pub fn isolation_trials(
         } else {
             (-size).max(lo)
         };
-        let model = dirs[d]
-            .direction
-            .apply(config.model(), delta)
+        let mut plant = config
+            .unscheduled_plant(window_seed(seed, t))
             .map_err(|e| settings(&e))?;
-        let mut plant = Plant::new(
-            model,
-            vec![],
-            config.excitation().clone(),
-            config.noise(),
-            window_seed(seed, t),
-        )
-        .map_err(|e| settings(&e))?;
+        plant
+            .set_fault(&dirs[d].direction.name, delta)
+            .map_err(|e| settings(&e))?;
         let data = plant.run(2 * id.window_len());
         let Ok(r) = id.identify(&SampleRows::new(m, l, &data)) else {
             continue;

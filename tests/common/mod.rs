@@ -255,3 +255,22 @@ pub fn giving_up_config(
     c.insert_json5("connect/exit_on_failure", "true").unwrap();
     c
 }
+
+/// A free TCP port on 127.0.0.1 (the listener is closed again at once).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// The model of the paper plant, trained once per test binary.
+pub fn paper_model() -> &'static markov_fdi::estimator::model_file::FaultModel {
+    static MODEL: std::sync::OnceLock<markov_fdi::estimator::model_file::FaultModel> =
+        std::sync::OnceLock::new();
+    MODEL.get_or_init(|| {
+        markov_fdi::training::train::train_model(&markov_fdi::config::Config::paper(), |_, _| {})
+            .unwrap()
+    })
+}
