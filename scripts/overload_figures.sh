@@ -19,13 +19,14 @@ scripts/bench_external.sh --config config/paper.toml -- --json --plants 100 \
 python3 - "$out/overload.json" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))
-print("| trial | offered/s | published/s | estimated/s | shed (late + queue_full) | p50 ms | p99 ms | max ms | diagnoser RSS MB | all accounted |")
-print("|---|---|---|---|---|---|---|---|---|---|")
+print("| trial | offered/s | published/s | estimated/s | without estimate | shed (late + queue_full) | unsent | p50 ms | p99 ms | max ms | diagnoser RSS MB | all accounted |")
+print("|---|---|---|---|---|---|---|---|---|---|---|---|")
 for i, t in enumerate(r["trials"]):
     lat, d = t["latency"], t["diagnoser"]
     name = ["load", "2× load", "load again"][i] if i < 3 else str(i)
     print(f"| {name} | {t['offered_per_s']:.0f} | {t['published'] / t['publish_s']:.0f} "
-          f"| {t['sustained_per_s']:.0f} | {t['lost']} | {lat['p50_us'] / 1e3:.1f} "
+          f"| {t['sustained_per_s']:.0f} | {t['lost']} | {d['rejected']} | {d['unsent']} "
+          f"| {lat['p50_us'] / 1e3:.1f} "
           f"| {lat['p99_us'] / 1e3:.1f} | {lat['max_us'] / 1e3:.1f} "
           f"| {d['rss_bytes'] / 2**20:.1f} | {d['accounted']} |")
 PY

@@ -1754,3 +1754,133 @@ async fn an_alarm_is_raised_listed_in_the_status_and_cleared_with_its_id() {
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
 }
+
+/// A subscriber that stops reading (a `watch` process stopped with SIGSTOP: its link's
+/// buffers fill and zenoh's `Block` waits for it) holds up the publication of estimates,
+/// not the diagnosis: the worker hands estimates to its outbox, drops those that find it
+/// full and counts them as `unsent`. Every sample is still processed, and every estimate
+/// not counted as unsent reaches a subscriber that does read.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
+    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let s = zenoh::open(
+        session::zenoh_config(&SessionOptions {
+            listen: vec![endpoint.clone()],
+            ..SessionOptions::default()
+        })
+        .unwrap(),
+    )
+    .await
+    .unwrap();
+    // No latency budget: what is measured here is the output side, not the shedding.
+    let opts = DiagnoserOptions {
+        latency_budget: None,
+        ..DiagnoserOptions::default()
+    };
+    let (cancel, diag) = start_diagnoser(&s, opts).await;
+    // The reader that reads: count every estimate of the plant it gets.
+    let est = s.declare_subscriber("fdi/slow/estimate").await.unwrap();
+    let (count_tx, count_rx) = tokio::sync::watch::channel(0u64);
+    let counter = tokio::spawn(async move {
+        let mut n = 0u64;
+        while let Ok(sample) = est.recv_async().await {
+            n += parse_estimates(&sample.payload().to_bytes()).unwrap().len() as u64;
+            let _ = count_tx.send(n);
+        }
+    });
+    // The reader that will stop, in its own process.
+    let mut reader = spawn(&[
+        "watch",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+        "--plant",
+        "slow",
+        "--every-s",
+        "0.001",
+    ]);
+    let lines = {
+        let out = reader.0.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        rx
+    };
+    // Batches of 500 samples of a simulated paper plant (about 0.3 MB of estimates each).
+    let (batch, batches) = (500usize, 200usize);
+    let mut plant = Config::paper().plant(5).unwrap();
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let payloads: Vec<_> = (0..batches)
+        .map(|b| {
+            let values: Vec<f64> = (0..batch)
+                .flat_map(|_| {
+                    plant.step(&mut u, &mut y);
+                    [u[0], y[0]]
+                })
+                .collect();
+            let mut p = Vec::new();
+            write_binary_batch(&mut p, (b * batch) as u64, 1, 1, &values);
+            (p, binary_encoding())
+        })
+        .collect();
+    // One batch at a time until the reader shows an estimate (its subscription may
+    // come after the first ones): then it is subscribed, and it is stopped.
+    let (mut sent, mut subscribed) = (0, false);
+    while !subscribed && sent < 10 {
+        publish_raw(&s, "slow", &payloads[sent..sent + 1]).await;
+        sent += 1;
+        while let Ok(line) = lines.recv_timeout(Duration::from_secs(2)) {
+            if line.starts_with("slow") {
+                subscribed = true;
+                break;
+            }
+        }
+    }
+    assert!(subscribed, "the reader printed no estimate");
+    let pid = reader.0.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-STOP", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    publish_raw(&s, "slow", &payloads[sent..]).await;
+    let total = (batch * batches) as u64;
+    let st = accounted(&s, "slow", total).await;
+    // Nothing refused, everything processed; what could not leave is counted.
+    assert_eq!(st.counts.processed, total, "{st:?}");
+    assert!(st.counts.unsent > 0, "the outbox never filled: {st:?}");
+    assert!(st.counts.unsent < total, "{st:?}");
+    assert!(
+        Command::new("kill")
+            .args(["-CONT", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    // Every estimate not counted as unsent reaches the reader that reads.
+    let published = total - st.counts.unsent;
+    let mut seen = count_rx.clone();
+    let got = tokio::time::timeout(PATIENCE, seen.wait_for(|n| *n >= published))
+        .await
+        .map(|r| *r.unwrap())
+        .unwrap_or_else(|_| *count_rx.borrow());
+    assert_eq!(got, published, "{st:?}");
+    drop(reader);
+    cancel.cancel();
+    let end = diag.await.unwrap().unwrap();
+    // No more estimates came out after the status: the counts were final.
+    assert_eq!(*count_rx.borrow(), published, "{end:?}");
+    counter.abort();
+    let _ = s.close().await;
+}

@@ -119,6 +119,9 @@ struct DiagnoserView {
     received: u64,
     processed: u64,
     rejected: u64,
+    /// Of the processed, estimates the diagnoser could not publish (its outbox was full:
+    /// this generator read its estimates too slowly).
+    unsent: u64,
     /// published = received = processed + rejected.
     accounted: bool,
 }
@@ -431,6 +434,7 @@ async fn run_trial(
         received: t.counts.received,
         processed: t.counts.processed,
         rejected,
+        unsent: t.counts.unsent,
         accounted: t.counts.received == load.published
             && t.counts.processed + rejected == t.counts.received,
     };

@@ -43,7 +43,8 @@ pub struct Counts {
     /// message that could not be decoded. received = processed + Σ rejected once the
     /// queues are empty.
     pub received: u64,
-    /// Samples that went through the pipeline (one Estimate published each).
+    /// Samples that went through the pipeline (one Estimate made each: published, or
+    /// counted in `unsent`).
     pub processed: u64,
     /// Of those, windows that were identified (full window, no identification error).
     pub identified: u64,
@@ -58,6 +59,10 @@ pub struct Counts {
     /// Times the window was filled from the plant's history.
     #[serde(default)]
     pub history_fills: u64,
+    /// Of the processed samples, Estimates not published because the worker's outbox
+    /// was full: a subscriber read too slowly (see `service::diagnoser::outbox`).
+    #[serde(default)]
+    pub unsent: u64,
     /// Samples refused, per reason.
     pub rejected: BTreeMap<String, u64>,
     /// Receive rate since the plant's first message (samples/s; summed for totals).
@@ -76,6 +81,7 @@ impl Counts {
         add(&mut self.gaps, o.gaps);
         add(&mut self.replayed, o.replayed);
         add(&mut self.history_fills, o.history_fills);
+        add(&mut self.unsent, o.unsent);
         for (r, n) in &o.rejected {
             add(self.rejected.entry(r.clone()).or_default(), *n);
         }

@@ -94,6 +94,7 @@ fn counters() -> PlantCounters {
             gaps: 1,
             replayed: 22,
             history_fills: 1,
+            unsent: 3,
             rejected: BTreeMap::from([("malformed".to_string(), 1)]),
             rate_hz: 99.5,
         },

@@ -75,6 +75,7 @@ pub struct PlantStats {
     gaps: AtomicU64,
     replayed: AtomicU64,
     history_fills: AtomicU64,
+    unsent: AtomicU64,
     rejected: [AtomicU64; Reject::ALL.len()],
     /// u64::MAX = none yet.
     last_k: AtomicU64,
@@ -122,6 +123,7 @@ impl Default for PlantStats {
             gaps: AtomicU64::new(0),
             replayed: AtomicU64::new(0),
             history_fills: AtomicU64::new(0),
+            unsent: AtomicU64::new(0),
             rejected: Default::default(),
             last_k: AtomicU64::new(u64::MAX),
             window_fill: AtomicU64::new(0),
@@ -192,6 +194,12 @@ impl PlantStats {
         self.last_k.store(k, Relaxed);
     }
 
+    /// `n` Estimates were made but not published: their worker's outbox was full (a
+    /// subscriber reads slowly).
+    pub fn unsent(&self, n: u64) {
+        self.unsent.fetch_add(n, Relaxed);
+    }
+
     /// An alarm published outside the pipeline (the plant went stale).
     pub fn alarm(&self) {
         self.alarms.fetch_add(1, Relaxed);
@@ -245,6 +253,7 @@ impl PlantStats {
                 gaps: self.gaps.load(Relaxed),
                 replayed: self.replayed.load(Relaxed),
                 history_fills: self.history_fills.load(Relaxed),
+                unsent: self.unsent.load(Relaxed),
                 rejected,
                 rate_hz,
             },

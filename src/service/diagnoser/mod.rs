@@ -20,6 +20,11 @@
 //! or duplicate k, a full worker queue) once the queues are empty. A gap in k resets
 //! that plant's window (counted in `gaps`): a window must hold consecutive samples.
 //!
+//! The workers do not publish themselves: each hands its estimates and alarms to its
+//! own publisher thread through a bounded outbox ([`outbox`]), so that a subscriber
+//! that reads slowly holds up the publication of estimates, never the diagnosis; an
+//! Estimate that finds the outbox full is dropped and counted as `unsent`.
+//!
 //! Warm starts: when a plant's samples come mid-stream — its first message has k > 0
 //! (this diagnoser restarted, or the plant started earlier), or a gap not caused by
 //! shedding — its worker holds the message and asks the plant's `<prefix>/<plant>/history`
@@ -29,6 +34,7 @@
 //! Estimate after a restart has a full window. No reply within the history timeout, or
 //! none that joins the held samples, and the plant starts cold as before.
 
+pub mod outbox;
 mod registry;
 mod router;
 mod worker;
@@ -48,6 +54,7 @@ use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
 use crate::message::{DiagnoserStatus, ModelInfo};
 
+use outbox::{OUTBOX_BYTES, OUTBOX_MESSAGES, Outbox};
 use registry::{Registry, Shared, StatusQuery, reply_plant_status};
 use router::{BufferPool, Job, Router, Task};
 use worker::{HistoryRequest, Worker};
@@ -152,16 +159,25 @@ pub async fn run_diagnoser(
     ));
     let mut senders = Vec::with_capacity(workers);
     let mut threads = Vec::with_capacity(workers);
+    let mut publishers = Vec::with_capacity(workers);
     let (history_tx, history_rx) = flume::bounded::<HistoryRequest>(HISTORY_IN_FLIGHT);
     let in_flight = Arc::new(tokio::sync::Semaphore::new(HISTORY_IN_FLIGHT));
     for w in 0..workers {
         let (tx, rx) = flume::bounded(opts.queue_capacity.max(1));
         senders.push(tx);
+        let (outbox, publisher) = Outbox::start(
+            session.clone(),
+            format!("fdi-publish-{w}"),
+            OUTBOX_MESSAGES,
+            OUTBOX_BYTES,
+        )
+        .map_err(|e| ServiceError::Config(format!("cannot start publisher thread: {e}")))?;
+        publishers.push(publisher);
         let worker = Worker {
             index: w,
             pool: pool.clone(),
             shared: shared.clone(),
-            session: session.clone(),
+            outbox,
             config: config.clone(),
             model: model.clone(),
             prefix: opts.prefix.clone(),
@@ -289,6 +305,12 @@ pub async fn run_diagnoser(
         for (w, t) in threads.into_iter().enumerate() {
             if t.join().is_err() {
                 tracing::error!(worker = w, "a worker thread panicked: its plants stopped");
+            }
+        }
+        // A worker's end drops its outbox: its publisher puts what is left and stops.
+        for (w, t) in publishers.into_iter().enumerate() {
+            if t.join().is_err() {
+                tracing::error!(worker = w, "a publisher thread panicked");
             }
         }
     })

@@ -5,11 +5,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use zenoh::Session;
-use zenoh::Wait;
-use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
-use zenoh::qos::CongestionControl;
 
 use crate::config::Config;
 use crate::error::IdentError;
@@ -21,6 +17,7 @@ use crate::service::keys::PlantKeys;
 use crate::service::stats::{PlantEntry, Reject};
 use crate::service::wire::{Form, IoDecoder, WireError, count_samples};
 
+use super::outbox::Outbox;
 use super::registry::Shared;
 use super::router::{BufferPool, Job, Task};
 
@@ -73,25 +70,13 @@ pub(super) fn key(k: String) -> Result<KeyExpr<'static>, ServiceError> {
     KeyExpr::try_from(k).map_err(|e| ServiceError::Name(e.to_string()))
 }
 
-/// Publish JSON on `key` with congestion control Block (lossless), from a worker thread.
-pub(super) fn put_json(
-    session: &Session,
-    key: &KeyExpr<'static>,
-    body: Vec<u8>,
-) -> zenoh::Result<()> {
-    session
-        .put(key, body)
-        .encoding(Encoding::APPLICATION_JSON)
-        .congestion_control(CongestionControl::Block)
-        .wait()
-}
-
 /// One worker thread: the pipelines of the plants routed to it.
 pub(super) struct Worker {
     pub(super) index: usize,
     pub(super) pool: Arc<BufferPool>,
     pub(super) shared: Arc<Shared>,
-    pub(super) session: Session,
+    /// Where the estimates and alarms go out (the worker's publisher thread).
+    pub(super) outbox: Outbox,
     pub(super) config: Arc<Config>,
     pub(super) model: Arc<FaultModel>,
     pub(super) prefix: String,
@@ -177,7 +162,7 @@ impl Worker {
                 if !plant.evicted.load(Ordering::Acquire)
                     && let Some(Some(slot)) = self.slots.get_mut(plant.slot)
                 {
-                    slot.go_stale(&self.session, &plant);
+                    slot.go_stale(&self.outbox, &plant);
                 }
                 return;
             }
@@ -281,7 +266,7 @@ impl Worker {
         let Self {
             slots,
             decoder,
-            session,
+            outbox,
             ..
         } = self;
         let Some(Some(slot)) = slots.get_mut(plant.slot) else {
@@ -310,7 +295,7 @@ impl Worker {
             }
         }
         if let Some(alarm) = event.filter(|_| slot.estimator.active_alarm().is_some()) {
-            slot.publish_alarm(session, plant, &alarm);
+            slot.publish_alarm(outbox, plant, &alarm);
             plant.stats.alarm();
         }
         if n > 0 {
@@ -373,7 +358,7 @@ impl Worker {
             slots,
             decoder,
             out,
-            session,
+            outbox,
             shared,
             index,
             ..
@@ -393,16 +378,16 @@ impl Worker {
                 None
             };
             let sample = (decoder.k(i), decoder.u(i), decoder.y(i));
-            if slot.step(session, plant, sample, separator, out, &mut push_ns) {
+            if slot.step(outbox, plant, sample, separator, out, &mut push_ns) {
                 in_batch += 1;
                 if !batch {
-                    publish(session, &slot.estimate_key, out, &plant.name, "estimate");
+                    outbox.estimates(&slot.estimate_key, out, plant, 1, "estimate");
                 }
             }
         }
         if batch && in_batch > 0 {
             out.push(b']');
-            publish(session, &slot.estimate_key, out, &plant.name, "estimates");
+            outbox.estimates(&slot.estimate_key, out, plant, in_batch as u64, "estimates");
         }
         shared.push_ns[*index].fetch_add(push_ns, Ordering::Relaxed);
         stats.window(
@@ -462,20 +447,16 @@ impl Slot {
         Some(gap)
     }
 
-    /// Encode and publish `alarm` on the plant's alarm key; a failure is logged.
-    fn publish_alarm(&self, session: &Session, plant: &PlantEntry, alarm: &Alarm) {
+    /// Encode `alarm` and queue it for the plant's alarm key; a failure is logged.
+    fn publish_alarm(&self, outbox: &Outbox, plant: &Arc<PlantEntry>, alarm: &Alarm) {
         match crate::service::encode("alarm", alarm) {
-            Ok(body) => {
-                if let Err(e) = put_json(session, &self.alarm_key, body) {
-                    tracing::warn!(plant = %plant.name, error = %e, "publish alarm failed");
-                }
-            }
+            Ok(body) => outbox.alarm(&self.alarm_key, body, plant),
             Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
         }
     }
 
     /// The plant is gone: publish the final alarm to `stale` (once) and show the state.
-    fn go_stale(&mut self, session: &Session, plant: &PlantEntry) {
+    fn go_stale(&mut self, outbox: &Outbox, plant: &Arc<PlantEntry>) {
         if self.state == Some(HealthState::Stale) {
             return;
         }
@@ -490,7 +471,7 @@ impl Slot {
             self.estimator.window_len(),
             self.state,
         );
-        self.publish_alarm(session, plant, &alarm);
+        self.publish_alarm(outbox, plant, &alarm);
     }
 
     /// Take one sample: refuse it (out of order, or refused by the estimator), or run
@@ -498,8 +479,8 @@ impl Slot {
     /// and publish an alarm on a change of state. True when an Estimate was appended.
     pub(super) fn step(
         &mut self,
-        session: &Session,
-        plant: &PlantEntry,
+        outbox: &Outbox,
+        plant: &Arc<PlantEntry>,
         (k, u, y): (u64, &[f64], &[f64]),
         separator: Option<u8>,
         out: &mut Vec<u8>,
@@ -548,26 +529,12 @@ impl Slot {
         let alarm = self.estimator.alarm();
         if let Some(alarm) = alarm {
             tracing::info!(plant = %plant.name, k, event = ?alarm.event, id = ?alarm.id, to = ?alarm.to, "alarm");
-            self.publish_alarm(session, plant, alarm);
+            self.publish_alarm(outbox, plant, alarm);
             stats.alarm_state(alarm);
         }
         self.state = new_state;
         self.last_k = Some(k);
         stats.processed(k, new_state.is_some(), alarm.is_some(), gap);
         true
-    }
-}
-
-/// Publish the encoded `body` on `key` (one copy of the reused buffer: zenoh must own
-/// the payload); a failure is logged, the service goes on.
-pub(super) fn publish(
-    session: &Session,
-    key: &KeyExpr<'static>,
-    body: &[u8],
-    plant: &str,
-    what: &str,
-) {
-    if let Err(e) = put_json(session, key, body.to_vec()) {
-        tracing::warn!(plant, error = %e, "publish {what} failed");
     }
 }

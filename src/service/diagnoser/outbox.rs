@@ -1,0 +1,150 @@
+//! The workers' way out. Each worker hands its encoded estimates and alarms to its own
+//! publisher thread through a bounded outbox, and the publisher thread puts them on
+//! zenoh with congestion control `Block` (lossless towards every subscriber).
+//!
+//! Why a thread between them: `Block` waits for room in the transmission queue of the
+//! slowest subscriber's link. Put from the worker, a subscriber that reads slowly (a
+//! starved process, a slow link) would hold the worker, the worker's queue would fill,
+//! and every sample would end up older than the latency budget — a slow reader would
+//! stop the diagnosis of every plant. With the outbox the worker never waits for
+//! subscribers: an Estimate that finds the outbox full (more than [`OUTBOX_MESSAGES`]
+//! messages or [`OUTBOX_BYTES`] bytes waiting) is dropped and counted as `unsent` in its
+//! plant's counters, while identification, detection, the alarms and the status go on.
+//!
+//! Alarms are never dropped: the worker waits for room for them (alarms are rare
+//! events; the wait is bounded by zenoh's own `Block` timeout on the stalled link). An
+//! alarm goes through the same outbox as the estimates, so a subscriber sees a plant's
+//! estimates and alarms in the order they were made.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use zenoh::Session;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::key_expr::KeyExpr;
+use zenoh::qos::CongestionControl;
+
+use crate::service::stats::PlantEntry;
+
+/// Most messages waiting in one worker's outbox.
+pub const OUTBOX_MESSAGES: usize = 1024;
+
+/// Most payload bytes waiting in one worker's outbox (batches make large messages).
+pub const OUTBOX_BYTES: usize = 16 << 20;
+
+/// One message for the publisher thread.
+struct Outgoing {
+    key: KeyExpr<'static>,
+    body: Vec<u8>,
+    plant: Arc<PlantEntry>,
+    what: &'static str,
+}
+
+/// A worker's end of its outbox.
+pub(super) struct Outbox {
+    tx: flume::Sender<Outgoing>,
+    /// Payload bytes waiting (taken off by the publisher thread once put).
+    bytes: Arc<AtomicUsize>,
+    max_bytes: usize,
+}
+
+impl Outbox {
+    /// An outbox of at most `max_messages` messages and `max_bytes` bytes, and the
+    /// publisher thread that empties it onto `session`. The thread ends once the
+    /// outbox is dropped and emptied.
+    pub(super) fn start(
+        session: Session,
+        name: String,
+        max_messages: usize,
+        max_bytes: usize,
+    ) -> std::io::Result<(Self, std::thread::JoinHandle<()>)> {
+        let (tx, rx) = flume::bounded::<Outgoing>(max_messages.max(1));
+        let bytes = Arc::new(AtomicUsize::new(0));
+        let waiting = bytes.clone();
+        let thread = std::thread::Builder::new()
+            .name(name)
+            .spawn(move || publish_all(&session, &rx, &waiting))?;
+        Ok((
+            Self {
+                tx,
+                bytes,
+                max_bytes,
+            },
+            thread,
+        ))
+    }
+
+    /// Queue `n` encoded estimates of `plant` (one message: an object, or an array for
+    /// a batch), copied from the reused buffer `body`; when the outbox is full they are
+    /// dropped and counted as the plant's `unsent`.
+    pub(super) fn estimates(
+        &self,
+        key: &KeyExpr<'static>,
+        body: &[u8],
+        plant: &Arc<PlantEntry>,
+        n: u64,
+        what: &'static str,
+    ) {
+        let len = body.len();
+        // One message larger than the whole outbox still goes when the outbox is empty.
+        let before = self.bytes.fetch_add(len, Ordering::AcqRel);
+        if before > 0 && before + len > self.max_bytes {
+            self.bytes.fetch_sub(len, Ordering::AcqRel);
+            plant.stats.unsent(n);
+            return;
+        }
+        let message = Outgoing {
+            key: key.clone(),
+            body: body.to_vec(),
+            plant: plant.clone(),
+            what,
+        };
+        if let Err(e) = self.tx.try_send(message) {
+            self.bytes.fetch_sub(len, Ordering::AcqRel);
+            plant.stats.unsent(n);
+            if matches!(e, flume::TrySendError::Disconnected(_)) {
+                tracing::warn!(plant = %plant.name, "publisher thread gone: {what} not published");
+            }
+        }
+    }
+
+    /// Queue an encoded alarm of `plant`, waiting for room (alarms are not dropped).
+    pub(super) fn alarm(&self, key: &KeyExpr<'static>, body: Vec<u8>, plant: &Arc<PlantEntry>) {
+        let len = body.len();
+        self.bytes.fetch_add(len, Ordering::AcqRel);
+        let message = Outgoing {
+            key: key.clone(),
+            body,
+            plant: plant.clone(),
+            what: "alarm",
+        };
+        if self.tx.send(message).is_err() {
+            self.bytes.fetch_sub(len, Ordering::AcqRel);
+            tracing::warn!(plant = %plant.name, "publisher thread gone: alarm not published");
+        }
+    }
+}
+
+/// The publisher thread: put every message of the outbox, in order, until the outbox
+/// is dropped and empty.
+fn publish_all(session: &Session, rx: &flume::Receiver<Outgoing>, waiting: &AtomicUsize) {
+    while let Ok(Outgoing {
+        key,
+        body,
+        plant,
+        what,
+    }) = rx.recv()
+    {
+        let len = body.len();
+        let put = session
+            .put(&key, body)
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(CongestionControl::Block)
+            .wait();
+        waiting.fetch_sub(len, Ordering::AcqRel);
+        if let Err(e) = put {
+            tracing::warn!(plant = %plant.name, error = %e, "publish {what} failed");
+        }
+    }
+}
