@@ -685,6 +685,9 @@ impl Commissioning {
             "measurement_std = {noise:?}       # SBT windows carry the measured noise\n\n"
         );
         o += "[detection]\nrule = \"sequential\"\n";
+        o += "# an active alarm clears against the healthy base level, not the raise threshold:\n";
+        o += "# one alarm per fault episode for a fault scoring near the threshold (README)\n";
+        o += "clear_reference = \"base\"\n";
         o += "mean_samples_between_false_alarms = 1e4\n";
         o += "calibration_samples = 200000\n";
         o += "# per-window level (also tells transient from faulty inside an alarm); 1000\n";

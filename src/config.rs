@@ -276,6 +276,22 @@ pub struct Detection {
     pub isolation_trials: usize,
     /// Seed of the calibration runs.
     pub seed: u64,
+    /// What an active sequential alarm's evidence drifts against: `threshold` (κ, the
+    /// default) or `base` (the calibration's base level, the healthy score's 99.5 %
+    /// quantile: one alarm per fault episode for a fault scoring near κ; ARL₀ holds,
+    /// [`crate::estimator::sequential`]). `commission` writes `base`.
+    pub clear_reference: ClearReference,
+}
+
+/// `[detection] clear_reference` (see [`Detection::clear_reference`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClearReference {
+    /// κ, the raise threshold.
+    #[default]
+    Threshold,
+    /// The calibration's base level u₀.
+    Base,
 }
 
 pub use crate::message::DetectionRule;
@@ -292,6 +308,7 @@ impl Default for Detection {
             isolation_deltas: vec![0.02, 0.05, 0.1],
             isolation_trials: 200,
             seed: 7,
+            clear_reference: ClearReference::Threshold,
         }
     }
 }

@@ -47,7 +47,8 @@
 //! - [`config`]: the validated TOML configuration; [`data`]: recorded data files;
 //!   [`fit`]: held-out validation (simulation fit, VAF); [`commission`]: a config
 //!   (model, operating point, gain directions, window) from a recorded healthy file.
-//! - [`sim`]: a simulated plant with noise and a fault schedule.
+//! - [`sim`]: a simulated plant with noise and a fault schedule; [`recorded`]: a data
+//!   file played back as a plant, with synthetic sensor and actuator faults.
 //! - [`ident`]: the Moonen SVD intersection identification, allocation-free per sample:
 //!   the batch [`Identifier`] of one window, and the [`SlidingIdentifier`] of a stream
 //!   (tracked subspace of H Hᵀ, cost flat in the window length, batch fallback).
@@ -79,6 +80,7 @@ pub mod linalg;
 pub mod message;
 pub mod model;
 pub mod nn;
+pub mod recorded;
 pub mod residue;
 pub mod service;
 pub mod sim;

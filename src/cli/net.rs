@@ -1,5 +1,6 @@
-//! The networked subcommands `plant`, `diagnose` and `inject` (`watch` has a room of its
-//! own): their arguments and what they print. The work is the library's
+//! The networked subcommands `plant` (simulated, or `--data FILE` played back),
+//! `diagnose` and `inject` (`watch` has a room of its own): their arguments and what
+//! they print. The work is the library's
 //! ([`markov_fdi::service`]: the plants, the diagnoser, the client, the runtime and its
 //! stop on SIGINT or SIGTERM).
 
@@ -15,7 +16,7 @@ use markov_fdi::message::{DeltaValue, FaultCommand};
 use markov_fdi::service::client::{Client, QueryError};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::keys::{check_name, check_prefix};
-use markov_fdi::service::plant::{PlantOptions, run_plants};
+use markov_fdi::service::plant::{PlantOptions, run_plants, run_recorded_plants};
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
 
@@ -58,6 +59,23 @@ pub struct PlantArgs {
     /// 0 = none).
     #[arg(long)]
     history: Option<usize>,
+    /// Publish this recorded file's rows (in the plant's units, operating point
+    /// included) instead of simulating: inputs then outputs as the config's plant, or
+    /// --columns. Fault commands and the config's schedule apply a sensor gain exactly
+    /// and a B direction (actuator gain) through the config's model; A directions are
+    /// refused (README, Monitoring your own plant).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// With --data: 0-based columns to use, inputs first then outputs, e.g. `1,2`.
+    #[arg(long, requires = "data")]
+    columns: Option<String>,
+    /// With --data: data rows to skip at the start.
+    #[arg(long, default_value_t = 0, requires = "data")]
+    skip_rows: usize,
+    /// With --data: start again at the end of the record (k skips one index at each
+    /// wrap, so a diagnoser resets its window there) instead of stopping.
+    #[arg(long = "loop", requires = "data")]
+    looping: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -95,11 +113,50 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
             .history
             .unwrap_or(markov_fdi::service::plant::default_history(&config)),
     };
+    let data = match &args.data {
+        Some(path) => {
+            let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
+            let data = Arc::new(super::read_data(
+                path,
+                (m, l),
+                args.columns.as_deref(),
+                args.skip_rows,
+            )?);
+            // Built once here, so that a record that does not fit (or a schedule along
+            // a direction a record cannot apply) is refused before zenoh starts.
+            markov_fdi::recorded::RecordedPlant::new(&config, data.clone(), false)
+                .with_context(|| format!("cannot play {} as plant", path.display()))?;
+            use markov_fdi::window::Samples;
+            eprintln!(
+                "{}: {} rows played {}; row r of pass p is sample k = p*{} + r",
+                path.display(),
+                data.len(),
+                if args.looping { "in a loop" } else { "once" },
+                data.len() + 1
+            );
+            Some(data)
+        }
+        None => None,
+    };
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let cancel = CancellationToken::new();
         cancel_on_signal(&cancel);
-        let results = run_plants(&session, &names, &config, seed, &opts, &cancel).await;
+        let results = match data {
+            Some(data) => {
+                run_recorded_plants(
+                    &session,
+                    &names,
+                    &config,
+                    data,
+                    args.looping,
+                    &opts,
+                    &cancel,
+                )
+                .await
+            }
+            None => run_plants(&session, &names, &config, seed, &opts, &cancel).await,
+        };
         let _ = session.close().await;
         let mut failed = None;
         for r in results {

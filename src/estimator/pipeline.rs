@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use crate::config::Config;
+use crate::config::{ClearReference, Config};
 use crate::error::IdentError;
 use crate::estimator::detect::{Thresholds, residue_norm};
 use crate::estimator::features::features_into;
@@ -112,6 +112,12 @@ impl Estimator {
             DetectionRule::Window => None,
         };
         let threshold = sequential.as_ref().map_or(1.0, |s| s.threshold);
+        let detector = match (config.detection().clear_reference, &sequential) {
+            (ClearReference::Base, Some(s)) => {
+                Detector::with_clear_reference(threshold, s.base_level)
+            }
+            _ => Detector::new(threshold),
+        };
         let op = config.operating_point();
         let offset: Vec<f64> = op.input.iter().chain(&op.output).copied().collect();
         let offset = if offset.iter().all(|&o| o == 0.0) {
@@ -125,7 +131,7 @@ impl Estimator {
             rule,
             isolation_level: model.isolation.as_ref().map(|c| c.level),
             sequential,
-            detector: Detector::new(threshold),
+            detector,
             active: None,
             last_state: None,
             alarm: Alarm {

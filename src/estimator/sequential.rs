@@ -37,6 +37,18 @@
 //! not raise and clear on every sample, while a noise-free window back at health (z = 0)
 //! clears at once.
 //!
+//! **The clear reference.** While an alarm is active the evidence may drift against a
+//! lower reference κ_c instead of κ (`[detection] clear_reference = "base"`: κ_c = the
+//! calibration's base level u₀, the healthy score's 99.5 % quantile):
+//! S_t = min(κ, max(0, S_(t−1) + z_t − κ_c)). A fault whose windows score near κ, above
+//! anything healthy but not always above κ, then keeps one alarm instead of raising and
+//! clearing around κ (the dryer's 10 % sensor gain raised 4 times in 250 samples with
+//! κ_c = κ), and the alarm clears once the windows score like healthy ones (below u₀
+//! on average). The raise rule is unchanged and S with κ_c ≤ κ is never below S with κ
+//! (by induction on t), so every raise of this test is a raise of the test with κ_c = κ:
+//! the calibrated ARL₀ holds, conservatively. The price: an alarm outlives its fault by
+//! about κ/(u₀ − z̄) windows more.
+//!
 //! Why a reference κ this high (a CUSUM with a small κ accumulates evidence over many
 //! windows): consecutive windows share all but one column, so their statistics are
 //! correlated over ~T samples (lag-20 autocorrelation 0.5 on the paper plant at j = 100)
@@ -288,14 +300,27 @@ pub enum Step {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Detector {
     threshold: f64,
+    clear: f64,
     evidence: f64,
 }
 
 impl Detector {
-    /// A detector raising at score `threshold` (κ > 0).
+    /// A detector raising at score `threshold` (κ > 0), clearing against κ too.
     pub fn new(threshold: f64) -> Self {
+        Self::with_clear_reference(threshold, threshold)
+    }
+
+    /// A detector raising at `threshold` (κ > 0) whose active alarm's evidence drifts
+    /// against `clear` (κ_c, module doc); a κ_c outside (0, κ] is taken as κ.
+    pub fn with_clear_reference(threshold: f64, clear: f64) -> Self {
+        let clear = if clear > 0.0 && clear <= threshold {
+            clear
+        } else {
+            threshold
+        };
         Self {
             threshold,
+            clear,
             evidence: 0.0,
         }
     }
@@ -303,6 +328,11 @@ impl Detector {
     /// κ.
     pub fn threshold(&self) -> f64 {
         self.threshold
+    }
+
+    /// κ_c.
+    pub fn clear_reference(&self) -> f64 {
+        self.clear
     }
 
     /// S, in [0, κ]; > 0 exactly while an alarm is active.
@@ -319,7 +349,8 @@ impl Detector {
     pub fn step(&mut self, z: f64) -> Step {
         let z = if z.is_nan() { f64::INFINITY } else { z };
         let was = self.active();
-        self.evidence = (self.evidence + z - self.threshold).clamp(0.0, self.threshold);
+        let reference = if was { self.clear } else { self.threshold };
+        self.evidence = (self.evidence + z - reference).clamp(0.0, self.threshold);
         match (was, self.active()) {
             (false, true) => Step::Raise,
             (true, false) => Step::Clear,
@@ -434,6 +465,47 @@ mod tests {
         // A noise-free healthy window (z = 0) clears at once from the cap.
         assert_eq!(d.step(0.0), Step::Clear);
         assert!(!d.active());
+    }
+
+    #[test]
+    fn a_lower_clear_reference_keeps_one_alarm_and_never_raises_more() {
+        // Scores hovering at κ = 10 (a fault at the edge of detection), then healthy.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let scores: Vec<f64> = (0..400)
+            .map(|t| {
+                let base = if t < 300 { 10.0 } else { 1.0 };
+                base + rng.random_range(-3.0..3.0)
+            })
+            .collect();
+        let raises = |mut d: Detector| {
+            let mut ks = Vec::new();
+            let mut cleared = None;
+            for (t, &z) in scores.iter().enumerate() {
+                match d.step(z) {
+                    Step::Raise => ks.push(t),
+                    Step::Clear => cleared = Some(t),
+                    Step::Hold => {}
+                }
+            }
+            (ks, cleared)
+        };
+        let (old, _) = raises(Detector::new(10.0));
+        let (new, cleared) = raises(Detector::with_clear_reference(10.0, 5.0));
+        assert!(old.len() > 10, "κ_c = κ chatters: {old:?}");
+        assert_eq!(new.len(), 1, "one alarm: {new:?}");
+        assert!(new.iter().all(|t| old.contains(t)), "raises a subset");
+        // Healthy from 300: drift 1 − 5 = −4 per window pays back the cap κ = 10 in 3.
+        let cleared = cleared.expect("cleared once healthy");
+        assert!((300..306).contains(&cleared), "cleared at {cleared}");
+        // Out of range: κ itself.
+        assert_eq!(
+            Detector::with_clear_reference(10.0, 0.0).clear_reference(),
+            10.0
+        );
+        assert_eq!(
+            Detector::with_clear_reference(10.0, 11.0).clear_reference(),
+            10.0
+        );
     }
 
     #[test]

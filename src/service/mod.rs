@@ -11,7 +11,7 @@
 //! - [`stats`]: per-plant counters in atomics, process CPU and memory.
 //! - [`loadgen`]: the load generator behind `markov-fdi bench` (latency percentiles by
 //!   hdrhistogram).
-//! - [`plant`]: simulated plants publishing samples, taking fault commands.
+//! - [`plant`]: simulated (or recorded) plants publishing samples, taking fault commands.
 //! - [`diagnoser`]: the diagnosis service: one [`crate::estimator::pipeline::Estimator`]
 //!   per plant on worker threads fed by bounded channels, publishing estimates and alarms.
 
@@ -45,6 +45,9 @@ pub enum ServiceError {
     /// The simulated plant cannot be built.
     #[error(transparent)]
     Plant(#[from] crate::sim::PlantError),
+    /// The recorded plant cannot be built.
+    #[error(transparent)]
+    Recorded(#[from] crate::recorded::RecordedError),
     /// A key or name that cannot be used.
     #[error("{0}")]
     Name(String),
@@ -68,6 +71,19 @@ pub(crate) fn encode<T: serde::Serialize>(
     value: &T,
 ) -> Result<Vec<u8>, ServiceError> {
     serde_json::to_vec(value).map_err(|source| ServiceError::Encode { what, source })
+}
+
+/// `value` as JSON into `buf` (cleared first; its capacity is kept for the next one).
+///
+/// # Errors
+/// [`ServiceError::Encode`] naming `what`.
+pub(crate) fn encode_into<T: serde::Serialize>(
+    buf: &mut Vec<u8>,
+    what: &'static str,
+    value: &T,
+) -> Result<(), ServiceError> {
+    buf.clear();
+    serde_json::to_writer(&mut *buf, value).map_err(|source| ServiceError::Encode { what, source })
 }
 
 /// Map a zenoh error into [`ServiceError::Zenoh`] with context.

@@ -1,11 +1,16 @@
-//! Simulated plants on zenoh: each publishes its samples on `<prefix>/<plant>/io` (and
-//! the δ in force on `.../truth`), takes fault commands on the `.../control/fault`
-//! queryable — applied from the next sample, or refused with the reason and the plant
-//! unchanged — answers `.../status/plant`, keeps its last samples for `.../history`
-//! (a diagnoser that starts or loses samples mid-stream fills its window from them),
-//! and holds a liveliness token.
+//! Plants on zenoh, simulated ([`run_plant`]) or played from a record
+//! ([`run_recorded_plant`], [`crate::recorded`]): each publishes its samples on
+//! `<prefix>/<plant>/io` (and the δ in force on `.../truth`), takes fault commands on the
+//! `.../control/fault` queryable — applied from the next sample, or refused with the
+//! reason and the plant unchanged — answers `.../status/plant`, keeps its last samples
+//! for `.../history` (a diagnoser that starts or loses samples mid-stream fills its
+//! window from them), and holds a liveliness token.
+//!
+//! The publishing path reuses its sample, truth message and encoding buffer: one
+//! allocation per message, the payload zenoh must own.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tokio_util::sync::CancellationToken;
@@ -14,9 +19,11 @@ use zenoh::query::Query;
 
 use super::keys::{PlantKeys, check_name};
 use super::wire::{MAX_BATCH, binary_encoding, write_binary_batch};
-use super::{ServiceError, encode, json_publisher, reply_error, reply_json, zenoh_err};
-use crate::config::Config;
+use super::{ServiceError, encode_into, json_publisher, reply_error, reply_json, zenoh_err};
+use crate::config::{Config, OperatingPoint};
+use crate::data::IoData;
 use crate::message::{FaultAck, FaultCommand, IoSample, PlantStatus, Schema, Truth};
+use crate::recorded::RecordedPlant;
 use crate::sim::Plant;
 
 /// How a plant runs.
@@ -134,10 +141,95 @@ pub fn history_from(parameters: &str) -> Result<u64, String> {
     Ok(0)
 }
 
+/// What a plant task runs: a simulation of the config's model, or a record.
+#[derive(Debug, Clone)]
+enum Source {
+    Sim(Box<Plant>),
+    Recorded(Box<RecordedPlant>),
+}
+
+impl Source {
+    fn k(&self) -> u64 {
+        match self {
+            Self::Sim(p) => p.k(),
+            Self::Recorded(p) => p.k(),
+        }
+    }
+
+    fn names(&self) -> impl Iterator<Item = &str> {
+        let dirs = match self {
+            Self::Sim(p) => p.directions(),
+            Self::Recorded(p) => p.directions(),
+        };
+        dirs.iter().map(|d| d.name.as_str())
+    }
+
+    fn deltas(&self) -> &[f64] {
+        match self {
+            Self::Sim(p) => p.deltas(),
+            Self::Recorded(p) => p.deltas(),
+        }
+    }
+
+    fn direction_index(&self, name: &str) -> Result<usize, String> {
+        match self {
+            Self::Sim(p) => p.direction_index(name).map_err(|e| e.to_string()),
+            Self::Recorded(p) => p.direction_index(name).map_err(|e| e.to_string()),
+        }
+    }
+
+    fn set_fault(&mut self, name: &str, delta: f64) -> Result<(), String> {
+        match self {
+            Self::Sim(p) => p.set_fault(name, delta).map_err(|e| e.to_string()),
+            Self::Recorded(p) => p.set_fault(name, delta).map_err(|e| e.to_string()),
+        }
+    }
+
+    /// Of the model in force (a record's dynamics are not changed by its faults).
+    fn spectral_radius(&self) -> Option<f64> {
+        match self {
+            Self::Sim(p) => Some(p.current().spectral_radius()),
+            Self::Recorded(_) => None,
+        }
+    }
+
+    /// The next sample in the plant's units into `u`, `y`: its k, or `None` at the end
+    /// of a record played once.
+    fn step(&mut self, op: &OperatingPoint, u: &mut [f64], y: &mut [f64]) -> Option<u64> {
+        match self {
+            Self::Sim(p) => {
+                let k = p.step(u, y);
+                // The model's deviations plus the configured operating point (zero
+                // unless commissioned).
+                for (v, o) in u.iter_mut().zip(&op.input) {
+                    *v += o;
+                }
+                for (v, o) in y.iter_mut().zip(&op.output) {
+                    *v += o;
+                }
+                Some(k)
+            }
+            // Recorded values hold the operating point already.
+            Self::Recorded(p) => {
+                let (pass, k) = (p.passes(), p.step(u, y)?);
+                if p.passes() != pass {
+                    tracing::info!(
+                        k,
+                        pass = p.passes(),
+                        rows = p.rows(),
+                        "the record wrapped: k skips one index, so a diagnoser resets its window"
+                    );
+                }
+                Some(k)
+            }
+        }
+    }
+}
+
 struct Runner {
     name: String,
     config: Config,
-    plant: Plant,
+    plant: Source,
     /// Commanded faults that end at a sample: direction index → first sample without.
     until: BTreeMap<usize, u64>,
     status: PlantStatus,
@@ -148,10 +240,9 @@ struct Runner {
 impl Runner {
     fn deltas(&self) -> BTreeMap<String, f64> {
         self.plant
-            .directions()
-            .iter()
+            .names()
             .zip(self.plant.deltas())
-            .map(|(d, &v)| (d.name.clone(), v))
+            .map(|(d, &v)| (d.to_string(), v))
             .collect()
     }
 
@@ -164,28 +255,17 @@ impl Runner {
             format!("malformed command ({e}); expected {{\"direction\": NAME, \"delta\": NUMBER, \"duration_samples\": N}} or {{\"clear\": true}}")
         })?;
         let from_k = self.plant.k();
-        let names: Vec<String> = self
-            .plant
-            .directions()
-            .iter()
-            .map(|d| d.name.clone())
-            .collect();
+        let names: Vec<String> = self.plant.names().map(str::to_string).collect();
         if cmd.clear {
             if cmd.delta.is_some() {
                 return Err("a clear command takes no delta".into());
             }
             let targets: Vec<usize> = match &cmd.direction {
-                Some(name) => vec![
-                    self.plant
-                        .direction_index(name)
-                        .map_err(|e| e.to_string())?,
-                ],
+                Some(name) => vec![self.plant.direction_index(name)?],
                 None => (0..names.len()).collect(),
             };
             for idx in targets {
-                self.plant
-                    .set_fault(&names[idx], 0.0)
-                    .map_err(|e| e.to_string())?;
+                self.plant.set_fault(&names[idx], 0.0)?;
                 self.until.remove(&idx);
             }
             return Ok(self.ack(from_k, None));
@@ -204,13 +284,8 @@ impl Runner {
             })?),
             None => None,
         };
-        let idx = self
-            .plant
-            .direction_index(&name)
-            .map_err(|e| e.to_string())?;
-        self.plant
-            .set_fault(&name, delta)
-            .map_err(|e| e.to_string())?;
+        let idx = self.plant.direction_index(&name)?;
+        self.plant.set_fault(&name, delta)?;
         match until_k {
             Some(u) => self.until.insert(idx, u),
             None => self.until.remove(&idx),
@@ -219,7 +294,7 @@ impl Runner {
     }
 
     fn ack(&self, from_k: u64, until_k: Option<u64>) -> FaultAck {
-        let rho = self.plant.current().spectral_radius();
+        let rho = self.plant.spectral_radius().unwrap_or(0.0);
         let warning = (rho >= 1.0).then(|| {
             format!(
                 "the plant is now unstable (spectral radius {rho:.4}): its outputs will grow \
@@ -268,14 +343,16 @@ pub fn apply_command(
     let mut runner = Runner {
         name: config.name().to_string(),
         config: config.clone(),
-        plant: plant.clone(),
+        plant: Source::Sim(Box::new(plant.clone())),
         until: BTreeMap::new(),
         status: PlantStatus::default(),
         started: None,
         history: History::new(0, 0, 0),
     };
     let result = runner.apply(Some(payload));
-    *plant = runner.plant;
+    if let Source::Sim(p) = runner.plant {
+        *plant = *p;
+    }
     result
 }
 
@@ -307,6 +384,44 @@ pub async fn run_plants(
             ))
         })
         .collect();
+    join_all(tasks).await
+}
+
+/// Run the recorded plants `names`, each playing `data` (once or `looping`), on one
+/// session until each has published `opts.samples`, reached the end of a record played
+/// once, or `cancel` fires; their final statuses in the order of `names`.
+///
+/// # Errors
+/// Per plant, as [`run_recorded_plant`].
+pub async fn run_recorded_plants(
+    session: &Session,
+    names: &[String],
+    config: &Config,
+    data: Arc<IoData>,
+    looping: bool,
+    opts: &PlantOptions,
+    cancel: &CancellationToken,
+) -> Vec<Result<PlantStatus, ServiceError>> {
+    let tasks: Vec<_> = names
+        .iter()
+        .map(|name| {
+            tokio::spawn(run_recorded_plant(
+                session.clone(),
+                name.clone(),
+                config.clone(),
+                data.clone(),
+                looping,
+                opts.clone(),
+                cancel.clone(),
+            ))
+        })
+        .collect();
+    join_all(tasks).await
+}
+
+async fn join_all(
+    tasks: Vec<tokio::task::JoinHandle<Result<PlantStatus, ServiceError>>>,
+) -> Vec<Result<PlantStatus, ServiceError>> {
     let mut out = Vec::with_capacity(tasks.len());
     for t in tasks {
         out.push(match t.await {
@@ -333,6 +448,41 @@ pub async fn run_plant(
     name: String,
     config: Config,
     seed: u64,
+    opts: PlantOptions,
+    cancel: CancellationToken,
+) -> Result<PlantStatus, ServiceError> {
+    let plant = Source::Sim(Box::new(config.plant(seed)?));
+    run_source(session, name, config, plant, opts, cancel).await
+}
+
+/// Run one recorded plant ([`crate::recorded`]): `data`'s rows, in the plant's units,
+/// published as its samples with the same topics, queryables and token as a simulated
+/// plant, once (it returns at the end of the record) or `looping` (k skips one index at
+/// each wrap), until `opts.samples` are published or `cancel` fires. Fault commands and
+/// the config's schedule act as [`crate::recorded`] says; along a direction a record
+/// cannot apply (an A direction) they are refused with the reason.
+///
+/// # Errors
+/// [`ServiceError::Recorded`] when the record does not fit the config or the schedule
+/// names a direction it cannot apply; [`ServiceError`] for the zenoh entities.
+pub async fn run_recorded_plant(
+    session: Session,
+    name: String,
+    config: Config,
+    data: Arc<IoData>,
+    looping: bool,
+    opts: PlantOptions,
+    cancel: CancellationToken,
+) -> Result<PlantStatus, ServiceError> {
+    let plant = Source::Recorded(Box::new(RecordedPlant::new(&config, data, looping)?));
+    run_source(session, name, config, plant, opts, cancel).await
+}
+
+async fn run_source(
+    session: Session,
+    name: String,
+    config: Config,
+    plant: Source,
     opts: PlantOptions,
     cancel: CancellationToken,
 ) -> Result<PlantStatus, ServiceError> {
@@ -373,7 +523,6 @@ pub async fn run_plant(
         .declare_token(keys.plant_alive())
         .await
         .map_err(zenoh_err("declare liveliness token"))?;
-    let plant = config.plant(seed)?;
     let history = History::new(
         opts.history,
         config.model().n_inputs(),
@@ -424,9 +573,23 @@ pub async fn run_plant(
         runner.config.model().n_inputs(),
         runner.config.model().n_outputs(),
     );
+    let op = runner.config.operating_point().clone();
     let period = opts.rate_hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
     let mut ticker = period.map(tokio::time::interval);
-    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
+    // Reused on every sample: the message, the truth and the encoding buffer.
+    let mut sample = IoSample {
+        schema: Schema,
+        k: 0,
+        t: 0.0,
+        u: vec![0.0; m],
+        y: vec![0.0; l],
+    };
+    let mut truth_msg = Truth {
+        schema: Schema,
+        k: 0,
+        deltas: runner.deltas(),
+    };
+    let mut buf = Vec::new();
     loop {
         if opts.samples.is_some_and(|n| runner.status.published >= n) {
             break;
@@ -458,39 +621,46 @@ pub async fn run_plant(
                 }
             } => {
                 let k = runner.plant.k();
-                let expired: Vec<usize> = runner.until.iter().filter(|&(_, &u)| u == k).map(|(&d, _)| d).collect();
-                for d in expired {
-                    runner.until.remove(&d);
-                    let name = runner.plant.directions()[d].name.clone();
-                    // A known direction set to 0: cannot be refused.
-                    if let Err(e) = runner.plant.set_fault(&name, 0.0) {
-                        tracing::error!(plant = %runner.name, error = %e, "cannot clear an expired fault");
+                if !runner.until.is_empty() {
+                    let expired: Vec<usize> = runner.until.iter().filter(|&(_, &u)| u == k).map(|(&d, _)| d).collect();
+                    for d in expired {
+                        runner.until.remove(&d);
+                        let name = runner.plant.names().nth(d).unwrap_or_default().to_string();
+                        // A known direction set to 0: cannot be refused.
+                        if let Err(e) = runner.plant.set_fault(&name, 0.0) {
+                            tracing::error!(plant = %runner.name, error = %e, "cannot clear an expired fault");
+                        }
                     }
                 }
-                let k = runner.plant.step(&mut u, &mut y);
-                if !y.iter().all(|v| v.abs() <= DIVERGENCE_LIMIT) {
+                let Some(k) = runner.plant.step(&op, &mut sample.u, &mut sample.y) else {
+                    tracing::info!(plant = %runner.name, "the record ends: the plant stops publishing");
+                    break;
+                };
+                if !sample.y.iter().all(|v| v.abs() <= DIVERGENCE_LIMIT) {
                     // NaN fails the test too. The sample is not published: JSON has no
                     // inf or NaN, and a reader would only see the plant blow up.
                     tracing::warn!(plant = %runner.name, k, "the plant diverged: it stops publishing");
                     runner.status.diverged_at_k = Some(k);
                     break;
                 }
-                let t = period.map_or(k as f64, |p| k as f64 * p.as_secs_f64());
-                // Published in the plant's units: the model's deviations plus the
-                // configured operating point (zero unless commissioned).
-                let op = runner.config.operating_point();
-                let at = |v: &[f64], o: &[f64]| -> Vec<f64> { v.iter().zip(o).map(|(v, o)| v + o).collect() };
-                let (u, y) = (at(&u, &op.input), at(&y, &op.output));
-                let sample = IoSample { schema: Schema, k, t, u: u.clone(), y: y.clone() };
+                sample.k = k;
+                sample.t = period.map_or(k as f64, |p| k as f64 * p.as_secs_f64());
                 if opts.publish_truth {
-                    let msg = Truth { schema: Schema, k, deltas: runner.deltas() };
-                    truth.put(encode("truth", &msg)?).await
+                    truth_msg.k = k;
+                    for (name, &v) in runner.plant.names().zip(runner.plant.deltas()) {
+                        if let Some(d) = truth_msg.deltas.get_mut(name) {
+                            *d = v;
+                        }
+                    }
+                    encode_into(&mut buf, "truth", &truth_msg)?;
+                    truth.put(buf.clone()).await
                         .map_err(zenoh_err("publish truth"))?;
                 }
+                encode_into(&mut buf, "sample", &sample)?;
                 // Time-stamped, so that a diagnoser ages the sample from its publication.
-                io.put(encode("sample", &sample)?).timestamp(session.new_timestamp()).await
+                io.put(buf.clone()).timestamp(session.new_timestamp()).await
                     .map_err(zenoh_err("publish sample"))?;
-                runner.history.push(k, &u, &y);
+                runner.history.push(k, &sample.u, &sample.y);
                 runner.started.get_or_insert_with(Instant::now);
                 runner.status.published += 1;
             }
