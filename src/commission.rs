@@ -675,8 +675,8 @@ impl Commissioning {
         o += "path = \"tracked\"\n\n";
         o += "# Simulated plant for `train` (calibration) and `simulate`: Gaussian inputs of the\n";
         o += "# record's input std (a single std: the largest over inputs), output noise of the\n";
-        o += "# largest held-out residual std. Calibration is on this simulation, not on the\n";
-        o += "# record's own windows.\n";
+        o += "# largest held-out residual std. `train --calibration-data` calibrates the sequential\n";
+        o += "# rule on the record's own windows instead where the record is long enough.\n";
         let ustd = self.input_std.iter().copied().fold(0.0, f64::max);
         o += &format!("[excitation]\nkind = \"gaussian\"\nmean = 0.0\nstd = {ustd:?}\n\n");
         o += &format!("[noise]\nprocess_std = 0.0\nmeasurement_std = {noise:?}\n\n");

@@ -12,6 +12,7 @@ use serde_json::json;
 
 use markov_fdi::commission::{CommissionSettings, commission};
 use markov_fdi::data::IoData;
+use markov_fdi::training::calibrate::RECORD_SPANS;
 use markov_fdi::window::Samples;
 
 /// Arguments of `commission`.
@@ -189,11 +190,38 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
             f.name, f.meaning
         )?;
     }
+    // What `train --calibration-data` will do with this record (the same test as
+    // calibrate_sequential_on_record's).
+    let big_t = config.ident().window_len();
+    let need = 2 * (RECORD_SPANS + 2) * big_t;
+    let (calibration, why) = if c.samples >= need {
+        (
+            "record",
+            format!(
+                "the record's {} samples give each half 2T + {RECORD_SPANS}T",
+                c.samples
+            ),
+        )
+    } else {
+        (
+            "simulated",
+            format!(
+                "the record's {} samples are fewer than the {need} its own windows need at T = {big_t} \
+                 (each half 2T + {RECORD_SPANS}T)",
+                c.samples
+            ),
+        )
+    };
     writeln!(
         err,
-        "thresholds: `markov-fdi train --config {}` calibrates them on the model simulated with \
-         this noise, not on the record's own windows",
-        args.out.display()
+        "thresholds: `markov-fdi train --config {} --calibration-data {}{}` calibrates the \
+         sequential rule on the record's own windows where it is long enough, else on the model \
+         simulated with this noise: here {calibration} ({why})",
+        args.out.display(),
+        args.data.display(),
+        args.rows
+            .map(|r| format!(" --skip-rows {} --rows {r}", args.skip_rows))
+            .unwrap_or_default()
     )?;
     let summary = json!({
         "out": args.out,
@@ -210,7 +238,8 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         "orders": c.orders,
         "windows": c.windows,
         "faults": c.faults.iter().map(|f| &f.name).collect::<Vec<_>>(),
-        "calibration": "simulated",
+        "calibration": calibration,
+        "calibration_reason": why,
     });
     let mut out = std::io::stdout().lock();
     serde_json::to_writer(&mut out, &summary)?;

@@ -8,7 +8,9 @@ use anyhow::Context;
 use clap::Args;
 use serde_json::json;
 
-use markov_fdi::training::train::train_model;
+use markov_fdi::data::IoData;
+use markov_fdi::training::train::train_model_with_record;
+use markov_fdi::window::Samples;
 
 use super::progress::Progress;
 
@@ -24,6 +26,22 @@ pub struct TrainArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Healthy record (the plant's units, as the config's plant: inputs then outputs, or
+    /// --columns) whose own sliding windows calibrate the sequential rule where it is
+    /// long enough (the simulated plant otherwise; the output says which and why). Give
+    /// the commissioning part only (--skip-rows/--rows), not the data false alarms are
+    /// counted on.
+    #[arg(long)]
+    calibration_data: Option<PathBuf>,
+    /// With --calibration-data: 0-based columns, inputs first then outputs.
+    #[arg(long, requires = "calibration_data")]
+    columns: Option<String>,
+    /// With --calibration-data: data rows to skip at the start.
+    #[arg(long, default_value_t = 0, requires = "calibration_data")]
+    skip_rows: usize,
+    /// With --calibration-data: use only the first this many rows (after --skip-rows).
+    #[arg(long, requires = "calibration_data")]
+    rows: Option<usize>,
 }
 
 /// Run `train`.
@@ -38,9 +56,23 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             f.range.1
         );
     }
+    let record = match &args.calibration_data {
+        Some(path) => {
+            let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
+            let data = super::read_data(path, (m, l), args.columns.as_deref(), args.skip_rows)?;
+            Some(match args.rows {
+                Some(r) if r < data.len() => {
+                    IoData::from_values(m, l, data.values()[..r * (m + l)].to_vec())
+                        .context("--rows")?
+                }
+                _ => data,
+            })
+        }
+        None => None,
+    };
     let mut bar = Progress::new(config.training().network.max_epochs, args.quiet);
     let mut current = String::new();
-    let model = train_model(&config, |name, rec| {
+    let (model, from_record) = train_model_with_record(&config, record.as_ref(), |name, rec| {
         if name != current {
             bar.finish();
             current = name.to_string();
@@ -77,10 +109,39 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             })
         })
         .collect();
+    let (source, reason) = match &from_record {
+        Some(r) if r.calibration.is_some() => ("record", r.reason.clone()),
+        Some(r) => ("simulated", r.reason.clone()),
+        None => (
+            "simulated",
+            "no --calibration-data: healthy streams of the configured plant (its model, \
+             excitation and noise)"
+                .to_string(),
+        ),
+    };
+    let sequential = model.sequential.as_ref().map(|s| {
+        json!({
+            "threshold": s.threshold,
+            "base_level": s.base_level,
+            "mean_samples_between_false_alarms": s.mean_samples_between_false_alarms,
+            "samples": s.samples,
+            "episodes": s.episodes,
+            "method": s.method,
+        })
+    });
+    eprintln!("sequential calibration: {source} ({reason})");
+    if let Some(s) = &model.sequential {
+        eprintln!(
+            "  threshold {:.3}, base level {:.3}, {} samples, {} episodes, {}",
+            s.threshold, s.base_level, s.samples, s.episodes, s.method
+        );
+    }
     let summary = json!({
         "out": args.out,
         "directions": directions,
         "thresholds": model.thresholds,
+        "sequential": sequential,
+        "calibration": {"source": source, "reason": reason},
     });
     let mut out = std::io::stdout().lock();
     serde_json::to_writer(&mut out, &summary)?;

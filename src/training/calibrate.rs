@@ -13,6 +13,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::config::Config;
+use crate::data::IoData;
 use crate::error::IdentError;
 use crate::estimator::detect::{Thresholds, residue_norm};
 use crate::estimator::features::features_into;
@@ -26,6 +27,7 @@ use crate::ident::{IdentPath, SlidingIdentifier};
 use crate::model::{Markov, MarkovScratch};
 use crate::residue::Residue;
 use crate::training::sbt::window_seed;
+use crate::window::Samples;
 
 /// Lowest consistency threshold on the batch path: noise-free healthy windows sit near
 /// 1e-16 there.
@@ -276,6 +278,19 @@ pub fn calibrate_sequential(config: &Config) -> Result<SequentialCalibration, Id
     });
     let streams = streams.into_iter().collect::<Result<Vec<_>, _>>()?;
     let (fit_half, test_half) = streams.split_at(STREAMS / 2);
+    Ok(from_streams(config, fit_half, test_half, ""))
+}
+
+/// The sequential calibration from healthy streams: `fit_half` fits μ, the direction
+/// weights and the tail maps, `test_half` runs the detector and extrapolates κ;
+/// `source` prefixes the method (empty for simulated streams).
+fn from_streams(
+    config: &Config,
+    fit_half: &[StreamStats],
+    test_half: &[StreamStats],
+    source: &str,
+) -> SequentialCalibration {
+    let det = config.detection();
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let count = config.markov() * m * l;
     let nominal = config.model().markov(config.markov());
@@ -355,7 +370,130 @@ pub fn calibrate_sequential(config: &Config) -> Result<SequentialCalibration, Id
     } else {
         "too few episodes: above every healthy score".into()
     };
-    Ok(cal)
+    cal.method.insert_str(0, source);
+    cal
+}
+
+/// Fewest window lengths T each half of a record must span, after its burn-in of 2T
+/// samples, for [`calibrate_sequential_on_record`]: windows T apart share no sample, so
+/// each half then holds at least this many nearly independent windows.
+pub const RECORD_SPANS: usize = 10;
+
+/// The outcome of [`calibrate_sequential_on_record`].
+#[derive(Debug, Clone)]
+pub struct RecordCalibration {
+    /// The calibration from the record's own windows, or `None` when the record is too
+    /// short (then the simulated one is used).
+    pub calibration: Option<SequentialCalibration>,
+    /// Why it was used or not, for the output.
+    pub reason: String,
+    /// Healthy windows scored (both halves).
+    pub windows: usize,
+}
+
+/// The statistics of every window of `data`'s rows `rows` (the operating point taken
+/// off as the estimator does), after a burn-in of 2T samples.
+fn record_stream(
+    config: &Config,
+    data: &IoData,
+    rows: std::ops::Range<usize>,
+) -> Result<StreamStats, IdentError> {
+    let mut identifier = SlidingIdentifier::new(config.ident().clone())?;
+    let (m, l, k) = (
+        config.model().n_inputs(),
+        config.model().n_outputs(),
+        config.markov(),
+    );
+    let nominal = config.model().markov(k);
+    let mut markov = Markov::new(l, m, k);
+    let mut scratch = MarkovScratch::default();
+    let mut residue = Residue::new(l, m, k);
+    let burn_in = 2 * identifier.window_len();
+    let op = config.operating_point();
+    let mut out = StreamStats {
+        consistency: Vec::new(),
+        residue: Vec::new(),
+    };
+    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
+    let mut flat = Vec::with_capacity(k * l * m);
+    for (t, row) in rows.enumerate() {
+        let sample = data.sample(row);
+        for ((v, s), o) in u.iter_mut().zip(&sample[..m]).zip(&op.input) {
+            *v = s - o;
+        }
+        for ((v, s), o) in y.iter_mut().zip(&sample[m..]).zip(&op.output) {
+            *v = s - o;
+        }
+        identifier.push(&u, &y)?;
+        if !identifier.is_full() {
+            continue;
+        }
+        let id = identifier.identify()?;
+        if t < burn_in {
+            continue;
+        }
+        out.consistency.push(id.report.consistency);
+        id.model.markov_into(&mut markov, &mut scratch);
+        residue.compute_into(&nominal, &markov);
+        residue.flatten_into(&mut flat);
+        out.residue.extend_from_slice(&flat);
+    }
+    Ok(out)
+}
+
+/// Calibrate the sequential rule on a healthy record's own sliding windows (in the
+/// plant's units; the config's operating point is taken off): its first half, a stream
+/// identified as the service does, fits μ, the direction weights and the tail maps; its
+/// second half runs the detector and gives κ, by the method of
+/// [`calibrate_sequential`]. A real plant is not its model plus white noise: its model
+/// error, coloured noise and drift are in these windows and not in the simulated ones.
+///
+/// Used only when each half spans [`RECORD_SPANS`] window lengths after its burn-in;
+/// otherwise `calibration` is `None` and `reason` says how long the record would have to
+/// be. Give it the commissioning data only: false alarms must be counted on other
+/// samples than the ones that set κ.
+///
+/// # Errors
+/// [`IdentError`] of a window of the record (or of its shape).
+pub fn calibrate_sequential_on_record(
+    config: &Config,
+    data: &IoData,
+) -> Result<RecordCalibration, IdentError> {
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
+    if data.n_inputs() != m || data.n_outputs() != l {
+        return Err(IdentError::Settings(format!(
+            "the calibration record has {} inputs and {} outputs, the plant {m} and {l}",
+            data.n_inputs(),
+            data.n_outputs()
+        )));
+    }
+    let big_t = config.ident().window_len();
+    let half = data.len() / 2;
+    let need = (RECORD_SPANS + 2) * big_t;
+    if half < need {
+        return Ok(RecordCalibration {
+            calibration: None,
+            reason: format!(
+                "the record's {} samples are too few for its own windows: each half must span                  2T + {RECORD_SPANS}T = {need} samples at T = {big_t} (burn-in and {RECORD_SPANS}                  independent windows), so at least {} samples; the simulated calibration is used",
+                data.len(),
+                2 * need
+            ),
+            windows: 0,
+        });
+    }
+    let fit = record_stream(config, data, 0..half)?;
+    let test = record_stream(config, data, half..data.len())?;
+    let windows = fit.consistency.len() + test.consistency.len();
+    let cal = from_streams(config, &[fit], &[test], "record windows: ");
+    Ok(RecordCalibration {
+        reason: format!(
+            "{windows} healthy windows of the record's {} samples ({:.1} window lengths per half)",
+            data.len(),
+            (half - 2 * big_t) as f64 / big_t as f64
+        ),
+        calibration: Some(cal),
+        windows,
+    })
 }
 
 /// Seed offset of the isolation calibration windows (apart from the healthy ones).
@@ -469,6 +607,7 @@ pub fn calibrate_isolation(config: &Config) -> Result<Option<IsolationCalibratio
 mod tests {
     use super::*;
     use crate::config::Detection;
+    use crate::estimator::sequential::{Detector, Step};
     use crate::ident::IdentSettings;
 
     #[test]
@@ -513,5 +652,75 @@ mod tests {
         assert_eq!(t.path, IdentPath::Tracked);
         assert_eq!(t.consistency, TRACKED_CONSISTENCY_FLOOR);
         assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
+    }
+
+    /// The paper plant with white output noise of std 0.02 and ARL₀ = 2000 samples.
+    fn noisy_paper() -> Config {
+        let text = crate::config::PAPER_TOML
+            .replace("measurement_std = 0.0", "measurement_std = 0.02")
+            .replace(
+                "mean_samples_between_false_alarms = 1e6",
+                "mean_samples_between_false_alarms = 2e3",
+            );
+        Config::from_toml(&text).unwrap()
+    }
+
+    fn run(config: &Config, seed: u64, samples: usize) -> IoData {
+        let mut plant = config.unscheduled_plant(seed).unwrap();
+        IoData::from_values(1, 1, plant.run(samples)).unwrap()
+    }
+
+    #[test]
+    fn a_long_record_calibrates_on_its_own_windows_and_a_short_one_falls_back() {
+        let config = noisy_paper();
+        let short = run(&config, 1, 500);
+        let r = calibrate_sequential_on_record(&config, &short).unwrap();
+        assert!(r.calibration.is_none());
+        assert!(
+            r.reason.contains("too few") && r.reason.contains("552"),
+            "{}",
+            r.reason
+        );
+        let record = run(&config, 2, 8000);
+        let r = calibrate_sequential_on_record(&config, &record).unwrap();
+        let cal = r.calibration.expect("8000 samples are enough at T = 23");
+        assert!(cal.method.starts_with("record windows"), "{}", cal.method);
+        assert!(cal.threshold.is_finite() && cal.threshold > cal.base_level);
+        // Raises on 40000 fresh healthy samples, scored as the estimator scores them:
+        // 20 expected at ARL₀ = 2000; the bound allows the extrapolation from 4000
+        // windows to err by a factor 2 (and 5 more for the count's own scatter).
+        let fresh = run(&config, 3, 40_000);
+        let stream = record_stream(&config, &fresh, 0..fresh.len()).unwrap();
+        let count = config.markov();
+        let mut det = Detector::with_clear_reference(cal.threshold, cal.threshold);
+        let raises = stream
+            .consistency
+            .iter()
+            .zip(stream.residue.chunks_exact(count))
+            .filter(|(c, r)| det.step(cal.score(**c, r.iter().copied())) == Step::Raise)
+            .count();
+        assert!(
+            raises <= 45,
+            "{raises} raises, 20 expected ({})",
+            cal.method
+        );
+        // The record's offsets are taken off: the same record 5 above its operating
+        // point, with the offset configured, calibrates alike.
+        let shifted: Vec<f64> = record.values().iter().map(|v| v + 5.0).collect();
+        let shifted = IoData::from_values(1, 1, shifted).unwrap();
+        let text = crate::config::PAPER_TOML
+            .replace("measurement_std = 0.0", "measurement_std = 0.02")
+            .replace(
+                "mean_samples_between_false_alarms = 1e6",
+                "mean_samples_between_false_alarms = 2e3",
+            )
+            .replace(
+                "d = [[0.0]]",
+                "d = [[0.0]]\ninput_offset = [5.0]\noutput_offset = [5.0]",
+            );
+        let offset = Config::from_toml(&text).unwrap();
+        let again = calibrate_sequential_on_record(&offset, &shifted).unwrap();
+        let again = again.calibration.unwrap();
+        assert!((again.threshold - cal.threshold).abs() < 1e-3 * cal.threshold);
     }
 }

@@ -4,13 +4,17 @@
 //! the model file.
 
 use crate::config::{Config, FaultSpec, Training};
+use crate::data::IoData;
 use crate::error::IdentError;
 use crate::estimator::model_file::{
     DirectionModel, FaultModel, FeatureSpec, HeldOut, IdentRecord, MODEL_FORMAT, MODEL_VERSION,
 };
 use crate::model::matrix_to_rows;
 use crate::nn::{self, EpochRecord, Mlp, NnError, TrainReport};
-use crate::training::calibrate::{calibrate, calibrate_isolation, calibrate_sequential};
+use crate::training::calibrate::{
+    RecordCalibration, calibrate, calibrate_isolation, calibrate_sequential,
+    calibrate_sequential_on_record,
+};
 use crate::training::sbt::{Simulator, grid, midpoints};
 
 /// A trained network and how it came about.
@@ -163,8 +167,25 @@ pub enum ModelBuildError {
 /// [`ModelBuildError`].
 pub fn train_model(
     config: &Config,
-    mut on_epoch: impl FnMut(&str, &EpochRecord),
+    on_epoch: impl FnMut(&str, &EpochRecord),
 ) -> Result<FaultModel, ModelBuildError> {
+    Ok(train_model_with_record(config, None, on_epoch)?.0)
+}
+
+/// [`train_model`], with the sequential rule calibrated on the healthy `record`'s own
+/// windows where it is long enough
+/// ([`crate::training::calibrate::calibrate_sequential_on_record`]; the simulated
+/// calibration otherwise, and always for the per-window thresholds and the isolation
+/// level, which need faults or independent windows a record does not have). Returns the
+/// record's outcome (why it was used or not) beside the model.
+///
+/// # Errors
+/// [`ModelBuildError`].
+pub fn train_model_with_record(
+    config: &Config,
+    record: Option<&IoData>,
+    mut on_epoch: impl FnMut(&str, &EpochRecord),
+) -> Result<(FaultModel, Option<RecordCalibration>), ModelBuildError> {
     let mut sim = Simulator::from_config(config)?;
     let mut directions = Vec::with_capacity(config.faults().len());
     for spec in config.faults() {
@@ -184,10 +205,16 @@ pub fn train_model(
         });
     }
     let thresholds = calibrate(config)?;
-    let sequential = Some(calibrate_sequential(config)?);
+    let from_record = record
+        .map(|data| calibrate_sequential_on_record(config, data))
+        .transpose()?;
+    let sequential = match from_record.as_ref().and_then(|r| r.calibration.clone()) {
+        Some(cal) => Some(cal),
+        None => Some(calibrate_sequential(config)?),
+    };
     let isolation = calibrate_isolation(config)?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
-    Ok(FaultModel {
+    let model = FaultModel {
         format: MODEL_FORMAT.to_string(),
         version: MODEL_VERSION,
         created_by: format!("markov-fdi {}", env!("CARGO_PKG_VERSION")),
@@ -209,5 +236,6 @@ pub fn train_model(
         thresholds,
         sequential,
         isolation,
-    })
+    };
+    Ok((model, from_record))
 }
