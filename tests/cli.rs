@@ -659,3 +659,390 @@ fn commission_refuses_unusable_records_with_a_reason() {
     );
     assert!(!out.exists(), "no config written");
 }
+
+// ---------------------------------------------------------------------------------------
+// Recorded plants on zenoh (`plant --data`), loopback only.
+
+/// How long any wait on a process or a message may take before the test fails.
+const PATIENCE: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// A child process killed when dropped (a failing test leaves nothing running).
+struct Proc(std::process::Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn(args: &[&str]) -> Proc {
+    Proc(
+        bin()
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("binary starts"),
+    )
+}
+
+/// The exit status and stderr of `p` (bounded by PATIENCE).
+fn wait_exit(p: &mut Proc) -> (bool, String) {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(status) = p.0.try_wait().unwrap() {
+            let mut err = String::new();
+            if let Some(mut e) = p.0.stderr.take() {
+                use std::io::Read;
+                let _ = e.read_to_string(&mut err);
+            }
+            return (status.success(), err);
+        }
+        assert!(start.elapsed() < PATIENCE, "process did not exit");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// SIGTERM, then the exit status and stderr.
+fn terminate(mut p: Proc) -> (bool, String) {
+    let pid = p.0.id().to_string();
+    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    wait_exit(&mut p)
+}
+
+fn session_options(
+    mode: &str,
+    connect: Option<&str>,
+    listen: Option<&str>,
+) -> markov_fdi::service::session::SessionOptions {
+    markov_fdi::service::session::SessionOptions {
+        mode: Some(mode.into()),
+        connect: connect.into_iter().map(String::from).collect(),
+        listen: listen.into_iter().map(String::from).collect(),
+        ..Default::default()
+    }
+}
+
+type Fifo = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// A subscriber whose queue holds a whole record's messages (the test reads them after
+/// the plant has finished).
+async fn subscribe(s: &zenoh::Session, key: &str) -> Fifo {
+    s.declare_subscriber(key.to_string())
+        .with(zenoh::handlers::FifoChannel::new(20_000))
+        .await
+        .unwrap()
+}
+
+/// What the diagnoser published for one recorded run.
+struct Run {
+    estimates: Vec<Estimate>,
+    /// (k, event) of every alarm message.
+    alarms: Vec<(u64, String)>,
+    plant_stderr: String,
+}
+
+impl Run {
+    fn raises(&self) -> Vec<u64> {
+        self.alarms
+            .iter()
+            .filter(|(_, e)| e == "raise")
+            .map(|(k, _)| *k)
+            .collect()
+    }
+}
+
+/// Play `data` (from row `skip`, `rows` rows) as plant `name` of `config` into the
+/// diagnoser on `endpoint`, and collect its estimates (up to k = rows − 1) and alarms.
+async fn play(
+    s: &zenoh::Session,
+    endpoint: &str,
+    (config, name): (&str, &str),
+    (data, skip, rows): (&str, usize, u64),
+) -> Run {
+    let est = subscribe(s, &format!("fdi/{name}/estimate")).await;
+    let alarm = subscribe(s, &format!("fdi/{name}/alarm")).await;
+    let mut plant = spawn(&[
+        "plant",
+        "--config",
+        config,
+        "--name",
+        name,
+        "--data",
+        data,
+        "--skip-rows",
+        &skip.to_string(),
+        "--rate-hz",
+        "2000",
+        "--mode",
+        "client",
+        "--connect",
+        endpoint,
+    ]);
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let mut estimates = Vec::new();
+    while estimates.last().is_none_or(|e: &Estimate| e.k + 1 < rows) {
+        let sample = tokio::time::timeout_at(deadline, est.recv_async())
+            .await
+            .expect("estimates stopped arriving")
+            .unwrap();
+        estimates.extend(
+            markov_fdi::service::client::parse_estimates(&sample.payload().to_bytes()).unwrap(),
+        );
+    }
+    let (ok, plant_stderr) = wait_exit(&mut plant);
+    assert!(ok, "plant: {plant_stderr}");
+    // The alarm of the last estimate was published before it: all are queued by now.
+    let mut alarms = Vec::new();
+    while let Ok(Some(a)) = alarm.try_recv() {
+        let v: Value = serde_json::from_slice(&a.payload().to_bytes()).unwrap();
+        alarms.push((
+            v["k"].as_u64().unwrap(),
+            v["event"].as_str().unwrap().to_string(),
+        ));
+    }
+    Run {
+        estimates,
+        alarms,
+        plant_stderr,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commissioned_dryer_replayed_through_zenoh_with_plant_data() {
+    let Some(shared) = common::shared_dir() else {
+        eprintln!("skipped: ../shared/data/daisy not present (the test reads dryer.dat in place)");
+        return;
+    };
+    let dryer = shared.join("data/daisy/dryer.dat");
+    let dryer = dryer.to_str().unwrap();
+    let (config, model) = (tmp("zdryer.toml"), tmp("zdryer.json"));
+    let (config, model) = (config.to_str().unwrap(), model.to_str().unwrap());
+    // Commission and calibrate on rows 1..500 only; rows 501..1000 are the test.
+    let c = ok_json(&[
+        "commission",
+        "--data",
+        dryer,
+        "--inputs",
+        "1",
+        "--outputs",
+        "1",
+        "--rows",
+        "500",
+        "--rate-hz",
+        "12.5",
+        "--name",
+        "dryer",
+        "--out",
+        config,
+    ]);
+    let t = ok_json(&[
+        "train",
+        "--config",
+        config,
+        "--out",
+        model,
+        "--quiet",
+        "--calibration-data",
+        dryer,
+        "--rows",
+        "500",
+    ]);
+    // 500 samples cannot calibrate on their own windows at T = 161 (each half would need
+    // 2T + 10T): the output says so and the simulated calibration is used.
+    assert_eq!(t["calibration"]["source"], "simulated", "{t}");
+    assert!(
+        t["calibration"]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("too few"),
+        "{t}"
+    );
+    assert_eq!(c["calibration"], "simulated");
+    let arl0 = t["sequential"]["mean_samples_between_false_alarms"]
+        .as_f64()
+        .unwrap();
+    // The same record with the 10 % sensor gain from its middle (k = 250 of the second
+    // half), scheduled in the plant's config: the recorded plant scales y about the
+    // operating point on the way out.
+    let faulty = tmp("zdryer_fault.toml");
+    std::fs::write(
+        &faulty,
+        std::fs::read_to_string(config).unwrap()
+            + "\n[[schedule]]\nfault = \"gain\"\nstart = 250\ndelta = 0.1\n",
+    )
+    .unwrap();
+    let port = common::free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let diag = spawn(&[
+        "diagnose",
+        "--config",
+        config,
+        "--model",
+        model,
+        "--listen",
+        &endpoint,
+        "--latency-budget-ms",
+        "0",
+    ]);
+    let s = zenoh::open(common::giving_up_config(
+        &session_options("client", Some(&endpoint), None),
+        10_000,
+    ))
+    .await
+    .unwrap();
+    common::wait_alive(&s, "fdi/_diagnoser/diagnoser/alive", PATIENCE).await;
+    let healthy = play(&s, &endpoint, (config, "dryer"), (dryer, 500, 500)).await;
+    let fault = play(
+        &s,
+        &endpoint,
+        (faulty.to_str().unwrap(), "dryer-fault"),
+        (dryer, 500, 500),
+    )
+    .await;
+    let _ = s.close().await;
+    let (ok, err) = terminate(diag);
+    assert!(ok, "diagnoser: {err}");
+    for run in [&healthy, &fault] {
+        let ks: Vec<u64> = run.estimates.iter().map(|e| e.k).collect();
+        assert_eq!(ks, (0..500).collect::<Vec<_>>(), "every sample, in order");
+        assert!(
+            run.plant_stderr.contains("500 rows played once"),
+            "{}",
+            run.plant_stderr
+        );
+    }
+    let last = fault.estimates.last().unwrap();
+    let delta = last.delta_model.unwrap();
+    let raised = fault.raises();
+    let delay = raised.first().map(|k| k.saturating_sub(250));
+    eprintln!(
+        "| file | order | VAF % | noise std | T | calibration | false alarms (500, {:.2} expected) | raises after the fault | delay | delta_hat vs truth |",
+        500.0 / arl0
+    );
+    eprintln!(
+        "| dryer.dat 1..500 -> plant --data 501..1000 | {} | {:.1} | {:.3} | {} | {} | {} | {} | {} | {delta:.3} vs 0.1 |",
+        c["n"],
+        c["vaf_percent"][0].as_f64().unwrap(),
+        c["noise_std"][0].as_f64().unwrap(),
+        c["window_samples"],
+        t["calibration"]["source"].as_str().unwrap(),
+        healthy.raises().len(),
+        raised.len(),
+        delay.map_or("missed".into(), |d| format!("{d} samples")),
+    );
+    // 0.05 false alarms expected in 500 samples at ARL0 = 1e4: a Poisson count of
+    // mean 0.05 exceeds 1 with probability 1e-3, so the bound is 1.
+    assert!(
+        healthy.raises().len() <= 1,
+        "false alarms at {:?}",
+        healthy.raises()
+    );
+    assert!(
+        !raised.is_empty(),
+        "the fault is detected: {:?}",
+        fault.alarms
+    );
+    assert!(
+        raised.iter().all(|&k| k >= 250),
+        "no raise before the fault: {raised:?}"
+    );
+    // The fault stays on to the end: one episode, one alarm (clear_reference = "base";
+    // the same data raised 4 times with clear_reference = "threshold").
+    assert_eq!(
+        raised.len(),
+        1,
+        "one raise per fault episode: {:?}",
+        fault.alarms
+    );
+    // SISO: the one direction (a sensor and an actuator gain are the same h_k change).
+    assert_eq!(last.direction.as_deref(), Some("gain"));
+    // The last window (T = 161 < 250) holds post-fault data only; 0.05 is two standard
+    // errors of one window's delta_model at this noise (about 0.025 there).
+    assert!((delta - 0.1).abs() < 0.05, "delta_hat {delta}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
+    // A record of the paper plant: 40 rows, played in a loop.
+    let data = simulate(40, PAPER);
+    let rows: Vec<Vec<f64>> = std::fs::read_to_string(&data)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+        .filter_map(|l| {
+            l.split_whitespace()
+                .map(|v| v.parse::<f64>().ok())
+                .collect::<Option<Vec<f64>>>()
+        })
+        .collect();
+    assert_eq!(rows.len(), 40);
+    let port = common::free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let s = zenoh::open(
+        markov_fdi::service::session::zenoh_config(&session_options("peer", None, Some(&endpoint)))
+            .unwrap(),
+    )
+    .await
+    .unwrap();
+    let io = subscribe(&s, "fdi/rec/io").await;
+    let mut plant = spawn(&[
+        "plant",
+        "--config",
+        PAPER,
+        "--name",
+        "rec",
+        "--data",
+        data.to_str().unwrap(),
+        "--loop",
+        "--samples",
+        "100",
+        "--rate-hz",
+        "200",
+        "--connect",
+        &endpoint,
+    ]);
+    common::wait_alive(&s, "fdi/rec/alive/plant", PATIENCE).await;
+    let client = markov_fdi::service::client::Client::new(s.clone(), "fdi").unwrap();
+    let refused = client
+        .inject_raw(
+            "rec",
+            br#"{"direction": "a_row1", "delta": 0.1}"#.to_vec(),
+            std::time::Duration::from_secs(10),
+        )
+        .await;
+    match refused {
+        Err(markov_fdi::service::client::QueryError::Refused { reason, .. }) => assert!(
+            reason.contains("cannot be applied to a recorded plant") && reason.contains("dynamics"),
+            "{reason}"
+        ),
+        other => panic!("an A direction must be refused: {other:?}"),
+    }
+    let (ok, err) = wait_exit(&mut plant);
+    assert!(ok, "{err}");
+    let status: Value = serde_json::from_str(err.lines().last().unwrap()).unwrap();
+    assert_eq!(status["published"], 100);
+    assert_eq!(status["commands_rejected"], 1);
+    assert_eq!(status["deltas"]["a_row1"], 0.0, "unchanged");
+    let mut got = Vec::new();
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    while got.len() < 100 {
+        let sample = tokio::time::timeout_at(deadline, io.recv_async())
+            .await
+            .expect("samples stopped arriving")
+            .unwrap();
+        let v: markov_fdi::message::IoSample =
+            serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+        got.push(v);
+    }
+    assert_eq!(got.len(), 100, "every sample published");
+    for (i, v) in got.iter().enumerate() {
+        // Row r of pass p is k = p·41 + r: one index skipped at each wrap.
+        let (p, r) = (i / 40, i % 40);
+        assert_eq!(v.k, (p * 41 + r) as u64);
+        // Published as recorded, bit for bit (no fault in force).
+        assert_eq!((v.u[0], v.y[0]), (rows[r][0], rows[r][1]), "k {}", v.k);
+    }
+    let _ = s.close().await;
+}
