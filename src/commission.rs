@@ -227,6 +227,9 @@ pub struct Commissioning {
     pub resolves_target: bool,
     /// Fault directions.
     pub faults: Vec<ProposedFault>,
+    /// Proposed directions left out, with the smallest gain change the best window
+    /// resolves along each (beyond the δ range).
+    pub dropped: Vec<(String, f64)>,
 }
 
 /// Default block rows for order n: 2n (the paper's i = 4 for n = 2), at least n + 2.
@@ -423,12 +426,41 @@ pub fn commission(
             (e.iter().map(|v| (v - mu).powi(2)).sum::<f64>() / e.len() as f64).sqrt()
         })
         .collect();
-    let faults = propose_faults(&model);
-    let sensitivity = faults
+    let proposed = propose_faults(&model);
+    let sensitivities: Vec<f64> = proposed
         .iter()
         .map(|f| direction_sensitivity(&model, f))
+        .collect();
+    // Unit sensitivity first: resolvable_delta is then 3·RMS, divided per direction below.
+    let mut windows = window_options(&data, ident_len, &model, block_rows, n, 1.0)?;
+    let widest = lo.abs().max(hi);
+    // A direction no window resolves inside the δ range cannot be monitored: it is left
+    // out (and reported); the plant is refused only when no direction is left.
+    let best_rms = windows
+        .iter()
+        .map(|w| w.residue_rms)
         .fold(f64::INFINITY, f64::min);
-    let windows = window_options(&data, ident_len, &model, block_rows, n, sensitivity)?;
+    let (mut faults, mut dropped) = (Vec::new(), Vec::new());
+    for (f, &sens) in proposed.into_iter().zip(&sensitivities) {
+        let resolvable = 3.0 * best_rms / sens;
+        if resolvable <= widest {
+            faults.push(f);
+        } else {
+            dropped.push((f.name, resolvable));
+        }
+    }
+    let sensitivity = if faults.is_empty() {
+        // Refused below: report the most sensitive direction's figure.
+        sensitivities.iter().copied().fold(0.0, f64::max)
+    } else {
+        faults
+            .iter()
+            .map(|f| direction_sensitivity(&model, f))
+            .fold(f64::INFINITY, f64::min)
+    };
+    for w in &mut windows {
+        w.resolvable_delta = 3.0 * w.residue_rms / sensitivity;
+    }
     let chosen = windows
         .iter()
         .find(|w| w.resolvable_delta <= s.target_delta)
@@ -442,7 +474,6 @@ pub fn commission(
             need: 2 * (COLUMN_CANDIDATES[0] + 2 * block_rows),
             why: format!("identification samples for two windows at i = {block_rows}"),
         })?;
-    let widest = lo.abs().max(hi);
     if chosen.resolvable_delta > widest {
         return Err(CommissionError::NotMonitorable {
             columns: chosen.columns,
@@ -466,6 +497,7 @@ pub fn commission(
         resolves_target: chosen.resolvable_delta <= s.target_delta,
         windows,
         faults,
+        dropped,
         model,
     })
 }
@@ -642,6 +674,11 @@ impl Commissioning {
         o += &format!("output_offset = {}\n\n", fmt_row(&self.output_mean));
         o += "# Fault directions: delta adds delta * e to the target matrix. e = a column of B\n";
         o += "# (or a row of C) of the nominal model, so B's column (C's row) is scaled by 1 + delta.\n";
+        for (name, r) in &self.dropped {
+            o += &format!(
+                "# {name} left out: the best window resolves only gain changes of {r:.3} along it\n"
+            );
+        }
         for f in &self.faults {
             o += &format!(
                 "[[fault]]\n# {}\nname = {:?}\ntarget = {:?}\n",

@@ -183,6 +183,13 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
             s.target_delta
         )?;
     }
+    for (name, r) in &c.dropped {
+        writeln!(
+            err,
+            "fault {name} left out: the best window resolves only gain changes of {r:.3} along it, \
+             beyond the delta range"
+        )?;
+    }
     for f in &c.faults {
         writeln!(
             err,
@@ -238,6 +245,7 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         "orders": c.orders,
         "windows": c.windows,
         "faults": c.faults.iter().map(|f| &f.name).collect::<Vec<_>>(),
+        "dropped_faults": c.dropped.iter().map(|(n, r)| json!({"name": n, "resolvable_delta": r})).collect::<Vec<_>>(),
         "calibration": calibration,
         "calibration_reason": why,
     });
