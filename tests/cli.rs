@@ -1046,3 +1046,84 @@ async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
     }
     let _ = s.close().await;
 }
+
+#[test]
+fn mimo_records_are_commissioned_with_the_directions_they_resolve_or_refused() {
+    let Some(shared) = common::shared_dir() else {
+        eprintln!(
+            "skipped: ../shared/data/daisy not present (the test reads the records in place)"
+        );
+        return;
+    };
+    let daisy = shared.join("data/daisy");
+    // thermic_res_wall.dat: 2 inputs (inner, outer temperature), 1 output (heat flux);
+    // the first half (840 rows) commissions.
+    let wall = daisy.join("thermic_res_wall.dat");
+    let out = tmp("wall.toml");
+    let c = ok_json(&[
+        "commission",
+        "--data",
+        wall.to_str().unwrap(),
+        "--inputs",
+        "2",
+        "--outputs",
+        "1",
+        "--rows",
+        "840",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let names: Vec<&str> = c["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(names.contains(&"sensor_y1"), "{c}");
+    let cfg =
+        markov_fdi::config::Config::from_toml(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(
+        cfg.faults().len(),
+        names.len(),
+        "the config has the kept directions"
+    );
+    // Every left-out direction is one no window resolves inside the delta range.
+    for d in c["dropped_faults"].as_array().unwrap() {
+        assert!(d["resolvable_delta"].as_f64().unwrap() > 0.5, "{d}");
+        assert!(!names.contains(&d["name"].as_str().unwrap()));
+    }
+    let chosen = c["windows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|w| w["columns"] == c["columns"])
+        .unwrap();
+    eprintln!(
+        "thermic_res_wall.dat 1..840: n {}, VAF {:.1} %, noise {:.3}, T {}, kept {names:?}, dropped {}, resolvable delta {:.3}",
+        c["n"],
+        c["vaf_percent"][0].as_f64().unwrap(),
+        c["noise_std"][0].as_f64().unwrap(),
+        c["window_samples"],
+        c["dropped_faults"],
+        chosen["resolvable_delta"].as_f64().unwrap()
+    );
+    // CD_player_arm.dat (2x2, first 1024 rows): no direction resolves a gain change
+    // inside [-0.5, 0.5], and nothing is written.
+    let cd = daisy.join("CD_player_arm.dat");
+    let out = tmp("cd.toml");
+    let e = err_text(&[
+        "commission",
+        "--data",
+        cd.to_str().unwrap(),
+        "--inputs",
+        "2",
+        "--outputs",
+        "2",
+        "--rows",
+        "1024",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(e.contains("not monitorable"), "{e}");
+    assert!(!out.exists());
+}
