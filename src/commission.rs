@@ -17,10 +17,12 @@
 //!    identified as the service would and the spread of their Markov parameters around
 //!    the nominal ones is turned into the smallest gain change one window resolves
 //!    (3 spreads over the sensitivity ‖∂h/∂δ‖); the smallest j that resolves
-//!    `target_delta` is chosen, the table printed.
+//!    `target_delta` is chosen, the table printed. A direction that even the best window
+//!    cannot resolve inside the δ range is left out (and reported in
+//!    [`Commissioning::dropped`]); the record is refused when none is left.
 //!
 //! Refused, with the reason: too few samples, inputs that do not excite the plant, no
-//! stable model, no order that explains the held-out data.
+//! stable model, no order that explains the held-out data, no direction a window resolves.
 
 use nalgebra::DMatrix;
 

@@ -42,7 +42,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the per-sample diagnosis over a recorded file (one Estimate JSON per sample).
     Replay(replay::ReplayArgs),
-    /// Run simulated plants that publish samples on zenoh and take fault commands.
+    /// Run simulated plants (or, with --data, a recorded file) that publish samples on zenoh
+    /// and take fault commands.
     Plant(net::PlantArgs),
     /// Run the diagnosis service: estimates and alarms for every plant on zenoh.
     Diagnose(net::DiagnoseArgs),
