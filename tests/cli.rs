@@ -5,6 +5,7 @@ mod common;
 
 use common::{paper_toml, schedule};
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
@@ -987,6 +988,20 @@ async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
     .await
     .unwrap();
     let io = subscribe(&s, "fdi/rec/io").await;
+    // A diagnoser of the paper plant on the same session: the wraps reset its window.
+    let est = subscribe(&s, "fdi/rec/estimate").await;
+    let cancel = tokio_util::sync::CancellationToken::new();
+    let diag = tokio::spawn(markov_fdi::service::diagnoser::run_diagnoser(
+        s.clone(),
+        std::sync::Arc::new(markov_fdi::config::Config::paper()),
+        std::sync::Arc::new(common::paper_model().clone()),
+        markov_fdi::service::diagnoser::DiagnoserOptions {
+            latency_budget: None,
+            ..Default::default()
+        },
+        cancel.clone(),
+    ));
+    common::wait_alive(&s, "fdi/_diagnoser/diagnoser/alive", PATIENCE).await;
     let mut plant = spawn(&[
         "plant",
         "--config",
@@ -1044,6 +1059,36 @@ async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
         // Published as recorded, bit for bit (no fault in force).
         assert_eq!((v.u[0], v.y[0]), (rows[r][0], rows[r][1]), "k {}", v.k);
     }
+    let last = got.last().unwrap().k;
+    let mut estimates = BTreeMap::new();
+    while !estimates.contains_key(&last) {
+        let sample = tokio::time::timeout_at(deadline, est.recv_async())
+            .await
+            .expect("estimates stopped arriving")
+            .unwrap();
+        for e in markov_fdi::service::client::parse_estimates(&sample.payload().to_bytes()).unwrap()
+        {
+            estimates.insert(e.k, e);
+        }
+    }
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    // T = 23: a full window from k = 22 in the first pass; at each wrap (k = 41, 82) the
+    // gap resets it, stated, and it is full again 22 samples later (k = 63).
+    assert_eq!(estimates.len(), 100, "one estimate per sample");
+    assert!(estimates[&22].state.is_some() && estimates[&39].state.is_some());
+    for wrap in [41, 82] {
+        let e = &estimates[&wrap];
+        assert_eq!(
+            e.reset,
+            Some(markov_fdi::message::WindowReset::Gap),
+            "{e:?}"
+        );
+        assert!(e.state.is_none(), "the window restarts at the wrap: {e:?}");
+    }
+    assert!(estimates[&62].state.is_none() && estimates[&63].state.is_some());
+    // The third pass (k = 82..=101) holds 20 < T samples: its window never fills.
+    assert!(estimates.range(82..).all(|(_, e)| e.state.is_none()));
     let _ = s.close().await;
 }
 
