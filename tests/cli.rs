@@ -1172,3 +1172,34 @@ fn mimo_records_are_commissioned_with_the_directions_they_resolve_or_refused() {
     assert!(e.contains("not monitorable"), "{e}");
     assert!(!out.exists());
 }
+
+#[test]
+fn plant_data_refuses_bad_records_before_it_starts() {
+    let e = err_text(&["plant", "--config", PAPER, "--data", "/nonexistent/rec.dat"]);
+    assert!(e.contains("cannot read data file"), "{e}");
+    let ragged = write("rec_ragged.dat", "1 2\n3 4\n5 6 7\n");
+    let e = err_text(&["plant", "--config", PAPER, "--data", &ragged]);
+    assert!(e.contains("line 3 has 3 columns"), "{e}");
+    let one = write("rec_one.dat", "1\n2\n");
+    let e = err_text(&["plant", "--config", PAPER, "--data", &one]);
+    assert!(e.contains("need 2"), "{e}");
+    // A schedule along the A direction cannot be played on a record.
+    let config = write(
+        "rec_sched.toml",
+        &paper_toml()
+            .push("schedule", schedule("a_row1", 5, None, 0.2))
+            .text(),
+    );
+    let data = simulate(30, PAPER);
+    let e = err_text(&[
+        "plant",
+        "--config",
+        &config,
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert!(e.contains("cannot be applied to a recorded plant"), "{e}");
+    // --loop belongs to --data.
+    let e = err_text(&["plant", "--config", PAPER, "--loop"]);
+    assert!(e.contains("--data"), "{e}");
+}
