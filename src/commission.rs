@@ -17,10 +17,12 @@
 //!    identified as the service would and the spread of their Markov parameters around
 //!    the nominal ones is turned into the smallest gain change one window resolves
 //!    (3 spreads over the sensitivity ‖∂h/∂δ‖); the smallest j that resolves
-//!    `target_delta` is chosen, the table printed.
+//!    `target_delta` is chosen, the table printed. A direction that even the best window
+//!    cannot resolve inside the δ range is left out (and reported in
+//!    [`Commissioning::dropped`]); the record is refused when none is left.
 //!
 //! Refused, with the reason: too few samples, inputs that do not excite the plant, no
-//! stable model, no order that explains the held-out data.
+//! stable model, no order that explains the held-out data, no direction a window resolves.
 
 use nalgebra::DMatrix;
 
@@ -227,6 +229,9 @@ pub struct Commissioning {
     pub resolves_target: bool,
     /// Fault directions.
     pub faults: Vec<ProposedFault>,
+    /// Proposed directions left out, with the smallest gain change the best window
+    /// resolves along each (beyond the δ range).
+    pub dropped: Vec<(String, f64)>,
 }
 
 /// Default block rows for order n: 2n (the paper's i = 4 for n = 2), at least n + 2.
@@ -423,12 +428,41 @@ pub fn commission(
             (e.iter().map(|v| (v - mu).powi(2)).sum::<f64>() / e.len() as f64).sqrt()
         })
         .collect();
-    let faults = propose_faults(&model);
-    let sensitivity = faults
+    let proposed = propose_faults(&model);
+    let sensitivities: Vec<f64> = proposed
         .iter()
         .map(|f| direction_sensitivity(&model, f))
+        .collect();
+    // Unit sensitivity first: resolvable_delta is then 3·RMS, divided per direction below.
+    let mut windows = window_options(&data, ident_len, &model, block_rows, n, 1.0)?;
+    let widest = lo.abs().max(hi);
+    // A direction no window resolves inside the δ range cannot be monitored: it is left
+    // out (and reported); the plant is refused only when no direction is left.
+    let best_rms = windows
+        .iter()
+        .map(|w| w.residue_rms)
         .fold(f64::INFINITY, f64::min);
-    let windows = window_options(&data, ident_len, &model, block_rows, n, sensitivity)?;
+    let (mut faults, mut dropped) = (Vec::new(), Vec::new());
+    for (f, &sens) in proposed.into_iter().zip(&sensitivities) {
+        let resolvable = 3.0 * best_rms / sens;
+        if resolvable <= widest {
+            faults.push(f);
+        } else {
+            dropped.push((f.name, resolvable));
+        }
+    }
+    let sensitivity = if faults.is_empty() {
+        // Refused below: report the most sensitive direction's figure.
+        sensitivities.iter().copied().fold(0.0, f64::max)
+    } else {
+        faults
+            .iter()
+            .map(|f| direction_sensitivity(&model, f))
+            .fold(f64::INFINITY, f64::min)
+    };
+    for w in &mut windows {
+        w.resolvable_delta = 3.0 * w.residue_rms / sensitivity;
+    }
     let chosen = windows
         .iter()
         .find(|w| w.resolvable_delta <= s.target_delta)
@@ -442,7 +476,6 @@ pub fn commission(
             need: 2 * (COLUMN_CANDIDATES[0] + 2 * block_rows),
             why: format!("identification samples for two windows at i = {block_rows}"),
         })?;
-    let widest = lo.abs().max(hi);
     if chosen.resolvable_delta > widest {
         return Err(CommissionError::NotMonitorable {
             columns: chosen.columns,
@@ -466,6 +499,7 @@ pub fn commission(
         resolves_target: chosen.resolvable_delta <= s.target_delta,
         windows,
         faults,
+        dropped,
         model,
     })
 }
@@ -642,6 +676,11 @@ impl Commissioning {
         o += &format!("output_offset = {}\n\n", fmt_row(&self.output_mean));
         o += "# Fault directions: delta adds delta * e to the target matrix. e = a column of B\n";
         o += "# (or a row of C) of the nominal model, so B's column (C's row) is scaled by 1 + delta.\n";
+        for (name, r) in &self.dropped {
+            o += &format!(
+                "# {name} left out: the best window resolves only gain changes of {r:.3} along it\n"
+            );
+        }
         for f in &self.faults {
             o += &format!(
                 "[[fault]]\n# {}\nname = {:?}\ntarget = {:?}\n",
@@ -675,8 +714,8 @@ impl Commissioning {
         o += "path = \"tracked\"\n\n";
         o += "# Simulated plant for `train` (calibration) and `simulate`: Gaussian inputs of the\n";
         o += "# record's input std (a single std: the largest over inputs), output noise of the\n";
-        o += "# largest held-out residual std. Calibration is on this simulation, not on the\n";
-        o += "# record's own windows.\n";
+        o += "# largest held-out residual std. `train --calibration-data` calibrates the sequential\n";
+        o += "# rule on the record's own windows instead where the record is long enough.\n";
         let ustd = self.input_std.iter().copied().fold(0.0, f64::max);
         o += &format!("[excitation]\nkind = \"gaussian\"\nmean = 0.0\nstd = {ustd:?}\n\n");
         o += &format!("[noise]\nprocess_std = 0.0\nmeasurement_std = {noise:?}\n\n");
@@ -685,6 +724,9 @@ impl Commissioning {
             "measurement_std = {noise:?}       # SBT windows carry the measured noise\n\n"
         );
         o += "[detection]\nrule = \"sequential\"\n";
+        o += "# an active alarm clears against the healthy base level, not the raise threshold:\n";
+        o += "# one alarm per fault episode for a fault scoring near the threshold (README)\n";
+        o += "clear_reference = \"base\"\n";
         o += "mean_samples_between_false_alarms = 1e4\n";
         o += "calibration_samples = 200000\n";
         o += "# per-window level (also tells transient from faulty inside an alarm); 1000\n";
