@@ -56,6 +56,7 @@
 //! - [`model`]: the state-space model, simulation, Markov parameters, eigenvalues, the
 //!   paper's plant; [`window`]: the sliding window of the last T samples.
 //! - [`nn`]: the paper's K:10:1 network, trained by Levenberg–Marquardt.
+//! - [`report`]: figures (SVG) and a summary page of a recorded run.
 //! - [`excitation`]: seeded uniform, Gaussian and PRBS inputs.
 //! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD; the
 //!   tracked path's column-major products, Gram–Schmidt, Cholesky).
@@ -79,6 +80,7 @@ pub mod linalg;
 pub mod message;
 pub mod model;
 pub mod nn;
+pub mod report;
 pub mod residue;
 pub mod service;
 pub mod sim;

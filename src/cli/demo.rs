@@ -1,6 +1,7 @@
 //! `markov-fdi demo`: the whole mission in one process on an embedded zenoh peer bound to
 //! loopback — a simulated plant, the diagnoser, a fault schedule in the spirit of eq. 27
-//! with stable magnitudes — ending with a table of what was detected and estimated.
+//! with stable magnitudes — ending with a table of what was detected and estimated, and
+//! a report (the run as JSON lines with its truth, SVG figures, a page) in `--report`.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -12,7 +13,8 @@ use clap::Args;
 use tokio_util::sync::CancellationToken;
 
 use markov_fdi::config::{Config, PAPER_TOML};
-use markov_fdi::message::HealthState;
+use markov_fdi::message::{Alarm, Estimate, HealthState, Schema, Truth};
+use markov_fdi::report::{ReportOptions, Run};
 use markov_fdi::service::client::{Client, Event};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{PlantOptions, run_plant};
@@ -39,6 +41,10 @@ pub struct DemoArgs {
     /// Samples per fault segment.
     #[arg(long, default_value_t = 200)]
     segment: u64,
+    /// Directory for the report: run.jsonl (estimates, alarms, the fault schedule as
+    /// truth lines), the SVG figures and index.html.
+    #[arg(long, default_value = "target/demo-report")]
+    report: PathBuf,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -60,6 +66,9 @@ struct Row {
 #[derive(Default)]
 struct Seen {
     rows: BTreeMap<u64, Row>,
+    /// Every estimate and alarm as received, for the report.
+    estimates: Vec<Estimate>,
+    alarms: Vec<Alarm>,
 }
 
 /// Run `demo`.
@@ -174,6 +183,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             };
             match event {
                 Event::Alarm { alarm, .. } => {
+                    seen.alarms.push(alarm.clone());
                     if let Some(from) = alarm.from {
                         eprintln!(
                             "  k={:<5} {} -> {}  (direction {}, delta_model {})",
@@ -186,6 +196,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
                     }
                 }
                 Event::Estimates { estimates, .. } => {
+                    seen.estimates.extend(estimates.iter().cloned());
                     for e in estimates {
                         seen.rows.insert(
                             e.k,
@@ -227,6 +238,16 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         counters.counts.rejected
     );
     println!("total time {:.1} s", t0.elapsed().as_secs_f64());
+    let page = write_report(
+        args,
+        &config,
+        &model,
+        &segments,
+        &direction,
+        seen.estimates,
+        seen.alarms,
+    )?;
+    println!("report: {}", page.display());
     if seen.rows.len() as u64 != total || counters.counts.processed != plant_status.published {
         bail!(
             "the demo lost samples: {} published, {} estimates seen",
@@ -235,6 +256,48 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Write run.jsonl (the schedule as truth lines, the estimates, the alarms) and the
+/// report of it into `args.report`; returns the page.
+fn write_report(
+    args: &DemoArgs,
+    config: &Config,
+    model: &markov_fdi::estimator::model_file::FaultModel,
+    segments: &[Segment],
+    direction: &str,
+    estimates: Vec<Estimate>,
+    alarms: Vec<Alarm>,
+) -> anyhow::Result<PathBuf> {
+    let truth = segments
+        .iter()
+        .map(|s| Truth {
+            schema: Schema,
+            k: s.start,
+            deltas: BTreeMap::from([(direction.to_string(), s.delta)]),
+        })
+        .collect();
+    let text = Run {
+        plant: Some(config.name().to_string()),
+        estimates,
+        alarms,
+        truth,
+        ..Run::default()
+    }
+    .to_jsonl();
+    // Read back as `markov-fdi report --from` would: the figures are those of the file.
+    let run = Run::parse(&text, None).context("the demo's own run")?;
+    std::fs::create_dir_all(&args.report)
+        .with_context(|| format!("cannot make {}", args.report.display()))?;
+    let path = args.report.join("run.jsonl");
+    std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    super::report::write_report(
+        &run,
+        config,
+        Some(model),
+        ReportOptions::default(),
+        &args.report,
+    )
 }
 
 fn print_table(segments: &[Segment], seen: &Seen, t_window: u64) {

@@ -7,6 +7,7 @@ mod identify;
 mod net;
 mod progress;
 mod replay;
+mod report;
 mod sbt;
 mod simulate;
 mod train;
@@ -42,6 +43,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the per-sample diagnosis over a recorded file (one Estimate JSON per sample).
     Replay(replay::ReplayArgs),
+    /// Draw the figures (SVG) and the summary page of a recorded run.
+    Report(report::ReportArgs),
     /// Run simulated plants that publish samples on zenoh and take fault commands.
     Plant(net::PlantArgs),
     /// Run the diagnosis service: estimates and alarms for every plant on zenoh.
@@ -67,6 +70,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sbt(args) => sbt::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Replay(args) => replay::run(&args),
+        Command::Report(args) => report::run(&args),
         Command::Plant(args) => net::plant(&args),
         Command::Diagnose(args) => net::diagnose(&args),
         Command::Inject(args) => net::inject(&args),

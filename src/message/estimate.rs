@@ -38,6 +38,11 @@ impl MatrixList {
         self.data[(k * self.rows + row) * self.cols + col]
     }
 
+    /// The shape (rows, cols) of each matrix.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.rows, self.cols)
+    }
+
     /// Number of matrices.
     pub fn len(&self) -> usize {
         self.data
