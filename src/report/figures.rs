@@ -356,6 +356,9 @@ pub fn state_runs(estimates: &[Estimate]) -> Vec<(usize, u64, u64)> {
     runs
 }
 
+/// One number of an Estimate.
+type Stat = fn(&Estimate) -> Option<f64>;
+
 /// The detection statistics on log axes with their thresholds, and the state band.
 pub(super) fn detection(
     inputs: &Inputs<'_>,
@@ -367,13 +370,9 @@ pub(super) fn detection(
     canvas(40 + 250 + 250 + 110, heading, |body| {
         let (top, rest) = body.split_vertically(250);
         let (middle, bottom) = rest.split_vertically(250);
-        let panels: [(
-            &Area<'_>,
-            &str,
-            Option<f64>,
-            Rgb,
-            fn(&Estimate) -> Option<f64>,
-        ); 2] = [
+        // (area, axis label, threshold, colour, the statistic)
+        type Panel<'p, 'q> = (&'p Area<'q>, &'static str, Option<f64>, Rgb, Stat);
+        let panels: [Panel<'_, '_>; 2] = [
             (
                 &top,
                 "consistency s\u{2099}\u{208a}\u{2081}/s\u{2081} (ratio)",
