@@ -1,23 +1,49 @@
 #!/usr/bin/env bash
-# The report figures of the README (section Pictures and dashboard): the demo's run
-# (paper plant, delta = 0, 0.2, 0.35, 0 over 4 x 200 samples, noise-free), reported by
-# `markov-fdi report` with curves thinned to 600 points, and two of its figures copied to
-# docs/figures/: Fig. 8 (demo-delta.svg) and the detection statistics (demo-detection.svg).
-# The whole report (all figures and index.html) stays in target/report-figures/.
-# Debug build (the one the tests use), run under nice; well under a minute when built.
-#   bash scripts/report_figures.sh
+# The report figures of the README (section Pictures and dashboard). The demo's fault
+# schedule (paper plant, delta = 0, 0.2, 0.35, 0 over 4 x 200 samples, seed 0) with output
+# noise of std $1 (default 0.003), simulated and replayed offline — `simulate` and
+# `replay`, not the live demo, so that the figures do not depend on the machine's load —
+# then `markov-fdi report` with curves thinned to 600 points. Two figures are copied to
+# docs/figures/: Fig. 8 (report-delta.svg) and the detection statistics
+# (report-detection.svg); the whole report stays in target/report-figures/report/.
+# Debug build (the one the tests use), run under nice; about a minute when built.
+#   bash scripts/report_figures.sh [NOISE_STD]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+noise=${1:-0.003}
 cargo build --quiet --bin markov-fdi
 bin=target/debug/markov-fdi
 out=target/report-figures
 mkdir -p "$out" docs/figures
-nice "$bin" train --config config/paper.toml --out "$out/model.json" --quiet > /dev/null
-# The demo writes its run (run.jsonl: the schedule as truth lines, estimates, alarms) and
-# its own report into --report.
-nice "$bin" demo --rate-hz 2000 --model "$out/model.json" --report "$out/demo" 2> /dev/null
-nice "$bin" report --from "$out/demo/run.jsonl" --model "$out/model.json" \
+# The shipped config with output noise (detection is calibrated for it) and the demo's
+# schedule.
+config=$out/config.toml
+"$bin" print-config | sed "s/^measurement_std = 0.0$/measurement_std = $noise/" > "$config"
+grep -q "^measurement_std = $noise" "$config"
+cat >> "$config" <<'EOF'
+
+[[schedule]]
+fault = "a_row1"
+start = 200
+end = 400
+delta = 0.2
+
+[[schedule]]
+fault = "a_row1"
+start = 400
+end = 600
+delta = 0.35
+EOF
+nice "$bin" train --config "$config" --out "$out/model.json" --quiet > /dev/null
+nice "$bin" simulate --config "$config" --samples 800 --out "$out/data.txt"
+nice "$bin" replay --config "$config" --model "$out/model.json" --data "$out/data.txt" \
+  > "$out/run.jsonl"
+# replay prints estimates only: the truth is appended as truth lines (any order works).
+for kd in 0:0.0 200:0.2 400:0.35 600:0.0; do
+  echo "{\"truth\":{\"k\":${kd%%:*},\"deltas\":{\"a_row1\":${kd##*:}}}}" >> "$out/run.jsonl"
+done
+nice "$bin" report --from "$out/run.jsonl" --config "$config" --model "$out/model.json" \
   --max-points 600 --out "$out/report"
-cp "$out/report/delta.svg" docs/figures/demo-delta.svg
-cp "$out/report/detection.svg" docs/figures/demo-detection.svg
-ls -l docs/figures/demo-delta.svg docs/figures/demo-detection.svg
+cp "$out/report/delta.svg" docs/figures/report-delta.svg
+cp "$out/report/detection.svg" docs/figures/report-detection.svg
+ls -l docs/figures/report-delta.svg docs/figures/report-detection.svg

@@ -261,13 +261,10 @@ pub(super) fn delta(inputs: &Inputs<'_>, direction: &str) -> Result<String, Repo
     let (x0, x1) = inputs.x_range();
     let estimates = &inputs.run.estimates;
     let truth = inputs.steps(|i| inputs.summary[i].segment.true_delta());
+    // The frame fits the truth and the settled model-based δ̂ (the network's δ̂ on
+    // noisy data can sit at the ends of its range: it is drawn at the frame's edge).
     let mut core: Vec<f64> = truth.iter().flatten().map(|p| p.1).collect();
-    core.extend(
-        inputs
-            .settled()
-            .flat_map(|e| [e.delta_model, e.delta_ann])
-            .flatten(),
-    );
+    core.extend(inputs.settled().filter_map(|e| e.delta_model));
     let range = linear_range(core);
     let model = curve(estimates.iter().map(|e| (e.k, e.delta_model)));
     let ann = curve(estimates.iter().map(|e| (e.k, e.delta_ann)));
@@ -316,6 +313,9 @@ pub(super) fn delta(inputs: &Inputs<'_>, direction: &str) -> Result<String, Repo
             .legend(move |(x, y)| {
                 Rectangle::new([(x, y - 3), (x + 14, y + 3)], band_color.filled())
             });
+        // The network first, so that the model-based δ̂ is drawn over it.
+        let ann = clamp(thin(ann, inputs.max_points), range);
+        draw_curve(&mut chart, &ann, NETWORK, 1, "\u{3b4}\u{302} network")?;
         let model = clamp(thin(model, inputs.max_points), range);
         draw_curve(
             &mut chart,
@@ -324,8 +324,6 @@ pub(super) fn delta(inputs: &Inputs<'_>, direction: &str) -> Result<String, Repo
             1,
             "\u{3b4}\u{302} model-based",
         )?;
-        let ann = clamp(thin(ann, inputs.max_points), range);
-        draw_curve(&mut chart, &ann, NETWORK, 1, "\u{3b4}\u{302} network")?;
         draw_curve(&mut chart, &clamp(truth, range), TRUTH, 2, "true \u{3b4}")?;
         draw_verticals(&mut chart, &inputs.onsets(), range, "change of the truth")?;
         legend(&mut chart)

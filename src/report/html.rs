@@ -4,7 +4,6 @@
 use std::fmt::Write as _;
 
 use super::Figure;
-use super::run::Run;
 use super::summary::{SegmentSummary, Stats};
 
 /// `&`, `<`, `>`, `"` escaped.
@@ -66,14 +65,13 @@ pub const HEADER: [&str; 8] = [
 
 /// The page.
 pub fn page(
-    run: &Run,
+    plant: &str,
     summary: &[SegmentSummary],
     figures: &[Figure],
     notes: &[String],
     settle_tolerance: f64,
 ) -> String {
     let mut h = String::new();
-    let plant = run.plant.as_deref().unwrap_or("the run");
     let _ = write!(
         h,
         "<!DOCTYPE html>\n<html xmlns=\"http://www.w3.org/1999/xhtml\" lang=\"en\">\n<head>\n\
@@ -81,6 +79,7 @@ pub fn page(
          body {{ font-family: sans-serif; max-width: 1000px; margin: 1em auto; }}\n\
          table {{ border-collapse: collapse; }}\n\
          td, th {{ border: 1px solid #bbb; padding: 0.2em 0.5em; text-align: right; }}\n\
+         td {{ white-space: nowrap; }}\n\
          figure {{ margin: 1.5em 0; }} img {{ max-width: 100%; }}\n</style>\n</head>\n<body>\n\
          <h1>markov-fdi report: {p}</h1>\n",
         p = escape(plant)

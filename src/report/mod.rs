@@ -188,8 +188,9 @@ pub fn render(
         },
         Figure {
             file: FIGURES[2],
-            caption: "The detection statistics of each window with the per-window \
-                      thresholds of the model file, and the detection state."
+            caption: "The detection statistics of each window (log axes) with the \
+                      per-window thresholds of the model file (red), and the detection state \
+                      as decided by the configured rule (the sequential one by default)."
                 .into(),
             svg: figures::detection(&inputs, model.map(|m| &m.thresholds))?,
         },
@@ -207,7 +208,8 @@ pub fn render(
                 .into(),
         ),
     }
-    let html = html::page(run, &summary, &figures, &notes, options.settle_tolerance);
+    let plant = run.plant.as_deref().unwrap_or(config.name());
+    let html = html::page(plant, &summary, &figures, &notes, options.settle_tolerance);
     Ok(Report {
         figures,
         summary,
