@@ -554,6 +554,16 @@ fn bad_run_files_are_refused_with_the_line_number() {
             .to_string()
             .contains("no estimate")
     );
+    // A truth along a direction the config does not have.
+    let foreign = format!(
+        "{}\n{{\"truth\":{{\"k\":5,\"deltas\":{{\"b_gain\":0.1}}}}}}",
+        f.text
+    );
+    let run = Run::parse(&foreign, None).unwrap();
+    let err = render(&run, &f.config, None, ReportOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("'b_gain'") && err.contains("k=5"), "{err}");
     // Two plants in one record: one must be chosen.
     let two = format!(
         "{}\n{}",
@@ -610,4 +620,52 @@ fn the_command_line_writes_the_report_of_a_run_file() {
         read(&dir.join("out"), "delta.svg"),
         read(&f.dir, "delta.svg")
     );
+}
+
+#[test]
+fn curves_are_cut_at_gaps_and_thinned_keeping_their_extremes() {
+    use markov_fdi::report::plot::{curve, point_count, thin};
+    // A missing value and a missing sample both cut the curve.
+    let c = curve([
+        (0, Some(1.0)),
+        (1, Some(2.0)),
+        (2, None),
+        (3, Some(3.0)),
+        (5, Some(4.0)),
+        (6, Some(f64::NAN)),
+    ]);
+    assert_eq!(
+        c,
+        vec![
+            vec![(0.0, 1.0), (1.0, 2.0)],
+            vec![(3.0, 3.0)],
+            vec![(5.0, 4.0)]
+        ]
+    );
+    // 1000 samples of a slow wave with one spike, thinned to 100 points: the spike and
+    // the wave's extremes survive, in sample order.
+    let values: Vec<f64> = (0..1000)
+        .map(|k| {
+            if k == 617 {
+                50.0
+            } else {
+                (k as f64 / 80.0).sin()
+            }
+        })
+        .collect();
+    let c = curve(values.iter().enumerate().map(|(k, &v)| (k as u64, Some(v))));
+    let t = thin(c.clone(), 100);
+    assert!(
+        point_count(&t) <= 100 && point_count(&t) >= 50,
+        "{}",
+        point_count(&t)
+    );
+    let pts: Vec<(f64, f64)> = t.into_iter().flatten().collect();
+    assert!(pts.windows(2).all(|w| w[0].0 < w[1].0), "in sample order");
+    assert!(pts.contains(&(617.0, 50.0)), "the spike is kept");
+    let min = pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+    let true_min = values.iter().copied().fold(f64::INFINITY, f64::min);
+    assert_eq!(min, true_min);
+    // Within budget, nothing changes.
+    assert_eq!(thin(c.clone(), 1000), c);
 }
