@@ -16,8 +16,10 @@ use common::{paper_toml, schedule};
 use markov_fdi::config::Config;
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::pipeline::Estimator;
-use markov_fdi::message::{Alarm, Estimate, HealthState, Schema, Truth};
-use markov_fdi::report::plot::{ESTIMATE, NETWORK, ONSET as ONSET_COLOR, STATES, THRESHOLD, TRUTH};
+use markov_fdi::message::{Alarm, AlarmEvent, Estimate, HealthState, Schema, Truth};
+use markov_fdi::report::plot::{
+    ALARM, ESTIMATE, NETWORK, ONSET as ONSET_COLOR, STATES, THRESHOLD, TRUTH,
+};
 use markov_fdi::report::{ReportOptions, Run, render};
 use markov_fdi::training::train::train_model;
 
@@ -33,6 +35,7 @@ struct Fixture {
     config: Config,
     model: FaultModel,
     estimates: Vec<Estimate>,
+    alarms: Vec<Alarm>,
     /// The run file's text.
     text: String,
     /// The report written from it.
@@ -116,6 +119,7 @@ fn fixture() -> &'static Fixture {
             config,
             model: model.clone(),
             estimates,
+            alarms,
             text,
             dir,
         }
@@ -173,7 +177,7 @@ fn settled(k: u64) -> bool {
 
 /// The linear map sample k → pixel x given by the truth lines (which span each segment
 /// from its start to its end).
-fn x_of(truth: &[Line]) -> impl Fn(f64) -> f64 {
+fn x_of(truth: &[Line]) -> impl Fn(f64) -> f64 + use<> {
     let (a, b) = (truth[0].points[0], truth[1].points[1]);
     let scale = (b.0 - a.0) / SAMPLES as f64;
     move |k| a.0 + scale * k
@@ -391,6 +395,27 @@ fn the_detection_figure_has_both_statistics_their_thresholds_and_the_states() {
         assert_eq!(n, runs.get(&state).copied().unwrap_or(0), "{state:?}");
     }
     assert!(runs.contains_key(&Some("faulty")), "{runs:?}");
+    // A tick per alarm raised, at its sample.
+    let raises: Vec<u64> = f
+        .alarms
+        .iter()
+        .filter(|a| a.event == AlarmEvent::Raise)
+        .map(|a| a.k)
+        .collect();
+    let ticks = of_color(&lines, &ALARM.hex());
+    assert_eq!(ticks.len(), raises.len());
+    assert!(!raises.is_empty());
+    // (The state band spans the same x range with the same margins as the δ̂ figure,
+    // whose truth lines give the sample scale.)
+    let truth_delta = polylines(&roxmltree::Document::parse(&read(&f.dir, "delta.svg")).unwrap());
+    let x = x_of(&of_color(&truth_delta, &TRUTH.hex()));
+    for (t, k) in ticks.iter().zip(&raises) {
+        assert!(
+            (t.points[0].0 - x(*k as f64)).abs() < 1.5,
+            "raise at k={k}: x {}",
+            t.points[0].0
+        );
+    }
 }
 
 #[test]

@@ -238,16 +238,21 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         counters.counts.rejected
     );
     println!("total time {:.1} s", t0.elapsed().as_secs_f64());
-    let page = write_report(
-        args,
-        &config,
-        &model,
-        &segments,
-        &direction,
-        seen.estimates,
-        seen.alarms,
-    )?;
-    println!("report: {}", page.display());
+    // A demo that saw nothing has no run to report (the check below says why).
+    if seen.estimates.is_empty() {
+        eprintln!("demo: no estimates, no report");
+    } else {
+        let page = write_report(
+            args,
+            &config,
+            &model,
+            &segments,
+            &direction,
+            seen.estimates,
+            seen.alarms,
+        )?;
+        println!("report: {}", page.display());
+    }
     if seen.rows.len() as u64 != total || counters.counts.processed != plant_status.published {
         bail!(
             "the demo lost samples: {} published, {} estimates seen",

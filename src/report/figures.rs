@@ -7,13 +7,13 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::estimator::model_file::DirectionModel;
-use crate::message::{Estimate, HealthState, Thresholds};
+use crate::message::{AlarmEvent, Estimate, HealthState, Thresholds};
 use crate::model::Markov;
 
 use super::ReportError;
 use super::plot::{
-    CONSISTENCY, Curve, ESTIMATE, NETWORK, ONSET, Rgb, STATES, THRESHOLD, TRUTH, clamp, curve,
-    entry_color, linear_range, log_range, subscript, thin,
+    ALARM, CONSISTENCY, Curve, ESTIMATE, NETWORK, ONSET, Rgb, STATES, THRESHOLD, TRUTH, clamp,
+    curve, entry_color, linear_range, log_range, subscript, thin,
 };
 use super::run::Run;
 use super::summary::{SegmentSummary, in_range};
@@ -427,7 +427,8 @@ pub(super) fn detection(
         let mut chart = ChartBuilder::on(&bottom)
             .margin(8)
             .caption(
-                "state: green healthy, amber transient, red faulty, grey no window yet",
+                "state: green healthy, amber transient, red faulty, grey no window yet; \
+                 dark ticks: alarms raised",
                 ("sans-serif", 14),
             )
             .x_label_area_size(34)
@@ -453,6 +454,21 @@ pub(super) fn detection(
                     STATES[s].rgb().filled(),
                 )
             }))
+            .map_err(draw_err)?;
+        // The recorded alarms: a tick across the band at each raise.
+        let raises: Vec<f64> = inputs
+            .run
+            .alarms
+            .iter()
+            .filter(|a| a.event == AlarmEvent::Raise)
+            .map(|a| a.k as f64)
+            .collect();
+        chart
+            .draw_series(
+                raises.into_iter().map(|x| {
+                    PathElement::new(vec![(x, 0.0), (x, 1.0)], ALARM.rgb().stroke_width(2))
+                }),
+            )
             .map_err(draw_err)?;
         Ok(())
     })

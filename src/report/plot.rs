@@ -31,6 +31,8 @@ pub const ONSET: Rgb = Rgb(148, 103, 189);
 pub const THRESHOLD: Rgb = Rgb(214, 39, 40);
 /// The consistency ratio.
 pub const CONSISTENCY: Rgb = Rgb(23, 190, 207);
+/// Alarm raises (ticks across the state band).
+pub const ALARM: Rgb = Rgb(70, 20, 60);
 /// Detection state bands: healthy, transient, faulty, and no state (window filling).
 pub const STATES: [Rgb; 4] = [
     Rgb(120, 190, 120),
