@@ -645,6 +645,28 @@ fn the_command_line_writes_the_report_of_a_run_file() {
         read(&dir.join("out"), "delta.svg"),
         read(&f.dir, "delta.svg")
     );
+    // A model file of another plant is refused.
+    let model = dir.join("model.json");
+    std::fs::write(&model, f.model.to_json().unwrap()).unwrap();
+    let other = dir.join("other.toml");
+    let text = paper_toml()
+        .set("plant.a", [[-0.1, 0.3], [1.0, 0.0]])
+        .text();
+    std::fs::write(&other, text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+        .args(["report", "--from"])
+        .arg(&path)
+        .arg("--model")
+        .arg(&model)
+        .arg("--config")
+        .arg(&other)
+        .arg("--out")
+        .arg(dir.join("refused"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("does not fit the config"), "{stderr}");
 }
 
 #[test]

@@ -49,6 +49,15 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
         .as_deref()
         .map(super::replay::load_model)
         .transpose()?;
+    if let (Some(m), Some(path)) = (&model, &args.model) {
+        // Thresholds and curves of a model made for another plant would mislead.
+        m.check_against(&config).with_context(|| {
+            format!(
+                "model {} does not fit the config (give the run's --config)",
+                path.display()
+            )
+        })?;
+    }
     let text = std::fs::read_to_string(&args.from)
         .with_context(|| format!("cannot read run {}", args.from.display()))?;
     let run = Run::parse(&text, args.plant.as_deref())
