@@ -579,6 +579,11 @@ fn bad_run_files_are_refused_with_the_line_number() {
             .to_string()
             .contains("no estimate")
     );
+    // Samples at the end of the u64 range, one estimate only: a report, no overflow.
+    let last = format!("{{\"k\": {}, \"state\": \"healthy\"}}", u64::MAX);
+    let run = Run::parse(&last, None).unwrap();
+    let report = render(&run, &f.config, None, ReportOptions::default()).unwrap();
+    assert_eq!(report.summary.len(), 1);
     // A truth along a direction the config does not have.
     let foreign = format!(
         "{}\n{{\"truth\":{{\"k\":5,\"deltas\":{{\"b_gain\":0.1}}}}}}",

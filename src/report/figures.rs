@@ -347,8 +347,8 @@ pub fn state_runs(estimates: &[Estimate]) -> Vec<(usize, u64, u64)> {
     for e in estimates {
         let s = state_index(e);
         match runs.last_mut() {
-            Some(run) if run.0 == s && run.2 == e.k => run.2 = e.k + 1,
-            _ => runs.push((s, e.k, e.k + 1)),
+            Some(run) if run.0 == s && run.2 == e.k => run.2 = e.k.saturating_add(1),
+            _ => runs.push((s, e.k, e.k.saturating_add(1))),
         }
     }
     runs

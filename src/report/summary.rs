@@ -104,7 +104,7 @@ pub fn segments(run: &Run) -> Vec<Segment> {
     let (Some(first), Some(last)) = (run.estimates.first(), run.estimates.last()) else {
         return Vec::new();
     };
-    let (first, end) = (first.k, last.k + 1);
+    let (first, end) = (first.k, last.k.saturating_add(1));
     let mut out: Vec<Segment> = Vec::new();
     let mut current: Option<&BTreeMap<String, f64>> = None;
     let mut start = first;
@@ -214,7 +214,7 @@ pub fn summarise(run: &Run, options: SummaryOptions) -> Vec<SegmentSummary> {
         .enumerate()
         .map(|(i, segment)| {
             let after_change = i > 0;
-            let settled_from = (segment.start + lag).min(segment.end);
+            let settled_from = segment.start.saturating_add(lag).min(segment.end);
             let settled = in_range(&run.estimates, settled_from, segment.end);
             let stats = |f: fn(&Estimate) -> Option<f64>| {
                 Stats::of(&settled.iter().filter_map(f).collect::<Vec<_>>())
