@@ -721,3 +721,59 @@ fn curves_are_cut_at_gaps_and_thinned_keeping_their_extremes() {
     // Within budget, nothing changes.
     assert_eq!(thin(c.clone(), 1000), c);
 }
+
+use proptest::strategy::Strategy as _;
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+
+    /// Whatever numbers a run holds (huge, tiny, zero, negative; missing), the report is
+    /// drawn without a panic and every SVG reads back as XML.
+    #[test]
+    fn extreme_numbers_draw_without_panic(
+        values in proptest::collection::vec(
+            proptest::prop_oneof![
+                proptest::strategy::Just(None),
+                proptest::strategy::Just(Some(0.0)),
+                proptest::strategy::Just(Some(1e308)),
+                proptest::strategy::Just(Some(-1e308)),
+                proptest::strategy::Just(Some(5e-324)),
+                (-1e3f64..1e3).prop_map(Some),
+            ],
+            1..40,
+        ),
+        truth in proptest::prop_oneof![
+            proptest::strategy::Just(1e308),
+            proptest::strategy::Just(-1e308),
+            -2.0f64..2.0,
+        ],
+        gap in 0u64..3,
+    ) {
+        let estimates: Vec<String> = values
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                let h = v.map_or("0".to_string(), |v| format!("{v:e}"));
+                let v = v.map_or("null".to_string(), |v| format!("{v:e}"));
+                let k = i as u64 * (gap + 1);
+                format!(
+                    "{{\"k\":{k},\"state\":\"faulty\",\"consistency\":{v},\"residue_norm\":{v},\
+                     \"delta_model\":{v},\"delta_model_stderr\":{v},\"delta_ann\":{v},\
+                     \"markov\":[[[{h}]],[[{h}]],[[{h}]],[[{h}]],[[{h}]],[[{h}]]]}}"
+                )
+            })
+            .collect();
+        let text = format!(
+            "{}\n{{\"truth\":{{\"k\":3,\"deltas\":{{\"a_row1\":{truth:e}}}}}}}\n",
+            estimates.join("\n")
+        );
+        let run = Run::parse(&text, None).unwrap();
+        let config = Config::paper();
+        // A δ too large for the model is a clear error, not a panic.
+        if let Ok(report) = render(&run, &config, None, ReportOptions::default()) {
+            for f in &report.figures {
+                roxmltree::Document::parse(&f.svg).unwrap();
+            }
+        }
+    }
+}

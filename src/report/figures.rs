@@ -69,7 +69,7 @@ impl Inputs<'_> {
             .iter()
             .enumerate()
             .filter_map(|(i, s)| {
-                let v = value(i)?;
+                let v = value(i).filter(|v| v.is_finite())?;
                 Some(vec![
                     (s.segment.start as f64, v),
                     ((s.segment.end as f64).min(x1), v),

@@ -133,30 +133,43 @@ pub fn clamp(c: Curve, (lo, hi): (f64, f64)) -> Curve {
         .collect()
 }
 
-/// A linear range around the finite `values`, padded by 10 % of its width (at least
-/// 0.05 of the largest magnitude, and at least 1e-3), `(−1, 1)` for none.
+/// Magnitudes beyond this are drawn at ±this on linear axes (plotters' tick search
+/// needs a frame whose numbers keep their precision; δ̂ or h_k beyond it are no
+/// readable picture anyway).
+pub const LARGEST: f64 = 1e12;
+/// Log axes span at most [SMALLEST, 1/SMALLEST]: values beyond are drawn at the edge
+/// (plotters' log ticks need the ratio of the ends to be a finite f64).
+pub const SMALLEST: f64 = 1e-150;
+
+/// A linear range around the finite `values` (each clamped to ±[`LARGEST`]), padded by
+/// 10 % of its width, at least 5 % of its largest magnitude and at least 1e-3, so that
+/// it is never empty nor narrower than the numbers' precision; `(−1, 1)` for none.
 pub fn linear_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values
         .into_iter()
         .filter(|v| v.is_finite())
+        .map(|v| v.clamp(-LARGEST, LARGEST))
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
             (lo.min(v), hi.max(v))
         });
     if lo > hi {
         return (-1.0, 1.0);
     }
-    let pad = (0.1 * (hi - lo))
+    // 0.1·hi − 0.1·lo rather than 0.1·(hi − lo): the difference may overflow.
+    let pad = (0.1 * hi - 0.1 * lo)
         .max(0.05 * lo.abs().max(hi.abs()))
         .max(1e-3);
     (lo - pad, hi + pad)
 }
 
-/// A log range around the positive finite `values`: from half the smallest to twice
-/// the largest; `(1e-3, 1)` for none. Values at or below 0 are drawn at the floor.
+/// A log range around the positive finite `values` (each clamped into [[`SMALLEST`],
+/// 1/[`SMALLEST`]]): from half the smallest to twice the largest, a decade at least;
+/// `(1e-3, 1)` for none. Values at or below 0 are drawn at the floor.
 pub fn log_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values
         .into_iter()
         .filter(|v| v.is_finite() && *v > 0.0)
+        .map(|v| v.clamp(SMALLEST, 1.0 / SMALLEST))
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
             (lo.min(v), hi.max(v))
         });
@@ -166,7 +179,7 @@ pub fn log_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
     // Keep a decade at least, so that the axis has labels.
     let (lo, hi) = (lo / 2.0, hi * 2.0);
     if hi / lo < 10.0 {
-        let mid = (lo * hi).sqrt();
+        let mid = lo.sqrt() * hi.sqrt();
         (mid / 10f64.sqrt(), mid * 10f64.sqrt())
     } else {
         (lo, hi)
