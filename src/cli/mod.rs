@@ -7,6 +7,7 @@ mod identify;
 mod net;
 mod progress;
 mod replay;
+mod report;
 mod sbt;
 mod simulate;
 mod train;
@@ -42,6 +43,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Run the per-sample diagnosis over a recorded file (one Estimate JSON per sample).
     Replay(replay::ReplayArgs),
+    /// Draw the figures (SVG) and the summary page of a recorded run.
+    Report(report::ReportArgs),
     /// Run simulated plants (or, with --data, a recorded file) that publish samples on zenoh
     /// and take fault commands.
     Plant(net::PlantArgs),
@@ -68,6 +71,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sbt(args) => sbt::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Replay(args) => replay::run(&args),
+        Command::Report(args) => report::run(&args),
         Command::Plant(args) => net::plant(&args),
         Command::Diagnose(args) => net::diagnose(&args),
         Command::Inject(args) => net::inject(&args),
