@@ -147,6 +147,8 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             DiagnoserOptions {
                 prefix: prefix.clone(),
                 id: "demo".into(),
+                // The demo shows every sample's estimate: no shedding on a busy machine.
+                latency_budget: None,
                 ..DiagnoserOptions::default()
             },
             diag_cancel.clone(),
