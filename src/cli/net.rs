@@ -149,6 +149,12 @@ pub struct DiagnoseArgs {
     /// stamp (for senders whose clocks are not synchronised with this machine's).
     #[arg(long)]
     age_from_arrival: bool,
+    /// Serve the live dashboard (/) and Prometheus metrics (/metrics) over HTTP: a port
+    /// (bound on 127.0.0.1), IP:PORT or [IPv6]:PORT; alone, 127.0.0.1:9898. Off by
+    /// default; an address beyond loopback must be written out (and is warned about).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:9898",
+          value_parser = markov_fdi::service::http::parse_addr)]
+    http: Option<std::net::SocketAddr>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -201,6 +207,7 @@ pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
             .then(|| Duration::from_secs_f64(args.history_timeout_ms * 1e-3)),
         idle_timeout: (args.idle_timeout_s > 0.0)
             .then(|| Duration::from_secs_f64(args.idle_timeout_s)),
+        http: args.http,
         ..diagnoser_options(
             &args.zenoh.prefix,
             &args.id,

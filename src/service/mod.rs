@@ -8,7 +8,9 @@
 //! - [`keys`]: the key space under a prefix (default `fdi`).
 //! - [`wire`]: decoding io payloads (one sample in JSON, batches in JSON or binary)
 //!   into reused buffers, and encoding the batches.
-//! - [`stats`]: per-plant counters in atomics, process CPU and memory.
+//! - [`stats`]: per-plant counters in atomics, process CPU and memory;
+//!   [`ident_time`]: the histogram of identification times, in atomics per worker.
+//! - [`http`]: the live dashboard and `/metrics` of `diagnose --http` (hyper, HTTP/1).
 //! - [`loadgen`]: the load generator behind `markov-fdi bench` (latency percentiles by
 //!   hdrhistogram).
 //! - [`plant`]: simulated plants publishing samples, taking fault commands.
@@ -17,6 +19,8 @@
 
 pub mod client;
 pub mod diagnoser;
+pub mod http;
+pub mod ident_time;
 pub mod keys;
 pub mod loadgen;
 pub mod plant;

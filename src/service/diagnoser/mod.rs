@@ -29,10 +29,13 @@
 //! Estimate after a restart has a full window. No reply within the history timeout, or
 //! none that joins the held samples, and the plant starts cold as before.
 
+mod dashboard;
 mod registry;
 mod router;
+mod view;
 mod worker;
 
+use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -89,6 +92,9 @@ pub struct DiagnoserOptions {
     /// How long to wait for a plant's history when its samples come mid-stream (see the
     /// module doc); `None`: no history queries, cold starts only.
     pub history_timeout: Option<Duration>,
+    /// Serve the live dashboard and `/metrics` on this address ([`crate::service::http`]);
+    /// `None` (the default): no HTTP. A non-loopback address is bound with a warning.
+    pub http: Option<SocketAddr>,
 }
 
 /// Most history queries in flight at once; beyond, a plant starts cold (so that a flood
@@ -108,6 +114,7 @@ impl Default for DiagnoserOptions {
             idle_timeout: Some(Duration::from_secs(600)),
             history_timeout: Some(Duration::from_millis(500)),
             age_from_publication: true,
+            http: None,
         }
     }
 }
@@ -128,11 +135,17 @@ pub async fn run_diagnoser(
     check_name("diagnoser id", &opts.id)?;
     // Fail before subscribing if the model does not belong to the config.
     Estimator::new(&config, &model)?;
+    // Bind first: a taken port fails the start before anything runs.
+    let listener = match opts.http {
+        Some(addr) => Some(dashboard::bind(addr).await?),
+        None => None,
+    };
     let workers = opts.workers.max(1);
     let shared = Arc::new(Shared {
         registry: Mutex::new(Registry::default()),
         started: Instant::now(),
         push_ns: (0..workers).map(|_| AtomicU64::new(0)).collect(),
+        ident_time: (0..workers).map(|_| Default::default()).collect(),
         unroutable: AtomicU64::new(0),
         max_plants: opts.max_plants,
         refused_plants: AtomicU64::new(0),
@@ -179,6 +192,23 @@ pub async fn run_diagnoser(
         threads.push(handle);
     }
     let evict_to = senders.clone();
+    let http = match listener {
+        Some(listener) => Some(
+            dashboard::start(
+                &session,
+                &opts,
+                listener,
+                view::View {
+                    shared: shared.clone(),
+                    queues: senders.clone(),
+                    queue_capacity: opts.queue_capacity.max(1),
+                },
+                cancel.child_token(),
+            )
+            .await?,
+        ),
+        None => None,
+    };
     let router = Router {
         shared: shared.clone(),
         overflowing: senders.iter().map(|_| AtomicBool::new(false)).collect(),
@@ -283,6 +313,9 @@ pub async fn run_diagnoser(
     // holds, sees the stop flag once idle, and stops.
     if let Err(e) = subscriber.undeclare().await {
         tracing::warn!(error = %e, "undeclare io subscriber");
+    }
+    if let Some(http) = http {
+        http.stop().await;
     }
     stop.store(true, Ordering::Release);
     let joined = tokio::task::spawn_blocking(move || {

@@ -6,6 +6,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use crate::message::{DiagnoserStatus, ModelInfo, PlantCounters, Schema, Totals};
+use crate::service::ident_time::IdentTimes;
 use crate::service::keys::{self, PlantKeys};
 use crate::service::stats::{PlantEntry, PlantStats, process_usage};
 use crate::service::{reply_error, reply_json};
@@ -45,6 +46,8 @@ pub(super) struct Shared {
     pub(super) started: Instant,
     /// Nanoseconds inside `Estimator::push`, per worker.
     pub(super) push_ns: Vec<AtomicU64>,
+    /// The histogram of those push times, per worker (`/metrics`).
+    pub(super) ident_time: Vec<IdentTimes>,
     pub(super) unroutable: AtomicU64,
     /// Most plants served at once; messages for a new plant beyond it are refused.
     pub(super) max_plants: usize,

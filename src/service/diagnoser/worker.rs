@@ -17,6 +17,7 @@ use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
 use crate::message::{Alarm, HealthState, WindowReset};
 use crate::service::ServiceError;
+use crate::service::ident_time::PushTime;
 use crate::service::keys::PlantKeys;
 use crate::service::stats::{PlantEntry, Reject};
 use crate::service::wire::{Form, IoDecoder, WireError, count_samples};
@@ -383,7 +384,7 @@ impl Worker {
             return;
         };
         let batch = form != Form::Sample;
-        let mut push_ns = 0u64;
+        let mut push_ns = PushTime::default();
         out.clear();
         let mut in_batch = 0usize;
         for i in 0..decoder.len() {
@@ -404,7 +405,7 @@ impl Worker {
             out.push(b']');
             publish(session, &slot.estimate_key, out, &plant.name, "estimates");
         }
-        shared.push_ns[*index].fetch_add(push_ns, Ordering::Relaxed);
+        push_ns.flush(&shared.push_ns[*index], &shared.ident_time[*index]);
         stats.window(
             slot.estimator.window_fill(),
             slot.estimator.window_len(),
@@ -503,7 +504,7 @@ impl Slot {
         (k, u, y): (u64, &[f64], &[f64]),
         separator: Option<u8>,
         out: &mut Vec<u8>,
-        push_ns: &mut u64,
+        push_ns: &mut PushTime,
     ) -> bool {
         let stats = &plant.stats;
         let mut gap = false;
@@ -525,7 +526,7 @@ impl Slot {
         self.shed = false;
         let t_push = Instant::now();
         let pushed = self.estimator.push(k, u, y);
-        *push_ns += t_push.elapsed().as_nanos() as u64;
+        push_ns.add(t_push.elapsed());
         let estimate = match pushed {
             Ok(e) => e,
             Err(e) => {

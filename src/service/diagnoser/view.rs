@@ -1,0 +1,62 @@
+//! The diagnoser's counters as the HTTP side reads them ([`crate::service::http::Source`]):
+//! the registry's per-plant atomics, the workers' queue depths and their
+//! identification-time histograms, read when a page or a scrape asks.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+
+use crate::message::PlantCounters;
+use crate::service::http::{ServiceNumbers, Source};
+use crate::service::ident_time::IdentTimeSnapshot;
+use crate::service::stats::process_usage;
+
+use super::registry::Shared;
+use super::router::Job;
+
+/// The registry and the workers' queues.
+pub(super) struct View {
+    pub(super) shared: Arc<Shared>,
+    pub(super) queues: Vec<flume::Sender<Job>>,
+    pub(super) queue_capacity: usize,
+}
+
+impl Source for View {
+    fn plant(&self, name: &str) -> Option<PlantCounters> {
+        self.shared
+            .find(name)
+            .map(|e| e.stats.snapshot(self.shared.started))
+    }
+
+    fn plants(&self) -> Vec<(Arc<str>, PlantCounters)> {
+        self.shared
+            .entries()
+            .into_iter()
+            .map(|e| (e.name.clone(), e.stats.snapshot(self.shared.started)))
+            .collect()
+    }
+
+    fn uptime_s(&self) -> f64 {
+        self.shared.started.elapsed().as_secs_f64()
+    }
+
+    fn service(&self) -> ServiceNumbers {
+        let s = &self.shared;
+        let (cpu_s, rss_bytes) = process_usage();
+        ServiceNumbers {
+            id: s.id.clone(),
+            workers: s.workers,
+            uptime_s: s.started.elapsed().as_secs_f64(),
+            unroutable: s.unroutable.load(Relaxed),
+            max_plants: s.max_plants,
+            refused_plants: s.refused_plants.load(Relaxed),
+            evicted_plants: s.evicted_plants.load(Relaxed),
+            evicted_samples: s.evicted_samples.load(Relaxed),
+            queue_depth: self.queues.iter().map(flume::Sender::len).collect(),
+            queue_capacity: self.queue_capacity,
+            ident: IdentTimeSnapshot::of(&s.ident_time),
+            cpu_s,
+            rss_bytes,
+            consistency_threshold: Some(s.model.thresholds.consistency),
+        }
+    }
+}

@@ -1,0 +1,374 @@
+//! `/metrics`: the diagnoser's counters in the Prometheus text format (version 0.0.4),
+//! read from the registry's atomics at the moment of the scrape, plus δ̂ and the
+//! consistency ratio of each plant's latest Estimate from the board.
+//!
+//! Per-plant families carry a `plant` label; rejected samples carry `reason` (the keys
+//! of `rejected` in the status), and per plant only the reasons that occurred are
+//! written (the diagnoser-wide `fdi_rejected_samples_total` has every reason), so that
+//! a scrape of 10⁴ plants stays a few MB.
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+use crate::message::{HealthState, PlantCounters};
+use crate::service::ident_time::BOUNDS_NS;
+use crate::service::stats::Reject;
+
+use super::{Board, Source};
+
+/// The content type of the text format.
+pub const CONTENT_TYPE: &str = "text/plain; version=0.0.4; charset=utf-8";
+
+/// The states a plant can be in, as `state` label values (`none`: the window fills).
+pub const STATES: [&str; 5] = ["none", "healthy", "transient", "faulty", "stale"];
+
+fn state_label(s: Option<HealthState>) -> &'static str {
+    s.map_or("none", HealthState::as_str)
+}
+
+/// A label value with `\`, `"` and newlines escaped.
+fn esc(v: &str) -> Cow<'_> {
+    if v.contains(['\\', '"', '\n']) {
+        Cow::Owned(
+            v.replace('\\', "\\\\")
+                .replace('"', "\\\"")
+                .replace('\n', "\\n"),
+        )
+    } else {
+        Cow::Borrowed(v)
+    }
+}
+
+type Cow<'a> = std::borrow::Cow<'a, str>;
+
+/// A float as Prometheus writes it.
+fn num(v: f64) -> String {
+    if v.is_nan() {
+        "NaN".into()
+    } else if v == f64::INFINITY {
+        "+Inf".into()
+    } else if v == f64::NEG_INFINITY {
+        "-Inf".into()
+    } else {
+        format!("{v}")
+    }
+}
+
+/// A per-plant counter family: name, help, and how to read it.
+type Family = (&'static str, &'static str, fn(&PlantCounters) -> u64);
+
+fn head(out: &mut String, name: &str, kind: &str, help: &str) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} {kind}");
+}
+
+/// Render every family.
+pub fn render(source: &dyn Source, board: &Board) -> String {
+    let svc = source.service();
+    let mut plants: Vec<_> = source.plants();
+    plants.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut out = String::with_capacity(4096 + plants.len() * 600);
+    let o = &mut out;
+
+    head(
+        o,
+        "fdi_uptime_seconds",
+        "gauge",
+        "Seconds since the diagnoser started.",
+    );
+    let _ = writeln!(o, "fdi_uptime_seconds {}", num(svc.uptime_s));
+    head(o, "fdi_workers", "gauge", "Worker threads.");
+    let _ = writeln!(o, "fdi_workers {}", svc.workers);
+    head(o, "fdi_plants", "gauge", "Plants served.");
+    let _ = writeln!(o, "fdi_plants {}", plants.len());
+    head(o, "fdi_max_plants", "gauge", "Most plants served at once.");
+    let _ = writeln!(o, "fdi_max_plants {}", svc.max_plants);
+    let mut by_state: BTreeMap<&str, usize> = STATES.iter().map(|s| (*s, 0)).collect();
+    for (_, c) in &plants {
+        *by_state.entry(state_label(c.state)).or_default() += 1;
+    }
+    head(
+        o,
+        "fdi_plants_by_state",
+        "gauge",
+        "Plants per detection state (none: window filling).",
+    );
+    for s in STATES {
+        let _ = writeln!(o, "fdi_plants_by_state{{state=\"{s}\"}} {}", by_state[s]);
+    }
+
+    let per_plant: [Family; 7] = [
+        ("fdi_plant_messages_total", "io messages received.", |c| {
+            c.counts.messages
+        }),
+        (
+            "fdi_plant_received_samples_total",
+            "Samples received (= processed + rejected once the queues are empty).",
+            |c| c.counts.received,
+        ),
+        (
+            "fdi_plant_processed_samples_total",
+            "Samples through the pipeline.",
+            |c| c.counts.processed,
+        ),
+        (
+            "fdi_plant_identified_samples_total",
+            "Samples whose window was identified.",
+            |c| c.counts.identified,
+        ),
+        ("fdi_plant_alarms_total", "Alarm events published.", |c| {
+            c.counts.alarms
+        }),
+        (
+            "fdi_plant_gaps_total",
+            "Window resets by a jump in k.",
+            |c| c.counts.gaps,
+        ),
+        (
+            "fdi_plant_replayed_samples_total",
+            "Samples of the plant's history put into its window.",
+            |c| c.counts.replayed,
+        ),
+    ];
+    for (name, help, get) in per_plant {
+        head(o, name, "counter", help);
+        for (p, c) in &plants {
+            let _ = writeln!(o, "{name}{{plant=\"{}\"}} {}", esc(p), get(c));
+        }
+    }
+    head(
+        o,
+        "fdi_plant_rejected_samples_total",
+        "counter",
+        "Samples refused, by reason (reasons that occurred).",
+    );
+    let mut rejected: BTreeMap<&str, u64> = Reject::ALL.iter().map(|r| (r.as_str(), 0)).collect();
+    for (p, c) in &plants {
+        for (reason, n) in &c.counts.rejected {
+            let _ = writeln!(
+                o,
+                "fdi_plant_rejected_samples_total{{plant=\"{}\",reason=\"{}\"}} {n}",
+                esc(p),
+                esc(reason)
+            );
+            if let Some(total) = rejected.get_mut(reason.as_str()) {
+                *total += n;
+            }
+        }
+    }
+    head(
+        o,
+        "fdi_rejected_samples_total",
+        "counter",
+        "Samples refused by all plants, by reason.",
+    );
+    for (reason, n) in &rejected {
+        let _ = writeln!(o, "fdi_rejected_samples_total{{reason=\"{reason}\"}} {n}");
+    }
+    head(
+        o,
+        "fdi_plant_state",
+        "gauge",
+        "1 for the plant's detection state (one series per plant).",
+    );
+    for (p, c) in &plants {
+        let _ = writeln!(
+            o,
+            "fdi_plant_state{{plant=\"{}\",state=\"{}\"}} 1",
+            esc(p),
+            state_label(c.state)
+        );
+    }
+    head(
+        o,
+        "fdi_plant_alarm_active",
+        "gauge",
+        "1 while the plant has an active alarm.",
+    );
+    for (p, c) in &plants {
+        let _ = writeln!(
+            o,
+            "fdi_plant_alarm_active{{plant=\"{}\"}} {}",
+            esc(p),
+            u8::from(c.active_alarm.is_some())
+        );
+    }
+    head(
+        o,
+        "fdi_plant_last_k",
+        "gauge",
+        "k of the plant's last processed sample.",
+    );
+    for (p, c) in &plants {
+        if let Some(k) = c.last_k {
+            let _ = writeln!(o, "fdi_plant_last_k{{plant=\"{}\"}} {k}", esc(p));
+        }
+    }
+
+    // δ̂ and the ratio from the board (the plants that have an Estimate on it).
+    {
+        let board = board.lock();
+        let mut views: Vec<_> = board.by_name.iter().collect();
+        views.sort_by(|a, b| a.0.cmp(b.0));
+        head(
+            o,
+            "fdi_plant_delta",
+            "gauge",
+            "δ̂ of the model fit of the latest Estimate, for its best direction.",
+        );
+        for (p, v) in &views {
+            if let (Some(d), Some(dir)) = (v.latest.delta, v.latest.direction.as_deref()) {
+                let _ = writeln!(
+                    o,
+                    "fdi_plant_delta{{plant=\"{}\",direction=\"{}\"}} {}",
+                    esc(p),
+                    esc(dir),
+                    num(d)
+                );
+            }
+        }
+        head(
+            o,
+            "fdi_plant_delta_stderr",
+            "gauge",
+            "Standard error of that δ̂.",
+        );
+        for (p, v) in &views {
+            if let (Some(d), Some(dir)) = (v.latest.stderr, v.latest.direction.as_deref()) {
+                let _ = writeln!(
+                    o,
+                    "fdi_plant_delta_stderr{{plant=\"{}\",direction=\"{}\"}} {}",
+                    esc(p),
+                    esc(dir),
+                    num(d)
+                );
+            }
+        }
+        head(
+            o,
+            "fdi_plant_consistency_ratio",
+            "gauge",
+            "Consistency ratio s_(r+1)/s_1 of the latest Estimate.",
+        );
+        for (p, v) in &views {
+            if let Some(r) = v.latest.consistency {
+                let _ = writeln!(
+                    o,
+                    "fdi_plant_consistency_ratio{{plant=\"{}\"}} {}",
+                    esc(p),
+                    num(r)
+                );
+            }
+        }
+    }
+
+    head(
+        o,
+        "fdi_identification_seconds",
+        "histogram",
+        "Time of each Estimator::push (identification, residue, detection, fit).",
+    );
+    for (i, b) in BOUNDS_NS.iter().enumerate() {
+        let _ = writeln!(
+            o,
+            "fdi_identification_seconds_bucket{{le=\"{}\"}} {}",
+            num(*b as f64 * 1e-9),
+            svc.ident.cumulative[i]
+        );
+    }
+    let _ = writeln!(
+        o,
+        "fdi_identification_seconds_bucket{{le=\"+Inf\"}} {}",
+        svc.ident.count
+    );
+    let _ = writeln!(o, "fdi_identification_seconds_sum {}", num(svc.ident.sum_s));
+    let _ = writeln!(o, "fdi_identification_seconds_count {}", svc.ident.count);
+
+    head(
+        o,
+        "fdi_worker_queue_depth",
+        "gauge",
+        "Messages waiting in the worker's queue.",
+    );
+    for (w, d) in svc.queue_depth.iter().enumerate() {
+        let _ = writeln!(o, "fdi_worker_queue_depth{{worker=\"{w}\"}} {d}");
+    }
+    head(
+        o,
+        "fdi_worker_queue_capacity",
+        "gauge",
+        "Capacity of each worker's queue (messages).",
+    );
+    let _ = writeln!(o, "fdi_worker_queue_capacity {}", svc.queue_capacity);
+    let service_counters = [
+        (
+            "fdi_unroutable_messages_total",
+            "Messages on keys that name no plant.",
+            svc.unroutable,
+        ),
+        (
+            "fdi_refused_plant_messages_total",
+            "Messages refused because a new plant would exceed the cap.",
+            svc.refused_plants,
+        ),
+        (
+            "fdi_evicted_plants_total",
+            "Plants evicted for idleness.",
+            svc.evicted_plants,
+        ),
+        (
+            "fdi_evicted_samples_total",
+            "Samples that reached their worker just after their plant's eviction.",
+            svc.evicted_samples,
+        ),
+        (
+            "fdi_dashboard_dropped_messages_total",
+            "Estimate and alarm messages the dashboard's queue had no room for.",
+            board.dropped.load(std::sync::atomic::Ordering::Relaxed),
+        ),
+    ];
+    for (name, help, v) in service_counters {
+        head(o, name, "counter", help);
+        let _ = writeln!(o, "{name} {v}");
+    }
+    head(o, "fdi_dashboard_clients", "gauge", "Event streams open.");
+    let _ = writeln!(
+        o,
+        "fdi_dashboard_clients {}",
+        board.clients.load(std::sync::atomic::Ordering::Relaxed)
+    );
+    if let Some(cpu) = svc.cpu_s {
+        head(
+            o,
+            "process_cpu_seconds_total",
+            "counter",
+            "User and system CPU time of the process.",
+        );
+        let _ = writeln!(o, "process_cpu_seconds_total {}", num(cpu));
+    }
+    if let Some(rss) = svc.rss_bytes {
+        head(
+            o,
+            "process_resident_memory_bytes",
+            "gauge",
+            "Resident set size of the process.",
+        );
+        let _ = writeln!(o, "process_resident_memory_bytes {rss}");
+    }
+    let _ = o;
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn escapes_and_numbers() {
+        assert_eq!(esc(r#"a"b\c"#), r#"a\"b\\c"#);
+        assert_eq!(esc("plain"), "plain");
+        assert_eq!(num(f64::NAN), "NaN");
+        assert_eq!(num(f64::INFINITY), "+Inf");
+        assert_eq!(num(1e-6), "0.000001");
+    }
+}
