@@ -12,7 +12,7 @@
 use std::borrow::Cow;
 use std::collections::{HashMap, VecDeque};
 use std::fmt;
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -115,10 +115,14 @@ pub struct Board {
     pub refused: AtomicU64,
     /// Event streams open.
     pub clients: AtomicU64,
+    /// Set by [`Feed::stop`]: the board's thread ends within a second even if zenoh
+    /// still holds a callback (and so the queue's sender).
+    stopping: AtomicBool,
 }
 
 /// The board's subscriptions; dropping it undeclares them, and the board's thread ends.
 pub struct Feed {
+    board: Arc<Board>,
     _estimates: zenoh::pubsub::Subscriber<()>,
     _alarms: zenoh::pubsub::Subscriber<()>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -128,6 +132,7 @@ impl Feed {
     /// Undeclare the subscriptions and wait for the board's thread.
     pub fn stop(mut self) {
         let thread = self.thread.take();
+        self.board.stopping.store(true, Relaxed);
         drop(self);
         if let Some(t) = thread
             && t.join().is_err()
@@ -154,6 +159,7 @@ impl Board {
             unparsed: AtomicU64::new(0),
             refused: AtomicU64::new(0),
             clients: AtomicU64::new(0),
+            stopping: AtomicBool::new(false),
         }
     }
 
@@ -197,6 +203,7 @@ impl Board {
             .spawn(move || board.run(rx, idle))
             .map_err(|e| ServiceError::Config(format!("cannot start the dashboard thread: {e}")))?;
         Ok(Feed {
+            board: self.clone(),
             _estimates: estimates,
             _alarms: alarms,
             thread: Some(thread),
@@ -206,7 +213,7 @@ impl Board {
     /// The board's thread: until the subscriptions are gone.
     fn run(&self, rx: flume::Receiver<(Kind, Sample)>, idle: Option<Duration>) {
         let mut swept = Instant::now();
-        loop {
+        while !self.stopping.load(Relaxed) {
             let first = match rx.recv_timeout(Duration::from_secs(1)) {
                 Ok(m) => Some(m),
                 Err(flume::RecvTimeoutError::Timeout) => None,
