@@ -236,6 +236,13 @@ impl Board {
         }
     }
 
+    /// Take one estimate message of `plant` as if it had arrived at `at` (tests).
+    #[cfg(test)]
+    pub(crate) fn feed_one(&self, plant: &str, payload: &str, at: Instant) -> bool {
+        let mut plants = self.lock();
+        self.estimates(&mut plants, plant, payload.as_bytes(), at)
+    }
+
     fn sweep(&self, idle: Duration) {
         let mut plants = self.lock();
         let before = plants.by_name.len();

@@ -15,7 +15,8 @@
 //!
 //! Nothing is added to a worker's per-sample path but zenoh's local delivery of what it
 //! publishes anyway, and one `try_send` of the received sample (an `Arc`'d payload, no
-//! copy) into the board's queue. The workers take no lock of the board. Everything from
+//! copy) into the board's queue (flume: a short internal lock shared only with the
+//! board's thread). The workers never take the board's lock. Everything from
 //! the network is bounded: connections, event streams, header read time, plants kept.
 
 mod board;
@@ -129,6 +130,8 @@ pub(crate) mod limits {
     pub const ROW_TICKS: u64 = 5;
     /// A comment line this often keeps an idle stream open (and finds closed ones).
     pub const KEEPALIVE_TICKS: u64 = 50;
+    /// An event stream whose client has not taken an event for this long is closed.
+    pub const SEND_TIMEOUT: Duration = Duration::from_secs(10);
     /// How long the server waits for its connections at shutdown.
     pub const DRAIN: Duration = Duration::from_secs(2);
 }

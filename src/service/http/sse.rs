@@ -1,10 +1,10 @@
 //! One event stream (`GET /events?select=a,b&filter=x&limit=200`): a task that wakes
 //! every [`TICK`](super::limits::TICK) and sends what changed since its last event:
-//! the summary and the new chart points of the selected plants each tick, the active
-//! alarms when they change, the table rows twice a second (the plants changed since the
-//! last rows sent, oldest change first, at most
-//! [`ROWS_PER_EVENT`](super::limits::ROWS_PER_EVENT) a time). Nothing is sent when
-//! nothing changed but a keep-alive comment now and then.
+//! the new chart points of the selected plants, the active alarms when they change,
+//! and twice a second the summary and the table rows (the plants changed since the last
+//! rows sent, oldest change first, at most
+//! [`ROWS_PER_EVENT`](super::limits::ROWS_PER_EVENT) a time). A client that stops
+//! reading for [`SEND_TIMEOUT`](super::limits::SEND_TIMEOUT) loses its stream.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -15,7 +15,9 @@ use http_body_util::channel::Sender;
 use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 
-use super::limits::{KEEPALIVE_TICKS, MAX_ROWS, MAX_SELECTED, ROW_TICKS, ROWS_PER_EVENT, TICK};
+use super::limits::{
+    KEEPALIVE_TICKS, MAX_ROWS, MAX_SELECTED, ROW_TICKS, ROWS_PER_EVENT, SEND_TIMEOUT, TICK,
+};
 use super::{Board, Source};
 use crate::message::HealthState;
 
@@ -142,7 +144,9 @@ struct Points {
 
 #[derive(Serialize, Default)]
 struct Tick<'a> {
-    summary: Summary,
+    /// With the rows' turn only (a pass over every plant).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    summary: Option<Summary>,
     #[serde(skip_serializing_if = "Option::is_none")]
     rows: Option<Vec<Row<'a>>>,
     /// More changed rows wait for the next events.
@@ -224,7 +228,11 @@ pub async fn run(
                 Bytes::from_static(b": keep-alive\n\n")
             }
         };
-        ok = tx.send_data(bytes).await.is_ok();
+        // A client that stopped reading (its socket full) loses its stream.
+        ok = matches!(
+            tokio::time::timeout(SEND_TIMEOUT, tx.send_data(bytes)).await,
+            Ok(Ok(()))
+        );
     }
     board.clients.fetch_sub(1, Relaxed);
 }
@@ -239,28 +247,30 @@ fn build(
     alarm_seq: &mut u64,
     sent_k: &mut HashMap<String, u64>,
 ) -> Option<String> {
-    let uptime_s = source.uptime_s();
     let plants = board.lock();
     let mut t = Tick::default();
     let mut changed = false;
-    let mut by_state: HashMap<&'static str, usize> = HashMap::new();
-    let mut alarms = 0;
     let mut due: Vec<(u64, &str)> = Vec::new();
-    for (name, v) in &plants.by_name {
-        *by_state.entry(state_str(v.latest.state)).or_default() += 1;
-        alarms += usize::from(v.alarm.is_some());
-        let wanted = ask.filter.as_deref().is_none_or(|f| name.contains(f));
-        if rows_due && v.seq > *row_seq && wanted {
-            due.push((v.seq, name));
+    if rows_due {
+        // One pass over every plant, twice a second: the summary and the changed rows.
+        let mut by_state: HashMap<&'static str, usize> = HashMap::new();
+        let mut alarms = 0;
+        for (name, v) in &plants.by_name {
+            *by_state.entry(state_str(v.latest.state)).or_default() += 1;
+            alarms += usize::from(v.alarm.is_some());
+            let wanted = ask.filter.as_deref().is_none_or(|f| name.contains(f));
+            if v.seq > *row_seq && wanted {
+                due.push((v.seq, name));
+            }
         }
+        t.summary = Some(Summary {
+            plants: plants.by_name.len(),
+            by_state,
+            alarms,
+            uptime_s: source.uptime_s(),
+            dropped: board.dropped.load(Relaxed),
+        });
     }
-    t.summary = Summary {
-        plants: plants.by_name.len(),
-        by_state,
-        alarms,
-        uptime_s,
-        dropped: board.dropped.load(Relaxed),
-    };
     if !due.is_empty() {
         due.sort_unstable();
         t.more_rows = due.len() > ROWS_PER_EVENT;
@@ -343,8 +353,7 @@ fn build(
             changed = true;
         }
     }
-    // The summary alone changes with every sample: it goes with something else, or
-    // with the rows' turn (twice a second).
+    // The summary goes out on the rows' turn even when no row changed (twice a second).
     if !changed && !rows_due {
         return None;
     }
@@ -354,6 +363,106 @@ fn build(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::message::PlantCounters;
+    use crate::service::http::ServiceNumbers;
+
+    struct NoCounters;
+
+    impl Source for NoCounters {
+        fn plant(&self, _: &str) -> Option<PlantCounters> {
+            None
+        }
+        fn plants(&self) -> Vec<(Arc<str>, PlantCounters)> {
+            Vec::new()
+        }
+        fn service(&self) -> ServiceNumbers {
+            ServiceNumbers::default()
+        }
+    }
+
+    fn estimate(k: u64) -> String {
+        format!(r#"{{"k":{k},"state":"healthy","delta_model":0.1,"consistency":0.01}}"#)
+    }
+
+    #[test]
+    fn rows_in_turns_and_points_once() {
+        let board = Board::new("fdi", 10_000);
+        let n = ROWS_PER_EVENT + 100;
+        let t0 = std::time::Instant::now();
+        for i in 0..n {
+            board.feed_one(&format!("p{i:04}"), &estimate(1), t0);
+        }
+        let ask = Ask {
+            select: vec!["p0007".into()],
+            filter: None,
+        };
+        let (mut row_seq, mut alarm_seq, mut sent) = (0, u64::MAX, HashMap::new());
+        let mut event = |rows_due| {
+            let json = build(
+                &board,
+                &NoCounters,
+                &ask,
+                rows_due,
+                &mut row_seq,
+                &mut alarm_seq,
+                &mut sent,
+            );
+            json.map(|j| serde_json::from_str::<serde_json::Value>(&j).unwrap())
+        };
+        let first = event(true).unwrap();
+        assert_eq!(first["rows"].as_array().unwrap().len(), ROWS_PER_EVENT);
+        assert_eq!(first["more_rows"], true);
+        assert_eq!(first["summary"]["plants"], n);
+        assert_eq!(first["points"][0]["k"], serde_json::json!([1]));
+        assert!(first["alarms"].as_array().unwrap().is_empty());
+        let second = event(true).unwrap();
+        assert_eq!(second["rows"].as_array().unwrap().len(), 100, "the rest");
+        assert!(second.get("points").is_none(), "points go once");
+        assert!(
+            second.get("alarms").is_none(),
+            "alarms only when they change"
+        );
+        assert!(event(false).is_none(), "nothing changed");
+        // One plant changes: its row (next turn) and, being selected, its new point.
+        board.feed_one(
+            "p0007",
+            &estimate(2),
+            t0 + super::super::board::POINT_SPACING,
+        );
+        let points = event(false).unwrap();
+        assert!(points.get("rows").is_none() && points.get("summary").is_none());
+        assert_eq!(points["points"][0]["k"], serde_json::json!([2]));
+        let rows = event(true).unwrap();
+        let rows = rows["rows"].as_array().unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!(
+            (rows[0]["plant"].as_str(), rows[0]["k"].as_u64()),
+            (Some("p0007"), Some(2))
+        );
+        // A filter: only its plants.
+        let ask = Ask {
+            select: Vec::new(),
+            filter: Some("p01".into()),
+        };
+        let (mut row_seq, mut alarm_seq) = (0, u64::MAX);
+        let json = build(
+            &board,
+            &NoCounters,
+            &ask,
+            true,
+            &mut row_seq,
+            &mut alarm_seq,
+            &mut HashMap::new(),
+        )
+        .unwrap();
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let rows = v["rows"].as_array().unwrap();
+        assert_eq!(rows.len(), 100, "p0100..p0199");
+        assert!(
+            rows.iter()
+                .all(|r| r["plant"].as_str().unwrap().contains("p01"))
+        );
+    }
 
     #[test]
     fn queries() {
