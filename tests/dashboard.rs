@@ -733,7 +733,9 @@ async fn the_page_shows_a_plant_turn_faulty() {
             !ci,
             "CI is set but chromium is missing: apt-get install -y chromium (or set CHROMIUM)"
         );
-        eprintln!(
+        // Straight to stderr: the test harness captures eprintln! of passing tests.
+        let _ = writeln!(
+            std::io::stderr(),
             "SKIPPED the_page_shows_a_plant_turn_faulty: no chromium on PATH (apt-get install chromium, or CHROMIUM=/path)"
         );
         return;
