@@ -524,7 +524,8 @@ fn chromium() -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
-/// The browser process, killed when dropped (so a failing test leaves nothing running).
+/// A child process (the browser, a diagnoser), killed when dropped (so a failing test
+/// leaves nothing running).
 struct Browser(Child);
 
 impl Drop for Browser {
@@ -853,4 +854,74 @@ async fn the_page_shows_a_plant_turn_faulty() {
     cancel.cancel();
     diag.await.unwrap().unwrap();
     let _ = s.close().await;
+}
+
+// ---------------------------------------------------------------------------------------
+// The command line
+
+#[test]
+fn diagnose_http_flag_serves_and_stops_on_sigterm() {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard");
+    std::fs::create_dir_all(&dir).unwrap();
+    let model = dir.join(format!("{}-model.json", std::process::id()));
+    std::fs::write(&model, paper_model().to_json().unwrap()).unwrap();
+    let (zport, hport) = (free_port(), free_port());
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
+    let mut child = Browser(
+        Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+            .args(["diagnose", "--config", config, "--model"])
+            .arg(&model)
+            .args(["--listen", &format!("tcp/127.0.0.1:{zport}")])
+            .args(["--http", &hport.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the binary starts"),
+    );
+    // A bare port binds 127.0.0.1: wait for it to answer.
+    let deadline = Instant::now() + PATIENCE;
+    while TcpStream::connect(("127.0.0.1", hport)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "diagnose --http {hport} does not listen"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let m = get(hport, "/metrics");
+    assert_eq!(m.status, 200);
+    assert!(m.body.contains("fdi_plants 0"), "{}", m.body);
+    assert_eq!(get(hport, "/").status, 200);
+    let pid = child.0.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let status = loop {
+        if let Some(s) = child.0.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline + PATIENCE,
+            "diagnose did not stop on SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut err = String::new();
+    child
+        .0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(status.success(), "{err}");
+    let last: DiagnoserStatus = serde_json::from_str(err.lines().last().unwrap()).unwrap();
+    assert_eq!(last.totals.plants, 0, "{err}");
+    assert!(
+        TcpStream::connect(("127.0.0.1", hport)).is_err(),
+        "the port is closed"
+    );
 }
