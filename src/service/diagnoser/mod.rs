@@ -34,11 +34,14 @@
 //! Estimate after a restart has a full window. No reply within the history timeout, or
 //! none that joins the held samples, and the plant starts cold as before.
 
+mod dashboard;
 pub mod outbox;
 mod registry;
 mod router;
+mod view;
 mod worker;
 
+use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -96,6 +99,9 @@ pub struct DiagnoserOptions {
     /// How long to wait for a plant's history when its samples come mid-stream (see the
     /// module doc); `None`: no history queries, cold starts only.
     pub history_timeout: Option<Duration>,
+    /// Serve the live dashboard and `/metrics` on this address ([`crate::service::http`]);
+    /// `None` (the default): no HTTP. A non-loopback address is bound with a warning.
+    pub http: Option<SocketAddr>,
 }
 
 /// Most history queries in flight at once; beyond, a plant starts cold (so that a flood
@@ -115,6 +121,7 @@ impl Default for DiagnoserOptions {
             idle_timeout: Some(Duration::from_secs(600)),
             history_timeout: Some(Duration::from_millis(500)),
             age_from_publication: true,
+            http: None,
         }
     }
 }
@@ -135,11 +142,17 @@ pub async fn run_diagnoser(
     check_name("diagnoser id", &opts.id)?;
     // Fail before subscribing if the model does not belong to the config.
     Estimator::new(&config, &model)?;
+    // Bind first: a taken port fails the start before anything runs.
+    let listener = match opts.http {
+        Some(addr) => Some(dashboard::bind(addr).await?),
+        None => None,
+    };
     let workers = opts.workers.max(1);
     let shared = Arc::new(Shared {
         registry: Mutex::new(Registry::default()),
         started: Instant::now(),
         push_ns: (0..workers).map(|_| AtomicU64::new(0)).collect(),
+        ident_time: (0..workers).map(|_| Default::default()).collect(),
         unroutable: AtomicU64::new(0),
         max_plants: opts.max_plants,
         refused_plants: AtomicU64::new(0),
@@ -168,8 +181,8 @@ pub async fn run_diagnoser(
         let (outbox, publisher) = Outbox::start(
             session.clone(),
             format!("fdi-publish-{w}"),
-            OUTBOX_MESSAGES,
-            OUTBOX_BYTES,
+            (OUTBOX_MESSAGES, OUTBOX_BYTES),
+            opts.latency_budget,
         )
         .map_err(|e| ServiceError::Config(format!("cannot start publisher thread: {e}")))?;
         publishers.push(publisher);
@@ -195,6 +208,23 @@ pub async fn run_diagnoser(
         threads.push(handle);
     }
     let evict_to = senders.clone();
+    let http = match listener {
+        Some(listener) => Some(
+            dashboard::start(
+                &session,
+                &opts,
+                listener,
+                view::View {
+                    shared: shared.clone(),
+                    queues: senders.clone(),
+                    queue_capacity: opts.queue_capacity.max(1),
+                },
+                cancel.child_token(),
+            )
+            .await?,
+        ),
+        None => None,
+    };
     let router = Router {
         shared: shared.clone(),
         overflowing: senders.iter().map(|_| AtomicBool::new(false)).collect(),
@@ -299,6 +329,9 @@ pub async fn run_diagnoser(
     // holds, sees the stop flag once idle, and stops.
     if let Err(e) = subscriber.undeclare().await {
         tracing::warn!(error = %e, "undeclare io subscriber");
+    }
+    if let Some(http) = http {
+        http.stop().await;
     }
     stop.store(true, Ordering::Release);
     let joined = tokio::task::spawn_blocking(move || {

@@ -11,6 +11,10 @@
 //! messages or [`OUTBOX_BYTES`] bytes waiting) is dropped and counted as `unsent` in its
 //! plant's counters, while identification, detection, the alarms and the status go on.
 //!
+//! An Estimate still waiting in the outbox when it is older than the latency budget
+//! (counted from when it was made) is dropped too and counted as `unsent`: the budget
+//! bounds what a reader sees, not only what the workers start on.
+//!
 //! Alarms are never dropped: the worker waits for room for them (alarms are rare
 //! events; the wait is bounded by zenoh's own `Block` timeout on the stalled link). An
 //! alarm goes through the same outbox as the estimates, so a subscriber sees a plant's
@@ -18,6 +22,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 use zenoh::Session;
 use zenoh::Wait;
@@ -28,7 +33,7 @@ use zenoh::qos::CongestionControl;
 use crate::service::stats::PlantEntry;
 
 /// Most messages waiting in one worker's outbox.
-pub const OUTBOX_MESSAGES: usize = 1024;
+pub const OUTBOX_MESSAGES: usize = 256;
 
 /// Most payload bytes waiting in one worker's outbox (batches make large messages).
 pub const OUTBOX_BYTES: usize = 16 << 20;
@@ -39,6 +44,9 @@ struct Outgoing {
     body: Vec<u8>,
     plant: Arc<PlantEntry>,
     what: &'static str,
+    /// Estimates in the message (0 for an alarm: never dropped for its age).
+    estimates: u64,
+    made: Instant,
 }
 
 /// A worker's end of its outbox.
@@ -51,20 +59,21 @@ pub(super) struct Outbox {
 
 impl Outbox {
     /// An outbox of at most `max_messages` messages and `max_bytes` bytes, and the
-    /// publisher thread that empties it onto `session`. The thread ends once the
-    /// outbox is dropped and emptied.
+    /// publisher thread that empties it onto `session`, dropping estimates older than
+    /// `max_age` when their turn comes. The thread ends once the outbox is dropped and
+    /// emptied.
     pub(super) fn start(
         session: Session,
         name: String,
-        max_messages: usize,
-        max_bytes: usize,
+        (max_messages, max_bytes): (usize, usize),
+        max_age: Option<Duration>,
     ) -> std::io::Result<(Self, std::thread::JoinHandle<()>)> {
         let (tx, rx) = flume::bounded::<Outgoing>(max_messages.max(1));
         let bytes = Arc::new(AtomicUsize::new(0));
         let waiting = bytes.clone();
         let thread = std::thread::Builder::new()
             .name(name)
-            .spawn(move || publish_all(&session, &rx, &waiting))?;
+            .spawn(move || publish_all(&session, &rx, &waiting, max_age))?;
         Ok((
             Self {
                 tx,
@@ -99,6 +108,8 @@ impl Outbox {
             body: body.to_vec(),
             plant: plant.clone(),
             what,
+            estimates: n,
+            made: Instant::now(),
         };
         if let Err(e) = self.tx.try_send(message) {
             self.bytes.fetch_sub(len, Ordering::AcqRel);
@@ -118,6 +129,8 @@ impl Outbox {
             body,
             plant: plant.clone(),
             what: "alarm",
+            estimates: 0,
+            made: Instant::now(),
         };
         if self.tx.send(message).is_err() {
             self.bytes.fetch_sub(len, Ordering::AcqRel);
@@ -127,16 +140,28 @@ impl Outbox {
 }
 
 /// The publisher thread: put every message of the outbox, in order, until the outbox
-/// is dropped and empty.
-fn publish_all(session: &Session, rx: &flume::Receiver<Outgoing>, waiting: &AtomicUsize) {
+/// is dropped and empty; estimates older than `max_age` are counted as unsent instead.
+fn publish_all(
+    session: &Session,
+    rx: &flume::Receiver<Outgoing>,
+    waiting: &AtomicUsize,
+    max_age: Option<Duration>,
+) {
     while let Ok(Outgoing {
         key,
         body,
         plant,
         what,
+        estimates,
+        made,
     }) = rx.recv()
     {
         let len = body.len();
+        if estimates > 0 && max_age.is_some_and(|age| made.elapsed() > age) {
+            waiting.fetch_sub(len, Ordering::AcqRel);
+            plant.stats.unsent(estimates);
+            continue;
+        }
         let put = session
             .put(&key, body)
             .encoding(Encoding::APPLICATION_JSON)
