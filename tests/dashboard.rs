@@ -268,6 +268,11 @@ async fn metrics_agree_with_the_status() {
             c.counts.identified as f64,
             "{name}"
         );
+        assert_eq!(
+            get("fdi_plant_unsent_estimates_total"),
+            c.counts.unsent as f64,
+            "{name}"
+        );
         let mut rejected = 0.0;
         for (reason, n) in &c.counts.rejected {
             let v = value(

@@ -97,7 +97,7 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
         let _ = writeln!(o, "fdi_plants_by_state{{state=\"{s}\"}} {}", by_state[s]);
     }
 
-    let per_plant: [Family; 7] = [
+    let per_plant: [Family; 8] = [
         ("fdi_plant_messages_total", "io messages received.", |c| {
             c.counts.messages
         }),
@@ -128,6 +128,11 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
             "fdi_plant_replayed_samples_total",
             "Samples of the plant's history put into its window.",
             |c| c.counts.replayed,
+        ),
+        (
+            "fdi_plant_unsent_estimates_total",
+            "Estimates made but not published (the worker's outbox was full, or they aged past the latency budget in it).",
+            |c| c.counts.unsent,
         ),
     ];
     for (name, help, get) in per_plant {
