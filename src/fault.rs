@@ -180,6 +180,21 @@ pub struct Interval {
     pub high: f64,
 }
 
+/// Index of the direction named `name` among `directions`, or the list of the known
+/// names (comma-separated) for the error message.
+pub fn find_direction(directions: &[FaultDirection], name: &str) -> Result<usize, String> {
+    directions
+        .iter()
+        .position(|d| d.name == name)
+        .ok_or_else(|| {
+            directions
+                .iter()
+                .map(|d| d.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+}
+
 impl Interval {
     /// (−∞, ∞).
     pub fn unbounded() -> Self {

@@ -223,18 +223,12 @@ impl RecordedPlant {
     /// # Errors
     /// [`RecordedError::Unknown`].
     pub fn direction_index(&self, name: &str) -> Result<usize, RecordedError> {
-        self.directions
-            .iter()
-            .position(|d| d.name == name)
-            .ok_or_else(|| RecordedError::Unknown {
+        crate::fault::find_direction(&self.directions, name).map_err(|known| {
+            RecordedError::Unknown {
                 name: name.to_string(),
-                known: self
-                    .directions
-                    .iter()
-                    .map(|d| d.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            })
+                known,
+            }
+        })
     }
 
     fn applicable(&self, idx: usize) -> Result<(), RecordedError> {

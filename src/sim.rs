@@ -199,18 +199,12 @@ impl Plant {
     /// # Errors
     /// [`PlantError::UnknownDirection`].
     pub fn direction_index(&self, name: &str) -> Result<usize, PlantError> {
-        self.directions
-            .iter()
-            .position(|d| d.name == name)
-            .ok_or_else(|| PlantError::UnknownDirection {
+        crate::fault::find_direction(&self.directions, name).map_err(|known| {
+            PlantError::UnknownDirection {
                 name: name.to_string(),
-                known: self
-                    .directions
-                    .iter()
-                    .map(|d| d.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            })
+                known,
+            }
+        })
     }
 
     /// Set δ along a direction from the next sample on.
