@@ -131,9 +131,14 @@ struct StreamStats {
     residue: Vec<f64>,
 }
 
-/// Run one healthy stream of `samples` windows (after a burn-in of one window) through
-/// the service's sliding identifier.
-fn healthy_stream(config: &Config, seed: u64, samples: usize) -> Result<StreamStats, IdentError> {
+/// The statistics of every window of a stream identified by the service's sliding
+/// identifier: `step(t, u, y)` writes sample t; the stream has `len(2T)` samples, and
+/// the windows of the first 2T (the burn-in) are not kept.
+fn stream_stats(
+    config: &Config,
+    len: impl FnOnce(usize) -> usize,
+    mut step: impl FnMut(usize, &mut [f64], &mut [f64]) -> Result<(), IdentError>,
+) -> Result<StreamStats, IdentError> {
     let mut identifier = SlidingIdentifier::new(config.ident().clone())?;
     let (m, l, k) = (
         config.model().n_inputs(),
@@ -144,18 +149,17 @@ fn healthy_stream(config: &Config, seed: u64, samples: usize) -> Result<StreamSt
     let mut markov = Markov::new(l, m, k);
     let mut scratch = MarkovScratch::default();
     let mut residue = Residue::new(l, m, k);
-    let mut plant = config
-        .unscheduled_plant(seed)
-        .map_err(|e| IdentError::Settings(e.to_string()))?;
     let burn_in = 2 * identifier.window_len();
+    let total = len(burn_in);
+    let kept = total.saturating_sub(burn_in);
     let mut out = StreamStats {
-        consistency: Vec::with_capacity(samples),
-        residue: Vec::with_capacity(samples * k * l * m),
+        consistency: Vec::with_capacity(kept),
+        residue: Vec::with_capacity(kept * k * l * m),
     };
     let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     let mut flat = Vec::with_capacity(k * l * m);
-    for t in 0..burn_in + samples {
-        plant.step(&mut u, &mut y);
+    for t in 0..total {
+        step(t, &mut u, &mut y)?;
         identifier.push(&u, &y)?;
         if !identifier.is_full() {
             continue;
@@ -171,6 +175,22 @@ fn healthy_stream(config: &Config, seed: u64, samples: usize) -> Result<StreamSt
         out.residue.extend_from_slice(&flat);
     }
     Ok(out)
+}
+
+/// Run one healthy stream of `samples` windows (after a burn-in of two windows) through
+/// the service's sliding identifier.
+fn healthy_stream(config: &Config, seed: u64, samples: usize) -> Result<StreamStats, IdentError> {
+    let mut plant = config
+        .unscheduled_plant(seed)
+        .map_err(|e| IdentError::Settings(e.to_string()))?;
+    stream_stats(
+        config,
+        |burn_in| burn_in + samples,
+        |_, u, y| {
+            plant.step(u, y);
+            Ok(())
+        },
+    )
 }
 
 /// ∂h/∂δ at δ = 0 of each direction, flat like the residue (central differences, step
@@ -398,47 +418,23 @@ fn record_stream(
     data: &IoData,
     rows: std::ops::Range<usize>,
 ) -> Result<StreamStats, IdentError> {
-    let mut identifier = SlidingIdentifier::new(config.ident().clone())?;
-    let (m, l, k) = (
-        config.model().n_inputs(),
-        config.model().n_outputs(),
-        config.markov(),
-    );
-    let nominal = config.model().markov(k);
-    let mut markov = Markov::new(l, m, k);
-    let mut scratch = MarkovScratch::default();
-    let mut residue = Residue::new(l, m, k);
-    let burn_in = 2 * identifier.window_len();
+    let m = config.model().n_inputs();
     let op = config.operating_point();
-    let mut out = StreamStats {
-        consistency: Vec::new(),
-        residue: Vec::new(),
-    };
-    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
-    let mut flat = Vec::with_capacity(k * l * m);
-    for (t, row) in rows.enumerate() {
-        let sample = data.sample(row);
-        for ((v, s), o) in u.iter_mut().zip(&sample[..m]).zip(&op.input) {
-            *v = s - o;
-        }
-        for ((v, s), o) in y.iter_mut().zip(&sample[m..]).zip(&op.output) {
-            *v = s - o;
-        }
-        identifier.push(&u, &y)?;
-        if !identifier.is_full() {
-            continue;
-        }
-        let id = identifier.identify()?;
-        if t < burn_in {
-            continue;
-        }
-        out.consistency.push(id.report.consistency);
-        id.model.markov_into(&mut markov, &mut scratch);
-        residue.compute_into(&nominal, &markov);
-        residue.flatten_into(&mut flat);
-        out.residue.extend_from_slice(&flat);
-    }
-    Ok(out)
+    let first = rows.start;
+    stream_stats(
+        config,
+        |_| rows.len(),
+        |t, u, y| {
+            let sample = data.sample(first + t);
+            for ((v, s), o) in u.iter_mut().zip(&sample[..m]).zip(&op.input) {
+                *v = s - o;
+            }
+            for ((v, s), o) in y.iter_mut().zip(&sample[m..]).zip(&op.output) {
+                *v = s - o;
+            }
+            Ok(())
+        },
+    )
 }
 
 /// Calibrate the sequential rule on a healthy record's own sliding windows (in the
