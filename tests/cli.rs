@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{paper_toml, schedule};
+use common::{Proc, paper_toml, schedule};
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -667,16 +667,6 @@ fn commission_refuses_unusable_records_with_a_reason() {
 /// How long any wait on a process or a message may take before the test fails.
 const PATIENCE: std::time::Duration = std::time::Duration::from_secs(60);
 
-/// A child process killed when dropped (a failing test leaves nothing running).
-struct Proc(std::process::Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn spawn(args: &[&str]) -> Proc {
     Proc(
         bin()
@@ -690,26 +680,12 @@ fn spawn(args: &[&str]) -> Proc {
 
 /// The exit status and stderr of `p` (bounded by PATIENCE).
 fn wait_exit(p: &mut Proc) -> (bool, String) {
-    let start = std::time::Instant::now();
-    loop {
-        if let Some(status) = p.0.try_wait().unwrap() {
-            let mut err = String::new();
-            if let Some(mut e) = p.0.stderr.take() {
-                use std::io::Read;
-                let _ = e.read_to_string(&mut err);
-            }
-            return (status.success(), err);
-        }
-        assert!(start.elapsed() < PATIENCE, "process did not exit");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    common::wait_exit(p, PATIENCE)
 }
 
 /// SIGTERM, then the exit status and stderr.
-fn terminate(mut p: Proc) -> (bool, String) {
-    let pid = p.0.id().to_string();
-    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-    wait_exit(&mut p)
+fn terminate(p: Proc) -> (bool, String) {
+    common::terminate(p, PATIENCE)
 }
 
 fn session_options(

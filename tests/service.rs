@@ -5,11 +5,11 @@
 
 mod common;
 
-use common::{free_port, paper_model};
+use common::{Proc, free_port, paper_model};
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -46,16 +46,6 @@ fn model_file() -> PathBuf {
     .clone()
 }
 
-/// A child process killed when dropped (so a failing test leaves nothing running).
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn spawn(args: &[&str]) -> Proc {
     Proc(
         Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
@@ -68,26 +58,12 @@ fn spawn(args: &[&str]) -> Proc {
 }
 
 /// SIGTERM, then the exit status and stderr (bounded by PATIENCE).
-fn terminate(mut p: Proc) -> (bool, String) {
-    let pid = p.0.id().to_string();
-    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
-    wait_exit(&mut p)
+fn terminate(p: Proc) -> (bool, String) {
+    common::terminate(p, PATIENCE)
 }
 
 fn wait_exit(p: &mut Proc) -> (bool, String) {
-    let start = std::time::Instant::now();
-    loop {
-        if let Some(status) = p.0.try_wait().unwrap() {
-            let mut err = String::new();
-            if let Some(mut e) = p.0.stderr.take() {
-                use std::io::Read;
-                let _ = e.read_to_string(&mut err);
-            }
-            return (status.success(), err);
-        }
-        assert!(start.elapsed() < PATIENCE, "process did not exit");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    common::wait_exit(p, PATIENCE)
 }
 
 /// A client session connected to `port` (waits for the listener).

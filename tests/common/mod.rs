@@ -274,3 +274,40 @@ pub fn paper_model() -> &'static markov_fdi::estimator::model_file::FaultModel {
             .unwrap()
     })
 }
+
+/// A child process killed when dropped (a failing test leaves nothing running).
+pub struct Proc(pub std::process::Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The exit status and stderr of `p`; fails the test after `patience`.
+pub fn wait_exit(p: &mut Proc, patience: std::time::Duration) -> (bool, String) {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(status) = p.0.try_wait().unwrap() {
+            let mut err = String::new();
+            if let Some(mut e) = p.0.stderr.take() {
+                use std::io::Read;
+                let _ = e.read_to_string(&mut err);
+            }
+            return (status.success(), err);
+        }
+        assert!(start.elapsed() < patience, "process did not exit");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// SIGTERM, then the exit status and stderr (bounded by `patience`).
+pub fn terminate(mut p: Proc, patience: std::time::Duration) -> (bool, String) {
+    let pid = p.0.id().to_string();
+    std::process::Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap();
+    wait_exit(&mut p, patience)
+}
