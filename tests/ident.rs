@@ -296,6 +296,20 @@ fn mimo_property_random_minimal_stable_systems() {
         .unwrap();
 }
 
+#[test]
+fn wide_intersection_is_exact_too() {
+    // (l − m)·i > n makes the intersection matrix wide (q = 2p − r > r): the batch path
+    // then rotates its transpose (ident::Identifier::intersect). 1 input, 3 outputs,
+    // n = 2, i = 3: q = 16, r = 8.
+    for seed in 0..8 {
+        let (err, err_similar) = mimo_case(seed, 2, 1, 3, 2, 5);
+        assert!(
+            err < 1e-8 && err_similar < 1e-8,
+            "seed {seed}: {err:e} {err_similar:e}"
+        );
+    }
+}
+
 /// Median over 20 seeds of max_k |h_k − h_k,true| (k = 1..5), σ = 0.01 output noise.
 fn noisy_median(j: usize) -> f64 {
     let truth = paper_model().markov(5);

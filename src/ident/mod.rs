@@ -130,6 +130,9 @@ struct Workspace {
     mt: DMatrix<f64>,
     v2: DMatrix<f64>,
     s2: DVector<f64>,
+    /// U12ᵀ U11 S11 itself and its r × r rotations, for the wide case (q > r).
+    m_wide: DMatrix<f64>,
+    v_wide: DMatrix<f64>,
     /// 𝒯 = Uqᵀ U12ᵀ.
     t: DMatrix<f64>,
     /// W = U[:, 0:r] S11.
@@ -417,9 +420,35 @@ impl Identifier {
                 ws.mt[(a, b)] = ws.s[a] * acc;
             }
         }
-        ensure_shape(&mut ws.v2, q, q);
-        ensure_len(&mut ws.s2, q);
-        let svd = jacobi_svd(&mut ws.mt, r, &mut ws.v2, &mut ws.s2);
+        let svd = if q > r {
+            // Wide (q > r, MIMO plants with many block rows): the right singular vectors
+            // of mt are the normalised columns W Σ⁻¹ of the one-sided Jacobi of mtᵀ,
+            // which rotates r columns instead of q and accumulates an r × r V instead of
+            // q × q (glassfurnace, r = 91, q = 161: the intersection was most of a window's
+            // time). Only the leading n of them are used.
+            ensure_shape(&mut ws.m_wide, q, r);
+            for a in 0..r {
+                for b in 0..q {
+                    ws.m_wide[(b, a)] = ws.mt[(a, b)];
+                }
+            }
+            ensure_shape(&mut ws.v_wide, r, r);
+            ensure_len(&mut ws.s2, r);
+            let svd = jacobi_svd(&mut ws.m_wide, q, &mut ws.v_wide, &mut ws.s2);
+            ensure_shape(&mut ws.v2, q, n);
+            for a in 0..n {
+                let sigma = ws.s2[a];
+                let inv = if sigma > 0.0 { 1.0 / sigma } else { 0.0 };
+                for b in 0..q {
+                    ws.v2[(b, a)] = ws.m_wide[(b, a)] * inv;
+                }
+            }
+            svd
+        } else {
+            ensure_shape(&mut ws.v2, q, q);
+            ensure_len(&mut ws.s2, q);
+            jacobi_svd(&mut ws.mt, r, &mut ws.v2, &mut ws.s2)
+        };
         let report = &mut self.result.report;
         report.intersection_singular_values.clear();
         report
