@@ -46,8 +46,12 @@
 //! κ_c = κ), and the alarm clears once the windows score like healthy ones (below u₀
 //! on average). The raise rule is unchanged and S with κ_c ≤ κ is never below S with κ
 //! (by induction on t), so every raise of this test is a raise of the test with κ_c = κ:
-//! the calibrated ARL₀ holds, conservatively. The price: an alarm outlives its fault by
-//! about κ/(u₀ − z̄) windows more.
+//! the calibrated ARL₀ holds, conservatively. With κ_c < κ a raise also sets S to the
+//! cap κ at once (the alarm then needs κ of net evidence of health, Σ(κ_c − z) ≥ κ, to
+//! clear): a raise by a window just above κ left S near 0, and the next window a little
+//! below κ_c cleared it (the dryer at j = 100: raise, clear, raise within 5 samples).
+//! That too only raises S, so the argument above holds. The price: an alarm outlives its
+//! fault by about κ/(u₀ − z̄) windows more.
 //!
 //! Why a reference κ this high (a CUSUM with a small κ accumulates evidence over many
 //! windows): consecutive windows share all but one column, so their statistics are
@@ -351,6 +355,11 @@ impl Detector {
         let was = self.active();
         let reference = if was { self.clear } else { self.threshold };
         self.evidence = (self.evidence + z - reference).clamp(0.0, self.threshold);
+        if !was && self.active() && self.clear < self.threshold {
+            // With a lower clear reference a raise starts at the cap (module doc): a
+            // window just above κ does not clear at the next one just below κ_c.
+            self.evidence = self.threshold;
+        }
         match (was, self.active()) {
             (false, true) => Step::Raise,
             (true, false) => Step::Clear,
@@ -497,6 +506,18 @@ mod tests {
         // Healthy from 300: drift 1 − 5 = −4 per window pays back the cap κ = 10 in 3.
         let cleared = cleared.expect("cleared once healthy");
         assert!((300..306).contains(&cleared), "cleared at {cleared}");
+        // A raise by a window just above κ is not cleared by the next one just below
+        // κ_c: the raise starts at the cap, which takes κ of health evidence to pay back.
+        let mut d = Detector::with_clear_reference(10.0, 5.0);
+        assert_eq!(d.step(10.1), Step::Raise);
+        assert_eq!(d.evidence(), 10.0);
+        assert_eq!(d.step(4.9), Step::Hold);
+        assert_eq!(d.step(0.0), Step::Hold, "0.1 + 5 of the 10 paid back");
+        assert_eq!(d.step(0.0), Step::Clear);
+        // With κ_c = κ (and in the calibration) S starts at z − κ: cleared at once.
+        let mut d = Detector::new(10.0);
+        assert_eq!(d.step(10.1), Step::Raise);
+        assert_eq!(d.step(9.9), Step::Clear);
         // Out of range: κ itself.
         assert_eq!(
             Detector::with_clear_reference(10.0, 0.0).clear_reference(),
