@@ -10,12 +10,12 @@
 
 mod common;
 
-use common::{free_port, paper_model, paper_toml, schedule};
+use common::{Proc, free_port, paper_model, paper_toml, schedule};
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -220,17 +220,23 @@ async fn metrics_agree_with_the_status() {
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
-    // The board follows the estimates on its own thread: wait until it has the last one.
+    // The board follows the estimates on its own thread: wait until it shows the last
+    // one's δ̂ and standard error (a steady fault gives many estimates of one δ̂ and
+    // stderrs that differ in the last bits: waiting on δ̂ alone could stop one early).
     let (reply, m) = loop {
         let (reply, m) = scrape(port);
-        let k = value(&m, "fdi_plant_delta", &[("plant", "m1")]);
-        if k == last.delta_model {
+        let shown = (
+            value(&m, "fdi_plant_delta", &[("plant", "m1")]),
+            value(&m, "fdi_plant_delta_stderr", &[("plant", "m1")]),
+        );
+        if shown == (last.delta_model, last.delta_model_stderr) {
             break (reply, m);
         }
         assert!(
             tokio::time::Instant::now() < deadline,
-            "δ̂ on /metrics: {k:?} vs {:?}",
-            last.delta_model
+            "δ̂ ± stderr on /metrics: {shown:?} vs {:?} ± {:?}",
+            last.delta_model,
+            last.delta_model_stderr
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
@@ -529,21 +535,10 @@ fn chromium() -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
-/// A child process (the browser, a diagnoser), killed when dropped (so a failing test
-/// leaves nothing running).
-struct Browser(Child);
-
-impl Drop for Browser {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// Start headless Chromium with its DevTools on a free loopback port; the browser
 /// endpoint's websocket URL. Every network request it would make on its own is
 /// disabled, and any host name but localhost resolves to nothing.
-fn launch(exe: &PathBuf, profile: &PathBuf) -> (Browser, String) {
+fn launch(exe: &PathBuf, profile: &PathBuf) -> (Proc, String) {
     let _ = std::fs::remove_dir_all(profile);
     std::fs::create_dir_all(profile).unwrap();
     let log = std::fs::File::create(profile.with_extension("log")).unwrap();
@@ -578,7 +573,7 @@ fn launch(exe: &PathBuf, profile: &PathBuf) -> (Browser, String) {
         .stderr(log)
         .spawn()
         .expect("chromium starts");
-    let browser = Browser(child);
+    let browser = Proc(child);
     // Chromium writes the port it took and the browser endpoint's path here.
     let file = profile.join("DevToolsActivePort");
     let deadline = Instant::now() + PATIENCE;
@@ -872,7 +867,7 @@ fn diagnose_http_flag_serves_and_stops_on_sigterm() {
     std::fs::write(&model, paper_model().to_json().unwrap()).unwrap();
     let (zport, hport) = (free_port(), free_port());
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
-    let mut child = Browser(
+    let child = Proc(
         Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
             .args(["diagnose", "--config", config, "--model"])
             .arg(&model)
@@ -896,33 +891,8 @@ fn diagnose_http_flag_serves_and_stops_on_sigterm() {
     assert_eq!(m.status, 200);
     assert!(m.body.contains("fdi_plants 0"), "{}", m.body);
     assert_eq!(get(hport, "/").status, 200);
-    let pid = child.0.id().to_string();
-    assert!(
-        Command::new("kill")
-            .args(["-TERM", &pid])
-            .status()
-            .unwrap()
-            .success()
-    );
-    let status = loop {
-        if let Some(s) = child.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            Instant::now() < deadline + PATIENCE,
-            "diagnose did not stop on SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let mut err = String::new();
-    child
-        .0
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    assert!(status.success(), "{err}");
+    let (ok, err) = common::terminate(child, PATIENCE);
+    assert!(ok, "diagnose did not stop cleanly on SIGTERM: {err}");
     let last: DiagnoserStatus = serde_json::from_str(err.lines().last().unwrap()).unwrap();
     assert_eq!(last.totals.plants, 0, "{err}");
     assert!(

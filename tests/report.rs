@@ -604,6 +604,19 @@ fn bad_run_files_are_refused_with_the_line_number() {
     assert!(err.contains("other, paper"), "{err}");
     let run = Run::parse(&two, Some("paper")).unwrap();
     assert_eq!(run.other_plants, 1);
+    // Truth as `watch --record` writes it, keyed by plant: only the chosen plant's.
+    let keyed = format!(
+        "{two}\n{{\"key\":\"fdi/paper/truth\",\"truth\":{{\"k\":7,\"deltas\":{{\"a_row1\":0.2}}}}}}\n\
+         {{\"key\":\"fdi/other/truth\",\"truth\":{{\"k\":9,\"deltas\":{{\"a_row1\":0.4}}}}}}"
+    );
+    let run = Run::parse(&keyed, Some("paper")).unwrap();
+    let ks: Vec<(u64, f64)> = run
+        .truth
+        .iter()
+        .map(|t| (t.k, t.deltas["a_row1"]))
+        .filter(|&(k, _)| k == 7 || k == 9)
+        .collect();
+    assert_eq!(ks, [(7, 0.2)], "the other plant's truth is left out");
     // The command line says it once, with the file and the line.
     let dir = scratch_dir("bad");
     std::fs::create_dir_all(&dir).unwrap();

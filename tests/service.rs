@@ -16,7 +16,7 @@ use std::time::Duration;
 use markov_fdi::config::Config;
 use markov_fdi::message::{
     DiagnoserStatus, Estimate, FaultAck, FaultCommand, HealthState, IoSample, PlantCounters,
-    PlantStatus,
+    PlantStatus, Truth,
 };
 use markov_fdi::service::client::{Client, QueryError, parse_estimates};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
@@ -195,7 +195,7 @@ async fn two_processes(router: bool) {
         "--plant",
         "p1",
         "--count",
-        "50",
+        "100",
         "--record",
         record.to_str().unwrap(),
     ]);
@@ -248,7 +248,46 @@ async fn two_processes(router: bool) {
         estimates.windows(2).all(|w| w[1].k == w[0].k + 1),
         "in order, none lost"
     );
-    assert_eq!(estimates.len(), 50, "watch --count 50 --record");
+    assert_eq!(estimates.len(), 100, "watch --count 100 --record");
+    // And {"key": …, "truth": Truth}: each change of the δ the plant says is in force
+    // (the first one received, then changes only), agreeing with the injected fault at
+    // every recorded estimate; the change itself when it fell inside the 100 (the watch
+    // starts at k = 0 and the fault at k ≈ 62 here).
+    let truths: Vec<(String, Truth)> = recorded
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter_map(|v| Some((v["key"].as_str()?.to_string(), v.get("truth")?.clone())))
+        .map(|(key, t)| (key, serde_json::from_value(t).unwrap()))
+        .collect();
+    eprintln!(
+        "truth lines (k, a_row1): {:?}; estimates k {}..={}; fault from k {from_k}",
+        truths
+            .iter()
+            .map(|(_, t)| (t.k, t.deltas["a_row1"]))
+            .collect::<Vec<_>>(),
+        estimates[0].k,
+        estimates[99].k
+    );
+    assert!(!truths.is_empty(), "truth recorded");
+    assert!(truths.iter().all(|(key, _)| key == "fdi/p1/truth"));
+    assert!(
+        truths.windows(2).all(|w| w[0].1.deltas != w[1].1.deltas),
+        "changes only: {truths:?}"
+    );
+    if (estimates[0].k..=estimates[99].k).contains(&from_k) {
+        assert!(
+            truths
+                .iter()
+                .any(|(_, t)| t.k == from_k && t.deltas["a_row1"] == 0.3),
+            "the change at k {from_k}: {truths:?}"
+        );
+    }
+    for e in &estimates {
+        if let Some((_, t)) = truths.iter().rev().find(|(_, t)| t.k <= e.k) {
+            let want = if e.k >= from_k { 0.3 } else { 0.0 };
+            assert_eq!(t.deltas["a_row1"], want, "k {}: {t:?}", e.k);
+        }
+    }
     let (plant_ok, plant_err) = wait_exit(&mut plant);
     assert!(plant_ok, "{plant_err}");
     let plant_final: PlantStatus = serde_json::from_str(plant_err.lines().last().unwrap()).unwrap();
@@ -1822,14 +1861,7 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
         }
     }
     assert!(subscribed, "the reader printed no estimate");
-    let pid = reader.0.id().to_string();
-    assert!(
-        Command::new("kill")
-            .args(["-STOP", &pid])
-            .status()
-            .unwrap()
-            .success()
-    );
+    common::signal(&reader, "STOP");
     publish_raw(&s, "slow", &payloads[sent..]).await;
     let total = (batch * batches) as u64;
     let st = accounted(&s, "slow", total).await;
@@ -1837,13 +1869,7 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
     assert_eq!(st.counts.processed, total, "{st:?}");
     assert!(st.counts.unsent > 0, "the outbox never filled: {st:?}");
     assert!(st.counts.unsent < total, "{st:?}");
-    assert!(
-        Command::new("kill")
-            .args(["-CONT", &pid])
-            .status()
-            .unwrap()
-            .success()
-    );
+    common::signal(&reader, "CONT");
     // Every estimate not counted as unsent reaches the reader that reads.
     let published = total - st.counts.unsent;
     let mut seen = count_rx.clone();

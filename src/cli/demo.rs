@@ -210,6 +210,8 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
                         );
                     }
                 }
+                // (Not subscribed: the demo writes its schedule's truth itself.)
+                Event::Truth { .. } => {}
                 Event::Unreadable { key, reason } => {
                     bail!("unreadable message on {key}: {reason}");
                 }

@@ -26,7 +26,8 @@ pub struct WatchArgs {
     /// Plant to watch (default: all).
     #[arg(long, default_value = "*")]
     plant: String,
-    /// Also write every estimate and alarm as JSON lines to this file.
+    /// Also write every estimate and alarm as JSON lines to this file, and each change
+    /// of a simulated plant's truth (the δ in force), for `markov-fdi report`.
     #[arg(long)]
     record: Option<PathBuf>,
     /// Stop after this many estimates.
@@ -58,7 +59,15 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let client = Client::new(session.clone(), &args.zenoh.prefix)?;
-        let mut watch = client.watch(&args.plant).await?;
+        let mut watch = if record.is_some() {
+            client.watch_with_truth(&args.plant).await?
+        } else {
+            client.watch(&args.plant).await?
+        };
+        // The last truth recorded per plant: a truth comes with every sample, a line is
+        // written when it changes (the report takes a truth as in force until the next).
+        let mut last_truth: HashMap<String, std::collections::BTreeMap<String, f64>> =
+            HashMap::new();
         let cancel = CancellationToken::new();
         cancel_on_signal(&cancel);
         let deadline = args
@@ -92,6 +101,19 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
                             "{{\"key\":{},\"alarm\":{text}}}",
                             serde_json::to_string(&key)?
                         )?;
+                    }
+                }
+                Event::Truth { plant, key, truth } => {
+                    if let Some(r) = record.as_mut()
+                        && last_truth.get(&plant) != Some(&truth.deltas)
+                    {
+                        writeln!(
+                            r,
+                            "{{\"key\":{},\"truth\":{}}}",
+                            serde_json::to_string(&key)?,
+                            serde_json::to_string(&truth)?
+                        )?;
+                        last_truth.insert(plant, truth.deltas);
                     }
                 }
                 Event::Unreadable { key, reason } => {

@@ -34,7 +34,7 @@ use zenoh::sample::Sample;
 use super::keys::{self, PlantKeys, check_name, check_prefix};
 use super::{ServiceError, encode, zenoh_err};
 use crate::message::{
-    Alarm, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand, PlantStatus,
+    Alarm, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand, PlantStatus, Truth,
 };
 
 /// Why a query got no usable answer.
@@ -90,7 +90,16 @@ pub enum Event {
         /// The alarm.
         alarm: Alarm,
     },
-    /// A message on an estimate or alarm key that is not a valid message of this
+    /// The δ in force at a simulated plant's sample ([`Client::watch_with_truth`] only).
+    Truth {
+        /// Plant name.
+        plant: String,
+        /// The key it came on.
+        key: String,
+        /// The truth.
+        truth: Truth,
+    },
+    /// A message on an estimate, alarm or truth key that is not a valid message of this
     /// schema: reported, not dropped silently.
     Unreadable {
         /// The key it came on.
@@ -105,6 +114,7 @@ pub struct Watch {
     prefix: String,
     estimates: Subscriber<FifoChannelHandler<Sample>>,
     alarms: Subscriber<FifoChannelHandler<Sample>>,
+    truth: Option<Subscriber<FifoChannelHandler<Sample>>>,
 }
 
 impl Watch {
@@ -119,6 +129,16 @@ impl Watch {
             s = self.estimates.recv_async() => s.ok().map(|s| {
                 self.event(&s, parse_estimates, |plant, key, estimates| {
                     Event::Estimates { plant, key, estimates }
+                })
+            }),
+            s = async {
+                match &self.truth {
+                    Some(t) => t.recv_async().await,
+                    None => std::future::pending().await,
+                }
+            } => s.ok().map(|s| {
+                self.event(&s, |b| serde_json::from_slice(b), |plant, key, truth| {
+                    Event::Truth { plant, key, truth }
                 })
             }),
         }
@@ -257,6 +277,19 @@ impl Client {
     /// # Errors
     /// [`ServiceError`] for a bad name or when zenoh cannot subscribe.
     pub async fn watch(&self, plant: &str) -> Result<Watch, ServiceError> {
+        self.watch_inner(plant, false).await
+    }
+
+    /// [`Client::watch`], and the truth a simulated plant publishes with every sample
+    /// (`<prefix>/<plant>/truth`) as [`Event::Truth`].
+    ///
+    /// # Errors
+    /// As [`Client::watch`].
+    pub async fn watch_with_truth(&self, plant: &str) -> Result<Watch, ServiceError> {
+        self.watch_inner(plant, true).await
+    }
+
+    async fn watch_inner(&self, plant: &str, truth: bool) -> Result<Watch, ServiceError> {
         if plant != "*" {
             check_name("plant", plant)?;
         }
@@ -271,10 +304,21 @@ impl Client {
             .declare_subscriber(keys.alarm())
             .await
             .map_err(zenoh_err("subscribe to alarms"))?;
+        let truth = if truth {
+            Some(
+                self.session
+                    .declare_subscriber(keys.truth())
+                    .await
+                    .map_err(zenoh_err("subscribe to truth"))?,
+            )
+        } else {
+            None
+        };
         Ok(Watch {
             prefix: self.prefix.clone(),
             estimates,
             alarms,
+            truth,
         })
     }
 

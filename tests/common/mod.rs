@@ -302,12 +302,18 @@ pub fn wait_exit(p: &mut Proc, patience: std::time::Duration) -> (bool, String) 
     }
 }
 
-/// SIGTERM, then the exit status and stderr (bounded by `patience`).
-pub fn terminate(mut p: Proc, patience: std::time::Duration) -> (bool, String) {
+/// Send signal `sig` (`"TERM"`, `"STOP"`, …) to `p`.
+pub fn signal(p: &Proc, sig: &str) {
     let pid = p.0.id().to_string();
-    std::process::Command::new("kill")
-        .args(["-TERM", &pid])
+    let sent = std::process::Command::new("kill")
+        .args([&format!("-{sig}"), &pid])
         .status()
         .unwrap();
+    assert!(sent.success(), "kill -{sig} {pid}");
+}
+
+/// SIGTERM, then the exit status and stderr (bounded by `patience`).
+pub fn terminate(mut p: Proc, patience: std::time::Duration) -> (bool, String) {
+    signal(&p, "TERM");
     wait_exit(&mut p, patience)
 }
