@@ -15,11 +15,13 @@ cargo build --quiet --bin markov-fdi
 bin=target/debug/markov-fdi
 out=target/report-figures
 mkdir -p "$out" docs/figures
-# The shipped config with output noise (detection is calibrated for it) and the demo's
-# schedule.
+# The shipped config with output noise (detection is calibrated for it, the network
+# trained on it) and the demo's schedule.
 config=$out/config.toml
-"$bin" print-config | sed "s/^measurement_std = 0.0$/measurement_std = $noise/" > "$config"
-grep -q "^measurement_std = $noise" "$config"
+# Both the plant's noise and the SBT windows' ([training] measurement_std): a network
+# trained on noise-free windows is lost on noisy ones (README, Pictures).
+"$bin" print-config | sed "s/^measurement_std = 0.0\( .*\)\?$/measurement_std = $noise\1/" > "$config"
+[ "$(grep -c "^measurement_std = $noise" "$config")" = 2 ]
 cat >> "$config" <<'EOF'
 
 [[schedule]]

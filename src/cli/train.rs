@@ -47,6 +47,19 @@ pub struct TrainArgs {
 /// Run `train`.
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let config = super::load_config(&args.config)?;
+    let (plant_noise, sbt_noise) = (
+        config.noise().measurement_std,
+        config.training().measurement_std,
+    );
+    if plant_noise > 0.0 && sbt_noise == 0.0 {
+        // Measured on the paper plant at 0.003 (README, Pictures): settled network δ̂
+        // off by 0.2–0.5 with sd 1.1 noise-free, sd 0.004 trained on the noise.
+        eprintln!(
+            "warning: the plant's output noise is {plant_noise} but the network is trained on \
+             noise-free windows ([training] measurement_std = 0): on noisy windows its delta \
+             is unreliable; set [training] measurement_std = {plant_noise}"
+        );
+    }
     for f in config.faults() {
         eprintln!(
             "fault {}: {} SBT windows over delta in [{:.6}, {:.6}]",
