@@ -14,11 +14,15 @@
 //!    by the same factor, so they cannot be told apart: one `gain` direction stands for
 //!    both;
 //! 5. the window: for candidate j, healthy windows of the identification part are
-//!    identified as the service would and the spread of their Markov parameters around
-//!    the nominal ones is turned into the smallest gain change one window resolves
-//!    (3 spreads over the sensitivity ‖∂h/∂δ‖); the smallest j that resolves
-//!    `target_delta` is chosen, the table printed. A direction that even the best window
-//!    cannot resolve inside the δ range is left out (and reported in
+//!    identified as the service would and, per direction, the spread of the linearised
+//!    least-squares δ̂ = ⟨ĥ − h, g⟩/‖g‖² (g = ∂h/∂δ) over them is turned into the smallest
+//!    gain change along it one window resolves (3 × its RMS,
+//!    [`WindowOption::resolvable`]). Chosen: the smallest j that resolves `target_delta`
+//!    along every direction some window resolves inside the δ range; else, of the
+//!    windows short enough for the record to calibrate the thresholds on its own windows
+//!    ([`record_calibration_samples`]), the one resolving the most directions (then the
+//!    smallest worst figure); else the best window ([`WindowChoice`]). A direction the
+//!    chosen window does not resolve inside the δ range is left out (and reported in
 //!    [`Commissioning::dropped`]); the record is refused when none is left.
 //!
 //! Refused, with the reason: too few samples, inputs that do not excite the plant, no
@@ -33,6 +37,7 @@ use crate::error::IdentError;
 use crate::fit::{simulate_fitted, vaf};
 use crate::ident::{IdentPath, Identifier, Order, SlidingIdentifier};
 use crate::model::{Markov, MarkovScratch, StateSpace};
+use crate::training::calibrate::RECORD_SPANS;
 use crate::window::Samples;
 
 /// Orders within this many VAF points of the best count as equally good (the smallest
@@ -69,6 +74,9 @@ pub struct CommissionSettings {
     pub delta_range: (f64, f64),
     /// The gain change one window should resolve (picks j).
     pub target_delta: f64,
+    /// A fixed window j instead of the choice by `target_delta` (one of
+    /// [`COLUMN_CANDIDATES`] the record allows).
+    pub columns: Option<usize>,
     /// Plant name in the config.
     pub name: String,
     /// Sample rate, for the delays in seconds (optional).
@@ -86,7 +94,8 @@ impl CommissionSettings {
             block_rows: None,
             holdout: 0.3,
             delta_range: (-0.5, 0.5),
-            target_delta: 0.1,
+            target_delta: 0.05,
+            columns: None,
             name: "plant".into(),
             rate_hz: None,
         }
@@ -133,7 +142,7 @@ pub enum CommissionError {
     },
     /// No window the record allows resolves a gain change inside the δ range.
     #[error(
-        "not monitorable: the best window the record allows (j = {columns}, T = {window_samples}) \
+        "not monitorable: the chosen window (j = {columns}, T = {window_samples}) \
          resolves only gain changes of {resolvable:.3}, beyond the delta range (largest |delta| \
          {range:.3}): healthy windows spread too far around the model (try a fixed --order, \
          --block-rows, or a longer record)"
@@ -178,9 +187,55 @@ pub struct WindowOption {
     pub windows: usize,
     /// RMS over windows of ‖ĥ − h‖ (h_1..h_K, Frobenius).
     pub residue_rms: f64,
-    /// 3·residue_rms / min over directions of ‖∂h/∂δ‖: the smallest gain change a window
-    /// resolves.
+    /// Per proposed direction (in the order of [`propose_faults`]): 3 × the RMS over the
+    /// windows of the linearised least-squares δ̂ along it, ⟨ĥ − h, g⟩ / ‖g‖² with
+    /// g = ∂h/∂δ — the smallest gain change along that direction one window shows. The
+    /// model-based fit minimises Σ‖ĥ − h(δ)‖² along each direction, so this is its spread
+    /// on healthy windows to first order; it is at most 3·residue_rms/‖g‖ (Cauchy–Schwarz)
+    /// and much less for a direction whose rows or columns are quieter than the rest.
+    pub resolvable: Vec<f64>,
+    /// `told_apart[d][e]`, d ≠ e: the smallest gain change along d one window tells from
+    /// a change along e, 3 × the RMS of ⟨ĥ − h, g⊥⟩ / ‖g⊥‖² with g⊥ = g_d − (⟨g_d, g_e⟩ /
+    /// ‖g_e‖²) g_e, the part of a fault along d that a fit along e leaves in the residual
+    /// (so the isolation margin has something to weigh); ∞ (null in JSON) where g⊥ = 0,
+    /// NaN (null) on the diagonal. In a one-input plant an actuator gain is the sum of the
+    /// sensor gains, so `sensor_y2` is told from `actuator_u1` only as well as `sensor_y1`
+    /// is resolved.
+    pub told_apart: Vec<Vec<f64>>,
+    /// Mean wall-clock seconds one window took to identify on the tracked path here (the
+    /// service's per-sample cost per plant on this machine; informational, not a
+    /// benchmark).
+    pub seconds_per_window: f64,
+    /// The largest of `resolvable` among the directions this window resolves inside the δ
+    /// range (the smallest of them when it resolves none): the smallest gain change it
+    /// resolves along every direction it can monitor.
     pub resolvable_delta: f64,
+}
+
+/// How well one direction is told from its nearest other.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Isolability {
+    /// The nearest other kept direction.
+    pub told_from: String,
+    /// The smallest gain change one window tells from it ([`WindowOption::told_apart`];
+    /// ∞, null in JSON, when the two change h alike).
+    pub at: f64,
+}
+
+/// How the window j was chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WindowChoice {
+    /// The smallest j that resolves `target_delta` along every direction some window
+    /// resolves inside the δ range.
+    Target,
+    /// None does: the best-resolving j whose T still lets the record calibrate on its
+    /// own windows ([`record_calibration_samples`]).
+    RecordCalibration,
+    /// None does, and no j lets the record calibrate: the best-resolving j.
+    Best,
+    /// Given (`--window-columns`).
+    Fixed,
 }
 
 /// A proposed fault direction.
@@ -221,17 +276,30 @@ pub struct Commissioning {
     pub vaf: Vec<f64>,
     /// Held-out residual std per output.
     pub noise_std: Vec<f64>,
+    /// Names of the proposed directions, in the order of [`WindowOption::resolvable`].
+    pub proposed: Vec<String>,
     /// Windows tried.
     pub windows: Vec<WindowOption>,
     /// The chosen j.
     pub columns: usize,
     /// Whether the chosen j resolves `target_delta`.
     pub resolves_target: bool,
+    /// Why that j.
+    pub choice: WindowChoice,
+    /// Per kept direction (as `faults`), the other kept direction it is hardest to tell
+    /// from at the chosen window, and the gain change that takes (None: the only one).
+    pub isolation: Vec<Option<Isolability>>,
     /// Fault directions.
     pub faults: Vec<ProposedFault>,
-    /// Proposed directions left out, with the smallest gain change the best window
+    /// Proposed directions left out, with the smallest gain change the chosen window
     /// resolves along each (beyond the δ range).
     pub dropped: Vec<(String, f64)>,
+}
+
+/// Samples a healthy record needs for `train --calibration-data` to calibrate on its own
+/// windows of T samples: two halves of a 2T burn-in and [`RECORD_SPANS`] windows each.
+pub fn record_calibration_samples(window_samples: usize) -> usize {
+    2 * (RECORD_SPANS + 2) * window_samples
 }
 
 /// Default block rows for order n: 2n (the paper's i = 4 for n = 2), at least n + 2.
@@ -429,54 +497,104 @@ pub fn commission(
         })
         .collect();
     let proposed = propose_faults(&model);
-    let sensitivities: Vec<f64> = proposed
+    let gradients: Vec<Vec<DMatrix<f64>>> = proposed
         .iter()
-        .map(|f| direction_sensitivity(&model, f))
+        .map(|f| direction_gradient(&model, f))
         .collect();
-    // Unit sensitivity first: resolvable_delta is then 3·RMS, divided per direction below.
-    let mut windows = window_options(&data, ident_len, &model, block_rows, n, 1.0)?;
+    let mut windows = window_options(&data, ident_len, &model, block_rows, n, &gradients)?;
     let widest = lo.abs().max(hi);
-    // A direction no window resolves inside the δ range cannot be monitored: it is left
-    // out (and reported); the plant is refused only when no direction is left.
-    let best_rms = windows
-        .iter()
-        .map(|w| w.residue_rms)
-        .fold(f64::INFINITY, f64::min);
-    let (mut faults, mut dropped) = (Vec::new(), Vec::new());
-    for (f, &sens) in proposed.into_iter().zip(&sensitivities) {
-        let resolvable = 3.0 * best_rms / sens;
-        if resolvable <= widest {
+    let names: Vec<String> = proposed.iter().map(|f| f.name.clone()).collect();
+    // Directions some window resolves inside the δ range; per window, the worst figure
+    // among the directions it resolves there (the most resolvable one's when none).
+    let monitorable: Vec<usize> = (0..proposed.len())
+        .filter(|&d| windows.iter().any(|w| w.resolvable[d] <= widest))
+        .collect();
+    for w in &mut windows {
+        let inside = w.resolvable.iter().copied().filter(|&r| r <= widest);
+        w.resolvable_delta = inside
+            .reduce(f64::max)
+            .unwrap_or_else(|| w.resolvable.iter().copied().fold(f64::INFINITY, f64::min));
+    }
+    let resolved = |w: &WindowOption| w.resolvable.iter().filter(|&&r| r <= widest).count();
+    // Most directions inside the range, then the smallest worst figure.
+    let best_of = |pick: &dyn Fn(&WindowOption) -> bool| {
+        windows.iter().filter(|w| pick(w)).min_by(|a, b| {
+            resolved(b)
+                .cmp(&resolved(a))
+                .then(a.resolvable_delta.total_cmp(&b.resolvable_delta))
+        })
+    };
+    let chosen = match s.columns {
+        Some(j) => Some((
+            windows.iter().find(|w| w.columns == j).ok_or_else(|| {
+                CommissionError::Settings(format!(
+                    "--window-columns {j}: the record allows j in {:?} at i = {block_rows}",
+                    windows.iter().map(|w| w.columns).collect::<Vec<_>>()
+                ))
+            })?,
+            WindowChoice::Fixed,
+        )),
+        // The smallest j that resolves the target along every monitorable direction;
+        // else the best window short enough for the record to calibrate on its own
+        // windows (a simulated calibration misjudges a real plant's false-alarm rate);
+        // else the best.
+        None => windows
+            .iter()
+            .find(|w| {
+                !monitorable.is_empty()
+                    && monitorable
+                        .iter()
+                        .all(|&d| w.resolvable[d] <= s.target_delta)
+            })
+            .map(|w| (w, WindowChoice::Target))
+            .or_else(|| {
+                best_of(&|w| {
+                    resolved(w) > 0 && total >= record_calibration_samples(w.window_samples)
+                })
+                .map(|w| (w, WindowChoice::RecordCalibration))
+            })
+            .or_else(|| best_of(&|_| true).map(|w| (w, WindowChoice::Best))),
+    };
+    let (chosen, choice) = chosen.ok_or_else(|| {
+        // The smallest candidate j the identification accepts (j ≥ 2mi + n + 1),
+        // and two windows of it.
+        let j = COLUMN_CANDIDATES
+            .iter()
+            .copied()
+            .find(|&j| j > 2 * m * block_rows + n)
+            .unwrap_or(2 * m * block_rows + n + 1);
+        CommissionError::TooShort {
+            got: ident_len,
+            need: 2 * (j + 2 * block_rows - 1),
+            why: format!(
+                "identification samples for two windows of j = {j} columns at n = {n}, \
+                 i = {block_rows}"
+            ),
+        }
+    })?;
+    // A direction the chosen window does not resolve inside the δ range cannot be
+    // monitored: it is left out (and reported); the plant is refused when none is left.
+    let (mut faults, mut dropped, mut kept) = (Vec::new(), Vec::new(), Vec::new());
+    for (d, (f, &r)) in proposed.into_iter().zip(&chosen.resolvable).enumerate() {
+        if r <= widest {
             faults.push(f);
+            kept.push(d);
         } else {
-            dropped.push((f.name, resolvable));
+            dropped.push((f.name, r));
         }
     }
-    let sensitivity = if faults.is_empty() {
-        // Refused below: report the most sensitive direction's figure.
-        sensitivities.iter().copied().fold(0.0, f64::max)
-    } else {
-        faults
-            .iter()
-            .map(|f| direction_sensitivity(&model, f))
-            .fold(f64::INFINITY, f64::min)
-    };
-    for w in &mut windows {
-        w.resolvable_delta = 3.0 * w.residue_rms / sensitivity;
-    }
-    let chosen = windows
+    // Per kept direction, the kept direction it is hardest to tell from.
+    let isolation = kept
         .iter()
-        .find(|w| w.resolvable_delta <= s.target_delta)
-        .or_else(|| {
-            windows
-                .iter()
-                .min_by(|a, b| a.resolvable_delta.total_cmp(&b.resolvable_delta))
+        .map(|&d| {
+            kept.iter()
+                .filter(|&&e| e != d)
+                .map(|&e| (names[e].clone(), chosen.told_apart[d][e]))
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(told_from, at)| Isolability { told_from, at })
         })
-        .ok_or_else(|| CommissionError::TooShort {
-            got: ident_len,
-            need: 2 * (COLUMN_CANDIDATES[0] + 2 * block_rows),
-            why: format!("identification samples for two windows at i = {block_rows}"),
-        })?;
-    if chosen.resolvable_delta > widest {
+        .collect();
+    if faults.is_empty() {
         return Err(CommissionError::NotMonitorable {
             columns: chosen.columns,
             window_samples: chosen.window_samples,
@@ -497,6 +615,9 @@ pub fn commission(
         noise_std,
         columns: chosen.columns,
         resolves_target: chosen.resolvable_delta <= s.target_delta,
+        choice,
+        isolation,
+        proposed: names,
         windows,
         faults,
         dropped,
@@ -539,28 +660,20 @@ pub fn propose_faults(model: &StateSpace) -> Vec<ProposedFault> {
     (0..m).map(actuator).chain((0..l).map(sensor)).collect()
 }
 
-/// ‖∂h/∂δ‖ over h_1..h_K: for a gain direction, the norm of the scaled part of h.
-fn direction_sensitivity(model: &StateSpace, f: &ProposedFault) -> f64 {
-    let h = model.markov(MARKOV);
-    let (mut b, mut c) = (DMatrix::zeros(0, 0), DMatrix::zeros(0, 0));
-    if f.target == "b" {
-        b = f.e.clone();
-    } else {
-        c = f.e.clone();
-    }
-    let mut sum = 0.0;
+/// g_k = ∂h_k/∂δ, k = 1..K, of a gain direction: C A^(k−1) E for a B column, E A^(k−1) B
+/// for a C row (h is linear in δ along either).
+fn direction_gradient(model: &StateSpace, f: &ProposedFault) -> Vec<DMatrix<f64>> {
     let mut ak = DMatrix::identity(model.n_states(), model.n_states());
+    let mut g = Vec::with_capacity(MARKOV);
     for _ in 1..=MARKOV {
-        let d = if f.target == "b" {
-            model.c() * &ak * &b
+        g.push(if f.target == "b" {
+            model.c() * &ak * &f.e
         } else {
-            &c * &ak * model.b()
-        };
-        sum += d.norm_squared();
+            &f.e * &ak * model.b()
+        });
         ak = &ak * model.a();
     }
-    debug_assert!(h.h.len() == MARKOV + 1);
-    sum.sqrt()
+    g
 }
 
 /// Healthy windows of the identification part for each candidate j.
@@ -570,10 +683,33 @@ fn window_options(
     model: &StateSpace,
     block_rows: usize,
     n: usize,
-    sensitivity: f64,
+    gradients: &[Vec<DMatrix<f64>>],
 ) -> Result<Vec<WindowOption>, CommissionError> {
     let (m, l) = (data.n_inputs(), data.n_outputs());
     let nominal = model.markov(MARKOV);
+    let p = gradients.len();
+    // The probes: each direction's g, then for each ordered pair (d, e), d ≠ e, the part
+    // of g_d that a fit along e cannot take up, g_d − (⟨g_d, g_e⟩/‖g_e‖²) g_e.
+    let mut probes: Vec<Vec<DMatrix<f64>>> = gradients.to_vec();
+    for d in 0..p {
+        for e in (0..p).filter(|&e| e != d) {
+            let c = inner(&gradients[d], &gradients[e]) / inner(&gradients[e], &gradients[e]);
+            probes.push(
+                gradients[d]
+                    .iter()
+                    .zip(&gradients[e])
+                    .map(|(gd, ge)| gd - ge * c)
+                    .collect(),
+            );
+        }
+    }
+    let g2: Vec<f64> = probes.iter().map(|g| inner(g, g)).collect();
+    // A probe that is (numerically) zero: the two directions change h alike.
+    let flat = |q: usize| {
+        let d = if q < p { q } else { (q - p) / (p - 1) };
+        let tiny = 1e-20 * inner(&gradients[d], &gradients[d]);
+        g2[q].is_nan() || g2[q] <= tiny
+    };
     let mut out = Vec::new();
     for &j in &COLUMN_CANDIDATES {
         let mut settings = IdentSettings::new(m, l, block_rows, j, Order::Fixed(n));
@@ -584,37 +720,75 @@ fn window_options(
             continue;
         }
         let mut sliding = SlidingIdentifier::new(settings)?;
+        let mut identifying = std::time::Duration::ZERO;
         let mut markov = Markov::new(l, m, MARKOV);
         let mut scratch = MarkovScratch::default();
         let (mut sum, mut count) = (0.0, 0usize);
+        let mut along = vec![0.0; probes.len()];
+        let mut dots = vec![0.0; probes.len()];
         for t in 0..len {
             let sample = data.sample(t);
             sliding.push(&sample[..m], &sample[m..])?;
             if !sliding.is_full() {
                 continue;
             }
-            if let Ok(id) = sliding.identify() {
+            let started = std::time::Instant::now();
+            let identified = sliding.identify();
+            identifying += started.elapsed();
+            if let Ok(id) = identified {
                 id.model.markov_into(&mut markov, &mut scratch);
-                let r2: f64 = (1..=MARKOV)
-                    .map(|k| (&nominal.h[k] - &markov.h[k]).norm_squared())
-                    .sum();
-                sum += r2;
+                dots.fill(0.0);
+                for k in 1..=MARKOV {
+                    let r = &markov.h[k] - &nominal.h[k];
+                    sum += r.norm_squared();
+                    for (dot, g) in dots.iter_mut().zip(&probes) {
+                        *dot += r.dot(&g[k - 1]);
+                    }
+                }
+                for ((acc, dot), g2) in along.iter_mut().zip(&dots).zip(&g2) {
+                    *acc += (dot / g2).powi(2);
+                }
                 count += 1;
             }
         }
         if count == 0 {
             continue;
         }
-        let rms = (sum / count as f64).sqrt();
+        let figure = |q: usize| {
+            if flat(q) {
+                f64::INFINITY
+            } else {
+                3.0 * (along[q] / count as f64).sqrt()
+            }
+        };
+        let told_apart = (0..p)
+            .map(|d| {
+                (0..p)
+                    .map(|e| match e.cmp(&d) {
+                        std::cmp::Ordering::Equal => f64::NAN,
+                        std::cmp::Ordering::Less => figure(p + d * (p - 1) + e),
+                        std::cmp::Ordering::Greater => figure(p + d * (p - 1) + e - 1),
+                    })
+                    .collect()
+            })
+            .collect();
         out.push(WindowOption {
             columns: j,
             window_samples: big_t,
             windows: count,
-            residue_rms: rms,
-            resolvable_delta: 3.0 * rms / sensitivity,
+            residue_rms: (sum / count as f64).sqrt(),
+            resolvable: (0..p).map(figure).collect(),
+            told_apart,
+            seconds_per_window: identifying.as_secs_f64() / count as f64,
+            resolvable_delta: f64::NAN,
         });
     }
     Ok(out)
+}
+
+/// Σ_k ⟨a_k, b_k⟩.
+fn inner(a: &[DMatrix<f64>], b: &[DMatrix<f64>]) -> f64 {
+    a.iter().zip(b).map(|(a, b)| a.dot(b)).sum()
 }
 
 fn fmt_row(v: &[f64]) -> String {
@@ -678,7 +852,7 @@ impl Commissioning {
         o += "# (or a row of C) of the nominal model, so B's column (C's row) is scaled by 1 + delta.\n";
         for (name, r) in &self.dropped {
             o += &format!(
-                "# {name} left out: the best window resolves only gain changes of {r:.3} along it\n"
+                "# {name} left out: the chosen window resolves only gain changes of {r:.3} along it\n"
             );
         }
         for f in &self.faults {
@@ -701,12 +875,19 @@ impl Commissioning {
             "columns = {}                     # j: window T = {t} samples{rate}\n",
             self.columns
         );
-        o += "# j trade-off measured on the record's healthy windows (resolvable delta = 3 x RMS\n";
-        o += "# of |h - h_nominal| / |dh/ddelta|, the smallest gain change one window shows):\n";
+        o += "# j trade-off measured on the record's healthy windows (resolvable delta per direction\n";
+        o += "# = 3 x RMS of the linearised least-squares delta <h - h_nominal, g> / |g|^2, g =\n";
+        o += "# dh/ddelta: the smallest gain change along it one window shows; first the worst of those\n";
+        o += "# inside the delta range, then each direction's):\n";
         for w in &self.windows {
             o += &format!(
-                "#   j = {:4}  T = {:4}  windows {:5}  residue RMS {:.3e}  resolvable delta {:.3}\n",
-                w.columns, w.window_samples, w.windows, w.residue_rms, w.resolvable_delta
+                "#   j = {:4}  T = {:4}  windows {:5}  residue RMS {:.3e}  resolvable delta {:.3}  ({})\n",
+                w.columns,
+                w.window_samples,
+                w.windows,
+                w.residue_rms,
+                w.resolvable_delta,
+                self.per_direction(w)
             );
         }
         o += &format!("order = {}\n", self.model.n_states());
@@ -736,6 +917,16 @@ impl Commissioning {
         o
     }
 
+    /// `name figure, …` of one window option, every proposed direction.
+    pub fn per_direction(&self, w: &WindowOption) -> String {
+        self.proposed
+            .iter()
+            .zip(&w.resolvable)
+            .map(|(n, r)| format!("{n} {r:.3}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
     /// The written text parsed back: the check that the file is valid.
     ///
     /// # Errors
@@ -752,8 +943,14 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    /// The paper's plant around an operating point, with white output noise.
-    fn record(len: usize, noise: f64, seed: u64) -> IoData {
+    /// The paper's plant driven by u ~ U(−1, 1): one data row per sample from
+    /// `row(rng, u, y)` (its outputs: `outputs` numbers after u).
+    fn paper_record(
+        len: usize,
+        seed: u64,
+        outputs: usize,
+        row: impl Fn(&mut ChaCha8Rng, f64, f64) -> Vec<f64>,
+    ) -> IoData {
         let model = paper_model();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let u: Vec<Vec<f64>> = (0..len)
@@ -763,12 +960,17 @@ mod tests {
         let values = u
             .iter()
             .zip(&y)
-            .flat_map(|(u, y)| {
-                let v: f64 = rng.random_range(-1.0..1.0);
-                [u[0] + 5.0, y[0] + 20.0 + noise * v]
-            })
+            .flat_map(|(u, y)| row(&mut rng, u[0], y[0]))
             .collect();
-        IoData::from_values(1, 1, values).unwrap()
+        IoData::from_values(1, outputs, values).unwrap()
+    }
+
+    /// The paper's plant around an operating point, with white output noise.
+    fn record(len: usize, noise: f64, seed: u64) -> IoData {
+        paper_record(len, seed, 1, |rng, u, y| {
+            let v: f64 = rng.random_range(-1.0..1.0);
+            vec![u + 5.0, y + 20.0 + noise * v]
+        })
     }
 
     #[test]
@@ -832,6 +1034,81 @@ mod tests {
             assert!((h.h[k].row(0) - h0.h[k].row(0) * 0.5).amax() < 1e-12);
             assert!((h.h[k].row(1) - h0.h[k].row(1)).amax() < 1e-12);
         }
+    }
+
+    /// One input, two outputs: the paper plant's output seen by a quiet sensor (y1, noise
+    /// half-width 0.001) and, 100 times larger, by a noisy one (y2, noise half-width 5:
+    /// 20 times noisier relative to its signal).
+    fn two_sensor_record(len: usize, seed: u64) -> IoData {
+        paper_record(len, seed, 2, |rng, u, y| {
+            let (e1, e2): (f64, f64) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            vec![u, y + 0.001 * e1, 100.0 * y + 5.0 * e2]
+        })
+    }
+
+    #[test]
+    fn each_direction_is_resolved_by_the_spread_of_its_own_least_squares_delta() {
+        let data = two_sensor_record(3000, 4);
+        let mut s = CommissionSettings::new(1, 2);
+        s.order = Some(2);
+        let c = commission(&data, &s).unwrap();
+        assert_eq!(c.proposed, ["actuator_u1", "sensor_y1", "sensor_y2"]);
+        let g: Vec<f64> = propose_faults(&c.model)
+            .iter()
+            .map(|f| {
+                direction_gradient(&c.model, f)
+                    .iter()
+                    .map(DMatrix::norm_squared)
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .collect();
+        for w in &c.windows {
+            // |<r, g>| / |g|^2 <= |r| / |g| (Cauchy-Schwarz), window by window, so the
+            // per-direction figure is at most the residue-norm bound.
+            for (r, g) in w.resolvable.iter().zip(&g) {
+                assert!(*r <= 3.0 * w.residue_rms / g * (1.0 + 1e-12), "{w:?}");
+            }
+            // The quiet sensor's gain is resolved far finer than the residue norm (the
+            // noisy row's error) allows: its least-squares delta ignores that row.
+            assert!(
+                w.resolvable[1] < 0.2 * 3.0 * w.residue_rms / g[1],
+                "sensor_y1 {} against the bound {}",
+                w.resolvable[1],
+                3.0 * w.residue_rms / g[1]
+            );
+        }
+        for w in &c.windows {
+            // h is linear in each gain: the actuator's g is the sum of the sensors' (rows
+            // 1 and 2 of h, orthogonal), so what a fit along sensor_y2 leaves of an
+            // actuator fault is exactly sensor_y1's g.
+            let (a, s1) = (w.told_apart[0][2], w.resolvable[1]);
+            assert!((a - s1).abs() <= 1e-9 * s1, "{a} against {s1}");
+            let (a, s2) = (w.told_apart[0][1], w.resolvable[2]);
+            assert!((a - s2).abs() <= 1e-9 * s2, "{a} against {s2}");
+            assert!(
+                w.told_apart
+                    .iter()
+                    .enumerate()
+                    .all(|(d, row)| row[d].is_nan())
+            );
+        }
+        // The actuator is hardest to tell from the quiet sensor: what is left then is
+        // the noisy sensor's row.
+        let iso = c.isolation[0].as_ref().expect("three directions kept");
+        assert_eq!(iso.told_from, "sensor_y1");
+        assert_eq!(c.choice, WindowChoice::Target, "{:?}", c.windows);
+        // A given j is used as it is; one the record does not allow is refused, naming
+        // those it allows.
+        s.columns = Some(300);
+        let fixed = commission(&data, &s).unwrap();
+        assert_eq!((fixed.columns, fixed.choice), (300, WindowChoice::Fixed));
+        s.columns = Some(77);
+        let e = commission(&data, &s).unwrap_err().to_string();
+        assert!(
+            e.contains("--window-columns 77") && e.contains("300"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -506,26 +506,64 @@ fn sbt_prints_table_ii_and_guards_instability() {
 
 /// Alarm raises (a new alarm id) in `replay` output, and the last estimate.
 fn replay_alarms(args: &[&str]) -> (Vec<u64>, Value) {
+    let lines = replay_lines(args);
+    (raises_of(&lines), lines.last().expect("estimates").clone())
+}
+
+/// Every Estimate `replay` prints.
+fn replay_lines(args: &[&str]) -> Vec<Value> {
     let out = run(args);
     assert!(
         out.status.success(),
         "{args:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let lines: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+    String::from_utf8_lossy(&out.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).expect("one JSON estimate per line"))
-        .collect();
+        .collect()
+}
+
+/// The samples at which a new alarm id appears.
+fn raises_of(lines: &[Value]) -> Vec<u64> {
     let mut raises = Vec::new();
     let mut prev = None;
-    for e in &lines {
+    for e in lines {
         let id = e["alarm_id"].as_u64();
         if id.is_some() && id != prev {
             raises.push(e["k"].as_u64().unwrap());
         }
         prev = id;
     }
-    (raises, lines.last().expect("estimates").clone())
+    raises
+}
+
+/// `commission --data DATA COMMISSION… --out <tag>.toml`, then `train` of that config to
+/// `<tag>.json` (`--quiet`, then TRAIN…): the two paths and both JSON summaries.
+fn commission_and_train(
+    tag: &str,
+    data: &str,
+    commission: &[&str],
+    train: &[&str],
+) -> (String, String, Value, Value) {
+    let config = tmp(&format!("{tag}.toml")).to_str().unwrap().to_string();
+    let model = tmp(&format!("{tag}.json")).to_str().unwrap().to_string();
+    let c = ok_json(
+        &[
+            &["commission", "--data", data][..],
+            commission,
+            &["--out", &config],
+        ]
+        .concat(),
+    );
+    let t = ok_json(
+        &[
+            &["train", "--config", &config, "--out", &model, "--quiet"][..],
+            train,
+        ]
+        .concat(),
+    );
+    (config, model, c, t)
 }
 
 #[test]
@@ -536,43 +574,34 @@ fn commissioned_dryer_trains_replays_and_finds_a_sensor_gain_fault() {
     };
     let dryer = shared.join("data/daisy/dryer.dat");
     let dryer = dryer.to_str().unwrap();
-    let (config, model) = (tmp("dryer.toml"), tmp("dryer.json"));
-    let c = ok_json(&[
-        "commission",
-        "--data",
+    let (config, model, c, _) = commission_and_train(
+        "dryer",
         dryer,
-        "--inputs",
-        "1",
-        "--outputs",
-        "1",
-        "--rows",
-        "500",
-        "--rate-hz",
-        "12.5",
-        "--out",
-        config.to_str().unwrap(),
-    ]);
+        &[
+            "--inputs",
+            "1",
+            "--outputs",
+            "1",
+            "--rows",
+            "500",
+            "--rate-hz",
+            "12.5",
+        ],
+        &[],
+    );
     let text = std::fs::read_to_string(&config).unwrap();
     let cfg = markov_fdi::config::Config::from_toml(&text).expect("the written config loads");
     assert_eq!(cfg.faults().len(), 1, "SISO: one gain direction");
     let vaf = c["vaf_percent"][0].as_f64().unwrap();
     // The dryer is nearly linear (held-out VAF 99 % in the DaISy table).
     assert!(vaf > 95.0, "VAF {vaf}");
-    ok_json(&[
-        "train",
-        "--config",
-        config.to_str().unwrap(),
-        "--out",
-        model.to_str().unwrap(),
-        "--quiet",
-    ]);
     let replay = |data: &str, skip: &str| {
         replay_alarms(&[
             "replay",
             "--config",
-            config.to_str().unwrap(),
+            &config,
             "--model",
-            model.to_str().unwrap(),
+            &model,
             "--data",
             data,
             "--skip-rows",
@@ -736,11 +765,12 @@ async fn play(
     s: &zenoh::Session,
     endpoint: &str,
     (config, name): (&str, &str),
-    (data, skip, rows): (&str, usize, u64),
+    (data, columns, skip, rows): (&str, Option<&str>, usize, u64),
 ) -> Run {
     let est = subscribe(s, &format!("fdi/{name}/estimate")).await;
     let alarm = subscribe(s, &format!("fdi/{name}/alarm")).await;
-    let mut plant = spawn(&[
+    let skip = skip.to_string();
+    let mut args = vec![
         "plant",
         "--config",
         config,
@@ -749,14 +779,18 @@ async fn play(
         "--data",
         data,
         "--skip-rows",
-        &skip.to_string(),
+        &skip,
         "--rate-hz",
         "2000",
         "--mode",
         "client",
         "--connect",
         endpoint,
-    ]);
+    ];
+    if let Some(c) = columns {
+        args.extend(["--columns", c]);
+    }
+    let mut plant = spawn(&args);
     let deadline = tokio::time::Instant::now() + PATIENCE;
     let mut estimates = Vec::new();
     while estimates.last().is_none_or(|e: &Estimate| e.k + 1 < rows) {
@@ -786,68 +820,19 @@ async fn play(
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn commissioned_dryer_replayed_through_zenoh_with_plant_data() {
-    let Some(shared) = common::shared_dir() else {
-        eprintln!("skipped: ../shared/data/daisy not present (the test reads dryer.dat in place)");
-        return;
-    };
-    let dryer = shared.join("data/daisy/dryer.dat");
-    let dryer = dryer.to_str().unwrap();
-    let (config, model) = (tmp("zdryer.toml"), tmp("zdryer.json"));
-    let (config, model) = (config.to_str().unwrap(), model.to_str().unwrap());
-    // Commission and calibrate on rows 1..500 only; rows 501..1000 are the test.
-    let c = ok_json(&[
-        "commission",
-        "--data",
-        dryer,
-        "--inputs",
-        "1",
-        "--outputs",
-        "1",
-        "--rows",
-        "500",
-        "--rate-hz",
-        "12.5",
-        "--name",
-        "dryer",
-        "--out",
-        config,
-    ]);
-    let t = ok_json(&[
-        "train",
-        "--config",
-        config,
-        "--out",
-        model,
-        "--quiet",
-        "--calibration-data",
-        dryer,
-        "--rows",
-        "500",
-    ]);
-    // 500 samples cannot calibrate on their own windows at T = 161 (each half would need
-    // 2T + 10T): the output says so and the simulated calibration is used.
-    assert_eq!(t["calibration"]["source"], "simulated", "{t}");
-    assert!(
-        t["calibration"]["reason"]
-            .as_str()
-            .unwrap()
-            .contains("too few"),
-        "{t}"
-    );
-    assert_eq!(c["calibration"], "simulated");
-    let arl0 = t["sequential"]["mean_samples_between_false_alarms"]
-        .as_f64()
-        .unwrap();
-    // The same record with the 10 % sensor gain from its middle (k = 250 of the second
-    // half), scheduled in the plant's config: the recorded plant scales y about the
-    // operating point on the way out.
-    let faulty = tmp("zdryer_fault.toml");
+/// `diagnose` of `config` and `model` on a fresh loopback port, and `data` (file,
+/// columns, skip, rows) played through it twice: as plant `name`, healthy, then as
+/// `name-fault` with the `[[schedule]]` entry `schedule` added to the config. Checks that
+/// every sample of both got its estimate, in order, and that the diagnoser stops cleanly.
+async fn healthy_and_faulty_through_zenoh(
+    (config, model, name): (&str, &str, &str),
+    schedule: &str,
+    data: (&str, Option<&str>, usize, u64),
+) -> (Run, Run) {
+    let faulty = tmp(&format!("{name}_fault.toml"));
     std::fs::write(
         &faulty,
-        std::fs::read_to_string(config).unwrap()
-            + "\n[[schedule]]\nfault = \"gain\"\nstart = 250\ndelta = 0.1\n",
+        std::fs::read_to_string(config).unwrap() + "\n[[schedule]]\n" + schedule + "\n",
     )
     .unwrap();
     let port = common::free_port();
@@ -870,20 +855,74 @@ async fn commissioned_dryer_replayed_through_zenoh_with_plant_data() {
     .await
     .unwrap();
     common::wait_alive(&s, "fdi/_diagnoser/diagnoser/alive", PATIENCE).await;
-    let healthy = play(&s, &endpoint, (config, "dryer"), (dryer, 500, 500)).await;
-    let fault = play(
-        &s,
-        &endpoint,
-        (faulty.to_str().unwrap(), "dryer-fault"),
-        (dryer, 500, 500),
-    )
-    .await;
+    let healthy = play(&s, &endpoint, (config, name), data).await;
+    let fault_name = format!("{name}-fault");
+    let fault = play(&s, &endpoint, (faulty.to_str().unwrap(), &fault_name), data).await;
     let _ = s.close().await;
     let (ok, err) = terminate(diag);
     assert!(ok, "diagnoser: {err}");
     for run in [&healthy, &fault] {
         let ks: Vec<u64> = run.estimates.iter().map(|e| e.k).collect();
-        assert_eq!(ks, (0..500).collect::<Vec<_>>(), "every sample, in order");
+        assert_eq!(
+            ks,
+            (0..data.3).collect::<Vec<_>>(),
+            "every sample, in order"
+        );
+    }
+    (healthy, fault)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commissioned_dryer_replayed_through_zenoh_with_plant_data() {
+    let Some(shared) = common::shared_dir() else {
+        eprintln!("skipped: ../shared/data/daisy not present (the test reads dryer.dat in place)");
+        return;
+    };
+    let dryer = shared.join("data/daisy/dryer.dat");
+    let dryer = dryer.to_str().unwrap();
+    // Commission and calibrate on rows 1..500 only; rows 501..1000 are the test.
+    let (config, model, c, t) = commission_and_train(
+        "zdryer",
+        dryer,
+        &[
+            "--inputs",
+            "1",
+            "--outputs",
+            "1",
+            "--rows",
+            "500",
+            "--rate-hz",
+            "12.5",
+            "--name",
+            "dryer",
+        ],
+        &["--calibration-data", dryer, "--rows", "500"],
+    );
+    let (config, model) = (config.as_str(), model.as_str());
+    // 500 samples cannot calibrate on their own windows at T = 161 (each half would need
+    // 2T + 10T): the output says so and the simulated calibration is used.
+    assert_eq!(t["calibration"]["source"], "simulated", "{t}");
+    assert!(
+        t["calibration"]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("too few"),
+        "{t}"
+    );
+    assert_eq!(c["calibration"], "simulated");
+    let arl0 = t["sequential"]["mean_samples_between_false_alarms"]
+        .as_f64()
+        .unwrap();
+    // The same record with the 10 % sensor gain from its middle (k = 250 of the second
+    // half), scheduled in the plant's config: the recorded plant scales y about the
+    // operating point on the way out.
+    let (healthy, fault) = healthy_and_faulty_through_zenoh(
+        (config, model, "dryer"),
+        "fault = \"gain\"\nstart = 250\ndelta = 0.1",
+        (dryer, None, 500, 500),
+    )
+    .await;
+    for run in [&healthy, &fault] {
         assert!(
             run.plant_stderr.contains("500 rows played once"),
             "{}",
@@ -1147,6 +1186,279 @@ fn mimo_records_are_commissioned_with_the_directions_they_resolve_or_refused() {
     ]);
     assert!(e.contains("not monitorable"), "{e}");
     assert!(!out.exists());
+}
+
+#[test]
+fn multi_output_cstr_is_commissioned_on_its_first_half_and_finds_a_sensor_gain() {
+    let Some(shared) = common::shared_dir() else {
+        eprintln!("skipped: ../shared/data/daisy not present (the test reads cstr.dat in place)");
+        return;
+    };
+    // cstr.dat: DaISy's simulated nonlinear CSTR, 7500 rows of t, q (coolant flow),
+    // Ca (concentration), T (temperature): 1 input, 2 outputs of scales 0.1 and 440.
+    let cstr = shared.join("data/daisy/cstr.dat");
+    let cstr = cstr.to_str().unwrap();
+    let (config, model, c, t) = commission_and_train(
+        "cstr",
+        cstr,
+        &[
+            "--inputs",
+            "1",
+            "--outputs",
+            "2",
+            "--columns",
+            "1,2,3",
+            "--rows",
+            "3750",
+            "--rate-hz",
+            "10",
+        ],
+        &[
+            "--calibration-data",
+            cstr,
+            "--columns",
+            "1,2,3",
+            "--rows",
+            "3750",
+        ],
+    );
+    let names: Vec<&str> = c["faults"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    // No window resolves 0.05: the best one short enough for the record's own windows
+    // to calibrate the thresholds (3750 >= 24 T), which leaves out the concentration
+    // sensor's gain (its row of h is 0.4 % of the temperature's).
+    assert_eq!(c["window_choice"], "record_calibration", "{c}");
+    assert!(
+        c["window_samples"].as_u64().unwrap() * 24 <= 3750,
+        "{}",
+        c["window_samples"]
+    );
+    assert!(names.contains(&"sensor_y2"), "{c}");
+    // Commissioning predicts the isolation: sensor_y2 is told from actuator_u1 (its one
+    // other direction) only at a gain change above the faults below.
+    let iso = c["isolation"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|i| i["name"] == "sensor_y2")
+        .unwrap();
+    assert_eq!(iso["told_from"], "actuator_u1", "{iso}");
+    let told_at = iso["at"].as_f64().unwrap();
+    assert!(told_at > 0.2, "{iso}");
+    assert_eq!(t["calibration"]["source"], "record", "{t}");
+    let arl0 = t["sequential"]["mean_samples_between_false_alarms"]
+        .as_f64()
+        .unwrap();
+    let replay = |data: &str, columns: &str, skip: &str| {
+        replay_lines(&[
+            "replay",
+            "--config",
+            &config,
+            "--model",
+            &model,
+            "--data",
+            data,
+            "--columns",
+            columns,
+            "--skip-rows",
+            skip,
+        ])
+    };
+    // Healthy second half: 3750 samples, 0.375 false alarms expected at ARL0 = 1e4; a
+    // Poisson count of that mean exceeds 2 with probability 0.007, so the bound is 2.
+    let healthy = raises_of(&replay(cstr, "1,2,3", "3750"));
+    let expected = 3750.0 / arl0;
+    eprintln!(
+        "| file | order | VAF % (Ca, T) | noise std (Ca, T) | T | calibration | false alarms (3750, {expected:.3} expected) | fault | raises after | delay | direction (last) | isolated | delta_hat +- stderr (last) |"
+    );
+    assert!(healthy.len() <= 2, "false alarms at {healthy:?}");
+    // The same half with the temperature sensor's gain scaled from the middle (row
+    // 1875), about the operating point.
+    let mean = c["output_mean"][1].as_f64().unwrap();
+    let rows: Vec<Vec<f64>> = std::fs::read_to_string(cstr)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .skip(3750)
+        .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 3750);
+    for delta in [0.1, 0.2] {
+        let text: Vec<String> = rows
+            .iter()
+            .enumerate()
+            .map(|(k, v)| {
+                let y2 = if k >= 1875 {
+                    mean + (1.0 + delta) * (v[3] - mean)
+                } else {
+                    v[3]
+                };
+                format!("{:?} {:?} {y2:?}", v[1], v[2])
+            })
+            .collect();
+        let faulty = tmp(&format!("cstr_fault_{delta}.dat"));
+        std::fs::write(&faulty, text.join("\n")).unwrap();
+        let lines = replay(faulty.to_str().unwrap(), "0,1,2", "0");
+        let raised = raises_of(&lines);
+        let last = lines.last().unwrap();
+        let (d, se) = (
+            last["delta_model"].as_f64().unwrap(),
+            last["delta_model_stderr"].as_f64().unwrap(),
+        );
+        eprintln!(
+            "| cstr.dat 1..3750 -> 3751..7500 | {} | {:.1}, {:.1} | {:.4}, {:.3} | {} | record | {} | sensor_y2 {delta} from 1875 | {} | {} | {} | {} | {d:.3} +- {se:.3} vs {delta} |",
+            c["n"],
+            c["vaf_percent"][0].as_f64().unwrap(),
+            c["vaf_percent"][1].as_f64().unwrap(),
+            c["noise_std"][0].as_f64().unwrap(),
+            c["noise_std"][1].as_f64().unwrap(),
+            c["window_samples"],
+            healthy.len(),
+            raised.len(),
+            raised
+                .iter()
+                .find(|&&k| k >= 1875)
+                .map_or("missed".into(), |k| format!("{} samples", k - 1875)),
+            last["direction"],
+            last["isolated"],
+        );
+        assert!(!raised.is_empty(), "the fault is detected");
+        assert!(
+            raised.iter().all(|&k| k >= 1875),
+            "no raise before the fault: {raised:?}"
+        );
+        // Sized: the last window (T < 1875) holds post-fault data only.
+        assert!((d - delta).abs() < 2.0 * se, "delta_hat {d} +- {se}");
+        // Isolation abstains, as commissioning predicted (told apart only at
+        // `told_at`: an actuator gain and the temperature sensor's differ only in the
+        // concentration row), but never names a wrong direction.
+        for e in &lines {
+            assert!(
+                e["isolated"].is_null() || e["isolated"] == "sensor_y2",
+                "k {}: isolated {}",
+                e["k"],
+                e["isolated"]
+            );
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn multi_output_cstr_replayed_through_zenoh_with_plant_data() {
+    let Some(shared) = common::shared_dir() else {
+        eprintln!("skipped: ../shared/data/daisy not present (the test reads cstr.dat in place)");
+        return;
+    };
+    let cstr = shared.join("data/daisy/cstr.dat");
+    let cstr = cstr.to_str().unwrap();
+    // As the offline test: commission and calibrate on rows 1..3750.
+    let (config, model, c, t) = commission_and_train(
+        "zcstr",
+        cstr,
+        &[
+            "--inputs",
+            "1",
+            "--outputs",
+            "2",
+            "--columns",
+            "1,2,3",
+            "--rows",
+            "3750",
+            "--rate-hz",
+            "10",
+            "--name",
+            "cstr",
+        ],
+        &[
+            "--calibration-data",
+            cstr,
+            "--columns",
+            "1,2,3",
+            "--rows",
+            "3750",
+        ],
+    );
+    let (config, model) = (config.as_str(), model.as_str());
+    assert_eq!(t["calibration"]["source"], "record", "{t}");
+    // The temperature sensor's 10 % gain from the second half's middle, scheduled in the
+    // plant's config: the recorded plant scales y2 about the operating point.
+    let (healthy, fault) = healthy_and_faulty_through_zenoh(
+        (config, model, "cstr"),
+        "fault = \"sensor_y2\"\nstart = 1875\ndelta = 0.1",
+        (cstr, Some("1,2,3"), 3750, 3750),
+    )
+    .await;
+    let last = fault.estimates.last().unwrap();
+    let (d, se) = (last.delta_model.unwrap(), last.delta_model_stderr.unwrap());
+    let raised = fault.raises();
+    eprintln!(
+        "cstr through zenoh: n {}, T {}, false alarms {} in 3750, raises with the fault {:?} (from 1875), \
+         direction {:?}, delta_hat {d:.3} +- {se:.3} vs 0.1",
+        c["n"],
+        c["window_samples"],
+        healthy.raises().len(),
+        raised,
+        last.direction
+    );
+    // The bounds of the offline test (Poisson mean 0.375: at most 2).
+    assert!(healthy.raises().len() <= 2, "{:?}", healthy.alarms);
+    assert!(
+        !raised.is_empty(),
+        "the fault is detected: {:?}",
+        fault.alarms
+    );
+    assert!(raised.iter().all(|&k| k >= 1875), "{raised:?}");
+    assert!((d - 0.1).abs() < 2.0 * se, "delta_hat {d} +- {se}");
+    for e in healthy.estimates.iter().chain(&fault.estimates) {
+        assert!(
+            e.isolated.is_none() || e.isolated.as_deref() == Some("sensor_y2"),
+            "k {}: isolated {:?}",
+            e.k,
+            e.isolated
+        );
+    }
+}
+
+#[test]
+fn train_warns_when_the_network_would_learn_on_noise_free_windows_of_a_noisy_plant() {
+    let paper = std::fs::read_to_string(PAPER).unwrap();
+    let plant_noisy = paper.replacen("measurement_std = 0.0\n", "measurement_std = 0.003\n", 1);
+    assert_ne!(plant_noisy, paper, "the [noise] line");
+    let both_noisy = plant_noisy.replacen(
+        "measurement_std = 0.0             #",
+        "measurement_std = 0.003             #",
+        1,
+    );
+    assert_ne!(both_noisy, plant_noisy, "the [training] line");
+    // The warning comes before any work: a missing calibration record stops train
+    // right after it.
+    for (name, text, warns) in [
+        ("noisy_plant.toml", &plant_noisy, true),
+        ("both_noisy.toml", &both_noisy, false),
+        ("noise_free.toml", &paper, false),
+    ] {
+        let config = write(name, text);
+        let out = tmp("never.json");
+        let e = err_text(&[
+            "train",
+            "--config",
+            &config,
+            "--out",
+            out.to_str().unwrap(),
+            "--calibration-data",
+            "/nonexistent/healthy.dat",
+        ]);
+        assert_eq!(
+            e.contains("trained on noise-free windows"),
+            warns,
+            "{name}: {e}"
+        );
+        assert!(e.contains("/nonexistent/healthy.dat"), "{e}");
+    }
 }
 
 #[test]

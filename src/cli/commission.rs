@@ -10,7 +10,9 @@ use anyhow::{Context, bail};
 use clap::Args;
 use serde_json::json;
 
-use markov_fdi::commission::{CommissionSettings, commission};
+use markov_fdi::commission::{
+    CommissionSettings, WindowChoice, commission, record_calibration_samples,
+};
 use markov_fdi::data::IoData;
 use markov_fdi::training::calibrate::RECORD_SPANS;
 use markov_fdi::window::Samples;
@@ -52,8 +54,12 @@ pub struct CommissionArgs {
     #[arg(long, default_value = "-0.5,0.5", allow_hyphen_values = true)]
     delta_range: String,
     /// The gain change one window should resolve: picks the window length j.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.05)]
     target_delta: f64,
+    /// Window columns j instead of the choice by --target-delta (one of the j the
+    /// trade-off table lists).
+    #[arg(long)]
+    window_columns: Option<usize>,
     /// Sample rate, for delays in seconds.
     #[arg(long)]
     rate_hz: Option<f64>,
@@ -112,6 +118,7 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         bail!("--target-delta {} must be positive", args.target_delta);
     }
     s.target_delta = args.target_delta;
+    s.columns = args.window_columns;
     if let Some(r) = args.rate_hz
         && !(r > 0.0 && r.is_finite())
     {
@@ -164,11 +171,12 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
             .unwrap_or_default();
         writeln!(
             err,
-            "  j = {:4}  T = {:4}{secs}  residue RMS {:.3e}  resolvable delta {:.3}{}",
+            "  j = {:4}  T = {:4}{secs}  residue RMS {:.3e}  resolvable delta {:.3} ({}){}",
             w.columns,
             w.window_samples,
             w.residue_rms,
             w.resolvable_delta,
+            c.per_direction(w),
             if w.columns == c.columns {
                 "  <- chosen"
             } else {
@@ -177,30 +185,91 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         )?;
     }
     if !c.resolves_target {
+        let why = match c.choice {
+            WindowChoice::RecordCalibration => {
+                "the chosen one resolves the least among those short enough for the record's own \
+                 windows to calibrate the thresholds (a longer one would leave them to the \
+                 simulated calibration)"
+            }
+            WindowChoice::Fixed => "the window is the one given (--window-columns)",
+            _ => "the chosen one resolves the least",
+        };
         writeln!(
             err,
-            "warning: no window the record allows resolves a gain change of {}; the chosen one resolves the least",
+            "warning: no window the record allows resolves a gain change of {}; {why}",
             s.target_delta
         )?;
     }
     for (name, r) in &c.dropped {
         writeln!(
             err,
-            "fault {name} left out: the best window resolves only gain changes of {r:.3} along it, \
+            "fault {name} left out: the chosen window resolves only gain changes of {r:.3} along it, \
              beyond the delta range"
         )?;
     }
-    for f in &c.faults {
+    let chosen = c.windows.iter().find(|w| w.columns == c.columns);
+    for (f, iso) in c.faults.iter().zip(&c.isolation) {
+        let d = c.proposed.iter().position(|n| *n == f.name);
+        let resolves = chosen
+            .zip(d)
+            .map(|(w, d)| format!("; one window resolves {:.3}", w.resolvable[d]))
+            .unwrap_or_default();
+        let told = iso
+            .as_ref()
+            .map(|i| {
+                if i.at.is_finite() {
+                    format!(" and tells it from {} at {:.3}", i.told_from, i.at)
+                } else {
+                    format!(
+                        " but never tells it from {} (they change h alike)",
+                        i.told_from
+                    )
+                }
+            })
+            .unwrap_or_default();
         writeln!(
             err,
-            "fault {}: {}, delta in [{lo}, {hi}]",
+            "fault {}: {}, delta in [{lo}, {hi}]{resolves}{told}",
             f.name, f.meaning
+        )?;
+    }
+    // What the chosen window costs here: the service identifies one window per sample,
+    // and `train` identifies about this many windows (the SBT and isolation ones on the
+    // batch path, dearer; the simulated sequential calibration only where the record is
+    // too short for its own).
+    let simulated_sequential = c.samples < record_calibration_samples(config.ident().window_len());
+    if let Some(w) = chosen {
+        let (t, d) = (config.training(), config.detection());
+        let directions = config.faults().len();
+        let windows = directions * (t.points + t.heldout_points)
+            + d.calibration_windows * (config.ident().window_len() + 1)
+            + if simulated_sequential {
+                d.calibration_samples
+            } else {
+                0
+            }
+            + if directions > 1 {
+                d.isolation_trials * d.isolation_deltas.len() * directions
+            } else {
+                0
+            };
+        writeln!(
+            err,
+            "cost here: one window identifies in {:.3} ms (tracked), so the diagnoser spends that \
+             per sample per plant (at most {:.0} samples/s per core); `train` identifies about \
+             {windows} windows, {}",
+            w.seconds_per_window * 1e3,
+            1.0 / w.seconds_per_window,
+            match windows as f64 * w.seconds_per_window {
+                s if s < 120.0 => format!("about {s:.0} s"),
+                s => format!("about {:.0} min", s / 60.0),
+            }
         )?;
     }
     // What `train --calibration-data` will do with this record (the same test as
     // calibrate_sequential_on_record's).
     let big_t = config.ident().window_len();
-    let need = 2 * (RECORD_SPANS + 2) * big_t;
+    let need = record_calibration_samples(big_t);
     let (calibration, why) = if c.samples >= need {
         (
             "record",
@@ -237,14 +306,21 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         "n": c.model.n_states(),
         "block_rows": c.block_rows,
         "columns": c.columns,
+        "window_choice": c.choice,
         "window_samples": config.ident().window_len(),
         "vaf_percent": c.vaf,
         "noise_std": c.noise_std,
         "input_mean": c.input_mean,
         "output_mean": c.output_mean,
         "orders": c.orders,
+        "directions": c.proposed,
         "windows": c.windows,
         "faults": c.faults.iter().map(|f| &f.name).collect::<Vec<_>>(),
+        "isolation": c.faults.iter().zip(&c.isolation).map(|(f, i)| json!({
+            "name": f.name,
+            "told_from": i.as_ref().map(|i| &i.told_from),
+            "at": i.as_ref().map(|i| i.at),
+        })).collect::<Vec<_>>(),
         "dropped_faults": c.dropped.iter().map(|(n, r)| json!({"name": n, "resolvable_delta": r})).collect::<Vec<_>>(),
         "calibration": calibration,
         "calibration_reason": why,

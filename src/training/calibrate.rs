@@ -470,7 +470,9 @@ pub fn calibrate_sequential_on_record(
         return Ok(RecordCalibration {
             calibration: None,
             reason: format!(
-                "the record's {} samples are too few for its own windows: each half must span                  2T + {RECORD_SPANS}T = {need} samples at T = {big_t} (burn-in and {RECORD_SPANS}                  independent windows), so at least {} samples; the simulated calibration is used",
+                "the record's {} samples are too few for its own windows: each half must span \
+                 2T + {RECORD_SPANS}T = {need} samples at T = {big_t} (burn-in and {RECORD_SPANS} \
+                 independent windows), so at least {} samples; the simulated calibration is used",
                 data.len(),
                 2 * need
             ),
