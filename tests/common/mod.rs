@@ -256,13 +256,27 @@ pub fn giving_up_config(
     c
 }
 
-/// A free TCP port on 127.0.0.1 (the listener is closed again at once).
+/// A free TCP port on 127.0.0.1 (checked by binding it; the listener is closed again at
+/// once), below Linux's ephemeral range (32768–60999 by default). A port the kernel picks
+/// for `bind(0)` is an ephemeral one, which an outgoing connection of another test may
+/// take as its source port before the listener is declared ("Address already in use":
+/// it happened to `a_recorded_plant_loops…` under the whole suite). Ports here come from
+/// a counter, so two tests of one binary never get the same one, starting at a point set
+/// by the process id.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    use std::sync::atomic::{AtomicU32, Ordering};
+    const LOW: u32 = 20_000;
+    const SPAN: u32 = 12_000;
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let start = std::process::id() % SPAN;
+    for _ in 0..SPAN {
+        let i = NEXT.fetch_add(1, Ordering::Relaxed);
+        let port = (LOW + (start + i) % SPAN) as u16;
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+    }
+    panic!("no free TCP port in {LOW}..{}", LOW + SPAN);
 }
 
 /// The model of the paper plant, trained once per test binary.
