@@ -1188,40 +1188,39 @@ fn mimo_records_are_commissioned_with_the_directions_they_resolve_or_refused() {
     assert!(!out.exists());
 }
 
-#[test]
-fn multi_output_cstr_is_commissioned_on_its_first_half_and_finds_a_sensor_gain() {
+/// cstr.dat, DaISy's simulated nonlinear CSTR (7500 rows of t, q (coolant flow), Ca
+/// (concentration), T (temperature): 1 input, 2 outputs of scales 0.1 and 440),
+/// commissioned as plant `cstr` on rows 1..3750 at 10 Hz and trained with the record
+/// calibration on the same rows (files `<tag>.toml`, `<tag>.json`): its path and
+/// [`commission_and_train`]'s four, or None (said) where ../shared is absent.
+fn cstr_commissioned(tag: &str) -> Option<(String, String, String, Value, Value)> {
     let Some(shared) = common::shared_dir() else {
         eprintln!("skipped: ../shared/data/daisy not present (the test reads cstr.dat in place)");
-        return;
+        return None;
     };
-    // cstr.dat: DaISy's simulated nonlinear CSTR, 7500 rows of t, q (coolant flow),
-    // Ca (concentration), T (temperature): 1 input, 2 outputs of scales 0.1 and 440.
     let cstr = shared.join("data/daisy/cstr.dat");
     let cstr = cstr.to_str().unwrap();
+    let rows = ["--columns", "1,2,3", "--rows", "3750"];
     let (config, model, c, t) = commission_and_train(
-        "cstr",
+        tag,
         cstr,
         &[
-            "--inputs",
-            "1",
-            "--outputs",
-            "2",
-            "--columns",
-            "1,2,3",
-            "--rows",
-            "3750",
-            "--rate-hz",
-            "10",
-        ],
-        &[
-            "--calibration-data",
-            cstr,
-            "--columns",
-            "1,2,3",
-            "--rows",
-            "3750",
-        ],
+            &["--inputs", "1", "--outputs", "2", "--rate-hz", "10"][..],
+            &["--name", "cstr"],
+            &rows,
+        ]
+        .concat(),
+        &[&["--calibration-data", cstr][..], &rows].concat(),
     );
+    Some((cstr.to_string(), config, model, c, t))
+}
+
+#[test]
+fn multi_output_cstr_is_commissioned_on_its_first_half_and_finds_a_sensor_gain() {
+    let Some((cstr, config, model, c, t)) = cstr_commissioned("cstr") else {
+        return;
+    };
+    let cstr = cstr.as_str();
     let names: Vec<&str> = c["faults"]
         .as_array()
         .unwrap()
@@ -1349,39 +1348,11 @@ fn multi_output_cstr_is_commissioned_on_its_first_half_and_finds_a_sensor_gain()
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn multi_output_cstr_replayed_through_zenoh_with_plant_data() {
-    let Some(shared) = common::shared_dir() else {
-        eprintln!("skipped: ../shared/data/daisy not present (the test reads cstr.dat in place)");
+    // As the offline test: commissioned and calibrated on rows 1..3750.
+    let Some((cstr, config, model, c, t)) = cstr_commissioned("zcstr") else {
         return;
     };
-    let cstr = shared.join("data/daisy/cstr.dat");
-    let cstr = cstr.to_str().unwrap();
-    // As the offline test: commission and calibrate on rows 1..3750.
-    let (config, model, c, t) = commission_and_train(
-        "zcstr",
-        cstr,
-        &[
-            "--inputs",
-            "1",
-            "--outputs",
-            "2",
-            "--columns",
-            "1,2,3",
-            "--rows",
-            "3750",
-            "--rate-hz",
-            "10",
-            "--name",
-            "cstr",
-        ],
-        &[
-            "--calibration-data",
-            cstr,
-            "--columns",
-            "1,2,3",
-            "--rows",
-            "3750",
-        ],
-    );
+    let cstr = cstr.as_str();
     let (config, model) = (config.as_str(), model.as_str());
     assert_eq!(t["calibration"]["source"], "record", "{t}");
     // The temperature sensor's 10 % gain from the second half's middle, scheduled in the
