@@ -566,16 +566,20 @@ fn commission_and_train(
     (config, model, c, t)
 }
 
-#[test]
-fn commissioned_dryer_trains_replays_and_finds_a_sensor_gain_fault() {
+/// dryer.dat (DaISy's hair dryer, 1000 rows of u, y) commissioned as plant `dryer` on
+/// rows 1..500 at 12.5 Hz and trained with `--calibration-data` on the same rows (too
+/// short for its own windows: the simulated calibration is used), files `<tag>.toml`,
+/// `<tag>.json`: its path and [`commission_and_train`]'s four, or None (said) where
+/// ../shared is absent. Rows 501..1000 are the tests'.
+fn dryer_commissioned(tag: &str) -> Option<(String, String, String, Value, Value)> {
     let Some(shared) = common::shared_dir() else {
-        eprintln!("skipped: ../shared/data/daisy not present");
-        return;
+        eprintln!("skipped: ../shared/data/daisy not present (the test reads dryer.dat in place)");
+        return None;
     };
     let dryer = shared.join("data/daisy/dryer.dat");
     let dryer = dryer.to_str().unwrap();
-    let (config, model, c, _) = commission_and_train(
-        "dryer",
+    let (config, model, c, t) = commission_and_train(
+        tag,
         dryer,
         &[
             "--inputs",
@@ -586,9 +590,20 @@ fn commissioned_dryer_trains_replays_and_finds_a_sensor_gain_fault() {
             "500",
             "--rate-hz",
             "12.5",
+            "--name",
+            "dryer",
         ],
-        &[],
+        &["--calibration-data", dryer, "--rows", "500"],
     );
+    Some((dryer.to_string(), config, model, c, t))
+}
+
+#[test]
+fn commissioned_dryer_trains_replays_and_finds_a_sensor_gain_fault() {
+    let Some((dryer, config, model, c, _)) = dryer_commissioned("dryer") else {
+        return;
+    };
+    let dryer = dryer.as_str();
     let text = std::fs::read_to_string(&config).unwrap();
     let cfg = markov_fdi::config::Config::from_toml(&text).expect("the written config loads");
     assert_eq!(cfg.faults().len(), 1, "SISO: one gain direction");
@@ -874,30 +889,11 @@ async fn healthy_and_faulty_through_zenoh(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commissioned_dryer_replayed_through_zenoh_with_plant_data() {
-    let Some(shared) = common::shared_dir() else {
-        eprintln!("skipped: ../shared/data/daisy not present (the test reads dryer.dat in place)");
+    // Commissioned and calibrated on rows 1..500 only; rows 501..1000 are the test.
+    let Some((dryer, config, model, c, t)) = dryer_commissioned("zdryer") else {
         return;
     };
-    let dryer = shared.join("data/daisy/dryer.dat");
-    let dryer = dryer.to_str().unwrap();
-    // Commission and calibrate on rows 1..500 only; rows 501..1000 are the test.
-    let (config, model, c, t) = commission_and_train(
-        "zdryer",
-        dryer,
-        &[
-            "--inputs",
-            "1",
-            "--outputs",
-            "1",
-            "--rows",
-            "500",
-            "--rate-hz",
-            "12.5",
-            "--name",
-            "dryer",
-        ],
-        &["--calibration-data", dryer, "--rows", "500"],
-    );
+    let dryer = dryer.as_str();
     let (config, model) = (config.as_str(), model.as_str());
     // 500 samples cannot calibrate on their own windows at T = 161 (each half would need
     // 2T + 10T): the output says so and the simulated calibration is used.
