@@ -37,7 +37,7 @@ use crate::error::IdentError;
 use crate::fit::{simulate_fitted, vaf};
 use crate::ident::{IdentPath, Identifier, Order, SlidingIdentifier};
 use crate::model::{Markov, MarkovScratch, StateSpace};
-use crate::training::calibrate::RECORD_SPANS;
+use crate::training::calibrate::record_calibration_samples;
 use crate::window::Samples;
 
 /// Orders within this many VAF points of the best count as equally good (the smallest
@@ -294,12 +294,6 @@ pub struct Commissioning {
     /// Proposed directions left out, with the smallest gain change the chosen window
     /// resolves along each (beyond the δ range).
     pub dropped: Vec<(String, f64)>,
-}
-
-/// Samples a healthy record needs for `train --calibration-data` to calibrate on its own
-/// windows of T samples: two halves of a 2T burn-in and [`RECORD_SPANS`] windows each.
-pub fn record_calibration_samples(window_samples: usize) -> usize {
-    2 * (RECORD_SPANS + 2) * window_samples
 }
 
 /// Default block rows for order n: 2n (the paper's i = 4 for n = 2), at least n + 2.

@@ -10,11 +10,9 @@ use anyhow::{Context, bail};
 use clap::Args;
 use serde_json::json;
 
-use markov_fdi::commission::{
-    CommissionSettings, WindowChoice, commission, record_calibration_samples,
-};
+use markov_fdi::commission::{CommissionSettings, WindowChoice, commission};
 use markov_fdi::data::IoData;
-use markov_fdi::training::calibrate::RECORD_SPANS;
+use markov_fdi::training::calibrate::{RECORD_SPANS, record_calibration_samples};
 use markov_fdi::window::Samples;
 
 /// Arguments of `commission`.
@@ -237,12 +235,16 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
     // and `train` identifies about this many windows (the SBT and isolation ones on the
     // batch path, dearer; the simulated sequential calibration only where the record is
     // too short for its own).
-    let simulated_sequential = c.samples < record_calibration_samples(config.ident().window_len());
+    // What `train --calibration-data` will do with this record (the same test as
+    // calibrate_sequential_on_record's).
+    let big_t = config.ident().window_len();
+    let need = record_calibration_samples(big_t);
+    let simulated_sequential = c.samples < need;
     if let Some(w) = chosen {
         let (t, d) = (config.training(), config.detection());
         let directions = config.faults().len();
         let windows = directions * (t.points + t.heldout_points)
-            + d.calibration_windows * (config.ident().window_len() + 1)
+            + d.calibration_windows * (big_t + 1)
             + if simulated_sequential {
                 d.calibration_samples
             } else {
@@ -266,11 +268,7 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
             }
         )?;
     }
-    // What `train --calibration-data` will do with this record (the same test as
-    // calibrate_sequential_on_record's).
-    let big_t = config.ident().window_len();
-    let need = record_calibration_samples(big_t);
-    let (calibration, why) = if c.samples >= need {
+    let (calibration, why) = if !simulated_sequential {
         (
             "record",
             format!(

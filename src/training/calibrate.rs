@@ -399,6 +399,13 @@ fn from_streams(
 /// each half then holds at least this many nearly independent windows.
 pub const RECORD_SPANS: usize = 10;
 
+/// Samples a healthy record needs for [`calibrate_sequential_on_record`] to calibrate on
+/// its own windows of T samples: two halves of a 2T burn-in and [`RECORD_SPANS`] windows
+/// each.
+pub fn record_calibration_samples(window_samples: usize) -> usize {
+    2 * (RECORD_SPANS + 2) * window_samples
+}
+
 /// The outcome of [`calibrate_sequential_on_record`].
 #[derive(Debug, Clone)]
 pub struct RecordCalibration {
@@ -465,16 +472,16 @@ pub fn calibrate_sequential_on_record(
     }
     let big_t = config.ident().window_len();
     let half = data.len() / 2;
-    let need = (RECORD_SPANS + 2) * big_t;
-    if half < need {
+    if data.len() < record_calibration_samples(big_t) {
         return Ok(RecordCalibration {
             calibration: None,
             reason: format!(
                 "the record's {} samples are too few for its own windows: each half must span \
-                 2T + {RECORD_SPANS}T = {need} samples at T = {big_t} (burn-in and {RECORD_SPANS} \
+                 2T + {RECORD_SPANS}T = {} samples at T = {big_t} (burn-in and {RECORD_SPANS} \
                  independent windows), so at least {} samples; the simulated calibration is used",
                 data.len(),
-                2 * need
+                record_calibration_samples(big_t) / 2,
+                record_calibration_samples(big_t)
             ),
             windows: 0,
         });
