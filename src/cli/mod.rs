@@ -1,5 +1,8 @@
 //! Subcommands. Each returns `anyhow::Result`; `main` prints the error chain once.
 
+// Until every parser has its users (the architecture step moves the checks here).
+#[allow(dead_code)]
+mod args;
 mod bench;
 mod commission;
 mod demo;

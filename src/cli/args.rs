@@ -1,0 +1,86 @@
+//! Value parsers shared by every subcommand: an argument is checked when clap parses it,
+//! so a bad value is refused before anything runs, with the same message wherever it is
+//! given (`--rate-hz 0` reads alike for `commission`, `plant` and `bench`).
+//!
+//! Each parser is a plain `fn(&str) -> Result<T, String>` for `#[arg(value_parser = …)]`;
+//! clap prefixes its message with the flag and the value.
+
+/// A finite number.
+pub fn finite_f64(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not finite"))
+    }
+}
+
+/// A finite number > 0 (a rate, a duration, a size of δ).
+pub fn positive_f64(s: &str) -> Result<f64, String> {
+    match finite_f64(s)? {
+        v if v > 0.0 => Ok(v),
+        v => Err(format!("{v}: give a positive number")),
+    }
+}
+
+/// A finite number ≥ 0 (a time where 0 means "none").
+pub fn non_negative_f64(s: &str) -> Result<f64, String> {
+    match finite_f64(s)? {
+        v if v >= 0.0 => Ok(v),
+        v => Err(format!("{v}: give a number >= 0")),
+    }
+}
+
+/// A fraction strictly inside (0, 1) (a held-out share of a record).
+pub fn open_fraction(s: &str) -> Result<f64, String> {
+    match finite_f64(s)? {
+        v if v > 0.0 && v < 1.0 => Ok(v),
+        v => Err(format!("{v}: give a fraction in (0, 1)")),
+    }
+}
+
+/// A count ≥ 1.
+pub fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("'{s}': give a whole number >= 1")),
+    }
+}
+
+/// An interval `LO,HI` of finite numbers with LO < HI.
+pub fn interval(s: &str) -> Result<(f64, f64), String> {
+    let Some((lo, hi)) = s.split_once(',') else {
+        return Err(format!("'{s}': give LO,HI"));
+    };
+    let (lo, hi) = (finite_f64(lo)?, finite_f64(hi)?);
+    if lo < hi {
+        Ok((lo, hi))
+    } else {
+        Err(format!("'{s}': give LO,HI with LO < HI"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parsers_refuse_what_they_say() {
+        assert_eq!(positive_f64(" 2.5 "), Ok(2.5));
+        assert!(positive_f64("0").is_err());
+        assert!(positive_f64("nan").is_err());
+        assert!(positive_f64("inf").is_err());
+        assert_eq!(non_negative_f64("0"), Ok(0.0));
+        assert!(non_negative_f64("-1e-9").is_err());
+        assert!(open_fraction("1").is_err());
+        assert_eq!(open_fraction("0.25"), Ok(0.25));
+        assert_eq!(at_least_one("3"), Ok(3));
+        assert!(at_least_one("0").is_err());
+        assert_eq!(interval("-0.5, 0.5"), Ok((-0.5, 0.5)));
+        assert!(interval("0.5,-0.5").is_err());
+        assert!(interval("0.5").is_err());
+    }
+}
