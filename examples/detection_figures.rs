@@ -244,7 +244,7 @@ fn isolation_trials(
 ) -> Vec<(usize, usize, f64)> {
     use markov_fdi::Identifier;
     use markov_fdi::estimator::fit::MarkovFitter;
-    use markov_fdi::estimator::pipeline::{fit_markov_count, isolate_sums};
+    use markov_fdi::estimator::fit::{fit_markov_count, isolate_sums};
     use markov_fdi::training::sbt::window_seed;
     use markov_fdi::window::SampleRows;
     let dirs = config.faults();

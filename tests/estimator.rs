@@ -313,7 +313,7 @@ fn four_direction_config(noise: f64, columns: usize) -> Config {
 fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usize>> {
     use markov_fdi::Identifier;
     use markov_fdi::estimator::fit::MarkovFitter;
-    use markov_fdi::estimator::pipeline::{fit_markov_count, isolate};
+    use markov_fdi::estimator::fit::{fit_markov_count, isolate};
     use markov_fdi::window::SampleRows;
     use rand::Rng;
     let dirs = config.faults();

@@ -284,6 +284,15 @@ impl FaultModel {
     /// # Errors
     /// [`ModelFileError`] naming the mismatch.
     pub fn check_against(&self, config: &Config) -> Result<(), ModelFileError> {
+        self.check_nominal(config)?;
+        self.check_features(config)?;
+        self.check_directions(config)?;
+        self.check_detection(config)?;
+        self.check_identification(config)
+    }
+
+    /// The nominal (A, B, C, D) is the config's.
+    fn check_nominal(&self, config: &Config) -> Result<(), ModelFileError> {
         let nominal = config.model().to_rows();
         for (name, a, b) in [
             ("A", &self.nominal.a, &nominal.a),
@@ -297,6 +306,11 @@ impl FaultModel {
                 )));
             }
         }
+        Ok(())
+    }
+
+    /// The feature count and K are the config's.
+    fn check_features(&self, config: &Config) -> Result<(), ModelFileError> {
         let want = config.markov() * config.model().n_inputs() * config.model().n_outputs();
         if self.features.count != want || self.features.k_max != config.markov() {
             return Err(ModelFileError::Features(format!(
@@ -306,6 +320,11 @@ impl FaultModel {
                 config.markov()
             )));
         }
+        Ok(())
+    }
+
+    /// The directions are the config's, in its order, with its targets and E.
+    fn check_directions(&self, config: &Config) -> Result<(), ModelFileError> {
         let names = |v: Vec<&str>| v.join(", ");
         let file_names: Vec<&str> = self.directions.iter().map(|d| d.name.as_str()).collect();
         let config_names: Vec<&str> = config
@@ -328,6 +347,11 @@ impl FaultModel {
                 )));
             }
         }
+        Ok(())
+    }
+
+    /// The thresholds fit the config's path and detection rule.
+    fn check_detection(&self, config: &Config) -> Result<(), ModelFileError> {
         if self.thresholds.path != config.ident().path {
             return Err(ModelFileError::Identification(format!(
                 "the thresholds were calibrated on the {} identification path, the config \
@@ -358,6 +382,11 @@ impl FaultModel {
                 )));
             }
         }
+        Ok(())
+    }
+
+    /// The identification sizes are the config's.
+    fn check_identification(&self, config: &Config) -> Result<(), ModelFileError> {
         let id = &self.identification;
         if id.block_rows != config.ident().block_rows || id.columns != config.ident().columns {
             return Err(ModelFileError::Identification(format!(

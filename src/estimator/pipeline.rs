@@ -9,7 +9,9 @@ use crate::config::{ClearReference, Config};
 use crate::error::IdentError;
 use crate::estimator::detect::{Thresholds, residue_norm};
 use crate::estimator::features::features_into;
-use crate::estimator::fit::{DirectionFit, FitError, MarkovFitter};
+use crate::estimator::fit::{FitError, MarkovFitter};
+// TEMPORARY until the offline room's branch is merged (it imports these from here).
+pub use crate::estimator::fit::{MARGIN_CAP, fit_markov_count, isolate};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
 use crate::estimator::sequential::{Detector, SequentialCalibration, Step};
 use crate::ident::SlidingIdentifier;
@@ -19,17 +21,6 @@ use crate::message::{
 use crate::model::{Markov, MarkovScratch};
 use crate::nn::Mlp;
 use crate::residue::Residue;
-
-/// Markov parameters in the model-based fit: max(K, 2i). The identified model carries
-/// only n(m+l) numbers, but more terms weigh the slowly decaying modes; the fit's
-/// standard error was validated with K = 2i = 8 on the paper plant (see
-/// [`crate::estimator::fit`]).
-pub fn fit_markov_count(config: &Config) -> usize {
-    config.markov().max(2 * config.ident().block_rows)
-}
-
-/// Largest reported isolation margin (noise-free data make the ratio unbounded).
-pub const MARGIN_CAP: f64 = 1e12;
 
 /// Why an [`Estimator`] cannot be built.
 #[derive(Debug, thiserror::Error)]
@@ -226,23 +217,7 @@ impl Estimator {
     /// enter the window; the window is then unchanged. An identification failure is not
     /// an error: the Estimate carries it in `error`.
     pub fn push(&mut self, k: u64, u: &[f64], y: &[f64]) -> Result<&Estimate, IdentError> {
-        let m = u.len();
-        if !self.offset.is_empty() && m + y.len() == self.offset.len() {
-            // The model describes deviations from the operating point ([plant] offsets).
-            // (A sample of the wrong size goes on unchanged, to be refused with the reason.)
-            for ((c, v), o) in self
-                .centred
-                .iter_mut()
-                .zip(u.iter().chain(y))
-                .zip(&self.offset)
-            {
-                *c = v - o;
-            }
-            self.identifier
-                .push(&self.centred[..m], &self.centred[m..])?;
-        } else {
-            self.identifier.push(u, y)?;
-        }
+        self.push_sample(u, y)?;
         self.alarm_ready = false;
         let est = &mut self.estimate;
         est.k = k;
@@ -272,7 +247,46 @@ impl Estimator {
         let norm = residue_norm(&self.residue);
         est.consistency = Some(consistency);
         est.residue_norm = Some(norm);
-        let (state, score, active) = match &self.sequential {
+        let (state, score, active) = self.detect(consistency, norm);
+        let est = &mut self.estimate;
+        est.state = Some(state);
+        est.score = Some(score);
+        let [spare_markov, spare_residue] = &mut self.spare;
+        est.markov
+            .get_or_insert_with(|| std::mem::take(spare_markov))
+            .set_from(&self.markov.h[..=self.k_max]);
+        est.residue
+            .get_or_insert_with(|| std::mem::take(spare_residue))
+            .set_from(&self.residue.r);
+        self.estimate_delta(state);
+        self.alarm_step(k, state, active);
+        Ok(&self.estimate)
+    }
+
+    /// Push one sample into the window, centred on the operating point when the config
+    /// has one ([plant] offsets). A sample of the wrong size goes on unchanged, to be
+    /// refused by the identifier with the reason.
+    fn push_sample(&mut self, u: &[f64], y: &[f64]) -> Result<(), IdentError> {
+        let m = u.len();
+        if !self.offset.is_empty() && m + y.len() == self.offset.len() {
+            for ((c, v), o) in self
+                .centred
+                .iter_mut()
+                .zip(u.iter().chain(y))
+                .zip(&self.offset)
+            {
+                *c = v - o;
+            }
+            self.identifier.push(&self.centred[..m], &self.centred[m..])
+        } else {
+            self.identifier.push(u, y)
+        }
+    }
+
+    /// The health state, the score and whether an alarm is active after this window:
+    /// the sequential rule's CUSUM of window scores, or the window rule's thresholds.
+    fn detect(&mut self, consistency: f64, norm: f64) -> (HealthState, f64, bool) {
+        match &self.sequential {
             Some(seq) => {
                 let r = self.residue.r.iter().flat_map(|m| {
                     (0..m.nrows()).flat_map(move |row| (0..m.ncols()).map(move |c| m[(row, c)]))
@@ -295,17 +309,12 @@ impl Estimator {
                 let ratio = (consistency / t.consistency).max(norm / t.residue);
                 (state, ratio, state != HealthState::Healthy)
             }
-        };
-        est.state = Some(state);
-        est.score = Some(score);
-        let [spare_markov, spare_residue] = &mut self.spare;
-        est.markov
-            .get_or_insert_with(|| std::mem::take(spare_markov))
-            .set_from(&self.markov.h[..=self.k_max]);
-        est.residue
-            .get_or_insert_with(|| std::mem::take(spare_residue))
-            .set_from(&self.residue.r);
+        }
+    }
 
+    /// δ̂ of every direction's fit, the isolation, and the winner's network δ̂.
+    fn estimate_delta(&mut self, state: HealthState) {
+        let est = &mut self.estimate;
         let fits = self.fitter.fit(&self.markov);
         let iso = isolate(fits);
         let winner = &fits[iso.winner];
@@ -324,6 +333,11 @@ impl Estimator {
         let mut out = [0.0];
         self.networks[iso.winner].predict_into(&self.features, &mut out);
         est.delta_ann = Some(out[0]);
+    }
+
+    /// Raise, update or clear the alarm (filled in `alarm`, flagged `alarm_ready`) and
+    /// stamp the Estimate with the active alarm's id.
+    fn alarm_step(&mut self, k: u64, state: HealthState, active: bool) {
         let event = match (self.active, active) {
             (None, true) => {
                 self.active = Some(k);
@@ -349,62 +363,6 @@ impl Estimator {
         }
         self.last_state = Some(state);
         self.estimate.alarm_id = self.active;
-        Ok(&self.estimate)
-    }
-}
-
-/// Which direction explains the identified Markov parameters best.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Isolation {
-    /// Index of the direction with the smallest residual.
-    pub winner: usize,
-    /// The second smallest, with more than one direction.
-    pub runner_up: Option<usize>,
-    /// √(ssr of the runner-up / ssr of the winner), capped at [`MARGIN_CAP`].
-    pub margin: Option<f64>,
-}
-
-/// Isolation by the smallest residual of the model-based fits (`fits` non-empty).
-///
-/// Chosen over a multi-output network: each direction's fit is exact on noise-free data
-/// (ssr ≈ 1e-30 for the true direction against ≥ 1e-3 for the others on the paper
-/// plant), needs no training, and gives the margin as a likelihood-like ratio.
-pub fn isolate(fits: &[DirectionFit]) -> Isolation {
-    isolate_by(fits.len(), |d| fits[d].ssr)
-}
-
-/// Isolation by the smallest of per-direction sums of squared residuals (`ssr`
-/// non-empty), e.g. the ssr of each direction summed over the windows of an alarm.
-pub fn isolate_sums(ssr: &[f64]) -> Isolation {
-    isolate_by(ssr.len(), |d| ssr[d])
-}
-
-fn isolate_by(count: usize, ssr: impl Fn(usize) -> f64) -> Isolation {
-    let (mut first, mut second): (Option<usize>, Option<usize>) = (None, None);
-    for d in 0..count {
-        let s = ssr(d);
-        let better = |o: Option<usize>| o.is_none_or(|i| s < ssr(i));
-        if better(first) {
-            second = first;
-            first = Some(d);
-        } else if better(second) {
-            second = Some(d);
-        }
-    }
-    // One entry per direction, and Estimator::new refuses a config without.
-    let winner = first.unwrap_or(0);
-    let margin = second.map(|r| {
-        let (best, next) = (ssr(winner), ssr(r));
-        if best > 0.0 {
-            (next / best).sqrt().min(MARGIN_CAP)
-        } else {
-            MARGIN_CAP
-        }
-    });
-    Isolation {
-        winner,
-        runner_up: second,
-        margin,
     }
 }
 

@@ -4,8 +4,8 @@
 //! The products are register-blocked (4 rows × 4 columns of the result kept in local
 //! arrays that the compiler maps onto SIMD registers) and written without reassociating
 //! a single running sum, so that they vectorise without fast-math. Every kernel is
-//! `#[inline(always)]`: callers compiled for wider SIMD (the tracker's AVX2 / AVX-512
-//! entry points) get them compiled for the same width.
+//! `#[inline(always)]`: the tracker's AVX2 entry points (`#[target_feature(enable =
+//! "avx2")]` in `ident::tracker`, chosen at run time) get them compiled for that width.
 
 /// x · y with four partial sums (a different rounding order than a plain loop).
 #[inline(always)]

@@ -149,10 +149,7 @@ pub fn jacobi_svd(
                     continue;
                 }
                 rotated = true;
-                let zeta = (beta - alpha) / (2.0 * gamma);
-                let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
-                let c = 1.0 / (1.0 + t * t).sqrt();
-                let sn = c * t;
+                let (c, sn, t) = jacobi_rotation(alpha, beta, gamma);
                 rotate(gs, col(p), col(q), c, sn);
                 rotate(
                     vs,
@@ -178,7 +175,14 @@ pub fn jacobi_svd(
     for c in 0..cols {
         s[c] = s[c].sqrt();
     }
-    // Selection sort by decreasing σ, swapping whole columns (cols is small).
+    sort_by_decreasing_norm(g, v, s);
+    report
+}
+
+/// Selection sort of the columns of `g` and `v` by decreasing `s`, swapping whole
+/// columns (cols is small).
+fn sort_by_decreasing_norm(g: &mut DMatrix<f64>, v: &mut DMatrix<f64>, s: &mut DVector<f64>) {
+    let cols = s.len();
     for k in 0..cols {
         let mut best = k;
         for c in (k + 1)..cols {
@@ -192,7 +196,16 @@ pub fn jacobi_svd(
             v.swap_columns(k, best);
         }
     }
-    report
+}
+
+/// The Jacobi rotation (c, s, t = s/c) that makes two columns of squared norms α, β and
+/// inner product γ ≠ 0 orthogonal (Golub & Van Loan, Algorithm 8.4.1).
+#[inline]
+fn jacobi_rotation(alpha: f64, beta: f64, gamma: f64) -> (f64, f64, f64) {
+    let zeta = (beta - alpha) / (2.0 * gamma);
+    let t = zeta.signum() / (zeta.abs() + (1.0 + zeta * zeta).sqrt());
+    let c = 1.0 / (1.0 + t * t).sqrt();
+    (c, c * t, t)
 }
 
 fn swap_ranges(data: &mut [f64], p: std::ops::Range<usize>, q: std::ops::Range<usize>) {

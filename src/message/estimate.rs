@@ -140,7 +140,7 @@ pub struct Estimate {
     /// The direction whose model explains ĥ best (smallest residual).
     pub direction: Option<Arc<str>>,
     /// √(ssr of the runner-up / ssr of the winner), capped at
-    /// [`MARGIN_CAP`](crate::estimator::pipeline::MARGIN_CAP); null with
+    /// [`MARGIN_CAP`](crate::estimator::fit::MARGIN_CAP); null with
     /// one direction. Above ~3 the isolation is clear.
     pub margin: Option<f64>,
     /// The runner-up direction.

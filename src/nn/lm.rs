@@ -228,27 +228,14 @@ pub fn train(
 ) -> Result<(Mlp, TrainReport), NnError> {
     config.validate()?;
     let (k, q) = check_data(inputs, targets)?;
-    let p = inputs.len();
-    let n_val = if config.validation_fraction > 0.0 {
-        ((p as f64 * config.validation_fraction).round() as usize).max(1)
-    } else {
-        0
-    };
-    let n_train = p.saturating_sub(n_val);
-    if n_train < MIN_TRAIN {
-        return Err(NnError::TooFewPatterns {
-            got: n_train,
-            need: MIN_TRAIN,
-        });
-    }
-
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-    let mut order: Vec<usize> = (0..p).collect();
-    order.shuffle(&mut rng);
-    let (val_idx, train_idx) = order.split_at(n_val);
-    let (sx, st) = (MinMax::fit(inputs), MinMax::fit(targets));
-    let train_set = Patterns::gather(inputs, targets, train_idx, &sx, &st);
-    let val_set = Patterns::gather(inputs, targets, val_idx, &sx, &st);
+    let Split {
+        train: train_set,
+        val: val_set,
+        sx,
+        st,
+    } = Split::shuffled(inputs, targets, config.validation_fraction, &mut rng)?;
+    let (n_train, n_val) = (train_set.n, val_set.n);
     let s = Shape {
         k,
         h: config.hidden,
@@ -256,11 +243,10 @@ pub fn train(
     };
     let mut theta = init(s, &mut rng);
 
-    let n = s.len();
     let mut e = vec![0.0; n_train * q];
     let mut e_trial = e.clone();
     let mut e_val = vec![0.0; n_val * q];
-    let mut jac = DMatrix::zeros(n_train * q, n);
+    let mut jac = DMatrix::zeros(n_train * q, s.len());
     let mut mse = residuals(s, &theta, &train_set, &mut e);
     let mut train_mse = vec![mse];
     let mut val_mse = Vec::new();
@@ -278,44 +264,21 @@ pub fn train(
         jacobian(s, &theta, &train_set, &mut jac);
         let g = jac.tr_mul(&DVector::from_column_slice(&e));
         let g_norm = g.norm();
-        let stop = if mse <= config.goal {
-            Some(StopReason::Goal)
-        } else if g_norm < config.min_grad {
-            Some(StopReason::MinGradient)
-        } else if fails >= config.max_fail {
-            Some(StopReason::ValidationStop)
-        } else if epoch >= config.max_epochs {
-            Some(StopReason::MaxEpochs)
-        } else {
-            None
-        };
-        if let Some(stop) = stop {
+        if let Some(stop) = stop_reason(config, mse, g_norm, fails, epoch) {
             break (stop, g_norm);
         }
         let jtj = jac.tr_mul(&jac);
-        let mut accepted = false;
-        while mu <= config.mu_max {
-            let mut m = jtj.clone();
-            for i in 0..n {
-                m[(i, i)] += mu;
+        let trial = Trial {
+            s,
+            train: &train_set,
+            e_trial: &mut e_trial,
+        };
+        match trial.step(config, &jtj, &g, &theta, mse, &mut mu) {
+            Some((next, mse_next)) => {
+                (theta, mse) = (next, mse_next);
+                std::mem::swap(&mut e, &mut e_trial);
             }
-            if let Some(chol) = m.cholesky() {
-                let delta = chol.solve(&g);
-                let trial: Vec<f64> = theta.iter().zip(delta.iter()).map(|(t, d)| t - d).collect();
-                let mse_trial = residuals(s, &trial, &train_set, &mut e_trial);
-                // A NaN mse compares false and counts as a failed step.
-                if mse_trial < mse {
-                    (theta, mse) = (trial, mse_trial);
-                    std::mem::swap(&mut e, &mut e_trial);
-                    mu = (mu / config.mu_dec).max(MU_MIN);
-                    accepted = true;
-                    break;
-                }
-            }
-            mu *= config.mu_inc;
-        }
-        if !accepted {
-            break (StopReason::MuMax, g_norm);
+            None => break (StopReason::MuMax, g_norm),
         }
         epoch += 1;
         train_mse.push(mse);
@@ -352,6 +315,118 @@ pub fn train(
         stop,
     };
     Ok((Mlp::from_theta(s, &best.1, sx, st), report))
+}
+
+/// Patterns held out for validation: the fraction of `p`, at least 1 when it is > 0.
+fn validation_count(p: usize, fraction: f64) -> usize {
+    if fraction > 0.0 {
+        ((p as f64 * fraction).round() as usize).max(1)
+    } else {
+        0
+    }
+}
+
+/// The training and validation patterns, scaled to [−1, 1] by the min–max of all data.
+struct Split {
+    train: Patterns,
+    val: Patterns,
+    sx: MinMax,
+    st: MinMax,
+}
+
+impl Split {
+    /// Shuffle the patterns with `rng` and hold out `fraction` of them for validation.
+    ///
+    /// # Errors
+    /// [`NnError::TooFewPatterns`] when fewer than 2 training patterns remain.
+    fn shuffled(
+        inputs: &[Vec<f64>],
+        targets: &[Vec<f64>],
+        fraction: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self, NnError> {
+        let p = inputs.len();
+        let n_val = validation_count(p, fraction);
+        let n_train = p.saturating_sub(n_val);
+        if n_train < MIN_TRAIN {
+            return Err(NnError::TooFewPatterns {
+                got: n_train,
+                need: MIN_TRAIN,
+            });
+        }
+        let mut order: Vec<usize> = (0..p).collect();
+        order.shuffle(rng);
+        let (val_idx, train_idx) = order.split_at(n_val);
+        let (sx, st) = (MinMax::fit(inputs), MinMax::fit(targets));
+        Ok(Split {
+            train: Patterns::gather(inputs, targets, train_idx, &sx, &st),
+            val: Patterns::gather(inputs, targets, val_idx, &sx, &st),
+            sx,
+            st,
+        })
+    }
+}
+
+/// Why training stops before this epoch's step, if it does.
+fn stop_reason(
+    config: &TrainConfig,
+    mse: f64,
+    g_norm: f64,
+    fails: usize,
+    epoch: usize,
+) -> Option<StopReason> {
+    if mse <= config.goal {
+        Some(StopReason::Goal)
+    } else if g_norm < config.min_grad {
+        Some(StopReason::MinGradient)
+    } else if fails >= config.max_fail {
+        Some(StopReason::ValidationStop)
+    } else if epoch >= config.max_epochs {
+        Some(StopReason::MaxEpochs)
+    } else {
+        None
+    }
+}
+
+/// One Levenberg–Marquardt step's trials on the training set.
+struct Trial<'a> {
+    s: Shape,
+    train: &'a Patterns,
+    /// The residuals of the last trial (of the accepted one when `step` returns it).
+    e_trial: &'a mut Vec<f64>,
+}
+
+impl Trial<'_> {
+    /// Solve (JᵀJ + μI) Δ = g for growing μ until θ − Δ lowers the mse; returns the new
+    /// θ and its mse, with μ lowered for the next step, or `None` once μ passes μmax.
+    fn step(
+        self,
+        config: &TrainConfig,
+        jtj: &DMatrix<f64>,
+        g: &DVector<f64>,
+        theta: &[f64],
+        mse: f64,
+        mu: &mut f64,
+    ) -> Option<(Vec<f64>, f64)> {
+        while *mu <= config.mu_max {
+            let mut m = jtj.clone();
+            for i in 0..m.nrows() {
+                m[(i, i)] += *mu;
+            }
+            if let Some(chol) = m.cholesky() {
+                let delta = chol.solve(g);
+                let trial: Vec<f64> = theta.iter().zip(delta.iter()).map(|(t, d)| t - d).collect();
+                let mse_trial = residuals(self.s, &trial, self.train, self.e_trial);
+                // A NaN mse compares false and counts as a failed step.
+                if mse_trial < mse {
+                    *mu = (*mu / config.mu_dec).max(MU_MIN);
+                    return Some((trial, mse_trial));
+                }
+            }
+            *mu *= config.mu_inc;
+        }
+        None
+    }
 }
 
 #[cfg(test)]

@@ -127,31 +127,8 @@ impl Mlp {
     pub fn validate(&self) -> Result<(), NnError> {
         let bad = |msg: String| Err(NnError::BadModel(msg));
         let (k, h, q) = (self.n_inputs(), self.hidden(), self.n_outputs());
-        for (name, s) in [
-            ("input", &self.input_scaling),
-            ("target", &self.target_scaling),
-        ] {
-            if s.min.len() != s.max.len() {
-                return bad(format!(
-                    "{name}_scaling has {} minima but {} maxima",
-                    s.min.len(),
-                    s.max.len()
-                ));
-            }
-            if s.min.is_empty() {
-                return bad(format!(
-                    "{name}_scaling is empty: the network needs at least one {name}"
-                ));
-            }
-            if let Some(i) = (0..s.len())
-                .find(|&i| !(s.min[i].is_finite() && s.max[i].is_finite() && s.min[i] <= s.max[i]))
-            {
-                return bad(format!(
-                    "{name}_scaling feature {i}: min {} and max {} must be finite with min <= max",
-                    s.min[i], s.max[i]
-                ));
-            }
-        }
+        check_scaling("input", &self.input_scaling)?;
+        check_scaling("target", &self.target_scaling)?;
         if h == 0 || h > MAX_HIDDEN {
             return bad(format!(
                 "hidden_biases has {h} entries; the hidden layer needs 1..={MAX_HIDDEN} neurons"
@@ -256,4 +233,30 @@ impl Mlp {
         self.predict_into(x, &mut out);
         out
     }
+}
+
+/// A scaler has as many minima as maxima, at least one, all finite with min ≤ max.
+fn check_scaling(name: &str, s: &MinMax) -> Result<(), NnError> {
+    let bad = |msg: String| Err(NnError::BadModel(msg));
+    if s.min.len() != s.max.len() {
+        return bad(format!(
+            "{name}_scaling has {} minima but {} maxima",
+            s.min.len(),
+            s.max.len()
+        ));
+    }
+    if s.min.is_empty() {
+        return bad(format!(
+            "{name}_scaling is empty: the network needs at least one {name}"
+        ));
+    }
+    if let Some(i) = (0..s.len())
+        .find(|&i| !(s.min[i].is_finite() && s.max[i].is_finite() && s.min[i] <= s.max[i]))
+    {
+        return bad(format!(
+            "{name}_scaling feature {i}: min {} and max {} must be finite with min <= max",
+            s.min[i], s.max[i]
+        ));
+    }
+    Ok(())
 }

@@ -424,54 +424,64 @@ pub(super) fn detection(
             )?;
             legend(&mut chart)?;
         }
-        let mut chart = ChartBuilder::on(&bottom)
-            .margin(8)
-            .caption(
-                "state: green healthy, amber transient, red faulty, grey no window yet; \
-                 dark ticks: alarms raised",
-                ("sans-serif", 14),
-            )
-            .x_label_area_size(34)
-            .y_label_area_size(70)
-            .build_cartesian_2d(x0..x1, 0f64..1f64)
-            .map_err(draw_err)?;
-        chart
-            .configure_mesh()
-            .label_style(("sans-serif", 12))
-            .axis_desc_style(("sans-serif", 13))
-            .x_label_formatter(&|v| format!("{v:.0}"))
-            .disable_y_mesh()
-            .y_labels(0)
-            .x_desc("sample k (samples)")
-            .y_desc("state")
-            .x_labels(12)
-            .draw()
-            .map_err(draw_err)?;
-        chart
-            .draw_series(state_runs(estimates).into_iter().map(|(s, a, b)| {
-                Rectangle::new(
-                    [(a as f64, 0.0), ((b as f64).min(x1), 1.0)],
-                    STATES[s].rgb().filled(),
-                )
-            }))
-            .map_err(draw_err)?;
-        // The recorded alarms: a tick across the band at each raise.
-        let raises: Vec<f64> = inputs
-            .run
-            .alarms
-            .iter()
-            .filter(|a| a.event == AlarmEvent::Raise)
-            .map(|a| a.k as f64)
-            .collect();
-        chart
-            .draw_series(
-                raises.into_iter().map(|x| {
-                    PathElement::new(vec![(x, 0.0), (x, 1.0)], ALARM.rgb().stroke_width(2))
-                }),
-            )
-            .map_err(draw_err)?;
-        Ok(())
+        state_band(&bottom, inputs, (x0, x1))
     })
+}
+
+/// The state band (healthy, transient, faulty, no window) with a tick at each raise.
+fn state_band(
+    area: &Area<'_>,
+    inputs: &Inputs<'_>,
+    (x0, x1): (f64, f64),
+) -> Result<(), ReportError> {
+    let estimates = &inputs.run.estimates;
+    let mut chart = ChartBuilder::on(area)
+        .margin(8)
+        .caption(
+            "state: green healthy, amber transient, red faulty, grey no window yet; \
+             dark ticks: alarms raised",
+            ("sans-serif", 14),
+        )
+        .x_label_area_size(34)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, 0f64..1f64)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .label_style(("sans-serif", 12))
+        .axis_desc_style(("sans-serif", 13))
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .disable_y_mesh()
+        .y_labels(0)
+        .x_desc("sample k (samples)")
+        .y_desc("state")
+        .x_labels(12)
+        .draw()
+        .map_err(draw_err)?;
+    chart
+        .draw_series(state_runs(estimates).into_iter().map(|(s, a, b)| {
+            Rectangle::new(
+                [(a as f64, 0.0), ((b as f64).min(x1), 1.0)],
+                STATES[s].rgb().filled(),
+            )
+        }))
+        .map_err(draw_err)?;
+    // The recorded alarms: a tick across the band at each raise.
+    let raises: Vec<f64> = inputs
+        .run
+        .alarms
+        .iter()
+        .filter(|a| a.event == AlarmEvent::Raise)
+        .map(|a| a.k as f64)
+        .collect();
+    chart
+        .draw_series(
+            raises
+                .into_iter()
+                .map(|x| PathElement::new(vec![(x, 0.0), (x, 1.0)], ALARM.rgb().stroke_width(2))),
+        )
+        .map_err(draw_err)?;
+    Ok(())
 }
 
 /// Fig. 7: training and validation mse per epoch of each direction's network.

@@ -134,17 +134,7 @@ pub fn render(
         },
     );
     let shape = (config.model().n_outputs(), config.model().n_inputs());
-    for e in &run.estimates {
-        for h in [&e.markov, &e.residue].into_iter().flatten() {
-            if !h.is_empty() && h.shape() != shape {
-                return Err(ReportError::Shape {
-                    k: e.k,
-                    got: format!("{}×{}", h.shape().0, h.shape().1),
-                    want: format!("{}×{}", shape.0, shape.1),
-                });
-            }
-        }
-    }
+    check_shapes(run, shape)?;
     let k_max = run
         .estimates
         .iter()
@@ -167,6 +157,41 @@ pub fn render(
     if run.truth.is_empty() {
         notes.push("the run has no truth lines: no true values are drawn".into());
     }
+    let figures = draw_figures(&inputs, k_max, &direction, model, &mut notes)?;
+    let plant = run.plant.as_deref().unwrap_or(config.name());
+    let html = html::page(plant, &summary, &figures, &notes, options.settle_tolerance);
+    Ok(Report {
+        figures,
+        summary,
+        notes,
+        html,
+    })
+}
+
+/// Every estimate's h_k and residue are the plant's l × m (or empty).
+fn check_shapes(run: &Run, shape: (usize, usize)) -> Result<(), ReportError> {
+    for e in &run.estimates {
+        for h in [&e.markov, &e.residue].into_iter().flatten() {
+            if !h.is_empty() && h.shape() != shape {
+                return Err(ReportError::Shape {
+                    k: e.k,
+                    got: format!("{}×{}", h.shape().0, h.shape().1),
+                    want: format!("{}×{}", shape.0, shape.1),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The figures with their captions; what is not drawn, and why, goes to `notes`.
+fn draw_figures(
+    inputs: &figures::Inputs<'_>,
+    k_max: usize,
+    direction: &str,
+    model: Option<&FaultModel>,
+    notes: &mut Vec<String>,
+) -> Result<Vec<Figure>, ReportError> {
     let mut figures = vec![
         Figure {
             file: FIGURES[0],
@@ -175,7 +200,7 @@ pub fn render(
                  (dark), with the changes of the truth (purple).",
                 plot::subscript(k_max)
             ),
-            svg: figures::markov(&inputs, k_max)?,
+            svg: figures::markov(inputs, k_max)?,
         },
         Figure {
             file: FIGURES[1],
@@ -184,7 +209,7 @@ pub fn render(
                  \u{b1}2\u{b7}stderr band, the network's, and the true \u{3b4}. Values outside \
                  the frame are drawn at its edge."
             ),
-            svg: figures::delta(&inputs, &direction)?,
+            svg: figures::delta(inputs, direction)?,
         },
         Figure {
             file: FIGURES[2],
@@ -192,7 +217,7 @@ pub fn render(
                       per-window thresholds of the model file (red), and the detection state \
                       as decided by the configured rule (the sequential one by default)."
                 .into(),
-            svg: figures::detection(&inputs, model.map(|m| &m.thresholds))?,
+            svg: figures::detection(inputs, model.map(|m| &m.thresholds))?,
         },
     ];
     match model {
@@ -208,14 +233,7 @@ pub fn render(
                 .into(),
         ),
     }
-    let plant = run.plant.as_deref().unwrap_or(config.name());
-    let html = html::page(plant, &summary, &figures, &notes, options.settle_tolerance);
-    Ok(Report {
-        figures,
-        summary,
-        notes,
-        html,
-    })
+    Ok(figures)
 }
 
 /// The direction named by the δ̂ figure: of the faulty segments' truth, else the one the

@@ -115,28 +115,7 @@ impl Run {
                 }
                 (kind, body)
             };
-            let parse_err = |kind: &str, e: serde_json::Error| bad(format!("{kind}: {e}"));
-            match kind.as_str() {
-                "estimate" => {
-                    let e: Estimate =
-                        serde_json::from_value(body).map_err(|e| parse_err("estimate", e))?;
-                    if estimates.insert(e.k, e).is_some() {
-                        run.replaced += 1;
-                    }
-                }
-                "alarm" => run
-                    .alarms
-                    .push(serde_json::from_value(body).map_err(|e| parse_err("alarm", e))?),
-                "truth" => {
-                    let t: Truth =
-                        serde_json::from_value(body).map_err(|e| parse_err("truth", e))?;
-                    if let Some((name, d)) = t.deltas.iter().find(|(_, d)| !d.is_finite()) {
-                        return Err(bad(format!("truth: delta {d} of {name} is not finite")));
-                    }
-                    run.truth.push(t);
-                }
-                _ => *run.skipped.entry(kind).or_default() += 1,
-            }
+            run.add(&mut estimates, kind, body).map_err(bad)?;
         }
         if plant.is_none() && plants.len() > 1 {
             let names: Vec<_> = plants.keys().map(String::as_str).collect();
@@ -155,6 +134,41 @@ impl Run {
         }
         run.truth.sort_by_key(|t| t.k);
         Ok(run)
+    }
+
+    /// Add one line's message of `kind` (estimates by k: a later one replaces an earlier,
+    /// counted; unknown kinds are counted and skipped).
+    ///
+    /// # Errors
+    /// The reason, for a known kind whose body does not parse or a non-finite truth.
+    fn add(
+        &mut self,
+        estimates: &mut BTreeMap<u64, Estimate>,
+        kind: String,
+        body: Value,
+    ) -> Result<(), String> {
+        let parse_err = |kind: &str, e: serde_json::Error| format!("{kind}: {e}");
+        match kind.as_str() {
+            "estimate" => {
+                let e: Estimate =
+                    serde_json::from_value(body).map_err(|e| parse_err("estimate", e))?;
+                if estimates.insert(e.k, e).is_some() {
+                    self.replaced += 1;
+                }
+            }
+            "alarm" => self
+                .alarms
+                .push(serde_json::from_value(body).map_err(|e| parse_err("alarm", e))?),
+            "truth" => {
+                let t: Truth = serde_json::from_value(body).map_err(|e| parse_err("truth", e))?;
+                if let Some((name, d)) = t.deltas.iter().find(|(_, d)| !d.is_finite()) {
+                    return Err(format!("truth: delta {d} of {name} is not finite"));
+                }
+                self.truth.push(t);
+            }
+            _ => *self.skipped.entry(kind).or_default() += 1,
+        }
+        Ok(())
     }
 
     /// The run as JSON lines: the truth, then the estimates, then the alarms, each

@@ -87,12 +87,23 @@ use nalgebra::DMatrix;
 use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
+use crate::config::Config;
 use crate::fault::{FaultDirection, FaultTarget};
 use crate::model::{Markov, StateSpace};
 
+mod isolation;
 mod kernel;
 
+pub use isolation::{Isolation, MARGIN_CAP, isolate, isolate_sums};
 use kernel::{Flat, recurse};
+
+/// Markov parameters in the model-based fit: max(K, 2i). The identified model carries
+/// only n(m+l) numbers, but more terms weigh the slowly decaying modes; the fit's
+/// standard error was validated with K = 2i = 8 on the paper plant (see
+/// this module's doc).
+pub fn fit_markov_count(config: &Config) -> usize {
+    config.markov().max(2 * config.ident().block_rows)
+}
 
 /// Points of the coarse grid over [lo, hi] that picks the Gauss–Newton start.
 pub const GRID_POINTS: usize = 41;
@@ -216,19 +227,19 @@ struct Eval {
 
 impl MarkovFitter {
     /// The fitter of `config`'s fault directions and search intervals over its first
-    /// [`fit_markov_count`](crate::estimator::pipeline::fit_markov_count) Markov
+    /// [`fit_markov_count`] Markov
     /// parameters: the one the Estimator, the isolation calibration and the figures use.
     ///
     /// # Errors
     /// As [`MarkovFitter::new`].
-    pub fn for_config(config: &crate::config::Config) -> Result<Self, FitError> {
+    pub fn for_config(config: &Config) -> Result<Self, FitError> {
         let directions: Vec<_> = config
             .faults()
             .iter()
             .map(|f| f.direction.clone())
             .collect();
         let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
-        let k_fit = crate::estimator::pipeline::fit_markov_count(config);
+        let k_fit = fit_markov_count(config);
         Self::new(config.model(), &directions, &ranges, k_fit)
     }
 
