@@ -22,8 +22,8 @@ use markov_fdi::message::{
     Alarm, DeltaValue, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand, HealthState,
     IoSample, MatrixList, ModelInfo, PlantCounters, PlantStatus, Schema, Thresholds, Totals, Truth,
 };
-use markov_fdi::service::loadgen::write_json_sample;
 use markov_fdi::service::plant::apply_command;
+use markov_fdi::service::wire::write_json_sample;
 use markov_fdi::service::wire::{
     BINARY_HEADER, BINARY_MAGIC, Form, IoDecoder, MAX_BATCH, WireError, count_samples,
     write_binary_batch, write_json_batch,

@@ -815,7 +815,7 @@ async fn accounted(s: &zenoh::Session, plant: &str, total: u64) -> PlantCounters
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
-    use markov_fdi::service::loadgen::write_json_sample;
+    use markov_fdi::service::wire::write_json_sample;
     use markov_fdi::service::wire::{binary_encoding, write_binary_batch, write_json_batch};
     use zenoh::bytes::Encoding;
     let s = local_session().await;
@@ -930,7 +930,7 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
-    use markov_fdi::service::loadgen::write_json_sample;
+    use markov_fdi::service::wire::write_json_sample;
     use zenoh::bytes::Encoding;
     let s = local_session().await;
     // One worker with a queue of one message and no enqueue timeout: whether
@@ -1050,7 +1050,7 @@ async fn a_diverging_plant_warns_stops_and_never_publishes_non_finite_samples() 
 /// Publish one valid sample on `fdi/<plant>/io` from `s` (no declaration per key).
 async fn put_sample(s: &zenoh::Session, plant: &str, k: u64) {
     let mut b = Vec::new();
-    markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[0.5], &[0.1]);
+    markov_fdi::service::wire::write_json_sample(&mut b, k, k as f64, &[0.5], &[0.1]);
     s.put(format!("fdi/{plant}/io"), b)
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
@@ -1293,7 +1293,7 @@ async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_state
 fn made_up(k: u64) -> (Vec<u8>, zenoh::bytes::Encoding) {
     let [u, y] = made_up_row(k);
     let mut b = Vec::new();
-    markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[u], &[y]);
+    markov_fdi::service::wire::write_json_sample(&mut b, k, k as f64, &[u], &[y]);
     (b, zenoh::bytes::Encoding::APPLICATION_JSON)
 }
 
@@ -1614,7 +1614,7 @@ async fn samples_older_than_the_budget_since_publication_are_shed() {
     let put = |k: u64, ago: Duration| {
         let x = (k as f64 * 0.37).sin();
         let mut b = Vec::new();
-        markov_fdi::service::loadgen::write_json_sample(&mut b, k, k as f64, &[x], &[0.5 * x]);
+        markov_fdi::service::wire::write_json_sample(&mut b, k, k as f64, &[x], &[0.5 * x]);
         publisher.put(b).timestamp(stamp(ago))
     };
     for k in 0..10 {

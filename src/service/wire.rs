@@ -1,5 +1,6 @@
-//! Decoding the io payloads without allocating per message, and encoding the batched
-//! forms (for load generators and plants that opt in).
+//! Decoding the io payloads without allocating per message, and encoding them: the
+//! one-sample JSON form without serde's per-field overhead, and the batched forms (for
+//! load generators and plants that opt in).
 //!
 //! Three payloads are accepted on `<prefix>/<plant>/io`; the form is recognised from the
 //! payload itself (the zenoh encoding is informational):
@@ -451,6 +452,18 @@ pub fn count_samples(payload: &[u8], m: usize, l: usize) -> usize {
         Err(WireError::Dimension { n, .. }) => n,
         Err(WireError::Malformed(_)) => 1,
     }
+}
+
+/// `{"k":k,"t":t,"u":[..],"y":[..]}` (the default one-sample form).
+pub fn write_json_sample(out: &mut Vec<u8>, k: u64, t: f64, u: &[f64], y: &[f64]) {
+    use std::io::Write;
+    let _ = write!(out, "{{\"k\":{k},\"t\":");
+    let _ = serde_json::to_writer(&mut *out, &t);
+    out.extend_from_slice(b",\"u\":");
+    let _ = serde_json::to_writer(&mut *out, u);
+    out.extend_from_slice(b",\"y\":");
+    let _ = serde_json::to_writer(&mut *out, y);
+    out.push(b'}');
 }
 
 /// Append a JSON batch `{"k0": k0, "u": [[..]..], "y": [[..]..]}` of `n` samples to
