@@ -59,6 +59,14 @@ pub struct Counts {
     /// Times the window was filled from the plant's history.
     #[serde(default)]
     pub history_fills: u64,
+    /// Replies to the plant's history query that could not be decoded: the plant
+    /// started cold (logged with the reason).
+    #[serde(default)]
+    pub history_malformed: u64,
+    /// Samples of the plant's history refused on their way into the window (out of
+    /// order, or by the estimator: logged with the reason); not in `received`.
+    #[serde(default)]
+    pub replay_rejected: u64,
     /// Of the processed samples, Estimates not published because the worker's outbox
     /// was full: a subscriber read too slowly (see `service::diagnoser::outbox`).
     #[serde(default)]
@@ -81,6 +89,8 @@ impl Counts {
         add(&mut self.gaps, o.gaps);
         add(&mut self.replayed, o.replayed);
         add(&mut self.history_fills, o.history_fills);
+        add(&mut self.history_malformed, o.history_malformed);
+        add(&mut self.replay_rejected, o.replay_rejected);
         add(&mut self.unsent, o.unsent);
         for (r, n) in &o.rejected {
             add(self.rejected.entry(r.clone()).or_default(), *n);

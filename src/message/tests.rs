@@ -94,6 +94,8 @@ fn counters() -> PlantCounters {
             gaps: 1,
             replayed: 22,
             history_fills: 1,
+            history_malformed: 1,
+            replay_rejected: 2,
             unsent: 3,
             rejected: BTreeMap::from([("malformed".to_string(), 1)]),
             rate_hz: 99.5,

@@ -75,6 +75,8 @@ pub struct PlantStats {
     gaps: AtomicU64,
     replayed: AtomicU64,
     history_fills: AtomicU64,
+    history_malformed: AtomicU64,
+    replay_rejected: AtomicU64,
     unsent: AtomicU64,
     rejected: [AtomicU64; Reject::ALL.len()],
     /// u64::MAX = none yet.
@@ -123,6 +125,8 @@ impl Default for PlantStats {
             gaps: AtomicU64::new(0),
             replayed: AtomicU64::new(0),
             history_fills: AtomicU64::new(0),
+            history_malformed: AtomicU64::new(0),
+            replay_rejected: AtomicU64::new(0),
             unsent: AtomicU64::new(0),
             rejected: Default::default(),
             last_k: AtomicU64::new(u64::MAX),
@@ -194,6 +198,18 @@ impl PlantStats {
         self.last_k.store(k, Relaxed);
     }
 
+    /// A reply to the plant's history query could not be decoded (the plant started
+    /// cold).
+    pub fn history_malformed(&self) {
+        self.history_malformed.fetch_add(1, Relaxed);
+    }
+
+    /// `n` samples of the plant's history were refused on their way into its window
+    /// (out of order, or by the estimator).
+    pub fn replay_rejected(&self, n: u64) {
+        self.replay_rejected.fetch_add(n, Relaxed);
+    }
+
     /// `n` Estimates were made but not published: their worker's outbox was full (a
     /// subscriber reads slowly).
     pub fn unsent(&self, n: u64) {
@@ -253,6 +269,8 @@ impl PlantStats {
                 gaps: self.gaps.load(Relaxed),
                 replayed: self.replayed.load(Relaxed),
                 history_fills: self.history_fills.load(Relaxed),
+                history_malformed: self.history_malformed.load(Relaxed),
+                replay_rejected: self.replay_rejected.load(Relaxed),
                 unsent: self.unsent.load(Relaxed),
                 rejected,
                 rate_hz,

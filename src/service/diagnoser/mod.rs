@@ -148,183 +148,38 @@ pub async fn run_diagnoser(
         None => None,
     };
     let workers = opts.workers.max(1);
-    let shared = Arc::new(Shared {
-        registry: Mutex::new(Registry::default()),
-        started: Instant::now(),
-        push_ns: (0..workers).map(|_| AtomicU64::new(0)).collect(),
-        ident_time: (0..workers).map(|_| Default::default()).collect(),
-        unroutable: AtomicU64::new(0),
-        max_plants: opts.max_plants,
-        refused_plants: AtomicU64::new(0),
-        evicted_plants: AtomicU64::new(0),
-        evicted_samples: AtomicU64::new(0),
-        id: opts.id.clone(),
-        workers,
-        model: ModelInfo {
-            created_by: model.created_by.clone(),
-            directions: model.directions.iter().map(|d| d.name.clone()).collect(),
-            thresholds: model.thresholds,
-        },
-    });
-    let stop = Arc::new(AtomicBool::new(false));
-    let pool = Arc::new(BufferPool::new(
-        workers * opts.queue_capacity.max(1) + 2 * workers,
-    ));
-    let mut senders = Vec::with_capacity(workers);
-    let mut threads = Vec::with_capacity(workers);
-    let mut publishers = Vec::with_capacity(workers);
+    let shared = Arc::new(Shared::new(&opts, workers, &model));
     let (history_tx, history_rx) = flume::bounded::<HistoryRequest>(HISTORY_IN_FLIGHT);
-    let in_flight = Arc::new(tokio::sync::Semaphore::new(HISTORY_IN_FLIGHT));
-    for w in 0..workers {
-        let (tx, rx) = flume::bounded(opts.queue_capacity.max(1));
-        senders.push(tx);
-        let (outbox, publisher) = Outbox::start(
-            session.clone(),
-            format!("fdi-publish-{w}"),
-            (OUTBOX_MESSAGES, OUTBOX_BYTES),
-            opts.latency_budget,
-        )
-        .map_err(|e| ServiceError::Config(format!("cannot start publisher thread: {e}")))?;
-        publishers.push(publisher);
-        let worker = Worker {
-            index: w,
-            pool: pool.clone(),
-            shared: shared.clone(),
-            outbox,
-            config: config.clone(),
-            model: model.clone(),
-            prefix: opts.prefix.clone(),
-            slots: Vec::new(),
-            latency_budget: opts.latency_budget,
-            decoder: IoDecoder::new(),
-            out: Vec::new(),
-            history: opts.history_timeout.map(|_| history_tx.clone()),
-        };
-        let stop = stop.clone();
-        let handle = std::thread::Builder::new()
-            .name(format!("fdi-worker-{w}"))
-            .spawn(move || worker.run(rx, stop))
-            .map_err(|e| ServiceError::Config(format!("cannot start worker thread: {e}")))?;
-        threads.push(handle);
-    }
-    let evict_to = senders.clone();
+    let history = opts.history_timeout.map(|_| history_tx);
+    let pool = Workers::start(&session, &config, &model, &opts, &shared, history)?;
     let http = match listener {
-        Some(listener) => Some(
-            dashboard::start(
-                &session,
-                &opts,
-                listener,
-                view::View {
-                    shared: shared.clone(),
-                    queues: senders.clone(),
-                    queue_capacity: opts.queue_capacity.max(1),
-                },
-                cancel.child_token(),
-            )
-            .await?,
-        ),
+        Some(listener) => {
+            let view = pool.view(&shared, opts.queue_capacity.max(1));
+            Some(dashboard::start(&session, &opts, listener, view, cancel.child_token()).await?)
+        }
         None => None,
     };
-    let router = Router {
-        shared: shared.clone(),
-        overflowing: senders.iter().map(|_| AtomicBool::new(false)).collect(),
-        pool,
-        senders,
-        prefix: opts.prefix.clone(),
-        enqueue_timeout: opts.enqueue_timeout,
-        m: config.model().n_inputs(),
-        l: config.model().n_outputs(),
-        age_from_publication: opts.age_from_publication,
-    };
+    let router = pool.router(&shared, &config, &opts);
     let subscriber = session
         .declare_subscriber(keys::all_io(&opts.prefix))
         .callback(move |sample| router.route(sample))
         .await
         .map_err(zenoh_err("declare io subscriber"))?;
-    let status_q = session
-        .declare_queryable(keys::diagnoser_status(&opts.prefix, &opts.id))
-        .await
-        .map_err(zenoh_err("declare status queryable"))?;
-    let plant_status_q = session
-        .declare_queryable(keys::all_diagnoser_status(&opts.prefix))
-        .await
-        .map_err(zenoh_err("declare plant status queryable"))?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys::diagnoser_alive(&opts.prefix, &opts.id))
-        .await
-        .map_err(zenoh_err("declare liveliness token"))?;
-    // Plants' liveliness: a token that goes away makes its plant stale.
-    let alive = session
-        .liveliness()
-        .declare_subscriber(keys::all_plants_alive(&opts.prefix))
-        .await
-        .map_err(zenoh_err("declare liveliness subscriber"))?;
-    tracing::info!(prefix = %opts.prefix, workers, "diagnoser running");
-    // The idle sweep: a few times per idle timeout (at most once per second).
-    let mut sweep = opts.idle_timeout.map(|idle| {
-        let every = (idle / 4).clamp(Duration::from_millis(10), Duration::from_secs(1));
-        tokio::time::interval(every)
+    let fetch = opts.history_timeout.map(|timeout| HistoryFetch {
+        session: session.clone(),
+        prefix: opts.prefix.clone(),
+        timeout,
+        in_flight: Arc::new(tokio::sync::Semaphore::new(HISTORY_IN_FLIGHT)),
+        rx: history_rx,
     });
-    loop {
-        tokio::select! {
-            _ = cancel.cancelled() => break,
-            _ = async {
-                match sweep.as_mut() {
-                    Some(t) => { t.tick().await; }
-                    None => std::future::pending().await,
-                }
-            } => {
-                if let Some(idle) = opts.idle_timeout {
-                    for plant in shared.evict_idle(idle) {
-                        let w = plant.worker;
-                        let job = Job { plant, payload: Vec::new(), task: Task::Evict, arrived: Instant::now() };
-                        // Waits for room: the worker is draining its queue.
-                        if evict_to[w].send_async(job).await.is_err() {
-                            tracing::error!(worker = w, "worker gone: eviction not delivered");
-                        }
-                    }
-                }
-            },
-            q = status_q.recv_async() => if let Ok(q) = q {
-                let key = q.key_expr().to_string();
-                let sq = StatusQuery::from_parameters(q.parameters());
-                reply_json(&q, &key, &shared.snapshot(&sq)).await;
-            },
-            q = plant_status_q.recv_async() => if let Ok(q) = q {
-                reply_plant_status(&q, &shared, &opts.prefix).await;
-            },
-            r = history_rx.recv_async() => if let Ok(request) = r {
-                let to = evict_to[request.plant.worker].clone();
-                // The channel is as deep as the permits: one is free unless a query
-                // outlived its timeout; then this plant starts cold.
-                let permit = in_flight.clone().try_acquire_owned().ok();
-                let timeout = opts.history_timeout.unwrap_or_default();
-                let (session, prefix) = (session.clone(), opts.prefix.clone());
-                tokio::spawn(async move {
-                    let payload = match permit {
-                        Some(_permit) => fetch_history(&session, &prefix, &request, timeout).await,
-                        None => Vec::new(),
-                    };
-                    let job = Job { plant: request.plant, payload, task: Task::History, arrived: Instant::now() };
-                    // Waits for room; fails only once the worker has stopped.
-                    let _ = to.send_async(job).await;
-                });
-            },
-            a = alive.recv_async() => if let Ok(a) = a {
-                let gone = a.kind() == zenoh::sample::SampleKind::Delete;
-                let plant = keys::plant_of(&opts.prefix, a.key_expr().as_str())
-                    .and_then(|name| shared.find(name));
-                if let (true, Some(plant)) = (gone, plant) {
-                    let w = plant.worker;
-                    let job = Job { plant, payload: Vec::new(), task: Task::Stale, arrived: Instant::now() };
-                    if evict_to[w].send_async(job).await.is_err() {
-                        tracing::error!(worker = w, "worker gone: stale alarm not delivered");
-                    }
-                }
-            },
-        }
-    }
+    let serving = Serving {
+        shared: shared.clone(),
+        queues: pool.senders.clone(),
+        fetch,
+        prefix: opts.prefix.clone(),
+        idle_timeout: opts.idle_timeout,
+    };
+    serving.run(&session, &opts.id, cancel).await?;
     // No more messages after the undeclaration; each worker finishes what its queue
     // holds, sees the stop flag once idle, and stops.
     if let Err(e) = subscriber.undeclare().await {
@@ -333,25 +188,321 @@ pub async fn run_diagnoser(
     if let Some(http) = http {
         http.stop().await;
     }
-    stop.store(true, Ordering::Release);
-    let joined = tokio::task::spawn_blocking(move || {
-        for (w, t) in threads.into_iter().enumerate() {
-            if t.join().is_err() {
-                tracing::error!(worker = w, "a worker thread panicked: its plants stopped");
-            }
-        }
-        // A worker's end drops its outbox: its publisher puts what is left and stops.
-        for (w, t) in publishers.into_iter().enumerate() {
-            if t.join().is_err() {
-                tracing::error!(worker = w, "a publisher thread panicked");
-            }
-        }
-    })
-    .await;
-    if joined.is_err() {
-        tracing::error!("a worker thread panicked");
-    }
+    pool.stop().await;
     Ok(shared.snapshot(&StatusQuery::default()))
+}
+
+impl Shared {
+    /// The registry of a diagnoser of `workers` workers serving `model`, empty.
+    fn new(opts: &DiagnoserOptions, workers: usize, model: &FaultModel) -> Self {
+        Shared {
+            registry: Mutex::new(Registry::default()),
+            started: Instant::now(),
+            push_ns: (0..workers).map(|_| AtomicU64::new(0)).collect(),
+            ident_time: (0..workers).map(|_| Default::default()).collect(),
+            unroutable: AtomicU64::new(0),
+            max_plants: opts.max_plants,
+            refused_plants: AtomicU64::new(0),
+            evicted_plants: AtomicU64::new(0),
+            evicted_samples: AtomicU64::new(0),
+            id: opts.id.clone(),
+            workers,
+            model: ModelInfo {
+                created_by: model.created_by.clone(),
+                directions: model.directions.iter().map(|d| d.name.clone()).collect(),
+                thresholds: model.thresholds,
+            },
+        }
+    }
+}
+
+/// The worker threads, their queues and their publisher threads.
+struct Workers {
+    senders: Vec<flume::Sender<Job>>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    publishers: Vec<std::thread::JoinHandle<()>>,
+    pool: Arc<BufferPool>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Workers {
+    /// Start `shared.workers` workers, each with its queue and its publisher thread;
+    /// `history`: where they ask for histories (`None`: cold starts only).
+    fn start(
+        session: &Session,
+        config: &Arc<Config>,
+        model: &Arc<FaultModel>,
+        opts: &DiagnoserOptions,
+        shared: &Arc<Shared>,
+        history: Option<flume::Sender<HistoryRequest>>,
+    ) -> Result<Self, ServiceError> {
+        let workers = shared.workers;
+        let capacity = opts.queue_capacity.max(1);
+        let mut me = Workers {
+            senders: Vec::with_capacity(workers),
+            threads: Vec::with_capacity(workers),
+            publishers: Vec::with_capacity(workers),
+            pool: Arc::new(BufferPool::new(workers * capacity + 2 * workers)),
+            stop: Arc::new(AtomicBool::new(false)),
+        };
+        for w in 0..workers {
+            let (tx, rx) = flume::bounded(capacity);
+            me.senders.push(tx);
+            let (outbox, publisher) = Outbox::start(
+                session.clone(),
+                format!("fdi-publish-{w}"),
+                (OUTBOX_MESSAGES, OUTBOX_BYTES),
+                opts.latency_budget,
+            )
+            .map_err(|e| ServiceError::Config(format!("cannot start publisher thread: {e}")))?;
+            me.publishers.push(publisher);
+            let worker = Worker {
+                index: w,
+                pool: me.pool.clone(),
+                shared: shared.clone(),
+                outbox,
+                config: config.clone(),
+                model: model.clone(),
+                prefix: opts.prefix.clone(),
+                slots: Vec::new(),
+                latency_budget: opts.latency_budget,
+                decoder: IoDecoder::new(),
+                out: Vec::new(),
+                history: history.clone(),
+            };
+            let stop = me.stop.clone();
+            let handle = std::thread::Builder::new()
+                .name(format!("fdi-worker-{w}"))
+                .spawn(move || worker.run(rx, stop))
+                .map_err(|e| ServiceError::Config(format!("cannot start worker thread: {e}")))?;
+            me.threads.push(handle);
+        }
+        Ok(me)
+    }
+
+    /// What the HTTP side reads.
+    fn view(&self, shared: &Arc<Shared>, queue_capacity: usize) -> view::View {
+        view::View {
+            shared: shared.clone(),
+            queues: self.senders.clone(),
+            queue_capacity,
+        }
+    }
+
+    /// The io subscriber's callback state, routing to these workers.
+    fn router(&self, shared: &Arc<Shared>, config: &Config, opts: &DiagnoserOptions) -> Router {
+        Router {
+            shared: shared.clone(),
+            overflowing: self
+                .senders
+                .iter()
+                .map(|_| AtomicBool::new(false))
+                .collect(),
+            pool: self.pool.clone(),
+            senders: self.senders.clone(),
+            prefix: opts.prefix.clone(),
+            enqueue_timeout: opts.enqueue_timeout,
+            m: config.model().n_inputs(),
+            l: config.model().n_outputs(),
+            age_from_publication: opts.age_from_publication,
+        }
+    }
+
+    /// Raise the stop flag and join the workers, then their publishers (a worker's end
+    /// drops its outbox: its publisher puts what is left and stops).
+    async fn stop(self) {
+        let Workers {
+            threads,
+            publishers,
+            stop,
+            ..
+        } = self;
+        stop.store(true, Ordering::Release);
+        let joined = tokio::task::spawn_blocking(move || {
+            for (w, t) in threads.into_iter().enumerate() {
+                if t.join().is_err() {
+                    tracing::error!(worker = w, "a worker thread panicked: its plants stopped");
+                }
+            }
+            for (w, t) in publishers.into_iter().enumerate() {
+                if t.join().is_err() {
+                    tracing::error!(worker = w, "a publisher thread panicked");
+                }
+            }
+        })
+        .await;
+        if joined.is_err() {
+            tracing::error!("a worker thread panicked");
+        }
+    }
+}
+
+/// The history queries of warm starts (present when the diagnoser makes them).
+struct HistoryFetch {
+    session: Session,
+    prefix: String,
+    /// How long a query waits for its reply.
+    timeout: Duration,
+    /// At most [`HISTORY_IN_FLIGHT`] at once.
+    in_flight: Arc<tokio::sync::Semaphore>,
+    /// The workers' requests.
+    rx: flume::Receiver<HistoryRequest>,
+}
+
+impl HistoryFetch {
+    /// Query the plant's history for `request` and hand the reply (empty when none) to
+    /// the plant's worker `to`, on a task of its own.
+    fn spawn(&self, request: HistoryRequest, to: flume::Sender<Job>) {
+        // The channel is as deep as the permits: one is free unless a query outlived
+        // its timeout; then this plant starts cold.
+        let permit = self.in_flight.clone().try_acquire_owned().ok();
+        let (session, prefix, timeout) = (self.session.clone(), self.prefix.clone(), self.timeout);
+        tokio::spawn(async move {
+            let payload = match permit {
+                Some(_permit) => fetch_history(&session, &prefix, &request, timeout).await,
+                None => Vec::new(),
+            };
+            let job = Job {
+                plant: request.plant,
+                payload,
+                task: Task::History,
+                arrived: Instant::now(),
+            };
+            // Waits for room; fails only once the worker has stopped.
+            let _ = to.send_async(job).await;
+        });
+    }
+}
+
+/// The next history request (never, without history queries).
+async fn next_request(fetch: Option<&HistoryFetch>) -> Result<HistoryRequest, flume::RecvError> {
+    match fetch {
+        Some(f) => f.rx.recv_async().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// The next tick of the idle sweep (never, without one).
+async fn next_sweep(sweep: Option<&mut tokio::time::Interval>) {
+    match sweep {
+        Some(t) => {
+            t.tick().await;
+        }
+        None => std::future::pending().await,
+    }
+}
+
+/// The diagnoser's own loop: status queries, history requests, plants' liveliness and
+/// the idle sweep, until cancelled.
+struct Serving {
+    shared: Arc<Shared>,
+    queues: Vec<flume::Sender<Job>>,
+    fetch: Option<HistoryFetch>,
+    prefix: String,
+    idle_timeout: Option<Duration>,
+}
+
+impl Serving {
+    /// Declare the diagnoser's queryables, token and liveliness subscriber, and serve
+    /// them until `cancel` fires.
+    async fn run(
+        &self,
+        session: &Session,
+        id: &str,
+        cancel: CancellationToken,
+    ) -> Result<(), ServiceError> {
+        let prefix = self.prefix.as_str();
+        let status_q = session
+            .declare_queryable(keys::diagnoser_status(prefix, id))
+            .await
+            .map_err(zenoh_err("declare status queryable"))?;
+        let plant_status_q = session
+            .declare_queryable(keys::all_diagnoser_status(prefix))
+            .await
+            .map_err(zenoh_err("declare plant status queryable"))?;
+        let _token = session
+            .liveliness()
+            .declare_token(keys::diagnoser_alive(prefix, id))
+            .await
+            .map_err(zenoh_err("declare liveliness token"))?;
+        // Plants' liveliness: a token that goes away makes its plant stale.
+        let alive = session
+            .liveliness()
+            .declare_subscriber(keys::all_plants_alive(prefix))
+            .await
+            .map_err(zenoh_err("declare liveliness subscriber"))?;
+        tracing::info!(prefix = %prefix, workers = self.shared.workers, "diagnoser running");
+        // The idle sweep: a few times per idle timeout (at most once per second).
+        let mut sweep = self.idle_timeout.map(|idle| {
+            let every = (idle / 4).clamp(Duration::from_millis(10), Duration::from_secs(1));
+            tokio::time::interval(every)
+        });
+        let shared = &self.shared;
+        loop {
+            tokio::select! {
+                _ = cancel.cancelled() => break,
+                () = next_sweep(sweep.as_mut()) => self.evict_idle().await,
+                q = status_q.recv_async() => if let Ok(q) = q { answer_status(&q, shared).await },
+                q = plant_status_q.recv_async() => if let Ok(q) = q { reply_plant_status(&q, shared, prefix).await },
+                r = next_request(self.fetch.as_ref()) => if let Ok(r) = r { self.history(r) },
+                a = alive.recv_async() => if let Ok(a) = a { self.liveliness(&a).await },
+            }
+        }
+        Ok(())
+    }
+
+    /// Evict the plants idle for the idle timeout (their workers drop their pipelines).
+    async fn evict_idle(&self) {
+        let Some(idle) = self.idle_timeout else {
+            return;
+        };
+        for plant in self.shared.evict_idle(idle) {
+            let w = plant.worker;
+            // Waits for room: the worker is draining its queue.
+            if self.queues[w]
+                .send_async(Job::of(plant, Task::Evict))
+                .await
+                .is_err()
+            {
+                tracing::error!(worker = w, "worker gone: eviction not delivered");
+            }
+        }
+    }
+
+    /// A worker asks for a plant's history.
+    fn history(&self, request: HistoryRequest) {
+        if let Some(fetch) = &self.fetch {
+            let to = self.queues[request.plant.worker].clone();
+            fetch.spawn(request, to);
+        }
+    }
+
+    /// A plant's liveliness token came or went: a plant gone goes stale.
+    async fn liveliness(&self, a: &zenoh::sample::Sample) {
+        if a.kind() != zenoh::sample::SampleKind::Delete {
+            return;
+        }
+        let Some(plant) =
+            keys::plant_of(&self.prefix, a.key_expr().as_str()).and_then(|n| self.shared.find(n))
+        else {
+            return;
+        };
+        let w = plant.worker;
+        if self.queues[w]
+            .send_async(Job::of(plant, Task::Stale))
+            .await
+            .is_err()
+        {
+            tracing::error!(worker = w, "worker gone: stale alarm not delivered");
+        }
+    }
+}
+
+/// Answer the diagnoser's status query (`plants=none`, `plants_prefix=P`).
+async fn answer_status(q: &zenoh::query::Query, shared: &Shared) {
+    let key = q.key_expr().to_string();
+    let sq = StatusQuery::from_parameters(q.parameters());
+    reply_json(q, &key, &shared.snapshot(&sq)).await;
 }
 
 /// Ask the plant's history queryable for its samples from `request.from`: the first

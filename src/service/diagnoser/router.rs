@@ -37,6 +37,18 @@ pub(super) struct Job {
     pub(super) arrived: Instant,
 }
 
+impl Job {
+    /// A task without payload for `plant` (eviction, stale).
+    pub(super) fn of(plant: Arc<PlantEntry>, task: Task) -> Self {
+        Job {
+            plant,
+            payload: Vec::new(),
+            task,
+            arrived: Instant::now(),
+        }
+    }
+}
+
 /// Payload buffers handed back by the workers for the router to reuse, so that the
 /// copy of each payload allocates nothing in steady state.
 pub(super) struct BufferPool {
@@ -52,7 +64,12 @@ impl BufferPool {
 
     /// A copy of `bytes` in a reused buffer.
     pub(super) fn copy(&self, bytes: &[u8]) -> Vec<u8> {
-        let mut b = self.rx.try_recv().unwrap_or_default();
+        // An empty pool (all buffers in flight, or dropped for their size) makes a new
+        // one: the pool bounds reuse, not the buffers.
+        let mut b = match self.rx.try_recv() {
+            Ok(b) => b,
+            Err(_) => Vec::with_capacity(bytes.len()),
+        };
         b.clear();
         b.extend_from_slice(bytes);
         b

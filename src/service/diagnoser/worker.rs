@@ -280,20 +280,32 @@ impl Worker {
         // The replayed samples' alarm events go to the status; the last one is published
         // if its alarm is still active at the end (a restarted diagnoser announces it).
         let mut event = None;
-        if !payload.is_empty() && decoder.decode(payload, m, l).is_ok() {
+        // Refused samples of the reply: how many, and the first one's reason.
+        let (mut refused, mut first_refusal) = (0u64, None);
+        if readable_history(plant, decoder, payload, (m, l)) {
             for i in 0..decoder.len() {
                 let k = decoder.k(i);
                 if k >= held.until {
                     break;
                 }
-                if let Some(g) = slot.replay((k, decoder.u(i), decoder.y(i))) {
-                    (n, gap, last) = (n + 1, gap || g, k);
-                    if let Some(alarm) = slot.estimator.alarm() {
-                        plant.stats.alarm_state(alarm);
-                        event = Some(alarm.clone());
+                match slot.replay((k, decoder.u(i), decoder.y(i))) {
+                    Ok(g) => {
+                        (n, gap, last) = (n + 1, gap || g, k);
+                        if let Some(alarm) = slot.estimator.alarm() {
+                            plant.stats.alarm_state(alarm);
+                            event = Some(alarm.clone());
+                        }
+                    }
+                    Err(why) => {
+                        refused += 1;
+                        first_refusal.get_or_insert(why);
                     }
                 }
             }
+        }
+        if let Some(why) = first_refusal {
+            plant.stats.replay_rejected(refused);
+            tracing::warn!(plant = %plant.name, samples = refused, first = %why, "samples of the plant's history refused (counted as replay_rejected)");
         }
         if let Some(alarm) = event.filter(|_| slot.estimator.active_alarm().is_some()) {
             slot.publish_alarm(outbox, plant, &alarm);
@@ -429,23 +441,74 @@ impl Worker {
     }
 }
 
+/// Whether a history reply (`payload`, empty when none came) decoded into `decoder`;
+/// one that does not is logged and counted as `history_malformed` (the plant then
+/// starts cold).
+fn readable_history(
+    plant: &PlantEntry,
+    decoder: &mut IoDecoder,
+    payload: &[u8],
+    (m, l): (usize, usize),
+) -> bool {
+    if payload.is_empty() {
+        return false;
+    }
+    match decoder.decode(payload, m, l) {
+        Ok(_) => true,
+        Err(error) => {
+            plant.stats.history_malformed();
+            tracing::warn!(plant = %plant.name, %error, "the plant's history reply is malformed: the plant starts cold (counted as history_malformed)");
+            false
+        }
+    }
+}
+
+/// Why a sample of a plant's history did not go into its window (counted as
+/// `replay_rejected`).
+#[derive(Debug, thiserror::Error)]
+pub(super) enum ReplayRefused {
+    /// Not after the last sample in the window.
+    #[error("k = {k} is not after the window's last k = {last}")]
+    OutOfOrder {
+        /// The sample's k.
+        k: u64,
+        /// The window's last k.
+        last: u64,
+    },
+    /// The estimator refused it (wrong dimensions, non-finite values, ...).
+    #[error("k = {k}: {error}")]
+    Estimator {
+        /// The sample's k.
+        k: u64,
+        /// The estimator's reason.
+        error: IdentError,
+    },
+}
+
 impl Slot {
     /// Put sample k of the plant's history into the window without publishing (the
-    /// state and the estimator's alarm follow): `Some(true)` when it came after a gap (the window reset), `None`
-    /// when it is out of order or refused.
-    fn replay(&mut self, (k, u, y): (u64, &[f64], &[f64])) -> Option<bool> {
+    /// state and the estimator's alarm follow): true when it came after a gap (the
+    /// window reset).
+    ///
+    /// # Errors
+    /// [`ReplayRefused`]: out of order, or refused by the estimator (the window is as
+    /// the estimator leaves it after a refusal).
+    fn replay(&mut self, (k, u, y): (u64, &[f64], &[f64])) -> Result<bool, ReplayRefused> {
         let gap = match self.last_k {
-            Some(last) if k <= last => return None,
+            Some(last) if k <= last => return Err(ReplayRefused::OutOfOrder { k, last }),
             Some(last) => k > last + 1,
             None => false,
         };
         if gap {
             self.estimator.reset_for(WindowReset::Gap);
         }
-        let estimate = self.estimator.push(k, u, y).ok()?;
+        let estimate = self
+            .estimator
+            .push(k, u, y)
+            .map_err(|error| ReplayRefused::Estimator { k, error })?;
         self.state = estimate.state;
         self.last_k = Some(k);
-        Some(gap)
+        Ok(gap)
     }
 
     /// Encode `alarm` and queue it for the plant's alarm key; a failure is logged.

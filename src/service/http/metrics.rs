@@ -9,12 +9,14 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
+use std::sync::atomic::Ordering::Relaxed;
 
 use crate::message::{HealthState, PlantCounters};
 use crate::service::ident_time::BOUNDS_NS;
 use crate::service::stats::Reject;
 
-use super::{Board, Source};
+use super::board::PlantView;
+use super::{Board, ServiceNumbers, Source};
 
 /// The content type of the text format.
 pub const CONTENT_TYPE: &str = "text/plain; version=0.0.4; charset=utf-8";
@@ -57,10 +59,69 @@ fn num(v: f64) -> String {
 /// A per-plant counter family: name, help, and how to read it.
 type Family = (&'static str, &'static str, fn(&PlantCounters) -> u64);
 
+/// The per-plant counters that are one number a plant (`rejected` has reasons).
+const PER_PLANT: [Family; 10] = [
+    ("fdi_plant_messages_total", "io messages received.", |c| {
+        c.counts.messages
+    }),
+    (
+        "fdi_plant_received_samples_total",
+        "Samples received (= processed + rejected once the queues are empty).",
+        |c| c.counts.received,
+    ),
+    (
+        "fdi_plant_processed_samples_total",
+        "Samples through the pipeline.",
+        |c| c.counts.processed,
+    ),
+    (
+        "fdi_plant_identified_samples_total",
+        "Samples whose window was identified.",
+        |c| c.counts.identified,
+    ),
+    ("fdi_plant_alarms_total", "Alarm events published.", |c| {
+        c.counts.alarms
+    }),
+    (
+        "fdi_plant_gaps_total",
+        "Window resets by a jump in k.",
+        |c| c.counts.gaps,
+    ),
+    (
+        "fdi_plant_replayed_samples_total",
+        "Samples of the plant's history put into its window.",
+        |c| c.counts.replayed,
+    ),
+    (
+        "fdi_plant_history_malformed_total",
+        "Replies to the plant's history query that could not be decoded (the plant started cold).",
+        |c| c.counts.history_malformed,
+    ),
+    (
+        "fdi_plant_replay_rejected_samples_total",
+        "Samples of the plant's history refused on their way into its window.",
+        |c| c.counts.replay_rejected,
+    ),
+    (
+        "fdi_plant_unsent_estimates_total",
+        "Estimates made but not published (the worker's outbox was full, or they aged past the latency budget in it).",
+        |c| c.counts.unsent,
+    ),
+];
+
 fn head(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# HELP {name} {help}");
     let _ = writeln!(out, "# TYPE {name} {kind}");
 }
+
+/// A family of one unlabelled sample.
+fn single(out: &mut String, name: &str, kind: &str, help: &str, value: impl std::fmt::Display) {
+    head(out, name, kind, help);
+    let _ = writeln!(out, "{name} {value}");
+}
+
+/// The plants served, by name.
+type Plants = [(std::sync::Arc<str>, PlantCounters)];
 
 /// Render every family.
 pub fn render(source: &dyn Source, board: &Board) -> String {
@@ -68,23 +129,37 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
     let mut plants: Vec<_> = source.plants();
     plants.sort_by(|a, b| a.0.cmp(&b.0));
     let mut out = String::with_capacity(4096 + plants.len() * 600);
-    let o = &mut out;
+    service_gauges(&mut out, &svc, &plants);
+    plant_counters(&mut out, &plants);
+    plant_gauges(&mut out, &plants);
+    estimate_gauges(&mut out, board);
+    identification_time(&mut out, &svc);
+    service_counters(&mut out, &svc, board);
+    out
+}
 
-    head(
+/// Uptime, workers, plants and plants by state.
+fn service_gauges(o: &mut String, svc: &ServiceNumbers, plants: &Plants) {
+    let uptime = num(svc.uptime_s);
+    single(
         o,
         "fdi_uptime_seconds",
         "gauge",
         "Seconds since the diagnoser started.",
+        uptime,
     );
-    let _ = writeln!(o, "fdi_uptime_seconds {}", num(svc.uptime_s));
-    head(o, "fdi_workers", "gauge", "Worker threads.");
-    let _ = writeln!(o, "fdi_workers {}", svc.workers);
-    head(o, "fdi_plants", "gauge", "Plants served.");
-    let _ = writeln!(o, "fdi_plants {}", plants.len());
-    head(o, "fdi_max_plants", "gauge", "Most plants served at once.");
-    let _ = writeln!(o, "fdi_max_plants {}", svc.max_plants);
+    single(o, "fdi_workers", "gauge", "Worker threads.", svc.workers);
+    single(o, "fdi_plants", "gauge", "Plants served.", plants.len());
+    let max = svc.max_plants;
+    single(
+        o,
+        "fdi_max_plants",
+        "gauge",
+        "Most plants served at once.",
+        max,
+    );
     let mut by_state: BTreeMap<&str, usize> = STATES.iter().map(|s| (*s, 0)).collect();
-    for (_, c) in &plants {
+    for (_, c) in plants {
         *by_state.entry(state_label(c.state)).or_default() += 1;
     }
     head(
@@ -96,48 +171,13 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
     for s in STATES {
         let _ = writeln!(o, "fdi_plants_by_state{{state=\"{s}\"}} {}", by_state[s]);
     }
+}
 
-    let per_plant: [Family; 8] = [
-        ("fdi_plant_messages_total", "io messages received.", |c| {
-            c.counts.messages
-        }),
-        (
-            "fdi_plant_received_samples_total",
-            "Samples received (= processed + rejected once the queues are empty).",
-            |c| c.counts.received,
-        ),
-        (
-            "fdi_plant_processed_samples_total",
-            "Samples through the pipeline.",
-            |c| c.counts.processed,
-        ),
-        (
-            "fdi_plant_identified_samples_total",
-            "Samples whose window was identified.",
-            |c| c.counts.identified,
-        ),
-        ("fdi_plant_alarms_total", "Alarm events published.", |c| {
-            c.counts.alarms
-        }),
-        (
-            "fdi_plant_gaps_total",
-            "Window resets by a jump in k.",
-            |c| c.counts.gaps,
-        ),
-        (
-            "fdi_plant_replayed_samples_total",
-            "Samples of the plant's history put into its window.",
-            |c| c.counts.replayed,
-        ),
-        (
-            "fdi_plant_unsent_estimates_total",
-            "Estimates made but not published (the worker's outbox was full, or they aged past the latency budget in it).",
-            |c| c.counts.unsent,
-        ),
-    ];
-    for (name, help, get) in per_plant {
+/// The per-plant counters, and the rejected samples per plant and in all.
+fn plant_counters(o: &mut String, plants: &Plants) {
+    for (name, help, get) in PER_PLANT {
         head(o, name, "counter", help);
-        for (p, c) in &plants {
+        for (p, c) in plants {
             let _ = writeln!(o, "{name}{{plant=\"{}\"}} {}", esc(p), get(c));
         }
     }
@@ -148,7 +188,7 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
         "Samples refused, by reason (reasons that occurred).",
     );
     let mut rejected: BTreeMap<&str, u64> = Reject::ALL.iter().map(|r| (r.as_str(), 0)).collect();
-    for (p, c) in &plants {
+    for (p, c) in plants {
         for (reason, n) in &c.counts.rejected {
             let _ = writeln!(
                 o,
@@ -170,18 +210,22 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
     for (reason, n) in &rejected {
         let _ = writeln!(o, "fdi_rejected_samples_total{{reason=\"{reason}\"}} {n}");
     }
+}
+
+/// Each plant's state, active alarm and last k.
+fn plant_gauges(o: &mut String, plants: &Plants) {
     head(
         o,
         "fdi_plant_state",
         "gauge",
         "1 for the plant's detection state (one series per plant).",
     );
-    for (p, c) in &plants {
+    for (p, c) in plants {
+        let state = state_label(c.state);
         let _ = writeln!(
             o,
-            "fdi_plant_state{{plant=\"{}\",state=\"{}\"}} 1",
-            esc(p),
-            state_label(c.state)
+            "fdi_plant_state{{plant=\"{}\",state=\"{state}\"}} 1",
+            esc(p)
         );
     }
     head(
@@ -190,13 +234,9 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
         "gauge",
         "1 while the plant has an active alarm.",
     );
-    for (p, c) in &plants {
-        let _ = writeln!(
-            o,
-            "fdi_plant_alarm_active{{plant=\"{}\"}} {}",
-            esc(p),
-            u8::from(c.active_alarm.is_some())
-        );
+    for (p, c) in plants {
+        let active = u8::from(c.active_alarm.is_some());
+        let _ = writeln!(o, "fdi_plant_alarm_active{{plant=\"{}\"}} {active}", esc(p));
     }
     head(
         o,
@@ -204,69 +244,56 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
         "gauge",
         "k of the plant's last processed sample.",
     );
-    for (p, c) in &plants {
+    for (p, c) in plants {
         if let Some(k) = c.last_k {
             let _ = writeln!(o, "fdi_plant_last_k{{plant=\"{}\"}} {k}", esc(p));
         }
     }
+}
 
-    // δ̂ and the ratio from the board (the plants that have an Estimate on it).
-    {
-        let board = board.lock();
-        let mut views: Vec<_> = board.by_name.iter().collect();
-        views.sort_by(|a, b| a.0.cmp(b.0));
-        head(
-            o,
+/// δ̂, its standard error and the consistency ratio of each plant's latest Estimate on
+/// the board.
+fn estimate_gauges(o: &mut String, board: &Board) {
+    let board = board.lock();
+    let mut views: Vec<_> = board.by_name.iter().collect();
+    views.sort_by(|a, b| a.0.cmp(b.0));
+    let fits = [
+        (
             "fdi_plant_delta",
-            "gauge",
             "δ̂ of the model fit of the latest Estimate, for its best direction.",
-        );
-        for (p, v) in &views {
-            if let (Some(d), Some(dir)) = (v.latest.delta, v.latest.direction.as_deref()) {
-                let _ = writeln!(
-                    o,
-                    "fdi_plant_delta{{plant=\"{}\",direction=\"{}\"}} {}",
-                    esc(p),
-                    esc(dir),
-                    num(d)
-                );
-            }
-        }
-        head(
-            o,
+            (|v| v.latest.delta) as fn(&PlantView) -> Option<f64>,
+        ),
+        (
             "fdi_plant_delta_stderr",
-            "gauge",
             "Standard error of that δ̂.",
-        );
+            |v| v.latest.stderr,
+        ),
+    ];
+    for (name, help, get) in fits {
+        head(o, name, "gauge", help);
         for (p, v) in &views {
-            if let (Some(d), Some(dir)) = (v.latest.stderr, v.latest.direction.as_deref()) {
-                let _ = writeln!(
-                    o,
-                    "fdi_plant_delta_stderr{{plant=\"{}\",direction=\"{}\"}} {}",
-                    esc(p),
-                    esc(dir),
-                    num(d)
-                );
-            }
-        }
-        head(
-            o,
-            "fdi_plant_consistency_ratio",
-            "gauge",
-            "Consistency ratio s_(r+1)/s_1 of the latest Estimate.",
-        );
-        for (p, v) in &views {
-            if let Some(r) = v.latest.consistency {
-                let _ = writeln!(
-                    o,
-                    "fdi_plant_consistency_ratio{{plant=\"{}\"}} {}",
-                    esc(p),
-                    num(r)
-                );
+            if let (Some(d), Some(dir)) = (get(v), v.latest.direction.as_deref()) {
+                let (p, dir, d) = (esc(p), esc(dir), num(d));
+                let _ = writeln!(o, "{name}{{plant=\"{p}\",direction=\"{dir}\"}} {d}");
             }
         }
     }
+    head(
+        o,
+        "fdi_plant_consistency_ratio",
+        "gauge",
+        "Consistency ratio s_(r+1)/s_1 of the latest Estimate.",
+    );
+    for (p, v) in &views {
+        if let Some(r) = v.latest.consistency {
+            let (p, r) = (esc(p), num(r));
+            let _ = writeln!(o, "fdi_plant_consistency_ratio{{plant=\"{p}\"}} {r}");
+        }
+    }
+}
 
+/// The histogram of `Estimator::push` times.
+fn identification_time(o: &mut String, svc: &ServiceNumbers) {
     head(
         o,
         "fdi_identification_seconds",
@@ -274,21 +301,17 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
         "Time of each Estimator::push (identification, residue, detection, fit).",
     );
     for (i, b) in BOUNDS_NS.iter().enumerate() {
-        let _ = writeln!(
-            o,
-            "fdi_identification_seconds_bucket{{le=\"{}\"}} {}",
-            num(*b as f64 * 1e-9),
-            svc.ident.cumulative[i]
-        );
+        let (le, n) = (num(*b as f64 * 1e-9), svc.ident.cumulative[i]);
+        let _ = writeln!(o, "fdi_identification_seconds_bucket{{le=\"{le}\"}} {n}");
     }
-    let _ = writeln!(
-        o,
-        "fdi_identification_seconds_bucket{{le=\"+Inf\"}} {}",
-        svc.ident.count
-    );
+    let n = svc.ident.count;
+    let _ = writeln!(o, "fdi_identification_seconds_bucket{{le=\"+Inf\"}} {n}");
     let _ = writeln!(o, "fdi_identification_seconds_sum {}", num(svc.ident.sum_s));
-    let _ = writeln!(o, "fdi_identification_seconds_count {}", svc.ident.count);
+    let _ = writeln!(o, "fdi_identification_seconds_count {n}");
+}
 
+/// The workers' queues, the diagnoser-wide counters, the dashboard's and the process's.
+fn service_counters(o: &mut String, svc: &ServiceNumbers, board: &Board) {
     head(
         o,
         "fdi_worker_queue_depth",
@@ -298,14 +321,10 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
     for (w, d) in svc.queue_depth.iter().enumerate() {
         let _ = writeln!(o, "fdi_worker_queue_depth{{worker=\"{w}\"}} {d}");
     }
-    head(
-        o,
-        "fdi_worker_queue_capacity",
-        "gauge",
-        "Capacity of each worker's queue (messages).",
-    );
-    let _ = writeln!(o, "fdi_worker_queue_capacity {}", svc.queue_capacity);
-    let service_counters = [
+    let capacity = svc.queue_capacity;
+    let help = "Capacity of each worker's queue (messages).";
+    single(o, "fdi_worker_queue_capacity", "gauge", help, capacity);
+    let counters = [
         (
             "fdi_unroutable_messages_total",
             "Messages on keys that name no plant.",
@@ -329,39 +348,28 @@ pub fn render(source: &dyn Source, board: &Board) -> String {
         (
             "fdi_dashboard_dropped_messages_total",
             "Estimate and alarm messages the dashboard's queue had no room for.",
-            board.dropped.load(std::sync::atomic::Ordering::Relaxed),
+            board.dropped.load(Relaxed),
         ),
     ];
-    for (name, help, v) in service_counters {
-        head(o, name, "counter", help);
-        let _ = writeln!(o, "{name} {v}");
+    for (name, help, v) in counters {
+        single(o, name, "counter", help, v);
     }
-    head(o, "fdi_dashboard_clients", "gauge", "Event streams open.");
-    let _ = writeln!(
+    let clients = board.clients.load(Relaxed);
+    single(
         o,
-        "fdi_dashboard_clients {}",
-        board.clients.load(std::sync::atomic::Ordering::Relaxed)
+        "fdi_dashboard_clients",
+        "gauge",
+        "Event streams open.",
+        clients,
     );
     if let Some(cpu) = svc.cpu_s {
-        head(
-            o,
-            "process_cpu_seconds_total",
-            "counter",
-            "User and system CPU time of the process.",
-        );
-        let _ = writeln!(o, "process_cpu_seconds_total {}", num(cpu));
+        let help = "User and system CPU time of the process.";
+        single(o, "process_cpu_seconds_total", "counter", help, num(cpu));
     }
     if let Some(rss) = svc.rss_bytes {
-        head(
-            o,
-            "process_resident_memory_bytes",
-            "gauge",
-            "Resident set size of the process.",
-        );
-        let _ = writeln!(o, "process_resident_memory_bytes {rss}");
+        let help = "Resident set size of the process.";
+        single(o, "process_resident_memory_bytes", "gauge", help, rss);
     }
-    let _ = o;
-    out
 }
 
 #[cfg(test)]
