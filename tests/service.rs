@@ -1886,3 +1886,135 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
     counter.abort();
     let _ = s.close().await;
 }
+
+/// The warnings of this test binary, kept to be read by the tests (one subscriber for
+/// the whole binary: the first test that asks installs it).
+fn warnings() -> Arc<std::sync::Mutex<Vec<u8>>> {
+    use std::sync::{Mutex, OnceLock};
+    static LOG: OnceLock<Arc<Mutex<Vec<u8>>>> = OnceLock::new();
+    LOG.get_or_init(|| {
+        struct Sink(Arc<Mutex<Vec<u8>>>);
+        impl std::io::Write for Sink {
+            fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+                self.0.lock().unwrap().extend_from_slice(b);
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let sink = log.clone();
+        let _ = tracing_subscriber::fmt()
+            .with_max_level(tracing::Level::WARN)
+            .with_ansi(false)
+            .with_writer(move || Sink(sink.clone()))
+            .try_init();
+        log
+    })
+    .clone()
+}
+
+/// The warning lines that name `plant`.
+fn warnings_of(plant: &str) -> Vec<String> {
+    let log = warnings();
+    let text = String::from_utf8_lossy(&log.lock().unwrap()).into_owned();
+    let tag = format!("plant={plant}");
+    text.lines()
+        .filter(|l| l.contains(&tag))
+        .map(str::to_string)
+        .collect()
+}
+
+/// A plant whose history queryable answers garbage: the reply is counted as
+/// `history_malformed` and logged with the plant, the plant starts cold and is served.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_malformed_history_reply_is_counted_logged_and_the_plant_starts_cold() {
+    warnings();
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let history = s.declare_queryable("fdi/garbled/history").await.unwrap();
+    let answered = tokio::spawn(async move {
+        let q = tokio::time::timeout(PATIENCE, history.recv_async())
+            .await
+            .expect("a history query")
+            .unwrap();
+        q.reply(q.key_expr().clone(), b"MFIO not a batch".to_vec())
+            .encoding(markov_fdi::service::wire::binary_encoding())
+            .await
+            .unwrap();
+    });
+    // Mid-stream (k from 30): the diagnoser asks for the history first.
+    publish_raw(&s, "garbled", &(30..60).map(made_up).collect::<Vec<_>>()).await;
+    answered.await.unwrap();
+    let st = accounted(&s, "garbled", 30).await;
+    assert_eq!(st.counts.processed, 30, "still served: {st:?}");
+    assert_eq!(
+        (
+            st.counts.history_malformed,
+            st.counts.history_fills,
+            st.counts.replayed
+        ),
+        (1, 0, 0),
+        "{st:?}"
+    );
+    let logged = warnings_of("garbled");
+    assert!(
+        logged.iter().any(|l| l.contains("history_malformed")),
+        "{logged:?}"
+    );
+    cancel.cancel();
+    let end = diag.await.unwrap().unwrap();
+    assert_eq!(end.totals.counts.history_malformed, 1);
+    let _ = s.close().await;
+}
+
+/// A history whose samples the estimator refuses (a non-finite output): each refused one
+/// is counted as `replay_rejected` and logged with the reason, the others fill the window.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refused_history_samples_are_counted_and_logged_with_their_reason() {
+    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
+    warnings();
+    let s = local_session().await;
+    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let history = s.declare_queryable("fdi/nanhist/history").await.unwrap();
+    let answered = tokio::spawn(async move {
+        let q = tokio::time::timeout(PATIENCE, history.recv_async())
+            .await
+            .expect("a history query")
+            .unwrap();
+        // Samples 30..35 with y = NaN at k = 32.
+        let mut values: Vec<f64> = (30..35).flat_map(made_up_row).collect();
+        values[2 * 2 + 1] = f64::NAN;
+        let mut b = Vec::new();
+        write_binary_batch(&mut b, 30, 1, 1, &values);
+        q.reply(q.key_expr().clone(), b)
+            .encoding(binary_encoding())
+            .await
+            .unwrap();
+    });
+    let sent: Vec<_> = (0..30).chain(35..60).map(made_up).collect();
+    publish_raw(&s, "nanhist", &sent).await;
+    answered.await.unwrap();
+    let st = accounted(&s, "nanhist", 55).await;
+    assert_eq!(st.counts.processed, 55, "{st:?}");
+    assert_eq!(
+        (
+            st.counts.replay_rejected,
+            st.counts.replayed,
+            st.counts.history_fills
+        ),
+        (1, 4, 1),
+        "{st:?}"
+    );
+    let logged = warnings_of("nanhist");
+    assert!(
+        logged
+            .iter()
+            .any(|l| l.contains("replay_rejected") && l.contains("k = 32")),
+        "{logged:?}"
+    );
+    cancel.cancel();
+    diag.await.unwrap().unwrap();
+    let _ = s.close().await;
+}

@@ -15,6 +15,7 @@ use http_body_util::channel::Sender;
 use serde::Serialize;
 use tokio_util::sync::CancellationToken;
 
+use super::board::Plants;
 use super::limits::{
     KEEPALIVE_TICKS, MAX_ROWS, MAX_SELECTED, ROW_TICKS, ROWS_PER_EVENT, SEND_TIMEOUT, TICK,
 };
@@ -250,87 +251,131 @@ fn build(
     let plants = board.lock();
     let mut t = Tick::default();
     let mut changed = false;
-    let mut due: Vec<(u64, &str)> = Vec::new();
     if rows_due {
-        // One pass over every plant, twice a second: the summary and the changed rows.
-        let mut by_state: HashMap<&'static str, usize> = HashMap::new();
-        let mut alarms = 0;
-        for (name, v) in &plants.by_name {
-            *by_state.entry(state_str(v.latest.state)).or_default() += 1;
-            alarms += usize::from(v.alarm.is_some());
-            let wanted = ask.filter.as_deref().is_none_or(|f| name.contains(f));
-            if v.seq > *row_seq && wanted {
-                due.push((v.seq, name));
+        let (summary, due) = summary_and_due(&plants, board, source, ask, *row_seq);
+        t.summary = Some(summary);
+        match rows(&plants, source, due, row_seq) {
+            Some((rows, more)) => {
+                (t.rows, t.more_rows, changed) = (Some(rows), more, true);
             }
+            // Only plants outside the filter changed.
+            None => *row_seq = plants.seq,
         }
-        t.summary = Some(Summary {
-            plants: plants.by_name.len(),
-            by_state,
-            alarms,
-            uptime_s: source.uptime_s(),
-            dropped: board.dropped.load(Relaxed),
-        });
-    }
-    if !due.is_empty() {
-        due.sort_unstable();
-        t.more_rows = due.len() > ROWS_PER_EVENT;
-        due.truncate(ROWS_PER_EVENT);
-        if let Some(&(last, _)) = due.last() {
-            *row_seq = if t.more_rows { last } else { plants.seq };
-        }
-        let rows = due
-            .iter()
-            .filter_map(|&(_, name)| {
-                let v = plants.by_name.get(name)?;
-                let c = source.plant(name);
-                Some(Row {
-                    plant: name,
-                    k: v.latest.k,
-                    state: state_str(v.latest.state),
-                    delta: v.latest.delta,
-                    stderr: v.latest.stderr,
-                    delta_ann: v.latest.delta_ann,
-                    direction: v.latest.direction.as_deref(),
-                    isolated: v.latest.isolated.as_deref(),
-                    consistency: v.latest.consistency,
-                    score: v.latest.score,
-                    alarm_id: v.alarm.as_ref().and_then(|a| a.id),
-                    rate_hz: c.as_ref().map(|c| c.counts.rate_hz),
-                    received: c.as_ref().map(|c| c.counts.received),
-                    processed: c.as_ref().map(|c| c.counts.processed),
-                    rejected: c.as_ref().map(|c| c.counts.rejected_total()),
-                })
-            })
-            .collect();
-        t.rows = Some(rows);
-        changed = true;
-    } else if rows_due {
-        // Only plants outside the filter changed.
-        *row_seq = plants.seq;
     }
     if plants.alarm_seq != *alarm_seq {
         *alarm_seq = plants.alarm_seq;
-        let mut list: Vec<AlarmRow<'_>> = plants
-            .by_name
-            .iter()
-            .filter_map(|(name, v)| {
-                let a = v.alarm.as_ref()?;
-                Some(AlarmRow {
-                    plant: name,
-                    id: a.id,
-                    k: a.k,
-                    to: a.to.map(HealthState::as_str),
-                    direction: a.direction.as_deref(),
-                    isolated: a.isolated.as_deref(),
-                    delta: a.delta_model,
-                    stderr: a.delta_model_stderr,
-                })
-            })
-            .collect();
-        list.sort_by(|a, b| a.plant.cmp(b.plant));
-        t.alarms = Some(list);
+        t.alarms = Some(alarm_rows(&plants));
         changed = true;
     }
+    t.points = new_points(&plants, ask, sent_k);
+    changed |= !t.points.is_empty();
+    // The summary goes out on the rows' turn even when no row changed (twice a second).
+    if !changed && !rows_due {
+        return None;
+    }
+    serde_json::to_string(&t).ok()
+}
+
+/// One pass over every plant, on the rows' turn: the summary, and the plants the
+/// client wants that changed since `row_seq` (with their change's seq).
+fn summary_and_due<'a>(
+    plants: &'a Plants,
+    board: &Board,
+    source: &dyn Source,
+    ask: &Ask,
+    row_seq: u64,
+) -> (Summary, Vec<(u64, &'a str)>) {
+    let mut due = Vec::new();
+    let mut by_state: HashMap<&'static str, usize> = HashMap::new();
+    let mut alarms = 0;
+    for (name, v) in &plants.by_name {
+        *by_state.entry(state_str(v.latest.state)).or_default() += 1;
+        alarms += usize::from(v.alarm.is_some());
+        let wanted = ask.filter.as_deref().is_none_or(|f| name.contains(f));
+        if v.seq > row_seq && wanted {
+            due.push((v.seq, &**name));
+        }
+    }
+    let summary = Summary {
+        plants: plants.by_name.len(),
+        by_state,
+        alarms,
+        uptime_s: source.uptime_s(),
+        dropped: board.dropped.load(Relaxed),
+    };
+    (summary, due)
+}
+
+/// The rows of the `due` plants, oldest change first, at most [`ROWS_PER_EVENT`], and
+/// whether more wait; `row_seq` moves to the last one sent. `None` when none is due.
+fn rows<'a>(
+    plants: &'a Plants,
+    source: &dyn Source,
+    mut due: Vec<(u64, &'a str)>,
+    row_seq: &mut u64,
+) -> Option<(Vec<Row<'a>>, bool)> {
+    if due.is_empty() {
+        return None;
+    }
+    due.sort_unstable();
+    let more = due.len() > ROWS_PER_EVENT;
+    due.truncate(ROWS_PER_EVENT);
+    if let Some(&(last, _)) = due.last() {
+        *row_seq = if more { last } else { plants.seq };
+    }
+    let rows = due
+        .iter()
+        .filter_map(|&(_, name)| {
+            let v = plants.by_name.get(name)?;
+            let c = source.plant(name);
+            Some(Row {
+                plant: name,
+                k: v.latest.k,
+                state: state_str(v.latest.state),
+                delta: v.latest.delta,
+                stderr: v.latest.stderr,
+                delta_ann: v.latest.delta_ann,
+                direction: v.latest.direction.as_deref(),
+                isolated: v.latest.isolated.as_deref(),
+                consistency: v.latest.consistency,
+                score: v.latest.score,
+                alarm_id: v.alarm.as_ref().and_then(|a| a.id),
+                rate_hz: c.as_ref().map(|c| c.counts.rate_hz),
+                received: c.as_ref().map(|c| c.counts.received),
+                processed: c.as_ref().map(|c| c.counts.processed),
+                rejected: c.as_ref().map(|c| c.counts.rejected_total()),
+            })
+        })
+        .collect();
+    Some((rows, more))
+}
+
+/// The active alarms, by plant name.
+fn alarm_rows(plants: &Plants) -> Vec<AlarmRow<'_>> {
+    let mut list: Vec<AlarmRow<'_>> = plants
+        .by_name
+        .iter()
+        .filter_map(|(name, v)| {
+            let a = v.alarm.as_ref()?;
+            Some(AlarmRow {
+                plant: name,
+                id: a.id,
+                k: a.k,
+                to: a.to.map(HealthState::as_str),
+                direction: a.direction.as_deref(),
+                isolated: a.isolated.as_deref(),
+                delta: a.delta_model,
+                stderr: a.delta_model_stderr,
+            })
+        })
+        .collect();
+    list.sort_by(|a, b| a.plant.cmp(b.plant));
+    list
+}
+
+/// The chart points of the selected plants not sent yet (`sent_k`: the last k sent).
+fn new_points(plants: &Plants, ask: &Ask, sent_k: &mut HashMap<String, u64>) -> Vec<Points> {
+    let mut out = Vec::new();
     for name in &ask.select {
         let Some(v) = plants.by_name.get(name.as_str()) else {
             continue;
@@ -343,21 +388,16 @@ fn build(
             .collect();
         if let Some(last) = new.last() {
             sent_k.insert(name.clone(), last.k);
-            t.points.push(Points {
+            out.push(Points {
                 plant: name.clone(),
                 k: new.iter().map(|p| p.k).collect(),
                 delta: new.iter().map(|p| finite(p.delta)).collect(),
                 stderr: new.iter().map(|p| finite(p.stderr)).collect(),
                 ratio: new.iter().map(|p| finite(p.ratio)).collect(),
             });
-            changed = true;
         }
     }
-    // The summary goes out on the rows' turn even when no row changed (twice a second).
-    if !changed && !rows_due {
-        return None;
-    }
-    serde_json::to_string(&t).ok()
+    out
 }
 
 #[cfg(test)]
