@@ -20,7 +20,7 @@ use tokio_util::sync::CancellationToken;
 use markov_fdi::config::{Config, PAPER_TOML};
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::service::diagnoser::run_diagnoser;
-use markov_fdi::service::keys::{check_name, check_prefix};
+use markov_fdi::service::keys::{Name, Prefix, check_name, check_prefix};
 use markov_fdi::service::loadgen::{LoadOptions, LoadReport, WireForm, run_load, time_push};
 use markov_fdi::service::session::{self, SessionOptions};
 use markov_fdi::training::train::train_model;
@@ -338,8 +338,8 @@ impl Runner<'_> {
         let names = format!("b{}t{}p", std::process::id(), self.next);
         self.next += 1;
         let opts = LoadOptions {
-            prefix: args.zenoh.prefix.clone(),
-            names,
+            prefix: Prefix::new(&args.zenoh.prefix)?,
+            names: Name::new("plant name stem", &names)?,
             plants: args.plants,
             rate_hz: rate,
             batch: args.batch,

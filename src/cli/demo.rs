@@ -17,6 +17,7 @@ use markov_fdi::message::{Alarm, Estimate, HealthState, Schema, Truth};
 use markov_fdi::report::{ReportOptions, Run};
 use markov_fdi::service::client::{Client, Event};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
+use markov_fdi::service::keys::Prefix;
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
@@ -145,7 +146,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             config.clone(),
             model.clone(),
             DiagnoserOptions {
-                prefix: prefix.clone(),
+                prefix: Prefix::new(&prefix)?,
                 id: "demo".into(),
                 // The demo shows every sample's estimate: no shedding on a busy machine.
                 latency_budget: None,
@@ -159,7 +160,7 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             (*config).clone(),
             config.seed(),
             PlantOptions {
-                prefix: prefix.clone(),
+                prefix: Prefix::new(&prefix)?,
                 rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),
                 samples: Some(total),
                 wait_for_subscriber: true,

@@ -15,7 +15,7 @@ use tokio_util::sync::CancellationToken;
 use markov_fdi::message::{DeltaValue, FaultCommand};
 use markov_fdi::service::client::{Client, QueryError};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
-use markov_fdi::service::keys::{check_name, check_prefix};
+use markov_fdi::service::keys::{Name, Prefix, check_name, check_prefix};
 use markov_fdi::service::plant::{PlantOptions, run_plants, run_recorded_plants};
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
@@ -104,7 +104,7 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
     }
     let seed = args.seed.unwrap_or(config.seed());
     let opts = PlantOptions {
-        prefix: args.zenoh.prefix.clone(),
+        prefix: Prefix::new(&args.zenoh.prefix)?,
         rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),
         samples: args.samples,
         wait_for_subscriber: !args.no_wait,
@@ -230,8 +230,8 @@ pub fn diagnoser_options(
     }
     let defaults = DiagnoserOptions::default();
     Ok(DiagnoserOptions {
-        prefix: prefix.to_string(),
-        id: id.to_string(),
+        prefix: Prefix::new(prefix)?,
+        id: Name::new("diagnoser id", id)?,
         queue_capacity: queue,
         workers: workers.unwrap_or(defaults.workers),
         latency_budget: (latency_budget_ms > 0.0)

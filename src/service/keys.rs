@@ -13,11 +13,23 @@
 //! | `fdi/p/status/diagnoser` | queryable on the diagnoser: that plant's counters |
 //! | `fdi/_diagnoser/<id>/status` | queryable: the whole diagnoser's status |
 //! | `fdi/_diagnoser/<id>/alive` | liveliness token of the diagnoser |
+//!
+//! The options of the service carry a [`Prefix`] and [`Name`]s, checked once when they
+//! are made (from text with `parse`/`new`, the error saying what is wrong), so that a
+//! bad key fails where it is given, not when a worker first builds a key from it.
+//!
+//! A name may start with `_`: the diagnoser's own keys sit under the chunk `_diagnoser`
+//! where a plant name would be, but they end in `<id>/status` and `<id>/alive`, which no
+//! plant key ends in, so even a plant named `_diagnoser` cannot take them nor match the
+//! diagnoser's subscriptions (`the_diagnoser_keys_are_apart_from_every_plant_key`).
+
+use std::fmt;
+use std::str::FromStr;
 
 use super::ServiceError;
 
-/// Check a plant name, diagnoser id or prefix chunk: non-empty, no `/ * $ ? # @` and no
-/// leading `_` (reserved for the service keys).
+/// Check a plant name, diagnoser id or prefix chunk: non-empty, no `/ * $ ? # @` or
+/// spaces (a leading `_` is allowed: see the module doc).
 ///
 /// # Errors
 /// [`ServiceError::Name`].
@@ -38,6 +50,136 @@ pub fn check_prefix(prefix: &str) -> Result<(), ServiceError> {
     prefix
         .split('/')
         .try_for_each(|c| check_name("prefix chunk", c))
+}
+
+/// A key prefix, checked when made ([`check_prefix`]): one or more chunks, each a valid
+/// name; it is a valid zenoh key expression (no wildcard, no empty chunk).
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Prefix(String);
+
+/// A plant name, diagnoser id or name stem, checked when made ([`check_name`]).
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Name(String);
+
+impl Prefix {
+    /// `prefix`, checked.
+    ///
+    /// # Errors
+    /// [`ServiceError::Name`] saying what is wrong.
+    pub fn new(prefix: &str) -> Result<Self, ServiceError> {
+        check_prefix(prefix)?;
+        Ok(Self(prefix.to_string()))
+    }
+
+    /// The prefix as text.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl Name {
+    /// `name` (a plant name, diagnoser id or stem: `what` says which), checked.
+    ///
+    /// # Errors
+    /// [`ServiceError::Name`] saying what is wrong.
+    pub fn new(what: &str, name: &str) -> Result<Self, ServiceError> {
+        check_name(what, name)?;
+        Ok(Self(name.to_string()))
+    }
+
+    /// The name as text.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+/// The default prefix, `fdi`.
+impl Default for Prefix {
+    fn default() -> Self {
+        Self("fdi".into())
+    }
+}
+
+/// What `markov-fdi --prefix` parses to.
+impl FromStr for Prefix {
+    type Err = ServiceError;
+    fn from_str(s: &str) -> Result<Self, ServiceError> {
+        Self::new(s)
+    }
+}
+
+/// What `--id` and name arguments parse to.
+impl FromStr for Name {
+    type Err = ServiceError;
+    fn from_str(s: &str) -> Result<Self, ServiceError> {
+        Self::new("name", s)
+    }
+}
+
+impl TryFrom<String> for Prefix {
+    type Error = ServiceError;
+    fn try_from(s: String) -> Result<Self, ServiceError> {
+        check_prefix(&s)?;
+        Ok(Self(s))
+    }
+}
+
+impl TryFrom<String> for Name {
+    type Error = ServiceError;
+    fn try_from(s: String) -> Result<Self, ServiceError> {
+        check_name("name", &s)?;
+        Ok(Self(s))
+    }
+}
+
+/// A prefix written in code (`"fdi".into()`). Like `http::HeaderValue::from_static`,
+/// it panics when the literal is not a valid prefix: the literal is the programmer's
+/// invariant. Text from a user goes through [`Prefix::new`] or `parse`, which return
+/// the error instead.
+impl From<&'static str> for Prefix {
+    fn from(s: &'static str) -> Self {
+        match Self::new(s) {
+            Ok(p) => p,
+            Err(e) => panic!("a prefix literal in code: {e}"),
+        }
+    }
+}
+
+/// A name written in code (`"demo".into()`); panics on an invalid literal, as
+/// [`Prefix`]'s does.
+impl From<&'static str> for Name {
+    fn from(s: &'static str) -> Self {
+        match Self::new("name", s) {
+            Ok(n) => n,
+            Err(e) => panic!("a name literal in code: {e}"),
+        }
+    }
+}
+
+impl std::ops::Deref for Prefix {
+    type Target = str;
+    fn deref(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for Name {
+    type Target = str;
+    fn deref(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for Prefix {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl fmt::Display for Name {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
 }
 
 /// Keys of one plant under a prefix.
@@ -141,5 +283,61 @@ mod tests {
         assert!(check_name("plant", "").is_err());
         assert!(check_prefix("fdi/site1").is_ok());
         assert!(check_prefix("fdi//x").is_err());
+    }
+
+    #[test]
+    fn options_carry_checked_keys() {
+        assert_eq!("fdi/site1".parse::<Prefix>().unwrap().as_str(), "fdi/site1");
+        assert_eq!(Prefix::default(), Prefix::from("fdi"));
+        for bad in ["", "fdi//x", "fdi/*", "a b", "x/$y", "p@1"] {
+            let e = bad.parse::<Prefix>().unwrap_err();
+            assert!(matches!(e, ServiceError::Name(_)), "{bad}: {e}");
+        }
+        assert!(Prefix::try_from("ok/two".to_string()).is_ok());
+        assert_eq!(&*Name::new("diagnoser id", "d-1").unwrap(), "d-1");
+        let e = Name::new("diagnoser id", "d/1").unwrap_err().to_string();
+        assert!(e.contains("diagnoser id 'd/1'"), "{e}");
+        assert!("".parse::<Name>().is_err());
+        let caught = std::panic::catch_unwind(|| Prefix::from("bad prefix"));
+        assert!(caught.is_err(), "an invalid literal in code panics");
+    }
+
+    /// The leading `_` is allowed (see the module doc): the diagnoser's keys end in
+    /// suffixes no plant key has, so no plant, `_diagnoser` included, takes them or
+    /// matches the diagnoser's subscriptions.
+    #[test]
+    fn the_diagnoser_keys_are_apart_from_every_plant_key() {
+        use zenoh::key_expr::KeyExpr;
+        assert!(check_name("plant", "_diagnoser").is_ok());
+        let ke = |k: String| KeyExpr::try_from(k).unwrap();
+        for id in ["diagnoser", "status", "alive", "plant", "diagnoser"] {
+            let theirs = [diagnoser_status("fdi", id), diagnoser_alive("fdi", id)];
+            for plant in ["_diagnoser", "p1", id] {
+                let k = PlantKeys::new("fdi", plant);
+                let mine = [
+                    k.io(),
+                    k.truth(),
+                    k.control_fault(),
+                    k.plant_status(),
+                    k.history(),
+                    k.plant_alive(),
+                    k.estimate(),
+                    k.alarm(),
+                    k.diagnoser_status(),
+                ];
+                for (a, b) in mine.iter().flat_map(|a| theirs.iter().map(move |b| (a, b))) {
+                    assert!(!ke(a.clone()).intersects(&ke(b.clone())), "{a} ~ {b}");
+                }
+            }
+            for sub in [
+                all_io("fdi"),
+                all_plants_alive("fdi"),
+                all_diagnoser_status("fdi"),
+            ] {
+                for b in &theirs {
+                    assert!(!ke(sub.clone()).intersects(&ke(b.clone())), "{sub} ~ {b}");
+                }
+            }
+        }
     }
 }

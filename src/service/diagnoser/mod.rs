@@ -49,7 +49,7 @@ use std::time::{Duration, Instant};
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
-use super::keys::{self, check_name, check_prefix};
+use super::keys::{self, Name, Prefix};
 use super::wire::IoDecoder;
 use super::{ServiceError, reply_json, zenoh_err};
 use crate::config::Config;
@@ -65,10 +65,10 @@ use worker::{HistoryRequest, Worker};
 /// How the diagnoser runs.
 #[derive(Debug, Clone)]
 pub struct DiagnoserOptions {
-    /// Key prefix.
-    pub prefix: String,
-    /// Diagnoser id (in its status and liveliness keys).
-    pub id: String,
+    /// Key prefix (checked when made).
+    pub prefix: Prefix,
+    /// Diagnoser id (in its status and liveliness keys; checked when made).
+    pub id: Name,
     /// Worker threads.
     pub workers: usize,
     /// Capacity of each worker's queue (messages).
@@ -138,8 +138,6 @@ pub async fn run_diagnoser(
     opts: DiagnoserOptions,
     cancel: CancellationToken,
 ) -> Result<DiagnoserStatus, ServiceError> {
-    check_prefix(&opts.prefix)?;
-    check_name("diagnoser id", &opts.id)?;
     // Fail before subscribing if the model does not belong to the config.
     Estimator::new(&config, &model)?;
     // Bind first: a taken port fails the start before anything runs.
@@ -167,7 +165,7 @@ pub async fn run_diagnoser(
         .map_err(zenoh_err("declare io subscriber"))?;
     let fetch = opts.history_timeout.map(|timeout| HistoryFetch {
         session: session.clone(),
-        prefix: opts.prefix.clone(),
+        prefix: opts.prefix.to_string(),
         timeout,
         in_flight: Arc::new(tokio::sync::Semaphore::new(HISTORY_IN_FLIGHT)),
         rx: history_rx,
@@ -176,7 +174,7 @@ pub async fn run_diagnoser(
         shared: shared.clone(),
         queues: pool.senders.clone(),
         fetch,
-        prefix: opts.prefix.clone(),
+        prefix: opts.prefix.to_string(),
         idle_timeout: opts.idle_timeout,
     };
     serving.run(&session, &opts.id, cancel).await?;
@@ -205,7 +203,7 @@ impl Shared {
             refused_plants: AtomicU64::new(0),
             evicted_plants: AtomicU64::new(0),
             evicted_samples: AtomicU64::new(0),
-            id: opts.id.clone(),
+            id: opts.id.to_string(),
             workers,
             model: ModelInfo {
                 created_by: model.created_by.clone(),
@@ -263,7 +261,7 @@ impl Workers {
                 outbox,
                 config: config.clone(),
                 model: model.clone(),
-                prefix: opts.prefix.clone(),
+                prefix: opts.prefix.to_string(),
                 slots: Vec::new(),
                 latency_budget: opts.latency_budget,
                 decoder: IoDecoder::new(),
@@ -300,7 +298,7 @@ impl Workers {
                 .collect(),
             pool: self.pool.clone(),
             senders: self.senders.clone(),
-            prefix: opts.prefix.clone(),
+            prefix: opts.prefix.to_string(),
             enqueue_timeout: opts.enqueue_timeout,
             m: config.model().n_inputs(),
             l: config.model().n_outputs(),

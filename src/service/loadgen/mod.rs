@@ -29,6 +29,7 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 use zenoh::Session;
 
+use super::keys::{Name, Prefix};
 use super::wire::MAX_BATCH;
 use super::{ServiceError, zenoh_err};
 use crate::config::Config;
@@ -50,10 +51,10 @@ pub enum WireForm {
 /// One load run.
 #[derive(Debug, Clone)]
 pub struct LoadOptions {
-    /// Key prefix.
-    pub prefix: String,
-    /// Plant names are `names` + index.
-    pub names: String,
+    /// Key prefix (checked when made).
+    pub prefix: Prefix,
+    /// Plant names are `names` + index (checked when made).
+    pub names: Name,
     /// Plants.
     pub plants: usize,
     /// Samples per second per plant.

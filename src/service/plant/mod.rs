@@ -22,6 +22,7 @@ use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
 use super::ServiceError;
+use super::keys::Prefix;
 use super::wire::MAX_BATCH;
 use crate::config::Config;
 use crate::data::IoData;
@@ -36,8 +37,8 @@ use task::run_source;
 /// How a plant runs.
 #[derive(Debug, Clone)]
 pub struct PlantOptions {
-    /// Key prefix.
-    pub prefix: String,
+    /// Key prefix (checked when made).
+    pub prefix: Prefix,
     /// Samples per second; `None` = as fast as possible.
     pub rate_hz: Option<f64>,
     /// Stop after this many samples; `None` = until cancelled.
