@@ -6,6 +6,16 @@
 //! of `rejected` in the status), and per plant only the reasons that occurred are
 //! written (the diagnoser-wide `fdi_rejected_samples_total` has every reason): a scrape
 //! of 10⁴ plants is about 13 lines a plant, 7 MB, rendered in ~25 ms.
+//!
+//! **Why by hand, not `prometheus-client`.** The text format is `# HELP`, `# TYPE` and
+//! one line a sample; the values already live in the registry's atomics and are read
+//! once per scrape. prometheus-client 0.24 would keep a second copy of every per-plant
+//! counter in its own `Family` maps (kept in step with plants that come and go, 10⁴ of
+//! them), or need a custom collector that writes the same lines as here. Measured on a
+//! throwaway hyper server (same versions; `cargo build --release -j2` from cold on this
+//! 2-core VM): 38 crates against 29, 176 s against 84 s of build, +59 KB of binary. The
+//! format is checked by a real parser in `tests/dashboard.rs` (`prometheus-parse`).
+//! Kept; label values are escaped by `esc`, floats written by `num`.
 
 use std::collections::BTreeMap;
 use std::fmt::Write;

@@ -18,6 +18,17 @@
 //! copy) into the board's queue (flume: a short internal lock shared only with the
 //! board's thread). The workers never take the board's lock. Everything from
 //! the network is bounded: connections, event streams, header read time, plants kept.
+//!
+//! **Why hyper by hand, not axum.** Three GET routes, a 405 and a 404 are one `match`
+//! (`server::route`); the event stream is a bounded `http_body_util::Channel` body. axum
+//! 0.8 (`default-features = false, features = ["http1", "tokio"]`) would give the routes
+//! and an `Sse` type, but measured on a throwaway server of the same three routes (same
+//! hyper 1.13, tokio 1.54; `cargo build --release -j2` from cold on this 2-core VM,
+//! `cargo tree -e normal --prefix none | sort -u | wc -l`): 46 crates against 29,
+//! 267 s against 84 s of build, a 1.67 MB binary against 1.42 MB (+246 KB), for no
+//! behaviour we lack; the connection limits, header timeout and drain on shutdown here
+//! would be tower layers or hand code there too. Kept; revisit if the routes grow
+//! past a handful or need extractors.
 
 mod board;
 mod metrics;
