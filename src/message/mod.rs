@@ -12,7 +12,7 @@
 //! | `<prefix>/<plant>/alarm` | [`Alarm`] |
 //! | `<prefix>/<plant>/status/plant` | [`PlantStatus`] |
 //! | `<prefix>/<plant>/status/diagnoser` | [`PlantCounters`] |
-//! | `<prefix>/diagnoser/<id>/status` | [`DiagnoserStatus`] |
+//! | `<prefix>/_diagnoser/<id>/status` | [`DiagnoserStatus`] |
 //!
 //! Every message carries `"schema": 1` ([`SCHEMA_VERSION`]). A reader takes a message
 //! without the field as the current version (writers before the field existed) and
@@ -22,12 +22,15 @@
 //! The module holds data only: no zenoh, no I/O. The detection vocabulary that the
 //! messages share with the model file ([`HealthState`], [`Thresholds`]) lives here too,
 //! so that the estimator, the service and the model file all depend on this room and it
-//! on none of them.
+//! on none of them. So does the rule for the names that become key chunks (plant
+//! names, diagnoser ids, prefix chunks: [`names`]), which the configuration, the
+//! command line and the service all apply.
 
 mod control;
 mod detection;
 mod estimate;
 mod io;
+pub mod names;
 mod status;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};

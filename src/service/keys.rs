@@ -15,29 +15,24 @@
 //! | `fdi/_diagnoser/<id>/alive` | liveliness token of the diagnoser |
 
 use super::ServiceError;
+use crate::message::names;
 
-/// Check a plant name, diagnoser id or prefix chunk: non-empty, no `/ * $ ? # @` and no
-/// leading `_` (reserved for the service keys).
+/// Check a plant name, diagnoser id or prefix chunk by the one rule of
+/// [`crate::message::names`]; the message starts with `what`.
 ///
 /// # Errors
 /// [`ServiceError::Name`].
 pub fn check_name(what: &str, name: &str) -> Result<(), ServiceError> {
-    if name.is_empty() || name.contains(['/', '*', '$', '?', '#', '@', ' ']) {
-        return Err(ServiceError::Name(format!(
-            "{what} '{name}' must be non-empty without / * $ ? # @ or spaces"
-        )));
-    }
-    Ok(())
+    names::check_name(name).map_err(|e| ServiceError::Name(format!("{what} {e}")))
 }
 
-/// Check a prefix: one or more chunks separated by `/`, each a valid name.
+/// Check a prefix: one or more chunks separated by `/`, each a valid name
+/// ([`crate::message::names::check_prefix`]).
 ///
 /// # Errors
 /// [`ServiceError::Name`].
 pub fn check_prefix(prefix: &str) -> Result<(), ServiceError> {
-    prefix
-        .split('/')
-        .try_for_each(|c| check_name("prefix chunk", c))
+    names::check_prefix(prefix).map_err(|e| ServiceError::Name(e.to_string()))
 }
 
 /// Keys of one plant under a prefix.
