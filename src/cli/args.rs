@@ -63,6 +63,52 @@ pub fn interval(s: &str) -> Result<(f64, f64), String> {
     }
 }
 
+// Issue 19, networked arguments: durations, and the names of the key space.
+
+/// The longest time a duration flag takes, in seconds (about 31 years: beyond it a
+/// deadline may overflow the clock, and no timeout needs more).
+const MAX_DURATION_S: f64 = 1e9;
+
+/// A time ≥ 0 given in units of `unit_s` seconds.
+fn duration(s: &str, unit_s: f64) -> Result<std::time::Duration, String> {
+    let v = non_negative_f64(s)?;
+    if v * unit_s > MAX_DURATION_S {
+        return Err(format!("'{s}': too long (at most {MAX_DURATION_S:e} s)"));
+    }
+    Ok(std::time::Duration::from_secs_f64(v * unit_s))
+}
+
+/// A time ≥ 0 in seconds (where 0 means "none" or "never").
+pub fn seconds(s: &str) -> Result<std::time::Duration, String> {
+    duration(s, 1.0)
+}
+
+/// A time > 0 in seconds.
+pub fn positive_seconds(s: &str) -> Result<std::time::Duration, String> {
+    positive_f64(s)?;
+    duration(s, 1.0)
+}
+
+/// A time ≥ 0 in milliseconds (where 0 means "none").
+pub fn millis(s: &str) -> Result<std::time::Duration, String> {
+    duration(s, 1e-3)
+}
+
+/// A key prefix: chunks separated by `/`, each a name by the rule of
+/// [`markov_fdi::message::names`].
+pub fn prefix(s: &str) -> Result<String, String> {
+    markov_fdi::message::names::check_prefix(s)
+        .map(|()| s.to_string())
+        .map_err(|e| e.to_string())
+}
+
+/// A plant name or diagnoser id, by the rule of [`markov_fdi::message::names`].
+pub fn name(s: &str) -> Result<String, String> {
+    markov_fdi::message::names::check_name(s)
+        .map(|()| s.to_string())
+        .map_err(|e| e.to_string())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,5 +128,26 @@ mod tests {
         assert_eq!(interval("-0.5, 0.5"), Ok((-0.5, 0.5)));
         assert!(interval("0.5,-0.5").is_err());
         assert!(interval("0.5").is_err());
+    }
+
+    #[test]
+    fn durations_and_names_refuse_what_they_say() {
+        use std::time::Duration;
+        assert_eq!(seconds("0"), Ok(Duration::ZERO));
+        assert_eq!(millis("250"), Ok(Duration::from_millis(250)));
+        assert!(seconds("-1").is_err());
+        assert!(seconds("inf").is_err());
+        assert_eq!(
+            seconds("1e300"),
+            Err("'1e300': too long (at most 1e9 s)".to_string())
+        );
+        assert!(millis("1e300").is_err());
+        assert!(positive_seconds("0").is_err());
+        assert_eq!(positive_seconds("1.5"), Ok(Duration::from_millis(1500)));
+        assert_eq!(name("p-1"), Ok("p-1".to_string()));
+        assert!(name("a b").unwrap_err().contains("it holds a space"));
+        assert!(name("").is_err());
+        assert_eq!(prefix("fdi/site1"), Ok("fdi/site1".to_string()));
+        assert!(prefix("fdi//x").unwrap_err().starts_with("prefix chunk ''"));
     }
 }

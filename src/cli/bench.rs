@@ -20,12 +20,12 @@ use tokio_util::sync::CancellationToken;
 use markov_fdi::config::{Config, PAPER_TOML};
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::service::diagnoser::run_diagnoser;
-use markov_fdi::service::keys::{check_name, check_prefix};
 use markov_fdi::service::loadgen::{LoadOptions, LoadReport, WireForm, run_load, time_push};
 use markov_fdi::service::session::{self, SessionOptions};
 use markov_fdi::training::train::train_model;
 
-use super::net::{diagnoser_options, runtime};
+use super::args;
+use super::net::{DiagnoserArgs, runtime};
 use super::zargs::ZenohArgs;
 
 /// Payload form of the generated samples.
@@ -47,19 +47,19 @@ pub struct BenchArgs {
     #[arg(long)]
     model: Option<PathBuf>,
     /// Plants.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = args::at_least_one)]
     plants: usize,
     /// Samples per second per plant.
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, value_parser = args::positive_f64)]
     rate_hz: f64,
     /// Seconds of publishing per trial.
-    #[arg(long, default_value_t = 10.0)]
-    duration_s: f64,
+    #[arg(long, default_value = "10", value_parser = args::positive_seconds)]
+    duration_s: Duration,
     /// Seconds to wait after publishing for the last estimates (then the rest is lost).
-    #[arg(long, default_value_t = 3.0)]
-    grace_s: f64,
+    #[arg(long, default_value = "3", value_parser = args::seconds)]
+    grace_s: Duration,
     /// Samples per message (1 with json = one sample per message, the default form).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = args::at_least_one)]
     batch: usize,
     /// Payload form.
     #[arg(long, value_enum, default_value_t = Encoding::Json)]
@@ -67,27 +67,17 @@ pub struct BenchArgs {
     /// Start the diagnoser in this process, on its own zenoh session on tcp/127.0.0.1.
     #[arg(long)]
     in_process: bool,
-    /// With --in-process: diagnoser worker threads (default: one per core).
-    #[arg(long)]
-    workers: Option<usize>,
-    /// With --in-process: queue capacity per worker (messages).
-    #[arg(long, default_value_t = 1024)]
-    queue: usize,
-    /// With --in-process: the diagnoser's latency budget (0 = none).
-    #[arg(long, default_value_t = 100.0)]
-    latency_budget_ms: f64,
-    /// Id of the diagnoser (its status key).
-    #[arg(long, default_value = "diagnoser")]
-    id: String,
+    #[command(flatten)]
+    diagnoser: DiagnoserArgs,
     /// Rates per plant to run in turn, e.g. 100,200,400 (instead of --rate-hz).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_parser = args::positive_f64)]
     sweep: Vec<f64>,
     /// Double the rate from --rate-hz until a trial breaks, then bisect 3 times.
     #[arg(long, conflicts_with = "sweep")]
     find_knee: bool,
     /// A trial breaks when its p99 latency exceeds this (ms), a sample is lost, or the
     /// generator falls more than 5 % behind its schedule.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = args::positive_f64)]
     max_p99_ms: f64,
     /// Skip timing Estimator::push alone before the load.
     #[arg(long)]
@@ -152,17 +142,6 @@ struct Report {
 
 /// Run `bench`.
 pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
-    check_prefix(&args.zenoh.prefix)?;
-    check_name("diagnoser id", &args.id)?;
-    if !(args.duration_s > 0.0 && args.duration_s.is_finite()) {
-        bail!("--duration-s {}: give a positive duration", args.duration_s);
-    }
-    if !(args.grace_s >= 0.0 && args.grace_s.is_finite()) {
-        bail!("--grace-s {}: give a duration >= 0", args.grace_s);
-    }
-    if args.plants == 0 || args.batch == 0 {
-        bail!("--plants and --batch must be at least 1");
-    }
     let config = match &args.config {
         Some(p) => super::load_config(p)?,
         None => Config::from_toml(PAPER_TOML).context("built-in config")?,
@@ -185,6 +164,82 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     rt.block_on(run(args, config, model, push))
 }
 
+impl BenchArgs {
+    /// The load of one trial at `rate` Hz per plant, on plants named `names` + index.
+    fn load_options(&self, names: String, rate: f64) -> LoadOptions {
+        LoadOptions {
+            prefix: self.zenoh.prefix.clone(),
+            names,
+            plants: self.plants,
+            rate_hz: rate,
+            batch: self.batch,
+            form: match self.encoding {
+                Encoding::Json => WireForm::Json,
+                Encoding::Binary => WireForm::Binary,
+            },
+            duration: self.duration_s,
+            grace: self.grace_s,
+            seed: 1,
+        }
+    }
+
+    /// The payload form's name in the report.
+    fn encoding_name(&self) -> &'static str {
+        match (self.encoding, self.batch) {
+            (Encoding::Json, 1) => "json",
+            (Encoding::Json, _) => "json-batch",
+            (Encoding::Binary, _) => "binary-batch",
+        }
+    }
+}
+
+/// A diagnoser the bench started itself (`--in-process`), on a session of its own.
+struct InProcess {
+    task: tokio::task::JoinHandle<Result<DiagnoserStatus, markov_fdi::service::ServiceError>>,
+    session: zenoh::Session,
+}
+
+impl InProcess {
+    /// Start it listening on a free loopback port; returns it with the generator's
+    /// session options (a client connected to that port).
+    async fn start(
+        args: &BenchArgs,
+        config: &Config,
+        model: &FaultModel,
+        cancel: &CancellationToken,
+    ) -> anyhow::Result<(Self, SessionOptions)> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let session = session::open(&SessionOptions {
+            listen: vec![endpoint.clone()],
+            ..SessionOptions::default()
+        })
+        .await?;
+        let task = tokio::spawn(run_diagnoser(
+            session.clone(),
+            Arc::new(config.clone()),
+            Arc::new(model.clone()),
+            args.diagnoser.options(&args.zenoh.prefix),
+            cancel.clone(),
+        ));
+        let generator = SessionOptions {
+            mode: Some("client".into()),
+            connect: vec![endpoint],
+            ..SessionOptions::default()
+        };
+        Ok((Self { task, session }, generator))
+    }
+
+    /// Wait for the diagnoser to end (after `cancel`), then close its session.
+    async fn stop(self) -> anyhow::Result<()> {
+        self.task.await.context("diagnoser task")??;
+        let _ = self.session.close().await;
+        Ok(())
+    }
+}
+
 async fn run(
     args: &BenchArgs,
     config: Config,
@@ -192,53 +247,18 @@ async fn run(
     push: Option<(f64, f64)>,
 ) -> anyhow::Result<()> {
     let cancel = CancellationToken::new();
-    let mut diag = None;
-    let mut diag_session = None;
-    let gen_opts = if args.in_process {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let ds = session::open(&SessionOptions {
-            listen: vec![endpoint.clone()],
-            ..SessionOptions::default()
-        })
-        .await?;
-        let opts = diagnoser_options(
-            &args.zenoh.prefix,
-            &args.id,
-            args.queue,
-            args.workers,
-            args.latency_budget_ms,
-        )?;
-        diag = Some(tokio::spawn(run_diagnoser(
-            ds.clone(),
-            Arc::new(config.clone()),
-            Arc::new(model.clone()),
-            opts,
-            cancel.clone(),
-        )));
-        diag_session = Some(ds);
-        SessionOptions {
-            mode: Some("client".into()),
-            connect: vec![endpoint],
-            ..SessionOptions::default()
-        }
+    let (diag, gen_opts) = if args.in_process {
+        let (diag, opts) = InProcess::start(args, &config, &model, &cancel).await?;
+        (Some(diag), opts)
     } else {
-        args.zenoh.session_options()
+        (None, args.zenoh.session_options())
     };
     let s = session::open(&gen_opts).await?;
     let status = Status {
         client: Client::new(s.clone(), &args.zenoh.prefix)?,
-        id: args.id.clone(),
+        id: args.diagnoser.id.clone(),
     };
     status.wait_for_diagnoser().await?;
-    let rates: Vec<f64> = if args.sweep.is_empty() {
-        vec![args.rate_hz]
-    } else {
-        args.sweep.clone()
-    };
-    let mut trials = Vec::new();
     let mut runner = Runner {
         s: &s,
         status: &status,
@@ -246,43 +266,13 @@ async fn run(
         args,
         next: 0,
     };
-    if args.find_knee {
-        let mut rate = args.rate_hz;
-        let mut good: Option<f64> = None;
-        let mut bad: Option<f64> = None;
-        for _ in 0..12 {
-            let t = runner.trial(rate).await?;
-            print_progress(args, &t);
-            let ok = t.ok;
-            trials.push(t);
-            if ok {
-                good = Some(rate);
-                rate *= 2.0;
-            } else {
-                bad = Some(rate);
-                break;
-            }
-        }
-        if let (Some(mut lo), Some(mut hi)) = (good, bad) {
-            for _ in 0..3 {
-                let mid = 0.5 * (lo + hi);
-                let t = runner.trial(mid).await?;
-                print_progress(args, &t);
-                if t.ok {
-                    lo = mid;
-                } else {
-                    hi = mid;
-                }
-                trials.push(t);
-            }
-        }
+    let trials = if args.find_knee {
+        runner.find_knee().await?
+    } else if args.sweep.is_empty() {
+        runner.trials(&[args.rate_hz]).await?
     } else {
-        for r in rates {
-            let t = runner.trial(r).await?;
-            print_progress(args, &t);
-            trials.push(t);
-        }
-    }
+        runner.trials(&args.sweep).await?
+    };
     let knee = trials
         .iter()
         .filter(|t| t.ok)
@@ -294,12 +284,8 @@ async fn run(
         } else {
             "external"
         },
-        encoding: match (args.encoding, args.batch) {
-            (Encoding::Json, 1) => "json",
-            (Encoding::Json, _) => "json-batch",
-            (Encoding::Binary, _) => "binary-batch",
-        },
-        workers: args.workers,
+        encoding: args.encoding_name(),
+        workers: args.diagnoser.workers,
         push_us_min: push.map(|p| p.0),
         push_us_median: push.map(|p| p.1),
         trials,
@@ -310,10 +296,7 @@ async fn run(
     let _ = s.close().await;
     cancel.cancel();
     if let Some(d) = diag {
-        d.await.context("diagnoser task")??;
-    }
-    if let Some(ds) = diag_session {
-        let _ = ds.close().await;
+        d.stop().await?;
     }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -334,24 +317,55 @@ struct Runner<'a> {
 
 impl Runner<'_> {
     async fn trial(&mut self, rate: f64) -> anyhow::Result<Trial> {
-        let args = self.args;
         let names = format!("b{}t{}p", std::process::id(), self.next);
         self.next += 1;
-        let opts = LoadOptions {
-            prefix: args.zenoh.prefix.clone(),
-            names,
-            plants: args.plants,
-            rate_hz: rate,
-            batch: args.batch,
-            form: match args.encoding {
-                Encoding::Json => WireForm::Json,
-                Encoding::Binary => WireForm::Binary,
-            },
-            duration: Duration::from_secs_f64(args.duration_s),
-            grace: Duration::from_secs_f64(args.grace_s),
-            seed: 1,
-        };
-        run_trial(self.s, self.status, self.config, &opts, args).await
+        let opts = self.args.load_options(names, rate);
+        let t = run_trial(self.s, self.status, self.config, &opts, self.args).await?;
+        print_progress(self.args, &t);
+        Ok(t)
+    }
+
+    /// One trial per rate, in turn.
+    async fn trials(&mut self, rates: &[f64]) -> anyhow::Result<Vec<Trial>> {
+        let mut trials = Vec::new();
+        for &r in rates {
+            trials.push(self.trial(r).await?);
+        }
+        Ok(trials)
+    }
+
+    /// `--find-knee`: double the rate from --rate-hz until a trial breaks (12 at most),
+    /// then bisect between the last good and the first bad rate 3 times.
+    async fn find_knee(&mut self) -> anyhow::Result<Vec<Trial>> {
+        let mut trials = Vec::new();
+        let mut rate = self.args.rate_hz;
+        let mut good: Option<f64> = None;
+        let mut bad: Option<f64> = None;
+        for _ in 0..12 {
+            let t = self.trial(rate).await?;
+            let ok = t.ok;
+            trials.push(t);
+            if ok {
+                good = Some(rate);
+                rate *= 2.0;
+            } else {
+                bad = Some(rate);
+                break;
+            }
+        }
+        if let (Some(mut lo), Some(mut hi)) = (good, bad) {
+            for _ in 0..3 {
+                let mid = 0.5 * (lo + hi);
+                let t = self.trial(mid).await?;
+                if t.ok {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+                trials.push(t);
+            }
+        }
+        Ok(trials)
     }
 }
 
@@ -378,6 +392,23 @@ impl Status {
         }
     }
 
+    /// The status of the plants named `names` + index once it accounts for every one of
+    /// the `published` samples, or as it stands after 2 s: the last counters may be
+    /// updated just after the last estimate went out.
+    async fn settled(&self, names: &str, published: u64) -> anyhow::Result<DiagnoserStatus> {
+        let selector = format!("plants=none;plants_prefix={names}");
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+        loop {
+            let v = self.get(&selector).await?;
+            let c = &v.totals.counts;
+            let done = c.received == published && c.processed + c.rejected_total() == published;
+            if done || tokio::time::Instant::now() > deadline {
+                return Ok(v);
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
     async fn get(&self, parameters: &str) -> anyhow::Result<DiagnoserStatus> {
         Ok(self
             .client
@@ -386,6 +417,7 @@ impl Status {
     }
 }
 
+/// One trial: the status before, the load, the status once it accounts for the load.
 async fn run_trial(
     s: &zenoh::Session,
     status: &Status,
@@ -395,21 +427,7 @@ async fn run_trial(
 ) -> anyhow::Result<Trial> {
     let before = status.get("plants=none").await?;
     let load = run_load(s, config, opts).await?;
-    // The last counters may be updated just after the last estimate went out: read
-    // the status until it accounts for every published sample (or 2 s pass).
-    let selector = format!("plants=none;plants_prefix={}", opts.names);
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
-    let after = loop {
-        let v = status.get(&selector).await?;
-        let t = &v.totals;
-        let rejected: u64 = t.counts.rejected_total();
-        let done =
-            t.counts.received == load.published && t.counts.processed + rejected == load.published;
-        if done || tokio::time::Instant::now() > deadline {
-            break v;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    };
+    let after = status.settled(&opts.names, load.published).await?;
     let t = &after.totals;
     let rejected: u64 = t.counts.rejected_total();
     // CPU per sample: the process's CPU over the trial / all samples it processed in
@@ -438,13 +456,25 @@ async fn run_trial(
         accounted: t.counts.received == load.published
             && t.counts.processed + rejected == t.counts.received,
     };
-    let broke = if load.lost > 0 {
+    let broke = broke(&load, args.max_p99_ms);
+    Ok(Trial {
+        ok: broke.is_none(),
+        broke,
+        load,
+        diagnoser,
+    })
+}
+
+/// Why a trial did not keep up: a sample lost, p99 over `max_p99_ms`, or the generator
+/// more than 5 % behind its schedule.
+fn broke(load: &LoadReport, max_p99_ms: f64) -> Option<String> {
+    if load.lost > 0 {
         Some(format!("{} samples lost", load.lost))
-    } else if load.latency.p99_us > args.max_p99_ms * 1e3 {
+    } else if load.latency.p99_us > max_p99_ms * 1e3 {
         Some(format!(
             "p99 {:.2} ms > {} ms",
             load.latency.p99_us / 1e3,
-            args.max_p99_ms
+            max_p99_ms
         ))
     } else if (load.published as f64) < 0.95 * load.scheduled as f64 {
         Some(format!(
@@ -453,13 +483,7 @@ async fn run_trial(
         ))
     } else {
         None
-    };
-    Ok(Trial {
-        ok: broke.is_none(),
-        broke,
-        load,
-        diagnoser,
-    })
+    }
 }
 
 fn print_progress(args: &BenchArgs, t: &Trial) {

@@ -13,9 +13,12 @@ use clap::Args;
 use tokio_util::sync::CancellationToken;
 
 use markov_fdi::config::{Config, PAPER_TOML};
-use markov_fdi::message::{Alarm, Estimate, HealthState, Schema, Truth};
+use markov_fdi::estimator::model_file::FaultModel;
+use markov_fdi::message::{
+    Alarm, DiagnoserStatus, Estimate, HealthState, PlantCounters, PlantStatus, Schema, Truth,
+};
 use markov_fdi::report::{ReportOptions, Run};
-use markov_fdi::service::client::{Client, Event};
+use markov_fdi::service::client::{Client, Event, Watch};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session;
@@ -35,8 +38,8 @@ pub struct DemoArgs {
     /// A model file to load instead of training one.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Plant rate in samples per second.
-    #[arg(long, default_value_t = 400.0)]
+    /// Plant rate in samples per second; 0 = as fast as possible.
+    #[arg(long, default_value_t = 400.0, value_parser = super::args::non_negative_f64)]
     rate_hz: f64,
     /// Samples per fault segment.
     #[arg(long, default_value_t = 200)]
@@ -71,6 +74,50 @@ struct Seen {
     alarms: Vec<Alarm>,
 }
 
+/// The demo's fault plan along `direction`: δ = 0, 0.2, 0.35, 0 (stable magnitudes,
+/// eq. 27's shape), segments of `segment` samples but at least two windows long.
+fn plan(config: &Config, direction: &str, segment: u64) -> anyhow::Result<Vec<Segment>> {
+    let seg = segment.max(2 * config.ident().window_len() as u64);
+    let segments: Vec<Segment> = [0.0, 0.2, 0.35, 0.0]
+        .iter()
+        .enumerate()
+        .map(|(i, &delta)| Segment {
+            start: i as u64 * seg,
+            end: (i as u64 + 1) * seg,
+            delta,
+        })
+        .collect();
+    for s in &segments {
+        config.check_delta(direction, s.delta)?;
+    }
+    Ok(segments)
+}
+
+/// The segments with δ ≠ 0 as the plant's fault schedule.
+fn schedule(segments: &[Segment], direction: &str) -> Vec<ScheduledFault> {
+    segments
+        .iter()
+        .filter(|s| s.delta != 0.0)
+        .map(|s| ScheduledFault {
+            fault: direction.to_string(),
+            start: s.start,
+            end: Some(s.end),
+            delta: s.delta,
+        })
+        .collect()
+}
+
+/// `--model`, or a model trained on the config (a second or so for the paper's).
+fn model(args: &DemoArgs, config: &Config, direction: &str) -> anyhow::Result<FaultModel> {
+    match &args.model {
+        Some(p) => super::replay::load_model(p),
+        None => {
+            eprintln!("training the {direction} network and calibrating detection …");
+            train_model(config, |_, _| {}).context("training failed")
+        }
+    }
+}
+
 /// Run `demo`.
 pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     let config = match &args.config {
@@ -84,41 +131,11 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
         .direction
         .name
         .clone();
-    let seg = args.segment.max(2 * config.ident().window_len() as u64);
-    // δ = 0, 0.2, 0.35, 0 (stable magnitudes, eq. 27's shape).
-    let plan = [0.0, 0.2, 0.35, 0.0];
-    let segments: Vec<Segment> = plan
-        .iter()
-        .enumerate()
-        .map(|(i, &delta)| Segment {
-            start: i as u64 * seg,
-            end: (i as u64 + 1) * seg,
-            delta,
-        })
-        .collect();
-    for s in &segments {
-        config.check_delta(&direction, s.delta)?;
-    }
-    let schedule = segments
-        .iter()
-        .filter(|s| s.delta != 0.0)
-        .map(|s| ScheduledFault {
-            fault: direction.clone(),
-            start: s.start,
-            end: Some(s.end),
-            delta: s.delta,
-        })
-        .collect();
-    let config = config.with_schedule(schedule)?;
+    let segments = plan(&config, &direction, args.segment)?;
+    let config = config.with_schedule(schedule(&segments, &direction))?;
     let total = segments.last().map_or(0, |s| s.end);
     let t0 = Instant::now();
-    let model = match &args.model {
-        Some(p) => super::replay::load_model(p)?,
-        None => {
-            eprintln!("training the {direction} network and calibrating detection …");
-            train_model(&config, |_, _| {}).context("training failed")?
-        }
-    };
+    let model = model(args, &config, &direction)?;
     eprintln!(
         "model ready in {:.1} s; plant '{}' runs {total} samples at {} Hz: {}",
         t0.elapsed().as_secs_f64(),
@@ -130,107 +147,16 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     );
-    let prefix = args.zenoh.prefix.clone();
-    let name = config.name().to_string();
     let config = Arc::new(config);
     let model = Arc::new(model);
-    let t_window = config.ident().window_len() as u64;
-    let report = runtime()?.block_on(async {
-        let session = session::open(&args.zenoh.session_options()).await?;
-        let mut watch = Client::new(session.clone(), &prefix)?.watch(&name).await?;
-        let cancel = CancellationToken::new();
-        let diag_cancel = CancellationToken::new();
-        let diag = tokio::spawn(run_diagnoser(
-            session.clone(),
-            config.clone(),
-            model.clone(),
-            DiagnoserOptions {
-                prefix: prefix.clone(),
-                id: "demo".into(),
-                // The demo shows every sample's estimate: no shedding on a busy machine.
-                latency_budget: None,
-                ..DiagnoserOptions::default()
-            },
-            diag_cancel.clone(),
-        ));
-        let plant = tokio::spawn(run_plant(
-            session.clone(),
-            name.clone(),
-            (*config).clone(),
-            config.seed(),
-            PlantOptions {
-                prefix: prefix.clone(),
-                rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),
-                samples: Some(total),
-                wait_for_subscriber: true,
-                publish_truth: true,
-                history: markov_fdi::service::plant::default_history(&config),
-            },
-            cancel.clone(),
-        ));
-        let signal = cancel_on_signal(&cancel);
-        let mut seen = Seen::default();
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(50);
-        while (seen.rows.len() as u64) < total {
-            let event = tokio::select! {
-                _ = cancel.cancelled() => break,
-                _ = tokio::time::sleep_until(deadline) => {
-                    eprintln!("demo: stopped waiting after 50 s");
-                    break;
-                }
-                e = watch.next() => match e {
-                    Some(e) => e,
-                    None => break,
-                },
-            };
-            match event {
-                Event::Alarm { alarm, .. } => {
-                    seen.alarms.push(alarm.clone());
-                    if let Some(from) = alarm.from {
-                        eprintln!(
-                            "  k={:<5} {} -> {}  (direction {}, delta_model {})",
-                            alarm.k,
-                            from.as_str(),
-                            alarm.to.map_or("-", |s| s.as_str()),
-                            alarm.direction.as_deref().unwrap_or("-"),
-                            alarm.delta_model.map_or("-".into(), |x| format!("{x:.4}")),
-                        );
-                    }
-                }
-                Event::Estimates { estimates, .. } => {
-                    seen.estimates.extend(estimates.iter().cloned());
-                    for e in estimates {
-                        seen.rows.insert(
-                            e.k,
-                            Row {
-                                state: e.state,
-                                delta_model: e.delta_model,
-                                delta_ann: e.delta_ann,
-                            },
-                        );
-                    }
-                }
-                // (Not subscribed: the demo writes its schedule's truth itself.)
-                Event::Truth { .. } => {}
-                Event::Unreadable { key, reason } => {
-                    bail!("unreadable message on {key}: {reason}");
-                }
-            }
-        }
-        let plant_status = plant.await.context("plant task")??;
-        diag_cancel.cancel();
-        let diag_status = diag.await.context("diagnoser task")??;
-        signal.abort();
-        let _ = session.close().await;
-        anyhow::Ok((seen, plant_status, diag_status))
-    })?;
-    let (seen, plant_status, diag_status) = report;
-    print_table(&segments, &seen, t_window);
+    let (seen, plant_status, diag_status) =
+        runtime()?.block_on(run(args, config.clone(), model.clone(), total))?;
+    print_table(&segments, &seen, config.ident().window_len() as u64);
     // The final status lists every plant the diagnoser saw; an absent plant saw nothing.
-    let counters = diag_status
+    let counters: PlantCounters = diag_status
         .plants
         .as_ref()
-        .and_then(|p| p.get(&name))
+        .and_then(|p| p.get(config.name()))
         .cloned()
         .unwrap_or_default();
     println!(
@@ -267,12 +193,135 @@ pub fn demo(args: &DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The demo on zenoh: the diagnoser and the plant on one session, watched until every
+/// one of the `total` samples has its estimate (or SIGINT, or 50 s); returns what was
+/// seen and both final statuses.
+async fn run(
+    args: &DemoArgs,
+    config: Arc<Config>,
+    model: Arc<FaultModel>,
+    total: u64,
+) -> anyhow::Result<(Seen, PlantStatus, DiagnoserStatus)> {
+    let prefix = args.zenoh.prefix.clone();
+    let name = config.name().to_string();
+    let session = session::open(&args.zenoh.session_options()).await?;
+    let mut watch = Client::new(session.clone(), &prefix)?.watch(&name).await?;
+    let cancel = CancellationToken::new();
+    let diag_cancel = CancellationToken::new();
+    let diag = tokio::spawn(run_diagnoser(
+        session.clone(),
+        config.clone(),
+        model,
+        DiagnoserOptions {
+            prefix: prefix.clone(),
+            id: "demo".into(),
+            // The demo shows every sample's estimate: no shedding on a busy machine.
+            latency_budget: None,
+            ..DiagnoserOptions::default()
+        },
+        diag_cancel.clone(),
+    ));
+    let plant = tokio::spawn(run_plant(
+        session.clone(),
+        name,
+        (*config).clone(),
+        config.seed(),
+        PlantOptions {
+            prefix,
+            rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),
+            samples: Some(total),
+            wait_for_subscriber: true,
+            publish_truth: true,
+            history: markov_fdi::service::plant::default_history(&config),
+        },
+        cancel.clone(),
+    ));
+    let signal = cancel_on_signal(&cancel);
+    let mut seen = Seen::default();
+    seen.collect(&mut watch, &cancel, total).await?;
+    let plant_status = plant.await.context("plant task")??;
+    diag_cancel.cancel();
+    let diag_status = diag.await.context("diagnoser task")??;
+    signal.abort();
+    let _ = session.close().await;
+    Ok((seen, plant_status, diag_status))
+}
+
+impl Seen {
+    /// Take events until `total` samples have their estimate, `cancel` fires, the watch
+    /// ends or 50 s pass.
+    ///
+    /// # Errors
+    /// An unreadable message.
+    async fn collect(
+        &mut self,
+        watch: &mut Watch,
+        cancel: &CancellationToken,
+        total: u64,
+    ) -> anyhow::Result<()> {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(50);
+        while (self.rows.len() as u64) < total {
+            let event = tokio::select! {
+                _ = cancel.cancelled() => break,
+                _ = tokio::time::sleep_until(deadline) => {
+                    eprintln!("demo: stopped waiting after 50 s");
+                    break;
+                }
+                e = watch.next() => match e {
+                    Some(e) => e,
+                    None => break,
+                },
+            };
+            self.take(event)?;
+        }
+        Ok(())
+    }
+
+    /// Keep one event (an alarm is also printed).
+    fn take(&mut self, event: Event) -> anyhow::Result<()> {
+        match event {
+            Event::Alarm { alarm, .. } => {
+                if let Some(from) = alarm.from {
+                    eprintln!(
+                        "  k={:<5} {} -> {}  (direction {}, delta_model {})",
+                        alarm.k,
+                        from.as_str(),
+                        alarm.to.map_or("-", |s| s.as_str()),
+                        alarm.direction.as_deref().unwrap_or("-"),
+                        alarm.delta_model.map_or("-".into(), |x| format!("{x:.4}")),
+                    );
+                }
+                self.alarms.push(alarm);
+            }
+            Event::Estimates { estimates, .. } => {
+                for e in &estimates {
+                    self.rows.insert(
+                        e.k,
+                        Row {
+                            state: e.state,
+                            delta_model: e.delta_model,
+                            delta_ann: e.delta_ann,
+                        },
+                    );
+                }
+                self.estimates.extend(estimates);
+            }
+            // (Not subscribed: the demo writes its schedule's truth itself.)
+            Event::Truth { .. } => {}
+            Event::Unreadable { key, reason } => {
+                bail!("unreadable message on {key}: {reason}");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Write run.jsonl (the schedule as truth lines, the estimates, the alarms) and the
 /// report of it into `args.report`; returns the page.
 fn write_report(
     args: &DemoArgs,
     config: &Config,
-    model: &markov_fdi::estimator::model_file::FaultModel,
+    model: &FaultModel,
     segments: &[Segment],
     direction: &str,
     estimates: Vec<Estimate>,

@@ -114,3 +114,97 @@ fn read_data(
     };
     IoData::parse(&text, &opts).with_context(|| format!("in {}", path.display()))
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::Cli;
+    use markov_fdi::config::{Config, PAPER_TOML};
+    use markov_fdi::message::names::check_name;
+
+    /// What clap says when it refuses `argv` (after the program name).
+    fn refusal(argv: &[&str]) -> String {
+        let argv = std::iter::once("markov-fdi").chain(argv.iter().copied());
+        Cli::try_parse_from(argv).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_bad_name_is_refused_alike_wherever_it_is_given() {
+        for name in ["two words", "x@y", "a/b", ""] {
+            let rule = check_name(name).unwrap_err().to_string();
+            let given: [&[&str]; 5] = [
+                &["inject", "--plant", name],
+                &["watch", "--plant", name],
+                &["plant", "--config", "c.toml", "--name", name],
+                &[
+                    "diagnose", "--config", "c.toml", "--model", "m.json", "--id", name,
+                ],
+                &["bench", "--id", name],
+            ];
+            for argv in given {
+                let e = refusal(argv);
+                assert!(e.contains(&rule), "{argv:?}: want '{rule}' in: {e}");
+            }
+            let text = PAPER_TOML.replacen("name = \"paper\"", &format!("name = {name:?}"), 1);
+            let e = Config::from_toml(&text).unwrap_err().to_string();
+            assert!(e.contains(&rule), "config: want '{rule}' in: {e}");
+        }
+        let e = refusal(&["watch", "--prefix", "fdi//x"]);
+        assert!(e.contains("prefix chunk '' must be non-empty"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_number_is_refused_alike_wherever_it_is_given() {
+        let budget = |cmd: &[&str]| {
+            let mut argv = cmd.to_vec();
+            argv.push("--latency-budget-ms=-1");
+            let e = refusal(&argv);
+            e[e.find("-1: ").unwrap_or(0)..].to_string()
+        };
+        let diagnose = budget(&["diagnose", "--config", "c.toml", "--model", "m.json"]);
+        assert!(diagnose.starts_with("-1: give a number >= 0"), "{diagnose}");
+        assert_eq!(budget(&["bench"]), diagnose);
+        for argv in [
+            &["bench", "--plants", "0"][..],
+            &["bench", "--batch", "0"],
+            &["bench", "--duration-s", "0"],
+            &["bench", "--grace-s", "nan"],
+            &["bench", "--sweep", "100,0"],
+            &["plant", "--config", "c.toml", "--rate-hz=-1"],
+            &["plant", "--config", "c.toml", "--count", "0"],
+            &[
+                "diagnose",
+                "--config",
+                "c",
+                "--model",
+                "m",
+                "--max-plants",
+                "0",
+            ],
+            &[
+                "diagnose",
+                "--config",
+                "c",
+                "--model",
+                "m",
+                "--idle-timeout-s",
+                "inf",
+            ],
+            &[
+                "diagnose",
+                "--config",
+                "c",
+                "--model",
+                "m",
+                "--history-timeout-ms=-5",
+            ],
+            &["watch", "--every-s", "1e300"],
+            &["demo", "--rate-hz=-1"],
+            &["inject", "--plant", "p", "--mode", "bridge"],
+        ] {
+            let e = refusal(argv);
+            assert!(e.contains("invalid value"), "{argv:?}: {e}");
+        }
+    }
+}

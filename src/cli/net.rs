@@ -12,14 +12,15 @@ use anyhow::{Context, bail};
 use clap::Args;
 use tokio_util::sync::CancellationToken;
 
+use markov_fdi::config::Config;
 use markov_fdi::message::{DeltaValue, FaultCommand};
 use markov_fdi::service::client::{Client, QueryError};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
-use markov_fdi::service::keys::{check_name, check_prefix};
-use markov_fdi::service::plant::{PlantOptions, run_plants, run_recorded_plants};
+use markov_fdi::service::plant::{PlantOptions, default_history, run_plants, run_recorded_plants};
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
 
+use super::args;
 use super::zargs::ZenohArgs;
 
 /// The runtime of a networked command.
@@ -34,13 +35,13 @@ pub struct PlantArgs {
     #[arg(long)]
     config: PathBuf,
     /// Plant name (default: the config's [plant] name); with --count, names are NAME-00, NAME-01, …
-    #[arg(long)]
+    #[arg(long, value_parser = args::name)]
     name: Option<String>,
     /// Number of plants to run (each with its own seed: seed + index).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = args::at_least_one)]
     count: usize,
     /// Samples per second per plant; 0 = as fast as possible.
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, value_parser = args::non_negative_f64)]
     rate_hz: f64,
     /// Stop after this many samples per plant (default: run until SIGINT/SIGTERM).
     #[arg(long)]
@@ -80,39 +81,37 @@ pub struct PlantArgs {
     zenoh: ZenohArgs,
 }
 
+impl PlantArgs {
+    /// The plant names: `--name` or the config's, and with `--count` N > 1 the names
+    /// NAME-00 … (valid as NAME is: the suffix adds only `-` and digits).
+    fn names(&self, config: &Config) -> Vec<String> {
+        let base = self.name.as_deref().unwrap_or(config.name());
+        if self.count <= 1 {
+            vec![base.to_string()]
+        } else {
+            (0..self.count).map(|i| format!("{base}-{i:02}")).collect()
+        }
+    }
+
+    /// The plants' options (`--rate-hz 0`: as fast as possible).
+    fn options(&self, config: &Config) -> PlantOptions {
+        PlantOptions {
+            prefix: self.zenoh.prefix.clone(),
+            rate_hz: (self.rate_hz > 0.0).then_some(self.rate_hz),
+            samples: self.samples,
+            wait_for_subscriber: !self.no_wait,
+            publish_truth: !self.no_truth,
+            history: self.history.unwrap_or(default_history(config)),
+        }
+    }
+}
+
 /// Run `plant`.
 pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
     let config = super::load_config(&args.config)?;
-    check_prefix(&args.zenoh.prefix)?;
-    if !(args.rate_hz >= 0.0 && args.rate_hz.is_finite()) {
-        bail!(
-            "--rate-hz {}: give a rate >= 0 (0 = as fast as possible)",
-            args.rate_hz
-        );
-    }
-    let base = args
-        .name
-        .clone()
-        .unwrap_or_else(|| config.name().to_string());
-    let names: Vec<String> = if args.count <= 1 {
-        vec![base]
-    } else {
-        (0..args.count).map(|i| format!("{base}-{i:02}")).collect()
-    };
-    for n in &names {
-        check_name("plant", n)?;
-    }
+    let names = args.names(&config);
     let seed = args.seed.unwrap_or(config.seed());
-    let opts = PlantOptions {
-        prefix: args.zenoh.prefix.clone(),
-        rate_hz: (args.rate_hz > 0.0).then_some(args.rate_hz),
-        samples: args.samples,
-        wait_for_subscriber: !args.no_wait,
-        publish_truth: !args.no_truth,
-        history: args
-            .history
-            .unwrap_or(markov_fdi::service::plant::default_history(&config)),
-    };
+    let opts = args.options(&config);
     let data = match &args.data {
         Some(path) => {
             let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
@@ -169,6 +168,45 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
     })
 }
 
+/// The diagnoser's flags that `diagnose` and `bench` share (`bench` uses the last three
+/// only with --in-process, when it starts the diagnoser itself).
+#[derive(Debug, Args)]
+pub struct DiagnoserArgs {
+    /// Diagnoser id (its status and liveliness keys).
+    #[arg(long, default_value = "diagnoser", value_parser = args::name)]
+    pub id: String,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_parser = args::at_least_one)]
+    pub workers: Option<usize>,
+    /// Queue capacity per worker, in messages.
+    #[arg(long, default_value_t = 1024, value_parser = args::at_least_one)]
+    queue: usize,
+    /// Shed messages that waited longer than this in a worker queue (the plant's window
+    /// resets; 0 = no budget).
+    #[arg(long, default_value = "100", value_parser = args::millis)]
+    latency_budget_ms: Duration,
+}
+
+impl DiagnoserArgs {
+    /// The diagnoser's options under `prefix`, the library's defaults for the rest.
+    pub fn options(&self, prefix: &str) -> DiagnoserOptions {
+        let defaults = DiagnoserOptions::default();
+        DiagnoserOptions {
+            prefix: prefix.to_string(),
+            id: self.id.clone(),
+            queue_capacity: self.queue,
+            workers: self.workers.unwrap_or(defaults.workers),
+            latency_budget: unless_zero(self.latency_budget_ms),
+            ..defaults
+        }
+    }
+}
+
+/// `None` for a zero duration (the flags' "none" or "never").
+fn unless_zero(d: Duration) -> Option<Duration> {
+    (!d.is_zero()).then_some(d)
+}
+
 /// Arguments of `diagnose`.
 #[derive(Debug, Args)]
 pub struct DiagnoseArgs {
@@ -178,30 +216,19 @@ pub struct DiagnoseArgs {
     /// Model file from `markov-fdi train`.
     #[arg(long)]
     model: PathBuf,
-    /// Diagnoser id (status and liveliness keys).
-    #[arg(long, default_value = "diagnoser")]
-    id: String,
-    /// Worker threads (default: one per core).
-    #[arg(long)]
-    workers: Option<usize>,
-    /// Queue capacity per worker, in samples.
-    #[arg(long, default_value_t = 1024)]
-    queue: usize,
+    #[command(flatten)]
+    diagnoser: DiagnoserArgs,
     /// Most plants served at once; messages for new plants beyond it are refused
     /// (counted as refused_plants in the status).
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = args::at_least_one)]
     max_plants: usize,
-    /// Shed messages that waited longer than this in a worker queue (the plant's window
-    /// resets; 0 = no budget).
-    #[arg(long, default_value_t = 100.0)]
-    latency_budget_ms: f64,
     /// Evict a plant after this many seconds without a message (0 = never).
-    #[arg(long, default_value_t = 600.0)]
-    idle_timeout_s: f64,
+    #[arg(long, default_value = "600", value_parser = args::seconds)]
+    idle_timeout_s: Duration,
     /// How long to wait for a plant's history when its samples come mid-stream (a
     /// restart, a gap); 0 = no history queries (cold starts: T − 1 samples to a full window).
-    #[arg(long, default_value_t = 500.0)]
-    history_timeout_ms: f64,
+    #[arg(long, default_value = "500", value_parser = args::millis)]
+    history_timeout_ms: Duration,
     /// Count the latency budget from a message's arrival, not from its publication time
     /// stamp (for senders whose clocks are not synchronised with this machine's).
     #[arg(long)]
@@ -216,63 +243,25 @@ pub struct DiagnoseArgs {
     zenoh: ZenohArgs,
 }
 
-/// The diagnoser's options from the command line (`diagnose`, `bench --in-process`);
-/// `latency_budget_ms` 0 = no budget.
-pub fn diagnoser_options(
-    prefix: &str,
-    id: &str,
-    queue: usize,
-    workers: Option<usize>,
-    latency_budget_ms: f64,
-) -> anyhow::Result<DiagnoserOptions> {
-    if !(latency_budget_ms >= 0.0 && latency_budget_ms.is_finite()) {
-        bail!("--latency-budget-ms {latency_budget_ms}: give a time >= 0 (0 = no budget)");
+impl From<&DiagnoseArgs> for DiagnoserOptions {
+    /// The validated flags (each checked by its parser) as the diagnoser's options.
+    fn from(args: &DiagnoseArgs) -> Self {
+        DiagnoserOptions {
+            max_plants: args.max_plants,
+            age_from_publication: !args.age_from_arrival,
+            history_timeout: unless_zero(args.history_timeout_ms),
+            idle_timeout: unless_zero(args.idle_timeout_s),
+            http: args.http,
+            ..args.diagnoser.options(&args.zenoh.prefix)
+        }
     }
-    let defaults = DiagnoserOptions::default();
-    Ok(DiagnoserOptions {
-        prefix: prefix.to_string(),
-        id: id.to_string(),
-        queue_capacity: queue,
-        workers: workers.unwrap_or(defaults.workers),
-        latency_budget: (latency_budget_ms > 0.0)
-            .then(|| Duration::from_secs_f64(latency_budget_ms * 1e-3)),
-        ..defaults
-    })
 }
 
 /// Run `diagnose` until SIGINT/SIGTERM; prints the final counters (JSON) on stderr.
 pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
     let config = Arc::new(super::load_config(&args.config)?);
     let model = Arc::new(super::replay::load_model(&args.model)?);
-    if !(args.idle_timeout_s >= 0.0 && args.idle_timeout_s.is_finite()) || args.max_plants == 0 {
-        bail!(
-            "--idle-timeout-s {} must be finite and >= 0 (0 = never), --max-plants {} at least 1",
-            args.idle_timeout_s,
-            args.max_plants
-        );
-    }
-    if !(args.history_timeout_ms >= 0.0 && args.history_timeout_ms.is_finite()) {
-        bail!(
-            "--history-timeout-ms {}: give a time >= 0 (0 = no history queries)",
-            args.history_timeout_ms
-        );
-    }
-    let opts = DiagnoserOptions {
-        max_plants: args.max_plants,
-        age_from_publication: !args.age_from_arrival,
-        history_timeout: (args.history_timeout_ms > 0.0)
-            .then(|| Duration::from_secs_f64(args.history_timeout_ms * 1e-3)),
-        idle_timeout: (args.idle_timeout_s > 0.0)
-            .then(|| Duration::from_secs_f64(args.idle_timeout_s)),
-        http: args.http,
-        ..diagnoser_options(
-            &args.zenoh.prefix,
-            &args.id,
-            args.queue,
-            args.workers,
-            args.latency_budget_ms,
-        )?
-    };
+    let opts = DiagnoserOptions::from(args);
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let cancel = CancellationToken::new();
@@ -289,7 +278,7 @@ pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
 #[derive(Debug, Args)]
 pub struct InjectArgs {
     /// Plant name.
-    #[arg(long)]
+    #[arg(long, value_parser = args::name)]
     plant: String,
     /// Fault direction.
     #[arg(long)]
@@ -315,8 +304,6 @@ pub struct InjectArgs {
 
 /// Run `inject`: print the ack (exit 0) or the plant's reason (exit 1).
 pub fn inject(args: &InjectArgs) -> anyhow::Result<()> {
-    check_prefix(&args.zenoh.prefix)?;
-    check_name("plant", &args.plant)?;
     let command = FaultCommand {
         direction: args.direction.clone(),
         delta: args.delta.as_deref().map(DeltaValue::from_text),

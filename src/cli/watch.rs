@@ -2,7 +2,7 @@
 //! library's client ([`markov_fdi::service::client`]), printed a line per plant at most
 //! every `--every-s` and optionally recorded as JSON lines.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -13,7 +13,6 @@ use tokio_util::sync::CancellationToken;
 
 use markov_fdi::message::Estimate;
 use markov_fdi::service::client::{Client, Event};
-use markov_fdi::service::keys::{check_name, check_prefix};
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
 
@@ -24,7 +23,7 @@ use super::zargs::ZenohArgs;
 #[derive(Debug, Args)]
 pub struct WatchArgs {
     /// Plant to watch (default: all).
-    #[arg(long, default_value = "*")]
+    #[arg(long, default_value = "*", value_parser = plant_or_all)]
     plant: String,
     /// Also write every estimate and alarm as JSON lines to this file, and each change
     /// of a simulated plant's truth (the δ in force), for `markov-fdi report`.
@@ -37,46 +36,52 @@ pub struct WatchArgs {
     #[arg(long)]
     duration_ms: Option<u64>,
     /// Seconds between live lines per plant.
-    #[arg(long, default_value_t = 0.5)]
-    every_s: f64,
+    #[arg(long, default_value = "0.5", value_parser = super::args::seconds)]
+    every_s: Duration,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
 
+/// `*` (every plant) or a plant name.
+fn plant_or_all(s: &str) -> Result<String, String> {
+    if s == "*" {
+        Ok(s.to_string())
+    } else {
+        super::args::name(s)
+    }
+}
+
 /// Run `watch`.
 pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
-    check_prefix(&args.zenoh.prefix)?;
-    if args.plant != "*" {
-        check_name("plant", &args.plant)?;
-    }
-    let mut record = match &args.record {
+    let record = match &args.record {
         Some(p) => Some(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
         )),
         None => None,
     };
-    let every = Duration::from_secs_f64(args.every_s.max(0.0));
+    let mut watcher = Watcher {
+        record,
+        last_truth: HashMap::new(),
+        last_line: HashMap::new(),
+        every: args.every_s,
+        seen: 0,
+        count: args.count,
+    };
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let client = Client::new(session.clone(), &args.zenoh.prefix)?;
-        let mut watch = if record.is_some() {
+        let mut watch = if watcher.record.is_some() {
             client.watch_with_truth(&args.plant).await?
         } else {
             client.watch(&args.plant).await?
         };
-        // The last truth recorded per plant: a truth comes with every sample, a line is
-        // written when it changes (the report takes a truth as in force until the next).
-        let mut last_truth: HashMap<String, std::collections::BTreeMap<String, f64>> =
-            HashMap::new();
         let cancel = CancellationToken::new();
         cancel_on_signal(&cancel);
         let deadline = args
             .duration_ms
             .map(|ms| tokio::time::Instant::now() + Duration::from_millis(ms));
-        let mut last_line: HashMap<String, Instant> = HashMap::new();
-        let mut seen = 0u64;
         let mut stdout = std::io::stdout();
-        'events: loop {
+        loop {
             let sleep = async {
                 match deadline {
                     Some(d) => tokio::time::sleep_until(d).await,
@@ -91,69 +96,100 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
                     None => break,
                 },
             };
-            match event {
-                Event::Alarm { key, alarm, .. } => {
-                    let text = serde_json::to_string(&alarm)?;
-                    writeln!(stdout, "ALARM {key} {text}")?;
-                    if let Some(r) = record.as_mut() {
-                        writeln!(
-                            r,
-                            "{{\"key\":{},\"alarm\":{text}}}",
-                            serde_json::to_string(&key)?
-                        )?;
-                    }
-                }
-                Event::Truth { plant, key, truth } => {
-                    if let Some(r) = record.as_mut()
-                        && last_truth.get(&plant) != Some(&truth.deltas)
-                    {
-                        writeln!(
-                            r,
-                            "{{\"key\":{},\"truth\":{}}}",
-                            serde_json::to_string(&key)?,
-                            serde_json::to_string(&truth)?
-                        )?;
-                        last_truth.insert(plant, truth.deltas);
-                    }
-                }
-                Event::Unreadable { key, reason } => {
-                    tracing::warn!(%key, %reason, "unreadable message");
-                    eprintln!("watch: unreadable message on {key}: {reason}");
-                }
-                // A batch of samples is answered with an array of estimates: one
-                // recorded line and one count per estimate either way.
-                Event::Estimates {
-                    plant,
-                    key,
-                    estimates,
-                } => {
-                    for e in &estimates {
-                        seen += 1;
-                        if let Some(r) = record.as_mut() {
-                            writeln!(
-                                r,
-                                "{{\"key\":{},\"estimate\":{}}}",
-                                serde_json::to_string(&key)?,
-                                serde_json::to_string(e)?
-                            )?;
-                        }
-                        if last_line.get(&plant).is_none_or(|t| t.elapsed() >= every) {
-                            last_line.insert(plant.clone(), Instant::now());
-                            writeln!(stdout, "{}", live_line(&plant, e))?;
-                        }
-                        if args.count.is_some_and(|n| seen >= n) {
-                            break 'events;
-                        }
-                    }
-                }
+            if watcher.take(event, &mut stdout)? {
+                break;
             }
         }
-        if let Some(r) = record.as_mut() {
+        if let Some(r) = watcher.record.as_mut() {
             r.flush()?;
         }
         let _ = session.close().await;
         Ok(())
     })
+}
+
+/// What `watch` does with the events: live lines, and the record file.
+struct Watcher {
+    /// `--record`.
+    record: Option<std::io::BufWriter<std::fs::File>>,
+    /// The last truth recorded per plant: a truth comes with every sample, a line is
+    /// written when it changes (the report takes a truth as in force until the next).
+    last_truth: HashMap<String, BTreeMap<String, f64>>,
+    /// When each plant's last live line was printed.
+    last_line: HashMap<String, Instant>,
+    /// `--every-s`.
+    every: Duration,
+    /// Estimates seen.
+    seen: u64,
+    /// `--count`.
+    count: Option<u64>,
+}
+
+impl Watcher {
+    /// Print and record one event; `true` once `--count` estimates have been seen.
+    fn take(&mut self, event: Event, stdout: &mut impl Write) -> anyhow::Result<bool> {
+        match event {
+            Event::Alarm { key, alarm, .. } => {
+                let text = serde_json::to_string(&alarm)?;
+                writeln!(stdout, "ALARM {key} {text}")?;
+                if let Some(r) = self.record.as_mut() {
+                    writeln!(
+                        r,
+                        "{{\"key\":{},\"alarm\":{text}}}",
+                        serde_json::to_string(&key)?
+                    )?;
+                }
+            }
+            Event::Truth { plant, key, truth } => {
+                if let Some(r) = self.record.as_mut()
+                    && self.last_truth.get(&plant) != Some(&truth.deltas)
+                {
+                    writeln!(
+                        r,
+                        "{{\"key\":{},\"truth\":{}}}",
+                        serde_json::to_string(&key)?,
+                        serde_json::to_string(&truth)?
+                    )?;
+                    self.last_truth.insert(plant, truth.deltas);
+                }
+            }
+            Event::Unreadable { key, reason } => {
+                tracing::warn!(%key, %reason, "unreadable message");
+                eprintln!("watch: unreadable message on {key}: {reason}");
+            }
+            // A batch of samples is answered with an array of estimates: one
+            // recorded line and one count per estimate either way.
+            Event::Estimates {
+                plant,
+                key,
+                estimates,
+            } => {
+                for e in &estimates {
+                    self.seen += 1;
+                    if let Some(r) = self.record.as_mut() {
+                        writeln!(
+                            r,
+                            "{{\"key\":{},\"estimate\":{}}}",
+                            serde_json::to_string(&key)?,
+                            serde_json::to_string(e)?
+                        )?;
+                    }
+                    if self
+                        .last_line
+                        .get(&plant)
+                        .is_none_or(|t| t.elapsed() >= self.every)
+                    {
+                        self.last_line.insert(plant.clone(), Instant::now());
+                        writeln!(stdout, "{}", live_line(&plant, e))?;
+                    }
+                    if self.count.is_some_and(|n| self.seen >= n) {
+                        return Ok(true);
+                    }
+                }
+            }
+        }
+        Ok(false)
+    }
 }
 
 /// One live line of `watch`.
