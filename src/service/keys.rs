@@ -27,29 +27,25 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::ServiceError;
+use crate::message::names;
 
-/// Check a plant name, diagnoser id or prefix chunk: non-empty, no `/ * $ ? # @` or
-/// spaces (a leading `_` is allowed: see the module doc).
+/// Check a plant name, diagnoser id or prefix chunk by the one rule of
+/// [`crate::message::names`] (a leading `_` is allowed: see the module doc); the
+/// message starts with `what`.
 ///
 /// # Errors
 /// [`ServiceError::Name`].
 pub fn check_name(what: &str, name: &str) -> Result<(), ServiceError> {
-    if name.is_empty() || name.contains(['/', '*', '$', '?', '#', '@', ' ']) {
-        return Err(ServiceError::Name(format!(
-            "{what} '{name}' must be non-empty without / * $ ? # @ or spaces"
-        )));
-    }
-    Ok(())
+    names::check_name(name).map_err(|e| ServiceError::Name(format!("{what} {e}")))
 }
 
-/// Check a prefix: one or more chunks separated by `/`, each a valid name.
+/// Check a prefix: one or more chunks separated by `/`, each a valid name
+/// ([`crate::message::names::check_prefix`]).
 ///
 /// # Errors
 /// [`ServiceError::Name`].
 pub fn check_prefix(prefix: &str) -> Result<(), ServiceError> {
-    prefix
-        .split('/')
-        .try_for_each(|c| check_name("prefix chunk", c))
+    names::check_prefix(prefix).map_err(|e| ServiceError::Name(e.to_string()))
 }
 
 /// A key prefix, checked when made ([`check_prefix`]): one or more chunks, each a valid
