@@ -4,7 +4,7 @@
 //! caller's business.
 
 use crate::error::DataError;
-use crate::window::{SampleRows, Samples};
+use crate::window::{Rows, SampleRows, Samples};
 
 /// How to read a data file.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -65,13 +65,9 @@ pub fn parse_columns(spec: &str) -> Result<Vec<usize>, DataError> {
     Ok(out)
 }
 
-/// Input/output samples read from text: T rows of m inputs then l outputs.
-#[derive(Debug, Clone, PartialEq)]
-pub struct IoData {
-    n_inputs: usize,
-    n_outputs: usize,
-    values: Vec<f64>,
-}
+/// Input/output samples read from text: T rows of m inputs then l outputs (owned
+/// [`Rows`]; [`Samples`] is implemented there, once for owned and borrowed rows).
+pub type IoData = Rows<Vec<f64>>;
 
 impl IoData {
     /// Samples from row-major values (rows of m + l). Returns `None` if the length does not
@@ -221,6 +217,44 @@ impl IoData {
         self.rows(0, self.len())
     }
 
+    /// Per-channel means (inputs then outputs) over the first `len` samples; an empty
+    /// stretch (`len` = 0) has no mean and gives NaN. Panics when `len` > [`Samples::len`].
+    pub fn channel_means(&self, len: usize) -> Vec<f64> {
+        let mut mean = vec![0.0; self.n_inputs + self.n_outputs];
+        for t in 0..len {
+            for (acc, v) in mean.iter_mut().zip(self.sample(t)) {
+                *acc += v / len as f64;
+            }
+        }
+        mean
+    }
+
+    /// The data centred: each channel less its `mean` (the operating point; one per
+    /// channel, inputs then outputs, e.g. from [`IoData::channel_means`]). Panics when
+    /// `mean` does not hold m + l values (a programming error).
+    pub fn centred(&self, mean: &[f64]) -> IoData {
+        let w = self.n_inputs + self.n_outputs;
+        assert_eq!(mean.len(), w, "one mean per channel");
+        let values = self
+            .values
+            .chunks(w)
+            .flat_map(|row| row.iter().zip(mean).map(|(v, m)| v - m))
+            .collect();
+        // Same width and row count as `self`: the invariant of `Rows` holds.
+        Rows {
+            n_inputs: self.n_inputs,
+            n_outputs: self.n_outputs,
+            values,
+        }
+    }
+
+    /// The first `rows` samples (all of them when the data hold fewer).
+    pub fn first_rows(mut self, rows: usize) -> IoData {
+        let w = self.n_inputs + self.n_outputs;
+        self.values.truncate(rows.saturating_mul(w));
+        self
+    }
+
     /// Render as text: a `#` header naming the columns, then one row per sample.
     pub fn to_text(&self) -> String {
         use std::fmt::Write as _;
@@ -238,22 +272,6 @@ impl IoData {
             s.push('\n');
         }
         s
-    }
-}
-
-impl Samples for IoData {
-    fn n_inputs(&self) -> usize {
-        self.n_inputs
-    }
-    fn n_outputs(&self) -> usize {
-        self.n_outputs
-    }
-    fn len(&self) -> usize {
-        self.values.len() / (self.n_inputs + self.n_outputs)
-    }
-    fn sample(&self, t: usize) -> &[f64] {
-        let w = self.n_inputs + self.n_outputs;
-        &self.values[t * w..(t + 1) * w]
     }
 }
 
@@ -345,5 +363,16 @@ mod tests {
             ),
             Err(DataError::Columns(_))
         ));
+    }
+
+    #[test]
+    fn centred_data_have_zero_means() {
+        let data = IoData::from_values(1, 1, vec![1.0, 10.0, 3.0, 14.0]).unwrap();
+        let mean = data.channel_means(data.len());
+        assert_eq!(mean, [2.0, 12.0]);
+        let centred = data.centred(&mean);
+        assert_eq!(centred.values(), &[-1.0, -2.0, 1.0, 2.0]);
+        assert_eq!(centred.channel_means(2), [0.0, 0.0]);
+        assert_eq!(data.first_rows(1).values(), &[1.0, 10.0]);
     }
 }

@@ -1,8 +1,19 @@
 //! How well an identified model reproduces held-out data: simulation with a
-//! least-squares initial state, and the variance accounted for (VAF) per output.
+//! least-squares initial state, the variance accounted for (VAF) per output, and the
+//! held-out choice of the model order that `identify --holdout` and `commission` share.
+//!
+//! Held-out order choice: for each n tried, a model is identified on the first part of
+//! the record and simulated over the rest ([`held_out_orders`]); the mean VAF over the
+//! outputs scores it, and [`choose_order`] takes the smallest n within
+//! [`OrderRule::tolerance`] points of the best (optionally among stable models only).
+
+use std::ops::RangeInclusive;
 
 use nalgebra::{DMatrix, DVector};
 
+use crate::data::IoData;
+use crate::error::IdentError;
+use crate::ident::{IdentSettings, Identifier, Order};
 use crate::model::StateSpace;
 use crate::window::Samples;
 
@@ -64,6 +75,125 @@ pub fn vaf<S: Samples + ?Sized>(data: &S, start: usize, simulated: &[Vec<f64>]) 
         .collect()
 }
 
+/// One order tried by [`held_out_orders`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct OrderCandidate {
+    /// n.
+    pub n: usize,
+    /// Mean held-out VAF over outputs (percent), `None` where identification failed.
+    pub vaf_mean: Option<f64>,
+    /// Spectral radius of the model, `None` where identification failed.
+    pub spectral_radius: Option<f64>,
+    /// Why identification at this order failed (written as the error's text in JSON);
+    /// `None` when it did not.
+    #[serde(
+        serialize_with = "serialize_display",
+        skip_serializing_if = "Option::is_none"
+    )]
+    pub failed: Option<IdentError>,
+}
+
+fn serialize_display<S: serde::Serializer>(
+    e: &Option<IdentError>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    match e {
+        Some(e) => s.collect_str(e),
+        None => s.serialize_none(),
+    }
+}
+
+/// Every order in `orders`: the model [`Identifier`] finds with `settings_for(n)` (its
+/// order forced to n) on samples `0..ident_len` of `data`, scored by its mean VAF on
+/// samples `ident_len..` ([`simulate_fitted`], [`vaf`]). A failed order is kept, with
+/// its error.
+pub fn held_out_orders(
+    data: &IoData,
+    ident_len: usize,
+    orders: RangeInclusive<usize>,
+    settings_for: impl Fn(usize) -> IdentSettings,
+) -> Vec<OrderCandidate> {
+    let held_out = data.len() - ident_len;
+    orders
+        .map(|n| {
+            let mut settings = settings_for(n);
+            settings.order = Order::Fixed(n);
+            let fit = Identifier::new(settings)
+                .and_then(|mut id| Ok(id.identify(&data.rows(0, ident_len))?.model.clone()));
+            match fit {
+                Ok(model) => {
+                    let sim = simulate_fitted(&model, data, ident_len, held_out);
+                    let v = vaf(data, ident_len, &sim);
+                    OrderCandidate {
+                        n,
+                        vaf_mean: Some(v.iter().sum::<f64>() / v.len() as f64),
+                        spectral_radius: Some(model.spectral_radius()),
+                        failed: None,
+                    }
+                }
+                Err(e) => OrderCandidate {
+                    n,
+                    vaf_mean: None,
+                    spectral_radius: None,
+                    failed: Some(e),
+                },
+            }
+        })
+        .collect()
+}
+
+/// How [`choose_order`] picks among the candidates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrderRule {
+    /// Orders within this many VAF points of the best count as equally good; the
+    /// smallest of them wins (0: the best).
+    pub tolerance: f64,
+    /// Only models of spectral radius < 1 compete.
+    pub stable_only: bool,
+}
+
+impl OrderRule {
+    /// The best held-out fit, stable or not (`identify --order auto --holdout F`).
+    pub const BEST_FIT: Self = Self {
+        tolerance: 0.0,
+        stable_only: false,
+    };
+}
+
+/// What [`choose_order`] chose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrderChoice {
+    /// The chosen order.
+    pub n: usize,
+    /// The order of the best mean VAF among those competing.
+    pub best_n: usize,
+    /// That best mean VAF (percent).
+    pub best_vaf: f64,
+}
+
+/// The smallest order within `rule.tolerance` VAF points of the best among the
+/// candidates that compete (identified, and stable when `rule.stable_only`); `None` when
+/// none competes.
+pub fn choose_order(candidates: &[OrderCandidate], rule: OrderRule) -> Option<OrderChoice> {
+    let competing = || {
+        candidates
+            .iter()
+            .filter(move |c| !rule.stable_only || c.spectral_radius.is_some_and(|r| r < 1.0))
+            .filter_map(|c| c.vaf_mean.map(|v| (c.n, v)))
+    };
+    let (best_n, best_vaf) = competing().max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let n = competing()
+        .filter(|&(_, v)| v >= best_vaf - rule.tolerance)
+        .map(|(n, _)| n)
+        .min()
+        .unwrap_or(best_n);
+    Some(OrderChoice {
+        n,
+        best_n,
+        best_vaf,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -84,5 +214,38 @@ mod tests {
         let v = vaf(&rows, 10, &sim);
         // The true model and the LS initial state reproduce the data to rounding.
         assert!(v[0] > 100.0 - 1e-9, "{v:?}");
+    }
+
+    fn candidate(n: usize, vaf: Option<f64>, radius: f64) -> OrderCandidate {
+        OrderCandidate {
+            n,
+            vaf_mean: vaf,
+            spectral_radius: vaf.map(|_| radius),
+            failed: vaf
+                .is_none()
+                .then(|| IdentError::Settings("refused".into())),
+        }
+    }
+
+    #[test]
+    fn the_smallest_order_within_the_tolerance_of_the_best_wins() {
+        let c = [
+            candidate(1, Some(80.0), 0.5),
+            candidate(2, Some(99.2), 0.9),
+            candidate(3, None, 0.0),
+            candidate(4, Some(99.9), 1.2),
+            candidate(5, Some(99.5), 0.9),
+        ];
+        // The best fit, stable or not.
+        let best = choose_order(&c, OrderRule::BEST_FIT).unwrap();
+        assert_eq!((best.n, best.best_n), (4, 4));
+        // Among stable models the best is n = 5, and n = 2 is within 1 point of it.
+        let rule = OrderRule {
+            tolerance: 1.0,
+            stable_only: true,
+        };
+        let choice = choose_order(&c, rule).unwrap();
+        assert_eq!((choice.n, choice.best_n, choice.best_vaf), (2, 5, 99.5));
+        assert_eq!(choose_order(&c[2..3], rule), None);
     }
 }

@@ -1,5 +1,6 @@
 //! Sample storage the identification reads from: the [`Samples`] view, a per-plant
-//! sliding [`Window`] (ring buffer of the last T samples) and contiguous [`SampleRows`].
+//! sliding [`Window`] (ring buffer of the last T samples) and contiguous [`Rows`]
+//! ([`SampleRows`] borrowed, [`crate::data::IoData`] owned).
 
 use crate::error::IdentError;
 
@@ -19,15 +20,24 @@ pub trait Samples {
     fn sample(&self, t: usize) -> &[f64];
 }
 
-/// Borrowed contiguous rows of m + l values (e.g. a stretch of a data file).
-#[derive(Debug, Clone, Copy)]
-pub struct SampleRows<'a> {
-    n_inputs: usize,
-    n_outputs: usize,
-    values: &'a [f64],
+/// Contiguous row-major samples: rows of m inputs then l outputs, held in `V` — a borrowed
+/// slice for [`SampleRows`], an owned vector for [`crate::data::IoData`]. The one
+/// [`Samples`] implementation over row-major values, so a data file and a stretch of it
+/// read alike.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rows<V> {
+    /// m.
+    pub(crate) n_inputs: usize,
+    /// l.
+    pub(crate) n_outputs: usize,
+    /// Row-major values; invariant: m + l > 0 and the length a multiple of m + l.
+    pub(crate) values: V,
 }
 
-impl<'a> SampleRows<'a> {
+/// Borrowed contiguous rows of m + l values (e.g. a stretch of a data file).
+pub type SampleRows<'a> = Rows<&'a [f64]>;
+
+impl<'a> Rows<&'a [f64]> {
     /// View `values` (row-major, rows of m + l) as samples.
     /// Panics if the length is not a multiple of m + l (a programming error).
     pub fn new(n_inputs: usize, n_outputs: usize, values: &'a [f64]) -> Self {
@@ -40,7 +50,7 @@ impl<'a> SampleRows<'a> {
     }
 }
 
-impl Samples for SampleRows<'_> {
+impl<V: AsRef<[f64]>> Samples for Rows<V> {
     fn n_inputs(&self) -> usize {
         self.n_inputs
     }
@@ -48,11 +58,11 @@ impl Samples for SampleRows<'_> {
         self.n_outputs
     }
     fn len(&self) -> usize {
-        self.values.len() / (self.n_inputs + self.n_outputs)
+        self.values.as_ref().len() / (self.n_inputs + self.n_outputs)
     }
     fn sample(&self, t: usize) -> &[f64] {
         let w = self.n_inputs + self.n_outputs;
-        &self.values[t * w..(t + 1) * w]
+        &self.values.as_ref()[t * w..(t + 1) * w]
     }
 }
 

@@ -6,60 +6,51 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
 use serde_json::json;
 
-use markov_fdi::commission::{CommissionSettings, WindowChoice, commission};
-use markov_fdi::data::IoData;
+use markov_fdi::Order;
+use markov_fdi::commission::{CommissionSettings, Commissioning, WindowChoice, commission};
+use markov_fdi::config::Config;
 use markov_fdi::training::calibrate::{RECORD_SPANS, record_calibration_samples};
-use markov_fdi::window::Samples;
+
+use super::args::{at_least_one, interval, open_fraction, positive_f64};
+use super::data_args::{DataArgs, SizeArgs};
 
 /// Arguments of `commission`.
 #[derive(Debug, Args)]
+#[command(mut_arg("data", |a| a.help("Healthy data file: inputs, then outputs (or --columns)")))]
 pub struct CommissionArgs {
-    /// Healthy data file: inputs, then outputs (or --columns).
-    #[arg(long)]
-    data: PathBuf,
-    /// Number of inputs m.
-    #[arg(long)]
-    inputs: usize,
-    /// Number of outputs l.
-    #[arg(long)]
-    outputs: usize,
-    /// 0-based columns to use, inputs first then outputs, e.g. `1,2`.
-    #[arg(long)]
-    columns: Option<String>,
-    /// Data rows to skip at the start.
-    #[arg(long, default_value_t = 0)]
-    skip_rows: usize,
-    /// Use only the first this many data rows (after --skip-rows).
-    #[arg(long)]
-    rows: Option<usize>,
-    /// Model order n, or `auto` (the held-out fit chooses among 1..=--max-order).
+    #[command(flatten)]
+    data: DataArgs,
+    #[command(flatten)]
+    size: SizeArgs,
+    /// Model order n, or `auto` (the held-out fit chooses among 1..=--max-order;
+    /// `auto:MAX` among 1..=MAX).
     #[arg(long, default_value = "auto")]
-    order: String,
+    order: Order,
     /// Largest order tried by `--order auto`.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = at_least_one)]
     max_order: usize,
     /// Block rows i (default: 2n, at least n + 2).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one)]
     block_rows: Option<usize>,
     /// Fraction of the data held out to choose the order and measure fit and noise.
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = 0.3, value_parser = open_fraction)]
     holdout: f64,
     /// Range of every gain direction's delta: `LO,HI` (gain 1 + delta).
-    #[arg(long, default_value = "-0.5,0.5", allow_hyphen_values = true)]
-    delta_range: String,
+    #[arg(long, default_value = "-0.5,0.5", allow_hyphen_values = true, value_parser = interval)]
+    delta_range: (f64, f64),
     /// The gain change one window should resolve: picks the window length j.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = positive_f64)]
     target_delta: f64,
     /// Window columns j instead of the choice by --target-delta (one of the j the
     /// trade-off table lists).
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one)]
     window_columns: Option<usize>,
     /// Sample rate, for delays in seconds.
-    #[arg(long)]
+    #[arg(long, value_parser = positive_f64)]
     rate_hz: Option<f64>,
     /// Plant name in the config (topic keys).
     #[arg(long, default_value = "plant")]
@@ -69,69 +60,67 @@ pub struct CommissionArgs {
     out: PathBuf,
 }
 
-fn read(args: &CommissionArgs) -> anyhow::Result<IoData> {
-    let data = super::read_data(
-        &args.data,
-        (args.inputs, args.outputs),
-        args.columns.as_deref(),
-        args.skip_rows,
-    )?;
-    Ok(match args.rows {
-        Some(r) if r < data.len() => {
-            let w = args.inputs + args.outputs;
-            IoData::from_values(args.inputs, args.outputs, data.values()[..r * w].to_vec())
-                .context("--rows")?
-        }
-        _ => data,
-    })
+impl CommissionArgs {
+    /// The library's settings: every value was checked when clap parsed it.
+    fn settings(&self) -> CommissionSettings {
+        let mut s = CommissionSettings::new(self.size.inputs, self.size.outputs);
+        (s.order, s.max_order) = match self.order {
+            Order::Fixed(n) => (Some(n), self.max_order),
+            // `auto` (no maximum given: usize::MAX, Order's own convention) uses
+            // --max-order; `auto:MAX` its MAX.
+            Order::Auto { max: usize::MAX } => (None, self.max_order),
+            Order::Auto { max } => (None, max),
+        };
+        s.block_rows = self.block_rows;
+        s.holdout = self.holdout;
+        s.delta_range = self.delta_range;
+        s.target_delta = self.target_delta;
+        s.columns = self.window_columns;
+        s.rate_hz = self.rate_hz;
+        s.name = self.name.clone();
+        s
+    }
 }
 
-/// Run `commission`.
+/// Run `commission`: write the config, the report on stderr, the summary on stdout.
 pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
-    let data = read(args)?;
-    let mut s = CommissionSettings::new(args.inputs, args.outputs);
-    s.order = match args.order.as_str() {
-        "auto" => None,
-        n => Some(
-            n.parse()
-                .ok()
-                .filter(|&n: &usize| n > 0)
-                .with_context(|| format!("--order '{n}': give a positive integer or auto"))?,
-        ),
-    };
-    s.max_order = args.max_order;
-    s.block_rows = args.block_rows;
-    s.holdout = args.holdout;
-    let range: Vec<f64> = args
-        .delta_range
-        .split(',')
-        .map(|v| v.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("--delta-range '{}': give LO,HI", args.delta_range))?;
-    let [lo, hi] = range[..] else {
-        bail!("--delta-range '{}': give LO,HI", args.delta_range);
-    };
-    s.delta_range = (lo, hi);
-    if !(args.target_delta > 0.0 && args.target_delta.is_finite()) {
-        bail!("--target-delta {} must be positive", args.target_delta);
-    }
-    s.target_delta = args.target_delta;
-    s.columns = args.window_columns;
-    if let Some(r) = args.rate_hz
-        && !(r > 0.0 && r.is_finite())
-    {
-        bail!("--rate-hz {r} must be positive");
-    }
-    s.rate_hz = args.rate_hz;
-    s.name = args.name.clone();
-    let c = commission(&data, &s)
-        .with_context(|| format!("cannot commission from {}", args.data.display()))?;
+    let data = super::read_data(&args.data, (args.size.inputs, args.size.outputs))?;
+    let c = commission(&data, &args.settings())
+        .with_context(|| format!("cannot commission from {}", args.data.data.display()))?;
     let text = c.to_toml();
-    let config = markov_fdi::config::Config::from_toml(&text)
-        .context("the written config does not validate (a bug)")?;
+    let config =
+        Config::from_toml(&text).context("the written config does not validate (a bug)")?;
     std::fs::write(&args.out, &text)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     let mut err = std::io::stderr().lock();
+    report_fit(&mut err, &c)?;
+    report_windows(&mut err, &c, args.rate_hz)?;
+    report_faults(&mut err, &c)?;
+    report_cost(&mut err, &c, &config)?;
+    let calibration = Calibration::of(&c, &config);
+    writeln!(
+        err,
+        "thresholds: `markov-fdi train --config {} --calibration-data {}{}` calibrates the \
+         sequential rule on the record's own windows where it is long enough, else on the model \
+         simulated with this noise: here {} ({})",
+        args.out.display(),
+        args.data.data.display(),
+        args.data.rows.map_or(String::new(), |r| format!(
+            " --skip-rows {} --rows {r}",
+            args.data.skip_rows()
+        )),
+        calibration.source,
+        calibration.why
+    )?;
+    let summary = summary(&c, &config, &calibration, &args.out);
+    let mut out = std::io::stdout().lock();
+    serde_json::to_writer(&mut out, &summary)?;
+    writeln!(out)?;
+    Ok(())
+}
+
+/// The record, the orders tried (each failed one with its reason) and the nominal fit.
+fn report_fit(err: &mut impl Write, c: &Commissioning) -> std::io::Result<()> {
     writeln!(
         err,
         "{} samples: {} identify, {} validate; means removed: inputs {:?}, outputs {:?}",
@@ -142,11 +131,15 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         c.output_mean
     )?;
     for o in &c.orders {
+        let fit = match (&o.vaf_mean, &o.failed) {
+            (Some(v), _) => format!("{v:6.2} %"),
+            (None, Some(e)) => format!("failed ({e})"),
+            (None, None) => "failed".into(),
+        };
         writeln!(
             err,
-            "  order {}: held-out VAF {} spectral radius {}",
+            "  order {}: held-out VAF {fit} spectral radius {}",
             o.n,
-            o.vaf_mean.map_or("failed".into(), |v| format!("{v:6.2} %")),
             o.spectral_radius.map_or("-".into(), |r| format!("{r:.4}"))
         )?;
     }
@@ -157,16 +150,23 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         c.block_rows,
         c.vaf,
         c.noise_std
-    )?;
+    )
+}
+
+/// The window trade-off, and a warning when no window resolves the target.
+fn report_windows(
+    err: &mut impl Write,
+    c: &Commissioning,
+    rate_hz: Option<f64>,
+) -> std::io::Result<()> {
     writeln!(
         err,
         "window trade-off (delay T samples against the smallest gain change one window resolves):"
     )?;
     for w in &c.windows {
-        let secs = args
-            .rate_hz
-            .map(|r| format!(" = {:.2} s", w.window_samples as f64 / r))
-            .unwrap_or_default();
+        let secs = rate_hz.map_or(String::new(), |r| {
+            format!(" = {:.2} s", w.window_samples as f64 / r)
+        });
         writeln!(
             err,
             "  j = {:4}  T = {:4}{secs}  residue RMS {:.3e}  resolvable delta {:.3} ({}){}",
@@ -195,9 +195,16 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         writeln!(
             err,
             "warning: no window the record allows resolves a gain change of {}; {why}",
-            s.target_delta
+            c.settings.target_delta
         )?;
     }
+    Ok(())
+}
+
+/// The directions left out and those kept (what one window resolves along each and how
+/// well it tells it from its nearest other).
+fn report_faults(err: &mut impl Write, c: &Commissioning) -> std::io::Result<()> {
+    let (lo, hi) = c.settings.delta_range;
     for (name, r) in &c.dropped {
         writeln!(
             err,
@@ -208,97 +215,108 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
     let chosen = c.windows.iter().find(|w| w.columns == c.columns);
     for (f, iso) in c.faults.iter().zip(&c.isolation) {
         let d = c.proposed.iter().position(|n| *n == f.name);
-        let resolves = chosen
-            .zip(d)
-            .map(|(w, d)| format!("; one window resolves {:.3}", w.resolvable[d]))
-            .unwrap_or_default();
-        let told = iso
-            .as_ref()
-            .map(|i| {
-                if i.at.is_finite() {
-                    format!(" and tells it from {} at {:.3}", i.told_from, i.at)
-                } else {
-                    format!(
-                        " but never tells it from {} (they change h alike)",
-                        i.told_from
-                    )
-                }
-            })
-            .unwrap_or_default();
+        let resolves = chosen.zip(d).map_or(String::new(), |(w, d)| {
+            format!("; one window resolves {:.3}", w.resolvable[d])
+        });
+        let told = iso.as_ref().map_or(String::new(), |i| {
+            if i.at.is_finite() {
+                format!(" and tells it from {} at {:.3}", i.told_from, i.at)
+            } else {
+                format!(
+                    " but never tells it from {} (they change h alike)",
+                    i.told_from
+                )
+            }
+        });
         writeln!(
             err,
             "fault {}: {}, delta in [{lo}, {hi}]{resolves}{told}",
             f.name, f.meaning
         )?;
     }
-    // What the chosen window costs here: the service identifies one window per sample,
-    // and `train` identifies about this many windows (the SBT and isolation ones on the
-    // batch path, dearer; the simulated sequential calibration only where the record is
-    // too short for its own).
-    // What `train --calibration-data` will do with this record (the same test as
-    // calibrate_sequential_on_record's).
-    let big_t = config.ident().window_len();
-    let need = record_calibration_samples(big_t);
-    let simulated_sequential = c.samples < need;
-    if let Some(w) = chosen {
-        let (t, d) = (config.training(), config.detection());
-        let directions = config.faults().len();
-        let windows = directions * (t.points + t.heldout_points)
-            + d.calibration_windows * (big_t + 1)
-            + if simulated_sequential {
-                d.calibration_samples
-            } else {
-                0
-            }
-            + if directions > 1 {
-                d.isolation_trials * d.isolation_deltas.len() * directions
-            } else {
-                0
-            };
-        writeln!(
-            err,
-            "cost here: one window identifies in {:.3} ms (tracked), so the diagnoser spends that \
-             per sample per plant (at most {:.0} samples/s per core); `train` identifies about \
-             {windows} windows, {}",
-            w.seconds_per_window * 1e3,
-            1.0 / w.seconds_per_window,
-            match windows as f64 * w.seconds_per_window {
-                s if s < 120.0 => format!("about {s:.0} s"),
-                s => format!("about {:.0} min", s / 60.0),
-            }
-        )?;
-    }
-    let (calibration, why) = if !simulated_sequential {
-        (
-            "record",
-            format!(
-                "the record's {} samples give each half 2T + {RECORD_SPANS}T",
-                c.samples
-            ),
-        )
-    } else {
-        (
-            "simulated",
-            format!(
-                "the record's {} samples are fewer than the {need} its own windows need at T = {big_t} \
-                 (each half 2T + {RECORD_SPANS}T)",
-                c.samples
-            ),
-        )
+    Ok(())
+}
+
+/// What the chosen window costs here: the service identifies one window per sample, and
+/// `train` identifies about this many windows (the SBT and isolation ones on the batch
+/// path, dearer; the simulated sequential calibration only where the record is too short
+/// for its own).
+fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std::io::Result<()> {
+    let Some(w) = c.windows.iter().find(|w| w.columns == c.columns) else {
+        return Ok(());
     };
+    let big_t = config.ident().window_len();
+    let simulated_sequential = c.samples < record_calibration_samples(big_t);
+    let (t, d) = (config.training(), config.detection());
+    let directions = config.faults().len();
+    let windows = directions * (t.points + t.heldout_points)
+        + d.calibration_windows * (big_t + 1)
+        + if simulated_sequential {
+            d.calibration_samples
+        } else {
+            0
+        }
+        + if directions > 1 {
+            d.isolation_trials * d.isolation_deltas.len() * directions
+        } else {
+            0
+        };
     writeln!(
         err,
-        "thresholds: `markov-fdi train --config {} --calibration-data {}{}` calibrates the \
-         sequential rule on the record's own windows where it is long enough, else on the model \
-         simulated with this noise: here {calibration} ({why})",
-        args.out.display(),
-        args.data.display(),
-        args.rows
-            .map(|r| format!(" --skip-rows {} --rows {r}", args.skip_rows))
-            .unwrap_or_default()
-    )?;
-    let summary = json!({
-        "out": args.out,
+        "cost here: one window identifies in {:.3} ms (tracked), so the diagnoser spends that \
+         per sample per plant (at most {:.0} samples/s per core); `train` identifies about \
+         {windows} windows, {}",
+        w.seconds_per_window * 1e3,
+        1.0 / w.seconds_per_window,
+        match windows as f64 * w.seconds_per_window {
+            s if s < 120.0 => format!("about {s:.0} s"),
+            s => format!("about {:.0} min", s / 60.0),
+        }
+    )
+}
+
+/// What `train --calibration-data` will do with this record (the same test as
+/// calibrate_sequential_on_record's), and why.
+struct Calibration {
+    source: &'static str,
+    why: String,
+}
+
+impl Calibration {
+    fn of(c: &Commissioning, config: &Config) -> Self {
+        let big_t = config.ident().window_len();
+        let need = record_calibration_samples(big_t);
+        if c.samples >= need {
+            Self {
+                source: "record",
+                why: format!(
+                    "the record's {} samples give each half 2T + {RECORD_SPANS}T",
+                    c.samples
+                ),
+            }
+        } else {
+            Self {
+                source: "simulated",
+                why: format!(
+                    "the record's {} samples are fewer than the {need} its own windows need at T = {big_t} \
+                     (each half 2T + {RECORD_SPANS}T)",
+                    c.samples
+                ),
+            }
+        }
+    }
+}
+
+/// The one JSON line on stdout.
+fn summary(
+    c: &Commissioning,
+    config: &Config,
+    calibration: &Calibration,
+    out: &std::path::Path,
+) -> serde_json::Value {
+    let (calibration, why) = (calibration.source, &calibration.why);
+    json!({
+        "out": out,
         "samples": c.samples,
         "identification_samples": c.identification_samples,
         "n": c.model.n_states(),
@@ -322,9 +340,5 @@ pub fn run(args: &CommissionArgs) -> anyhow::Result<()> {
         "dropped_faults": c.dropped.iter().map(|(n, r)| json!({"name": n, "resolvable_delta": r})).collect::<Vec<_>>(),
         "calibration": calibration,
         "calibration_reason": why,
-    });
-    let mut out = std::io::stdout().lock();
-    serde_json::to_writer(&mut out, &summary)?;
-    writeln!(out)?;
-    Ok(())
+    })
 }

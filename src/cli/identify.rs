@@ -1,31 +1,30 @@
 //! `markov-fdi identify`: one model from a whole file, or one per sliding-window position.
 
 use std::io::Write;
-use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
 
 use markov_fdi::data::IoData;
-use markov_fdi::fit::{simulate_fitted, vaf};
+use markov_fdi::fit::{
+    OrderCandidate, OrderRule, choose_order, held_out_orders, simulate_fitted, vaf,
+};
 use markov_fdi::ident::{Fallback, IdentPath, IdentReport, OrderCriterion, Scaling};
 use markov_fdi::model::{Markov, MarkovScratch, matrix_to_rows};
 use markov_fdi::window::Samples;
 use markov_fdi::{IdentSettings, Identification, Identifier, Order, SlidingIdentifier};
 
+use super::args::open_fraction;
+use super::data_args::{DataArgs, SizeArgs};
+
 /// Arguments of `identify`.
 #[derive(Debug, Args)]
 pub struct IdentifyArgs {
-    /// Data file: whitespace- or comma-separated numbers, `#` comments, optional header.
-    #[arg(long)]
-    data: PathBuf,
-    /// Number of inputs m.
-    #[arg(long)]
-    inputs: usize,
-    /// Number of outputs l.
-    #[arg(long)]
-    outputs: usize,
+    #[command(flatten)]
+    data: DataArgs,
+    #[command(flatten)]
+    size: SizeArgs,
     /// Block rows i of the Hankel matrix (2(m+l)i rows).
     #[arg(long)]
     block_rows: usize,
@@ -36,12 +35,6 @@ pub struct IdentifyArgs {
     /// Number K of Markov parameters h_1..h_K to print (h_0 = D is printed too).
     #[arg(long, default_value_t = 5)]
     markov: usize,
-    /// 0-based columns to use, inputs first then outputs, e.g. `1,2` or `1-4`.
-    #[arg(long)]
-    columns: Option<String>,
-    /// Data rows to skip at the start.
-    #[arg(long, default_value_t = 0)]
-    skip_rows: usize,
     /// Identify at every window position (JSON lines) instead of once from all data.
     #[arg(long, requires = "window")]
     sliding: bool,
@@ -52,14 +45,14 @@ pub struct IdentifyArgs {
     #[arg(long, value_enum, default_value = "none")]
     scaling: ScalingArg,
     /// Relative rank tolerance for singular values.
-    #[arg(long, default_value_t = markov_fdi::ident::DEFAULT_RANK_TOLERANCE)]
+    #[arg(long, default_value_t = markov_fdi::ident::DEFAULT_RANK_TOLERANCE, value_parser = open_fraction)]
     rank_tolerance: f64,
     /// Subtract the mean of each channel (over the identification part) first.
     #[arg(long)]
     remove_mean: bool,
     /// Hold out this fraction of samples at the end, and report the simulation fit (VAF)
     /// of the model identified on the rest.
-    #[arg(long)]
+    #[arg(long, value_parser = open_fraction)]
     holdout: Option<f64>,
     /// With --sliding: how the windows are identified: tracked (the subspace followed
     /// from window to window, batch where it cannot be trusted) or batch (every window
@@ -158,12 +151,6 @@ struct OrderSelection {
 }
 
 #[derive(Debug, Serialize)]
-struct OrderCandidate {
-    n: usize,
-    vaf_mean: f64,
-}
-
-#[derive(Debug, Serialize)]
 struct Validation {
     identification_samples: usize,
     validation_samples: usize,
@@ -184,19 +171,10 @@ struct SlidingError {
     error: String,
 }
 
-fn read_data(args: &IdentifyArgs) -> anyhow::Result<IoData> {
-    super::read_data(
-        &args.data,
-        (args.inputs, args.outputs),
-        args.columns.as_deref(),
-        args.skip_rows,
-    )
-}
-
 fn settings(args: &IdentifyArgs, samples: usize) -> IdentSettings {
     let mut s = IdentSettings::for_samples(
-        args.inputs,
-        args.outputs,
+        args.size.inputs,
+        args.size.outputs,
         args.block_rows,
         samples,
         args.order,
@@ -209,50 +187,23 @@ fn settings(args: &IdentifyArgs, samples: usize) -> IdentSettings {
     s
 }
 
-/// Subtract per-channel means taken over the first `len` samples.
-fn remove_mean(data: &IoData, len: usize) -> IoData {
-    let w = data.n_inputs() + data.n_outputs();
-    let mut mean = vec![0.0; w];
-    for t in 0..len {
-        for (acc, v) in mean.iter_mut().zip(data.sample(t)) {
-            *acc += v / len as f64;
-        }
-    }
-    let values = data
-        .values()
-        .chunks(w)
-        .flat_map(|row| {
-            row.iter()
-                .zip(&mean)
-                .map(|(v, m)| v - m)
-                .collect::<Vec<_>>()
-        })
-        .collect();
-    IoData::from_values(data.n_inputs(), data.n_outputs(), values)
-        .expect("same width as the input data")
-}
-
 /// Run `identify`.
 pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
-    let raw = read_data(args)?;
+    let raw = super::read_data(&args.data, (args.size.inputs, args.size.outputs))?;
     let total = raw.len();
     let ident_len = match args.holdout {
         None => total,
-        Some(f) if (0.0..1.0).contains(&f) && f > 0.0 => {
-            total - (total as f64 * f).round() as usize
-        }
-        Some(f) => bail!("--holdout {f}: give a fraction in (0, 1)"),
+        Some(f) => total - (total as f64 * f).round() as usize,
     };
     let data = if args.remove_mean {
-        remove_mean(&raw, ident_len)
+        raw.centred(&raw.channel_means(ident_len))
     } else {
         raw
     };
     if args.sliding {
         return run_sliding(args, &data);
     }
-    let settings = settings(args, ident_len);
-    let need = 2 * args.inputs * args.block_rows + 2 * args.block_rows + 1;
+    let need = 2 * args.size.inputs * args.block_rows + 2 * args.block_rows + 1;
     if ident_len < need {
         bail!(
             "not enough samples: {ident_len} for identification, need at least {need} for {} block rows",
@@ -260,39 +211,10 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
         );
     }
     let held_out = |model: &markov_fdi::StateSpace| {
-        let len = total - ident_len;
-        let sim = simulate_fitted(model, &data, ident_len, len);
+        let sim = simulate_fitted(model, &data, ident_len, total - ident_len);
         vaf(&data, ident_len, &sim)
     };
-    // With --order auto and a hold-out part, the order is the one whose model fits the
-    // held-out data best (mean VAF over outputs); the candidates are reported.
-    let mut selection = None;
-    let mut settings = settings;
-    if let (Order::Auto { .. }, true) = (args.order, ident_len < total) {
-        let mut probe = settings.clone();
-        probe.order = Order::Fixed(1);
-        let mut candidates = Vec::new();
-        for n in 1..=settings.max_order().min(MAX_HOLDOUT_ORDER) {
-            probe.order = Order::Fixed(n);
-            let Ok(mut id) = Identifier::new(probe.clone()) else {
-                break;
-            };
-            if let Ok(result) = id.identify(&data.rows(0, ident_len)) {
-                let v = held_out(&result.model);
-                let mean = v.iter().sum::<f64>() / v.len() as f64;
-                candidates.push(OrderCandidate { n, vaf_mean: mean });
-            }
-        }
-        let best = candidates
-            .iter()
-            .max_by(|a, b| a.vaf_mean.total_cmp(&b.vaf_mean))
-            .context("no order could be identified from the identification part")?;
-        settings.order = Order::Fixed(best.n);
-        selection = Some(OrderSelection {
-            criterion: "held_out_fit",
-            candidates,
-        });
-    }
+    let (settings, selection) = choose(args, &data, ident_len)?;
     let mut identifier = Identifier::new(settings.clone())?;
     let result = identifier
         .identify(&data.rows(0, ident_len))
@@ -305,8 +227,8 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     });
     let out = IdentifyJson {
         samples: ident_len,
-        inputs: args.inputs,
-        outputs: args.outputs,
+        inputs: args.size.inputs,
+        outputs: args.size.outputs,
         block_rows: args.block_rows,
         columns: settings.columns,
         model: ModelJson::new(result, args.markov),
@@ -317,6 +239,31 @@ pub fn run(args: &IdentifyArgs) -> anyhow::Result<()> {
     serde_json::to_writer(&mut stdout, &out)?;
     writeln!(stdout)?;
     Ok(())
+}
+
+/// The settings of the identification on the first `ident_len` samples: with `--order
+/// auto` and a hold-out part, the order is the one whose model fits the held-out data
+/// best (mean VAF over outputs, [`OrderRule::BEST_FIT`]), and the candidates are
+/// reported.
+fn choose(
+    args: &IdentifyArgs,
+    data: &IoData,
+    ident_len: usize,
+) -> anyhow::Result<(IdentSettings, Option<OrderSelection>)> {
+    let mut settings = settings(args, ident_len);
+    if !matches!(args.order, Order::Auto { .. }) || ident_len == data.len() {
+        return Ok((settings, None));
+    }
+    let max = settings.max_order().min(MAX_HOLDOUT_ORDER);
+    let candidates = held_out_orders(data, ident_len, 1..=max, |_| settings.clone());
+    let best = choose_order(&candidates, OrderRule::BEST_FIT)
+        .context("no order could be identified from the identification part")?;
+    settings.order = Order::Fixed(best.n);
+    let selection = OrderSelection {
+        criterion: "held_out_fit",
+        candidates,
+    };
+    Ok((settings, Some(selection)))
 }
 
 #[derive(Debug, Serialize)]

@@ -5,6 +5,7 @@
 mod args;
 mod bench;
 mod commission;
+mod data_args;
 mod demo;
 mod identify;
 mod net;
@@ -95,22 +96,25 @@ fn load_config(path: &std::path::Path) -> anyhow::Result<Config> {
     Config::from_toml(&text).with_context(|| format!("invalid config {}", path.display()))
 }
 
-/// Read a data file of m inputs and l outputs: `columns` (e.g. `1,2` or `1-4`) picks
-/// them, inputs first, after `skip_rows` data rows.
+/// Read the data file of `args` as m inputs and l outputs: its `--columns` (inputs
+/// first), after `--skip-rows` data rows, the first `--rows` of them.
 fn read_data(
-    path: &std::path::Path,
+    args: &data_args::DataArgs,
     (n_inputs, n_outputs): (usize, usize),
-    columns: Option<&str>,
-    skip_rows: usize,
 ) -> anyhow::Result<markov_fdi::data::IoData> {
-    use markov_fdi::data::{DataOptions, IoData, parse_columns};
+    use markov_fdi::data::{DataOptions, IoData};
+    let path = &args.data;
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read data file {}", path.display()))?;
     let opts = DataOptions {
         n_inputs,
         n_outputs,
-        columns: columns.map(parse_columns).transpose()?,
-        skip_rows,
+        columns: args.columns.clone().map(|c| c.0),
+        skip_rows: args.skip_rows(),
     };
-    IoData::parse(&text, &opts).with_context(|| format!("in {}", path.display()))
+    let data = IoData::parse(&text, &opts).with_context(|| format!("in {}", path.display()))?;
+    Ok(match args.rows {
+        Some(rows) => data.first_rows(rows),
+        None => data,
+    })
 }

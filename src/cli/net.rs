@@ -20,6 +20,7 @@ use markov_fdi::service::plant::{PlantOptions, run_plants, run_recorded_plants};
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
 
+use super::data_args::DataArgs;
 use super::zargs::ZenohArgs;
 
 /// The runtime of a networked command.
@@ -29,6 +30,13 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 
 /// Arguments of `plant`.
 #[derive(Debug, Args)]
+#[command(mut_arg("data", |a| a.help(
+    "Publish this recorded file's rows (in the plant's units, operating point included) \
+     instead of simulating: inputs then outputs as the config's plant, or --columns. Fault \
+     commands and the config's schedule apply a sensor gain exactly and a B direction \
+     (actuator gain) through the config's model; A directions are refused (README, \
+     Monitoring your own plant)"
+)))]
 pub struct PlantArgs {
     /// markov-fdi configuration (TOML): model, faults, excitation, noise, schedule.
     #[arg(long)]
@@ -59,19 +67,9 @@ pub struct PlantArgs {
     /// 0 = none).
     #[arg(long)]
     history: Option<usize>,
-    /// Publish this recorded file's rows (in the plant's units, operating point
-    /// included) instead of simulating: inputs then outputs as the config's plant, or
-    /// --columns. Fault commands and the config's schedule apply a sensor gain exactly
-    /// and a B direction (actuator gain) through the config's model; A directions are
-    /// refused (README, Monitoring your own plant).
-    #[arg(long)]
-    data: Option<PathBuf>,
-    /// With --data: 0-based columns to use, inputs first then outputs, e.g. `1,2`.
-    #[arg(long, requires = "data")]
-    columns: Option<String>,
-    /// With --data: data rows to skip at the start.
-    #[arg(long, default_value_t = 0, requires = "data")]
-    skip_rows: usize,
+    // `--data FILE` (help below), with --columns, --skip-rows and --rows.
+    #[command(flatten)]
+    data: Option<DataArgs>,
     /// With --data: start again at the end of the record (k skips one index at each
     /// wrap, so a diagnoser resets its window there) instead of stopping.
     #[arg(long = "loop", requires = "data")]
@@ -114,14 +112,10 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
             .unwrap_or(markov_fdi::service::plant::default_history(&config)),
     };
     let data = match &args.data {
-        Some(path) => {
+        Some(file) => {
+            let path = &file.data;
             let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
-            let data = Arc::new(super::read_data(
-                path,
-                (m, l),
-                args.columns.as_deref(),
-                args.skip_rows,
-            )?);
+            let data = Arc::new(super::read_data(file, (m, l))?);
             // Built once here, so that a record that does not fit (or a schedule along
             // a direction a record cannot apply) is refused before zenoh starts.
             markov_fdi::recorded::RecordedPlant::new(&config, data.clone(), false)

@@ -11,8 +11,11 @@ use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::window::Samples;
 
+use super::data_args::DataArgs;
+
 /// Arguments of `replay`.
 #[derive(Debug, Args)]
+#[command(mut_arg("data", |a| a.help("Data file (inputs, then outputs, as the config's plant; or --columns)")))]
 pub struct ReplayArgs {
     /// Configuration file (TOML) the model was trained for.
     #[arg(long)]
@@ -20,15 +23,8 @@ pub struct ReplayArgs {
     /// Model file from `markov-fdi train`.
     #[arg(long)]
     model: PathBuf,
-    /// Data file (inputs, then outputs, as the config's plant).
-    #[arg(long)]
-    data: PathBuf,
-    /// 0-based columns to use, inputs first then outputs.
-    #[arg(long)]
-    columns: Option<String>,
-    /// Data rows to skip at the start.
-    #[arg(long, default_value_t = 0)]
-    skip_rows: usize,
+    #[command(flatten)]
+    data: DataArgs,
 }
 
 /// Read and check a model file against a config.
@@ -50,7 +46,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         )
     })?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
-    let data = super::read_data(&args.data, (m, l), args.columns.as_deref(), args.skip_rows)?;
+    let data = super::read_data(&args.data, (m, l))?;
     // The estimator takes the configured operating point off each sample.
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
     for t in 0..data.len() {

@@ -10,6 +10,8 @@ use markov_fdi::config::{Config, PAPER_TOML};
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::report::{Report, ReportOptions, Run, render};
 
+use super::args::{at_least_one, non_negative_f64};
+
 /// Arguments of `report`.
 #[derive(Debug, Args)]
 pub struct ReportArgs {
@@ -31,10 +33,10 @@ pub struct ReportArgs {
     #[arg(long)]
     plant: Option<String>,
     /// Points per curve at most (longer curves are thinned, keeping extremes).
-    #[arg(long, default_value_t = ReportOptions::default().max_points)]
+    #[arg(long, default_value_t = ReportOptions::default().max_points, value_parser = at_least_one)]
     max_points: usize,
     /// |δ̂ − δ| that counts as settled.
-    #[arg(long, default_value_t = ReportOptions::default().settle_tolerance)]
+    #[arg(long, default_value_t = ReportOptions::default().settle_tolerance, value_parser = non_negative_f64)]
     settle_tolerance: f64,
 }
 

@@ -10,6 +10,8 @@ use clap::Args;
 use markov_fdi::ident::IdentSettings;
 use markov_fdi::training::sbt::{Simulator, grid};
 
+use super::args::{finite_f64, open_fraction, positive_f64};
+
 /// Arguments of `sbt`.
 #[derive(Debug, Args)]
 pub struct SbtArgs {
@@ -20,20 +22,20 @@ pub struct SbtArgs {
     #[arg(long)]
     fault: Option<String>,
     /// First δ (default: the direction's range).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = finite_f64)]
     from: Option<f64>,
     /// Last δ.
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = finite_f64)]
     to: Option<f64>,
     /// Step of δ (default: [training] points over the range).
-    #[arg(long)]
+    #[arg(long, value_parser = positive_f64)]
     step: Option<f64>,
     /// Allow δ outside the stable interval (the paper's Table II goes to 4.5).
     #[arg(long)]
     allow_unstable: bool,
     /// Relative rank tolerance of the identification (default: the config's). Sweeps deep
     /// into instability need it lowered, e.g. 1e-16 for the paper's Table II up to 4.5.
-    #[arg(long)]
+    #[arg(long, value_parser = open_fraction)]
     rank_tolerance: Option<f64>,
     /// Print JSON lines instead of a table.
     #[arg(long)]
@@ -61,18 +63,17 @@ pub fn run(args: &SbtArgs) -> anyhow::Result<()> {
     };
     let lo = args.from.unwrap_or(spec.range.0);
     let hi = args.to.unwrap_or(spec.range.1);
-    if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-        bail!("--from {lo} --to {hi}: need finite values with from <= to");
+    if lo > hi {
+        bail!("--from {lo} --to {hi}: need from <= to");
     }
     let deltas = match args.step {
-        Some(step) if step > 0.0 => {
+        Some(step) => {
             let count = ((hi - lo) / step + 1e-9).floor() as usize + 1;
             // Round to the step's decimals so that 0.1 steps print as the paper's rows.
             (0..count)
                 .map(|i| ((lo + step * i as f64) * 1e9).round() / 1e9)
                 .collect()
         }
-        Some(step) => bail!("--step {step} must be positive"),
         None => grid(lo, hi, config.training().points),
     };
     let allow = args.allow_unstable || spec.allow_unstable;

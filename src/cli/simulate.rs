@@ -9,6 +9,8 @@ use clap::Args;
 
 use markov_fdi::data::IoData;
 
+use super::args::at_least_one;
+
 /// Arguments of `simulate`.
 #[derive(Debug, Args)]
 pub struct SimulateArgs {
@@ -16,7 +18,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     config: PathBuf,
     /// Number of samples to write.
-    #[arg(long)]
+    #[arg(long, value_parser = at_least_one)]
     samples: usize,
     /// Seed (overrides the config's).
     #[arg(long)]

@@ -8,14 +8,19 @@ use anyhow::Context;
 use clap::Args;
 use serde_json::json;
 
-use markov_fdi::data::IoData;
 use markov_fdi::training::train::train_model_with_record;
-use markov_fdi::window::Samples;
 
+use super::data_args::DataArgs;
 use super::progress::Progress;
 
 /// Arguments of `train`.
 #[derive(Debug, Args)]
+#[command(mut_arg("data", |a| a.long("calibration-data").value_name("CALIBRATION_DATA").help(
+    "Healthy record (the plant's units, as the config's plant: inputs then outputs, or \
+     --columns) whose own sliding windows calibrate the sequential rule where it is long \
+     enough (the simulated plant otherwise; the output says which and why). Give the \
+     commissioning part only (--skip-rows/--rows), not the data false alarms are counted on"
+)))]
 pub struct TrainArgs {
     /// Configuration file (TOML): plant, fault directions, [training], [detection].
     #[arg(long)]
@@ -26,22 +31,10 @@ pub struct TrainArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// Healthy record (the plant's units, as the config's plant: inputs then outputs, or
-    /// --columns) whose own sliding windows calibrate the sequential rule where it is
-    /// long enough (the simulated plant otherwise; the output says which and why). Give
-    /// the commissioning part only (--skip-rows/--rows), not the data false alarms are
-    /// counted on.
-    #[arg(long)]
-    calibration_data: Option<PathBuf>,
-    /// With --calibration-data: 0-based columns, inputs first then outputs.
-    #[arg(long, requires = "calibration_data")]
-    columns: Option<String>,
-    /// With --calibration-data: data rows to skip at the start.
-    #[arg(long, default_value_t = 0, requires = "calibration_data")]
-    skip_rows: usize,
-    /// With --calibration-data: use only the first this many rows (after --skip-rows).
-    #[arg(long, requires = "calibration_data")]
-    rows: Option<usize>,
+    // `--calibration-data FILE` (the `--data` of DataArgs, renamed above), with
+    // --columns, --skip-rows and --rows.
+    #[command(flatten)]
+    calibration: Option<DataArgs>,
 }
 
 /// Run `train`.
@@ -69,20 +62,12 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             f.range.1
         );
     }
-    let record = match &args.calibration_data {
-        Some(path) => {
-            let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
-            let data = super::read_data(path, (m, l), args.columns.as_deref(), args.skip_rows)?;
-            Some(match args.rows {
-                Some(r) if r < data.len() => {
-                    IoData::from_values(m, l, data.values()[..r * (m + l)].to_vec())
-                        .context("--rows")?
-                }
-                _ => data,
-            })
-        }
-        None => None,
-    };
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
+    let record = args
+        .calibration
+        .as_ref()
+        .map(|data| super::read_data(data, (m, l)))
+        .transpose()?;
     let mut bar = Progress::new(config.training().network.max_epochs, args.quiet);
     let mut current = String::new();
     let (model, from_record) = train_model_with_record(&config, record.as_ref(), |name, rec| {

@@ -51,6 +51,17 @@ pub enum TrainError {
         /// Its error.
         reason: IdentError,
     },
+    /// Every sweep window identified, but the grid holds fewer than the 3 the network
+    /// needs (`[training] points`).
+    #[error(
+        "fault {direction}: the sweep asked for only {asked} windows ([training] points); the network needs 3"
+    )]
+    TooFewPoints {
+        /// Direction.
+        direction: String,
+        /// Windows asked for (all identified).
+        asked: usize,
+    },
     /// The network could not be trained.
     #[error("fault {direction}: {source}")]
     Network {
@@ -82,17 +93,18 @@ pub fn train_direction(
         training.seed,
     );
     if sweep.patterns.len() < 3 {
-        let (delta, reason) = sweep
-            .skipped
-            .first()
-            .cloned()
-            .unwrap_or((f64::NAN, IdentError::Settings("no pattern".into())));
-        return Err(TrainError::TooFewPatterns {
-            direction: name,
-            got: sweep.patterns.len(),
-            asked: training.points,
-            delta,
-            reason,
+        return Err(match sweep.skipped.first().cloned() {
+            Some((delta, reason)) => TrainError::TooFewPatterns {
+                direction: name,
+                got: sweep.patterns.len(),
+                asked: training.points,
+                delta,
+                reason,
+            },
+            None => TrainError::TooFewPoints {
+                direction: name,
+                asked: training.points,
+            },
         });
     }
     let inputs: Vec<Vec<f64>> = sweep.patterns.iter().map(|p| p.features.clone()).collect();
