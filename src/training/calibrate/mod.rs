@@ -55,6 +55,7 @@ mod tests {
     use crate::data::IoData;
     use crate::estimator::sequential::{Detector, Step};
     use crate::ident::IdentPath;
+    use crate::window::Samples;
     use crate::ident::IdentSettings;
 
     #[test]

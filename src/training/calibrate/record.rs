@@ -5,6 +5,7 @@ use super::sequential::{StreamStats, from_streams, stream_stats};
 use crate::config::Config;
 use crate::data::IoData;
 use crate::error::IdentError;
+use crate::estimator::sequential::SequentialCalibration;
 use crate::window::Samples;
 
 /// Fewest window lengths T each half of a record must span, after its burn-in of 2T
