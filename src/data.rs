@@ -65,6 +65,66 @@ pub fn parse_columns(spec: &str) -> Result<Vec<usize>, DataError> {
     Ok(out)
 }
 
+/// The numbers of one data line into `row`; the first token that is not a number (its
+/// column and text) when there is one, for the caller to take as a header or refuse.
+///
+/// # Errors
+/// [`DataError::NonFinite`] for NaN or infinity.
+fn parse_row<'a>(
+    line: &'a str,
+    line_no: usize,
+    row: &mut Vec<f64>,
+) -> Result<Option<(usize, &'a str)>, DataError> {
+    row.clear();
+    let tokens = line
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|t| !t.is_empty());
+    for (col, tok) in tokens.enumerate() {
+        match tok.parse::<f64>() {
+            Ok(v) if v.is_finite() => row.push(v),
+            Ok(_) => {
+                return Err(DataError::NonFinite {
+                    line: line_no,
+                    column: col,
+                    token: tok.to_string(),
+                });
+            }
+            Err(_) => return Ok(Some((col, tok))),
+        }
+    }
+    Ok(None)
+}
+
+/// Whether rows of `want` numbers hold what `opts` selects (m + l = `width` columns).
+///
+/// # Errors
+/// [`DataError::Columns`] for a selected column past the row,
+/// [`DataError::TooFewColumns`] for rows narrower than m + l without a selection.
+fn check_width(opts: &DataOptions, want: usize, width: usize) -> Result<(), DataError> {
+    match &opts.columns {
+        // Compared, not incremented: a selected column may be usize::MAX.
+        Some(cols) => {
+            if let Some(&last) = cols.iter().max()
+                && last >= want
+            {
+                return Err(DataError::Columns(format!(
+                    "column {last} is out of range: the data have {want} columns (0-based indices)"
+                )));
+            }
+        }
+        None if want < width => {
+            return Err(DataError::TooFewColumns {
+                have: want,
+                need: width,
+                inputs: opts.n_inputs,
+                outputs: opts.n_outputs,
+            });
+        }
+        None => {}
+    }
+    Ok(())
+}
+
 /// Input/output samples read from text: T rows of m inputs then l outputs (owned
 /// [`Rows`]; [`Samples`] is implemented there, once for owned and borrowed rows).
 pub type IoData = Rows<Vec<f64>>;
@@ -114,29 +174,7 @@ impl IoData {
             if line.is_empty() {
                 continue;
             }
-            let tokens: Vec<&str> = line
-                .split(|c: char| c == ',' || c.is_whitespace())
-                .filter(|t| !t.is_empty())
-                .collect();
-            row.clear();
-            let mut bad = None;
-            for (col, tok) in tokens.iter().enumerate() {
-                match tok.parse::<f64>() {
-                    Ok(v) if v.is_finite() => row.push(v),
-                    Ok(_) => {
-                        return Err(DataError::NonFinite {
-                            line: line_no,
-                            column: col,
-                            token: tok.to_string(),
-                        });
-                    }
-                    Err(_) => {
-                        bad = Some((col, tok));
-                        break;
-                    }
-                }
-            }
-            if let Some((col, tok)) = bad {
+            if let Some((col, tok)) = parse_row(line, line_no, &mut row)? {
                 // The first non-comment line may be a header of column names.
                 if !seen_data {
                     seen_data = true;
@@ -157,27 +195,7 @@ impl IoData {
                     want,
                 });
             }
-            match &opts.columns {
-                // Compared, not incremented: a selected column may be usize::MAX.
-                Some(cols) => {
-                    if let Some(&last) = cols.iter().max()
-                        && last >= want
-                    {
-                        return Err(DataError::Columns(format!(
-                            "column {last} is out of range: the data have {want} columns (0-based indices)"
-                        )));
-                    }
-                }
-                None if want < width => {
-                    return Err(DataError::TooFewColumns {
-                        have: want,
-                        need: width,
-                        inputs: opts.n_inputs,
-                        outputs: opts.n_outputs,
-                    });
-                }
-                None => {}
-            }
+            check_width(opts, want, width)?;
             if skipped < opts.skip_rows {
                 skipped += 1;
                 continue;

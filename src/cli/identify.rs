@@ -282,7 +282,8 @@ struct TimingLine {
     errors: u64,
 }
 
-fn run_sliding(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<()> {
+/// The sliding identifier of `--sliding --window T`, checked against the data.
+fn sliding_identifier(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<SlidingIdentifier> {
     let window = args.window.context("--sliding needs --window T")?;
     let columns = (window + 1)
         .checked_sub(2 * args.block_rows)
@@ -299,13 +300,20 @@ fn run_sliding(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<()> {
         PathArg::Tracked => IdentPath::Tracked,
         PathArg::Batch => IdentPath::Batch,
     };
-    let mut identifier = SlidingIdentifier::new(settings)?;
+    let identifier = SlidingIdentifier::new(settings)?;
     if data.len() < window {
         bail!(
             "the data hold {} samples, fewer than --window {window}",
             data.len()
         );
     }
+    Ok(identifier)
+}
+
+/// `--sliding`: one JSON line per window position (with `--timing`, the Markov
+/// parameters only, and the time spent on stderr at the end).
+fn run_sliding(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<()> {
+    let mut identifier = sliding_identifier(args, data)?;
     let (m, l) = (data.n_inputs(), data.n_outputs());
     let mut markov = Markov::new(l, m, args.markov);
     let mut scratch = MarkovScratch::default();

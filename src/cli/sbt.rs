@@ -61,32 +61,7 @@ pub fn run(args: &SbtArgs) -> anyhow::Result<()> {
             .first()
             .context("the config has no [[fault]]")?,
     };
-    let lo = args.from.unwrap_or(spec.range.0);
-    let hi = args.to.unwrap_or(spec.range.1);
-    if lo > hi {
-        bail!("--from {lo} --to {hi}: need from <= to");
-    }
-    let deltas = match args.step {
-        Some(step) => {
-            let count = ((hi - lo) / step + 1e-9).floor() as usize + 1;
-            // Round to the step's decimals so that 0.1 steps print as the paper's rows.
-            (0..count)
-                .map(|i| ((lo + step * i as f64) * 1e9).round() / 1e9)
-                .collect()
-        }
-        None => grid(lo, hi, config.training().points),
-    };
-    let allow = args.allow_unstable || spec.allow_unstable;
-    if let Some(bad) = deltas.iter().find(|&&d| !spec.stable.contains(d))
-        && !allow
-    {
-        bail!(
-            "delta {bad} leaves the stable interval ({:.6}, {:.6}) of {}; pass --allow-unstable",
-            spec.stable.low,
-            spec.stable.high,
-            spec.direction.name
-        );
-    }
+    let deltas = deltas(args, spec, config.training().points)?;
     let mut sim = Simulator::from_config(&config)?;
     let sweep = sim.sweep(&spec.direction, &deltas, config.training().seed);
     let mut out = std::io::stdout().lock();
@@ -125,4 +100,40 @@ pub fn run(args: &SbtArgs) -> anyhow::Result<()> {
         eprintln!("delta {delta}: window not identified: {err}");
     }
     Ok(())
+}
+
+/// The δ of the sweep: --from..--to by --step (the direction's range and `[training]
+/// points` by default), each inside the stable interval unless --allow-unstable.
+fn deltas(
+    args: &SbtArgs,
+    spec: &markov_fdi::config::FaultSpec,
+    points: usize,
+) -> anyhow::Result<Vec<f64>> {
+    let lo = args.from.unwrap_or(spec.range.0);
+    let hi = args.to.unwrap_or(spec.range.1);
+    if lo > hi {
+        bail!("--from {lo} --to {hi}: need from <= to");
+    }
+    let deltas = match args.step {
+        Some(step) => {
+            let count = ((hi - lo) / step + 1e-9).floor() as usize + 1;
+            // Round to the step's decimals so that 0.1 steps print as the paper's rows.
+            (0..count)
+                .map(|i| ((lo + step * i as f64) * 1e9).round() / 1e9)
+                .collect()
+        }
+        None => grid(lo, hi, points),
+    };
+    let allow = args.allow_unstable || spec.allow_unstable;
+    if let Some(bad) = deltas.iter().find(|&&d| !spec.stable.contains(d))
+        && !allow
+    {
+        bail!(
+            "delta {bad} leaves the stable interval ({:.6}, {:.6}) of {}; pass --allow-unstable",
+            spec.stable.low,
+            spec.stable.high,
+            spec.direction.name
+        );
+    }
+    Ok(deltas)
 }

@@ -8,6 +8,8 @@ use anyhow::Context;
 use clap::Args;
 use serde_json::json;
 
+use markov_fdi::estimator::model_file::FaultModel;
+use markov_fdi::training::calibrate::RecordCalibration;
 use markov_fdi::training::train::train_model_with_record;
 
 use super::data_args::DataArgs;
@@ -40,28 +42,7 @@ pub struct TrainArgs {
 /// Run `train`.
 pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let config = super::load_config(&args.config)?;
-    let (plant_noise, sbt_noise) = (
-        config.noise().measurement_std,
-        config.training().measurement_std,
-    );
-    if plant_noise > 0.0 && sbt_noise == 0.0 {
-        // Measured on the paper plant at 0.003 (README, Pictures): settled network δ̂
-        // off by 0.2–0.5 with sd 1.1 noise-free, sd 0.004 trained on the noise.
-        eprintln!(
-            "warning: the plant's output noise is {plant_noise} but the network is trained on \
-             noise-free windows ([training] measurement_std = 0): on noisy windows its delta \
-             is unreliable; set [training] measurement_std = {plant_noise}"
-        );
-    }
-    for f in config.faults() {
-        eprintln!(
-            "fault {}: {} SBT windows over delta in [{:.6}, {:.6}]",
-            f.direction.name,
-            config.training().points,
-            f.range.0,
-            f.range.1
-        );
-    }
+    announce(&config);
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let record = args
         .calibration
@@ -82,41 +63,8 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     let text = model.to_json().context("cannot encode the model file")?;
     std::fs::write(&args.out, text)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
-    let directions: Vec<_> = model
-        .directions
-        .iter()
-        .map(|d| {
-            eprintln!(
-                "fault {}: {} patterns ({} skipped), {} epochs, stopped by {:?}; held-out max |error| {:.2e} over {} deltas",
-                d.name,
-                d.patterns,
-                d.skipped,
-                d.training.epochs,
-                d.training.stop,
-                d.heldout.max_abs_error,
-                d.heldout.points
-            );
-            json!({
-                "name": d.name,
-                "range": d.range,
-                "patterns": d.patterns,
-                "skipped": d.skipped,
-                "epochs": d.training.epochs,
-                "stop": d.training.stop,
-                "heldout": d.heldout,
-            })
-        })
-        .collect();
-    let (source, reason) = match &from_record {
-        Some(r) if r.calibration.is_some() => ("record", r.reason.clone()),
-        Some(r) => ("simulated", r.reason.clone()),
-        None => (
-            "simulated",
-            "no --calibration-data: healthy streams of the configured plant (its model, \
-             excitation and noise)"
-                .to_string(),
-        ),
-    };
+    let directions = directions(&model);
+    let (source, reason) = calibration_source(from_record.as_ref());
     let sequential = model.sequential.as_ref().map(|s| {
         json!({
             "threshold": s.threshold,
@@ -145,4 +93,74 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
     serde_json::to_writer(&mut out, &summary)?;
     writeln!(out)?;
     Ok(())
+}
+
+/// What is about to be trained, and a warning when the network would learn on noise-free
+/// windows of a noisy plant.
+fn announce(config: &markov_fdi::config::Config) {
+    let (plant_noise, sbt_noise) = (
+        config.noise().measurement_std,
+        config.training().measurement_std,
+    );
+    if plant_noise > 0.0 && sbt_noise == 0.0 {
+        // Measured on the paper plant at 0.003 (README, Pictures): settled network δ̂
+        // off by 0.2–0.5 with sd 1.1 noise-free, sd 0.004 trained on the noise.
+        eprintln!(
+            "warning: the plant's output noise is {plant_noise} but the network is trained on \
+             noise-free windows ([training] measurement_std = 0): on noisy windows its delta \
+             is unreliable; set [training] measurement_std = {plant_noise}"
+        );
+    }
+    for f in config.faults() {
+        eprintln!(
+            "fault {}: {} SBT windows over delta in [{:.6}, {:.6}]",
+            f.direction.name,
+            config.training().points,
+            f.range.0,
+            f.range.1
+        );
+    }
+}
+
+/// Per direction: one line on stderr, one JSON object for the summary.
+fn directions(model: &FaultModel) -> Vec<serde_json::Value> {
+    model
+        .directions
+        .iter()
+        .map(|d| {
+            eprintln!(
+                "fault {}: {} patterns ({} skipped), {} epochs, stopped by {:?}; held-out max |error| {:.2e} over {} deltas",
+                d.name,
+                d.patterns,
+                d.skipped,
+                d.training.epochs,
+                d.training.stop,
+                d.heldout.max_abs_error,
+                d.heldout.points
+            );
+            json!({
+                "name": d.name,
+                "range": d.range,
+                "patterns": d.patterns,
+                "skipped": d.skipped,
+                "epochs": d.training.epochs,
+                "stop": d.training.stop,
+                "heldout": d.heldout,
+            })
+        })
+        .collect()
+}
+
+/// Where the sequential calibration came from, and why.
+fn calibration_source(from_record: Option<&RecordCalibration>) -> (&'static str, String) {
+    match from_record {
+        Some(r) if r.calibration.is_some() => ("record", r.reason.clone()),
+        Some(r) => ("simulated", r.reason.clone()),
+        None => (
+            "simulated",
+            "no --calibration-data: healthy streams of the configured plant (its model, \
+             excitation and noise)"
+                .to_string(),
+        ),
+    }
 }

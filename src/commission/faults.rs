@@ -35,35 +35,41 @@ pub struct Isolability {
 /// direction for a SISO plant (the two are indistinguishable there).
 pub fn propose_faults(model: &StateSpace) -> Vec<ProposedFault> {
     let (n, m, l) = (model.n_states(), model.n_inputs(), model.n_outputs());
-    let actuator = |c: usize| ProposedFault {
-        name: format!("actuator_u{}", c + 1),
-        meaning: format!(
-            "gain of input {} (column {} of B) scaled by 1 + delta",
-            c + 1,
-            c + 1
-        ),
-        target: "b",
-        e: DMatrix::from_fn(n, m, |r, k| if k == c { model.b()[(r, k)] } else { 0.0 }),
-    };
-    let sensor = |o: usize| ProposedFault {
-        name: format!("sensor_y{}", o + 1),
-        meaning: format!(
-            "gain of output {} (row {} of C) scaled by 1 + delta",
-            o + 1,
-            o + 1
-        ),
-        target: "c",
-        e: DMatrix::from_fn(l, n, |r, k| if r == o { model.c()[(r, k)] } else { 0.0 }),
+    // Input c: B's column c; output o: C's row o (the rest zero).
+    let gain = |input: bool, i: usize| {
+        let (name, what, part, matrix, target) = if input {
+            ("actuator_u", "input", "column", "B", "b")
+        } else {
+            ("sensor_y", "output", "row", "C", "c")
+        };
+        let e = if input {
+            DMatrix::from_fn(n, m, |r, k| if k == i { model.b()[(r, k)] } else { 0.0 })
+        } else {
+            DMatrix::from_fn(l, n, |r, k| if r == i { model.c()[(r, k)] } else { 0.0 })
+        };
+        ProposedFault {
+            name: format!("{name}{}", i + 1),
+            meaning: format!(
+                "gain of {what} {} ({part} {} of {matrix}) scaled by 1 + delta",
+                i + 1,
+                i + 1
+            ),
+            target,
+            e,
+        }
     };
     if m == 1 && l == 1 {
-        let mut f = sensor(0);
+        let mut f = gain(false, 0);
         f.name = "gain".into();
         f.meaning = "loop gain scaled by 1 + delta: a sensor gain (row of C) or an actuator \
                      gain (column of B), indistinguishable in a SISO plant's h_k"
             .into();
         return vec![f];
     }
-    (0..m).map(actuator).chain((0..l).map(sensor)).collect()
+    (0..m)
+        .map(|c| gain(true, c))
+        .chain((0..l).map(|o| gain(false, o)))
+        .collect()
 }
 
 /// g_k = ∂h_k/∂δ, k = 1..K, of a gain direction: C A^(k−1) E for a B column, E A^(k−1) B

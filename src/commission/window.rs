@@ -233,6 +233,23 @@ fn inner(a: &[DMatrix<f64>], b: &[DMatrix<f64>]) -> f64 {
     a.iter().zip(b).map(|(a, b)| a.dot(b)).sum()
 }
 
+/// The directions some window resolves inside the δ range (|δ| ≤ `widest`); fills each
+/// window's [`WindowOption::resolvable_delta`]: the worst figure among the directions it
+/// resolves there (the most resolvable one's when none).
+fn monitorable(windows: &mut [WindowOption], widest: f64) -> Vec<usize> {
+    let p = windows.first().map_or(0, |w| w.resolvable.len());
+    let monitorable = (0..p)
+        .filter(|&d| windows.iter().any(|w| w.resolvable[d] <= widest))
+        .collect();
+    for w in windows.iter_mut() {
+        let inside = w.resolvable.iter().copied().filter(|&r| r <= widest);
+        w.resolvable_delta = inside
+            .reduce(f64::max)
+            .unwrap_or_else(|| w.resolvable.iter().copied().fold(f64::INFINITY, f64::min));
+    }
+    monitorable
+}
+
 /// Fills each window's [`WindowOption::resolvable_delta`] and picks one: the index in
 /// `windows` and why.
 ///
@@ -248,18 +265,7 @@ pub(super) fn choose(
     block_rows: usize,
 ) -> Result<(usize, WindowChoice), CommissionError> {
     let widest = s.delta_range.0.abs().max(s.delta_range.1);
-    let p = windows.first().map_or(0, |w| w.resolvable.len());
-    // Directions some window resolves inside the δ range; per window, the worst figure
-    // among the directions it resolves there (the most resolvable one's when none).
-    let monitorable: Vec<usize> = (0..p)
-        .filter(|&d| windows.iter().any(|w| w.resolvable[d] <= widest))
-        .collect();
-    for w in windows.iter_mut() {
-        let inside = w.resolvable.iter().copied().filter(|&r| r <= widest);
-        w.resolvable_delta = inside
-            .reduce(f64::max)
-            .unwrap_or_else(|| w.resolvable.iter().copied().fold(f64::INFINITY, f64::min));
-    }
+    let monitorable = monitorable(windows, widest);
     let windows = &*windows;
     let resolved = |w: &WindowOption| w.resolvable.iter().filter(|&&r| r <= widest).count();
     // Most directions inside the range, then the smallest worst figure.

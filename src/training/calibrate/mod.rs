@@ -55,8 +55,8 @@ mod tests {
     use crate::data::IoData;
     use crate::estimator::sequential::{Detector, Step};
     use crate::ident::IdentPath;
-    use crate::window::Samples;
     use crate::ident::IdentSettings;
+    use crate::window::Samples;
 
     #[test]
     fn quantile_by_nearest_rank() {
