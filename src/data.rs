@@ -4,7 +4,7 @@
 //! caller's business.
 
 use crate::error::DataError;
-use crate::window::{SampleRows, Samples};
+use crate::window::{Rows, SampleRows, Samples};
 
 /// How to read a data file.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -65,13 +65,69 @@ pub fn parse_columns(spec: &str) -> Result<Vec<usize>, DataError> {
     Ok(out)
 }
 
-/// Input/output samples read from text: T rows of m inputs then l outputs.
-#[derive(Debug, Clone, PartialEq)]
-pub struct IoData {
-    n_inputs: usize,
-    n_outputs: usize,
-    values: Vec<f64>,
+/// The numbers of one data line into `row`; the first token that is not a number (its
+/// column and text) when there is one, for the caller to take as a header or refuse.
+///
+/// # Errors
+/// [`DataError::NonFinite`] for NaN or infinity.
+fn parse_row<'a>(
+    line: &'a str,
+    line_no: usize,
+    row: &mut Vec<f64>,
+) -> Result<Option<(usize, &'a str)>, DataError> {
+    row.clear();
+    let tokens = line
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|t| !t.is_empty());
+    for (col, tok) in tokens.enumerate() {
+        match tok.parse::<f64>() {
+            Ok(v) if v.is_finite() => row.push(v),
+            Ok(_) => {
+                return Err(DataError::NonFinite {
+                    line: line_no,
+                    column: col,
+                    token: tok.to_string(),
+                });
+            }
+            Err(_) => return Ok(Some((col, tok))),
+        }
+    }
+    Ok(None)
 }
+
+/// Whether rows of `want` numbers hold what `opts` selects (m + l = `width` columns).
+///
+/// # Errors
+/// [`DataError::Columns`] for a selected column past the row,
+/// [`DataError::TooFewColumns`] for rows narrower than m + l without a selection.
+fn check_width(opts: &DataOptions, want: usize, width: usize) -> Result<(), DataError> {
+    match &opts.columns {
+        // Compared, not incremented: a selected column may be usize::MAX.
+        Some(cols) => {
+            if let Some(&last) = cols.iter().max()
+                && last >= want
+            {
+                return Err(DataError::Columns(format!(
+                    "column {last} is out of range: the data have {want} columns (0-based indices)"
+                )));
+            }
+        }
+        None if want < width => {
+            return Err(DataError::TooFewColumns {
+                have: want,
+                need: width,
+                inputs: opts.n_inputs,
+                outputs: opts.n_outputs,
+            });
+        }
+        None => {}
+    }
+    Ok(())
+}
+
+/// Input/output samples read from text: T rows of m inputs then l outputs (owned
+/// [`Rows`]; [`Samples`] is implemented there, once for owned and borrowed rows).
+pub type IoData = Rows<Vec<f64>>;
 
 impl IoData {
     /// Samples from row-major values (rows of m + l). Returns `None` if the length does not
@@ -118,29 +174,7 @@ impl IoData {
             if line.is_empty() {
                 continue;
             }
-            let tokens: Vec<&str> = line
-                .split(|c: char| c == ',' || c.is_whitespace())
-                .filter(|t| !t.is_empty())
-                .collect();
-            row.clear();
-            let mut bad = None;
-            for (col, tok) in tokens.iter().enumerate() {
-                match tok.parse::<f64>() {
-                    Ok(v) if v.is_finite() => row.push(v),
-                    Ok(_) => {
-                        return Err(DataError::NonFinite {
-                            line: line_no,
-                            column: col,
-                            token: tok.to_string(),
-                        });
-                    }
-                    Err(_) => {
-                        bad = Some((col, tok));
-                        break;
-                    }
-                }
-            }
-            if let Some((col, tok)) = bad {
+            if let Some((col, tok)) = parse_row(line, line_no, &mut row)? {
                 // The first non-comment line may be a header of column names.
                 if !seen_data {
                     seen_data = true;
@@ -161,27 +195,7 @@ impl IoData {
                     want,
                 });
             }
-            match &opts.columns {
-                // Compared, not incremented: a selected column may be usize::MAX.
-                Some(cols) => {
-                    if let Some(&last) = cols.iter().max()
-                        && last >= want
-                    {
-                        return Err(DataError::Columns(format!(
-                            "column {last} is out of range: the data have {want} columns (0-based indices)"
-                        )));
-                    }
-                }
-                None if want < width => {
-                    return Err(DataError::TooFewColumns {
-                        have: want,
-                        need: width,
-                        inputs: opts.n_inputs,
-                        outputs: opts.n_outputs,
-                    });
-                }
-                None => {}
-            }
+            check_width(opts, want, width)?;
             if skipped < opts.skip_rows {
                 skipped += 1;
                 continue;
@@ -221,6 +235,44 @@ impl IoData {
         self.rows(0, self.len())
     }
 
+    /// Per-channel means (inputs then outputs) over the first `len` samples; an empty
+    /// stretch (`len` = 0) has no mean and gives NaN. Panics when `len` > [`Samples::len`].
+    pub fn channel_means(&self, len: usize) -> Vec<f64> {
+        let mut mean = vec![0.0; self.n_inputs + self.n_outputs];
+        for t in 0..len {
+            for (acc, v) in mean.iter_mut().zip(self.sample(t)) {
+                *acc += v / len as f64;
+            }
+        }
+        mean
+    }
+
+    /// The data centred: each channel less its `mean` (the operating point; one per
+    /// channel, inputs then outputs, e.g. from [`IoData::channel_means`]). Panics when
+    /// `mean` does not hold m + l values (a programming error).
+    pub fn centred(&self, mean: &[f64]) -> IoData {
+        let w = self.n_inputs + self.n_outputs;
+        assert_eq!(mean.len(), w, "one mean per channel");
+        let values = self
+            .values
+            .chunks(w)
+            .flat_map(|row| row.iter().zip(mean).map(|(v, m)| v - m))
+            .collect();
+        // Same width and row count as `self`: the invariant of `Rows` holds.
+        Rows {
+            n_inputs: self.n_inputs,
+            n_outputs: self.n_outputs,
+            values,
+        }
+    }
+
+    /// The first `rows` samples (all of them when the data hold fewer).
+    pub fn first_rows(mut self, rows: usize) -> IoData {
+        let w = self.n_inputs + self.n_outputs;
+        self.values.truncate(rows.saturating_mul(w));
+        self
+    }
+
     /// Render as text: a `#` header naming the columns, then one row per sample.
     pub fn to_text(&self) -> String {
         use std::fmt::Write as _;
@@ -238,22 +290,6 @@ impl IoData {
             s.push('\n');
         }
         s
-    }
-}
-
-impl Samples for IoData {
-    fn n_inputs(&self) -> usize {
-        self.n_inputs
-    }
-    fn n_outputs(&self) -> usize {
-        self.n_outputs
-    }
-    fn len(&self) -> usize {
-        self.values.len() / (self.n_inputs + self.n_outputs)
-    }
-    fn sample(&self, t: usize) -> &[f64] {
-        let w = self.n_inputs + self.n_outputs;
-        &self.values[t * w..(t + 1) * w]
     }
 }
 
@@ -345,5 +381,16 @@ mod tests {
             ),
             Err(DataError::Columns(_))
         ));
+    }
+
+    #[test]
+    fn centred_data_have_zero_means() {
+        let data = IoData::from_values(1, 1, vec![1.0, 10.0, 3.0, 14.0]).unwrap();
+        let mean = data.channel_means(data.len());
+        assert_eq!(mean, [2.0, 12.0]);
+        let centred = data.centred(&mean);
+        assert_eq!(centred.values(), &[-1.0, -2.0, 1.0, 2.0]);
+        assert_eq!(centred.channel_means(2), [0.0, 0.0]);
+        assert_eq!(data.first_rows(1).values(), &[1.0, 10.0]);
     }
 }

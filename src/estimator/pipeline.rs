@@ -9,9 +9,7 @@ use crate::config::{ClearReference, Config};
 use crate::error::IdentError;
 use crate::estimator::detect::{Thresholds, residue_norm};
 use crate::estimator::features::features_into;
-use crate::estimator::fit::{FitError, MarkovFitter};
-// TEMPORARY until the offline room's branch is merged (it imports these from here).
-pub use crate::estimator::fit::{MARGIN_CAP, fit_markov_count, isolate};
+use crate::estimator::fit::{FitError, MarkovFitter, fit_markov_count, isolate};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
 use crate::estimator::sequential::{Detector, SequentialCalibration, Step};
 use crate::ident::SlidingIdentifier;
