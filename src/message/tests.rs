@@ -1,5 +1,5 @@
-//! Round trips of every message, the schema check, and the README's message tables
-//! against the types.
+//! Round trips of every message, the schema check, and the message tables of
+//! docs/messages.md (the wire specification the README links to) against the types.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -301,7 +301,7 @@ fn matrix_lists_read_back_entry_for_entry() {
     assert_eq!((m.len(), m.get(2, 0, 0)), (3, -0.5));
 }
 
-/// The field names of the README table under the heading "#### `Name`".
+/// The field names of the docs/messages.md table under the heading "#### `Name`".
 fn readme_fields(readme: &str, name: &str) -> Option<BTreeSet<String>> {
     let heading = format!("#### `{name}`");
     let start = readme.lines().position(|l| l.trim() == heading)?;
@@ -321,7 +321,8 @@ fn readme_fields(readme: &str, name: &str) -> Option<BTreeSet<String>> {
 
 #[test]
 fn the_readme_tables_match_the_types() {
-    let readme = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md"));
+    // The name stays from when the tables were in README.md; they are in docs/ now.
+    let readme = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/messages.md"));
     for (name, value) in examples() {
         let fields: BTreeSet<String> = value
             .as_object()
@@ -330,10 +331,10 @@ fn the_readme_tables_match_the_types() {
             .cloned()
             .collect();
         let documented = readme_fields(readme, name)
-            .unwrap_or_else(|| panic!("README has no table under #### `{name}`"));
+            .unwrap_or_else(|| panic!("docs/messages.md has no table under #### `{name}`"));
         assert_eq!(
             documented, fields,
-            "README table of {name} (left) against the type's fields (right)"
+            "docs/messages.md table of {name} (left) against the type's fields (right)"
         );
     }
 }
