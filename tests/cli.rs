@@ -3,25 +3,17 @@
 
 mod common;
 
-use common::{Proc, paper_toml, schedule};
+use common::{
+    PAPER, PATIENCE, bin, client_session, paper_toml, schedule, spawn, terminate, tmp, wait_alive,
+    wait_exit,
+};
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use markov_fdi::message::{Estimate, HealthState};
 use serde_json::Value;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
-}
-
-/// A fresh file path under the test target's temporary folder.
-fn tmp(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli");
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(format!("{}-{name}", std::process::id()))
-}
 
 /// `identify --data DATA --inputs 1 --outputs 1 --block-rows 4` followed by `rest`.
 fn identify_siso<'a>(data: &'a str, rest: &[&'a str]) -> Vec<&'a str> {
@@ -81,8 +73,6 @@ fn simulate(samples: usize, config: &str) -> PathBuf {
     );
     path
 }
-
-const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
 
 #[test]
 fn simulate_then_identify_round_trip() {
@@ -317,8 +307,7 @@ fn bad_config_gives_clear_errors() {
 
 #[test]
 fn daisy_files_identify_when_shared_data_is_present() {
-    let Some(shared) = common::shared_dir() else {
-        eprintln!("skipped: ../shared/data/daisy not present");
+    let Some(shared) = common::daisy_or_skip("the test reads dryer.dat and more in place") else {
         return;
     };
     let daisy = shared.join("data/daisy");
@@ -572,10 +561,7 @@ fn commission_and_train(
 /// `<tag>.json`: its path and [`commission_and_train`]'s four, or None (said) where
 /// ../shared is absent. Rows 501..1000 are the tests'.
 fn dryer_commissioned(tag: &str) -> Option<(String, String, String, Value, Value)> {
-    let Some(shared) = common::shared_dir() else {
-        eprintln!("skipped: ../shared/data/daisy not present (the test reads dryer.dat in place)");
-        return None;
-    };
+    let shared = common::daisy_or_skip("the test reads dryer.dat in place")?;
     let dryer = shared.join("data/daisy/dryer.dat");
     let dryer = dryer.to_str().unwrap();
     let (config, model, c, t) = commission_and_train(
@@ -708,43 +694,6 @@ fn commission_refuses_unusable_records_with_a_reason() {
 // ---------------------------------------------------------------------------------------
 // Recorded plants on zenoh (`plant --data`), loopback only.
 
-/// How long any wait on a process or a message may take before the test fails.
-const PATIENCE: std::time::Duration = std::time::Duration::from_secs(60);
-
-fn spawn(args: &[&str]) -> Proc {
-    Proc(
-        bin()
-            .args(args)
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("binary starts"),
-    )
-}
-
-/// The exit status and stderr of `p` (bounded by PATIENCE).
-fn wait_exit(p: &mut Proc) -> (bool, String) {
-    common::wait_exit(p, PATIENCE)
-}
-
-/// SIGTERM, then the exit status and stderr.
-fn terminate(p: Proc) -> (bool, String) {
-    common::terminate(p, PATIENCE)
-}
-
-fn session_options(
-    mode: &str,
-    connect: Option<&str>,
-    listen: Option<&str>,
-) -> markov_fdi::service::session::SessionOptions {
-    markov_fdi::service::session::SessionOptions {
-        mode: Some(mode.into()),
-        connect: connect.into_iter().map(String::from).collect(),
-        listen: listen.into_iter().map(String::from).collect(),
-        ..Default::default()
-    }
-}
-
 type Fifo = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
 /// A subscriber whose queue holds a whole record's messages (the test reads them after
@@ -863,13 +812,8 @@ async fn healthy_and_faulty_through_zenoh(
         "--latency-budget-ms",
         "0",
     ]);
-    let s = zenoh::open(common::giving_up_config(
-        &session_options("client", Some(&endpoint), None),
-        10_000,
-    ))
-    .await
-    .unwrap();
-    common::wait_alive(&s, "fdi/_diagnoser/diagnoser/alive", PATIENCE).await;
+    let s = client_session(&endpoint).await;
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
     let healthy = play(&s, &endpoint, (config, name), data).await;
     let fault_name = format!("{name}-fault");
     let fault = play(&s, &endpoint, (faulty.to_str().unwrap(), &fault_name), data).await;
@@ -993,26 +937,26 @@ async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
     let port = common::free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let s = zenoh::open(
-        markov_fdi::service::session::zenoh_config(&session_options("peer", None, Some(&endpoint)))
-            .unwrap(),
+        markov_fdi::service::session::zenoh_config(&markov_fdi::service::session::SessionOptions {
+            mode: Some("peer".into()),
+            listen: vec![endpoint.clone()],
+            ..Default::default()
+        })
+        .unwrap(),
     )
     .await
     .unwrap();
     let io = subscribe(&s, "fdi/rec/io").await;
     // A diagnoser of the paper plant on the same session: the wraps reset its window.
     let est = subscribe(&s, "fdi/rec/estimate").await;
-    let cancel = tokio_util::sync::CancellationToken::new();
-    let diag = tokio::spawn(markov_fdi::service::diagnoser::run_diagnoser(
-        s.clone(),
-        std::sync::Arc::new(markov_fdi::config::Config::paper()),
-        std::sync::Arc::new(common::paper_model().clone()),
+    let mut s = common::Service::on(
+        s,
         markov_fdi::service::diagnoser::DiagnoserOptions {
             latency_budget: None,
             ..Default::default()
         },
-        cancel.clone(),
-    ));
-    common::wait_alive(&s, "fdi/_diagnoser/diagnoser/alive", PATIENCE).await;
+    )
+    .await;
     let mut plant = spawn(&[
         "plant",
         "--config",
@@ -1029,7 +973,7 @@ async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
         "--connect",
         &endpoint,
     ]);
-    common::wait_alive(&s, "fdi/rec/alive/plant", PATIENCE).await;
+    wait_alive(&s, "fdi/rec/alive/plant").await;
     let client = markov_fdi::service::client::Client::new(s.clone(), "fdi").unwrap();
     let refused = client
         .inject_raw(
@@ -1082,8 +1026,7 @@ async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
             estimates.insert(e.k, e);
         }
     }
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
+    s.stop_diagnoser().await;
     // T = 23: a full window from k = 22 in the first pass; at each wrap (k = 41, 82) the
     // gap resets it, stated, and it is full again 22 samples later (k = 63).
     assert_eq!(estimates.len(), 100, "one estimate per sample");
@@ -1100,15 +1043,12 @@ async fn a_recorded_plant_loops_with_a_gap_in_k_and_refuses_an_a_direction() {
     assert!(estimates[&62].state.is_none() && estimates[&63].state.is_some());
     // The third pass (k = 82..=101) holds 20 < T samples: its window never fills.
     assert!(estimates.range(82..).all(|(_, e)| e.state.is_none()));
-    let _ = s.close().await;
+    let _ = s.s.close().await;
 }
 
 #[test]
 fn mimo_records_are_commissioned_with_the_directions_they_resolve_or_refused() {
-    let Some(shared) = common::shared_dir() else {
-        eprintln!(
-            "skipped: ../shared/data/daisy not present (the test reads the records in place)"
-        );
+    let Some(shared) = common::daisy_or_skip("the test reads the records in place") else {
         return;
     };
     let daisy = shared.join("data/daisy");
@@ -1190,10 +1130,7 @@ fn mimo_records_are_commissioned_with_the_directions_they_resolve_or_refused() {
 /// calibration on the same rows (files `<tag>.toml`, `<tag>.json`): its path and
 /// [`commission_and_train`]'s four, or None (said) where ../shared is absent.
 fn cstr_commissioned(tag: &str) -> Option<(String, String, String, Value, Value)> {
-    let Some(shared) = common::shared_dir() else {
-        eprintln!("skipped: ../shared/data/daisy not present (the test reads cstr.dat in place)");
-        return None;
-    };
+    let shared = common::daisy_or_skip("the test reads cstr.dat in place")?;
     let cstr = shared.join("data/daisy/cstr.dat");
     let cstr = cstr.to_str().unwrap();
     let rows = ["--columns", "1,2,3", "--rows", "3750"];

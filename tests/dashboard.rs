@@ -10,67 +10,43 @@
 
 mod common;
 
-use common::{Proc, free_port, paper_model, paper_toml, schedule};
+use common::{
+    PATIENCE, Plant, Proc, Service, free_port, paper_toml, plant_opts, schedule, spawn_diagnose,
+};
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use markov_fdi::config::Config;
 use markov_fdi::message::{DiagnoserStatus, Estimate, HealthState, PlantStatus};
 use markov_fdi::service::client::{Client, parse_estimates};
-use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
-use markov_fdi::service::plant::{PlantOptions, run_plant};
-use markov_fdi::service::session::{self, SessionOptions};
+use markov_fdi::service::diagnoser::DiagnoserOptions;
+use markov_fdi::service::plant::PlantOptions;
 use serde_json::{Value, json};
-use tokio_util::sync::CancellationToken;
 
-/// Upper bound of every wait in these tests.
-const PATIENCE: Duration = Duration::from_secs(60);
-
-type Diagnoser =
-    tokio::task::JoinHandle<Result<DiagnoserStatus, markov_fdi::service::ServiceError>>;
-
-/// One in-process peer session (no listener): plant, diagnoser and test share it.
-async fn local_session() -> zenoh::Session {
-    let mut c = session::zenoh_config(&SessionOptions::default()).unwrap();
-    c.insert_json5("listen/endpoints", "[]").unwrap();
-    zenoh::open(c).await.unwrap()
-}
-
-/// A diagnoser of the paper plant serving HTTP on 127.0.0.1:`port`, once its liveliness
-/// token is up and its HTTP port answers.
-async fn start_diagnoser(s: &zenoh::Session, port: u16) -> (CancellationToken, Diagnoser) {
-    let cancel = CancellationToken::new();
-    let opts = DiagnoserOptions {
+/// The service fixture with its diagnoser serving HTTP on 127.0.0.1:`port`, once its
+/// liveliness token is up and its HTTP port answers.
+async fn start_diagnoser(port: u16) -> Service {
+    let s = Service::start(DiagnoserOptions {
         workers: 2,
         http: Some(SocketAddr::from(([127, 0, 0, 1], port))),
         ..DiagnoserOptions::default()
-    };
-    let diag = tokio::spawn(run_diagnoser(
-        s.clone(),
-        Arc::new(Config::paper()),
-        Arc::new(paper_model().clone()),
-        opts,
-        cancel.clone(),
-    ));
-    common::wait_alive(s, "fdi/_diagnoser/diagnoser/alive", PATIENCE).await;
+    })
+    .await;
     // Bound before the liveliness token: the port answers now.
     TcpStream::connect(("127.0.0.1", port)).expect("the dashboard listens");
-    (cancel, diag)
+    s
 }
 
-fn plant_opts(rate_hz: Option<f64>, samples: Option<u64>) -> PlantOptions {
+/// The tests' plant options without truth and history (the board shows neither).
+fn board_plant(samples: Option<u64>, rate_hz: f64) -> PlantOptions {
     PlantOptions {
-        prefix: "fdi".into(),
-        rate_hz,
-        samples,
-        wait_for_subscriber: true,
         publish_truth: false,
         history: 0,
+        ..plant_opts(samples, rate_hz)
     }
 }
 
@@ -170,20 +146,18 @@ fn scrape(port: u16) -> (Reply, prometheus_parse::Scrape) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_agree_with_the_status() {
-    let s = local_session().await;
     let port = free_port();
-    let (cancel, diag) = start_diagnoser(&s, port).await;
+    let s = start_diagnoser(port).await;
     // A plant that turns faulty, and a sender of three malformed messages.
     let est = s.declare_subscriber("fdi/m1/estimate").await.unwrap();
     let samples = 400u64;
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "m1".into(),
+    let plant = Plant::spawn(
+        &s,
+        "m1",
         faulty_config(150, 0.3),
         7,
-        plant_opts(Some(2000.0), Some(samples)),
-        CancellationToken::new(),
-    ));
+        board_plant(Some(samples), 2000.0),
+    );
     for _ in 0..3 {
         s.put("fdi/junk/io", "not json").await.unwrap();
     }
@@ -198,7 +172,7 @@ async fn metrics_agree_with_the_status() {
     }
     drop(est);
     let last = last.unwrap();
-    let published: PlantStatus = plant.await.unwrap().unwrap();
+    let published: PlantStatus = plant.finished().await;
     assert_eq!(published.published, samples);
     assert_eq!(last.state, Some(HealthState::Faulty), "{last:?}");
     // Quiet now: wait until every sample is accounted for.
@@ -396,9 +370,7 @@ async fn metrics_agree_with_the_status() {
         value(&m, "fdi_unroutable_messages_total", &[]),
         Some(st.unroutable as f64)
     );
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -406,9 +378,8 @@ async fn metrics_agree_with_the_status() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_are_answered_and_the_server_stops_with_the_diagnoser() {
-    let s = local_session().await;
     let port = free_port();
-    let (cancel, diag) = start_diagnoser(&s, port).await;
+    let mut s = start_diagnoser(port).await;
     let page = tokio::task::spawn_blocking(move || {
         let page = get(port, "/");
         assert_eq!(page.status, 200);
@@ -486,12 +457,9 @@ async fn bad_requests_are_answered_and_the_server_stops_with_the_diagnoser() {
     let mut first = [0u8; 64];
     let n = stream.read(&mut first).unwrap();
     assert!(String::from_utf8_lossy(&first[..n]).starts_with("HTTP/1.1 200"));
-    cancel.cancel();
-    tokio::time::timeout(PATIENCE, diag)
+    tokio::time::timeout(PATIENCE, s.stop_diagnoser())
         .await
-        .expect("the diagnoser stops")
-        .unwrap()
-        .unwrap();
+        .expect("the diagnoser stops");
     let closed = tokio::task::spawn_blocking(move || {
         let deadline = Instant::now() + PATIENCE;
         let mut buf = [0u8; 4096];
@@ -518,7 +486,7 @@ async fn bad_requests_are_answered_and_the_server_stops_with_the_diagnoser() {
         TcpStream::connect(("127.0.0.1", port)).is_err(),
         "the port is closed"
     );
-    let _ = s.close().await;
+    let _ = s.s.close().await;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -729,9 +697,8 @@ fn poll_until(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_page_shows_a_plant_turn_faulty() {
     let Some(exe) = chromium() else {
-        let ci = std::env::var("CI").is_ok_and(|v| !v.is_empty());
         assert!(
-            !ci,
+            !common::in_ci(),
             "CI is set but chromium is missing: apt-get install -y chromium (or set CHROMIUM)"
         );
         // Straight to stderr: the test harness captures eprintln! of passing tests.
@@ -741,9 +708,8 @@ async fn the_page_shows_a_plant_turn_faulty() {
         );
         return;
     };
-    let s = local_session().await;
     let port = free_port();
-    let (cancel, diag) = start_diagnoser(&s, port).await;
+    let s = start_diagnoser(port).await;
     let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     let artifacts = tmp.parent().unwrap().join("dashboard-artifacts");
     std::fs::create_dir_all(&artifacts).unwrap();
@@ -835,25 +801,20 @@ async fn the_page_shows_a_plant_turn_faulty() {
     }
     // The plant starts once the page is up: healthy for 6 s (600 samples at 100 Hz),
     // then δ = 0.3 along a_row1.
-    let plant_cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "dash1".into(),
+    let plant = Plant::spawn(
+        &s,
+        "dash1",
         faulty_config(600, 0.3),
         11,
-        plant_opts(Some(100.0), None),
-        plant_cancel.clone(),
-    ));
+        board_plant(None, 100.0),
+    );
     let (states, faulty) = browser.await.unwrap();
     eprintln!(
         "states seen: {states:?}; last: {faulty}; screenshot {}",
         shot.display()
     );
-    plant_cancel.cancel();
-    plant.await.unwrap().unwrap();
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    plant.stop().await;
+    s.close().await;
 }
 
 // ---------------------------------------------------------------------------------------
@@ -861,23 +822,13 @@ async fn the_page_shows_a_plant_turn_faulty() {
 
 #[test]
 fn diagnose_http_flag_serves_and_stops_on_sigterm() {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard");
-    std::fs::create_dir_all(&dir).unwrap();
-    let model = dir.join(format!("{}-model.json", std::process::id()));
-    std::fs::write(&model, paper_model().to_json().unwrap()).unwrap();
     let (zport, hport) = (free_port(), free_port());
-    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
-    let child = Proc(
-        Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
-            .args(["diagnose", "--config", config, "--model"])
-            .arg(&model)
-            .args(["--listen", &format!("tcp/127.0.0.1:{zport}")])
-            .args(["--http", &hport.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("the binary starts"),
-    );
+    let child = spawn_diagnose(&[
+        "--listen",
+        &format!("tcp/127.0.0.1:{zport}"),
+        "--http",
+        &hport.to_string(),
+    ]);
     // A bare port binds 127.0.0.1: wait for it to answer.
     let deadline = Instant::now() + PATIENCE;
     while TcpStream::connect(("127.0.0.1", hport)).is_err() {
@@ -891,7 +842,7 @@ fn diagnose_http_flag_serves_and_stops_on_sigterm() {
     assert_eq!(m.status, 200);
     assert!(m.body.contains("fdi_plants 0"), "{}", m.body);
     assert_eq!(get(hport, "/").status, 200);
-    let (ok, err) = common::terminate(child, PATIENCE);
+    let (ok, err) = common::terminate(child);
     assert!(ok, "diagnose did not stop cleanly on SIGTERM: {err}");
     let last: DiagnoserStatus = serde_json::from_str(err.lines().last().unwrap()).unwrap();
     assert_eq!(last.totals.plants, 0, "{err}");

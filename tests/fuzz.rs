@@ -6,6 +6,7 @@
 //! runs under `catch_unwind`; a panic or a broken contract fails the test with the
 //! input as a byte string. Crashes found are kept below as named regression tests.
 
+mod common;
 #[path = "fuzz/mutate.rs"]
 mod mutate;
 
@@ -242,7 +243,7 @@ fn reencode(dec: &IoDecoder, form: Form, p: &[u8], m: usize, l: usize) -> Result
 
 #[test]
 fn fuzz_io_payloads() {
-    let mut rng = common_rng(1);
+    let mut rng = common::rng(1);
     let seeds = io_seeds(&mut rng);
     let trees: Vec<Value> = seeds
         .iter()
@@ -269,10 +270,6 @@ fn fuzz_io_payloads() {
         },
         |p, &(m, l)| check_io(&mut dec.borrow_mut(), p, m, l),
     );
-}
-
-fn common_rng(seed: u64) -> ChaCha8Rng {
-    rand::SeedableRng::seed_from_u64(seed)
 }
 
 // ---------------------------------------------------------------------------------------
@@ -672,7 +669,7 @@ fn check_data(p: &[u8], opts: &DataOptions) -> Result<bool, String> {
 
 #[test]
 fn fuzz_data_files() {
-    let mut rng = common_rng(4);
+    let mut rng = common::rng(4);
     let mutator = Mutator::new(data_seeds(&mut rng));
     run(
         "data files",

@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::{free_port, paper_model};
+use common::{PATIENCE, Task, free_port, plant_opts, spawn_diagnoser, wait_alive};
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -20,14 +20,12 @@ use std::time::Duration;
 use markov_fdi::config::Config;
 use markov_fdi::message::{DiagnoserStatus, FaultCommand, IoSample, PlantCounters, Schema};
 use markov_fdi::service::client::{Client, QueryError};
-use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
+use markov_fdi::service::diagnoser::DiagnoserOptions;
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
 use tokio_util::sync::CancellationToken;
 use zenoh::Wait;
 
-/// Upper bound of every wait in these tests.
-const PATIENCE: Duration = Duration::from_secs(30);
 /// How long a command or query that should get no answer is given (zenoh ends the
 /// query then; a command that had reached the plant would be answered within ms).
 const NO_ANSWER: Duration = Duration::from_secs(1);
@@ -130,13 +128,6 @@ async fn open_role(role: &str, port: u16) -> zenoh::Session {
         .unwrap_or_else(|e| panic!("{role} cannot open: {e}"))
 }
 
-/// Wait until a liveliness token matching `key` exists (bounded by PATIENCE).
-async fn wait_alive(s: &zenoh::Session, key: &str) {
-    common::wait_alive(s, key, PATIENCE).await;
-}
-
-type Task<T> = tokio::task::JoinHandle<Result<T, markov_fdi::service::ServiceError>>;
-
 /// The secured deployment: router, plant `p1` (user plant), diagnoser (user diagnoser)
 /// and an operator client; stopped by `cancel`.
 struct Secured {
@@ -155,13 +146,11 @@ async fn secured(samples: Option<u64>, rate_hz: Option<f64>) -> Secured {
     let port = free_port();
     let router = zenoh::open(router_config(port)).await.unwrap();
     let cancel = CancellationToken::new();
-    let diagnoser = tokio::spawn(run_diagnoser(
+    let diagnoser = spawn_diagnoser(
         open_role("diagnoser", port).await,
-        Arc::new(Config::paper()),
-        Arc::new(paper_model().clone()),
         DiagnoserOptions::default(),
         cancel.clone(),
-    ));
+    );
     let operator = open_role("operator", port).await;
     // The operator may see who is alive (and the diagnoser may declare its token).
     wait_alive(&operator, "fdi/_diagnoser/diagnoser/alive").await;
@@ -170,15 +159,11 @@ async fn secured(samples: Option<u64>, rate_hz: Option<f64>) -> Secured {
         "p1".into(),
         Config::paper(),
         1,
+        // Waiting for a subscriber: only through the ACL (egress declare_subscriber to
+        // the plant) does the plant learn of the diagnoser's subscriber.
         PlantOptions {
-            prefix: "fdi".into(),
-            rate_hz,
-            samples,
-            // Only through the ACL (egress declare_subscriber to the plant) does the
-            // plant learn of the diagnoser's subscriber.
-            wait_for_subscriber: true,
-            publish_truth: true,
             history: 64,
+            ..plant_opts(samples, rate_hz)
         },
         cancel.clone(),
     ));
@@ -495,7 +480,7 @@ fn shipped_security_configs_are_loopback_only() {
 /// Make the test certificates with scripts/make_test_certs.sh into target/test-certs
 /// (where the TLS example configs look for them); `Err` with the reason when that
 /// cannot be done here.
-#[cfg_attr(not(feature = "tls"), allow(dead_code))]
+#[cfg(feature = "tls")]
 fn make_test_certs() -> Result<(), String> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let out = std::process::Command::new("bash")
@@ -510,20 +495,20 @@ fn make_test_certs() -> Result<(), String> {
     }
 }
 
+/// Without the `tls` feature there is no TLS link to test: the test is listed as
+/// ignored (never as passed), and fails if run anyway.
 #[cfg(not(feature = "tls"))]
 #[test]
+#[ignore = "needs the tls feature: bash scripts/tls_test.sh (cargo test --features tls --test security tls)"]
 fn tls_client_talks_to_tls_router() {
-    println!(
-        "skipped: built without the `tls` feature (cargo test --features tls --test security)"
-    );
+    panic!("built without the `tls` feature: run bash scripts/tls_test.sh");
 }
 
 #[cfg(feature = "tls")]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tls_client_talks_to_tls_router() {
     if let Err(reason) = make_test_certs() {
-        println!("skipped: cannot make the test certificates: {reason}");
-        return;
+        panic!("cannot make the test certificates (scripts/make_test_certs.sh): {reason}");
     }
     // The example configs name the certificates relative to the repository root, the
     // working directory of `cargo test`.

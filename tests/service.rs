@@ -5,12 +5,13 @@
 
 mod common;
 
-use common::{Proc, free_port, paper_model};
+use common::{
+    PAPER, PATIENCE, Plant, Service, client_session, free_port, local_session, model_file,
+    plant_opts, spawn, spawn_diagnose, spawn_reading, terminate, tmp, wait_alive, wait_exit,
+};
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
-use std::sync::Arc;
+use std::process::Command;
 use std::time::Duration;
 
 use markov_fdi::config::Config;
@@ -19,69 +20,11 @@ use markov_fdi::message::{
     PlantStatus, Truth,
 };
 use markov_fdi::service::client::{Client, QueryError, parse_estimates};
-use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
-use markov_fdi::service::plant::{DIVERGENCE_LIMIT, PlantOptions, run_plant};
+use markov_fdi::service::diagnoser::DiagnoserOptions;
+use markov_fdi::service::plant::{DIVERGENCE_LIMIT, PlantOptions};
 use markov_fdi::service::session::{self, SessionOptions};
 use serde::de::DeserializeOwned;
 use serde_json::Value;
-use tokio_util::sync::CancellationToken;
-
-const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/config/paper.toml");
-/// Upper bound of every wait in these tests.
-const PATIENCE: Duration = Duration::from_secs(30);
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("service");
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(format!("{}-{name}", std::process::id()))
-}
-
-fn model_file() -> PathBuf {
-    static PATH: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    PATH.get_or_init(|| {
-        let p = tmp("model.json");
-        std::fs::write(&p, paper_model().to_json().unwrap()).unwrap();
-        p
-    })
-    .clone()
-}
-
-fn spawn(args: &[&str]) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("binary starts"),
-    )
-}
-
-/// SIGTERM, then the exit status and stderr (bounded by PATIENCE).
-fn terminate(p: Proc) -> (bool, String) {
-    common::terminate(p, PATIENCE)
-}
-
-fn wait_exit(p: &mut Proc) -> (bool, String) {
-    common::wait_exit(p, PATIENCE)
-}
-
-/// A client session connected to `port` (waits for the listener).
-async fn client(port: u16) -> zenoh::Session {
-    let opts = SessionOptions {
-        mode: Some("client".into()),
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        ..SessionOptions::default()
-    };
-    zenoh::open(common::giving_up_config(&opts, 10_000))
-        .await
-        .unwrap()
-}
-
-/// Wait until a liveliness token matching `key` exists (bounded by PATIENCE).
-async fn wait_alive(s: &zenoh::Session, key: &str) {
-    common::wait_alive(s, key, PATIENCE).await;
-}
 
 /// Query a status message of type `T`.
 async fn status<T: DeserializeOwned>(s: &zenoh::Session, key: &str) -> T {
@@ -144,8 +87,6 @@ fn inject(port: u16, args: &[&str]) -> (bool, String, String) {
 /// letting the plant connect to the diagnoser's listener.
 async fn two_processes(router: bool) {
     let port = free_port();
-    let model = model_file();
-    let model = model.to_str().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let _router = if router {
         let mut c = session::zenoh_config(&SessionOptions {
@@ -164,10 +105,8 @@ async fn two_processes(router: bool) {
     } else {
         vec!["--listen", &endpoint]
     };
-    let mut args = vec!["diagnose", "--config", PAPER, "--model", model];
-    args.extend(&diag_net);
-    let diag = spawn(&args);
-    let s = client(port).await;
+    let diag = spawn_diagnose(&diag_net);
+    let s = client_session(&endpoint).await;
     wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
     let est = s.declare_subscriber("fdi/p1/estimate").await.unwrap();
     let mut plant = spawn(&[
@@ -317,13 +256,6 @@ async fn separate_processes_through_a_router() {
     two_processes(true).await;
 }
 
-/// One in-process peer session (no listener): plants, diagnoser and test share it.
-async fn local_session() -> zenoh::Session {
-    let mut c = session::zenoh_config(&SessionOptions::default()).unwrap();
-    c.insert_json5("listen/endpoints", "[]").unwrap();
-    zenoh::open(c).await.unwrap()
-}
-
 /// Send `payload` as a fault command: the ack, or the plant's reason.
 async fn command(s: &zenoh::Session, plant: &str, payload: &str) -> Result<FaultAck, String> {
     let client = Client::new(s.clone(), "fdi").unwrap();
@@ -337,54 +269,21 @@ async fn command(s: &zenoh::Session, plant: &str, payload: &str) -> Result<Fault
     }
 }
 
-/// A diagnoser of the paper plant on `s` with `opts`, once its liveliness token is up;
-/// cancel the token to stop it.
-async fn start_diagnoser(
-    s: &zenoh::Session,
-    opts: DiagnoserOptions,
-) -> (
-    CancellationToken,
-    tokio::task::JoinHandle<Result<DiagnoserStatus, markov_fdi::service::ServiceError>>,
-) {
-    let cancel = CancellationToken::new();
-    let diag = tokio::spawn(run_diagnoser(
-        s.clone(),
-        Arc::new(Config::paper()),
-        Arc::new(paper_model().clone()),
-        opts,
-        cancel.clone(),
-    ));
-    wait_alive(s, "fdi/_diagnoser/diagnoser/alive").await;
-    (cancel, diag)
-}
-
-fn plant_opts(samples: u64, rate: f64) -> PlantOptions {
-    PlantOptions {
-        prefix: "fdi".into(),
-        rate_hz: Some(rate),
-        samples: Some(samples),
-        wait_for_subscriber: true,
-        publish_truth: true,
-        history: 256,
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_commands_are_refused_and_leave_the_plant_unchanged() {
     let s = local_session().await;
-    let cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "bad".into(),
+    let plant = Plant::spawn(
+        &s,
+        "bad",
         Config::paper(),
         1,
         PlantOptions {
             wait_for_subscriber: false,
             ..plant_opts(100_000, 200.0)
         },
-        cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/bad/alive/plant").await;
+    )
+    .alive()
+    .await;
     let cases = [
         (
             r#"{"direction": "nope", "delta": 0.1}"#,
@@ -427,30 +326,26 @@ async fn bad_commands_are_refused_and_leave_the_plant_unchanged() {
     assert_eq!(ack.until_k, Some(ack.from_k + 10));
     let ack = command(&s, "bad", r#"{"clear": true}"#).await.unwrap();
     assert_eq!(ack.applied["a_row1"], 0.0);
-    cancel.cancel();
-    plant.await.unwrap().unwrap();
+    plant.stop().await;
     let _ = s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
-    let s = local_session().await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let config = Config::paper();
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
     let n = 20;
     let samples = 400u64;
-    let plant_cancel = CancellationToken::new();
     let est = s.declare_subscriber("fdi/*/estimate").await.unwrap();
     let mut plants = Vec::new();
     for i in 0..n {
-        plants.push(tokio::spawn(run_plant(
-            s.clone(),
-            format!("p{i:02}"),
+        plants.push(Plant::spawn(
+            &s,
+            &format!("p{i:02}"),
             config.clone(),
             100 + i as u64,
             plant_opts(samples, 100.0),
-            plant_cancel.clone(),
-        )));
+        ));
     }
     // A different fault on each plant, inside the stable interval (−1.3, 0.45).
     let delta = |i: usize| -1.0 + 1.3 * i as f64 / (n - 1) as f64;
@@ -499,7 +394,10 @@ async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
             })
         );
     }
-    let statuses: Vec<PlantStatus> = futures_join(plants).await;
+    let mut statuses = Vec::new();
+    for plant in plants {
+        statuses.push(plant.finished().await);
+    }
     assert!(statuses.iter().all(|st| st.published == samples));
     // Nothing lost: every sample of every plant received and processed.
     let deadline = tokio::time::Instant::now() + PATIENCE;
@@ -520,26 +418,13 @@ async fn one_diagnoser_serves_twenty_plants_without_cross_talk() {
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    cancel.cancel();
-    let final_status: DiagnoserStatus = diag.await.unwrap().unwrap();
+    let final_status: DiagnoserStatus = s.close().await;
     assert_eq!(final_status.plants.unwrap().len(), n);
-    let _ = s.close().await;
-}
-
-async fn futures_join(
-    handles: Vec<tokio::task::JoinHandle<Result<PlantStatus, markov_fdi::service::ServiceError>>>,
-) -> Vec<PlantStatus> {
-    let mut out = Vec::new();
-    for h in handles {
-        out.push(h.await.unwrap().unwrap());
-    }
-    out
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let publisher = s.declare_publisher("fdi/x/io").await.unwrap();
     // Samples published before the diagnoser's subscriber matches would be lost.
     let listener = publisher.matching_listener().await.unwrap();
@@ -567,9 +452,7 @@ async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
     assert_eq!(st.counts.rejected["dimension"], 1, "{st:?}");
     assert_eq!(st.counts.rejected["out_of_order"], 1, "{st:?}");
     assert_eq!(st.counts.gaps, 1, "{st:?}");
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -588,17 +471,8 @@ async fn a_python_client_reads_estimates_and_injects_faults() {
     }
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let model = model_file();
-    let diag = spawn(&[
-        "diagnose",
-        "--config",
-        PAPER,
-        "--model",
-        model.to_str().unwrap(),
-        "--listen",
-        &endpoint,
-    ]);
-    let s = client(port).await;
+    let diag = spawn_diagnose(&["--listen", &endpoint]);
+    let s = client_session(&endpoint).await;
     wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
     let _plant = spawn(&[
         "plant",
@@ -818,9 +692,8 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
     use markov_fdi::service::loadgen::write_json_sample;
     use markov_fdi::service::wire::{binary_encoding, write_binary_batch, write_json_batch};
     use zenoh::bytes::Encoding;
-    let s = local_session().await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let config = Config::paper();
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
     // 90 samples of the simulated paper plant: one per message to plant "one", the
     // same as a JSON batch of 40 and a binary batch of 50 to plant "many".
     let mut plant = config.plant(3).unwrap();
@@ -922,28 +795,22 @@ async fn batched_payloads_give_the_same_estimates_and_bad_ones_are_counted() {
     assert_eq!(all.totals.plants, 1, "{all:?}");
     assert_eq!(all.totals.counts.received, 27, "{all:?}");
     assert!(all.cpu_s.is_some() && all.rss_bytes.is_some(), "{all:?}");
-    cancel.cancel();
-    let final_status = diag.await.unwrap().unwrap();
+    let final_status = s.close().await;
     assert_eq!(final_status.totals.counts.received, 90 + 90 + 27);
-    let _ = s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
     use markov_fdi::service::loadgen::write_json_sample;
     use zenoh::bytes::Encoding;
-    let s = local_session().await;
     // One worker with a queue of one message and no enqueue timeout: whether
     // messages are dropped depends on the machine's speed, the accounting must not.
-    let (cancel, diag) = start_diagnoser(
-        &s,
-        DiagnoserOptions {
-            workers: 1,
-            queue_capacity: 1,
-            enqueue_timeout: Duration::ZERO,
-            ..DiagnoserOptions::default()
-        },
-    )
+    let s = Service::start(DiagnoserOptions {
+        workers: 1,
+        queue_capacity: 1,
+        enqueue_timeout: Duration::ZERO,
+        ..DiagnoserOptions::default()
+    })
     .await;
     let n = 2000u64;
     let payloads: Vec<_> = (0..n)
@@ -963,9 +830,7 @@ async fn an_overloaded_diagnoser_sheds_messages_and_counts_every_one() {
     let dropped = st.counts.rejected.get("queue_full").copied().unwrap_or(0);
     assert_eq!(st.counts.processed + dropped, n, "{st:?}");
     eprintln!("queue_full: {dropped} of {n}");
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -975,10 +840,9 @@ async fn a_diverging_plant_warns_stops_and_never_publishes_non_finite_samples() 
         .set("fault.0.allow_unstable", true)
         .config();
     let io = s.declare_subscriber("fdi/div/io").await.unwrap();
-    let cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "div".into(),
+    let plant = Plant::spawn(
+        &s,
+        "div",
         config,
         1,
         // 1 kHz: the test does not read io while it sends the two commands, and a
@@ -988,9 +852,9 @@ async fn a_diverging_plant_warns_stops_and_never_publishes_non_finite_samples() 
             history: 256,
             ..plant_opts(1_000_000, 1000.0)
         },
-        cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/div/alive/plant").await;
+    )
+    .alive()
+    .await;
     let client = Client::new(s.clone(), "fdi").unwrap();
     // Inside the stable interval: no warning.
     let ack = client
@@ -1020,7 +884,7 @@ async fn a_diverging_plant_warns_stops_and_never_publishes_non_finite_samples() 
         sample.k
     };
     let deadline = tokio::time::Instant::now() + PATIENCE;
-    let mut plant = plant;
+    let (cancel, mut plant) = (plant.cancel, plant.task);
     let mut ks = Vec::new();
     let status = loop {
         tokio::select! {
@@ -1059,27 +923,16 @@ async fn put_sample(s: &zenoh::Session, plant: &str, k: u64) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flood_of_plant_ids_is_capped_and_the_real_plant_keeps_its_estimates() {
-    let s = local_session().await;
     let cap = 50usize;
-    let (cancel, diag) = start_diagnoser(
-        &s,
-        DiagnoserOptions {
-            max_plants: cap,
-            ..DiagnoserOptions::default()
-        },
-    )
+    let s = Service::start(DiagnoserOptions {
+        max_plants: cap,
+        ..DiagnoserOptions::default()
+    })
     .await;
     let est = s.declare_subscriber("fdi/real/estimate").await.unwrap();
-    let plant_cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "real".into(),
-        Config::paper(),
-        11,
-        plant_opts(100_000, 200.0),
-        plant_cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/real/alive/plant").await;
+    let plant = Plant::spawn(&s, "real", Config::paper(), 11, plant_opts(100_000, 200.0))
+        .alive()
+        .await;
     estimates_until(&est, |e| e.k >= 30).await;
     let rss = |st: &DiagnoserStatus| st.rss_bytes.unwrap_or(0) as f64 / (1 << 20) as f64;
     let before: DiagnoserStatus = status(&s, "fdi/_diagnoser/diagnoser/status?plants=none").await;
@@ -1124,23 +977,16 @@ async fn a_flood_of_plant_ids_is_capped_and_the_real_plant_keeps_its_estimates()
     // (sessions, plants, queues), hence a bound well above the capped growth (~1.5 MiB
     // alone) and well below the uncapped one.
     assert!(grown < 128.0, "RSS grew by {grown:.1} MiB");
-    plant_cancel.cancel();
-    plant.await.unwrap().unwrap();
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    plant.stop().await;
+    s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idle_plants_are_evicted_and_start_afresh() {
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(
-        &s,
-        DiagnoserOptions {
-            idle_timeout: Some(Duration::from_millis(300)),
-            ..DiagnoserOptions::default()
-        },
-    )
+    let s = Service::start(DiagnoserOptions {
+        idle_timeout: Some(Duration::from_millis(300)),
+        ..DiagnoserOptions::default()
+    })
     .await;
     for k in 0..5 {
         put_sample(&s, "sleepy", k).await;
@@ -1171,33 +1017,22 @@ async fn idle_plants_are_evicted_and_start_afresh() {
         (st.counts.processed, st.window_fill, st.counts.gaps),
         (1, 1, 0)
     );
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_plant_that_dies_goes_stale_with_a_final_alarm() {
     use markov_fdi::message::Alarm;
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let alarms = s.declare_subscriber("fdi/mortal/alarm").await.unwrap();
     let est = s.declare_subscriber("fdi/mortal/estimate").await.unwrap();
-    let plant_cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "mortal".into(),
-        Config::paper(),
-        5,
-        plant_opts(100_000, 200.0),
-        plant_cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/mortal/alive/plant").await;
+    let plant = Plant::spawn(&s, "mortal", Config::paper(), 5, plant_opts(100_000, 200.0))
+        .alive()
+        .await;
     let last = estimates_until(&est, |e| e.state.is_some()).await;
     drop(est);
     // The plant stops: its liveliness token goes with it.
-    plant_cancel.cancel();
-    let status = plant.await.unwrap().unwrap();
+    let status = plant.stop().await;
     let deadline = tokio::time::Instant::now() + PATIENCE;
     let stale = loop {
         let m = tokio::time::timeout_at(deadline, alarms.recv_async())
@@ -1216,26 +1051,20 @@ async fn a_plant_that_dies_goes_stale_with_a_final_alarm() {
     );
     let st = accounted(&s, "mortal", status.published).await;
     assert_eq!(st.state, Some(HealthState::Stale), "{st:?}");
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_stated() {
     use markov_fdi::message::WindowReset;
     use markov_fdi::service::wire::{MAX_BATCH, binary_encoding, write_binary_batch};
-    let s = local_session().await;
     // One worker, a queue that never fills, a 5 ms budget.
-    let (cancel, diag) = start_diagnoser(
-        &s,
-        DiagnoserOptions {
-            workers: 1,
-            queue_capacity: 100_000,
-            latency_budget: Some(Duration::from_millis(5)),
-            ..DiagnoserOptions::default()
-        },
-    )
+    let s = Service::start(DiagnoserOptions {
+        workers: 1,
+        queue_capacity: 100_000,
+        latency_budget: Some(Duration::from_millis(5)),
+        ..DiagnoserOptions::default()
+    })
     .await;
     let est = s.declare_subscriber("fdi/b/estimate").await.unwrap();
     publish_raw(&s, "b", &(0..30).map(made_up).collect::<Vec<_>>()).await;
@@ -1283,10 +1112,8 @@ async fn late_messages_are_shed_within_the_latency_budget_and_the_reset_is_state
     );
     let resets = after.iter().filter(|e| e.reset.is_some()).count() as u64;
     assert_eq!(st.counts.gaps, resets, "one gap per reset: {st:?}");
-    cancel.cancel();
-    let fin = diag.await.unwrap().unwrap();
+    let fin = s.close().await;
     assert_eq!(fin.plants.unwrap()["a"].counts.processed, n_a as u64);
-    let _ = s.close().await;
 }
 
 /// Sample k of a made-up one-input one-output stream, as a one-sample JSON payload.
@@ -1320,27 +1147,18 @@ async fn reply_history(q: &zenoh::query::Query, from: u64, until: u64) {
 /// the exact δ, not T − 1 samples of nulls.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let mut s = Service::start(DiagnoserOptions::default()).await;
     let est = s.declare_subscriber("fdi/warm/estimate").await.unwrap();
-    let plant_cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "warm".into(),
-        Config::paper(),
-        3,
-        plant_opts(100_000, 500.0),
-        plant_cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/warm/alive/plant").await;
+    let plant = Plant::spawn(&s, "warm", Config::paper(), 3, plant_opts(100_000, 500.0))
+        .alive()
+        .await;
     estimates_until(&est, |e| e.k >= 30).await;
     let ack = command(&s, "warm", r#"{"direction": "a_row1", "delta": 0.2}"#)
         .await
         .unwrap();
     let e = estimates_until(&est, |e| e.k >= ack.from_k + 30).await;
     assert!((e.delta_model.unwrap() - 0.2).abs() < 1e-6, "{e:?}");
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
+    s.stop_diagnoser().await;
     // The plant goes on without a diagnoser for at least a window's worth of samples.
     let stopped_at = e.k;
     let deadline = tokio::time::Instant::now() + PATIENCE;
@@ -1357,7 +1175,7 @@ async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
     let restart = std::time::Instant::now();
     let k_restart = status::<PlantStatus>(&s, "fdi/warm/status/plant").await.k;
     let alarms = s.declare_subscriber("fdi/warm/alarm").await.unwrap();
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    s.start_diagnoser(DiagnoserOptions::default()).await;
     let first = next_estimates(&est, tokio::time::Instant::now() + PATIENCE).await[0].clone();
     let waited = restart.elapsed();
     eprintln!(
@@ -1394,13 +1212,10 @@ async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
         "{st:?}"
     );
     drop(est);
-    plant_cancel.cancel();
-    let published = plant.await.unwrap().unwrap().published;
+    let published = plant.stop().await.published;
     let st = accounted(&s, "warm", published - first.k).await;
     assert_eq!(st.counts.processed, published - first.k, "{st:?}");
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 /// Samples lost on the way (a link or router outage): the gap is filled from the plant's
@@ -1408,8 +1223,7 @@ async fn a_restarted_diagnoser_fills_the_window_from_the_plants_history() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_gap_is_filled_from_the_history_or_resets_the_window() {
     use markov_fdi::message::WindowReset;
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     // The history of plant "lossy" (the test answers for it): samples 30..35 only, the
     // ones the diagnoser will miss. Plant "cold" has no history queryable.
     let history = s.declare_queryable("fdi/lossy/history").await.unwrap();
@@ -1476,9 +1290,7 @@ async fn a_gap_is_filled_from_the_history_or_resets_the_window() {
         cold35.state.is_none() && cold35.error.is_none(),
         "an empty window: {cold35:?}"
     );
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 /// A router-mode session listening on `endpoint` (a real zenoh router).
@@ -1514,20 +1326,18 @@ async fn plants_diagnoser_and_clients_survive_a_router_restart() {
         zenoh::open(member()).await.unwrap(),
         zenoh::open(member()).await.unwrap(),
     );
-    let (cancel, diag) = start_diagnoser(&sd, DiagnoserOptions::default()).await;
+    let sd = Service::on(sd, DiagnoserOptions::default()).await;
     let est = so.declare_subscriber("fdi/r/estimate").await.unwrap();
-    let plant_cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        sp.clone(),
-        "r".into(),
+    let plant = Plant::spawn(
+        &sp,
+        "r",
         Config::paper(),
         8,
         PlantOptions {
             history: 8192,
             ..plant_opts(1_000_000, 500.0)
         },
-        plant_cancel.clone(),
-    ));
+    );
     wait_alive(&so, "fdi/r/alive/plant").await;
     let before = estimates_until(&est, |e| e.k >= 50).await;
     router.close().await.unwrap();
@@ -1562,8 +1372,7 @@ async fn plants_diagnoser_and_clients_survive_a_router_restart() {
         "{st:?}"
     );
     drop(est);
-    plant_cancel.cancel();
-    let published = plant.await.unwrap().unwrap().published;
+    let published = plant.stop().await.published;
     // Every sample that reached the diagnoser is accounted for; the lost ones are not
     // counted as received (they never arrived).
     let deadline = tokio::time::Instant::now() + PATIENCE;
@@ -1580,9 +1389,8 @@ async fn plants_diagnoser_and_clients_survive_a_router_restart() {
         st.counts.processed + st.counts.replayed < published,
         "{st:?}"
     );
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    for s in [sp, sd, so, router] {
+    sd.close().await;
+    for s in [sp, so, router] {
         let _ = s.close().await;
     }
 }
@@ -1595,8 +1403,7 @@ async fn plants_diagnoser_and_clients_survive_a_router_restart() {
 async fn samples_older_than_the_budget_since_publication_are_shed() {
     use markov_fdi::message::WindowReset;
     use zenoh::time::{NTP64, Timestamp};
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let est = s.declare_subscriber("fdi/aged/estimate").await.unwrap();
     let publisher = s
         .declare_publisher("fdi/aged/io")
@@ -1641,9 +1448,7 @@ async fn samples_older_than_the_budget_since_publication_are_shed() {
         }
     };
     assert_eq!(e15.reset, Some(WindowReset::Overload), "{e15:?}");
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 /// Two gaps, the second among the messages held while the first one's history is
@@ -1651,8 +1456,7 @@ async fn samples_older_than_the_budget_since_publication_are_shed() {
 /// are filled (a regression test: the second hold used to replace the first's messages).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_gap_among_held_messages_is_filled_too() {
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let history = s.declare_queryable("fdi/twice/history").await.unwrap();
     publish_raw(&s, "twice", &(0..10).map(made_up).collect::<Vec<_>>()).await;
     accounted(&s, "twice", 10).await;
@@ -1680,28 +1484,24 @@ async fn a_gap_among_held_messages_is_filled_too() {
         "{st:?}"
     );
     assert_eq!(st.last_k, Some(25), "{st:?}");
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_alarm_is_raised_listed_in_the_status_and_cleared_with_its_id() {
     use markov_fdi::message::{Alarm, AlarmEvent};
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let alarms = s.declare_subscriber("fdi/alarmed/alarm").await.unwrap();
     let est = s.declare_subscriber("fdi/alarmed/estimate").await.unwrap();
-    let plant_cancel = CancellationToken::new();
-    let plant = tokio::spawn(run_plant(
-        s.clone(),
-        "alarmed".into(),
+    let plant = Plant::spawn(
+        &s,
+        "alarmed",
         Config::paper(),
         3,
         plant_opts(1_000_000, 500.0),
-        plant_cancel.clone(),
-    ));
-    wait_alive(&s, "fdi/alarmed/alive/plant").await;
+    )
+    .alive()
+    .await;
     estimates_until(&est, |e| e.state == Some(HealthState::Healthy)).await;
     let next_alarm = |event: AlarmEvent| {
         let alarms = &alarms;
@@ -1763,11 +1563,8 @@ async fn an_alarm_is_raised_listed_in_the_status_and_cleared_with_its_id() {
     assert!(st.active_alarm.is_none(), "{st:?}");
     assert_eq!(st.state, Some(HealthState::Healthy), "{st:?}");
 
-    plant_cancel.cancel();
-    plant.await.unwrap().unwrap();
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    plant.stop().await;
+    s.close().await;
 }
 
 /// A subscriber that stops reading (a `watch` process stopped with SIGSTOP: its link's
@@ -1794,7 +1591,7 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
         latency_budget: None,
         ..DiagnoserOptions::default()
     };
-    let (cancel, diag) = start_diagnoser(&s, opts).await;
+    let mut s = Service::on(s, opts).await;
     // The reader that reads: count every estimate of the plant it gets.
     let est = s.declare_subscriber("fdi/slow/estimate").await.unwrap();
     let (count_tx, count_rx) = tokio::sync::watch::channel(0u64);
@@ -1806,7 +1603,7 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
         }
     });
     // The reader that will stop, in its own process.
-    let mut reader = spawn(&[
+    let mut reader = spawn_reading(&[
         "watch",
         "--mode",
         "client",
@@ -1879,10 +1676,9 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
         .unwrap_or_else(|_| *count_rx.borrow());
     assert_eq!(got, published, "{st:?}");
     drop(reader);
-    cancel.cancel();
-    let end = diag.await.unwrap().unwrap();
+    let end = s.stop_diagnoser().await;
     // No more estimates came out after the status: the counts were final.
     assert_eq!(*count_rx.borrow(), published, "{end:?}");
     counter.abort();
-    let _ = s.close().await;
+    let _ = s.s.close().await;
 }

@@ -1,5 +1,10 @@
-//! Helpers shared by the integration tests: random stable systems, simulation.
+//! Helpers shared by the integration tests: random stable systems, simulation, config
+//! edits, child processes; the service fixture in [`service`] (re-exported here).
 #![allow(dead_code)]
+
+pub mod service;
+
+pub use service::*;
 
 use markov_fdi::StateSpace;
 use nalgebra::{DMatrix, DVector};
@@ -112,6 +117,28 @@ pub fn shared_dir() -> Option<std::path::PathBuf> {
         .map(std::path::PathBuf::from)
         .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
     dir.join("data/daisy").is_dir().then_some(dir)
+}
+
+/// Whether the tests run in CI (`CI` set and not empty), where nothing that can run may
+/// be skipped.
+pub fn in_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| !v.is_empty())
+}
+
+/// [`shared_dir`] for a test that reads the DaISy records (`what`: which, for the
+/// message). Where they are absent: locally `None`, said on stderr (the test returns);
+/// with `CI` set the test fails, since CI always lays ../shared beside the clone.
+pub fn daisy_or_skip(what: &str) -> Option<std::path::PathBuf> {
+    if let Some(dir) = shared_dir() {
+        return Some(dir);
+    }
+    assert!(
+        !in_ci(),
+        "CI is set but ../shared/data/daisy is absent ({what}): lay ../shared beside the \
+         clone, or point MARKOV_FDI_SHARED at it"
+    );
+    eprintln!("skipped: ../shared/data/daisy not present ({what})");
+    None
 }
 
 /// The shipped `config/paper.toml` as a TOML table, edited by key path: a fixture builder
@@ -228,34 +255,6 @@ pub fn schedule(fault: &str, start: u64, end: Option<u64>, delta: f64) -> toml::
     t
 }
 
-/// Wait until a liveliness token matching `key` exists on the session's network
-/// (bounded by `patience`).
-pub async fn wait_alive(s: &zenoh::Session, key: &str, patience: std::time::Duration) {
-    let sub = s
-        .liveliness()
-        .declare_subscriber(key)
-        .history(true)
-        .await
-        .unwrap();
-    tokio::time::timeout(patience, sub.recv_async())
-        .await
-        .unwrap_or_else(|_| panic!("no liveliness token on {key}"))
-        .unwrap();
-}
-
-/// A zenoh config from `opts` (as the binary builds it) that gives up connecting after
-/// `timeout_ms` instead of retrying for ever.
-pub fn giving_up_config(
-    opts: &markov_fdi::service::session::SessionOptions,
-    timeout_ms: u64,
-) -> zenoh::Config {
-    let mut c = markov_fdi::service::session::zenoh_config(opts).unwrap();
-    c.insert_json5("connect/timeout_ms", &timeout_ms.to_string())
-        .unwrap();
-    c.insert_json5("connect/exit_on_failure", "true").unwrap();
-    c
-}
-
 /// A free TCP port on 127.0.0.1 (checked by binding it; the listener is closed again at
 /// once), below Linux's ephemeral range (32768–60999 by default). A port the kernel picks
 /// for `bind(0)` is an ephemeral one, which an outgoing connection of another test may
@@ -299,8 +298,8 @@ impl Drop for Proc {
     }
 }
 
-/// The exit status and stderr of `p`; fails the test after `patience`.
-pub fn wait_exit(p: &mut Proc, patience: std::time::Duration) -> (bool, String) {
+/// The exit status and stderr of `p`; fails the test after [`PATIENCE`].
+pub fn wait_exit(p: &mut Proc) -> (bool, String) {
     let start = std::time::Instant::now();
     loop {
         if let Some(status) = p.0.try_wait().unwrap() {
@@ -311,7 +310,7 @@ pub fn wait_exit(p: &mut Proc, patience: std::time::Duration) -> (bool, String) 
             }
             return (status.success(), err);
         }
-        assert!(start.elapsed() < patience, "process did not exit");
+        assert!(start.elapsed() < PATIENCE, "process did not exit");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
 }
@@ -326,8 +325,8 @@ pub fn signal(p: &Proc, sig: &str) {
     assert!(sent.success(), "kill -{sig} {pid}");
 }
 
-/// SIGTERM, then the exit status and stderr (bounded by `patience`).
-pub fn terminate(mut p: Proc, patience: std::time::Duration) -> (bool, String) {
+/// SIGTERM, then the exit status and stderr (bounded by [`PATIENCE`]).
+pub fn terminate(mut p: Proc) -> (bool, String) {
     signal(&p, "TERM");
-    wait_exit(&mut p, patience)
+    wait_exit(&mut p)
 }
