@@ -14,8 +14,12 @@ use super::args::at_least_one;
 ///
 /// Flattened as `Option<DataArgs>` where the file is optional (`plant`, `train`): every
 /// field is a plain argument (no nested flatten), so clap's group for the struct holds
-/// them all and `--columns` without the file is refused as a missing `--data`.
+/// them all, and the group requires the file, so `--columns` without it is refused as a
+/// missing `--data`. Those subcommands also mark the file `required(false)`: clap's
+/// derive keeps a required field of an optional flatten required
+/// (clap-rs/clap#5092), which would ask for the file on every call.
 #[derive(Debug, Clone, Args)]
+#[group(requires = "data")]
 pub struct DataArgs {
     /// Data file: whitespace- or comma-separated numbers, `#` comments, optional header;
     /// inputs, then outputs (or --columns).

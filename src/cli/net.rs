@@ -32,9 +32,7 @@ pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 
 /// Arguments of `plant`.
 #[derive(Debug, Args)]
-// The usage clap derives would list the optional group's required file as required.
-#[command(override_usage = "markov-fdi plant [OPTIONS] --config <CONFIG>")]
-#[command(mut_arg("data", |a| a.help(
+#[command(mut_arg("data", |a| a.required(false).help(
     "Publish this recorded file's rows (in the plant's units, operating point included) \
      instead of simulating: inputs then outputs as the config's plant, or --columns. Fault \
      commands and the config's schedule apply a sensor gain exactly and a B direction \

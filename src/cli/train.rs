@@ -17,9 +17,7 @@ use super::progress::Progress;
 
 /// Arguments of `train`.
 #[derive(Debug, Args)]
-// The usage clap derives would list the optional group's required file as required.
-#[command(override_usage = "markov-fdi train [OPTIONS] --config <CONFIG> --out <OUT>")]
-#[command(mut_arg("data", |a| a.long("calibration-data").value_name("CALIBRATION_DATA").help(
+#[command(mut_arg("data", |a| a.required(false).long("calibration-data").value_name("CALIBRATION_DATA").help(
     "Healthy record (the plant's units, as the config's plant: inputs then outputs, or \
      --columns) whose own sliding windows calibrate the sequential rule where it is long \
      enough (the simulated plant otherwise; the output says which and why). Give the \

@@ -3,8 +3,8 @@
 
 use crate::config::Config;
 use crate::error::IdentError;
-use crate::estimator::model_file::IsolationCalibration;
 use crate::estimator::fit::MARGIN_CAP;
+use crate::estimator::model_file::IsolationCalibration;
 use crate::training::sbt::window_seed;
 
 /// Seed offset of the isolation calibration windows (apart from the healthy ones).
