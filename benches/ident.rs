@@ -9,9 +9,9 @@
 //! Run: `cargo bench --bench ident` (reports in target/criterion).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use markov_fdi::excitation::Excitation;
-use markov_fdi::model::MarkovScratch;
-use markov_fdi::sim::{Noise, Plant, paper_model};
+use markov_fdi::numeric::excitation::Excitation;
+use markov_fdi::numeric::model::MarkovScratch;
+use markov_fdi::numeric::sim::{Noise, Plant, paper_model};
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, SlidingIdentifier, StateSpace, Window};
 use nalgebra::{DMatrix, DVector};
 
@@ -182,8 +182,8 @@ fn svd_step(c: &mut Criterion) {
         group.bench_function(BenchmarkId::new("householder_jacobi", j), |bench| {
             bench.iter(|| {
                 work.copy_from(&ht);
-                markov_fdi::linalg::householder_r(&mut work);
-                markov_fdi::linalg::jacobi_svd(&mut work, j.min(16), &mut v, &mut s);
+                markov_fdi::numeric::linalg::householder_r(&mut work);
+                markov_fdi::numeric::linalg::jacobi_svd(&mut work, j.min(16), &mut v, &mut s);
                 std::hint::black_box(&s);
             })
         });
@@ -201,7 +201,7 @@ fn svd_step(c: &mut Criterion) {
 fn estimator(c: &mut Criterion) {
     use markov_fdi::config::{Config, PAPER_TOML, Training};
     use markov_fdi::estimator::pipeline::Estimator;
-    use markov_fdi::training::train::train_model;
+    use markov_fdi::offline::training::train::train_model;
     let four = PAPER_TOML.replace(
         "[identification]",
         "[[fault]]\nname = \"a11\"\ntarget = \"a\"\ne = [[1.0, 0.0], [0.0, 0.0]]\n\n\

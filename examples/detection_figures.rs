@@ -20,8 +20,8 @@ use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::estimator::sequential::{Detector, Step};
 use markov_fdi::message::AlarmEvent;
-use markov_fdi::training::calibrate::calibrate_sequential;
-use markov_fdi::training::train::train_model;
+use markov_fdi::offline::training::calibrate::calibrate_sequential;
+use markov_fdi::offline::training::train::train_model;
 
 const PAPER: &str = include_str!("../config/paper.toml");
 
@@ -245,8 +245,8 @@ fn isolation_trials(
     use markov_fdi::Identifier;
     use markov_fdi::estimator::fit::MarkovFitter;
     use markov_fdi::estimator::fit::{fit_markov_count, isolate_sums};
-    use markov_fdi::training::sbt::window_seed;
-    use markov_fdi::window::SampleRows;
+    use markov_fdi::numeric::window::SampleRows;
+    use markov_fdi::offline::training::sbt::window_seed;
     let dirs = config.faults();
     let k_fit = fit_markov_count(config);
     let mut fitter = MarkovFitter::for_config(config).expect("fitter");
@@ -296,7 +296,7 @@ fn isolation_trials(
 /// and size), tested on other seeds; with more windows, the ssr summed over that many
 /// consecutive windows, its level calibrated the same way on accumulated trials.
 fn isolation(trials: usize, windows: usize) {
-    use markov_fdi::training::calibrate::{calibrate_isolation, margin_level};
+    use markov_fdi::offline::training::calibrate::{calibrate_isolation, margin_level};
     println!(
         "| σ | windows | abstain below margin | \\|δ\\| | a11 | a12 | b2 | c1 | correct among decided | undecided |"
     );

@@ -4,9 +4,9 @@
 //!
 //! Run: `cargo run --release --example noise_table`
 
-use markov_fdi::excitation::Excitation;
-use markov_fdi::sim::{Noise, Plant, paper_model};
-use markov_fdi::window::SampleRows;
+use markov_fdi::numeric::excitation::Excitation;
+use markov_fdi::numeric::sim::{Noise, Plant, paper_model};
+use markov_fdi::numeric::window::SampleRows;
 use markov_fdi::{IdentSettings, Identifier, Order};
 
 fn main() {

@@ -10,8 +10,8 @@ use std::sync::atomic::{AtomicIsize, Ordering};
 
 use markov_fdi::config::{Config, Detection, Training};
 use markov_fdi::estimator::pipeline::Estimator;
-use markov_fdi::ident::IdentSettings;
-use markov_fdi::training::train::train_model;
+use markov_fdi::numeric::ident::IdentSettings;
+use markov_fdi::offline::training::train::train_model;
 
 struct Counting;
 

@@ -10,10 +10,10 @@ use std::time::{Duration, Instant};
 
 use markov_fdi::config::Config;
 use markov_fdi::message::DiagnoserStatus;
+use markov_fdi::offline::training::train::train_model;
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session::{self, SessionOptions};
-use markov_fdi::training::train::train_model;
 use tokio_util::sync::CancellationToken;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

@@ -17,10 +17,10 @@
 
 use std::time::Instant;
 
-use markov_fdi::excitation::Excitation;
-use markov_fdi::fault::FaultDirection;
-use markov_fdi::model::MarkovScratch;
-use markov_fdi::sim::{Noise, Plant, paper_model};
+use markov_fdi::numeric::excitation::Excitation;
+use markov_fdi::numeric::fault::FaultDirection;
+use markov_fdi::numeric::model::MarkovScratch;
+use markov_fdi::numeric::sim::{Noise, Plant, paper_model};
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, SlidingIdentifier};
 use rand::{Rng, SeedableRng};
 

@@ -5,17 +5,17 @@
 //!
 //! Run: `cargo run --release --example unstable_accuracy`
 
-use markov_fdi::fault::FaultDirection;
-use markov_fdi::ident::Scaling;
-use markov_fdi::sim::paper_model;
-use markov_fdi::window::SampleRows;
+use markov_fdi::numeric::fault::FaultDirection;
+use markov_fdi::numeric::ident::Scaling;
+use markov_fdi::numeric::sim::paper_model;
+use markov_fdi::numeric::window::SampleRows;
 use markov_fdi::{IdentSettings, Identifier, Order};
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 
 fn main() {
     println!("scaling  rank_tol  delta  rho(A)   median      max");
-    let default_tol = markov_fdi::ident::DEFAULT_RANK_TOLERANCE;
+    let default_tol = markov_fdi::numeric::ident::DEFAULT_RANK_TOLERANCE;
     for (scaling, tol) in [
         (Scaling::None, default_tol),
         (Scaling::None, 1e-16),

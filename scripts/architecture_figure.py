@@ -6,8 +6,8 @@
 A sample's way, bus to bus (bus -> diagnoser router -> worker -> wire decode ->
 Estimator::push: window, ident, Markov, residue, detection, fit, network -> Estimate /
 Alarm -> bus), the offline tools (commission, training -> model file) and the module
-groups of the planned layout (src/online, src/offline, src/service, src/message,
-src/config, src/cli). Plain Python 3, no packages; the output is deterministic, so a
+groups of src/ (numeric, estimator, offline, service, message, config,
+cli). Plain Python 3, no packages; the output is deterministic, so a
 changed figure shows as a diff.
 """
 
@@ -92,7 +92,7 @@ def draw():
     # Estimator::push with its steps.
     px, py, pw, ph = 20, 160, 960, 120
     box(px, py, pw, ph, ONLINE, "", rx=10)
-    text(px + 12, py + 20, "Estimator::push  (src/online: per sample, no I/O, no allocation once the shapes are set)",
+    text(px + 12, py + 20, "Estimator::push  (src/estimator on src/numeric: per sample, no I/O, no allocation once the shapes are set)",
          size=13, bold=True)
     steps = [
         ("window", ["T + 1 samples", "G = H Hᵀ slid"]),
@@ -134,23 +134,24 @@ def draw():
     text(528, 412, "loaded by Estimator::new", size=10)
 
     # --- Module groups (bottom).
-    text(20, 482, "module groups (the planned src/ layout; imports run one way: nothing below service knows zenoh or tokio)",
+    text(20, 482, "the folders of src/ (imports run one way, left to right below: nothing but service knows zenoh or tokio)",
          size=13, bold=True)
     groups = [
-        ("src/online", ONLINE, ["per-sample core:", "linalg, model, window,", "ident, residue, fault,",
-                                "nn, estimator, error"]),
-        ("src/offline", OFFLINE, ["data, validation,", "commission, training,", "sim, recorded,",
-                                  "excitation, report"]),
-        ("src/service", SERVICE, ["the zenoh shell:", "diagnoser, plant, client,", "wire, http, session,",
-                                  "keys, stats, loadgen"]),
+        ("src/numeric", ONLINE, ["the pure core: linalg,", "model, window, ident,", "residue, fault, nn,",
+                                 "sim, excitation"]),
         ("src/message", MESSAGE, ["the wire contract:", "every payload, typed", "(docs/messages.md)"]),
-        ("src/config", PLAIN, ["validated TOML,", "plant, faults, sizes"]),
-        ("src/cli", PLAIN, ["the binary: arguments", "and printing (anyhow", "only here)"]),
+        ("src/config", PLAIN, ["validated TOML:", "plant, faults, sizes"]),
+        ("src/estimator", ONLINE, ["per sample: detect,", "sequential, fit,", "network features,",
+                                   "the model file"]),
+        ("src/offline", OFFLINE, ["data, validation,", "commission, training,", "recorded, report"]),
+        ("src/service", SERVICE, ["the zenoh shell:", "diagnoser, plant,", "client, wire, http,",
+                                  "keys, loadgen"]),
+        ("src/cli", PLAIN, ["the binary:", "arguments and", "printing (anyhow", "only here)"]),
     ]
-    gx, gw = 20, 150
+    gx, gw = 20, 128
     for name, colours, lines in groups:
         box(gx, 496, gw, 100, colours, name, lines, size=13)
-        gx += gw + 12
+        gx += gw + 10
     text(20, 625, "Read on: docs/architecture.md (module by module), docs/messages.md (the topics' payloads),",
          size=11, colour="#444")
     text(20, 641, "docs/service.md (the diagnoser's threads and queues), docs/detection.md (detection, fit, network).",

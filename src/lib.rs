@@ -36,60 +36,42 @@
 //!            <prefix>/<plant>/history for the samples its window lacks
 //! ```
 //!
-//! The rooms, from the contract down:
-//! - [`message`]: every payload on the bus, typed (`Serialize + Deserialize`, schema 1).
-//! - [`service`]: the zenoh shell — diagnoser, simulated plants, the client library,
-//!   sessions, keys, io decoding, counters, the load generator.
-//! - [`training`]: the SBT sweep, network training and threshold calibration that write
-//!   the model file.
-//! - [`estimator`]: the per-sample path — features, model-based fit, isolation,
-//!   detection, the per-plant Estimator — and the model file schema it reads.
-//! - [`config`]: the validated TOML configuration; [`data`]: recorded data files;
-//!   [`fit`]: held-out validation (simulation fit, VAF); [`commission`]: a config
-//!   (model, operating point, gain directions, window) from a recorded healthy file.
-//! - [`sim`]: a simulated plant with noise and a fault schedule; [`recorded`]: a data
-//!   file played back as a plant, with synthetic sensor and actuator faults.
-//! - [`ident`]: the Moonen SVD intersection identification, allocation-free per sample:
-//!   the batch [`Identifier`] of one window, and the [`SlidingIdentifier`] of a stream
-//!   (tracked subspace of H Hᵀ, cost flat in the window length, batch fallback).
-//! - [`residue`]: R_k = h_k(nominal) − h_k(identified).
-//! - [`fault`]: named fault directions δ·E on A, B or C and the stable fault interval.
-//! - [`model`]: the state-space model, simulation, Markov parameters, eigenvalues, the
-//!   paper's plant; [`window`]: the sliding window of the last T samples.
-//! - [`nn`]: the paper's K:10:1 network, trained by Levenberg–Marquardt.
-//! - [`report`]: figures (SVG) and a summary page of a recorded run.
-//! - [`excitation`]: seeded uniform, Gaussian and PRBS inputs.
-//! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD; the
-//!   tracked path's column-major products, Gram–Schmidt, Cholesky).
-//! - [`error`]: the typed errors of the numeric core.
+//! (`ident`, `model`, `residue`, `nn` and `sim` live in [`numeric`]; `training` in
+//! [`offline`].)
 //!
-//! Everything but [`service`] is synchronous and does no I/O; the binary (`src/cli`)
-//! adds the command line: arguments and printing.
+//! The folders of `src/`, each importing only from those before it (the crate's file
+//! graph has no circle):
+//! - [`numeric`]: the pure numeric core, synchronous, no I/O, allocation-free per
+//!   sample — identification ([`Identifier`], [`SlidingIdentifier`]), state-space models
+//!   and Markov parameters, residues, fault directions, the paper's network, simulated
+//!   plants, excitation, the small linear-algebra kernels and their typed errors.
+//! - [`message`]: every payload on the bus, typed (`Serialize + Deserialize`, schema 1).
+//! - [`config`]: the validated TOML configuration of a plant and its diagnosis.
+//! - [`estimator`]: the per-sample diagnosis of one plant — features, model-based fit,
+//!   isolation, detection, the sequential rule, the Estimator — and the model file it
+//!   reads.
+//! - [`offline`]: the tools that run before and after the service — data files,
+//!   held-out validation, commissioning a recorded plant, training (SBT sweep, network,
+//!   calibration), recorded plants played back, and the report of a recorded run.
+//! - [`service`]: the zenoh shell — diagnoser, simulated and recorded plants, the client
+//!   library, sessions, keys, io decoding, counters, the dashboard and the load
+//!   generator.
+//!
+//! Everything but [`service`] is synchronous and does no network I/O; the binary
+//! (`src/cli`) adds the command line: arguments and printing.
 
 #![warn(missing_docs)]
 
-pub mod commission;
 pub mod config;
-pub mod data;
-pub mod error;
 pub mod estimator;
-pub mod excitation;
-pub mod fault;
-pub mod fit;
-pub mod ident;
-pub mod linalg;
 pub mod message;
-pub mod model;
-pub mod nn;
-pub mod recorded;
-pub mod report;
-pub mod residue;
+pub mod numeric;
+pub mod offline;
 pub mod service;
-pub mod sim;
-pub mod training;
-pub mod window;
 
-pub use error::{DataError, IdentError, ModelError};
-pub use ident::{IdentReport, IdentSettings, Identification, Identifier, Order, SlidingIdentifier};
-pub use model::{Markov, StateSpace};
-pub use window::{Samples, Window};
+pub use numeric::error::{DataError, IdentError, ModelError};
+pub use numeric::ident::{
+    IdentReport, IdentSettings, Identification, Identifier, Order, SlidingIdentifier,
+};
+pub use numeric::model::{Markov, StateSpace};
+pub use numeric::window::{Samples, Window};

@@ -7,8 +7,8 @@ mod common;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use markov_fdi::model::MarkovScratch;
-use markov_fdi::residue::Residue;
+use markov_fdi::numeric::model::MarkovScratch;
+use markov_fdi::numeric::residue::Residue;
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, Window};
 use nalgebra::{DMatrix, DVector};
 
@@ -128,7 +128,7 @@ fn the_counter_counts() {
 #[test]
 fn estimator_pipeline_allocates_nothing_per_sample() {
     use markov_fdi::estimator::pipeline::Estimator;
-    use markov_fdi::training::train::train_model;
+    use markov_fdi::offline::training::train::train_model;
     // Two directions so that isolation and its margin run too.
     let config = common::paper_toml()
         .push(
@@ -172,12 +172,12 @@ fn estimator_pipeline_allocates_nothing_per_sample() {
 /// noise-free and noisy streams with a fault change inside the counted part.
 fn sliding_path_allocates_nothing(n: usize, m: usize, l: usize, i: usize, j: usize, sigma: f64) {
     use markov_fdi::SlidingIdentifier;
-    use markov_fdi::fault::FaultDirection;
+    use markov_fdi::numeric::fault::FaultDirection;
     use rand::Rng;
     let mut rng = common::rng(7);
     let model = common::random_stable(n, m, l, &mut rng);
     let e = DMatrix::from_fn(n, n, |r, c| if r == 0 && c == 0 { 1.0 } else { 0.0 });
-    let faulty = FaultDirection::new("a11", markov_fdi::fault::FaultTarget::A, e, &model)
+    let faulty = FaultDirection::new("a11", markov_fdi::numeric::fault::FaultTarget::A, e, &model)
         .unwrap()
         .apply(&model, 0.05)
         .unwrap();

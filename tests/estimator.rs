@@ -11,9 +11,9 @@ use markov_fdi::estimator::features::features_into;
 use markov_fdi::estimator::model_file::{FaultModel, ModelFileError};
 use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::message::{Estimate, HealthState};
-use markov_fdi::nn::StopReason;
-use markov_fdi::training::sbt::{Simulator, window_seed};
-use markov_fdi::training::train::{ModelBuildError, TrainError, train_model};
+use markov_fdi::numeric::nn::StopReason;
+use markov_fdi::offline::training::sbt::{Simulator, window_seed};
+use markov_fdi::offline::training::train::{ModelBuildError, TrainError, train_model};
 use serde_json::Value;
 
 fn trained(config: &Config) -> FaultModel {
@@ -314,7 +314,7 @@ fn isolation_confusion(config: &Config, trials: usize, seed: u64) -> Vec<Vec<usi
     use markov_fdi::Identifier;
     use markov_fdi::estimator::fit::MarkovFitter;
     use markov_fdi::estimator::fit::{fit_markov_count, isolate};
-    use markov_fdi::window::SampleRows;
+    use markov_fdi::numeric::window::SampleRows;
     use rand::Rng;
     let dirs = config.faults();
     let k_fit = fit_markov_count(config);
@@ -599,7 +599,9 @@ fn sequential_rule_meets_a_quick_target_under_noise() {
 
 #[test]
 fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
-    use markov_fdi::training::calibrate::{calibrate_isolation, isolation_trials, margin_level};
+    use markov_fdi::offline::training::calibrate::{
+        calibrate_isolation, isolation_trials, margin_level,
+    };
     // Constructed: wrong decisions only at margins below 2.
     let trials = [
         (0, 0, 9.0),

@@ -15,22 +15,22 @@ use std::collections::BTreeMap;
 use std::sync::{Arc, OnceLock};
 
 use markov_fdi::config::{Config, PAPER_TOML};
-use markov_fdi::data::{DataOptions, IoData, MAX_COLUMNS, parse_columns};
 use markov_fdi::estimator::model_file::{FaultModel, MODEL_FORMAT, MODEL_VERSION, ModelFileError};
 use markov_fdi::estimator::pipeline::Estimator;
-use markov_fdi::ident::IdentPath;
 use markov_fdi::message::{
     Alarm, DeltaValue, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand, HealthState,
     IoSample, MatrixList, ModelInfo, PlantCounters, PlantStatus, Schema, Thresholds, Totals, Truth,
 };
+use markov_fdi::numeric::ident::IdentPath;
+use markov_fdi::numeric::sim::Plant;
+use markov_fdi::numeric::window::Samples;
+use markov_fdi::offline::data::{DataOptions, IoData, MAX_COLUMNS, parse_columns};
 use markov_fdi::service::plant::apply_command;
 use markov_fdi::service::wire::write_json_sample;
 use markov_fdi::service::wire::{
     BINARY_HEADER, BINARY_MAGIC, Form, IoDecoder, MAX_BATCH, WireError, count_samples,
     write_binary_batch, write_json_batch,
 };
-use markov_fdi::sim::Plant;
-use markov_fdi::window::Samples;
 use mutate::{Mutator, cases, json_input, mutate_toml, run};
 use rand::seq::IndexedRandom;
 use rand::{Rng, RngCore};
@@ -470,7 +470,7 @@ fn small_model() -> &'static FaultModel {
         set(&mut t, &["detection", "false_alarm"], Float(0.1));
         set(&mut t, &["detection", "calibration_windows"], Integer(100));
         let config = Config::from_toml(&toml::to_string(&t).unwrap()).unwrap();
-        markov_fdi::training::train::train_model(&config, |_, _| {}).unwrap()
+        markov_fdi::offline::training::train::train_model(&config, |_, _| {}).unwrap()
     })
 }
 

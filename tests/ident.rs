@@ -4,11 +4,11 @@
 mod common;
 
 use common::*;
-use markov_fdi::excitation::PAPER_INPUTS;
-use markov_fdi::fault::FaultDirection;
-use markov_fdi::ident::{OrderCriterion, Scaling};
-use markov_fdi::sim::{Noise, Plant, paper_model};
-use markov_fdi::window::SampleRows;
+use markov_fdi::numeric::excitation::PAPER_INPUTS;
+use markov_fdi::numeric::fault::FaultDirection;
+use markov_fdi::numeric::ident::{OrderCriterion, Scaling};
+use markov_fdi::numeric::sim::{Noise, Plant, paper_model};
+use markov_fdi::numeric::window::SampleRows;
 use markov_fdi::{IdentError, IdentSettings, Identifier, Order, StateSpace, Window};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
@@ -319,7 +319,7 @@ fn noisy_median(j: usize) -> f64 {
             let mut plant = Plant::new(
                 paper_model(),
                 vec![],
-                markov_fdi::excitation::Excitation::uniform(-0.5, 0.5),
+                markov_fdi::numeric::excitation::Excitation::uniform(-0.5, 0.5),
                 Noise::measurement(0.01),
                 1000 + seed,
             )
@@ -371,7 +371,7 @@ fn auto_order_is_exact_on_noise_free_data_and_finds_two_on_noisy() {
     let mut plant = Plant::new(
         paper_model(),
         vec![],
-        markov_fdi::excitation::Excitation::uniform(-0.5, 0.5),
+        markov_fdi::numeric::excitation::Excitation::uniform(-0.5, 0.5),
         Noise::measurement(0.01),
         3,
     )
@@ -414,7 +414,7 @@ fn sliding_window_consistency_jumps_at_first_sample_after_a_change() {
     let mut plant = Plant::new(
         model,
         vec![dir],
-        markov_fdi::excitation::Excitation::uniform(0.0, 1.0),
+        markov_fdi::numeric::excitation::Excitation::uniform(0.0, 1.0),
         Noise::default(),
         11,
     )
@@ -579,7 +579,7 @@ fn identification_does_not_depend_on_the_model_it_replaced() {
 // ---------------------------------------------------------------------------------------
 
 use markov_fdi::SlidingIdentifier;
-use markov_fdi::ident::{Fallback, IdentPath};
+use markov_fdi::numeric::ident::{Fallback, IdentPath};
 
 /// A stream of the paper plant (input uniform in [0, 1)) whose `a_row1` fault jumps to a
 /// new stable δ every `hold` samples; `slides` windows are identified both ways. Returns
@@ -589,7 +589,7 @@ struct StreamComparison {
     transient: Vec<f64>,
     error_tracked: Vec<f64>,
     error_batch: Vec<f64>,
-    stats: markov_fdi::ident::SlidingStats,
+    stats: markov_fdi::numeric::ident::SlidingStats,
 }
 
 fn compare_on_stream(j: usize, sigma: f64, hold: usize, slides: usize) -> StreamComparison {
@@ -598,7 +598,7 @@ fn compare_on_stream(j: usize, sigma: f64, hold: usize, slides: usize) -> Stream
     let mut plant = Plant::new(
         nominal.clone(),
         vec![dir.clone()],
-        markov_fdi::excitation::Excitation::uniform(0.0, 1.0),
+        markov_fdi::numeric::excitation::Excitation::uniform(0.0, 1.0),
         Noise::measurement(sigma),
         3,
     )

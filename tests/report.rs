@@ -17,11 +17,11 @@ use markov_fdi::config::Config;
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::message::{Alarm, AlarmEvent, Estimate, HealthState, Schema, Truth};
-use markov_fdi::report::plot::{
+use markov_fdi::offline::report::plot::{
     ALARM, ESTIMATE, NETWORK, ONSET as ONSET_COLOR, STATES, THRESHOLD, TRUTH,
 };
-use markov_fdi::report::{ReportOptions, Run, render};
-use markov_fdi::training::train::train_model;
+use markov_fdi::offline::report::{ReportOptions, Run, render};
+use markov_fdi::offline::training::train::train_model;
 
 /// The fault of the fixed run: δ = 0.2 along a_row1 from sample ONSET on (output noise
 /// of std 1e-3, so that the estimates scatter and every sample counts in the means).
@@ -689,7 +689,7 @@ fn the_command_line_writes_the_report_of_a_run_file() {
 
 #[test]
 fn curves_are_cut_at_gaps_and_thinned_keeping_their_extremes() {
-    use markov_fdi::report::plot::{curve, point_count, thin};
+    use markov_fdi::offline::report::plot::{curve, point_count, thin};
     // A missing value and a missing sample both cut the curve.
     let c = curve([
         (0, Some(1.0)),

@@ -19,11 +19,11 @@ use tokio_util::sync::CancellationToken;
 
 use markov_fdi::config::{Config, PAPER_TOML};
 use markov_fdi::estimator::model_file::FaultModel;
+use markov_fdi::offline::training::train::train_model;
 use markov_fdi::service::diagnoser::run_diagnoser;
 use markov_fdi::service::keys::Name;
 use markov_fdi::service::loadgen::{LoadOptions, LoadReport, WireForm, run_load, time_push};
 use markov_fdi::service::session::{self, SessionOptions};
-use markov_fdi::training::train::train_model;
 
 use super::args;
 use super::net::{DiagnoserArgs, runtime};

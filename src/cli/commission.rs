@@ -1,5 +1,5 @@
 //! `markov-fdi commission`: a configuration from a recorded file of healthy data (the
-//! steps are in [`markov_fdi::commission`]). The config goes to `--out`, the report
+//! steps are in [`markov_fdi::offline::commission`]). The config goes to `--out`, the report
 //! (orders tried, fit, noise, window trade-off, directions) to stderr, and one JSON
 //! summary line to stdout.
 
@@ -11,9 +11,11 @@ use clap::Args;
 use serde_json::json;
 
 use markov_fdi::Order;
-use markov_fdi::commission::{CommissionSettings, Commissioning, WindowChoice, commission};
 use markov_fdi::config::Config;
-use markov_fdi::training::calibrate::{RECORD_SPANS, record_calibration_samples};
+use markov_fdi::offline::commission::{
+    CommissionSettings, Commissioning, WindowChoice, commission,
+};
+use markov_fdi::offline::training::calibrate::{RECORD_SPANS, record_calibration_samples};
 
 use super::args::{at_least_one, interval, open_fraction, positive_f64};
 use super::data_args::{DataArgs, SizeArgs};

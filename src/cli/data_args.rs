@@ -57,13 +57,13 @@ pub struct SizeArgs {
 }
 
 /// A column selection (0-based, inputs first then outputs), parsed by
-/// [`markov_fdi::data::parse_columns`].
+/// [`markov_fdi::offline::data::parse_columns`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Columns(pub Vec<usize>);
 
 /// `--columns`: `1,2`, `1-3` or `0,2-3,5`.
 fn columns(s: &str) -> Result<Columns, String> {
-    markov_fdi::data::parse_columns(s)
+    markov_fdi::offline::data::parse_columns(s)
         .map(Columns)
         .map_err(|e| e.to_string())
 }

@@ -17,14 +17,14 @@ use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::message::{
     Alarm, DiagnoserStatus, Estimate, HealthState, PlantCounters, PlantStatus, Schema, Truth,
 };
-use markov_fdi::report::{ReportOptions, Run};
+use markov_fdi::numeric::sim::ScheduledFault;
+use markov_fdi::offline::report::{ReportOptions, Run};
+use markov_fdi::offline::training::train::train_model;
 use markov_fdi::service::client::{Client, Event, Watch};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
 use markov_fdi::service::plant::{PlantOptions, run_plant};
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
-use markov_fdi::sim::ScheduledFault;
-use markov_fdi::training::train::train_model;
 
 use super::net::runtime;
 use super::zargs::ZenohArgs;

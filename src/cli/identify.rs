@@ -6,13 +6,13 @@ use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
 
-use markov_fdi::data::IoData;
-use markov_fdi::fit::{
+use markov_fdi::numeric::ident::{Fallback, IdentPath, IdentReport, OrderCriterion, Scaling};
+use markov_fdi::numeric::model::{Markov, MarkovScratch, matrix_to_rows};
+use markov_fdi::numeric::window::Samples;
+use markov_fdi::offline::data::IoData;
+use markov_fdi::offline::validation::{
     OrderCandidate, OrderRule, choose_order, held_out_orders, simulate_fitted, vaf,
 };
-use markov_fdi::ident::{Fallback, IdentPath, IdentReport, OrderCriterion, Scaling};
-use markov_fdi::model::{Markov, MarkovScratch, matrix_to_rows};
-use markov_fdi::window::Samples;
 use markov_fdi::{IdentSettings, Identification, Identifier, Order, SlidingIdentifier};
 
 use super::args::open_fraction;
@@ -45,7 +45,7 @@ pub struct IdentifyArgs {
     #[arg(long, value_enum, default_value = "none")]
     scaling: ScalingArg,
     /// Relative rank tolerance for singular values.
-    #[arg(long, default_value_t = markov_fdi::ident::DEFAULT_RANK_TOLERANCE, value_parser = open_fraction)]
+    #[arg(long, default_value_t = markov_fdi::numeric::ident::DEFAULT_RANK_TOLERANCE, value_parser = open_fraction)]
     rank_tolerance: f64,
     /// Subtract the mean of each channel (over the identification part) first.
     #[arg(long)]

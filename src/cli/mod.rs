@@ -99,8 +99,8 @@ fn load_config(path: &std::path::Path) -> anyhow::Result<Config> {
 fn read_data(
     args: &data_args::DataArgs,
     (n_inputs, n_outputs): (usize, usize),
-) -> anyhow::Result<markov_fdi::data::IoData> {
-    use markov_fdi::data::{DataOptions, IoData};
+) -> anyhow::Result<markov_fdi::offline::data::IoData> {
+    use markov_fdi::offline::data::{DataOptions, IoData};
     let path = &args.data;
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read data file {}", path.display()))?;

@@ -118,9 +118,9 @@ pub fn plant(args: &PlantArgs) -> anyhow::Result<()> {
             let data = Arc::new(super::read_data(file, (m, l))?);
             // Built once here, so that a record that does not fit (or a schedule along
             // a direction a record cannot apply) is refused before zenoh starts.
-            markov_fdi::recorded::RecordedPlant::new(&config, data.clone(), false)
+            markov_fdi::offline::recorded::RecordedPlant::new(&config, data.clone(), false)
                 .with_context(|| format!("cannot play {} as plant", path.display()))?;
-            use markov_fdi::window::Samples;
+            use markov_fdi::numeric::window::Samples;
             eprintln!(
                 "{}: {} rows played {}; row r of pass p is sample k = p*{} + r",
                 path.display(),

@@ -4,7 +4,7 @@
 use std::io::IsTerminal;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use markov_fdi::nn::EpochRecord;
+use markov_fdi::numeric::nn::EpochRecord;
 
 /// `  {name} [#####.....] epoch e/max  mse …  val …  mu …`, 30 cells wide.
 const TEMPLATE: &str = "  {prefix} [{bar:30}] epoch {pos:>4}/{len}  {msg}";

@@ -9,7 +9,7 @@ use clap::Args;
 
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::estimator::pipeline::Estimator;
-use markov_fdi::window::Samples;
+use markov_fdi::numeric::window::Samples;
 
 use super::data_args::DataArgs;
 

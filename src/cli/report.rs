@@ -1,5 +1,5 @@
 //! `markov-fdi report`: the figures and summary page of a recorded run
-//! ([`markov_fdi::report`] does the work; the run file's format is in its doc).
+//! ([`markov_fdi::offline::report`] does the work; the run file's format is in its doc).
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +8,7 @@ use clap::Args;
 
 use markov_fdi::config::{Config, PAPER_TOML};
 use markov_fdi::estimator::model_file::FaultModel;
-use markov_fdi::report::{Report, ReportOptions, Run, render};
+use markov_fdi::offline::report::{Report, ReportOptions, Run, render};
 
 use super::args::{at_least_one, non_negative_f64};
 

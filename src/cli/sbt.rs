@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use clap::Args;
 
-use markov_fdi::ident::IdentSettings;
-use markov_fdi::training::sbt::{Simulator, grid};
+use markov_fdi::numeric::ident::IdentSettings;
+use markov_fdi::offline::training::sbt::{Simulator, grid};
 
 use super::args::{finite_f64, open_fraction, positive_f64};
 

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use markov_fdi::data::IoData;
+use markov_fdi::offline::data::IoData;
 
 use super::args::at_least_one;
 

@@ -9,8 +9,8 @@ use clap::Args;
 use serde_json::json;
 
 use markov_fdi::estimator::model_file::FaultModel;
-use markov_fdi::training::calibrate::RecordCalibration;
-use markov_fdi::training::train::train_model_with_record;
+use markov_fdi::offline::training::calibrate::RecordCalibration;
+use markov_fdi::offline::training::train::train_model_with_record;
 
 use super::data_args::DataArgs;
 use super::progress::Progress;

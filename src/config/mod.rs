@@ -11,12 +11,12 @@ mod raw;
 mod tables;
 mod validate;
 
-use crate::error::{IdentError, ModelError};
-use crate::excitation::{Excitation, ExcitationError};
-use crate::fault::{FaultDirection, Interval};
-use crate::ident::IdentSettings;
-use crate::model::StateSpace;
-use crate::sim::{Noise, Plant, PlantError, ScheduledFault};
+use crate::numeric::error::{IdentError, ModelError};
+use crate::numeric::excitation::{Excitation, ExcitationError};
+use crate::numeric::fault::{FaultDirection, Interval};
+use crate::numeric::ident::IdentSettings;
+use crate::numeric::model::StateSpace;
+use crate::numeric::sim::{Noise, Plant, PlantError, ScheduledFault};
 
 pub use tables::{ClearReference, Detection, DetectionRule, MIN_CALIBRATION_SAMPLES, Training};
 
@@ -296,7 +296,7 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ident::Order;
+    use crate::numeric::ident::Order;
 
     /// The error text of a refused change, which must name `want`.
     fn refused(r: Result<Config, ConfigError>, want: &str) {

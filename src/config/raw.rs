@@ -4,10 +4,10 @@
 
 use serde::Deserialize;
 
-use crate::excitation::Excitation;
-use crate::fault::FaultTarget;
-use crate::ident::{IdentPath, Scaling, TrackingSettings};
-use crate::sim::{Noise, ScheduledFault};
+use crate::numeric::excitation::Excitation;
+use crate::numeric::fault::FaultTarget;
+use crate::numeric::ident::{IdentPath, Scaling, TrackingSettings};
+use crate::numeric::sim::{Noise, ScheduledFault};
 
 use super::{Detection, Training};
 
@@ -124,24 +124,24 @@ impl Default for RawTracking {
 }
 
 fn default_max_steps() -> usize {
-    crate::ident::DEFAULT_TRACKING_MAX_STEPS
+    crate::numeric::ident::DEFAULT_TRACKING_MAX_STEPS
 }
 fn default_relative_tolerance() -> f64 {
-    crate::ident::DEFAULT_TRACKING_RELATIVE_TOLERANCE
+    crate::numeric::ident::DEFAULT_TRACKING_RELATIVE_TOLERANCE
 }
 fn default_absolute_tolerance() -> f64 {
-    crate::ident::DEFAULT_TRACKING_ABSOLUTE_TOLERANCE
+    crate::numeric::ident::DEFAULT_TRACKING_ABSOLUTE_TOLERANCE
 }
 fn default_ill_separated() -> f64 {
-    crate::ident::DEFAULT_TRACKING_ILL_SEPARATED
+    crate::numeric::ident::DEFAULT_TRACKING_ILL_SEPARATED
 }
 fn default_refresh_interval() -> u64 {
-    crate::ident::DEFAULT_TRACKING_REFRESH_INTERVAL
+    crate::numeric::ident::DEFAULT_TRACKING_REFRESH_INTERVAL
 }
 
 fn default_markov() -> usize {
     5
 }
 fn default_rank_tolerance() -> f64 {
-    crate::ident::DEFAULT_RANK_TOLERANCE
+    crate::numeric::ident::DEFAULT_RANK_TOLERANCE
 }

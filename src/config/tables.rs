@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 pub use crate::message::DetectionRule;
-use crate::nn::TrainConfig;
+use crate::numeric::nn::TrainConfig;
 
 /// The `[training]` table: Simulation-Before-Test sweep and network training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

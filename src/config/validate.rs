@@ -2,10 +2,10 @@
 //! configuration passes again after a `with_*` change ([`Config::validated`]). Each
 //! refusal names the key and what is wrong ([`ConfigError::Invalid`]).
 
-use crate::fault::{FaultDirection, Interval};
-use crate::ident::{IdentSettings, Order, TrackingSettings};
 use crate::message::names;
-use crate::model::{StateSpace, matrix_from_rows};
+use crate::numeric::fault::{FaultDirection, Interval};
+use crate::numeric::ident::{IdentSettings, Order, TrackingSettings};
+use crate::numeric::model::{StateSpace, matrix_from_rows};
 
 use super::raw::{RawConfig, RawFault, RawIdent, RawOrder};
 use super::{

@@ -7,12 +7,12 @@
 //! - The **residue norm** ‖R‖ = (Σ_k ‖h_k(nominal) − ĥ_k‖²)^½: above its threshold (and
 //!   the window consistent): `faulty`.
 //!
-//! The thresholds are calibrated by [`crate::training::calibrate`]: each the (1 − p/2)
+//! The thresholds are calibrated by [`crate::offline::training::calibrate`]: each the (1 − p/2)
 //! quantile of its statistic over healthy windows, so the per-window false-alarm
 //! probability is at most p (less when the two are correlated).
 
 pub use crate::message::{HealthState, Thresholds};
-use crate::residue::Residue;
+use crate::numeric::residue::Residue;
 
 /// ‖R‖ over k = 1..K.
 pub fn residue_norm(residue: &Residue) -> f64 {
@@ -27,7 +27,7 @@ pub fn residue_norm(residue: &Residue) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ident::IdentPath;
+    use crate::numeric::ident::IdentPath;
 
     #[test]
     fn state_names_match_the_serialised_form() {

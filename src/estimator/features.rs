@@ -3,7 +3,7 @@
 //! sweep writes training patterns with it and the per-sample pipeline reads the same
 //! layout, so both sides share this one function.
 
-use crate::model::Markov;
+use crate::numeric::model::Markov;
 
 /// h_1..h_K of `markov` (K = `k_max`, at most its last index), flattened k-major then
 /// row-major, into `out`.

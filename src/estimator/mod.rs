@@ -2,7 +2,7 @@
 //! Estimate message: the network's input pattern ([`features`]), the model-based fit per
 //! direction ([`fit`]), detection with calibrated thresholds ([`detect`]), the model file
 //! schema it reads ([`model_file`]) and the per-plant [`pipeline`] that makes the
-//! Estimate message. Training the model file is [`crate::training`]'s job; nothing here
+//! Estimate message. Training the model file is [`crate::offline::training`]'s job; nothing here
 //! imports it.
 
 pub mod detect;

@@ -3,7 +3,7 @@
 //! nominal model they were trained for, and the detection thresholds. Loading checks the
 //! format, the version, the nominal model and the feature layout against the config.
 //!
-//! This is the schema only (the serde types, load and validation): [`crate::training`]
+//! This is the schema only (the serde types, load and validation): [`crate::offline::training`]
 //! writes it and the [`crate::estimator::pipeline::Estimator`] reads it.
 
 use serde::{Deserialize, Serialize};
@@ -12,10 +12,10 @@ use crate::config::Config;
 use crate::config::DetectionRule;
 use crate::estimator::detect::Thresholds;
 use crate::estimator::sequential::SequentialCalibration;
-use crate::fault::FaultTarget;
-use crate::ident::Scaling;
-use crate::model::{ModelRows, matrix_to_rows};
-use crate::nn::{Mlp, TrainReport};
+use crate::numeric::fault::FaultTarget;
+use crate::numeric::ident::Scaling;
+use crate::numeric::model::{ModelRows, matrix_to_rows};
+use crate::numeric::nn::{Mlp, TrainReport};
 
 /// The `format` field of every model file.
 pub const MODEL_FORMAT: &str = "markov-fdi/fault-model";

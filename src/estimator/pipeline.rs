@@ -6,19 +6,19 @@
 use std::sync::Arc;
 
 use crate::config::{ClearReference, Config};
-use crate::error::IdentError;
 use crate::estimator::detect::{Thresholds, residue_norm};
 use crate::estimator::features::features_into;
 use crate::estimator::fit::{FitError, MarkovFitter, fit_markov_count, isolate};
 use crate::estimator::model_file::{FaultModel, ModelFileError};
 use crate::estimator::sequential::{Detector, SequentialCalibration, Step};
-use crate::ident::SlidingIdentifier;
 use crate::message::{
     Alarm, AlarmEvent, DetectionRule, Estimate, HealthState, MatrixList, WindowReset,
 };
-use crate::model::{Markov, MarkovScratch};
-use crate::nn::Mlp;
-use crate::residue::Residue;
+use crate::numeric::error::IdentError;
+use crate::numeric::ident::SlidingIdentifier;
+use crate::numeric::model::{Markov, MarkovScratch};
+use crate::numeric::nn::Mlp;
+use crate::numeric::residue::Residue;
 
 /// Why an [`Estimator`] cannot be built.
 #[derive(Debug, thiserror::Error)]

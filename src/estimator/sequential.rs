@@ -64,7 +64,7 @@
 //!
 //! # Calibration
 //!
-//! κ comes from healthy simulated *streams* ([`crate::training::calibrate`]): their
+//! κ comes from healthy simulated *streams* ([`crate::offline::training::calibrate`]): their
 //! alarm episodes at a base level u₀ (the 99.5 % quantile of z), run through this very
 //! test, give cluster maxima M_i of z; their tail above the (n+1)-th largest, u, is
 //! exponential with a rate θ fitted by maximum likelihood on the n largest (and taken at

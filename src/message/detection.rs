@@ -7,7 +7,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use super::{Estimate, Schema};
-use crate::ident::IdentPath;
+use crate::numeric::ident::IdentPath;
 
 /// Which rule raises and clears alarms (`[detection] rule`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

@@ -7,7 +7,7 @@ use serde::ser::{SerializeSeq, Serializer};
 use serde::{Deserialize, Deserializer, Serialize};
 
 use super::{HealthState, Schema};
-use crate::ident::IdentPath;
+use crate::numeric::ident::IdentPath;
 
 /// A list of K matrices of one shape, stored flat (k-major, row-major) and serialised
 /// as nested arrays `[[[..]..]..]`, one l×m array per k.

@@ -7,7 +7,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use super::*;
-use crate::ident::IdentPath;
+use crate::numeric::ident::IdentPath;
 
 #[derive(Debug, PartialEq, Serialize, Deserialize)]
 struct M {

@@ -48,10 +48,10 @@ pub enum ServiceError {
     Estimator(#[from] crate::estimator::pipeline::EstimatorError),
     /// The simulated plant cannot be built.
     #[error(transparent)]
-    Plant(#[from] crate::sim::PlantError),
+    Plant(#[from] crate::numeric::sim::PlantError),
     /// The recorded plant cannot be built.
     #[error(transparent)]
-    Recorded(#[from] crate::recorded::RecordedError),
+    Recorded(#[from] crate::offline::recorded::RecordedError),
     /// A key or name that cannot be used.
     #[error("{0}")]
     Name(String),

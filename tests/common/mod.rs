@@ -283,8 +283,11 @@ pub fn paper_model() -> &'static markov_fdi::estimator::model_file::FaultModel {
     static MODEL: std::sync::OnceLock<markov_fdi::estimator::model_file::FaultModel> =
         std::sync::OnceLock::new();
     MODEL.get_or_init(|| {
-        markov_fdi::training::train::train_model(&markov_fdi::config::Config::paper(), |_, _| {})
-            .unwrap()
+        markov_fdi::offline::training::train::train_model(
+            &markov_fdi::config::Config::paper(),
+            |_, _| {},
+        )
+        .unwrap()
     })
 }
 

@@ -2,8 +2,8 @@
 //! by the recursion on P_k = A(δ)^(k−1) B(δ), in flat column-major buffers allocated
 //! once (notation in [`super`]).
 
-use crate::fault::{FaultDirection, FaultTarget};
-use crate::model::StateSpace;
+use crate::numeric::fault::{FaultDirection, FaultTarget};
+use crate::numeric::model::StateSpace;
 
 /// Flat column-major copies of the nominal model and the per-δ work of the hot path
 /// (the products are 2×2-sized on the paper plant: plain loops beat matrix calls).

@@ -88,8 +88,8 @@ use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
 use crate::config::Config;
-use crate::fault::{FaultDirection, FaultTarget};
-use crate::model::{Markov, StateSpace};
+use crate::numeric::fault::{FaultDirection, FaultTarget};
+use crate::numeric::model::{Markov, StateSpace};
 
 mod isolation;
 mod kernel;

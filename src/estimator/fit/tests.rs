@@ -1,9 +1,9 @@
 use super::*;
-use crate::excitation::Excitation;
-use crate::ident::{IdentSettings, Identifier, Order};
-use crate::model::paper_model;
-use crate::sim::{Noise, Plant};
-use crate::window::SampleRows;
+use crate::numeric::excitation::Excitation;
+use crate::numeric::ident::{IdentSettings, Identifier, Order};
+use crate::numeric::model::paper_model;
+use crate::numeric::sim::{Noise, Plant};
+use crate::numeric::window::SampleRows;
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -68,7 +68,7 @@ fn warm_start_matches_the_grid_on_streams() {
     // healthy) every 150 samples, identified window by window as the service does;
     // every window is fitted twice: warm (the service's fitter) and from the grid (a
     // fitter reset before each fit). Noise-free and with σ = 0.01 output noise.
-    use crate::ident::SlidingIdentifier;
+    use crate::numeric::ident::SlidingIdentifier;
     let model = paper_model();
     let (dirs, ranges) = four_directions();
     for (j, sigma) in [(16, 0.0), (100, 0.01)] {
@@ -146,7 +146,7 @@ fn derivative_matches_central_differences() {
     for trial in 0..3 {
         // A scaled to spectral radius 0.8 so that h_k neither explodes nor vanishes.
         let mut a = gaussian(n, n, &mut rng);
-        a *= 0.8 / crate::model::spectral_radius(&a);
+        a *= 0.8 / crate::numeric::model::spectral_radius(&a);
         let model = StateSpace::new(
             a,
             gaussian(n, m, &mut rng),

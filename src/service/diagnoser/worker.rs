@@ -8,10 +8,10 @@ use std::time::{Duration, Instant};
 use zenoh::key_expr::KeyExpr;
 
 use crate::config::Config;
-use crate::error::IdentError;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
 use crate::message::{Alarm, HealthState, WindowReset};
+use crate::numeric::error::IdentError;
 use crate::service::ServiceError;
 use crate::service::ident_time::PushTime;
 use crate::service::keys::PlantKeys;

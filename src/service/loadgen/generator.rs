@@ -14,10 +14,10 @@ use zenoh::qos::CongestionControl;
 use super::matcher::Receiver;
 use super::{LoadOptions, WireForm};
 use crate::config::Config;
+use crate::numeric::sim::Plant;
 use crate::service::keys::PlantKeys;
 use crate::service::wire::{self, write_json_sample};
 use crate::service::{ServiceError, zenoh_err};
-use crate::sim::Plant;
 
 /// What the publishing thread did.
 pub(super) struct Published {

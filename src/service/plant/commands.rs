@@ -13,8 +13,8 @@ use super::history::History;
 use super::source::Source;
 use crate::config::Config;
 use crate::message::{FaultAck, FaultCommand, PlantStatus, Schema};
+use crate::numeric::sim::Plant;
 use crate::service::{reply_error, reply_json};
-use crate::sim::Plant;
 
 /// One plant task's state: what it runs, the faults in force and its counters.
 pub(super) struct Runner {

@@ -1,5 +1,5 @@
 //! Plants on zenoh, simulated ([`run_plant`]) or played from a record
-//! ([`run_recorded_plant`], [`crate::recorded`]): each publishes its samples on
+//! ([`run_recorded_plant`], [`crate::offline::recorded`]): each publishes its samples on
 //! `<prefix>/<plant>/io` (and the δ in force on `.../truth`), takes fault commands on the
 //! `.../control/fault` queryable — applied from the next sample, or refused with the
 //! reason and the plant unchanged — answers `.../status/plant`, keeps its last samples
@@ -25,9 +25,9 @@ use super::ServiceError;
 use super::keys::Prefix;
 use super::wire::MAX_BATCH;
 use crate::config::Config;
-use crate::data::IoData;
 use crate::message::PlantStatus;
-use crate::recorded::RecordedPlant;
+use crate::offline::data::IoData;
+use crate::offline::recorded::RecordedPlant;
 
 pub use commands::apply_command;
 pub use history::{History, history_from};
@@ -160,11 +160,11 @@ pub async fn run_plant(
     run_source(session, name, config, plant, opts, cancel).await
 }
 
-/// Run one recorded plant ([`crate::recorded`]): `data`'s rows, in the plant's units,
+/// Run one recorded plant ([`crate::offline::recorded`]): `data`'s rows, in the plant's units,
 /// published as its samples with the same topics, queryables and token as a simulated
 /// plant, once (it returns at the end of the record) or `looping` (k skips one index at
 /// each wrap), until `opts.samples` are published or `cancel` fires. Fault commands and
-/// the config's schedule act as [`crate::recorded`] says; along a direction a record
+/// the config's schedule act as [`crate::offline::recorded`] says; along a direction a record
 /// cannot apply (an A direction) they are refused with the reason.
 ///
 /// # Errors

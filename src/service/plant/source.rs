@@ -2,8 +2,8 @@
 //! for both (k, directions, δ, faults, the next sample).
 
 use crate::config::OperatingPoint;
-use crate::recorded::RecordedPlant;
-use crate::sim::Plant;
+use crate::numeric::sim::Plant;
+use crate::offline::recorded::RecordedPlant;
 
 /// What a plant task runs: a simulation of the config's model, or a record.
 #[derive(Debug, Clone)]

@@ -1,0 +1,424 @@
+//! The batch path: one window from scratch. Block Hankel H (transposed, rows scaled per
+//! channel), its R factor by Householder, the one-sided Jacobi SVD of R, the order, the
+//! intersection U12ᵀ U11 S11 and its SVD, then the shared least squares
+//! ([`super::least_squares`]). Notation: the table of [`crate::numeric::ident`].
+
+use nalgebra::{DMatrix, DVector};
+
+use super::least_squares::{LsWorkspace, least_squares};
+use super::{
+    IdentPath, IdentReport, IdentSettings, Identification, Order, OrderCriterion, Scaling,
+};
+use crate::numeric::error::IdentError;
+use crate::numeric::linalg::{JacobiReport, ensure_len, ensure_shape, householder_r, jacobi_svd};
+use crate::numeric::model::StateSpace;
+use crate::numeric::window::Samples;
+
+/// Reusable buffers of one identification.
+#[derive(Debug, Default)]
+struct Workspace {
+    scale: Vec<f64>,
+    /// Hᵀ, then R in its top rows, then W·… after Jacobi.
+    ht: DMatrix<f64>,
+    /// U of H.
+    u: DMatrix<f64>,
+    s: DVector<f64>,
+    /// (U12ᵀ U11 S11)ᵀ, its Jacobi rotations and singular values.
+    mt: DMatrix<f64>,
+    v2: DMatrix<f64>,
+    s2: DVector<f64>,
+    /// U12ᵀ U11 S11 itself and its r × r rotations, for the wide case (q > r).
+    m_wide: DMatrix<f64>,
+    v_wide: DMatrix<f64>,
+    /// 𝒯 = Uqᵀ U12ᵀ.
+    t: DMatrix<f64>,
+    /// W = U[:, 0:r] S11.
+    w: DMatrix<f64>,
+    ls: LsWorkspace,
+}
+
+/// Identifies (A, B, C, D) from windows of T samples, reusing its buffers.
+#[derive(Debug)]
+pub struct Identifier {
+    settings: IdentSettings,
+    ws: Workspace,
+    result: Identification,
+}
+
+impl Identifier {
+    /// An identifier for the given settings.
+    ///
+    /// # Errors
+    /// [`IdentError::Settings`] when the sizes cannot identify the asked order.
+    pub fn new(mut settings: IdentSettings) -> Result<Self, IdentError> {
+        settings.validate()?;
+        let (m, l) = (settings.n_inputs, settings.n_outputs);
+        let n = match settings.order {
+            Order::Fixed(n) => n,
+            Order::Auto { max } => max,
+        };
+        let report = IdentReport {
+            n_states: n,
+            r: 0,
+            rank: 0,
+            singular_values: Vec::with_capacity(settings.hankel_rows()),
+            intersection_singular_values: Vec::with_capacity(settings.hankel_rows()),
+            ls_condition: f64::NAN,
+            consistency: f64::NAN,
+            order_gap: f64::NAN,
+            order_criterion: OrderCriterion::Given,
+            order_gaps: Vec::with_capacity(settings.max_order()),
+            path: IdentPath::Batch,
+            tracking: None,
+            fallback: None,
+            svd: None,
+        };
+        Ok(Self {
+            ws: Workspace {
+                scale: vec![1.0; m + l],
+                ..Workspace::default()
+            },
+            result: Identification {
+                model: StateSpace::zeros(n, m, l),
+                report,
+            },
+            settings,
+        })
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> &IdentSettings {
+        &self.settings
+    }
+
+    /// T = j + 2i − 1, the samples one identification uses.
+    pub fn window_len(&self) -> usize {
+        self.settings.window_len()
+    }
+
+    /// The last successful identification (zeros before the first).
+    pub fn last(&self) -> &Identification {
+        &self.result
+    }
+
+    /// The last identification, to annotate its report.
+    pub(crate) fn last_mut(&mut self) -> &mut Identification {
+        &mut self.result
+    }
+
+    /// U of the last identified H (of the channel-scaled H with scaling) and its
+    /// singular values: what the tracked path starts from.
+    pub(crate) fn left_singular(&self) -> (&DMatrix<f64>, &DVector<f64>) {
+        (&self.ws.u, &self.ws.s)
+    }
+
+    /// The channel scales of the last identification.
+    pub(crate) fn scales(&self) -> &[f64] {
+        &self.ws.scale
+    }
+
+    /// Identify from the most recent T samples of `data`, in four steps: the block
+    /// Hankel matrix and its SVD (`decompose`), the order (`choose_order`), the
+    /// intersection of past and future (`intersect`), and the least squares for
+    /// (A, B, C, D) (`least_squares`).
+    ///
+    /// # Errors
+    /// [`IdentError::NotEnoughSamples`], [`IdentError::Dimension`], [`IdentError::NonFinite`],
+    /// [`IdentError::NotExciting`], [`IdentError::OrderTooHigh`], [`IdentError::Singular`].
+    pub fn identify<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+    ) -> Result<&Identification, IdentError> {
+        let start = self.check_window(data)?;
+        let report = &mut self.result.report;
+        report.path = IdentPath::Batch;
+        report.tracking = None;
+        report.fallback = None;
+        let mut svd = self.decompose(data, start)?;
+        let n = self.choose_order(data, start)?;
+        svd = svd.and(self.intersect(n));
+        let st = &self.settings;
+        let (m, l, i) = (st.n_inputs, st.n_outputs, st.block_rows);
+        let (ws, report) = (&mut self.ws, &mut self.result.report);
+        let r = report.r;
+        // W = U[:, 0:r] S11, then the least squares for [A B; C D].
+        ensure_shape(&mut ws.w, 2 * (m + l) * i, r);
+        for col in 0..r {
+            for k in 0..ws.w.nrows() {
+                ws.w[(k, col)] = ws.u[(k, col)] * ws.s[col];
+            }
+        }
+        // Recorded before the least squares so that a singular one still reports it.
+        report.svd = Some(svd);
+        let ls = least_squares(
+            &mut ws.ls,
+            &ws.w,
+            &ws.t,
+            (m, l, i, n),
+            &ws.scale,
+            &mut self.result.model,
+            report,
+        )?;
+        let svd = svd.and(ls);
+        report.svd = Some(svd);
+        if !svd.converged {
+            tracing::debug!(sweeps = svd.sweeps, "a Jacobi SVD did not converge");
+        }
+        Ok(&self.result)
+    }
+
+    /// Check the data's shape and length; the first sample of the window.
+    fn check_window<S: Samples + ?Sized>(&self, data: &S) -> Result<usize, IdentError> {
+        let st = &self.settings;
+        if data.n_inputs() != st.n_inputs || data.n_outputs() != st.n_outputs {
+            return Err(IdentError::Dimension {
+                got_inputs: data.n_inputs(),
+                got_outputs: data.n_outputs(),
+                want_inputs: st.n_inputs,
+                want_outputs: st.n_outputs,
+            });
+        }
+        let big_t = st.window_len();
+        if data.len() < big_t {
+            return Err(IdentError::NotEnoughSamples {
+                got: data.len(),
+                need: big_t,
+            });
+        }
+        Ok(data.len() - big_t)
+    }
+
+    /// Hᵀ of the (channel-scaled) window, its Householder triangle and the Jacobi SVD of
+    /// that: U and s of H, the singular values and the rank in the report.
+    fn decompose<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+        start: usize,
+    ) -> Result<JacobiReport, IdentError> {
+        let st = &self.settings;
+        let (m, l, i, j) = (st.n_inputs, st.n_outputs, st.block_rows, st.columns);
+        let p = (m + l) * i;
+        let ws = &mut self.ws;
+        channel_scales(data, start, st.window_len(), st.scaling, &mut ws.scale)?;
+        ensure_shape(&mut ws.ht, j, 2 * p);
+        for t in 0..j {
+            for b in 0..2 * i {
+                let sample = data.sample(start + t + b);
+                for (c, value) in sample.iter().enumerate() {
+                    ws.ht[(t, b * (m + l) + c)] = value / ws.scale[c];
+                }
+            }
+        }
+        householder_r(&mut ws.ht);
+        ensure_shape(&mut ws.u, 2 * p, 2 * p);
+        ensure_len(&mut ws.s, 2 * p);
+        let svd = jacobi_svd(&mut ws.ht, j.min(2 * p), &mut ws.u, &mut ws.s);
+        let report = &mut self.result.report;
+        report.singular_values.clear();
+        report.singular_values.extend(ws.s.iter());
+        let s1 = ws.s[0];
+        if s1.is_nan() || s1 <= 0.0 {
+            return Err(IdentError::NotExciting {
+                input_rank: 0,
+                need: 2 * m * i,
+            });
+        }
+        report.rank = ws.s.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
+        Ok(svd)
+    }
+
+    /// The order n (given, or from the rank or the largest gap), checked against the
+    /// rank; n, r, the consistency ratio and the gap in the report.
+    fn choose_order<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+        start: usize,
+    ) -> Result<usize, IdentError> {
+        let st = &self.settings;
+        let (m, i, j) = (st.n_inputs, st.block_rows, st.columns);
+        let p = (m + st.n_outputs) * i;
+        let (s, report) = (&self.ws.s, &mut self.result.report);
+        let rank = report.rank;
+        report.order_gaps.clear();
+        let n = match st.order {
+            Order::Fixed(n) => {
+                report.order_criterion = OrderCriterion::Given;
+                n
+            }
+            Order::Auto { max } => {
+                let max = max.min(st.max_order());
+                for k in 1..=max {
+                    let r = 2 * m * i + k;
+                    report.order_gaps.push(s[r - 1] / s[r]);
+                }
+                // Noise-free data leave H rank deficient: the order is then exact.
+                if rank > 2 * m * i && rank < j.min(2 * p) {
+                    report.order_criterion = OrderCriterion::Rank;
+                    (rank - 2 * m * i).min(max)
+                } else {
+                    report.order_criterion = OrderCriterion::LargestGap;
+                    let mut best = 1;
+                    for k in 1..=max {
+                        if report.order_gaps[k - 1] > report.order_gaps[best - 1] {
+                            best = k;
+                        }
+                    }
+                    best
+                }
+            }
+        };
+        let r = 2 * m * i + n;
+        if rank < r {
+            return Err(rank_deficiency(
+                data,
+                start,
+                st,
+                &self.ws.scale,
+                s[0],
+                rank,
+                n,
+            ));
+        }
+        report.n_states = n;
+        report.r = r;
+        report.consistency = s[r] / s[0];
+        report.order_gap = s[r - 1] / s[r];
+        Ok(n)
+    }
+
+    /// The intersection of the past and future row spaces: the SVD of U12ᵀ U11 S11 and
+    /// 𝒯 = Uqᵀ U12ᵀ (n × p), whose rows span the state sequence's row space.
+    fn intersect(&mut self, n: usize) -> JacobiReport {
+        let st = &self.settings;
+        let p = (st.n_inputs + st.n_outputs) * st.block_rows;
+        let r = self.result.report.r;
+        let ws = &mut self.ws;
+        // U12ᵀ U11 S11, transposed: mt[a, b] = s_a Σ_k U[k, a] U[k, r + b].
+        let q = 2 * p - r;
+        ensure_shape(&mut ws.mt, r, q);
+        for a in 0..r {
+            for b in 0..q {
+                let mut acc = 0.0;
+                for k in 0..p {
+                    acc += ws.u[(k, a)] * ws.u[(k, r + b)];
+                }
+                ws.mt[(a, b)] = ws.s[a] * acc;
+            }
+        }
+        let svd = if q > r {
+            // Wide (q > r, MIMO plants with many block rows): the right singular vectors
+            // of mt are the normalised columns W Σ⁻¹ of the one-sided Jacobi of mtᵀ,
+            // which rotates r columns instead of q and accumulates an r × r V instead of
+            // q × q (glassfurnace, r = 91, q = 161: the intersection was most of a window's
+            // time). Only the leading n of them are used.
+            ensure_shape(&mut ws.m_wide, q, r);
+            for a in 0..r {
+                for b in 0..q {
+                    ws.m_wide[(b, a)] = ws.mt[(a, b)];
+                }
+            }
+            ensure_shape(&mut ws.v_wide, r, r);
+            ensure_len(&mut ws.s2, r);
+            let svd = jacobi_svd(&mut ws.m_wide, q, &mut ws.v_wide, &mut ws.s2);
+            ensure_shape(&mut ws.v2, q, n);
+            for a in 0..n {
+                let sigma = ws.s2[a];
+                let inv = if sigma > 0.0 { 1.0 / sigma } else { 0.0 };
+                for b in 0..q {
+                    ws.v2[(b, a)] = ws.m_wide[(b, a)] * inv;
+                }
+            }
+            svd
+        } else {
+            ensure_shape(&mut ws.v2, q, q);
+            ensure_len(&mut ws.s2, q);
+            jacobi_svd(&mut ws.mt, r, &mut ws.v2, &mut ws.s2)
+        };
+        let report = &mut self.result.report;
+        report.intersection_singular_values.clear();
+        report
+            .intersection_singular_values
+            .extend(ws.s2.iter().take(q.min(r)));
+        ensure_shape(&mut ws.t, n, p);
+        for a in 0..n {
+            for k in 0..p {
+                let mut acc = 0.0;
+                for b in 0..q {
+                    acc += ws.v2[(b, a)] * ws.u[(k, r + b)];
+                }
+                ws.t[(a, k)] = acc;
+            }
+        }
+        svd
+    }
+}
+
+/// Per-channel scale factors (1, or the RMS over the window) and the finiteness check.
+fn channel_scales<S: Samples + ?Sized>(
+    data: &S,
+    start: usize,
+    len: usize,
+    scaling: Scaling,
+    scale: &mut [f64],
+) -> Result<(), IdentError> {
+    scale.fill(0.0);
+    for t in start..start + len {
+        let sample = data.sample(t);
+        if sample.iter().any(|v| !v.is_finite()) {
+            return Err(IdentError::NonFinite { index: t });
+        }
+        for (acc, v) in scale.iter_mut().zip(sample) {
+            *acc += v * v;
+        }
+    }
+    for acc in scale.iter_mut() {
+        let rms = (*acc / len as f64).sqrt();
+        *acc = match scaling {
+            Scaling::Rms if rms > 0.0 => rms,
+            // An all-zero channel keeps scale 1; the rank test reports it.
+            _ => 1.0,
+        };
+    }
+    Ok(())
+}
+
+/// Explain why H has rank below 2mi + n: a poor input, or an order the data lack.
+/// Runs only on the error path, so it may allocate.
+fn rank_deficiency<S: Samples + ?Sized>(
+    data: &S,
+    start: usize,
+    st: &IdentSettings,
+    scale: &[f64],
+    s1: f64,
+    rank: usize,
+    n: usize,
+) -> IdentError {
+    let (m, i, j) = (st.n_inputs, st.block_rows, st.columns);
+    let need = 2 * m * i;
+    let inputs = DMatrix::from_fn(j, need, |t, col| {
+        let (b, c) = (col / m, col % m);
+        data.sample(start + t + b)[c] / scale[c]
+    });
+    let sv = inputs.singular_values();
+    let own_s1 = sv.iter().copied().fold(0.0, f64::max);
+    let input_rank = sv
+        .iter()
+        .filter(|&&x| x > st.rank_tolerance * own_s1)
+        .count();
+    let rank_in_h = sv.iter().filter(|&&x| x > st.rank_tolerance * s1).count();
+    if input_rank < need {
+        IdentError::NotExciting { input_rank, need }
+    } else if rank_in_h < need {
+        IdentError::DynamicRange {
+            ratio: s1 / own_s1,
+            rank,
+            need: 2 * m * i + n,
+        }
+    } else {
+        IdentError::OrderTooHigh {
+            requested: n,
+            supported: rank.saturating_sub(need),
+            rank,
+        }
+    }
+}

@@ -1,0 +1,777 @@
+//! The numerics of the tracked path: the signal subspace of G = H Hᵀ followed from one
+//! window to the next by subspace (orthogonal) iteration, and the identification done
+//! in that subspace's r-dimensional coordinates.
+//!
+//! # Why this is the same algorithm
+//!
+//! The batch computation uses, of H = U S Vᵀ, only the dominant r-dimensional left
+//! singular subspace (through W = U[:, 0:r] S11) and its complement restricted to the past
+//! rows (through U12). Let Q (2p × r) be any orthonormal basis of the dominant subspace and
+//! B = Qᵀ G Q = C Cᵀ (Cholesky). Then W' = Q C satisfies W' W'ᵀ = W Wᵀ, so W' = W O for an
+//! orthogonal O, and the least squares is unchanged by O. With Q_p = Q[0:p, :] and
+//! K = Q_pᵀ Q_p, the complement enters only through U12 U12ᵀ = I − Q_p Q_pᵀ, so
+//!
+//! ```text
+//! M = U12ᵀ W_p,   MᵀM = Cᵀ (K − K²) C,   𝒯' = Vqᵀ Cᵀ (I − K) Q_pᵀ
+//! ```
+//!
+//! with Vq the n dominant eigenvectors of MᵀM; 𝒯' = Σ 𝒯 differs from the batch 𝒯 by an
+//! invertible n × n factor (a change of state coordinates), which leaves the Markov
+//! parameters unchanged. Everything after G Q is r × r or smaller.
+//!
+//! # Tracking and its trust test
+//!
+//! Each step is Q ← orth(G Q) (classical Gram–Schmidt, a second pass where the first
+//! cancelled more than 1 − 1/√2 of a column), then Y = G Q, B = Qᵀ Y and
+//! the residual ‖Y − Q B‖_F. A Davis–Kahan bound turns the residual into a bound on the
+//! angle between Q and the dominant subspace of G:
+//!
+//! ```text
+//! sin θ ≤ ‖G Q − Q B‖_F / (λ_min(B) − λ_(r+1))
+//! ```
+//!
+//! λ_(r+1) comes from one vector v kept in the complement and power-iterated there (its
+//! Rayleigh quotient), λ_min(B) and λ_max(B) from inverse and direct power iteration on B.
+//! Steps repeat until the bound is below max(absolute, relative · s_(r+1)/s_r) (see
+//! [`crate::numeric::ident::TrackingSettings`]), or the caller falls back to the batch path. Step
+//! 0 tries the previous Q first, bounding its residual through the rank-two change of G
+//! without a product with G ([`Tracker::advance`]). In
+//! floating point the residual cannot fall below ~eps·λ₁, so the bound itself refuses the
+//! windows whose dynamic range G cannot resolve (G squares the condition number).
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::numeric::ident::{IdentPath, IdentReport, OrderCriterion, write_model};
+use crate::numeric::ident::{TrackingReport, TrackingSettings};
+use crate::numeric::linalg::{
+    axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
+    mat_tmul, orthonormalize, project_out, symmetric_eigen, symmetric_eigenvalues,
+};
+use crate::numeric::model::StateSpace;
+
+/// Smallest λ_r/λ₁ of G for which an ill-separated window is accepted unconverged: below
+/// it λ_r and λ_(r+1) are not resolved in G at all (a window whose output grows by orders
+/// of magnitude), and the batch path decides.
+const RESOLVABLE: f64 = 1e-8;
+
+/// Largest condition number of the least squares the tracked path accepts (it computes
+/// it from RᵀR, which resolves no more).
+const MAX_TRACKED_LS_CONDITION: f64 = 1e7;
+
+/// Longest wait between two attempts of step 0 (samples).
+const STEP0_MAX_BACKOFF: u32 = 64;
+
+/// Why the tracked computation was not used for a window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Untrusted {
+    /// The angle bound stayed above the tolerance.
+    NotConverged,
+    /// G Q lost rank (Gram–Schmidt broke down) or B was not positive definite.
+    Breakdown,
+    /// The least squares was singular.
+    Singular,
+}
+
+/// Buffers and state of the tracker (sizes fixed at construction).
+#[derive(Debug, Clone)]
+pub(crate) struct Tracker {
+    d: usize,
+    r: usize,
+    n: usize,
+    p: usize,
+    m: usize,
+    l: usize,
+    /// Orthonormal basis of the signal subspace (d × r).
+    q: Vec<f64>,
+    /// G Q of the last step (d × r), valid for the G it was computed with.
+    y: Vec<f64>,
+    y_valid: bool,
+    z: Vec<f64>,
+    /// Qᵀ G Q (r × r) and its Cholesky factor.
+    b: Vec<f64>,
+    chol: Vec<f64>,
+    /// Complement vector (unit, ⊥ Q) and G v.
+    v: Vec<f64>,
+    gv: Vec<f64>,
+    /// Power-iteration vectors of B's largest and smallest eigenvalues.
+    x1: Vec<f64>,
+    xr: Vec<f64>,
+    tmp_r: Vec<f64>,
+    coef: Vec<f64>,
+    alpha: Vec<f64>,
+    beta: Vec<f64>,
+    /// ‖G Q − Q B‖_F of the last accepted basis (an upper bound after step-0 slides).
+    residual: f64,
+    /// Estimates of λ₁, λ_r, λ_(r+1) of G after the last step.
+    lambda_1: f64,
+    lambda_r: f64,
+    lambda_next: f64,
+    /// The last step's bound, tolerance and step count.
+    bound: f64,
+    tolerance: f64,
+    steps: usize,
+    converged: bool,
+    /// Samples to wait before trying step 0 again, and the next wait.
+    step0_wait: u32,
+    step0_backoff: u32,
+    // Intersection (r × r and r × n).
+    k: Vec<f64>,
+    /// K − K².
+    kn: Vec<f64>,
+    mtm: Vec<f64>,
+    rr: Vec<f64>,
+    eig_v: Vec<f64>,
+    eig_w: Vec<f64>,
+    vq: Vec<f64>,
+    vq_z: Vec<f64>,
+    vq_valid: bool,
+    k_valid: bool,
+    bq: Vec<f64>,
+    bq_work: Vec<f64>,
+    bq_v: Vec<f64>,
+    bq_w: Vec<f64>,
+    intersection: Vec<f64>,
+    intersection_steps: usize,
+    f1: Vec<f64>,
+    f2: Vec<f64>,
+    qf: Vec<f64>,
+    /// W = Q C (the least squares reads rows 0..p+m+l).
+    w: DMatrix<f64>,
+    /// Least squares: RHSᵀ (r × (n+m)), LHSᵀ (r × (n+l)), X ((n+l) × (n+m)), and the
+    /// SVD of the triangular factor for the condition number.
+    rhs_t: Vec<f64>,
+    lhs_t: Vec<f64>,
+    x: Vec<f64>,
+    rtr: Vec<f64>,
+    rtr_v: Vec<f64>,
+    rtr_w: Vec<f64>,
+    ls_condition: f64,
+}
+
+impl Tracker {
+    /// A tracker for H with d = 2(m+l)i rows and order n (r = 2mi + n).
+    pub(crate) fn new(m: usize, l: usize, i: usize, n: usize) -> Self {
+        let p = (m + l) * i;
+        let d = 2 * p;
+        let r = 2 * m * i + n;
+        Self {
+            d,
+            r,
+            n,
+            p,
+            m,
+            l,
+            q: vec![0.0; d * r],
+            y: vec![0.0; d * r],
+            y_valid: false,
+            z: vec![0.0; d * r],
+            b: vec![0.0; r * r],
+            chol: vec![0.0; r * r],
+            v: vec![0.0; d],
+            gv: vec![0.0; d],
+            x1: vec![0.0; r],
+            xr: vec![0.0; r],
+            tmp_r: vec![0.0; r],
+            coef: vec![0.0; r.max(n)],
+            alpha: vec![0.0; r],
+            beta: vec![0.0; r],
+            residual: f64::NAN,
+            lambda_1: f64::NAN,
+            lambda_r: f64::NAN,
+            lambda_next: f64::NAN,
+            bound: f64::NAN,
+            tolerance: f64::NAN,
+            steps: 0,
+            converged: false,
+            step0_wait: 0,
+            step0_backoff: 1,
+            k: vec![0.0; r * r],
+            kn: vec![0.0; r * r],
+            mtm: vec![0.0; r * r],
+            rr: vec![0.0; r * r],
+            eig_v: vec![0.0; r * r],
+            eig_w: vec![0.0; r],
+            vq: vec![0.0; r * n],
+            vq_z: vec![0.0; r * n],
+            vq_valid: false,
+            k_valid: false,
+            bq: vec![0.0; n * n],
+            bq_work: vec![0.0; n * n],
+            bq_v: vec![0.0; n * n],
+            bq_w: vec![0.0; n],
+            intersection: vec![0.0; n],
+            intersection_steps: 0,
+            f1: vec![0.0; r * n],
+            f2: vec![0.0; r * n],
+            qf: vec![0.0; d * n],
+            w: DMatrix::zeros(d, r),
+            rhs_t: vec![0.0; r * (n + m)],
+            lhs_t: vec![0.0; r * (n + l)],
+            x: vec![0.0; (n + l) * (n + m)],
+            rtr: vec![0.0; (n + m) * (n + m)],
+            rtr_v: vec![0.0; (n + m) * (n + m)],
+            rtr_w: vec![0.0; n + m],
+            ls_condition: f64::NAN,
+        }
+    }
+
+    /// Start from a batch SVD: Q = U[:, 0:r], v = U[:, r].
+    pub(crate) fn seed(&mut self, u: &DMatrix<f64>, s: &DVector<f64>) {
+        let (d, r) = (self.d, self.r);
+        for c in 0..r {
+            for k in 0..d {
+                self.q[c * d + k] = u[(k, c)];
+            }
+        }
+        if r < d {
+            for k in 0..d {
+                self.v[k] = u[(k, r)];
+            }
+        } else {
+            self.v.fill(0.0);
+        }
+        self.x1.fill(0.0);
+        self.x1[0] = 1.0;
+        self.xr.fill(0.0);
+        self.xr[r - 1] = 1.0;
+        self.lambda_1 = s[0] * s[0];
+        self.y_valid = false;
+        self.vq_valid = false;
+        self.k_valid = false;
+    }
+
+    /// Advance the subspace to the dominant one of `g` (d × d, column-major). `slide`
+    /// gives the columns that entered and left H since the last call, when G changed by
+    /// exactly h_new h_newᵀ − h_old h_oldᵀ (then G Q_prev costs 4dr instead of d²r).
+    pub(crate) fn advance(
+        &mut self,
+        g: &[f64],
+        slide: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.advance_avx2(g, slide, settings) };
+        }
+        self.advance_inline(g, slide, settings)
+    }
+
+    /// [`Tracker::advance`] compiled for AVX2: the kernels are inlined into it, so that
+    /// their loops use 256-bit vectors.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn advance_avx2(
+        &mut self,
+        g: &[f64],
+        slide: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        self.advance_inline(g, slide, settings)
+    }
+
+    #[inline(always)]
+    fn advance_inline(
+        &mut self,
+        g: &[f64],
+        slide: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        let (d, r) = (self.d, self.r);
+        match slide {
+            Some((h_new, h_old)) if self.y_valid => {
+                // G = G_prev + a aᵀ − b bᵀ, so G Q_prev = Y_prev + a αᵀ − b βᵀ with
+                // α = Qᵀa, β = Qᵀb: 4dr operations instead of d²r.
+                gemv_t(&mut self.alpha, &self.q, h_new, d, r);
+                gemv_t(&mut self.beta, &self.q, h_old, d, r);
+                for c in 0..r {
+                    let yc = &mut self.y[c * d..(c + 1) * d];
+                    axpy(self.alpha[c], h_new, yc);
+                    axpy(-self.beta[c], h_old, yc);
+                }
+                if self.step0_wait == 0 {
+                    self.steps = 0;
+                    if self.step_zero(g, h_new, h_old, settings) {
+                        self.step0_backoff = 1;
+                        return Ok(());
+                    }
+                    // Under noise the subspace moves every slide and step 0 rarely
+                    // passes: try it again only after 1, 2, 4, … 64 samples.
+                    self.step0_wait = self.step0_backoff;
+                    self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
+                } else {
+                    self.step0_wait -= 1;
+                }
+                self.z.copy_from_slice(&self.y);
+            }
+            _ => mat_mul(&mut self.z, g, &self.q, d, d, r),
+        }
+        self.y_valid = false;
+        for step in 1..=settings.max_steps {
+            self.steps = step;
+            self.k_valid = false;
+            if !orthonormalize(&mut self.q, &self.z, d, r, &mut self.coef) {
+                return Err(Untrusted::Breakdown);
+            }
+            mat_mul(&mut self.y, g, &self.q, d, d, r);
+            self.y_valid = true;
+            if self.evaluate(g, true, settings)? {
+                return Ok(());
+            }
+            self.z.copy_from_slice(&self.y);
+        }
+        self.converged = false;
+        let ill = settings.ill_separated * settings.ill_separated;
+        let resolved = self.lambda_r >= RESOLVABLE * self.lambda_1;
+        if resolved && self.lambda_next.abs() >= ill * self.lambda_r {
+            // No gap after the r-th singular value: the window is not of order n (a
+            // change inside it, or noise at the signal's level). The dominant subspace is
+            // then ill-determined for the batch computation as well; accept the tracked
+            // one, reported as not converged with its bound.
+            return Ok(());
+        }
+        Err(Untrusted::NotConverged)
+    }
+
+    /// Step 0: keep Q for the new G if the bound still holds, updated without any product
+    /// with G. With R = (I − QQᵀ) G Q, the slide changes R by P a αᵀ − P b βᵀ (P = I − QQᵀ),
+    /// so ‖R‖ ≤ ‖R_prev‖ + ‖P a‖ ‖α‖ + ‖P b‖ ‖β‖; B = Qᵀ G Q changes by α αᵀ − β βᵀ; v is
+    /// kept and λ_(r+1) ≈ vᵀ G v recomputed (d² operations). For noise-free data of one system
+    /// P a = P b = 0 to rounding and every slide passes; the bound only grows (by
+    /// rounding) until the next full evaluation, at the latest when G is refreshed.
+    /// Expects Y, α, β already updated for the new G.
+    #[inline(always)]
+    fn step_zero(
+        &mut self,
+        g: &[f64],
+        h_new: &[f64],
+        h_old: &[f64],
+        settings: &TrackingSettings,
+    ) -> bool {
+        let (d, r) = (self.d, self.r);
+        let mut grow = 0.0;
+        for (h, coef) in [(h_new, &self.alpha), (h_old, &self.beta)] {
+            self.gv.copy_from_slice(h);
+            gemv_sub(&mut self.gv, &self.q, coef, d, r);
+            grow += dot_fast(&self.gv, &self.gv).sqrt() * dot_fast(coef, coef).sqrt();
+        }
+        let residual = self.residual + grow;
+        for j in 0..r {
+            let (aj, bj) = (self.alpha[j], self.beta[j]);
+            let col = &mut self.b[j * r..(j + 1) * r];
+            axpy(aj, &self.alpha, col);
+            axpy(-bj, &self.beta, col);
+        }
+        if !cholesky(&mut self.chol, &self.b, r) {
+            return false;
+        }
+        // λ_(r+1) ≈ vᵀ G v with v kept (it is ⊥ Q, which did not move).
+        mat_mul(&mut self.gv, g, &self.v, d, d, 1);
+        let lambda_next = dot_fast(&self.v, &self.gv);
+        self.extreme_eigenvalues(1);
+        let next = lambda_next.abs();
+        let gap = self.lambda_r - next;
+        let bound = if gap > 0.0 {
+            residual / gap
+        } else {
+            f64::INFINITY
+        };
+        let tolerance = settings
+            .absolute_tolerance
+            .max(settings.relative_tolerance * (next / self.lambda_r).sqrt());
+        if bound > tolerance {
+            return false;
+        }
+        self.residual = residual;
+        self.lambda_next = lambda_next;
+        self.bound = bound;
+        self.tolerance = tolerance;
+        self.converged = true;
+        true
+    }
+
+    /// With Y = G Q: B = Qᵀ Y, its Cholesky factor, the residual ‖Y − Q B‖, λ_(r+1),
+    /// λ₁ and λ_r, and the angle bound. Whether the bound meets the tolerance.
+    #[inline(always)]
+    fn evaluate(
+        &mut self,
+        g: &[f64],
+        q_moved: bool,
+        settings: &TrackingSettings,
+    ) -> Result<bool, Untrusted> {
+        let (d, r) = (self.d, self.r);
+        // B = Qᵀ Y, symmetric up to rounding: keep the upper triangle.
+        gram(&mut self.b, &self.q, &self.y, d, r);
+        // Residual Y − Q B.
+        mat_mul(&mut self.z, &self.q, &self.b, d, r, r);
+        let mut res2 = 0.0;
+        for (y, qb) in self.y.iter().zip(&self.z) {
+            let e = y - qb;
+            res2 += e * e;
+        }
+        self.residual = res2.sqrt();
+        if !cholesky(&mut self.chol, &self.b, r) {
+            return Err(Untrusted::Breakdown);
+        }
+        self.complement_step(g, q_moved);
+        self.extreme_eigenvalues(2);
+        let next = self.lambda_next.abs();
+        let gap = self.lambda_r - next;
+        self.bound = if gap > 0.0 {
+            res2.sqrt() / gap
+        } else {
+            f64::INFINITY
+        };
+        self.tolerance = settings
+            .absolute_tolerance
+            .max(settings.relative_tolerance * (next / self.lambda_r).sqrt());
+        self.converged = self.bound <= self.tolerance;
+        Ok(self.converged)
+    }
+
+    /// One power step of v in the complement of Q; λ_(r+1) ≈ vᵀ G v. `q_moved`: Q changed
+    /// since v was last made orthogonal to it.
+    #[inline(always)]
+    fn complement_step(&mut self, g: &[f64], q_moved: bool) {
+        let (d, r) = (self.d, self.r);
+        if r == d {
+            self.lambda_next = 0.0;
+            return;
+        }
+        if q_moved && !project_out(&mut self.v, &self.q, d, r, &mut self.coef) {
+            // v fell into span(Q): restart from the coordinate Q represents least.
+            let mut best = 0;
+            let mut best_norm = f64::INFINITY;
+            for row in 0..d {
+                let norm: f64 = (0..r).map(|c| self.q[c * d + row].powi(2)).sum();
+                if norm < best_norm {
+                    best_norm = norm;
+                    best = row;
+                }
+            }
+            self.v.fill(0.0);
+            self.v[best] = 1.0;
+            project_out(&mut self.v, &self.q, d, r, &mut self.coef);
+        }
+        mat_mul(&mut self.gv, g, &self.v, d, d, 1);
+        self.lambda_next = dot_fast(&self.v, &self.gv);
+        // v ← (I − QQᵀ) G v, normalised; if nothing is left (G v ∈ span Q), keep v.
+        std::mem::swap(&mut self.v, &mut self.gv);
+        if !project_out(&mut self.v, &self.q, d, r, &mut self.coef) {
+            std::mem::swap(&mut self.v, &mut self.gv);
+        }
+    }
+
+    /// λ_max(B) by power iteration and λ_min(B) by inverse iteration (`iterations` steps
+    /// each, warm-started from the last vectors); Rayleigh quotients.
+    #[inline(always)]
+    fn extreme_eigenvalues(&mut self, iterations: usize) {
+        let r = self.r;
+        for _ in 0..iterations {
+            mat_mul(&mut self.tmp_r, &self.b, &self.x1, r, r, 1);
+            normalize_into(&mut self.x1, &self.tmp_r);
+        }
+        mat_mul(&mut self.tmp_r, &self.b, &self.x1, r, r, 1);
+        self.lambda_1 = dot_fast(&self.x1, &self.tmp_r);
+        for _ in 0..iterations {
+            cholesky_solve(&self.chol, &mut self.xr, r);
+            let norm = dot_fast(&self.xr, &self.xr).sqrt();
+            if norm > 0.0 && norm.is_finite() {
+                for x in self.xr.iter_mut() {
+                    *x /= norm;
+                }
+            } else {
+                self.xr.fill(0.0);
+                self.xr[r - 1] = 1.0;
+            }
+        }
+        mat_mul(&mut self.tmp_r, &self.b, &self.xr, r, r, 1);
+        self.lambda_r = dot_fast(&self.xr, &self.tmp_r);
+    }
+
+    /// Identify (A, B, C, D) from the tracked subspace into `model` and fill `report`.
+    pub(crate) fn solve(
+        &mut self,
+        scale: &[f64],
+        settings: &TrackingSettings,
+        model: &mut StateSpace,
+        report: &mut IdentReport,
+    ) -> Result<(), Untrusted> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.subspace_products_avx2(settings) };
+        } else {
+            self.subspace_products(settings);
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        self.subspace_products(settings);
+        self.least_squares()?;
+        let nl = self.n + self.l;
+        let x = &self.x;
+        write_model(
+            |row, col| x[col * nl + row],
+            (self.m, self.l, self.n),
+            scale,
+            model,
+        );
+        self.fill_report(report);
+        Ok(())
+    }
+
+    /// The least squares of the reference form,
+    ///
+    /// ```text
+    /// [ 𝒯' W[(m+l) : p+(m+l), :] ]   [A B] [ 𝒯' W[0:p, :]   ]
+    /// [ W[p+m : p+m+l, :]        ] = [C D] [ W[p : p+m, :]  ]
+    /// ```
+    ///
+    /// X · RHS = LHS, by a Householder QR of RHSᵀ (r × (n+m)): X = (R⁻¹ Q₁ᵀ LHSᵀ)ᵀ. Its
+    /// condition number (σmax/σmin of R) is reported as the batch path reports it; above
+    /// [`MAX_TRACKED_LS_CONDITION`] the window goes to the batch path.
+    fn least_squares(&mut self) -> Result<(), Untrusted> {
+        let (d, r, n, m, l, p) = (self.d, self.r, self.n, self.m, self.l, self.p);
+        let (nm, nl) = (n + m, n + l);
+        let w = self.w.as_slice();
+        for col in 0..r {
+            let wc = &w[col * d..(col + 1) * d];
+            for a in 0..n {
+                let ta = &self.qf[a * d..a * d + p];
+                self.rhs_t[a * r + col] = dot_fast(ta, &wc[..p]);
+                self.lhs_t[a * r + col] = dot_fast(ta, &wc[m + l..m + l + p]);
+            }
+            for c in 0..m {
+                self.rhs_t[(n + c) * r + col] = wc[p + c];
+            }
+            for o in 0..l {
+                self.lhs_t[(n + o) * r + col] = wc[p + m + o];
+            }
+        }
+        // Householder QR of RHSᵀ, the reflections applied to LHSᵀ as well.
+        for k in 0..nm {
+            let (head, tail) = self.rhs_t.split_at_mut((k + 1) * r);
+            let v = &mut head[k * r + k..(k + 1) * r];
+            let norm = dot_fast(v, v).sqrt();
+            if norm == 0.0 || !norm.is_finite() {
+                return Err(Untrusted::Singular);
+            }
+            let x0 = v[0];
+            let alpha = if x0 >= 0.0 { -norm } else { norm };
+            v[0] = x0 - alpha;
+            let v_norm2 = 2.0 * norm * (norm + x0.abs());
+            for c in 0..nm - k - 1 {
+                let col = &mut tail[c * r + k..(c + 1) * r];
+                let tau = 2.0 * dot_fast(v, col) / v_norm2;
+                axpy(-tau, v, col);
+            }
+            for c in 0..nl {
+                let col = &mut self.lhs_t[c * r + k..(c + 1) * r];
+                let tau = 2.0 * dot_fast(v, col) / v_norm2;
+                axpy(-tau, v, col);
+            }
+            v[0] = alpha;
+        }
+        // Condition of R (upper nm × nm of rhs_t) from the eigenvalues of RᵀR. Squared,
+        // it resolves condition numbers up to ~1e7 only: anything beyond goes to the batch
+        // path, whose SVD-based least squares decides.
+        for c in 0..nm {
+            for row in 0..=c {
+                let v: f64 = (0..=row)
+                    .map(|k| self.rhs_t[row * r + k] * self.rhs_t[c * r + k])
+                    .sum();
+                self.rtr[c * nm + row] = v;
+                self.rtr[row * nm + c] = v;
+            }
+        }
+        symmetric_eigenvalues(&mut self.rtr, nm, &mut self.rtr_v, &mut self.rtr_w);
+        let (l_max, l_min) = (self.rtr_w[0], self.rtr_w[nm - 1]);
+        self.ls_condition = (l_max / l_min).sqrt();
+        if l_min.is_nan() || l_min <= 0.0 || self.ls_condition > MAX_TRACKED_LS_CONDITION {
+            return Err(Untrusted::Singular);
+        }
+        // Xᵀ = R⁻¹ (Q₁ᵀ LHSᵀ)[0:nm, :], stored as X (nl × nm, column-major).
+        for o in 0..nl {
+            for row in (0..nm).rev() {
+                let mut acc = self.lhs_t[o * r + row];
+                for c in (row + 1)..nm {
+                    acc -= self.rhs_t[c * r + row] * self.x[c * nl + o];
+                }
+                self.x[row * nl + o] = acc / self.rhs_t[row * r + row];
+            }
+        }
+        Ok(())
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn subspace_products_avx2(&mut self, settings: &TrackingSettings) {
+        self.subspace_products(settings);
+    }
+
+    /// K, the intersection's eigenvectors, 𝒯' and W from Q and C.
+    #[inline(always)]
+    fn subspace_products(&mut self, settings: &TrackingSettings) {
+        let (d, r, n, p) = (self.d, self.r, self.n, self.p);
+        if !self.k_valid {
+            // K = Q_pᵀ Q_p and K − K² (they depend on Q only).
+            for j in 0..r {
+                let qj = &self.q[j * d..j * d + p];
+                for i in 0..=j {
+                    let v = dot_fast(&self.q[i * d..i * d + p], qj);
+                    self.k[j * r + i] = v;
+                    self.k[i * r + j] = v;
+                }
+            }
+            mat_mul(&mut self.kn, &self.k, &self.k, r, r, r);
+            for (kn, k) in self.kn.iter_mut().zip(&self.k) {
+                *kn = k - *kn;
+            }
+            self.k_valid = true;
+        }
+        // The n dominant eigenvectors of MᵀM = Cᵀ (K − K²) C.
+        if !(self.vq_valid && self.intersection_iterate(settings)) {
+            self.intersection_full();
+        }
+        // 𝒯'ᵀ = Q_p (I − K) C Vq  (p × n).
+        mat_mul(&mut self.f1, &self.chol, &self.vq, r, r, n);
+        mat_mul(&mut self.f2, &self.k, &self.f1, r, r, n);
+        for (f2, f1) in self.f2.iter_mut().zip(&self.f1) {
+            *f2 = f1 - *f2;
+        }
+        mat_mul(&mut self.qf, &self.q, &self.f2, d, r, n);
+        // W = Q C (the least squares reads rows 0..p+m+l).
+        mat_mul_lower(self.w.as_mut_slice(), &self.q, &self.chol, d, r);
+    }
+
+    /// Warm-started subspace iteration for the n dominant eigenvectors of MᵀM; false if
+    /// it does not reach its tolerance (the caller then decomposes MᵀM fully).
+    #[inline(always)]
+    fn intersection_iterate(&mut self, settings: &TrackingSettings) -> bool {
+        let (r, n) = (self.r, self.n);
+        // tr(MᵀM) = tr((K − K²) C Cᵀ) = Σ (K − K²) ∘ B.
+        let trace: f64 = self.kn.iter().zip(&self.b).map(|(x, y)| x * y).sum();
+        for step in 1..=settings.max_steps {
+            self.intersection_steps = step;
+            self.apply_mtm();
+            if !orthonormalize(&mut self.vq, &self.vq_z, r, n, &mut self.coef) {
+                return false;
+            }
+            self.apply_mtm();
+            mat_tmul(&mut self.bq, &self.vq, &self.vq_z, r, n, n);
+            mat_mul(&mut self.f1, &self.vq, &self.bq, r, n, n);
+            let res2: f64 = self
+                .vq_z
+                .iter()
+                .zip(&self.f1)
+                .map(|(z, qb)| (z - qb) * (z - qb))
+                .sum();
+            let kept: f64 = (0..n).map(|k| self.bq[k * n + k]).sum();
+            self.bq_work.copy_from_slice(&self.bq);
+            symmetric_eigenvalues(&mut self.bq_work, n, &mut self.bq_v, &mut self.bq_w);
+            let mu_n = self.bq_w[n - 1];
+            let rest = (trace - kept).max(0.0);
+            let gap = mu_n - rest;
+            let bound = if gap > 0.0 {
+                res2.sqrt() / gap
+            } else {
+                f64::INFINITY
+            };
+            let tol = settings
+                .absolute_tolerance
+                .max(settings.relative_tolerance * (rest / mu_n).sqrt());
+            if bound <= tol {
+                for k in 0..n {
+                    self.intersection[k] = self.bq_w[k].max(0.0).sqrt();
+                }
+                return true;
+            }
+        }
+        false
+    }
+
+    /// vq_z ← MᵀM Vq = Cᵀ ((K − K²) (C Vq)), without forming MᵀM.
+    #[inline(always)]
+    fn apply_mtm(&mut self) {
+        let (r, n) = (self.r, self.n);
+        mat_mul(&mut self.f1, &self.chol, &self.vq, r, r, n);
+        mat_mul(&mut self.f2, &self.kn, &self.f1, r, r, n);
+        mat_tmul(&mut self.vq_z, &self.chol, &self.f2, r, r, n);
+    }
+
+    /// Full eigen-decomposition of MᵀM (first window, or when iteration is not enough).
+    fn intersection_full(&mut self) {
+        let (r, n) = (self.r, self.n);
+        self.intersection_steps = 0;
+        mat_mul_lower(&mut self.rr, &self.kn, &self.chol, r, r);
+        mat_tmul(&mut self.mtm, &self.chol, &self.rr, r, r, r);
+        for j in 0..r {
+            for i in 0..j {
+                let v = 0.5 * (self.mtm[j * r + i] + self.mtm[i * r + j]);
+                self.mtm[j * r + i] = v;
+                self.mtm[i * r + j] = v;
+            }
+        }
+        self.rr.copy_from_slice(&self.mtm);
+        symmetric_eigen(&mut self.rr, r, &mut self.eig_v, &mut self.eig_w);
+        self.vq.copy_from_slice(&self.eig_v[..r * n]);
+        for k in 0..n {
+            self.intersection[k] = self.eig_w[k].max(0.0).sqrt();
+        }
+        self.vq_valid = true;
+    }
+
+    fn fill_report(&self, report: &mut IdentReport) {
+        let (d, r) = (self.d, self.r);
+        report.n_states = self.n;
+        report.r = r;
+        report.rank = r;
+        report.singular_values.clear();
+        // s₁ and s_r from B's extreme eigenvalues, s_2..s_(r−1) from the Rayleigh
+        // quotients of the basis, s_(r+1) from the complement vector.
+        report.singular_values.push(self.lambda_1.max(0.0).sqrt());
+        for k in 1..r.saturating_sub(1) {
+            report
+                .singular_values
+                .push(self.b[k * r + k].max(0.0).sqrt());
+        }
+        if r > 1 {
+            report.singular_values.push(self.lambda_r.max(0.0).sqrt());
+        }
+        let next = self.lambda_next.abs();
+        if r < d {
+            report.singular_values.push(next.sqrt());
+        }
+        report.intersection_singular_values.clear();
+        report
+            .intersection_singular_values
+            .extend_from_slice(&self.intersection);
+        report.consistency = (next / self.lambda_1).sqrt();
+        report.order_gap = if next > 0.0 {
+            (self.lambda_r / next).sqrt()
+        } else {
+            f64::INFINITY
+        };
+        report.order_criterion = OrderCriterion::Given;
+        report.order_gaps.clear();
+        report.ls_condition = self.ls_condition;
+        report.path = IdentPath::Tracked;
+        report.tracking = Some(TrackingReport {
+            steps: self.steps,
+            bound: self.bound,
+            tolerance: self.tolerance,
+            converged: self.converged,
+            intersection_steps: self.intersection_steps,
+        });
+        report.fallback = None;
+        report.svd = None;
+    }
+}
+
+fn normalize_into(dst: &mut [f64], src: &[f64]) {
+    let norm = dot_fast(src, src).sqrt();
+    if norm > 0.0 && norm.is_finite() {
+        for (x, s) in dst.iter_mut().zip(src) {
+            *x = s / norm;
+        }
+    }
+}
