@@ -90,6 +90,9 @@ const MAX_SWEEPS: usize = 60;
 /// gets the full U of a wide matrix H from the triangular factor of Hᵀ.
 ///
 /// `v` and `s` must already have `cols` columns/entries (see [`ensure_shape`]).
+///
+/// Its ~85 lines are one sweep loop kept whole: the rotation and the final ordering are
+/// functions of their own, and what remains is the convergence test that needs both.
 pub fn jacobi_svd(
     g: &mut DMatrix<f64>,
     rows: usize,

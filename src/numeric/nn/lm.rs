@@ -216,6 +216,10 @@ impl Mlp {
 /// values are on the scaled targets. Fewer patterns than parameters is allowed: μI keeps
 /// the step regularised.
 ///
+/// Its ~95 lines are the epoch loop of the algorithm above, kept whole so that μ, the
+/// best network and the stop rule read in one place (the step and the split are
+/// `Trial::step` and `Split`).
+///
 /// # Errors
 /// [`NnError::Config`] for a bad `config`; [`NnError::CountMismatch`],
 /// [`NnError::NoFeatures`], [`NnError::Dimension`] or [`NnError::NonFinite`] for bad data;

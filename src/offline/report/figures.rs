@@ -3,7 +3,9 @@
 //! statistics with their thresholds and the state (a band), and the training curves
 //! (Fig. 7).
 
+use plotters::chart::MeshStyle;
 use plotters::coord::Shift;
+use plotters::coord::ranged1d::ValueFormatter;
 use plotters::prelude::*;
 
 use crate::estimator::model_file::DirectionModel;
@@ -152,6 +154,32 @@ where
         .map_err(draw_err)
 }
 
+/// The label of a sample index or an epoch on an x axis.
+fn whole_number(v: &f64) -> String {
+    format!("{v:.0}")
+}
+
+/// The mesh of every chart of the report: its fonts, `x_desc` under x labelled in whole
+/// numbers, `y_desc` beside y; the caller sets the label counts and draws it.
+fn mesh<'a, 'b, X, Y>(
+    chart: &'b mut ChartContext<'a, SVGBackend<'a>, Cartesian2d<X, Y>>,
+    x_desc: &str,
+    y_desc: impl Into<String>,
+) -> MeshStyle<'a, 'b, X, Y, SVGBackend<'a>>
+where
+    X: Ranged<ValueType = f64> + ValueFormatter<f64>,
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    let mut style = chart.configure_mesh();
+    style
+        .label_style(("sans-serif", 12))
+        .axis_desc_style(("sans-serif", 13))
+        .x_label_formatter(&whole_number)
+        .x_desc(x_desc)
+        .y_desc(y_desc);
+    style
+}
+
 fn title(area: &Area<'_>, text: &str) -> Result<(), ReportError> {
     area.draw(&Text::new(
         text.to_string(),
@@ -213,17 +241,15 @@ pub(super) fn markov(inputs: &Inputs<'_>, k_max: usize) -> Result<String, Report
                 .y_label_area_size(64)
                 .build_cartesian_2d(x0..x1, range.0..range.1)
                 .map_err(draw_err)?;
-            chart
-                .configure_mesh()
-                .label_style(("sans-serif", 12))
-                .axis_desc_style(("sans-serif", 13))
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .x_desc("sample k (samples)")
-                .y_desc(format!("h{} (output per input)", subscript(k)))
-                .x_labels(12)
-                .y_labels(5)
-                .draw()
-                .map_err(draw_err)?;
+            mesh(
+                &mut chart,
+                "sample k (samples)",
+                format!("h{} (output per input)", subscript(k)),
+            )
+            .x_labels(12)
+            .y_labels(5)
+            .draw()
+            .map_err(draw_err)?;
             for r in 0..l {
                 for c in 0..m {
                     let entry = r * m + c;
@@ -286,17 +312,15 @@ pub(super) fn delta(inputs: &Inputs<'_>, direction: &str) -> Result<String, Repo
             .y_label_area_size(70)
             .build_cartesian_2d(x0..x1, range.0..range.1)
             .map_err(draw_err)?;
-        chart
-            .configure_mesh()
-            .label_style(("sans-serif", 12))
-            .axis_desc_style(("sans-serif", 13))
-            .x_label_formatter(&|v| format!("{v:.0}"))
-            .x_desc("sample k (samples)")
-            .y_desc(format!("\u{3b4} along {direction} (dimensionless)"))
-            .x_labels(12)
-            .y_labels(8)
-            .draw()
-            .map_err(draw_err)?;
+        mesh(
+            &mut chart,
+            "sample k (samples)",
+            format!("\u{3b4} along {direction} (dimensionless)"),
+        )
+        .x_labels(12)
+        .y_labels(8)
+        .draw()
+        .map_err(draw_err)?;
         // The band: one polygon per piece, upper edge forwards then lower edge back.
         let upper = clamp(thin(upper, inputs.max_points), range);
         let lower = clamp(thin(lower, inputs.max_points), range);
@@ -395,13 +419,7 @@ pub(super) fn detection(
                 .y_label_area_size(70)
                 .build_cartesian_2d(x0..x1, (lo..hi).log_scale())
                 .map_err(draw_err)?;
-            chart
-                .configure_mesh()
-                .label_style(("sans-serif", 12))
-                .axis_desc_style(("sans-serif", 13))
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .x_desc("sample k (samples)")
-                .y_desc(desc)
+            mesh(&mut chart, "sample k (samples)", desc)
                 .x_labels(12)
                 .y_labels(6)
                 .y_label_formatter(&|v| format!("{v:.0e}"))
@@ -446,16 +464,10 @@ fn state_band(
         .y_label_area_size(70)
         .build_cartesian_2d(x0..x1, 0f64..1f64)
         .map_err(draw_err)?;
-    chart
-        .configure_mesh()
-        .label_style(("sans-serif", 12))
-        .axis_desc_style(("sans-serif", 13))
-        .x_label_formatter(&|v| format!("{v:.0}"))
+    mesh(&mut chart, "sample k (samples)", "state")
+        .x_labels(12)
         .disable_y_mesh()
         .y_labels(0)
-        .x_desc("sample k (samples)")
-        .y_desc("state")
-        .x_labels(12)
         .draw()
         .map_err(draw_err)?;
     chart
@@ -509,17 +521,15 @@ pub(super) fn training(directions: &[DirectionModel]) -> Result<String, ReportEr
                 .y_label_area_size(70)
                 .build_cartesian_2d(0f64..epochs as f64, (lo..hi).log_scale())
                 .map_err(draw_err)?;
-            chart
-                .configure_mesh()
-                .label_style(("sans-serif", 12))
-                .axis_desc_style(("sans-serif", 13))
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .x_desc("epoch")
-                .y_desc("mse of the scaled \u{3b4} (dimensionless)")
-                .y_labels(6)
-                .y_label_formatter(&|v| format!("{v:.0e}"))
-                .draw()
-                .map_err(draw_err)?;
+            mesh(
+                &mut chart,
+                "epoch",
+                "mse of the scaled \u{3b4} (dimensionless)",
+            )
+            .y_labels(6)
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .draw()
+            .map_err(draw_err)?;
             let per_epoch = |v: &[f64]| -> Curve {
                 let c = curve(v.iter().enumerate().map(|(i, &x)| (i as u64, Some(x))));
                 clamp(c, (lo, hi))

@@ -159,6 +159,10 @@ impl Receiver {
 /// serialised with `k` as its first field (as serde writes the struct). Calls `f` with
 /// each k and returns true, or returns false without calling `f` when the payload does
 /// not have that shape (the caller then parses it properly).
+///
+/// One byte loop of ~120 lines with its state (depth, string, escape) in locals: split
+/// into functions it would pass that state to each of them per byte, on the load
+/// generator's hot path.
 fn scan_ks(p: &[u8], f: &mut impl FnMut(u64)) -> bool {
     let mut ks = [0u64; 256];
     let mut n = 0usize;
