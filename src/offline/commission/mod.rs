@@ -283,7 +283,7 @@ pub fn commission(
     let (chosen, choice) =
         window::choose(&mut windows, s, total, ident_len, n, nominal.block_rows)?;
     let names: Vec<String> = proposed.iter().map(|f| f.name.clone()).collect();
-    let kept = faults::keep(proposed, &windows[chosen], widest)?;
+    let kept = window::keep(proposed, &windows[chosen], widest)?;
     Ok(Commissioning {
         settings: s.clone(),
         samples: total,

@@ -6,7 +6,7 @@
 
 use nalgebra::DMatrix;
 
-use super::faults::{ProposedFault, direction_gradient};
+use super::faults::{Isolability, ProposedFault, direction_gradient};
 use super::order::Nominal;
 use super::{COLUMN_CANDIDATES, CommissionError, CommissionSettings, MARKOV};
 use crate::IdentSettings;
@@ -327,5 +327,62 @@ pub(super) fn choose(
                  i = {block_rows}"
             ),
         }
+    })
+}
+
+/// The directions the chosen window keeps, and what it says of them.
+#[derive(Debug, Clone)]
+pub(super) struct Kept {
+    /// The kept directions.
+    pub faults: Vec<ProposedFault>,
+    /// Left out, with the smallest gain change the window resolves along each.
+    pub dropped: Vec<(String, f64)>,
+    /// Per kept direction, the kept one it is hardest to tell from.
+    pub isolation: Vec<Option<Isolability>>,
+}
+
+/// A direction the chosen window does not resolve inside the δ range (|δ| ≤ `widest`)
+/// cannot be monitored: it is left out (and reported).
+///
+/// # Errors
+/// [`CommissionError::NotMonitorable`] when none is left.
+pub(super) fn keep(
+    proposed: Vec<ProposedFault>,
+    chosen: &WindowOption,
+    widest: f64,
+) -> Result<Kept, CommissionError> {
+    let names: Vec<String> = proposed.iter().map(|f| f.name.clone()).collect();
+    let (mut faults, mut dropped, mut kept) = (Vec::new(), Vec::new(), Vec::new());
+    for (d, (f, &r)) in proposed.into_iter().zip(&chosen.resolvable).enumerate() {
+        if r <= widest {
+            faults.push(f);
+            kept.push(d);
+        } else {
+            dropped.push((f.name, r));
+        }
+    }
+    if faults.is_empty() {
+        return Err(CommissionError::NotMonitorable {
+            columns: chosen.columns,
+            window_samples: chosen.window_samples,
+            resolvable: chosen.resolvable_delta,
+            range: widest,
+        });
+    }
+    // Per kept direction, the kept direction it is hardest to tell from.
+    let isolation = kept
+        .iter()
+        .map(|&d| {
+            kept.iter()
+                .filter(|&&e| e != d)
+                .map(|&e| (names[e].clone(), chosen.told_apart[d][e]))
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(told_from, at)| Isolability { told_from, at })
+        })
+        .collect();
+    Ok(Kept {
+        faults,
+        dropped,
+        isolation,
     })
 }
