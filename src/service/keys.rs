@@ -26,6 +26,8 @@
 use std::fmt;
 use std::str::FromStr;
 
+use zenoh::key_expr::KeyExpr;
+
 use super::ServiceError;
 use crate::message::names;
 
@@ -49,9 +51,9 @@ pub fn check_prefix(prefix: &str) -> Result<(), ServiceError> {
 }
 
 /// A key prefix, checked when made ([`check_prefix`]): one or more chunks, each a valid
-/// name; it is a valid zenoh key expression (no wildcard, no empty chunk).
+/// name, held as the zenoh key expression it is (no wildcard, no empty chunk).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
-pub struct Prefix(String);
+pub struct Prefix(KeyExpr<'static>);
 
 /// A plant name, diagnoser id or name stem, checked when made ([`check_name`]).
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
@@ -63,12 +65,16 @@ impl Prefix {
     /// # Errors
     /// [`ServiceError::Name`] saying what is wrong.
     pub fn new(prefix: &str) -> Result<Self, ServiceError> {
-        check_prefix(prefix)?;
-        Ok(Self(prefix.to_string()))
+        Self::try_from(prefix.to_string())
     }
 
     /// The prefix as text.
     pub fn as_str(&self) -> &str {
+        self.0.as_str()
+    }
+
+    /// The prefix as a zenoh key expression.
+    pub fn key_expr(&self) -> &KeyExpr<'static> {
         &self.0
     }
 }
@@ -92,7 +98,7 @@ impl Name {
 /// The default prefix, `fdi`.
 impl Default for Prefix {
     fn default() -> Self {
-        Self("fdi".into())
+        Self::from("fdi")
     }
 }
 
@@ -116,7 +122,9 @@ impl TryFrom<String> for Prefix {
     type Error = ServiceError;
     fn try_from(s: String) -> Result<Self, ServiceError> {
         check_prefix(&s)?;
-        Ok(Self(s))
+        KeyExpr::try_from(s)
+            .map(Self)
+            .map_err(|e| ServiceError::Name(format!("prefix: {e}")))
     }
 }
 
@@ -155,7 +163,7 @@ impl From<&'static str> for Name {
 impl std::ops::Deref for Prefix {
     type Target = str;
     fn deref(&self) -> &str {
-        &self.0
+        self.0.as_str()
     }
 }
 
@@ -168,7 +176,7 @@ impl std::ops::Deref for Name {
 
 impl fmt::Display for Prefix {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
+        f.write_str(self.0.as_str())
     }
 }
 
