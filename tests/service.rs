@@ -1685,8 +1685,8 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
 
 /// The warnings of this test binary, kept to be read by the tests (one subscriber for
 /// the whole binary: the first test that asks installs it).
-fn warnings() -> Arc<std::sync::Mutex<Vec<u8>>> {
-    use std::sync::{Mutex, OnceLock};
+fn warnings() -> std::sync::Arc<std::sync::Mutex<Vec<u8>>> {
+    use std::sync::{Arc, Mutex, OnceLock};
     static LOG: OnceLock<Arc<Mutex<Vec<u8>>>> = OnceLock::new();
     LOG.get_or_init(|| {
         struct Sink(Arc<Mutex<Vec<u8>>>);
@@ -1727,8 +1727,7 @@ fn warnings_of(plant: &str) -> Vec<String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_malformed_history_reply_is_counted_logged_and_the_plant_starts_cold() {
     warnings();
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let history = s.declare_queryable("fdi/garbled/history").await.unwrap();
     let answered = tokio::spawn(async move {
         let q = tokio::time::timeout(PATIENCE, history.recv_async())
@@ -1759,10 +1758,8 @@ async fn a_malformed_history_reply_is_counted_logged_and_the_plant_starts_cold()
         logged.iter().any(|l| l.contains("history_malformed")),
         "{logged:?}"
     );
-    cancel.cancel();
-    let end = diag.await.unwrap().unwrap();
+    let end = s.close().await;
     assert_eq!(end.totals.counts.history_malformed, 1);
-    let _ = s.close().await;
 }
 
 /// A history whose samples the estimator refuses (a non-finite output): each refused one
@@ -1771,8 +1768,7 @@ async fn a_malformed_history_reply_is_counted_logged_and_the_plant_starts_cold()
 async fn refused_history_samples_are_counted_and_logged_with_their_reason() {
     use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
     warnings();
-    let s = local_session().await;
-    let (cancel, diag) = start_diagnoser(&s, DiagnoserOptions::default()).await;
+    let s = Service::start(DiagnoserOptions::default()).await;
     let history = s.declare_queryable("fdi/nanhist/history").await.unwrap();
     let answered = tokio::spawn(async move {
         let q = tokio::time::timeout(PATIENCE, history.recv_async())
@@ -1810,7 +1806,5 @@ async fn refused_history_samples_are_counted_and_logged_with_their_reason() {
             .any(|l| l.contains("replay_rejected") && l.contains("k = 32")),
         "{logged:?}"
     );
-    cancel.cancel();
-    diag.await.unwrap().unwrap();
-    let _ = s.close().await;
+    s.close().await;
 }
