@@ -137,13 +137,14 @@ def draw():
     text(20, 482, "the folders of src/ (imports run one way, left to right below: nothing but service knows zenoh or tokio)",
          size=13, bold=True)
     groups = [
-        ("src/numeric", ONLINE, ["the pure core: linalg,", "model, window, ident,", "residue, fault, nn,",
-                                 "sim, excitation"]),
+        ("src/numeric", ONLINE, ["pure core: linalg,", "model, window,", "ident, residue,",
+                                 "fault, nn, sim,", "excitation"]),
         ("src/message", MESSAGE, ["the wire contract:", "every payload, typed", "(docs/messages.md)"]),
         ("src/config", PLAIN, ["validated TOML:", "plant, faults, sizes"]),
         ("src/estimator", ONLINE, ["per sample: detect,", "sequential, fit,", "network features,",
                                    "the model file"]),
-        ("src/offline", OFFLINE, ["data, validation,", "commission, training,", "recorded, report"]),
+        ("src/offline", OFFLINE, ["data, validation,", "commission,", "training, recorded,",
+                                  "report"]),
         ("src/service", SERVICE, ["the zenoh shell:", "diagnoser, plant,", "client, wire, http,",
                                   "keys, loadgen"]),
         ("src/cli", PLAIN, ["the binary:", "arguments and", "printing (anyhow", "only here)"]),
