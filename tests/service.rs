@@ -1722,23 +1722,36 @@ fn warnings_of(plant: &str) -> Vec<String> {
         .collect()
 }
 
+/// A history queryable of `plant` on `s` that answers its first query with `payload`
+/// (binary encoding) and stops; the task ends once it has answered.
+async fn answer_history_once(
+    s: &zenoh::Session,
+    plant: &str,
+    payload: Vec<u8>,
+) -> tokio::task::JoinHandle<()> {
+    let history = s
+        .declare_queryable(format!("fdi/{plant}/history"))
+        .await
+        .unwrap();
+    tokio::spawn(async move {
+        let q = tokio::time::timeout(PATIENCE, history.recv_async())
+            .await
+            .expect("a history query")
+            .unwrap();
+        q.reply(q.key_expr().clone(), payload)
+            .encoding(markov_fdi::service::wire::binary_encoding())
+            .await
+            .unwrap();
+    })
+}
+
 /// A plant whose history queryable answers garbage: the reply is counted as
 /// `history_malformed` and logged with the plant, the plant starts cold and is served.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_malformed_history_reply_is_counted_logged_and_the_plant_starts_cold() {
     warnings();
     let s = Service::start(DiagnoserOptions::default()).await;
-    let history = s.declare_queryable("fdi/garbled/history").await.unwrap();
-    let answered = tokio::spawn(async move {
-        let q = tokio::time::timeout(PATIENCE, history.recv_async())
-            .await
-            .expect("a history query")
-            .unwrap();
-        q.reply(q.key_expr().clone(), b"MFIO not a batch".to_vec())
-            .encoding(markov_fdi::service::wire::binary_encoding())
-            .await
-            .unwrap();
-    });
+    let answered = answer_history_once(&s, "garbled", b"MFIO not a batch".to_vec()).await;
     // Mid-stream (k from 30): the diagnoser asks for the history first.
     publish_raw(&s, "garbled", &(30..60).map(made_up).collect::<Vec<_>>()).await;
     answered.await.unwrap();
@@ -1766,25 +1779,15 @@ async fn a_malformed_history_reply_is_counted_logged_and_the_plant_starts_cold()
 /// is counted as `replay_rejected` and logged with the reason, the others fill the window.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn refused_history_samples_are_counted_and_logged_with_their_reason() {
-    use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
+    use markov_fdi::service::wire::write_binary_batch;
     warnings();
     let s = Service::start(DiagnoserOptions::default()).await;
-    let history = s.declare_queryable("fdi/nanhist/history").await.unwrap();
-    let answered = tokio::spawn(async move {
-        let q = tokio::time::timeout(PATIENCE, history.recv_async())
-            .await
-            .expect("a history query")
-            .unwrap();
-        // Samples 30..35 with y = NaN at k = 32.
-        let mut values: Vec<f64> = (30..35).flat_map(made_up_row).collect();
-        values[2 * 2 + 1] = f64::NAN;
-        let mut b = Vec::new();
-        write_binary_batch(&mut b, 30, 1, 1, &values);
-        q.reply(q.key_expr().clone(), b)
-            .encoding(binary_encoding())
-            .await
-            .unwrap();
-    });
+    // Samples 30..35 with y = NaN at k = 32.
+    let mut values: Vec<f64> = (30..35).flat_map(made_up_row).collect();
+    values[2 * 2 + 1] = f64::NAN;
+    let mut batch = Vec::new();
+    write_binary_batch(&mut batch, 30, 1, 1, &values);
+    let answered = answer_history_once(&s, "nanhist", batch).await;
     let sent: Vec<_> = (0..30).chain(35..60).map(made_up).collect();
     publish_raw(&s, "nanhist", &sent).await;
     answered.await.unwrap();
