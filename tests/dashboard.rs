@@ -233,26 +233,25 @@ async fn metrics_agree_with_the_status() {
         let processed = get("fdi_plant_processed_samples_total");
         assert_eq!(received, c.counts.received as f64, "{name}");
         assert_eq!(processed, c.counts.processed as f64, "{name}");
-        assert_eq!(
-            get("fdi_plant_messages_total"),
-            c.counts.messages as f64,
-            "{name}"
-        );
-        assert_eq!(
-            get("fdi_plant_alarms_total"),
-            c.counts.alarms as f64,
-            "{name}"
-        );
-        assert_eq!(
-            get("fdi_plant_identified_samples_total"),
-            c.counts.identified as f64,
-            "{name}"
-        );
-        assert_eq!(
-            get("fdi_plant_unsent_estimates_total"),
-            c.counts.unsent as f64,
-            "{name}"
-        );
+        // Every per-plant counter family against the status's field of the same count.
+        for (metric, count) in [
+            ("fdi_plant_messages_total", c.counts.messages),
+            ("fdi_plant_alarms_total", c.counts.alarms),
+            ("fdi_plant_identified_samples_total", c.counts.identified),
+            ("fdi_plant_unsent_estimates_total", c.counts.unsent),
+            ("fdi_plant_gaps_total", c.counts.gaps),
+            ("fdi_plant_replayed_samples_total", c.counts.replayed),
+            (
+                "fdi_plant_history_malformed_total",
+                c.counts.history_malformed,
+            ),
+            (
+                "fdi_plant_replay_rejected_samples_total",
+                c.counts.replay_rejected,
+            ),
+        ] {
+            assert_eq!(get(metric), count as f64, "{name} {metric}");
+        }
         let mut rejected = 0.0;
         for (reason, n) in &c.counts.rejected {
             let v = value(

@@ -42,6 +42,13 @@ struct Fixture {
     dir: PathBuf,
 }
 
+/// `markov-fdi report --from RUN --out OUT`, to be given more flags or run.
+fn report_command(run: &std::path::Path, out: &std::path::Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_markov-fdi"));
+    c.args(["report", "--from"]).arg(run).arg("--out").arg(out);
+    c
+}
+
 fn scratch_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("markov-fdi-report-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -622,13 +629,7 @@ fn bad_run_files_are_refused_with_the_line_number() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("run.jsonl");
     std::fs::write(&path, with(5, "{oops")).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
-        .args(["report", "--from"])
-        .arg(&path)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
+    let out = report_command(&path, &dir.join("out")).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(stderr.contains("line 6: not JSON"), "{stderr}");
@@ -642,13 +643,7 @@ fn the_command_line_writes_the_report_of_a_run_file() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("run.jsonl");
     std::fs::write(&path, &f.text).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
-        .args(["report", "--from"])
-        .arg(&path)
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
+    let out = report_command(&path, &dir.join("out")).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
@@ -671,15 +666,11 @@ fn the_command_line_writes_the_report_of_a_run_file() {
         .set("plant.a", [[-0.1, 0.3], [1.0, 0.0]])
         .text();
     std::fs::write(&other, text).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
-        .args(["report", "--from"])
-        .arg(&path)
+    let out = report_command(&path, &dir.join("refused"))
         .arg("--model")
         .arg(&model)
         .arg("--config")
         .arg(&other)
-        .arg("--out")
-        .arg(dir.join("refused"))
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
