@@ -239,3 +239,10 @@ fn sliding_paper_size_allocates_nothing() {
 fn sliding_mimo_allocates_nothing() {
     sliding_path_allocates_nothing(3, 2, 2, 3, 100, 0.01);
 }
+
+/// At a plant's size (d = 96, r = 54) the products and the Gram–Schmidt take the tiled
+/// kernels (`linalg::blocked`), which allocate nothing either.
+#[test]
+fn sliding_plant_size_allocates_nothing() {
+    sliding_path_allocates_nothing(6, 3, 3, 8, 400, 0.01);
+}
