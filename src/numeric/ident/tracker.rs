@@ -45,7 +45,8 @@ use crate::numeric::ident::{IdentPath, IdentReport, OrderCriterion, write_model}
 use crate::numeric::ident::{TrackingReport, TrackingSettings};
 use crate::numeric::linalg::{
     axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
-    mat_tmul, orthonormalize, project_out, symmetric_eigen, symmetric_eigenvalues,
+    mat_tmul, orthonormalize, orthonormalize_scratch, project_out, symmetric_eigen,
+    symmetric_eigenvalues,
 };
 use crate::numeric::model::StateSpace;
 
@@ -122,6 +123,11 @@ pub(crate) struct Tracker {
     rr: Vec<f64>,
     eig_v: Vec<f64>,
     eig_w: Vec<f64>,
+    /// The last full decomposition's eigenvectors (the next one's start) and the
+    /// rotation from them to the new ones.
+    eig_prev: Vec<f64>,
+    eig_prev_valid: bool,
+    eig_rot: Vec<f64>,
     vq: Vec<f64>,
     vq_z: Vec<f64>,
     vq_valid: bool,
@@ -172,7 +178,7 @@ impl Tracker {
             x1: vec![0.0; r],
             xr: vec![0.0; r],
             tmp_r: vec![0.0; r],
-            coef: vec![0.0; r.max(n)],
+            coef: vec![0.0; orthonormalize_scratch(r.max(n))],
             alpha: vec![0.0; r],
             beta: vec![0.0; r],
             residual: f64::NAN,
@@ -191,6 +197,9 @@ impl Tracker {
             rr: vec![0.0; r * r],
             eig_v: vec![0.0; r * r],
             eig_w: vec![0.0; r],
+            eig_prev: vec![0.0; r * r],
+            eig_prev_valid: false,
+            eig_rot: vec![0.0; r * r],
             vq: vec![0.0; r * n],
             vq_z: vec![0.0; r * n],
             vq_valid: false,
@@ -238,6 +247,7 @@ impl Tracker {
         self.y_valid = false;
         self.vq_valid = false;
         self.k_valid = false;
+        self.eig_prev_valid = false;
     }
 
     /// Advance the subspace to the dominant one of `g` (d × d, column-major). `slide`
@@ -711,8 +721,35 @@ impl Tracker {
                 self.mtm[i * r + j] = v;
             }
         }
-        self.rr.copy_from_slice(&self.mtm);
-        symmetric_eigen(&mut self.rr, r, &mut self.eig_v, &mut self.eig_w);
+        if self.eig_prev_valid {
+            // In the previous decomposition's eigenvectors V, MᵀM is nearly diagonal
+            // when the window moved little, and Jacobi needs a few sweeps instead of
+            // ~10 (on real records, where subspace iteration cannot separate the n
+            // dominant vectors, this was three quarters of a window's time). The result
+            // is the same decomposition: MᵀM = (V R) Λ (V R)ᵀ.
+            mat_mul(&mut self.eig_v, &self.mtm, &self.eig_prev, r, r, r);
+            mat_tmul(&mut self.rr, &self.eig_prev, &self.eig_v, r, r, r);
+            for j in 0..r {
+                for i in 0..j {
+                    let v = 0.5 * (self.rr[j * r + i] + self.rr[i * r + j]);
+                    self.rr[j * r + i] = v;
+                    self.rr[i * r + j] = v;
+                }
+            }
+            symmetric_eigen(&mut self.rr, r, &mut self.eig_rot, &mut self.eig_w);
+            mat_mul(&mut self.rr, &self.eig_prev, &self.eig_rot, r, r, r);
+            // Kept orthonormal to rounding from window to window (a no-op in exact
+            // arithmetic: the columns are orthonormal and in order).
+            if !orthonormalize(&mut self.eig_v, &self.rr, r, r, &mut self.coef) {
+                self.rr.copy_from_slice(&self.mtm);
+                symmetric_eigen(&mut self.rr, r, &mut self.eig_v, &mut self.eig_w);
+            }
+        } else {
+            self.rr.copy_from_slice(&self.mtm);
+            symmetric_eigen(&mut self.rr, r, &mut self.eig_v, &mut self.eig_w);
+        }
+        self.eig_prev.copy_from_slice(&self.eig_v);
+        self.eig_prev_valid = true;
         self.vq.copy_from_slice(&self.eig_v[..r * n]);
         for k in 0..n {
             self.intersection[k] = self.eig_w[k].max(0.0).sqrt();

@@ -6,6 +6,12 @@
 //! a single running sum, so that they vectorise without fast-math. Every kernel is
 //! `#[inline(always)]`: the tracker's AVX2 entry points (`#[target_feature(enable =
 //! "avx2")]` in `ident::tracker`, chosen at run time) get them compiled for that width.
+//! Above [`blocked::LARGE`] multiply–adds (plant sizes, not the paper's), the products and
+//! the Gram–Schmidt hand over to the tiled AVX2/FMA kernels of [`blocked`] where the CPU
+//! has them.
+
+use super::blocked;
+pub use super::blocked::orthonormalize_scratch;
 
 /// x · y with four partial sums (a different rounding order than a plain loop).
 #[inline(always)]
@@ -58,6 +64,12 @@ fn mat_mul_from(
     cols: usize,
     first: impl Fn(usize) -> usize,
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if rows * inner * cols >= blocked::LARGE && blocked::available() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { blocked::mat_mul(c, a, b, (rows, inner, cols), first, false) };
+        return;
+    }
     let a = &a[..rows * inner];
     let b = &b[..inner * cols];
     let c = &mut c[..rows * cols];
@@ -175,6 +187,12 @@ pub fn gemv_sub(z: &mut [f64], q: &[f64], coef: &[f64], rows: usize, k: usize) {
 /// C ← Aᵀ B with A `rows × ca`, B `rows × cb`, C `ca × cb`.
 #[inline(always)]
 pub fn mat_tmul(c: &mut [f64], a: &[f64], b: &[f64], rows: usize, ca: usize, cb: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if rows * ca * cb >= blocked::LARGE && blocked::available() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { blocked::mat_tmul(c, a, b, (rows, ca, cb), false) };
+        return;
+    }
     for j in 0..cb {
         gemv_t(
             &mut c[j * ca..(j + 1) * ca],
@@ -190,6 +208,17 @@ pub fn mat_tmul(c: &mut [f64], a: &[f64], b: &[f64], rows: usize, ca: usize, cb:
 /// triangle is computed and mirrored.
 #[inline(always)]
 pub fn gram(c: &mut [f64], a: &[f64], b: &[f64], rows: usize, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if rows * n * n >= blocked::LARGE && blocked::available() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { blocked::mat_tmul(c, a, b, (rows, n, n), true) };
+        for j in 0..n {
+            for i in 0..j {
+                c[i * n + j] = c[j * n + i];
+            }
+        }
+        return;
+    }
     for j in 0..n {
         gemv_t(
             &mut c[j * n..j * n + j + 1],
@@ -207,15 +236,25 @@ pub fn gram(c: &mut [f64], a: &[f64], b: &[f64], rows: usize, n: usize) {
 /// The second Gram–Schmidt pass is skipped when the first kept more than 1/√2 of the
 /// norm (Daniel, Gragg, Kaufman & Stewart): the result is then orthogonal to working
 /// precision already.
-const REORTHOGONALIZE_BELOW: f64 = std::f64::consts::FRAC_1_SQRT_2;
+pub(crate) const REORTHOGONALIZE_BELOW: f64 = std::f64::consts::FRAC_1_SQRT_2;
 
 /// Orthonormalise the `cols` columns of `z` (`rows × cols`) into `q` by classical
 /// Gram–Schmidt with selective reorthogonalisation, keeping the column order (so that
-/// repeated `q ← orth(G q)` is simultaneous iteration). `c` is scratch of `cols` values.
+/// repeated `q ← orth(G q)` is simultaneous iteration). `c` is scratch of `cols` values;
+/// given [`orthonormalize_scratch`]`(cols)` at plant sizes, the block version
+/// ([`blocked::orthonormalize`], same results to rounding) runs on CPUs with AVX2 and FMA.
 /// Returns false when a column loses all but `1e-10` of its norm to the ones before it
 /// (numerically rank deficient); `q` is then unusable.
 #[inline(always)]
 pub fn orthonormalize(q: &mut [f64], z: &[f64], rows: usize, cols: usize, c: &mut [f64]) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if rows * cols * cols >= blocked::LARGE
+        && c.len() >= orthonormalize_scratch(cols)
+        && blocked::available()
+    {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above); c is large enough.
+        return unsafe { blocked::orthonormalize(q, z, rows, cols, c) };
+    }
     q[..rows * cols].copy_from_slice(&z[..rows * cols]);
     for k in 0..cols {
         let (done, rest) = q.split_at_mut(k * rows);
@@ -344,6 +383,10 @@ pub fn symmetric_eigenvalues(a: &mut [f64], n: usize, v: &mut [f64], w: &mut [f6
     }
 }
 
+/// (eps/4)²: the squared ratio below which [`symmetric_eigen`] leaves an off-diagonal
+/// entry alone.
+const NEGLIGIBLE: f64 = (f64::EPSILON / 4.0) * (f64::EPSILON / 4.0);
+
 /// Eigen-decomposition of the symmetric `n × n` matrix `a` (destroyed) by cyclic Jacobi:
 /// on return `w` holds the eigenvalues in decreasing order and the columns of `v` the
 /// eigenvectors. Returns the sweeps used (at most 50).
@@ -366,17 +409,22 @@ pub fn symmetric_eigen(a: &mut [f64], n: usize, v: &mut [f64], w: &mut [f64]) ->
             break;
         }
         sweeps += 1;
+        let mut rotated = false;
         for p in 0..n {
             for q in (p + 1)..n {
                 let apq = a[q * n + p];
-                if apq == 0.0 {
+                let (app, aqq) = (a[p * n + p], a[q * n + q]);
+                // Negligible against its diagonal (below eps · √|a_pp a_qq|, so that
+                // zeroing it moves the eigenvalues by less than rounding): no rotation.
+                // Nearly diagonal matrices (a warm start) skip most pairs this way.
+                if apq == 0.0 || apq * apq <= NEGLIGIBLE * (app * aqq).abs() {
                     continue;
                 }
-                let (app, aqq) = (a[p * n + p], a[q * n + q]);
                 let theta = (aqq - app) / (2.0 * apq);
                 let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
+                rotated = true;
                 // A ← Jᵀ A J with J the rotation in the (p, q) plane.
                 for k in 0..n {
                     let (akp, akq) = (a[p * n + k], a[q * n + k]);
@@ -394,6 +442,9 @@ pub fn symmetric_eigen(a: &mut [f64], n: usize, v: &mut [f64], w: &mut [f64]) ->
                     v[q * n + k] = s * vkp + c * vkq;
                 }
             }
+        }
+        if !rotated {
+            break;
         }
     }
     for k in 0..n {

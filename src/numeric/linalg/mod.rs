@@ -1,7 +1,9 @@
 //! Small dense kernels that work in caller-owned buffers, so that the per-sample path
 //! allocates nothing: Householder triangularisation and a one-sided Jacobi SVD (batch
 //! path), and column-major slice kernels (module `kernels`: products, Gram–Schmidt,
-//! Cholesky, a small symmetric eigen-solver) for the tracked path.
+//! Cholesky, a small symmetric eigen-solver) for the tracked path, which hand the
+//! products of plant-sized windows to the register-tiled AVX-512 / AVX2 kernels of
+//! module `blocked`.
 //!
 //! nalgebra's own `SVD` allocates its factors on every call; these kernels are a few dozen
 //! lines, accurate to the last digits (one-sided Jacobi has high relative accuracy), and
@@ -9,11 +11,13 @@
 
 use nalgebra::{DMatrix, DVector};
 
+mod blocked;
 mod kernels;
 
 pub use kernels::{
     axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
-    mat_tmul, orthonormalize, project_out, symmetric_eigen, symmetric_eigenvalues,
+    mat_tmul, orthonormalize, orthonormalize_scratch, project_out, symmetric_eigen,
+    symmetric_eigenvalues,
 };
 
 /// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
