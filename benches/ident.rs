@@ -119,6 +119,9 @@ fn sliding(c: &mut Criterion) {
         (2, 2, 4, 4, 100),
         (2, 2, 4, 6, 200),
         (3, 3, 6, 8, 400),
+        // Evaporator's and glassfurnace's windows as commissioned (random systems).
+        (3, 3, 7, 14, 400),
+        (3, 6, 7, 14, 150),
     ];
     for (m, l, n, i, j) in cases {
         let model = if (m, l, n) == (1, 1, 2) {
