@@ -714,13 +714,7 @@ impl Tracker {
         self.intersection_steps = 0;
         mat_mul_lower(&mut self.rr, &self.kn, &self.chol, r, r);
         mat_tmul(&mut self.mtm, &self.chol, &self.rr, r, r, r);
-        for j in 0..r {
-            for i in 0..j {
-                let v = 0.5 * (self.mtm[j * r + i] + self.mtm[i * r + j]);
-                self.mtm[j * r + i] = v;
-                self.mtm[i * r + j] = v;
-            }
-        }
+        symmetrize(&mut self.mtm, r);
         if self.eig_prev_valid {
             // In the previous decomposition's eigenvectors V, MᵀM is nearly diagonal
             // when the window moved little, and Jacobi needs a few sweeps instead of
@@ -729,13 +723,7 @@ impl Tracker {
             // is the same decomposition: MᵀM = (V R) Λ (V R)ᵀ.
             mat_mul(&mut self.eig_v, &self.mtm, &self.eig_prev, r, r, r);
             mat_tmul(&mut self.rr, &self.eig_prev, &self.eig_v, r, r, r);
-            for j in 0..r {
-                for i in 0..j {
-                    let v = 0.5 * (self.rr[j * r + i] + self.rr[i * r + j]);
-                    self.rr[j * r + i] = v;
-                    self.rr[i * r + j] = v;
-                }
-            }
+            symmetrize(&mut self.rr, r);
             symmetric_eigen(&mut self.rr, r, &mut self.eig_rot, &mut self.eig_w);
             mat_mul(&mut self.rr, &self.eig_prev, &self.eig_rot, r, r, r);
             // Kept orthonormal to rounding from window to window (a no-op in exact
@@ -801,6 +789,17 @@ impl Tracker {
         });
         report.fallback = None;
         report.svd = None;
+    }
+}
+
+/// A ← (A + Aᵀ)/2 for an `n × n` matrix symmetric up to rounding.
+fn symmetrize(a: &mut [f64], n: usize) {
+    for j in 0..n {
+        for i in 0..j {
+            let v = 0.5 * (a[j * n + i] + a[i * n + j]);
+            a[j * n + i] = v;
+            a[i * n + j] = v;
+        }
     }
 }
 
