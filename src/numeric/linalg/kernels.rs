@@ -46,8 +46,9 @@ pub fn mat_mul(c: &mut [f64], a: &[f64], b: &[f64], rows: usize, inner: usize, c
     mat_mul_from(c, a, b, rows, inner, cols, |_| 0);
 }
 
-/// C ← A L with L `n × n` lower triangular (its upper part is not read): column j of C
-/// sums only k ≥ j.
+/// C ← A L with L `n × n` lower triangular, its upper part zero (as [`cholesky`] leaves
+/// it): a tile of columns j..j+w sums k ≥ j, so it reads a few entries above the
+/// diagonal, and the columns after the last full tile only k ≥ their own index.
 #[inline(always)]
 pub fn mat_mul_lower(c: &mut [f64], a: &[f64], l: &[f64], rows: usize, n: usize) {
     mat_mul_from(c, a, l, rows, n, n, |j| j);
@@ -493,7 +494,7 @@ mod tests {
         let a = pseudo_random(9, 6, 5);
         let l = pseudo_random(6, 6, 6).lower_triangle();
         let mut c = vec![0.0; 54];
-        // The upper part of the triangular factor is never read.
+        // The columns after the last full tile do not read above the diagonal.
         let mut l_dirty = l.clone();
         l_dirty[(0, 5)] = f64::NAN;
         mat_mul_lower(&mut c, a.as_slice(), l_dirty.as_slice(), 9, 6);
