@@ -237,5 +237,46 @@ fn estimator(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, per_sample, sliding, svd_step, estimator);
+/// The tracked path's products at the commissioned DaISy windows' sizes, d = 2p by
+/// r = 2mi + n (evaporator 168 × 91, glassfurnace 252 × 91): G Q, the symmetric Qᵀ Y, Q B
+/// and the Gram–Schmidt of G Q, as `linalg` runs them (the tiled kernels on CPUs with
+/// AVX2/FMA or AVX-512). Flops: 2d²r, d·r² (half of Qᵀ Y), 2d·r², about 2d·r².
+fn products(c: &mut Criterion) {
+    use markov_fdi::numeric::linalg::{gram, mat_mul, orthonormalize, orthonormalize_scratch};
+    use rand::{Rng, SeedableRng};
+    let mut group = c.benchmark_group("tracked_products");
+    for (d, r) in [(168usize, 91usize), (252, 91)] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let h: Vec<f64> = (0..d * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        // G = H Hᵀ (symmetric positive definite), Q random, Y = G Q.
+        let mut g = vec![0.0; d * d];
+        let mut ht = vec![0.0; d * d];
+        for row in 0..d {
+            for col in 0..d {
+                ht[row * d + col] = h[col * d + row];
+            }
+        }
+        mat_mul(&mut g, &h, &ht, d, d, d);
+        let q: Vec<f64> = (0..d * r).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (mut y, mut z, mut b) = (vec![0.0; d * r], vec![0.0; d * r], vec![0.0; r * r]);
+        mat_mul(&mut y, &g, &q, d, d, r);
+        let mut scratch = vec![0.0; orthonormalize_scratch(r)];
+        let name = format!("d{d}_r{r}");
+        group.bench_function(BenchmarkId::new("g_times_q", &name), |bench| {
+            bench.iter(|| mat_mul(&mut z, &g, &q, d, d, r))
+        });
+        group.bench_function(BenchmarkId::new("qt_y", &name), |bench| {
+            bench.iter(|| gram(&mut b, &q, &y, d, r))
+        });
+        group.bench_function(BenchmarkId::new("q_times_b", &name), |bench| {
+            bench.iter(|| mat_mul(&mut z, &q, &b, d, r, r))
+        });
+        group.bench_function(BenchmarkId::new("gram_schmidt", &name), |bench| {
+            bench.iter(|| assert!(orthonormalize(&mut z, &y, d, r, &mut scratch)))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, per_sample, sliding, svd_step, estimator, products);
 criterion_main!(benches);
