@@ -20,6 +20,12 @@ pub use kernels::{
     symmetric_eigenvalues,
 };
 
+/// The largest dimension for which nalgebra's `gemm` multiplies by itself: when every
+/// dimension of a product exceeds it, nalgebra hands it to `matrixmultiply`, which
+/// allocates a packing buffer per call, so the per-sample path uses [`mat_mul`] there
+/// (nalgebra 0.35, `SMALL_DIM` in `base/blas_uninit.rs`).
+pub(crate) const NALGEBRA_SMALL: usize = 5;
+
 /// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
 pub fn ensure_shape(m: &mut DMatrix<f64>, rows: usize, cols: usize) {
     if m.shape() != (rows, cols) {
