@@ -463,8 +463,8 @@ async fn a_python_client_reads_estimates_and_injects_faults() {
         .is_ok_and(|s| s.success());
     if !have_python {
         assert!(
-            std::env::var_os("MARKOV_FDI_REQUIRE_PYTHON").is_none(),
-            "MARKOV_FDI_REQUIRE_PYTHON is set but python3 cannot import zenoh (pip install eclipse-zenoh==1.10.2)"
+            std::env::var_os("MARKOV_FDI_REQUIRE_PYTHON").is_none() && !common::in_ci(),
+            "MARKOV_FDI_REQUIRE_PYTHON or CI is set but python3 cannot import zenoh (pip install eclipse-zenoh==1.10.2)"
         );
         eprintln!("skipped: python3 cannot import zenoh (pip install eclipse-zenoh==1.10.2)");
         return;

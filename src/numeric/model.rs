@@ -5,7 +5,7 @@ use nalgebra::{Complex, DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use crate::numeric::error::ModelError;
-use crate::numeric::linalg::{NALGEBRA_SMALL, ensure_shape, mat_mul};
+use crate::numeric::linalg::{ensure_shape, mat_mul_into};
 
 /// A state-space model (A, B, C, D) with n states, m inputs and l outputs.
 ///
@@ -283,16 +283,8 @@ impl StateSpace {
         out.h[0].copy_from(&self.d);
         scratch.x.copy_from(&self.b); // A^(k-1) B for k = 1
         for k in 1..out.h.len() {
-            if l.min(n).min(m) > NALGEBRA_SMALL {
-                // nalgebra's gemm would hand these to matrixmultiply, which allocates a
-                // packing buffer on every call: the crate's own product instead.
-                let x = scratch.x.as_slice();
-                mat_mul(out.h[k].as_mut_slice(), self.c.as_slice(), x, l, n, m);
-                mat_mul(scratch.next.as_mut_slice(), self.a.as_slice(), x, n, n, m);
-            } else {
-                out.h[k].gemm(1.0, &self.c, &scratch.x, 0.0);
-                scratch.next.gemm(1.0, &self.a, &scratch.x, 0.0);
-            }
+            mat_mul_into(&mut out.h[k], &self.c, &scratch.x);
+            mat_mul_into(&mut scratch.next, &self.a, &scratch.x);
             std::mem::swap(&mut scratch.x, &mut scratch.next);
         }
     }

@@ -5,9 +5,7 @@ use nalgebra::{DMatrix, DVector};
 
 use super::IdentReport;
 use crate::numeric::error::IdentError;
-use crate::numeric::linalg::{
-    JacobiReport, NALGEBRA_SMALL, ensure_len, ensure_shape, jacobi_svd, mat_mul,
-};
+use crate::numeric::linalg::{JacobiReport, ensure_len, ensure_shape, jacobi_svd, mat_mul_into};
 use crate::numeric::model::StateSpace;
 
 /// Buffers of the least-squares step shared by the batch and the tracked paths.
@@ -81,14 +79,7 @@ pub(crate) fn least_squares(
     }
     // RHSᵀ = G Σ⁻¹ · Σ V3ᵀ with G = rhs_t after rotation, so X = LHS G Σ⁻² V3ᵀ.
     ensure_shape(&mut ls.y, n + l, n + m);
-    if (n + l).min(r).min(n + m) > NALGEBRA_SMALL {
-        // nalgebra's gemm would hand this to matrixmultiply, which allocates a packing
-        // buffer on every call (plant sizes): the crate's own product instead.
-        let (lhs, rhs_t) = (ls.lhs.as_slice(), ls.rhs_t.as_slice());
-        mat_mul(ls.y.as_mut_slice(), lhs, rhs_t, n + l, r, n + m);
-    } else {
-        ls.y.gemm(1.0, &ls.lhs, &ls.rhs_t, 0.0);
-    }
+    mat_mul_into(&mut ls.y, &ls.lhs, &ls.rhs_t);
     for c in 0..n + m {
         let inv = 1.0 / (ls.s3[c] * ls.s3[c]);
         ls.y.column_mut(c).scale_mut(inv);

@@ -20,11 +20,30 @@ pub use kernels::{
     symmetric_eigenvalues,
 };
 
-/// The largest dimension for which nalgebra's `gemm` multiplies by itself: when every
-/// dimension of a product exceeds it, nalgebra hands it to `matrixmultiply`, which
-/// allocates a packing buffer per call, so the per-sample path uses [`mat_mul`] there
-/// (nalgebra 0.35, `SMALL_DIM` in `base/blas_uninit.rs`).
-pub(crate) const NALGEBRA_SMALL: usize = 5;
+/// The largest dimension for which nalgebra's `gemm` multiplies by itself (nalgebra 0.35,
+/// `SMALL_DIM` in `base/blas_uninit.rs`): when every dimension of a product exceeds it,
+/// nalgebra hands it to `matrixmultiply`, which allocates a packing buffer per call.
+const NALGEBRA_SMALL: usize = 5;
+
+/// C ← A B into C's existing storage (C already `A.nrows() × B.ncols()`), allocating
+/// nothing at any size: nalgebra's `gemm` where it multiplies by itself (small products,
+/// its speed there), [`mat_mul`] where nalgebra would hand the product to
+/// `matrixmultiply`.
+pub(crate) fn mat_mul_into(c: &mut DMatrix<f64>, a: &DMatrix<f64>, b: &DMatrix<f64>) {
+    let (rows, inner, cols) = (a.nrows(), a.ncols(), b.ncols());
+    if rows.min(inner).min(cols) > NALGEBRA_SMALL {
+        mat_mul(
+            c.as_mut_slice(),
+            a.as_slice(),
+            b.as_slice(),
+            rows,
+            inner,
+            cols,
+        );
+    } else {
+        c.gemm(1.0, a, b, 0.0);
+    }
+}
 
 /// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
 pub fn ensure_shape(m: &mut DMatrix<f64>, rows: usize, cols: usize) {
