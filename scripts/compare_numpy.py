@@ -133,6 +133,10 @@ def identify(h, m, l, n, i, variant):
     return np.array(hs)
 
 
+# Extra arguments of every `markov-fdi identify` run.
+EXTRA = []
+
+
 def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp, repeat):
     rng = np.random.default_rng(seed)
     if (m, l, n) == (1, 1, 2):
@@ -167,7 +171,7 @@ def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp, repeat):
 
     cmd = [binary, "identify", "--data", path, "--inputs", str(m), "--outputs", str(l),
            "--block-rows", str(i), "--order", str(n), "--sliding", "--window", str(big_t),
-           "--markov", str(K), "--timing"]
+           "--markov", str(K), "--timing"] + EXTRA
     rust_runs, wall_runs = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -199,6 +203,8 @@ def main():
     ap.add_argument("--sigma", type=float, default=0.0, help="output noise std")
     ap.add_argument("--windows", type=int, default=2000, help="windows per case")
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--guard-rate", type=float, default=None,
+                    help="passed to identify --guard-rate (1: no guard vectors)")
     ap.add_argument("--repeat", type=int, default=3,
                     help="runs of each side per case; the medians are reported")
     ap.add_argument("--case", action="append", default=[],
@@ -207,6 +213,8 @@ def main():
     if not os.path.exists(args.binary):
         sys.exit(f"{args.binary} not found: run `cargo build --release` first")
     cases = [tuple(int(v) for v in c.split(",")) for c in args.case] or DEFAULT_CASES
+    if args.guard_rate is not None:
+        EXTRA.extend(["--guard-rate", str(args.guard_rate)])
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
     print(f"# numpy {np.__version__}, python {platform.python_version()}, "
           f"OPENBLAS_NUM_THREADS={threads}, sigma {args.sigma}, seed {args.seed}, "

@@ -170,7 +170,15 @@ fn estimator_pipeline_allocates_nothing_per_sample() {
 /// The sliding identifier (the service's path): tracked steps, step 0, the intersection,
 /// the least squares, shadow refreshes of G, and the batch path where it falls back — on
 /// noise-free and noisy streams with a fault change inside the counted part.
-fn sliding_path_allocates_nothing(n: usize, m: usize, l: usize, i: usize, j: usize, sigma: f64) {
+/// Returns the windows that were tracked with guard vectors.
+fn sliding_path_allocates_nothing(
+    n: usize,
+    m: usize,
+    l: usize,
+    i: usize,
+    j: usize,
+    sigma: f64,
+) -> usize {
     use markov_fdi::SlidingIdentifier;
     use markov_fdi::numeric::fault::FaultDirection;
     use rand::Rng;
@@ -202,12 +210,16 @@ fn sliding_path_allocates_nothing(n: usize, m: usize, l: usize, i: usize, j: usi
     }
     let mut markov = Markov::new(l, m, 5);
     let mut scratch = MarkovScratch::default();
+    let mut guarded = 0usize;
     let mut step = |t: usize| {
         let row = &data[t * (m + l)..(t + 1) * (m + l)];
         id.push(&row[..m], &row[m..]).unwrap();
         if id.is_full() {
             let result = id.identify().unwrap();
             result.model.markov_into(&mut markov, &mut scratch);
+            if result.report.tracking.is_some_and(|t| t.guard_vectors > 0) {
+                guarded += 1;
+            }
         }
     };
     for t in 0..2 * big_t {
@@ -227,6 +239,7 @@ fn sliding_path_allocates_nothing(n: usize, m: usize, l: usize, i: usize, j: usi
         st.tracked > 500 && st.refresh > 5,
         "the tracked path really ran: {st:?}"
     );
+    guarded
 }
 
 #[test]
@@ -245,4 +258,7 @@ fn sliding_mimo_allocates_nothing() {
 #[test]
 fn sliding_plant_size_allocates_nothing() {
     sliding_path_allocates_nothing(6, 3, 3, 8, 400, 0.01);
+    // Noise at the signal's level: no gap after s_r, so the tracker iterates with guard
+    // vectors and extracts by Rayleigh–Ritz, allocation-free as well.
+    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 120, 3.0) > 0);
 }

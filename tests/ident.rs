@@ -884,3 +884,61 @@ fn sliding_refresh_compares_both_paths() {
     assert!(st.refresh_max_difference < 1e-12, "{st:?}");
     assert!(st.refresh_max_difference > 0.0 || st.refresh_last_difference == 0.0);
 }
+
+/// The tracked path on real multi-channel records, where s_(r+1)/s_r is close to one:
+/// with guard vectors it converges to the batch windows (docs/performance.md, *Plant
+/// sizes*; `python3 scripts/tracked_vs_batch.py evaporator` for the figures over 374
+/// windows).
+#[test]
+fn sliding_on_real_records_converges_to_the_batch_windows() {
+    use markov_fdi::Samples;
+    use markov_fdi::offline::data::{DataOptions, IoData, parse_columns};
+    let Some(shared) = daisy_or_skip("the test reads evaporator.dat and glassfurnace.dat") else {
+        return;
+    };
+    let daisy = shared.join("data/daisy");
+    for (file, m, l, columns, window) in [
+        ("evaporator.dat", 3, 3, None, 427),
+        ("glassfurnace.dat", 3, 6, Some("1-9"), 177),
+    ] {
+        let text = std::fs::read_to_string(daisy.join(file)).unwrap();
+        let opts = DataOptions {
+            n_inputs: m,
+            n_outputs: l,
+            columns: columns.map(|c| parse_columns(c).unwrap()),
+            skip_rows: 0,
+        };
+        let rows = window + 40;
+        let raw = IoData::parse(&text, &opts).unwrap().first_rows(rows);
+        let data = raw.centred(&raw.channel_means(rows));
+        let settings = IdentSettings::new(m, l, 14, window + 1 - 28, Order::Fixed(7));
+        let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
+        let mut batch = Identifier::new(settings).unwrap();
+        let (mut diffs, mut steps) = (Vec::new(), Vec::new());
+        for t in 0..data.len() {
+            let sample = data.sample(t);
+            sliding.push(&sample[..m], &sample[m..]).unwrap();
+            if !sliding.is_full() {
+                continue;
+            }
+            let tracked = sliding.identify().unwrap();
+            if let Some(tr) = tracked.report.tracking {
+                steps.push(tr.steps as f64);
+            }
+            let tracked = tracked.model.markov(8);
+            let reference = batch.identify(&sliding.window()).unwrap().model.markov(8);
+            diffs.push(markov_rel_error(&reference, &tracked, 0));
+        }
+        let stats = sliding.stats();
+        assert_eq!(diffs.len(), 41, "{file}");
+        assert_eq!((stats.tracked, stats.batch), (40, 1), "{file}: {stats:?}");
+        let mut sorted = diffs.clone();
+        sorted.sort_by(f64::total_cmp);
+        let (med, p99) = (median(&diffs), sorted[sorted.len() * 99 / 100]);
+        assert!(
+            med <= 1e-6 && p99 <= 1e-4,
+            "{file}: median {med:e}, p99 {p99:e}"
+        );
+        assert!(median(&steps) <= 2.0, "{file}: steps {steps:?}");
+    }
+}

@@ -59,6 +59,10 @@ pub struct IdentifyArgs {
     /// from scratch).
     #[arg(long, value_enum, default_value = "tracked")]
     path: PathArg,
+    /// With --sliding and the tracked path: the convergence rate per step that guard
+    /// vectors buy (s²_(r+g+1)/s²_r ≤ this; 1: no guard vectors).
+    #[arg(long, default_value_t = markov_fdi::numeric::ident::DEFAULT_TRACKING_GUARD_RATE)]
+    guard_rate: f64,
     /// With --sliding: print only k and h_0..h_K per window, and at the end one JSON
     /// line on stderr with the time spent identifying (push, identify, Markov
     /// parameters; output excluded) per window and the path counts.
@@ -300,6 +304,7 @@ fn sliding_identifier(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<Slid
         PathArg::Tracked => IdentPath::Tracked,
         PathArg::Batch => IdentPath::Batch,
     };
+    settings.tracking.guard_rate = args.guard_rate;
     let identifier = SlidingIdentifier::new(settings)?;
     if data.len() < window {
         bail!(

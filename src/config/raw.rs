@@ -106,6 +106,8 @@ pub(super) struct RawTracking {
     pub(super) absolute_tolerance: f64,
     #[serde(default = "default_ill_separated")]
     pub(super) ill_separated: f64,
+    #[serde(default = "default_guard_rate")]
+    pub(super) guard_rate: f64,
     #[serde(default = "default_refresh_interval")]
     pub(super) refresh_interval: u64,
 }
@@ -118,6 +120,7 @@ impl Default for RawTracking {
             relative_tolerance: t.relative_tolerance,
             absolute_tolerance: t.absolute_tolerance,
             ill_separated: t.ill_separated,
+            guard_rate: t.guard_rate,
             refresh_interval: t.refresh_interval,
         }
     }
@@ -134,6 +137,9 @@ fn default_absolute_tolerance() -> f64 {
 }
 fn default_ill_separated() -> f64 {
     crate::numeric::ident::DEFAULT_TRACKING_ILL_SEPARATED
+}
+fn default_guard_rate() -> f64 {
+    crate::numeric::ident::DEFAULT_TRACKING_GUARD_RATE
 }
 fn default_refresh_interval() -> u64 {
     crate::numeric::ident::DEFAULT_TRACKING_REFRESH_INTERVAL

@@ -143,6 +143,7 @@ fn ident_settings(id: RawIdent, model: &StateSpace) -> Result<IdentSettings, Con
         relative_tolerance: id.tracking.relative_tolerance,
         absolute_tolerance: id.tracking.absolute_tolerance,
         ill_separated: id.tracking.ill_separated,
+        guard_rate: id.tracking.guard_rate,
         refresh_interval: id.tracking.refresh_interval,
     };
     Ok(ident)

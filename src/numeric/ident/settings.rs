@@ -106,6 +106,12 @@ pub struct TrackingSettings {
     /// batch path. Above 1 such windows go to the batch path too (exact, at the batch
     /// cost for the T − 1 samples after every change).
     pub ill_separated: f64,
+    /// Convergence rate per subspace step that guard vectors buy: at each batch window
+    /// the tracker adds guard vectors until s²_(r+g+1)/s²_r ≤ `guard_rate` (at most r of
+    /// them, fewer than j − r), iterates on r + g vectors and extracts the r signal ones by
+    /// Rayleigh–Ritz. Windows with a clean gap after s_r (s²_(r+1)/s²_r below the rate
+    /// already) use none; 1 or more: never.
+    pub guard_rate: f64,
     /// Every this many tracked samples, the window is also identified by the batch
     /// computation, the difference of the Markov parameters is recorded, and the tracker
     /// restarts from the batch subspace (0: never).
@@ -124,6 +130,10 @@ pub const DEFAULT_TRACKING_ABSOLUTE_TOLERANCE: f64 = 1e-11;
 /// Default [`TrackingSettings::ill_separated`]: subspace iteration gains less than a
 /// factor 9 per step there.
 pub const DEFAULT_TRACKING_ILL_SEPARATED: f64 = 1.0 / 3.0;
+/// Default [`TrackingSettings::guard_rate`]: a hundredth per step (on the DaISy records
+/// two steps per window, the Markov parameters within ~1e-7 of the batch path;
+/// `python3 scripts/tracked_vs_batch.py`).
+pub const DEFAULT_TRACKING_GUARD_RATE: f64 = 0.01;
 /// Default [`TrackingSettings::refresh_interval`].
 pub const DEFAULT_TRACKING_REFRESH_INTERVAL: u64 = 10_000;
 
@@ -134,6 +144,7 @@ impl Default for TrackingSettings {
             relative_tolerance: DEFAULT_TRACKING_RELATIVE_TOLERANCE,
             absolute_tolerance: DEFAULT_TRACKING_ABSOLUTE_TOLERANCE,
             ill_separated: DEFAULT_TRACKING_ILL_SEPARATED,
+            guard_rate: DEFAULT_TRACKING_GUARD_RATE,
             refresh_interval: DEFAULT_TRACKING_REFRESH_INTERVAL,
         }
     }
@@ -263,6 +274,12 @@ impl IdentSettings {
                 "tracking ill_separated {} must be positive (above 1: never accept an \
                  unconverged window)",
                 t.ill_separated
+            ));
+        }
+        if !(t.guard_rate > 0.0 && t.guard_rate.is_finite()) {
+            return bad(format!(
+                "tracking guard_rate {} must be positive (1 or more: no guard vectors)",
+                t.guard_rate
             ));
         }
         let (m, l, i) = (self.n_inputs, self.n_outputs, self.block_rows);

@@ -89,6 +89,9 @@ pub struct TrackingReport {
     pub converged: bool,
     /// Iteration steps of the intersection's eigenvectors (0: full decomposition).
     pub intersection_steps: usize,
+    /// Guard vectors iterated beside the r signal ones (chosen at the last batch window
+    /// for [`crate::numeric::ident::TrackingSettings::guard_rate`]).
+    pub guard_vectors: usize,
 }
 
 /// Counters of a [`SlidingIdentifier`] since it was made.
@@ -180,9 +183,17 @@ impl SlidingIdentifier {
         let d = settings.hankel_rows();
         let big_t = settings.window_len();
         let k = 2 * i;
+        // Room for guard vectors: at most r of them, and fewer than j − r, so that the
+        // block stays within H's rank.
+        let r = 2 * m * i + n;
+        let max_guard = if tracking && settings.tracking.guard_rate < 1.0 {
+            r.min(settings.columns.saturating_sub(r + 1))
+        } else {
+            0
+        };
         Ok(Self {
             ring: Window::new(m, l, big_t + 1),
-            tracker: Tracker::new(m, l, i, n),
+            tracker: Tracker::new(m, l, i, n, max_guard),
             tracked: Identification {
                 model: StateSpace::zeros(n, m, l),
                 report: batch.last().report.clone(),
@@ -473,7 +484,7 @@ impl SlidingIdentifier {
         }
         if self.tracking {
             let (u, s) = self.batch.left_singular();
-            self.tracker.seed(u, s);
+            self.tracker.seed(u, s, self.settings.tracking.guard_rate);
             self.scale.copy_from_slice(self.batch.scales());
             self.seeded = true;
             self.since_refresh = 0;

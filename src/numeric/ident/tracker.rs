@@ -44,9 +44,9 @@ use nalgebra::{DMatrix, DVector};
 use crate::numeric::ident::{IdentPath, IdentReport, OrderCriterion, write_model};
 use crate::numeric::ident::{TrackingReport, TrackingSettings};
 use crate::numeric::linalg::{
-    axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
-    mat_tmul, orthonormalize, orthonormalize_scratch, project_out, symmetric_eigen,
-    symmetric_eigenvalues,
+    EigenScratch, ORTHOGONAL_CLUSTER, axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t,
+    gram, mat_mul, mat_mul_lower, mat_tmul, orthonormalize, orthonormalize_scratch, project_out,
+    symmetric_eigen, symmetric_eigen_top, symmetric_eigenvalues,
 };
 use crate::numeric::model::StateSpace;
 
@@ -58,6 +58,11 @@ const RESOLVABLE: f64 = 1e-8;
 /// Largest condition number of the least squares the tracked path accepts (it computes
 /// it from RᵀR, which resolves no more).
 const MAX_TRACKED_LS_CONDITION: f64 = 1e7;
+
+/// Eigenvalues of Q_kᵀ G Q_k closer than this fraction of the largest have their Ritz
+/// vectors orthogonalized to each other during inverse iteration (the others come out
+/// orthogonal to ~eps/`RITZ_CLUSTER`, and Gram–Schmidt finishes them).
+const RITZ_CLUSTER: f64 = 1e-8;
 
 /// Longest wait between two attempts of step 0 (samples).
 const STEP0_MAX_BACKOFF: u32 = 64;
@@ -82,6 +87,29 @@ pub(crate) struct Tracker {
     p: usize,
     m: usize,
     l: usize,
+    /// Guard vectors in use (0: the iteration runs on the r signal vectors alone; chosen
+    /// at each seed, at most `max_guard`) and the iterated block's width r + g.
+    guard: usize,
+    max_guard: usize,
+    kb: usize,
+    /// With guard vectors: the iterated block Q_k (d × (r+g)), G Q_k, the next product's
+    /// input, and whether G Q_k is valid for the current G.
+    qk: Vec<f64>,
+    yk: Vec<f64>,
+    zk: Vec<f64>,
+    yk_valid: bool,
+    alpha_k: Vec<f64>,
+    beta_k: Vec<f64>,
+    /// Rayleigh–Ritz: Q_kᵀ G Q_k, its eigenvalues and its r dominant eigenvectors.
+    tk: Vec<f64>,
+    tw: Vec<f64>,
+    tv_raw: Vec<f64>,
+    tv: Vec<f64>,
+    t_scratch: EigenScratch,
+    /// Plain steps to take before the first Rayleigh–Ritz of the next window, and the
+    /// last Rayleigh–Ritz's estimate of the steps its bound still needs.
+    predicted: usize,
+    steps_needed: f64,
     /// Orthonormal basis of the signal subspace (d × r).
     q: Vec<f64>,
     /// G Q of the last step (d × r), valid for the G it was computed with.
@@ -123,11 +151,7 @@ pub(crate) struct Tracker {
     rr: Vec<f64>,
     eig_v: Vec<f64>,
     eig_w: Vec<f64>,
-    /// The last full decomposition's eigenvectors (the next one's start) and the
-    /// rotation from them to the new ones.
-    eig_prev: Vec<f64>,
-    eig_prev_valid: bool,
-    eig_rot: Vec<f64>,
+    eig_scratch: EigenScratch,
     vq: Vec<f64>,
     vq_z: Vec<f64>,
     vq_valid: bool,
@@ -155,12 +179,32 @@ pub(crate) struct Tracker {
 }
 
 impl Tracker {
-    /// A tracker for H with d = 2(m+l)i rows and order n (r = 2mi + n).
-    pub(crate) fn new(m: usize, l: usize, i: usize, n: usize) -> Self {
+    /// A tracker for H with d = 2(m+l)i rows and order n (r = 2mi + n), with room for up
+    /// to `max_guard` guard vectors (at most d − r are used).
+    pub(crate) fn new(m: usize, l: usize, i: usize, n: usize, max_guard: usize) -> Self {
         let p = (m + l) * i;
         let d = 2 * p;
         let r = 2 * m * i + n;
+        let max_guard = max_guard.min(d - r);
+        let wide = if max_guard > 0 { r + max_guard } else { 0 };
+        let kb = r;
         Self {
+            guard: 0,
+            max_guard,
+            kb,
+            qk: vec![0.0; d * wide],
+            yk: vec![0.0; d * wide],
+            zk: vec![0.0; d * wide],
+            yk_valid: false,
+            alpha_k: vec![0.0; wide],
+            beta_k: vec![0.0; wide],
+            tk: vec![0.0; wide * wide],
+            tw: vec![0.0; wide],
+            tv_raw: vec![0.0; wide * r],
+            tv: vec![0.0; wide * r],
+            predicted: 1,
+            steps_needed: 1.0,
+            t_scratch: EigenScratch::new(wide),
             d,
             r,
             n,
@@ -178,7 +222,7 @@ impl Tracker {
             x1: vec![0.0; r],
             xr: vec![0.0; r],
             tmp_r: vec![0.0; r],
-            coef: vec![0.0; orthonormalize_scratch(r.max(n))],
+            coef: vec![0.0; orthonormalize_scratch((r + max_guard).max(n))],
             alpha: vec![0.0; r],
             beta: vec![0.0; r],
             residual: f64::NAN,
@@ -197,9 +241,7 @@ impl Tracker {
             rr: vec![0.0; r * r],
             eig_v: vec![0.0; r * r],
             eig_w: vec![0.0; r],
-            eig_prev: vec![0.0; r * r],
-            eig_prev_valid: false,
-            eig_rot: vec![0.0; r * r],
+            eig_scratch: EigenScratch::new(r),
             vq: vec![0.0; r * n],
             vq_z: vec![0.0; r * n],
             vq_valid: false,
@@ -224,9 +266,20 @@ impl Tracker {
         }
     }
 
-    /// Start from a batch SVD: Q = U[:, 0:r], v = U[:, r].
-    pub(crate) fn seed(&mut self, u: &DMatrix<f64>, s: &DVector<f64>) {
+    /// Start from a batch SVD: Q = U[:, 0:r], v = U[:, r]; with guard vectors, as many as
+    /// make s²_(r+g+1)/s²_r ≤ `guard_rate` (the rate of convergence per step; none where
+    /// s²_(r+1)/s²_r already is), at most the room made for them, and Q_k = U[:, 0:r+g].
+    pub(crate) fn seed(&mut self, u: &DMatrix<f64>, s: &DVector<f64>, guard_rate: f64) {
         let (d, r) = (self.d, self.r);
+        self.guard = 0;
+        let s_r = s[r - 1];
+        while self.guard < self.max_guard
+            && r + self.guard < s.len()
+            && s[r + self.guard] * s[r + self.guard] > guard_rate * s_r * s_r
+        {
+            self.guard += 1;
+        }
+        self.kb = r + self.guard;
         for c in 0..r {
             for k in 0..d {
                 self.q[c * d + k] = u[(k, c)];
@@ -244,10 +297,33 @@ impl Tracker {
         self.xr.fill(0.0);
         self.xr[r - 1] = 1.0;
         self.lambda_1 = s[0] * s[0];
+        if self.guard > 0 {
+            // The block starts from the r + g leading singular vectors; where the SVD has
+            // fewer (non-zero) ones, from fixed pseudo-random vectors (the first step
+            // orthonormalizes G Q_k).
+            let kb = self.kb;
+            let have = kb.min(u.ncols()).min(s.len());
+            let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+            for c in 0..kb {
+                let col = &mut self.qk[c * d..(c + 1) * d];
+                if c < have && s[c] > 0.0 {
+                    for (k, x) in col.iter_mut().enumerate() {
+                        *x = u[(k, c)];
+                    }
+                } else {
+                    for x in col.iter_mut() {
+                        seed = seed
+                            .wrapping_mul(6_364_136_223_846_793_005)
+                            .wrapping_add(1_442_695_040_888_963_407);
+                        *x = ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5;
+                    }
+                }
+            }
+            self.yk_valid = false;
+        }
         self.y_valid = false;
         self.vq_valid = false;
         self.k_valid = false;
-        self.eig_prev_valid = false;
     }
 
     /// Advance the subspace to the dominant one of `g` (d × d, column-major). `slide`
@@ -287,6 +363,9 @@ impl Tracker {
         slide: Option<(&[f64], &[f64])>,
         settings: &TrackingSettings,
     ) -> Result<(), Untrusted> {
+        if self.guard > 0 {
+            return self.advance_guarded(g, slide, settings);
+        }
         let (d, r) = (self.d, self.r);
         match slide {
             Some((h_new, h_old)) if self.y_valid => {
@@ -330,6 +409,13 @@ impl Tracker {
             }
             self.z.copy_from_slice(&self.y);
         }
+        self.unconverged(settings)
+    }
+
+    /// After `max_steps` without meeting the tolerance: accepted, marked not converged,
+    /// where the window has no gap after s_r; otherwise refused.
+    #[inline(always)]
+    fn unconverged(&mut self, settings: &TrackingSettings) -> Result<(), Untrusted> {
         self.converged = false;
         let ill = settings.ill_separated * settings.ill_separated;
         let resolved = self.lambda_r >= RESOLVABLE * self.lambda_1;
@@ -341,6 +427,144 @@ impl Tracker {
             return Ok(());
         }
         Err(Untrusted::NotConverged)
+    }
+
+    /// [`Tracker::advance`] with guard vectors: subspace iteration on the r + g vectors of
+    /// Q_k, so that the r dominant directions converge at the rate λ_(r+g+1)/λ_r instead
+    /// of λ_(r+1)/λ_r (on real records s_(r+1)/s_r is 0.5–0.96), and after every step the
+    /// signal basis Q is extracted from Q_k by Rayleigh–Ritz (the r dominant eigenvectors of
+    /// Q_kᵀ G Q_k). Then B = Qᵀ G Q is the diagonal of Ritz values (its Cholesky factor
+    /// their square roots), λ_(r+1) is estimated by the largest guard Ritz value, and the
+    /// bound is Davis–Kahan's as without guard vectors. Step 0 is the Rayleigh–Ritz of the
+    /// previous Q_k with G Q_k updated by the slide (4d(r+g) operations, no product with G).
+    #[inline(always)]
+    fn advance_guarded(
+        &mut self,
+        g: &[f64],
+        slide: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        let (d, kb) = (self.d, self.kb);
+        self.y_valid = false;
+        let mut updated = false;
+        if let (Some((h_new, h_old)), true) = (slide, self.yk_valid) {
+            gemv_t(&mut self.alpha_k, &self.qk, h_new, d, kb);
+            gemv_t(&mut self.beta_k, &self.qk, h_old, d, kb);
+            for c in 0..kb {
+                let yc = &mut self.yk[c * d..(c + 1) * d];
+                axpy(self.alpha_k[c], h_new, yc);
+                axpy(-self.beta_k[c], h_old, yc);
+            }
+            updated = true;
+            if self.step0_wait == 0 {
+                self.steps = 0;
+                if self.rayleigh_ritz(settings)? {
+                    self.step0_backoff = 1;
+                    return Ok(());
+                }
+                self.step0_wait = self.step0_backoff;
+                self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
+            } else {
+                self.step0_wait -= 1;
+            }
+        }
+        let block = d * kb;
+        if updated {
+            self.zk[..block].copy_from_slice(&self.yk[..block]);
+        } else {
+            mat_mul(&mut self.zk, g, &self.qk, d, d, kb);
+            self.predicted = 1;
+        }
+        self.yk_valid = false;
+        let mut step = 0;
+        let mut plain = self.predicted.clamp(1, settings.max_steps);
+        while step < settings.max_steps {
+            for k in 0..plain {
+                step += 1;
+                if !orthonormalize(&mut self.qk, &self.zk, d, kb, &mut self.coef) {
+                    return Err(Untrusted::Breakdown);
+                }
+                mat_mul(&mut self.yk, g, &self.qk, d, d, kb);
+                if k + 1 < plain {
+                    self.zk[..block].copy_from_slice(&self.yk[..block]);
+                }
+            }
+            self.steps = step;
+            self.yk_valid = true;
+            if self.rayleigh_ritz(settings)? {
+                // The next window starts with as many plain steps as this one needed
+                // (those it took less those it had to spare): one Rayleigh–Ritz per
+                // window where the subspace moves alike.
+                let spare = (-self.steps_needed).floor().max(0.0) as usize;
+                self.predicted = step.saturating_sub(spare).max(1);
+                return Ok(());
+            }
+            plain = (self.steps_needed.ceil().max(1.0) as usize)
+                .min((settings.max_steps - step).max(1));
+            self.zk[..block].copy_from_slice(&self.yk[..block]);
+        }
+        self.unconverged(settings)
+    }
+
+    /// Rayleigh–Ritz of Q_k (orthonormal) with Y_k = G Q_k: Q (an orthonormal basis of
+    /// the r dominant Ritz vectors), Y = G Q, B = Qᵀ Y, its Cholesky factor, λ₁, λ_r,
+    /// λ_(r+1) (Ritz values), the residual ‖Y − Q B‖ and the bound; and how many plain
+    /// steps the bound needs to meet the tolerance at the rate θ_(r+g)/θ_r. Whether it
+    /// meets it now.
+    #[inline(always)]
+    fn rayleigh_ritz(&mut self, settings: &TrackingSettings) -> Result<bool, Untrusted> {
+        let (d, r, kb) = (self.d, self.r, self.kb);
+        self.k_valid = false;
+        gram(&mut self.tk, &self.qk, &self.yk, d, kb);
+        // Only the span of the r vectors is used: separately computed vectors are
+        // orthogonal to ~eps/RITZ_CLUSTER, and Gram–Schmidt makes them orthonormal.
+        if !symmetric_eigen_top(
+            &mut self.tk,
+            kb,
+            r,
+            RITZ_CLUSTER,
+            &mut self.tw,
+            &mut self.tv_raw,
+            &mut self.t_scratch,
+        ) || !orthonormalize(&mut self.tv, &self.tv_raw, kb, r, &mut self.coef)
+        {
+            return Err(Untrusted::Breakdown);
+        }
+        mat_mul(&mut self.q, &self.qk, &self.tv, d, kb, r);
+        mat_mul(&mut self.y, &self.yk, &self.tv, d, kb, r);
+        gram(&mut self.b, &self.q, &self.y, d, r);
+        mat_mul(&mut self.z, &self.q, &self.b, d, r, r);
+        let mut res2 = 0.0;
+        for (y, qb) in self.y.iter().zip(&self.z) {
+            let e = y - qb;
+            res2 += e * e;
+        }
+        self.residual = res2.sqrt();
+        if !cholesky(&mut self.chol, &self.b, r) {
+            return Err(Untrusted::Breakdown);
+        }
+        self.lambda_1 = self.tw[0];
+        self.lambda_r = self.tw[r - 1];
+        self.lambda_next = self.tw[r];
+        let next = self.lambda_next.abs();
+        let gap = self.lambda_r - next;
+        self.bound = if gap > 0.0 {
+            self.residual / gap
+        } else {
+            f64::INFINITY
+        };
+        self.tolerance = settings
+            .absolute_tolerance
+            .max(settings.relative_tolerance * (next / self.lambda_r).sqrt());
+        self.converged = self.bound <= self.tolerance;
+        // Steps the bound needs at the rate θ_(r+g)/θ_r (negative: steps it had to spare).
+        let rate = self.tw[kb - 1].abs() / self.lambda_r;
+        self.steps_needed = if rate > 0.0 && rate < 1.0 && self.bound.is_finite() {
+            ((self.tolerance / self.bound).ln() / rate.ln()).clamp(-64.0, 64.0)
+        } else {
+            1.0
+        };
+        Ok(self.converged)
     }
 
     /// Step 0: keep Q for the new G if the bound still holds, updated without any product
@@ -708,37 +932,30 @@ impl Tracker {
         mat_tmul(&mut self.vq_z, &self.chol, &self.f2, r, r, n);
     }
 
-    /// Full eigen-decomposition of MᵀM (first window, or when iteration is not enough).
+    /// The n dominant eigenpairs of MᵀM, from its tridiagonal form (first window, or when
+    /// iteration is not enough: on real records, where subspace iteration cannot separate
+    /// the n dominant vectors, this runs every window); cyclic Jacobi where that fails.
     fn intersection_full(&mut self) {
         let (r, n) = (self.r, self.n);
         self.intersection_steps = 0;
         mat_mul_lower(&mut self.rr, &self.kn, &self.chol, r, r);
         mat_tmul(&mut self.mtm, &self.chol, &self.rr, r, r, r);
         symmetrize(&mut self.mtm, r);
-        if self.eig_prev_valid {
-            // In the previous decomposition's eigenvectors V, MᵀM is nearly diagonal
-            // when the window moved little, and Jacobi needs a few sweeps instead of
-            // ~10 (on real records, where subspace iteration cannot separate the n
-            // dominant vectors, this was three quarters of a window's time). The result
-            // is the same decomposition: MᵀM = (V R) Λ (V R)ᵀ.
-            mat_mul(&mut self.eig_v, &self.mtm, &self.eig_prev, r, r, r);
-            mat_tmul(&mut self.rr, &self.eig_prev, &self.eig_v, r, r, r);
-            symmetrize(&mut self.rr, r);
-            symmetric_eigen(&mut self.rr, r, &mut self.eig_rot, &mut self.eig_w);
-            mat_mul(&mut self.rr, &self.eig_prev, &self.eig_rot, r, r, r);
-            // Kept orthonormal to rounding from window to window (a no-op in exact
-            // arithmetic: the columns are orthonormal and in order).
-            if !orthonormalize(&mut self.eig_v, &self.rr, r, r, &mut self.coef) {
-                self.rr.copy_from_slice(&self.mtm);
-                symmetric_eigen(&mut self.rr, r, &mut self.eig_v, &mut self.eig_w);
-            }
-        } else {
+        self.rr.copy_from_slice(&self.mtm);
+        let top = symmetric_eigen_top(
+            &mut self.rr,
+            r,
+            n,
+            ORTHOGONAL_CLUSTER,
+            &mut self.eig_w,
+            &mut self.vq,
+            &mut self.eig_scratch,
+        );
+        if !top {
             self.rr.copy_from_slice(&self.mtm);
             symmetric_eigen(&mut self.rr, r, &mut self.eig_v, &mut self.eig_w);
+            self.vq.copy_from_slice(&self.eig_v[..r * n]);
         }
-        self.eig_prev.copy_from_slice(&self.eig_v);
-        self.eig_prev_valid = true;
-        self.vq.copy_from_slice(&self.eig_v[..r * n]);
         for k in 0..n {
             self.intersection[k] = self.eig_w[k].max(0.0).sqrt();
         }
@@ -786,6 +1003,7 @@ impl Tracker {
             tolerance: self.tolerance,
             converged: self.converged,
             intersection_steps: self.intersection_steps,
+            guard_vectors: self.guard,
         });
         report.fallback = None;
         report.svd = None;

@@ -13,12 +13,14 @@ use nalgebra::{DMatrix, DVector};
 
 mod blocked;
 mod kernels;
+mod tridiagonal;
 
 pub use kernels::{
     axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
     mat_tmul, orthonormalize, orthonormalize_scratch, project_out, symmetric_eigen,
     symmetric_eigenvalues,
 };
+pub use tridiagonal::{EigenScratch, ORTHOGONAL_CLUSTER, symmetric_eigen_top};
 
 /// The largest dimension for which nalgebra's `gemm` multiplies by itself (nalgebra 0.35,
 /// `SMALL_DIM` in `base/blas_uninit.rs`): when every dimension of a product exceeds it,
