@@ -9,7 +9,7 @@
 //! three quarters of a window's time. The accuracy is the same as Jacobi's for the
 //! quantities used (eigenvalues to ~eps‖A‖, eigenvectors to ~eps‖A‖/gap).
 
-use super::kernels::{axpy, dot_fast};
+use super::kernels::{axpy, dot_fast, mat_mul, mat_tmul};
 
 /// Buffers of [`symmetric_eigen_top`] for matrices up to `n × n`.
 #[derive(Debug, Clone)]
@@ -30,6 +30,15 @@ pub struct EigenScratch {
     swapped: Vec<bool>,
     /// One eigenvector of T during inverse iteration.
     x: Vec<f64>,
+    /// The back-transformation's blocks: Y, T, a column of T's recurrence, V's rows,
+    /// Yᵀ V, T Yᵀ V and Y T Yᵀ V.
+    wy: Vec<f64>,
+    wt: Vec<f64>,
+    ww: Vec<f64>,
+    wv: Vec<f64>,
+    w1: Vec<f64>,
+    w2: Vec<f64>,
+    wp: Vec<f64>,
 }
 
 impl EigenScratch {
@@ -47,6 +56,13 @@ impl EigenScratch {
             mult: vec![0.0; n],
             swapped: vec![false; n],
             x: vec![0.0; n],
+            wy: vec![0.0; n * BLOCK],
+            wt: vec![0.0; BLOCK * BLOCK],
+            ww: vec![0.0; BLOCK],
+            wv: vec![0.0; n * n],
+            w1: vec![0.0; BLOCK * n],
+            w2: vec![0.0; BLOCK * n],
+            wp: vec![0.0; n * n],
         }
     }
 }
@@ -189,22 +205,73 @@ fn eigen_top(
         }
         v[c * n..(c + 1) * n].copy_from_slice(&s.x[..n]);
     }
-    // Back to A's coordinates: v ← H₀ H₁ … H_(n−3) v.
-    for c in 0..k {
-        let col = &mut v[c * n..(c + 1) * n];
-        for j in (0..n.saturating_sub(2)).rev() {
-            let tau = s.tau[j];
-            if tau == 0.0 {
-                continue;
-            }
-            let refl = &a[j * n + j + 1..(j + 1) * n];
-            let tail = &mut col[j + 1..];
-            let f = tau * (tail[0] + dot_fast(&refl[1..], &tail[1..]));
-            tail[0] -= f;
-            axpy(-f, &refl[1..], &mut tail[1..]);
-        }
-    }
+    back_transform(a, n, k, v, s);
     true
+}
+
+/// Reflectors applied together by [`back_transform`].
+const BLOCK: usize = 16;
+
+/// v ← H₀ H₁ … H_(n−3) v for the k columns of v (n × k), in blocks of [`BLOCK`]
+/// reflectors from the last: P = H_j … H_(j+b−1) = I − Y T Yᵀ (compact WY, LAPACK's
+/// dlarft), so that each block is two products (Yᵀ V and Y (T Yᵀ V)) on the tiled kernels
+/// instead of 2k level-1 sweeps per reflector.
+#[inline(always)]
+fn back_transform(a: &[f64], n: usize, k: usize, v: &mut [f64], s: &mut EigenScratch) {
+    let reflectors = n.saturating_sub(2);
+    let mut end = reflectors;
+    while end > 0 {
+        let start = end.saturating_sub(BLOCK);
+        let b = end - start;
+        // Rows start+1..n are touched: m of them.
+        let m = n - start - 1;
+        // Y (m × b): reflector start+t has its 1 at row t, zeros above.
+        let y = &mut s.wy[..m * b];
+        y.fill(0.0);
+        for t in 0..b {
+            let j = start + t;
+            let col = &mut y[t * m..(t + 1) * m];
+            col[t] = 1.0;
+            col[t + 1..].copy_from_slice(&a[j * n + j + 2..(j + 1) * n]);
+        }
+        // T (b × b, upper): T[t,t] = τ_t, T[0:t, t] = −τ_t T[0:t, 0:t] Y[:, 0:t]ᵀ Y[:, t].
+        let tt = &mut s.wt[..b * b];
+        tt.fill(0.0);
+        for t in 0..b {
+            let tau = s.tau[start + t];
+            let (head, col) = y.split_at(t * m);
+            let col = &col[..m];
+            for i in 0..t {
+                s.ww[i] = -tau * dot_fast(&head[i * m..(i + 1) * m], col);
+            }
+            for i in 0..t {
+                let mut acc = 0.0;
+                for q in i..t {
+                    acc += tt[q * b + i] * s.ww[q];
+                }
+                tt[t * b + i] = acc;
+            }
+            tt[t * b + t] = tau;
+        }
+        // Vs = V[start+1.., :] (m × k, contiguous), W = Yᵀ Vs, W ← T W, Vs ← Vs − Y W.
+        let vs = &mut s.wv[..m * k];
+        for c in 0..k {
+            vs[c * m..(c + 1) * m].copy_from_slice(&v[c * n + start + 1..(c + 1) * n]);
+        }
+        mat_tmul(&mut s.w1[..b * k], y, vs, m, b, k);
+        mat_mul(&mut s.w2[..b * k], tt, &s.w1[..b * k], b, b, k);
+        mat_mul(&mut s.wp[..m * k], y, &s.w2[..b * k], m, b, k);
+        for c in 0..k {
+            let dst = &mut v[c * n + start + 1..(c + 1) * n];
+            for (d, (x, p)) in dst
+                .iter_mut()
+                .zip(vs[c * m..(c + 1) * m].iter().zip(&s.wp[c * m..(c + 1) * m]))
+            {
+                *d = x - p;
+            }
+        }
+        end = start;
+    }
 }
 
 /// A = Q T Qᵀ by Householder reflections H_j = I − τ_j v_j v_jᵀ from the left and right
