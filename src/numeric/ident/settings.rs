@@ -107,10 +107,11 @@ pub struct TrackingSettings {
     /// cost for the T − 1 samples after every change).
     pub ill_separated: f64,
     /// Convergence rate per subspace step that guard vectors buy: at each batch window
+    /// where plain iteration would converge more than ten times slower than this
+    /// (s²_(r+1)/s²_r > 10 · `guard_rate`: no clean gap after s_r, as on real records),
     /// the tracker adds guard vectors until s²_(r+g+1)/s²_r ≤ `guard_rate` (at most r of
     /// them, fewer than j − r), iterates on r + g vectors and extracts the r signal ones by
-    /// Rayleigh–Ritz. Windows with a clean gap after s_r (s²_(r+1)/s²_r below the rate
-    /// already) use none; 1 or more: never.
+    /// Rayleigh–Ritz. 1 or more: never.
     pub guard_rate: f64,
     /// Every this many tracked samples, the window is also identified by the batch
     /// computation, the difference of the Markov parameters is recorded, and the tracker

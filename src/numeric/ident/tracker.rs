@@ -64,6 +64,12 @@ const MAX_TRACKED_LS_CONDITION: f64 = 1e7;
 /// orthogonal to ~eps/`RITZ_CLUSTER`, and Gram–Schmidt finishes them).
 const RITZ_CLUSTER: f64 = 1e-8;
 
+/// Guard vectors are used only where plain subspace iteration converges more than this
+/// many times slower per step than the rate they buy: where it is fast enough (a clean
+/// gap after s_r, e.g. random systems at σ = 0.01 relative, where one step suffices)
+/// their Rayleigh–Ritz would only cost.
+const GUARD_TRIGGER: f64 = 10.0;
+
 /// Longest wait between two attempts of step 0 (samples).
 const STEP0_MAX_BACKOFF: u32 = 64;
 
@@ -266,14 +272,17 @@ impl Tracker {
         }
     }
 
-    /// Start from a batch SVD: Q = U[:, 0:r], v = U[:, r]; with guard vectors, as many as
-    /// make s²_(r+g+1)/s²_r ≤ `guard_rate` (the rate of convergence per step; none where
-    /// s²_(r+1)/s²_r already is), at most the room made for them, and Q_k = U[:, 0:r+g].
+    /// Start from a batch SVD: Q = U[:, 0:r], v = U[:, r]. Where plain iteration is slow
+    /// (s²_(r+1)/s²_r above [`GUARD_TRIGGER`] · `guard_rate`), guard vectors: as many as
+    /// make s²_(r+g+1)/s²_r ≤ `guard_rate` (the rate of convergence per step), at most the
+    /// room made for them, and Q_k = U[:, 0:r+g].
     pub(crate) fn seed(&mut self, u: &DMatrix<f64>, s: &DVector<f64>, guard_rate: f64) {
         let (d, r) = (self.d, self.r);
         self.guard = 0;
         let s_r = s[r - 1];
-        while self.guard < self.max_guard
+        let slow = r < s.len() && s[r] * s[r] > GUARD_TRIGGER * guard_rate * s_r * s_r;
+        while slow
+            && self.guard < self.max_guard
             && r + self.guard < s.len()
             && s[r + self.guard] * s[r + self.guard] > guard_rate * s_r * s_r
         {
