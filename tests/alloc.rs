@@ -116,6 +116,13 @@ fn auto_order_path_allocates_nothing_while_the_order_holds() {
     per_sample_path_allocates_nothing(3, 1, 2, 4, 40, Order::Auto { max: 6 });
 }
 
+/// At the commissioned evaporator window (H 168 × 400) the batch path takes faer's SVDs,
+/// whose scratch is sized by the first window and kept.
+#[test]
+fn plant_size_batch_path_allocates_nothing() {
+    per_sample_path_allocates_nothing(7, 3, 3, 14, 400, Order::Fixed(7));
+}
+
 #[test]
 fn the_counter_counts() {
     let count = allocations_in(|| {

@@ -310,6 +310,33 @@ fn wide_intersection_is_exact_too() {
     }
 }
 
+#[test]
+fn plant_size_batch_path_is_exact_too() {
+    // The commissioned DaISy windows' shapes (evaporator 168 × 400, glassfurnace
+    // 252 × 150): d ≥ DENSE_MIN_ROWS, so H and the intersection go through faer's SVDs.
+    for (seed, m, l, n, i, j) in [(1, 3, 3, 7, 14, 400), (2, 3, 6, 7, 14, 150)] {
+        let mut rng = rng(seed);
+        let model = random_stable(n, m, l, &mut rng);
+        let x0 = gaussian(n, 1, &mut rng).column(0).into_owned();
+        let data = simulate_gaussian(&model, &x0, j + 2 * i - 1, &mut rng);
+        let mut id = Identifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n))).unwrap();
+        let result = id.identify(&SampleRows::new(m, l, &data)).unwrap();
+        let rep = &result.report;
+        let err = markov_rel_error(&model.markov(10), &result.model.markov(10), 0);
+        assert!(err < 1e-8, "m={m} l={l} j={j}: error {err:e}");
+        // Noise-free: H has rank 2mi + n exactly, and a backward-stable SVD puts the rest
+        // at rounding level.
+        assert_eq!(rep.rank, 2 * m * i + n, "m={m} l={l} j={j}");
+        assert!(rep.consistency < 1e-13, "consistency {:e}", rep.consistency);
+        assert_eq!(rep.singular_values.len(), 2 * (m + l) * i);
+        assert_eq!(
+            rep.intersection_singular_values.len(),
+            (2 * l * i - n).min(2 * m * i + n)
+        );
+        assert!(rep.svd.is_some_and(|s| s.converged));
+    }
+}
+
 /// Median over 20 seeds of max_k |h_k − h_k,true| (k = 1..5), σ = 0.01 output noise.
 fn noisy_median(j: usize) -> f64 {
     let truth = paper_model().markov(5);

@@ -139,6 +139,16 @@ pub enum IdentError {
         /// Numerical rank of H.
         rank: usize,
     },
+    /// A dense SVD of the batch path did not converge (faer's iteration limit, at plant
+    /// sizes). The one-sided Jacobi SVD of small windows does not fail: it reports its
+    /// sweeps and convergence in the identification's report instead.
+    #[error(
+        "the SVD of {matrix} did not converge; check the data for extreme values or identify this window again"
+    )]
+    NoConvergence {
+        /// Which matrix: `"H"` or `"the intersection"`.
+        matrix: &'static str,
+    },
     /// The least-squares step for [A B; C D] is singular.
     #[error(
         "least-squares step is singular (condition {condition:e}); the data do not determine the model"

@@ -1,7 +1,13 @@
-//! The batch path: one window from scratch. Block Hankel H (transposed, rows scaled per
-//! channel), its R factor by Householder, the one-sided Jacobi SVD of R, the order, the
-//! intersection U12ᵀ U11 S11 and its SVD, then the shared least squares
-//! ([`super::least_squares`]). Notation: the table of [`crate::numeric::ident`].
+//! The batch path: one window from scratch. Block Hankel H (rows scaled per channel) and
+//! its SVD, the order, the intersection U12ᵀ U11 S11 and its SVD, then the shared least
+//! squares ([`super::least_squares`]). Notation: the table of [`crate::numeric::ident`].
+//!
+//! Two ways to the SVDs, chosen by the size of H (d = 2p rows, [`DENSE_MIN_ROWS`]): small
+//! windows (the paper's d = 16) take Hᵀ's R factor by Householder and the one-sided Jacobi
+//! SVD of R, which has high relative accuracy and is the faster there; plant-sized windows
+//! (d in the hundreds, where Jacobi's sweeps cost tens of milliseconds) take faer's SVD of
+//! H and of the intersection matrix ([`crate::numeric::linalg::dense`]), backward stable
+//! (singular values to a small multiple of eps·s₁).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -10,15 +16,24 @@ use super::{
     IdentPath, IdentReport, IdentSettings, Identification, Order, OrderCriterion, Scaling,
 };
 use crate::numeric::error::IdentError;
+use crate::numeric::linalg::dense::{DenseScratch, block, mat_mul_views, svd_left};
 use crate::numeric::linalg::{JacobiReport, ensure_len, ensure_shape, householder_r, jacobi_svd};
 use crate::numeric::model::StateSpace;
 use crate::numeric::window::Samples;
+
+/// The number of rows of H (d = 2(m + l)i) from which the batch path takes faer's SVDs
+/// instead of Householder + one-sided Jacobi. Below it Jacobi is the faster (faer's SVD
+/// has a fixed cost of ~30 µs at the paper's 16 × 16, where the whole Jacobi window takes
+/// less) and keeps its high relative accuracy for the small graded singular values of
+/// unstable short windows; above it Jacobi's sweeps grow like d³ (72–100 ms per window at
+/// d = 168 and 252, against 4–6 ms for faer; docs/performance.md, *Plant sizes*).
+pub const DENSE_MIN_ROWS: usize = 48;
 
 /// Reusable buffers of one identification.
 #[derive(Debug, Default)]
 struct Workspace {
     scale: Vec<f64>,
-    /// Hᵀ, then R in its top rows, then W·… after Jacobi.
+    /// Jacobi path: Hᵀ, then R in its top rows, then W·… after Jacobi. Dense path: H.
     ht: DMatrix<f64>,
     /// U of H.
     u: DMatrix<f64>,
@@ -30,6 +45,9 @@ struct Workspace {
     /// U12ᵀ U11 S11 itself and its r × r rotations, for the wide case (q > r).
     m_wide: DMatrix<f64>,
     v_wide: DMatrix<f64>,
+    /// Dense path: M = U12ᵀ U11 S11 (q × r) and faer's scratch.
+    m_dense: DMatrix<f64>,
+    dense: DenseScratch,
     /// 𝒯 = Uqᵀ U12ᵀ.
     t: DMatrix<f64>,
     /// W = U[:, 0:r] S11.
@@ -124,7 +142,8 @@ impl Identifier {
     ///
     /// # Errors
     /// [`IdentError::NotEnoughSamples`], [`IdentError::Dimension`], [`IdentError::NonFinite`],
-    /// [`IdentError::NotExciting`], [`IdentError::OrderTooHigh`], [`IdentError::Singular`].
+    /// [`IdentError::NotExciting`], [`IdentError::OrderTooHigh`], [`IdentError::Singular`],
+    /// [`IdentError::NoConvergence`] (plant sizes only, [`DENSE_MIN_ROWS`]).
     pub fn identify<S: Samples + ?Sized>(
         &mut self,
         data: &S,
@@ -136,7 +155,7 @@ impl Identifier {
         report.fallback = None;
         let mut svd = self.decompose(data, start)?;
         let n = self.choose_order(data, start)?;
-        svd = svd.and(self.intersect(n));
+        svd = svd.and(self.intersect(n)?);
         let st = &self.settings;
         let (m, l, i) = (st.n_inputs, st.n_outputs, st.block_rows);
         let (ws, report) = (&mut self.ws, &mut self.result.report);
@@ -188,31 +207,63 @@ impl Identifier {
         Ok(data.len() - big_t)
     }
 
-    /// Hᵀ of the (channel-scaled) window, its Householder triangle and the Jacobi SVD of
-    /// that: U and s of H, the singular values and the rank in the report.
+    /// Whether this window size takes faer's SVDs ([`DENSE_MIN_ROWS`]).
+    fn dense(&self) -> bool {
+        2 * (self.settings.n_inputs + self.settings.n_outputs) * self.settings.block_rows
+            >= DENSE_MIN_ROWS
+    }
+
+    /// The (channel-scaled) window's H and its SVD — by Householder triangle of Hᵀ and
+    /// Jacobi, or by faer ([`DENSE_MIN_ROWS`]): U and s of H, the singular values and the
+    /// rank in the report.
     fn decompose<S: Samples + ?Sized>(
         &mut self,
         data: &S,
         start: usize,
     ) -> Result<JacobiReport, IdentError> {
+        let dense = self.dense();
         let st = &self.settings;
         let (m, l, i, j) = (st.n_inputs, st.n_outputs, st.block_rows, st.columns);
         let p = (m + l) * i;
         let ws = &mut self.ws;
         channel_scales(data, start, st.window_len(), st.scaling, &mut ws.scale)?;
-        ensure_shape(&mut ws.ht, j, 2 * p);
-        for t in 0..j {
-            for b in 0..2 * i {
-                let sample = data.sample(start + t + b);
-                for (c, value) in sample.iter().enumerate() {
-                    ws.ht[(t, b * (m + l) + c)] = value / ws.scale[c];
-                }
-            }
-        }
-        householder_r(&mut ws.ht);
         ensure_shape(&mut ws.u, 2 * p, 2 * p);
         ensure_len(&mut ws.s, 2 * p);
-        let svd = jacobi_svd(&mut ws.ht, j.min(2 * p), &mut ws.u, &mut ws.s);
+        let svd = if dense {
+            // H itself, column t the samples t..t+2i stacked.
+            ensure_shape(&mut ws.ht, 2 * p, j);
+            for t in 0..j {
+                let col = &mut ws.ht.as_mut_slice()[t * 2 * p..(t + 1) * 2 * p];
+                for b in 0..2 * i {
+                    let sample = data.sample(start + t + b);
+                    let dst = &mut col[b * (m + l)..(b + 1) * (m + l)];
+                    for ((d, value), scale) in dst.iter_mut().zip(sample).zip(&ws.scale) {
+                        *d = value / scale;
+                    }
+                }
+            }
+            let k = j.min(2 * p);
+            svd_left(&ws.ht, ws.s.as_mut_slice(), &mut ws.u, &mut ws.dense)
+                .map_err(|_| IdentError::NoConvergence { matrix: "H" })?;
+            ws.s.as_mut_slice()[k..].fill(0.0);
+            // No sweeps: the dense path reports a converged SVD.
+            JacobiReport {
+                sweeps: 0,
+                converged: true,
+            }
+        } else {
+            ensure_shape(&mut ws.ht, j, 2 * p);
+            for t in 0..j {
+                for b in 0..2 * i {
+                    let sample = data.sample(start + t + b);
+                    for (c, value) in sample.iter().enumerate() {
+                        ws.ht[(t, b * (m + l) + c)] = value / ws.scale[c];
+                    }
+                }
+            }
+            householder_r(&mut ws.ht);
+            jacobi_svd(&mut ws.ht, j.min(2 * p), &mut ws.u, &mut ws.s)
+        };
         let report = &mut self.result.report;
         report.singular_values.clear();
         report.singular_values.extend(ws.s.iter());
@@ -288,7 +339,13 @@ impl Identifier {
 
     /// The intersection of the past and future row spaces: the SVD of U12ᵀ U11 S11 and
     /// 𝒯 = Uqᵀ U12ᵀ (n × p), whose rows span the state sequence's row space.
-    fn intersect(&mut self, n: usize) -> JacobiReport {
+    ///
+    /// # Errors
+    /// [`IdentError::NoConvergence`] when faer's SVD of the intersection does not converge.
+    fn intersect(&mut self, n: usize) -> Result<JacobiReport, IdentError> {
+        if self.dense() {
+            return self.intersect_dense(n);
+        }
         let st = &self.settings;
         let p = (st.n_inputs + st.n_outputs) * st.block_rows;
         let r = self.result.report.r;
@@ -349,7 +406,49 @@ impl Identifier {
                 ws.t[(a, k)] = acc;
             }
         }
-        svd
+        Ok(svd)
+    }
+
+    /// [`Self::intersect`] by faer's products and SVD: M = U12ᵀ U11 S11 (q × r), its
+    /// leading n left singular vectors Uq, and 𝒯 = Uqᵀ U12ᵀ.
+    fn intersect_dense(&mut self, n: usize) -> Result<JacobiReport, IdentError> {
+        let st = &self.settings;
+        let p = (st.n_inputs + st.n_outputs) * st.block_rows;
+        let r = self.result.report.r;
+        let ws = &mut self.ws;
+        let q = 2 * p - r;
+        let k = q.min(r);
+        ensure_shape(&mut ws.m_dense, q, r);
+        mat_mul_views(
+            &mut ws.m_dense,
+            block(&ws.u, 0..p, r..2 * p).transpose(),
+            block(&ws.u, 0..p, 0..r),
+        );
+        for a in 0..r {
+            ws.m_dense.column_mut(a).scale_mut(ws.s[a]);
+        }
+        ensure_shape(&mut ws.v2, q, k);
+        ensure_len(&mut ws.s2, k);
+        svd_left(&ws.m_dense, ws.s2.as_mut_slice(), &mut ws.v2, &mut ws.dense).map_err(|_| {
+            IdentError::NoConvergence {
+                matrix: "the intersection",
+            }
+        })?;
+        let report = &mut self.result.report;
+        report.intersection_singular_values.clear();
+        report
+            .intersection_singular_values
+            .extend(ws.s2.iter().take(k));
+        ensure_shape(&mut ws.t, n, p);
+        mat_mul_views(
+            &mut ws.t,
+            block(&ws.v2, 0..q, 0..n).transpose(),
+            block(&ws.u, 0..p, r..2 * p).transpose(),
+        );
+        Ok(JacobiReport {
+            sweeps: 0,
+            converged: true,
+        })
     }
 }
 

@@ -7,11 +7,14 @@
 //!
 //! nalgebra's own `SVD` allocates its factors on every call; these kernels are a few dozen
 //! lines, accurate to the last digits (one-sided Jacobi has high relative accuracy), and
-//! fast at the sizes identification uses (a few dozen columns).
+//! fast at the sizes identification uses (a few dozen columns). Above that (plant-sized
+//! windows, H with hundreds of rows) the batch path takes faer's SVD instead (module
+//! `dense`), with its scratch kept in the caller's workspace.
 
 use nalgebra::{DMatrix, DVector};
 
 mod blocked;
+pub mod dense;
 mod kernels;
 
 pub use kernels::{
