@@ -195,6 +195,32 @@ fn svd_step(c: &mut Criterion) {
             bench.iter(|| std::hint::black_box(h.clone().svd(true, false)))
         });
     }
+    // Where the batch path switches from Jacobi to faer (ident::batch::DENSE_MIN_ROWS):
+    // the SVD with all of U of the paper plant's d × 2d block Hankel H (i = d/4 block
+    // rows, σ = 0.01), both ways.
+    use markov_fdi::numeric::linalg::dense::{DenseScratch, svd_left};
+    for d in [16usize, 24, 32, 48, 96] {
+        let samples = data(&paper_model(), 3 * d);
+        let h = DMatrix::from_fn(d, 2 * d, |r, c| samples[2 * c + r]);
+        let ht = h.transpose();
+        let mut work = ht.clone();
+        let (mut u, mut s) = (DMatrix::zeros(d, d), DVector::zeros(d));
+        group.bench_function(BenchmarkId::new("jacobi_d", d), |bench| {
+            bench.iter(|| {
+                work.copy_from(&ht);
+                markov_fdi::numeric::linalg::householder_r(&mut work);
+                markov_fdi::numeric::linalg::jacobi_svd(&mut work, d, &mut u, &mut s);
+                std::hint::black_box(&s);
+            })
+        });
+        let mut scratch = DenseScratch::default();
+        group.bench_function(BenchmarkId::new("faer_d", d), |bench| {
+            bench.iter(|| {
+                svd_left(&h, s.as_mut_slice(), &mut u, &mut scratch).expect("converges");
+                std::hint::black_box(&s);
+            })
+        });
+    }
     group.finish();
 }
 
@@ -278,5 +304,58 @@ fn products(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, per_sample, sliding, svd_step, estimator, products);
+/// The batch path alone (`Identifier::identify`: one window from scratch, then h_1..h_5),
+/// σ = 0.01, at the paper's size and at the commissioned DaISy windows' sizes (random
+/// systems): evaporator (m, l, n, i, j) = (3, 3, 7, 14, 400), H 168 × 400, and
+/// glassfurnace (3, 6, 7, 14, 150), H 252 × 150. The window slides by one sample per
+/// iteration. Run: `cargo bench --bench ident -- batch_window`.
+fn batch_window(c: &mut Criterion) {
+    let mut group = c.benchmark_group("batch_window");
+    for (m, l, n, i, j) in [(1, 1, 2, 4, 16), (3, 3, 7, 14, 400), (3, 6, 7, 14, 150)] {
+        let model = if (m, l, n) == (1, 1, 2) {
+            paper_model()
+        } else {
+            random_model(n, m, l, 11)
+        };
+        let mut id = Identifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n)))
+            .expect("valid settings");
+        let big_t = id.window_len();
+        let len = big_t + 1000;
+        let samples = data(&model, len);
+        let mut window = Window::new(m, l, big_t);
+        let mut markov = Markov::new(l, m, 5);
+        let mut scratch = MarkovScratch::default();
+        let mut t = 0usize;
+        let push = |window: &mut Window, t: &mut usize| {
+            let row = &samples[*t * (m + l)..(*t + 1) * (m + l)];
+            window.push(&row[..m], &row[m..]).expect("finite sample");
+            *t = (*t + 1) % len;
+        };
+        while !window.is_full() {
+            push(&mut window, &mut t);
+        }
+        // Tens of milliseconds per window at the plant sizes: fewer samples.
+        group.sample_size(if i > 4 { 20 } else { 100 });
+        let name = format!("m{m}_l{l}_n{n}_i{i}_j{j}");
+        group.bench_function(BenchmarkId::from_parameter(name), |bench| {
+            bench.iter(|| {
+                push(&mut window, &mut t);
+                let result = id.identify(&window).expect("identifiable");
+                result.model.markov_into(&mut markov, &mut scratch);
+                std::hint::black_box(&markov);
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    per_sample,
+    sliding,
+    svd_step,
+    estimator,
+    products,
+    batch_window
+);
 criterion_main!(benches);
