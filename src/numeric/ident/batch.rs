@@ -2,12 +2,12 @@
 //! its SVD, the order, the intersection U12ᵀ U11 S11 and its SVD, then the shared least
 //! squares ([`super::least_squares`]). Notation: the table of [`crate::numeric::ident`].
 //!
-//! Two ways to the SVDs, chosen by the size of H (d = 2p rows, [`DENSE_MIN_ROWS`]): small
-//! windows (the paper's d = 16) take Hᵀ's R factor by Householder and the one-sided Jacobi
-//! SVD of R, which has high relative accuracy and is the faster there; plant-sized windows
-//! (d in the hundreds, where Jacobi's sweeps cost tens of milliseconds) take faer's SVD of
-//! H and of the intersection matrix ([`crate::numeric::linalg::dense`]), backward stable
-//! (singular values to a small multiple of eps·s₁).
+//! Two ways to the SVDs, chosen by the size of H (d = 2p rows, [`DENSE_MIN_ROWS`]): the
+//! paper's windows (d = 16) take Hᵀ's R factor by Householder and the one-sided Jacobi
+//! SVD of R, for its high relative accuracy (unstable short windows need it); larger ones
+//! (plant sizes: d in the hundreds, where Jacobi's sweeps cost tens of milliseconds) take
+//! faer's SVD of H and of the intersection matrix ([`crate::numeric::linalg::dense`]),
+//! backward stable (singular values to a small multiple of eps·s₁).
 
 use nalgebra::{DMatrix, DVector};
 
@@ -22,12 +22,15 @@ use crate::numeric::model::StateSpace;
 use crate::numeric::window::Samples;
 
 /// The number of rows of H (d = 2(m + l)i) from which the batch path takes faer's SVDs
-/// instead of Householder + one-sided Jacobi. Below it Jacobi is the faster (faer's SVD
-/// has a fixed cost of ~30 µs at the paper's 16 × 16, where the whole Jacobi window takes
-/// less) and keeps its high relative accuracy for the small graded singular values of
-/// unstable short windows; above it Jacobi's sweeps grow like d³ (72–100 ms per window at
-/// d = 168 and 252, against 4–6 ms for faer; docs/performance.md, *Plant sizes*).
-pub const DENSE_MIN_ROWS: usize = 48;
+/// instead of Householder + one-sided Jacobi: every window larger than the paper's
+/// d = 16. Jacobi stays there for its high relative accuracy: with faer at d = 16 the
+/// unstable rows of Table II (data growing like 3.7^k over the 23 samples) lose their
+/// small singular values and `table_ii_regenerated_by_the_sbt_code` fails (h5 of row 35
+/// off by 124), while from d = 20 on every test passes either way. faer is the faster
+/// from d = 24 on by 3× and more (`cargo bench --bench ident -- svd_of_hankel`: 87 against
+/// 274 µs at d = 24, 1.4 against 15.5 ms at d = 96), and at the plant sizes d = 168 and
+/// 252 a window takes ~10 instead of 50–100 ms (docs/performance.md, *Plant sizes*).
+pub const DENSE_MIN_ROWS: usize = 20;
 
 /// Reusable buffers of one identification.
 #[derive(Debug, Default)]
