@@ -4,7 +4,8 @@
 # full symmetric eigen-decomposition of G = H Hᵀ, of the SVD of H with all of U, and the
 # rate of the product G Q, at the commissioned DaISy windows' sizes (d × j = 168 × 400,
 # evaporator; 252 × 150, glassfurnace; r = 91). Builds a scratch crate outside the
-# repository (faer is not a dependency of markov-fdi); needs crates.io.
+# repository (faer alone, as markov-fdi's batch path uses it since it depends on it);
+# needs crates.io.
 #
 #     bash scripts/weigh_faer.sh            # ~8 min on a 2-core VM, most of it the build
 set -euo pipefail
