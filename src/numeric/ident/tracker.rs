@@ -541,31 +541,11 @@ impl Tracker {
         }
         mat_mul(&mut self.q, &self.qk, &self.tv, d, kb, r);
         mat_mul(&mut self.y, &self.yk, &self.tv, d, kb, r);
-        gram(&mut self.b, &self.q, &self.y, d, r);
-        mat_mul(&mut self.z, &self.q, &self.b, d, r, r);
-        let mut res2 = 0.0;
-        for (y, qb) in self.y.iter().zip(&self.z) {
-            let e = y - qb;
-            res2 += e * e;
-        }
-        self.residual = res2.sqrt();
-        if !cholesky(&mut self.chol, &self.b, r) {
-            return Err(Untrusted::Breakdown);
-        }
+        self.factor_basis()?;
         self.lambda_1 = self.tw[0];
         self.lambda_r = self.tw[r - 1];
         self.lambda_next = self.tw[r];
-        let next = self.lambda_next.abs();
-        let gap = self.lambda_r - next;
-        self.bound = if gap > 0.0 {
-            self.residual / gap
-        } else {
-            f64::INFINITY
-        };
-        self.tolerance = settings
-            .absolute_tolerance
-            .max(settings.relative_tolerance * (next / self.lambda_r).sqrt());
-        self.converged = self.bound <= self.tolerance;
+        self.set_bound(settings);
         // Steps the bound needs at the rate θ_(r+g)/θ_r (negative: steps it had to spare).
         let rate = self.tw[kb - 1].abs() / self.lambda_r;
         self.steps_needed = if rate > 0.0 && rate < 1.0 && self.bound.is_finite() {
@@ -642,10 +622,19 @@ impl Tracker {
         q_moved: bool,
         settings: &TrackingSettings,
     ) -> Result<bool, Untrusted> {
+        self.factor_basis()?;
+        self.complement_step(g, q_moved);
+        self.extreme_eigenvalues(2);
+        self.set_bound(settings);
+        Ok(self.converged)
+    }
+
+    /// With Y = G Q: B = Qᵀ Y (symmetric up to rounding: the upper triangle, mirrored),
+    /// the residual ‖Y − Q B‖_F and B's Cholesky factor.
+    #[inline(always)]
+    fn factor_basis(&mut self) -> Result<(), Untrusted> {
         let (d, r) = (self.d, self.r);
-        // B = Qᵀ Y, symmetric up to rounding: keep the upper triangle.
         gram(&mut self.b, &self.q, &self.y, d, r);
-        // Residual Y − Q B.
         mat_mul(&mut self.z, &self.q, &self.b, d, r, r);
         let mut res2 = 0.0;
         for (y, qb) in self.y.iter().zip(&self.z) {
@@ -656,12 +645,17 @@ impl Tracker {
         if !cholesky(&mut self.chol, &self.b, r) {
             return Err(Untrusted::Breakdown);
         }
-        self.complement_step(g, q_moved);
-        self.extreme_eigenvalues(2);
+        Ok(())
+    }
+
+    /// The Davis–Kahan bound ‖G Q − Q B‖ / (λ_r − λ_(r+1)), its tolerance and whether
+    /// it meets it, from the residual and the λ estimates.
+    #[inline(always)]
+    fn set_bound(&mut self, settings: &TrackingSettings) {
         let next = self.lambda_next.abs();
         let gap = self.lambda_r - next;
         self.bound = if gap > 0.0 {
-            res2.sqrt() / gap
+            self.residual / gap
         } else {
             f64::INFINITY
         };
@@ -669,7 +663,6 @@ impl Tracker {
             .absolute_tolerance
             .max(settings.relative_tolerance * (next / self.lambda_r).sqrt());
         self.converged = self.bound <= self.tolerance;
-        Ok(self.converged)
     }
 
     /// One power step of v in the complement of Q; λ_(r+1) ≈ vᵀ G v. `q_moved`: Q changed
