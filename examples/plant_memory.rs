@@ -1,7 +1,8 @@
 //! Memory of one plant's diagnosis state: the heap bytes an `Estimator` holds after its
 //! window has filled and its buffers have taken their shapes (measured with a counting
 //! global allocator: live bytes before and after building 100 of them, divided by 100),
-//! for the paper's window (j = 16) and for j = 100 and j = 1000.
+//! for the paper's window (j = 16) and for j = 100 and j = 1000; then the sliding
+//! identifier alone at the DaISy plant sizes, with and without guard vectors.
 //!
 //! Run: `cargo run --release --example plant_memory`
 
@@ -83,6 +84,50 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let measured = (after - before) as usize / PLANTS;
         println!("| i = 4, j = {columns} | {big_t} | {measured} |");
         drop(estimators);
+    }
+    sliding_at_plant_sizes()?;
+    Ok(())
+}
+
+/// The identifier alone (`SlidingIdentifier`: window, G and its shadow, the tracker, the
+/// batch path's workspace and faer's scratch) at the commissioned DaISy sizes, with room
+/// for guard vectors (the default) and without (`guard_rate` = 1), after one full window
+/// of pseudo-random data identified once.
+fn sliding_at_plant_sizes() -> Result<(), Box<dyn std::error::Error>> {
+    use markov_fdi::SlidingIdentifier;
+    use markov_fdi::numeric::ident::Order;
+    println!();
+    println!("| (m, l, n, i, j) | guard_rate | heap bytes per identifier |");
+    println!("|---|---|---|");
+    const COUNT: usize = 10;
+    for (m, l, j) in [(3usize, 3usize, 400usize), (3, 6, 150)] {
+        for guard_rate in [0.01, 1.0] {
+            let mut settings = IdentSettings::new(m, l, 14, j, Order::Fixed(7));
+            settings.tracking.guard_rate = guard_rate;
+            let mut seed = 7u64;
+            let samples: Vec<f64> = (0..(settings.window_len() + 1) * (m + l))
+                .map(|_| {
+                    seed = seed
+                        .wrapping_mul(6_364_136_223_846_793_005)
+                        .wrapping_add(1_442_695_040_888_963_407);
+                    ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+                })
+                .collect();
+            let before = LIVE.load(Ordering::Relaxed);
+            let mut all = Vec::with_capacity(COUNT);
+            for _ in 0..COUNT {
+                let mut id = SlidingIdentifier::new(settings.clone())?;
+                for row in samples.chunks_exact(m + l) {
+                    id.push(&row[..m], &row[m..])?;
+                }
+                id.identify()?;
+                all.push(id);
+            }
+            let after = LIVE.load(Ordering::Relaxed);
+            let measured = (after - before) as usize / COUNT;
+            println!("| {m}, {l}, 7, 14, {j} | {guard_rate} | {measured} |");
+            drop(all);
+        }
     }
     Ok(())
 }

@@ -11,10 +11,12 @@
 
 use super::kernels::{axpy, dot_fast, mat_mul, mat_tmul};
 
-/// Buffers of [`symmetric_eigen_top`] for matrices up to `n × n`.
+/// Buffers of [`symmetric_eigen_top`] for matrices up to `n × n` and up to `vectors`
+/// eigenvectors.
 #[derive(Debug, Clone)]
 pub struct EigenScratch {
     n: usize,
+    vectors: usize,
     /// Diagonal, off-diagonal and the reflectors' scalars of the tridiagonal form.
     diag: Vec<f64>,
     off: Vec<f64>,
@@ -42,10 +44,13 @@ pub struct EigenScratch {
 }
 
 impl EigenScratch {
-    /// Buffers for matrices up to `n × n`.
-    pub fn new(n: usize) -> Self {
+    /// Buffers for matrices up to `n × n` and up to `vectors` eigenvectors.
+    pub fn new(n: usize, vectors: usize) -> Self {
+        let vectors = vectors.min(n);
+        let block = BLOCK.min(n);
         Self {
             n,
+            vectors,
             diag: vec![0.0; n],
             off: vec![0.0; n],
             tau: vec![0.0; n],
@@ -56,13 +61,13 @@ impl EigenScratch {
             mult: vec![0.0; n],
             swapped: vec![false; n],
             x: vec![0.0; n],
-            wy: vec![0.0; n * BLOCK],
-            wt: vec![0.0; BLOCK * BLOCK],
-            ww: vec![0.0; BLOCK],
-            wv: vec![0.0; n * n],
-            w1: vec![0.0; BLOCK * n],
-            w2: vec![0.0; BLOCK * n],
-            wp: vec![0.0; n * n],
+            wy: vec![0.0; n * block],
+            wt: vec![0.0; block * block],
+            ww: vec![0.0; block],
+            wv: vec![0.0; n * vectors],
+            w1: vec![0.0; block * vectors],
+            w2: vec![0.0; block * vectors],
+            wp: vec![0.0; n * vectors],
         }
     }
 }
@@ -87,7 +92,8 @@ pub const ORTHOGONAL_CLUSTER: f64 = 1e-3;
 /// finite (the caller then uses [`super::symmetric_eigen`]).
 ///
 /// # Panics
-/// When `n` exceeds the scratch's size or the buffers are too short (programming errors).
+/// When `n` or `k` exceed the scratch's sizes or the buffers are too short (programming
+/// errors).
 #[allow(clippy::too_many_arguments)]
 pub fn symmetric_eigen_top(
     a: &mut [f64],
@@ -132,7 +138,14 @@ fn eigen_top(
     v: &mut [f64],
     s: &mut EigenScratch,
 ) -> bool {
-    assert!(n <= s.n && k <= n && a.len() >= n * n && w.len() >= n && v.len() >= n * k);
+    assert!(
+        n <= s.n
+            && k <= n
+            && k <= s.vectors
+            && a.len() >= n * n
+            && w.len() >= n
+            && v.len() >= n * k
+    );
     if n == 0 {
         return true;
     }
@@ -493,7 +506,7 @@ mod tests {
         symmetric_eigen(&mut work, n, &mut jv, &mut jw);
         let mut a = sym.as_slice().to_vec();
         let (mut w, mut v) = (vec![0.0; n], vec![0.0; n * k]);
-        let mut s = EigenScratch::new(n + 3);
+        let mut s = EigenScratch::new(n + 3, k);
         assert!(symmetric_eigen_top(
             &mut a,
             n,
@@ -570,7 +583,7 @@ mod tests {
     fn non_finite_input_is_refused() {
         let mut a = vec![1.0, f64::NAN, f64::NAN, 1.0];
         let (mut w, mut v) = (vec![0.0; 2], vec![0.0; 2]);
-        let mut s = EigenScratch::new(2);
+        let mut s = EigenScratch::new(2, 1);
         assert!(!symmetric_eigen_top(
             &mut a,
             2,
