@@ -467,7 +467,9 @@ impl Tracker {
             updated = true;
             if self.step0_wait == 0 {
                 self.steps = 0;
-                if self.rayleigh_ritz(settings)? {
+                // A breakdown here (B of the slid G not positive definite) only means
+                // step 0 did not pass: the steps below start from G Q_k again.
+                if let Ok(true) = self.rayleigh_ritz(settings) {
                     self.step0_backoff = 1;
                     return Ok(());
                 }
