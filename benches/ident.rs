@@ -50,33 +50,47 @@ fn per_sample(c: &mut Criterion) {
         ("mimo2x2_n4_i4_j100", mimo_model(), 4, 100, 4),
     ];
     for (name, model, i, j, n) in cases {
-        let (m, l) = (model.n_inputs(), model.n_outputs());
-        let mut id = Identifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n)))
-            .expect("valid settings");
-        let big_t = id.window_len();
-        let samples = data(&model, big_t + 1000);
-        let mut window = Window::new(m, l, big_t);
-        let mut markov = Markov::new(l, m, 5);
-        let mut scratch = MarkovScratch::default();
-        let mut t = 0usize;
-        let push = |window: &mut Window, t: &mut usize| {
-            let row = &samples[*t * (m + l)..(*t + 1) * (m + l)];
-            window.push(&row[..m], &row[m..]).expect("finite sample");
-            *t = (*t + 1) % (big_t + 1000);
-        };
-        while !window.is_full() {
-            push(&mut window, &mut t);
-        }
-        group.bench_function(BenchmarkId::from_parameter(name), |bench| {
-            bench.iter(|| {
-                push(&mut window, &mut t);
-                let result = id.identify(&window).expect("identifiable");
-                result.model.markov_into(&mut markov, &mut scratch);
-                std::hint::black_box(&markov);
-            })
-        });
+        bench_batch_window(&mut group, name, &model, i, j, n);
     }
     group.finish();
+}
+
+/// One batch identification per iteration (`Identifier::identify`, then h_1..h_5), the
+/// window sliding by one sample of 1000 + T simulated ones.
+fn bench_batch_window(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    model: &StateSpace,
+    i: usize,
+    j: usize,
+    n: usize,
+) {
+    let (m, l) = (model.n_inputs(), model.n_outputs());
+    let mut id =
+        Identifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n))).expect("valid settings");
+    let big_t = id.window_len();
+    let len = big_t + 1000;
+    let samples = data(model, len);
+    let mut window = Window::new(m, l, big_t);
+    let mut markov = Markov::new(l, m, 5);
+    let mut scratch = MarkovScratch::default();
+    let mut t = 0usize;
+    let push = |window: &mut Window, t: &mut usize| {
+        let row = &samples[*t * (m + l)..(*t + 1) * (m + l)];
+        window.push(&row[..m], &row[m..]).expect("finite sample");
+        *t = (*t + 1) % len;
+    };
+    while !window.is_full() {
+        push(&mut window, &mut t);
+    }
+    group.bench_function(BenchmarkId::from_parameter(name), |bench| {
+        bench.iter(|| {
+            push(&mut window, &mut t);
+            let result = id.identify(&window).expect("identifiable");
+            result.model.markov_into(&mut markov, &mut scratch);
+            std::hint::black_box(&markov);
+        })
+    });
 }
 
 /// A random stable minimal system of order n with m inputs and l outputs (seeded), for
@@ -317,34 +331,16 @@ fn batch_window(c: &mut Criterion) {
         } else {
             random_model(n, m, l, 11)
         };
-        let mut id = Identifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n)))
-            .expect("valid settings");
-        let big_t = id.window_len();
-        let len = big_t + 1000;
-        let samples = data(&model, len);
-        let mut window = Window::new(m, l, big_t);
-        let mut markov = Markov::new(l, m, 5);
-        let mut scratch = MarkovScratch::default();
-        let mut t = 0usize;
-        let push = |window: &mut Window, t: &mut usize| {
-            let row = &samples[*t * (m + l)..(*t + 1) * (m + l)];
-            window.push(&row[..m], &row[m..]).expect("finite sample");
-            *t = (*t + 1) % len;
-        };
-        while !window.is_full() {
-            push(&mut window, &mut t);
-        }
         // Tens of milliseconds per window at the plant sizes: fewer samples.
         group.sample_size(if i > 4 { 20 } else { 100 });
-        let name = format!("m{m}_l{l}_n{n}_i{i}_j{j}");
-        group.bench_function(BenchmarkId::from_parameter(name), |bench| {
-            bench.iter(|| {
-                push(&mut window, &mut t);
-                let result = id.identify(&window).expect("identifiable");
-                result.model.markov_into(&mut markov, &mut scratch);
-                std::hint::black_box(&markov);
-            })
-        });
+        bench_batch_window(
+            &mut group,
+            &format!("m{m}_l{l}_n{n}_i{i}_j{j}"),
+            &model,
+            i,
+            j,
+            n,
+        );
     }
     group.finish();
 }
