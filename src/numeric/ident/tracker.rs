@@ -380,23 +380,21 @@ impl Tracker {
             Some((h_new, h_old)) if self.y_valid => {
                 // G = G_prev + a aᵀ − b bᵀ, so G Q_prev = Y_prev + a αᵀ − b βᵀ with
                 // α = Qᵀa, β = Qᵀb: 4dr operations instead of d²r.
-                gemv_t(&mut self.alpha, &self.q, h_new, d, r);
-                gemv_t(&mut self.beta, &self.q, h_old, d, r);
-                for c in 0..r {
-                    let yc = &mut self.y[c * d..(c + 1) * d];
-                    axpy(self.alpha[c], h_new, yc);
-                    axpy(-self.beta[c], h_old, yc);
-                }
+                slide_product(
+                    &mut self.y,
+                    &self.q,
+                    (&mut self.alpha, &mut self.beta),
+                    (h_new, h_old),
+                    d,
+                    r,
+                );
                 if self.step0_wait == 0 {
                     self.steps = 0;
                     if self.step_zero(g, h_new, h_old, settings) {
                         self.step0_backoff = 1;
                         return Ok(());
                     }
-                    // Under noise the subspace moves every slide and step 0 rarely
-                    // passes: try it again only after 1, 2, 4, … 64 samples.
-                    self.step0_wait = self.step0_backoff;
-                    self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
+                    self.step0_missed();
                 } else {
                     self.step0_wait -= 1;
                 }
@@ -419,6 +417,14 @@ impl Tracker {
             self.z.copy_from_slice(&self.y);
         }
         self.unconverged(settings)
+    }
+
+    /// Step 0 did not pass: under noise the subspace moves every slide and it rarely
+    /// does, so it is tried again only after 1, 2, 4, … 64 samples.
+    #[inline(always)]
+    fn step0_missed(&mut self) {
+        self.step0_wait = self.step0_backoff;
+        self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
     }
 
     /// After `max_steps` without meeting the tolerance: accepted, marked not converged,
@@ -457,13 +463,14 @@ impl Tracker {
         self.y_valid = false;
         let mut updated = false;
         if let (Some((h_new, h_old)), true) = (slide, self.yk_valid) {
-            gemv_t(&mut self.alpha_k, &self.qk, h_new, d, kb);
-            gemv_t(&mut self.beta_k, &self.qk, h_old, d, kb);
-            for c in 0..kb {
-                let yc = &mut self.yk[c * d..(c + 1) * d];
-                axpy(self.alpha_k[c], h_new, yc);
-                axpy(-self.beta_k[c], h_old, yc);
-            }
+            slide_product(
+                &mut self.yk,
+                &self.qk,
+                (&mut self.alpha_k, &mut self.beta_k),
+                (h_new, h_old),
+                d,
+                kb,
+            );
             updated = true;
             if self.step0_wait == 0 {
                 self.steps = 0;
@@ -473,8 +480,7 @@ impl Tracker {
                     self.step0_backoff = 1;
                     return Ok(());
                 }
-                self.step0_wait = self.step0_backoff;
-                self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
+                self.step0_missed();
             } else {
                 self.step0_wait -= 1;
             }
@@ -1011,6 +1017,28 @@ impl Tracker {
         });
         report.fallback = None;
         report.svd = None;
+    }
+}
+
+/// Y ← G Q for G = G_prev + a aᵀ − b bᵀ, given Y = G_prev Q (`rows × cols`): with
+/// α = Qᵀa, β = Qᵀb (left in `coef`), Y + a αᵀ − b βᵀ — 4·rows·cols operations instead of
+/// rows²·cols.
+#[inline(always)]
+fn slide_product(
+    y: &mut [f64],
+    q: &[f64],
+    coef: (&mut [f64], &mut [f64]),
+    (a, b): (&[f64], &[f64]),
+    rows: usize,
+    cols: usize,
+) {
+    let (alpha, beta) = coef;
+    gemv_t(alpha, q, a, rows, cols);
+    gemv_t(beta, q, b, rows, cols);
+    for c in 0..cols {
+        let yc = &mut y[c * rows..(c + 1) * rows];
+        axpy(alpha[c], a, yc);
+        axpy(-beta[c], b, yc);
     }
 }
 
