@@ -24,7 +24,11 @@
 //! μ ÷ 10 after a step that lowers S and × 10 after one that does not, until the step is
 //! below [`STEP_TOLERANCE`] (relative) or after [`MAX_ITERATIONS`]. The derivative is
 //! analytic (see [`MarkovFitter::markov_and_derivative`]). A minimum on the edge of the
-//! interval stops there, as converged.
+//! interval stops there, as converged. Where the direction targets B or C (the gain
+//! faults commissioning proposes), h_k(δ) = h_k(0) + δ g_k is affine in δ and S a parabola:
+//! δ̂ is then ⟨ĥ − h(0), g⟩ / Σ‖g_k‖² clamped to [lo, hi], in closed form
+//! ([`MarkovFitter::fit_affine`]; `iterations` is 0) — the minimiser the iteration
+//! converges to, at the cost of one pass over the residuals.
 //!
 //! **Warm start.** On a stream, consecutive windows share all but one column, so the
 //! identified ĥ moves little and so does δ̂. [`MarkovFitter::fit`] therefore starts LM
@@ -211,6 +215,11 @@ pub struct MarkovFitter {
     /// Whether `previous` holds the ĥ of a previous fit, and fits since the grid.
     warm: bool,
     since_grid: u32,
+    /// h_1..h_K of the nominal model (flat, k-major), and per direction its constant
+    /// dh/dδ where the direction targets B or C (h is affine in δ there: h(δ) = h(0) +
+    /// δ g), None for A (h is a polynomial in δ).
+    nominal_h: Vec<f64>,
+    slope: Vec<Option<Vec<f64>>>,
     /// ν, the residual degrees of freedom.
     dof: usize,
     /// t_(ν, 0.975) / z_0.975.
@@ -303,7 +312,24 @@ impl MarkovFitter {
             converged: false,
             grid: false,
         };
-        let flat = Flat::new(nominal, directions);
+        let mut flat = Flat::new(nominal, directions);
+        let lm = l * m;
+        let mut nominal_h = vec![0.0; k_max * lm];
+        let slope = dirs
+            .iter()
+            .enumerate()
+            .map(|(d, dir)| {
+                if dir.target == FaultTarget::A {
+                    return None;
+                }
+                let mut g = vec![0.0; k_max * lm];
+                recurse(&mut flat, dir.target, d, 0.0, k_max, |k, h, dh| {
+                    nominal_h[k * lm..(k + 1) * lm].copy_from_slice(h);
+                    g[k * lm..(k + 1) * lm].copy_from_slice(dh);
+                });
+                Some(g)
+            })
+            .collect();
         let dof = (k_max * l * m).min(n * (m + l)) - 1;
         let t_factor = if dof == 0 {
             f64::INFINITY
@@ -320,6 +346,8 @@ impl MarkovFitter {
             warm: false,
             since_grid: 0,
             directions: dirs,
+            nominal_h,
+            slope,
             h: vec![DMatrix::zeros(l, m); k_max],
             dh: vec![DMatrix::zeros(l, m); k_max],
         })
@@ -445,11 +473,15 @@ impl MarkovFitter {
         &self.fits
     }
 
-    /// Grid start (or `start`), then 1-D Levenberg–Marquardt clamped to [lo, hi].
+    /// Grid start (or `start`), then 1-D Levenberg–Marquardt clamped to [lo, hi]; in
+    /// closed form where h is affine in δ ([`MarkovFitter::fit_affine`]).
     fn fit_one(&mut self, d: usize, start: Option<f64>) -> DirectionFit {
         let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
         let mut delta = f64::NAN;
         let grid = start.is_none();
+        if self.slope[d].is_some() {
+            return self.fit_affine(d, grid);
+        }
         if let Some(x) = start {
             delta = x.clamp(lo, hi);
         } else {
@@ -504,6 +536,55 @@ impl MarkovFitter {
             ssr: cur.s,
             iterations,
             converged,
+            grid,
+        }
+    }
+
+    /// The fit along a direction that targets B or C, where h(δ) = h(0) + δ g: S is a
+    /// parabola in δ, its minimiser over [lo, hi] is ⟨ĥ − h(0), g⟩ / ‖g‖² clamped to the
+    /// interval — what the grid and Levenberg–Marquardt converge to, in one pass over
+    /// the N residuals instead of ~50 evaluations of the recursion. A flat direction
+    /// (g = 0) stays at lo, as the grid leaves it; non-finite ĥ gives a NaN fit.
+    fn fit_affine(&self, d: usize, grid: bool) -> DirectionFit {
+        let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
+        let Some(g) = self.slope[d].as_deref() else {
+            unreachable!("fit_affine is called for directions with a slope");
+        };
+        let (mut gr, mut gg) = (0.0, 0.0);
+        for ((&t, &h0), &gk) in self.target.iter().zip(&self.nominal_h).zip(g) {
+            gr += gk * (t - h0);
+            gg += gk * gk;
+        }
+        let delta = if gg > 0.0 {
+            (gr / gg).clamp(lo, hi)
+        } else {
+            lo
+        };
+        let mut s = 0.0;
+        for ((&t, &h0), &gk) in self.target.iter().zip(&self.nominal_h).zip(g) {
+            let r = t - h0 - delta * gk;
+            s += r * r;
+        }
+        if !(s.is_finite() && delta.is_finite()) {
+            return DirectionFit {
+                delta: f64::NAN,
+                stderr: f64::NAN,
+                ssr: f64::NAN,
+                iterations: 0,
+                converged: false,
+                grid,
+            };
+        }
+        DirectionFit {
+            delta,
+            stderr: self.stderr(Eval {
+                s,
+                jtr: 0.0,
+                jtj: gg,
+            }),
+            ssr: s,
+            iterations: 0,
+            converged: true,
             grid,
         }
     }

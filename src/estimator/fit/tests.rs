@@ -490,3 +490,66 @@ fn t_quantile_matches_known_values() {
     assert!((t_quantile_975(31) - 2.039_513_446_4).abs() < 1e-7);
     assert!((t_quantile_975(1000) - 1.962_339_080_83).abs() < 1e-10);
 }
+
+/// B and C directions are fitted in closed form: the same δ̂ as the grid and
+/// Levenberg–Marquardt (the iteration forced by dropping the slope), to the iteration's
+/// step tolerance, and no larger sum of squares; inside the interval and clamped to
+/// its ends; NaN for non-finite ĥ. Noisy windows of the paper plant with b2 and c1
+/// faults, and deltas beyond the search interval.
+#[test]
+fn affine_directions_fit_in_closed_form_as_the_iteration_does() {
+    let (dirs, ranges) = four_directions();
+    let model = paper_model();
+    let mut closed = MarkovFitter::new(&model, &dirs, &ranges, 8).unwrap();
+    let mut iterated = closed.clone();
+    for d in 2..4 {
+        assert!(closed.slope[d].is_some() && closed.slope[0].is_none());
+        iterated.slope[d] = None;
+    }
+    let mut id = Identifier::new(IdentSettings::new(1, 1, 4, 100, Order::Fixed(2))).unwrap();
+    let (mut inside, mut clamped) = (0, 0);
+    for trial in 0..40u64 {
+        let d = 2 + (trial % 2) as usize;
+        let (lo, hi) = ranges[d];
+        // Every fourth δ beyond the interval: the fit stops on its edge.
+        let delta = match trial % 4 {
+            3 => hi + 0.5 * (hi - lo),
+            _ => lo + (hi - lo) * (0.1 + 0.8 * (trial as f64 / 40.0)),
+        };
+        let mut plant = Plant::new(
+            model.clone(),
+            dirs.clone(),
+            Excitation::uniform(-0.5, 0.5),
+            Noise::measurement(0.01),
+            trial,
+        )
+        .unwrap();
+        plant.set_fault(&dirs[d].name, delta).unwrap();
+        let markov = identified(&mut plant, &mut id, 8);
+        let (a, b) = (closed.fit(&markov)[d], iterated.fit(&markov)[d]);
+        assert_eq!(a.iterations, 0);
+        assert!(a.converged && b.converged, "{a:?} {b:?}");
+        assert!(
+            (a.delta - b.delta).abs() <= 1e-6 * a.delta.abs().max(1.0),
+            "trial {trial}: closed {a:?}, iterated {b:?}"
+        );
+        assert!(a.ssr <= b.ssr * (1.0 + 1e-9) + 1e-24, "{a:?} {b:?}");
+        assert!(
+            (a.stderr - b.stderr).abs() <= 1e-6 * b.stderr,
+            "{a:?} {b:?}"
+        );
+        if a.delta == hi {
+            clamped += 1;
+        } else {
+            inside += 1;
+        }
+    }
+    assert!(
+        inside >= 20 && clamped >= 5,
+        "{inside} inside, {clamped} clamped"
+    );
+    let mut bad = Markov::new(1, 1, 8);
+    bad.h[3][(0, 0)] = f64::NAN;
+    let f = closed.fit(&bad)[2];
+    assert!(f.delta.is_nan() && f.ssr.is_nan() && !f.converged, "{f:?}");
+}
