@@ -21,6 +21,7 @@ use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::estimator::sequential::{Detector, Step};
 use markov_fdi::message::AlarmEvent;
 use markov_fdi::offline::training::calibrate::calibrate_sequential;
+use markov_fdi::offline::training::progress::Silent;
 use markov_fdi::offline::training::train::train_model;
 
 const PAPER: &str = include_str!("../config/paper.toml");
@@ -77,7 +78,7 @@ fn arl(samples: u64) {
         .iter()
         .map(|&a| {
             let c = noisy(DetectionRule::Sequential, a);
-            let cal = calibrate_sequential(&c).expect("calibrates");
+            let cal = calibrate_sequential(&c, &Silent).expect("calibrates");
             assert!(
                 cal.consistency == base.consistency
                     && cal.residue == base.residue
@@ -306,7 +307,7 @@ fn isolation(trials: usize, windows: usize) {
         let sizes = [0.02, 0.05, 0.1];
         let error = config.detection().isolation_error;
         let level = if windows == 1 {
-            calibrate_isolation(&config)
+            calibrate_isolation(&config, &Silent)
                 .expect("calibrates")
                 .expect("four directions")
                 .level

@@ -12,6 +12,7 @@ use markov_fdi::estimator::model_file::{FaultModel, ModelFileError};
 use markov_fdi::estimator::pipeline::Estimator;
 use markov_fdi::message::{Estimate, HealthState};
 use markov_fdi::numeric::nn::StopReason;
+use markov_fdi::offline::training::progress::Silent;
 use markov_fdi::offline::training::sbt::{Simulator, window_seed};
 use markov_fdi::offline::training::train::{ModelBuildError, TrainError, train_model};
 use serde_json::Value;
@@ -615,14 +616,14 @@ fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
     assert_eq!(margin_level(&trials[..2], 0.01), (1.0, 2, 0));
     // Calibrated on the four directions under noise, it holds on fresh windows.
     let config = four_direction_config(0.01, 16);
-    let cal = calibrate_isolation(&config)
+    let cal = calibrate_isolation(&config, &Silent)
         .unwrap()
         .expect("four directions");
     assert!(
         cal.level >= 1.0 && cal.wrong as f64 <= cal.error * cal.decided as f64,
         "{cal:?}"
     );
-    let fresh = isolation_trials(&config, 0.1, 100, 4242).unwrap();
+    let fresh = isolation_trials(&config, 0.1, 100, 4242, &Silent).unwrap();
     let decided: Vec<_> = fresh.iter().filter(|t| t.2 >= cal.level).collect();
     let wrong = decided.iter().filter(|t| t.0 != t.1).count();
     assert!(!decided.is_empty(), "{cal:?}");
@@ -632,7 +633,11 @@ fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
         decided.len()
     );
     // One direction: nothing to calibrate.
-    assert!(calibrate_isolation(&Config::paper()).unwrap().is_none());
+    assert!(
+        calibrate_isolation(&Config::paper(), &Silent)
+            .unwrap()
+            .is_none()
+    );
 }
 
 /// A commissioned plant's samples are in its own units: the estimator takes the

@@ -240,9 +240,10 @@ fn report_faults(err: &mut impl Write, c: &Commissioning) -> std::io::Result<()>
 }
 
 /// What the chosen window costs here: the service identifies one window per sample, and
-/// `train` identifies about this many windows (the SBT and isolation ones on the batch
-/// path, dearer; the simulated sequential calibration only where the record is too short
-/// for its own).
+/// `train` identifies about this many windows (the SBT, threshold and isolation ones once
+/// each on the batch path, whose cost at plant sizes is near a tracked one's; the
+/// simulated sequential calibration, with its burn-in, only where the record is too short
+/// for its own), on the worker threads.
 fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std::io::Result<()> {
     let Some(w) = c.windows.iter().find(|w| w.columns == c.columns) else {
         return Ok(());
@@ -252,25 +253,27 @@ fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std:
     let (t, d) = (config.training(), config.detection());
     let directions = config.faults().len();
     let windows = directions * (t.points + t.heldout_points)
-        + d.calibration_windows * (big_t + 1)
+        + d.calibration_windows
         + if simulated_sequential {
-            d.calibration_samples
+            // Four streams, each with a burn-in of 2T.
+            d.calibration_samples + 4 * 2 * big_t
         } else {
-            0
+            c.samples
         }
         + if directions > 1 {
             d.isolation_trials * d.isolation_deltas.len() * directions
         } else {
             0
         };
+    let threads = markov_fdi::offline::parallel::workers();
     writeln!(
         err,
         "cost here: one window identifies in {:.3} ms (tracked), so the diagnoser spends that \
          per sample per plant (at most {:.0} samples/s per core); `train` identifies about \
-         {windows} windows, {}",
+         {windows} windows on {threads} threads, {}",
         w.seconds_per_window * 1e3,
         1.0 / w.seconds_per_window,
-        match windows as f64 * w.seconds_per_window {
+        match windows as f64 * w.seconds_per_window / threads as f64 {
             s if s < 120.0 => format!("about {s:.0} s"),
             s => format!("about {:.0} min", s / 60.0),
         }

@@ -1,60 +1,129 @@
-//! A one-line progress bar on stderr while a network trains (only on a terminal; in
-//! pipes and CI the per-direction summary lines are enough), drawn by `indicatif`.
+//! `train`'s progress on stderr: one bar per stage with its count and an ETA from the
+//! stage's own rate (drawn by `indicatif`, only on a terminal), and one line per finished
+//! stage with its count and time (always, unless `--quiet`: in pipes and CI those lines
+//! say where the time went).
 
 use std::io::IsTerminal;
+use std::sync::Mutex;
+use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use markov_fdi::numeric::nn::EpochRecord;
+use markov_fdi::offline::training::progress::{Progress, Stage};
 
-/// `  {name} [#####.....] epoch e/max  mse …  val …  mu …`, 30 cells wide.
-const TEMPLATE: &str = "  {prefix} [{bar:30}] epoch {pos:>4}/{len}  {msg}";
+/// `  {stage (unit)} [#####.....] done/total  elapsed, ETA  {msg}`, 30 cells wide.
+const TEMPLATE: &str =
+    "  {prefix:27} [{bar:30}] {pos:>7}/{len:7} {elapsed:>4}, ETA {eta:>4}  {wide_msg}";
 
-/// One bar per fault direction, redrawn in place.
-pub struct Progress {
-    enabled: bool,
-    max_epochs: u64,
-    style: ProgressStyle,
-    bar: Option<ProgressBar>,
+/// The running stage.
+struct Running {
+    stage: Stage,
+    total: u64,
+    note: Option<String>,
+    bar: ProgressBar,
+    started: Instant,
 }
 
-impl Progress {
-    /// A bar for up to `max_epochs`; silent unless stderr is a terminal and not `quiet`.
-    pub fn new(max_epochs: usize, quiet: bool) -> Self {
+/// The stage bars of one `train` run.
+pub struct StageBars {
+    quiet: bool,
+    draw: bool,
+    style: ProgressStyle,
+    running: Mutex<Option<Running>>,
+}
+
+impl StageBars {
+    /// Bars drawn when stderr is a terminal; nothing at all when `quiet`.
+    pub fn new(quiet: bool) -> Self {
         Self {
-            enabled: !quiet && std::io::stderr().is_terminal(),
-            max_epochs: max_epochs.max(1) as u64,
+            quiet,
+            draw: !quiet && std::io::stderr().is_terminal(),
             // Invariant: TEMPLATE is a constant (parsed by the test below).
             style: ProgressStyle::with_template(TEMPLATE)
                 .expect("the progress template is valid")
                 .progress_chars("#."),
-            bar: None,
+            running: Mutex::new(None),
         }
     }
 
-    /// Redraw for one epoch of direction `name`.
-    pub fn update(&mut self, name: &str, rec: &EpochRecord) {
-        if !self.enabled {
+    /// End the running stage: its bar stays where it stands, its line is printed.
+    pub fn finish(&self) {
+        let mut running = self.running.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(r) = running.take() {
+            r.bar.finish_and_clear();
+            if !self.quiet {
+                eprintln!(
+                    "{}: {} {} in {:.1} s{}",
+                    r.stage.name(),
+                    r.total,
+                    r.stage.unit(),
+                    r.started.elapsed().as_secs_f64(),
+                    r.note.map_or(String::new(), |n| format!(" ({n})"))
+                );
+            }
+        }
+    }
+}
+
+impl Progress for StageBars {
+    fn stage(&self, stage: Stage, total: u64) {
+        self.finish();
+        let target = if self.draw {
+            ProgressDrawTarget::stderr()
+        } else {
+            ProgressDrawTarget::hidden()
+        };
+        let bar = ProgressBar::with_draw_target(Some(total), target)
+            .with_style(self.style.clone())
+            .with_prefix(format!("{} ({})", stage.name(), stage.unit()));
+        *self.running.lock().unwrap_or_else(|p| p.into_inner()) = Some(Running {
+            stage,
+            total,
+            note: None,
+            bar,
+            started: Instant::now(),
+        });
+    }
+
+    fn advance(&self, n: u64) {
+        if let Some(r) = self
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+        {
+            r.bar.inc(n);
+        }
+    }
+
+    fn note(&self, text: String) {
+        if let Some(r) = self
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_mut()
+        {
+            r.note = Some(text);
+        }
+    }
+
+    fn epoch(&self, direction: &str, rec: &EpochRecord) {
+        if !self.draw {
             return;
         }
-        let bar = self.bar.get_or_insert_with(|| {
-            let bar =
-                ProgressBar::with_draw_target(Some(self.max_epochs), ProgressDrawTarget::stderr())
-                    .with_style(self.style.clone())
-                    .with_prefix(name.to_string());
-            bar.set_position(0);
-            bar
-        });
-        let val = rec
-            .val_mse
-            .map_or(String::new(), |v| format!("  val {v:.2e}"));
-        bar.set_message(format!("mse {:.2e}{val}  mu {:.0e}", rec.train_mse, rec.mu));
-        bar.set_position(rec.epoch as u64);
-    }
-
-    /// End the bar's line where it stands (the next [`Progress::update`] starts a new bar).
-    pub fn finish(&mut self) {
-        if let Some(bar) = self.bar.take() {
-            bar.abandon();
+        if let Some(r) = self
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+        {
+            let val = rec
+                .val_mse
+                .map_or(String::new(), |v| format!("  val {v:.2e}"));
+            r.bar.set_message(format!(
+                "{direction} epoch {}: mse {:.2e}{val}",
+                rec.epoch, rec.train_mse
+            ));
         }
     }
 }
@@ -69,16 +138,23 @@ mod tests {
     }
 
     #[test]
-    fn quiet_bar_draws_nothing() {
-        let mut p = Progress::new(10, true);
-        let rec = EpochRecord {
-            epoch: 1,
-            train_mse: 1e-3,
-            val_mse: None,
-            mu: 1e-3,
+    fn stages_count_and_end() {
+        let bars = StageBars::new(true);
+        bars.stage(Stage::Sweep, 10);
+        bars.advance(4);
+        let pos = |b: &StageBars| {
+            b.running
+                .lock()
+                .unwrap()
+                .as_ref()
+                .map(|r| (r.stage, r.bar.position()))
         };
-        p.update("a_row1", &rec);
-        assert!(p.bar.is_none());
-        p.finish();
+        assert_eq!(pos(&bars), Some((Stage::Sweep, 4)));
+        bars.stage(Stage::Networks, 2);
+        assert_eq!(pos(&bars), Some((Stage::Networks, 0)));
+        bars.finish();
+        assert_eq!(pos(&bars), None);
+        // Advancing with no stage running is a no-op.
+        bars.advance(1);
     }
 }

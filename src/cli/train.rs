@@ -13,7 +13,7 @@ use markov_fdi::offline::training::calibrate::RecordCalibration;
 use markov_fdi::offline::training::train::train_model_with_record;
 
 use super::data_args::DataArgs;
-use super::progress::Progress;
+use super::progress::StageBars;
 
 /// Arguments of `train`.
 #[derive(Debug, Args)]
@@ -49,17 +49,18 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         .as_ref()
         .map(|data| super::read_data(data, (m, l)))
         .transpose()?;
-    let mut bar = Progress::new(config.training().network.max_epochs, args.quiet);
-    let mut current = String::new();
-    let (model, from_record) = train_model_with_record(&config, record.as_ref(), |name, rec| {
-        if name != current {
-            bar.finish();
-            current = name.to_string();
-        }
-        bar.update(name, rec);
-    })
-    .context("training failed")?;
-    bar.finish();
+    let bars = StageBars::new(args.quiet);
+    let started = std::time::Instant::now();
+    let trained = train_model_with_record(&config, record.as_ref(), &bars);
+    bars.finish();
+    let (model, from_record) = trained.context("training failed")?;
+    if !args.quiet {
+        eprintln!(
+            "trained in {:.1} s on {} threads",
+            started.elapsed().as_secs_f64(),
+            markov_fdi::offline::parallel::workers()
+        );
+    }
     let text = model.to_json().context("cannot encode the model file")?;
     std::fs::write(&args.out, text)
         .with_context(|| format!("cannot write {}", args.out.display()))?;

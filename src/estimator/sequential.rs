@@ -99,6 +99,12 @@ pub const MAX_TAIL_EPISODES: usize = 200;
 /// Quantile of the healthy score that defines the base episodes of the calibration.
 pub const BASE_QUANTILE: f64 = 0.995;
 
+/// Lower base quantiles the calibration falls to, in order, when the healthy streams
+/// hold fewer than [`MIN_EPISODES`] episodes above [`BASE_QUANTILE`] (short streams of a
+/// plant with a long window, whose episodes last longer): more episodes from a lower
+/// level, extrapolated over more decades.
+pub const LOWER_BASE_QUANTILES: [f64; 2] = [0.99, 0.98];
+
 /// z = −ln P₀(X > x) of one statistic, fitted on healthy windows (see the module doc).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

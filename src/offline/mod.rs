@@ -11,9 +11,11 @@
 //! - [`recorded`]: a data file played back as a plant, with synthetic sensor and
 //!   actuator faults.
 //! - [`report`]: figures (SVG) and a summary page of a recorded run.
+//! - [`parallel`]: independent offline units (windows, networks) on the machine's cores.
 
 pub mod commission;
 pub mod data;
+pub mod parallel;
 pub mod recorded;
 pub mod report;
 pub mod training;

@@ -18,7 +18,7 @@
 use nalgebra::DMatrix;
 
 use super::{Commissioning, MARKOV, WindowOption};
-use crate::config::Config;
+use crate::config::{Config, MIN_CALIBRATION_SAMPLES};
 
 fn fmt_row(v: &[f64]) -> String {
     let items: Vec<String> = v.iter().map(|x| format!("{x:?}")).collect();
@@ -46,7 +46,7 @@ impl Commissioning {
             self.fault_tables(),
             self.identification_table(),
             self.simulation_tables(),
-            detection_table(),
+            self.detection_table(),
         ]
         .concat()
     }
@@ -185,18 +185,72 @@ impl Commissioning {
     }
 }
 
-/// `[detection]`: the sequential rule and its calibration (the same for every record).
-fn detection_table() -> String {
-    concat!(
-        "[detection]\nrule = \"sequential\"\n",
-        "# an active alarm clears against the healthy base level, not the raise threshold:\n",
-        "# one alarm per fault episode for a fault scoring near the threshold (README)\n",
-        "clear_reference = \"base\"\n",
-        "mean_samples_between_false_alarms = 1e4\n",
-        "calibration_samples = 200000\n",
-        "# per-window level (also tells transient from faulty inside an alarm); 1000\n",
-        "# windows of 2T tracked slides each keep `train` to seconds at this window size\n",
-        "false_alarm = 1e-2\ncalibration_windows = 1000\nseed = 7\n",
-    )
-    .to_string()
+/// Wall time `train`'s simulated sequential calibration is sized to (the other stages
+/// identify each window once, on the batch path, and take seconds).
+pub const SEQUENTIAL_BUDGET_SECONDS: f64 = 40.0;
+
+/// Most samples of the simulated sequential calibration commission asks for (the paper
+/// plant's window identifies in microseconds: its calibration is then this).
+pub const MAX_SEQUENTIAL_SAMPLES: usize = 200_000;
+
+/// `calibration_samples` for a window identified in `seconds_per_window` on `threads`
+/// threads: what fits in [`SEQUENTIAL_BUDGET_SECONDS`], in thousands, between
+/// [`MIN_CALIBRATION_SAMPLES`] and [`MAX_SEQUENTIAL_SAMPLES`].
+pub fn sequential_samples(seconds_per_window: f64, threads: usize) -> usize {
+    let fit = SEQUENTIAL_BUDGET_SECONDS * threads as f64 / seconds_per_window;
+    let fit = if fit.is_finite() {
+        fit as usize / 1000 * 1000
+    } else {
+        MAX_SEQUENTIAL_SAMPLES
+    };
+    fit.clamp(MIN_CALIBRATION_SAMPLES, MAX_SEQUENTIAL_SAMPLES)
+}
+
+impl Commissioning {
+    /// `[detection]`: the sequential rule and its calibration, sized to what the chosen
+    /// window costs here.
+    fn detection_table(&self) -> String {
+        let seconds = self
+            .windows
+            .iter()
+            .find(|w| w.columns == self.columns)
+            .map_or(0.0, |w| w.seconds_per_window);
+        let threads = crate::offline::parallel::workers();
+        let samples = sequential_samples(seconds, threads);
+        let mut o = String::new();
+        o += "[detection]\nrule = \"sequential\"\n";
+        o += "# an active alarm clears against the healthy base level, not the raise threshold:\n";
+        o += "# one alarm per fault episode for a fault scoring near the threshold (README)\n";
+        o += "clear_reference = \"base\"\n";
+        o += "mean_samples_between_false_alarms = 1e4\n";
+        o += &format!(
+            "# simulated healthy samples of the sequential rule: about {SEQUENTIAL_BUDGET_SECONDS:.0} s \
+             of tracked windows\n# ({:.3} ms each here) on {threads} threads, between \
+             {MIN_CALIBRATION_SAMPLES} and {MAX_SEQUENTIAL_SAMPLES}\n",
+            seconds * 1e3
+        );
+        o += &format!("calibration_samples = {samples}\n");
+        o += "# per-window level (also tells transient from faulty inside an alarm): 1000\n";
+        o += "# independent windows, each identified once on the batch path\n";
+        o += "false_alarm = 1e-2\ncalibration_windows = 1000\nseed = 7\n";
+        o
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequential_samples_fit_the_budget_within_bounds() {
+        // The paper plant (~10 µs a window): the most.
+        assert_eq!(sequential_samples(1e-5, 2), MAX_SEQUENTIAL_SAMPLES);
+        // Evaporator-sized windows (~4 ms): 40 s × 2 threads / 4 ms = 20 000.
+        assert_eq!(sequential_samples(4e-3, 2), 20_000);
+        assert_eq!(sequential_samples(2e-3, 2), 40_000);
+        // Slower still: never fewer than the rule needs.
+        assert_eq!(sequential_samples(0.1, 1), MIN_CALIBRATION_SAMPLES);
+        // No measured cost (no window chosen): the most.
+        assert_eq!(sequential_samples(0.0, 2), MAX_SEQUENTIAL_SAMPLES);
+    }
 }

@@ -33,7 +33,7 @@ pub struct Pattern {
 }
 
 /// The sweep of one direction.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Sweep {
     /// The patterns whose window could be identified.
     pub patterns: Vec<Pattern>,
@@ -149,6 +149,23 @@ impl Simulator {
         Ok(&self.markov)
     }
 
+    /// The pattern of a fresh window with δ along `direction`, its input drawn with
+    /// `seed` ([`Simulator::markov_at`]'s features).
+    ///
+    /// # Errors
+    /// The [`IdentError`] of that window.
+    pub fn pattern(
+        &mut self,
+        direction: &FaultDirection,
+        delta: f64,
+        seed: u64,
+    ) -> Result<Pattern, IdentError> {
+        let markov = self.markov_at(direction, delta, seed)?;
+        let mut features = Vec::new();
+        features_into(markov, markov.k_max(), &mut features);
+        Ok(Pattern { delta, features })
+    }
+
     /// Patterns for each δ in `deltas`; window `i` uses [`window_seed`]`(seed, i)`.
     pub fn sweep(&mut self, direction: &FaultDirection, deltas: &[f64], seed: u64) -> Sweep {
         let mut sweep = Sweep {
@@ -156,12 +173,8 @@ impl Simulator {
             skipped: Vec::new(),
         };
         for (i, &delta) in deltas.iter().enumerate() {
-            match self.markov_at(direction, delta, window_seed(seed, i)) {
-                Ok(markov) => {
-                    let mut features = Vec::new();
-                    features_into(markov, markov.k_max(), &mut features);
-                    sweep.patterns.push(Pattern { delta, features });
-                }
+            match self.pattern(direction, delta, window_seed(seed, i)) {
+                Ok(p) => sweep.patterns.push(p),
                 Err(e) => sweep.skipped.push((delta, e)),
             }
         }

@@ -1,7 +1,7 @@
-//! Training the paper's network for one fault direction: SBT sweep over the direction's
-//! range, Levenberg–Marquardt training, and the accuracy on fresh held-out δ values; and
-//! [`train_model`], which trains every direction, calibrates the thresholds and assembles
-//! the model file.
+//! Training the paper's network for every fault direction: SBT sweep over each
+//! direction's range, Levenberg–Marquardt training, and the accuracy on fresh held-out δ
+//! values; [`train_model`] does that, calibrates the thresholds and assembles the model
+//! file.
 
 use crate::config::{Config, FaultSpec, Training};
 use crate::estimator::model_file::{
@@ -11,11 +11,13 @@ use crate::numeric::error::IdentError;
 use crate::numeric::model::matrix_to_rows;
 use crate::numeric::nn::{self, EpochRecord, Mlp, NnError, TrainReport};
 use crate::offline::data::IoData;
+use crate::offline::parallel::map_indexed;
 use crate::offline::training::calibrate::{
     RecordCalibration, calibrate, calibrate_isolation, calibrate_sequential,
     calibrate_sequential_on_record,
 };
-use crate::offline::training::sbt::{Simulator, grid, midpoints};
+use crate::offline::training::progress::{Epochs, Progress, Stage};
+use crate::offline::training::sbt::{Simulator, Sweep, grid, midpoints, window_seed};
 
 /// A trained network and how it came about.
 #[derive(Debug, Clone)]
@@ -75,23 +77,77 @@ pub enum TrainError {
 /// Seed offset of the held-out windows, so that they differ from the training windows.
 const HELDOUT_SEED_OFFSET: u64 = 0x4845_4c44;
 
-/// Sweep `spec.range`, train a network on the patterns, and measure it on held-out δ.
+/// The SBT windows of one direction: the training grid and the held-out midpoints.
+struct DirectionSweeps {
+    training: Sweep,
+    heldout: Sweep,
+}
+
+/// Every direction's SBT windows (training grid over its range, and `heldout_points`
+/// held-out midpoints with their own seeds), identified on the worker threads with one
+/// [`Simulator`] each: window i of a sweep seeded s is the one [`Simulator::sweep`] makes.
+fn sweep_all(config: &Config, progress: &dyn Progress) -> Result<Vec<DirectionSweeps>, IdentError> {
+    let training = config.training();
+    // (direction, held out, δ, seed) of every window.
+    let mut units = Vec::new();
+    for (d, spec) in config.faults().iter().enumerate() {
+        let (lo, hi) = spec.range;
+        for (i, delta) in grid(lo, hi, training.points).into_iter().enumerate() {
+            units.push((d, false, delta, window_seed(training.seed, i)));
+        }
+        let held = training.seed ^ HELDOUT_SEED_OFFSET;
+        for (i, delta) in midpoints(lo, hi, training.heldout_points)
+            .into_iter()
+            .enumerate()
+        {
+            units.push((d, true, delta, window_seed(held, i)));
+        }
+    }
+    progress.stage(Stage::Sweep, units.len() as u64);
+    let faults = config.faults();
+    let results = map_indexed(
+        units.len(),
+        || Simulator::from_config(config),
+        |sim, u| {
+            let (d, _, delta, seed) = units[u];
+            let out = sim.pattern(&faults[d].direction, delta, seed);
+            progress.advance(1);
+            out
+        },
+    )?;
+    let mut sweeps: Vec<DirectionSweeps> = faults
+        .iter()
+        .map(|_| DirectionSweeps {
+            training: Sweep::default(),
+            heldout: Sweep::default(),
+        })
+        .collect();
+    for (&(d, held, delta, _), result) in units.iter().zip(results) {
+        let sweep = if held {
+            &mut sweeps[d].heldout
+        } else {
+            &mut sweeps[d].training
+        };
+        match result {
+            Ok(p) => sweep.patterns.push(p),
+            Err(e) => sweep.skipped.push((delta, e)),
+        }
+    }
+    Ok(sweeps)
+}
+
+/// Train a network on a direction's training sweep and measure it on its held-out one.
 ///
 /// # Errors
-/// [`TrainError`] when too few windows identify or training fails.
-pub fn train_direction(
-    sim: &mut Simulator,
+/// [`TrainError`] when too few windows identified or training fails.
+fn train_direction(
     spec: &FaultSpec,
+    sweeps: &DirectionSweeps,
     training: &Training,
     on_epoch: impl FnMut(&EpochRecord),
 ) -> Result<TrainedDirection, TrainError> {
     let name = spec.direction.name.clone();
-    let (lo, hi) = spec.range;
-    let sweep = sim.sweep(
-        &spec.direction,
-        &grid(lo, hi, training.points),
-        training.seed,
-    );
+    let sweep = &sweeps.training;
     if sweep.patterns.len() < 3 {
         return Err(match sweep.skipped.first().cloned() {
             Some((delta, reason)) => TrainError::TooFewPatterns {
@@ -116,7 +172,7 @@ pub fn train_direction(
                 source,
             }
         })?;
-    let heldout = evaluate(sim, spec, &network, training.heldout_points, training.seed);
+    let heldout = evaluate(&network, &sweeps.heldout);
     Ok(TrainedDirection {
         network,
         report,
@@ -126,30 +182,18 @@ pub fn train_direction(
     })
 }
 
-/// The network's accuracy on `points` held-out δ (midpoints of the training grid's
-/// span, fresh windows); windows that do not identify are left out of the figure.
-pub fn evaluate(
-    sim: &mut Simulator,
-    spec: &FaultSpec,
-    network: &Mlp,
-    points: usize,
-    seed: u64,
-) -> HeldOut {
-    let (lo, hi) = spec.range;
-    let deltas = midpoints(lo, hi, points);
-    let sweep = sim.sweep(&spec.direction, &deltas, seed ^ HELDOUT_SEED_OFFSET);
-    let mut features = Vec::new();
+/// The network's accuracy on a held-out sweep (midpoints of the training grid's span,
+/// fresh windows); windows that did not identify are left out of the figure.
+pub fn evaluate(network: &Mlp, heldout: &Sweep) -> HeldOut {
     let mut out = [0.0];
     let (mut max, mut sum2) = (0.0f64, 0.0);
-    for p in &sweep.patterns {
-        features.clear();
-        features.extend_from_slice(&p.features);
-        network.predict_into(&features, &mut out);
+    for p in &heldout.patterns {
+        network.predict_into(&p.features, &mut out);
         let e = (out[0] - p.delta).abs();
         max = max.max(e);
         sum2 += e * e;
     }
-    let n = sweep.patterns.len();
+    let n = heldout.patterns.len();
     HeldOut {
         points: n,
         max_abs_error: max,
@@ -173,38 +217,57 @@ pub enum ModelBuildError {
 }
 
 /// Train every configured direction and calibrate the thresholds: the whole
-/// `markov-fdi train`. `on_epoch(direction, record)` reports progress.
+/// `markov-fdi train`. `on_epoch(direction, record)` reports the networks' epochs
+/// (directions train side by side, on the worker threads).
 ///
 /// # Errors
 /// [`ModelBuildError`].
 pub fn train_model(
     config: &Config,
-    on_epoch: impl FnMut(&str, &EpochRecord),
+    on_epoch: impl Fn(&str, &EpochRecord) + Sync,
 ) -> Result<FaultModel, ModelBuildError> {
-    Ok(train_model_with_record(config, None, on_epoch)?.0)
+    Ok(train_model_with_record(config, None, &Epochs(on_epoch))?.0)
 }
 
 /// [`train_model`], with the sequential rule calibrated on the healthy `record`'s own
 /// windows where it is long enough
 /// ([`crate::offline::training::calibrate::calibrate_sequential_on_record`]; the simulated
 /// calibration otherwise, and always for the per-window thresholds and the isolation
-/// level, which need faults or independent windows a record does not have). Returns the
-/// record's outcome (why it was used or not) beside the model.
+/// level, which need faults or independent windows a record does not have), and every
+/// stage reported to `progress`. Returns the record's outcome (why it was used or not)
+/// beside the model.
+///
+/// The stages ([`Stage`]) run one after the other, each on the worker threads of
+/// [`crate::offline::parallel`]; the model is the same whatever their number.
 ///
 /// # Errors
 /// [`ModelBuildError`].
 pub fn train_model_with_record(
     config: &Config,
     record: Option<&IoData>,
-    mut on_epoch: impl FnMut(&str, &EpochRecord),
+    progress: &dyn Progress,
 ) -> Result<(FaultModel, Option<RecordCalibration>), ModelBuildError> {
-    let mut sim = Simulator::from_config(config)?;
-    let mut directions = Vec::with_capacity(config.faults().len());
-    for spec in config.faults() {
-        let name = spec.direction.name.clone();
-        let trained = train_direction(&mut sim, spec, config.training(), |r| on_epoch(&name, r))?;
+    let sweeps = sweep_all(config, progress)?;
+    let faults = config.faults();
+    progress.stage(Stage::Networks, faults.len() as u64);
+    let trained = map_indexed(
+        faults.len(),
+        || Ok::<_, ModelBuildError>(()),
+        |(), d| {
+            let spec = &faults[d];
+            let name = &spec.direction.name;
+            let t = train_direction(spec, &sweeps[d], config.training(), |r| {
+                progress.epoch(name, r);
+            });
+            progress.advance(1);
+            t
+        },
+    )?;
+    let mut directions = Vec::with_capacity(faults.len());
+    for (spec, trained) in faults.iter().zip(trained) {
+        let trained = trained?;
         directions.push(DirectionModel {
-            name,
+            name: spec.direction.name.clone(),
             target: spec.direction.target,
             e: matrix_to_rows(&spec.direction.e),
             range: [spec.range.0, spec.range.1],
@@ -216,15 +279,15 @@ pub fn train_model_with_record(
             training: trained.report,
         });
     }
-    let thresholds = calibrate(config)?;
+    let (thresholds, _) = calibrate(config, progress)?;
     let from_record = record
-        .map(|data| calibrate_sequential_on_record(config, data))
+        .map(|data| calibrate_sequential_on_record(config, data, progress))
         .transpose()?;
     let sequential = match from_record.as_ref().and_then(|r| r.calibration.clone()) {
         Some(cal) => Some(cal),
-        None => Some(calibrate_sequential(config)?),
+        None => Some(calibrate_sequential(config, progress)?),
     };
-    let isolation = calibrate_isolation(config)?;
+    let isolation = calibrate_isolation(config, progress)?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let model = FaultModel {
         format: MODEL_FORMAT.to_string(),

@@ -5,6 +5,8 @@ use crate::config::Config;
 use crate::estimator::fit::MARGIN_CAP;
 use crate::estimator::model_file::IsolationCalibration;
 use crate::numeric::error::IdentError;
+use crate::offline::parallel::map_indexed;
+use crate::offline::training::progress::{Progress, Stage};
 use crate::offline::training::sbt::window_seed;
 
 /// Seed offset of the isolation calibration windows (apart from the healthy ones).
@@ -13,7 +15,7 @@ const ISOLATION_SEED_OFFSET: u64 = 0x150_1a7e;
 /// (true direction, isolated direction, margin) of `trials` fresh faulty windows per
 /// direction of `config` with δ = ±`size` (alternating signs; sizes outside a
 /// direction's range are clipped to it), each identified on the batch path after T
-/// samples of warm-up. Windows that do not identify are left out.
+/// samples of warm-up, on the worker threads. Windows that do not identify are left out.
 ///
 /// # Errors
 /// A fault that cannot be applied or simulated.
@@ -22,6 +24,7 @@ pub fn isolation_trials(
     size: f64,
     trials: usize,
     seed: u64,
+    progress: &dyn Progress,
 ) -> Result<Vec<(usize, usize, f64)>, IdentError> {
     use crate::Identifier;
     use crate::estimator::fit::MarkovFitter;
@@ -30,33 +33,41 @@ pub fn isolation_trials(
     let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
     let dirs = config.faults();
     let k_fit = fit_markov_count(config);
-    let mut fitter = MarkovFitter::for_config(config).map_err(|e| settings(&e))?;
-    let mut id = Identifier::new(config.ident().clone())?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
-    let mut out = Vec::with_capacity(trials * dirs.len());
-    for t in 0..trials * dirs.len() {
-        let d = t % dirs.len();
-        let (lo, hi) = dirs[d].range;
-        let delta = if (t / dirs.len()).is_multiple_of(2) {
-            size.min(hi)
-        } else {
-            (-size).max(lo)
-        };
-        let mut plant = config
-            .unscheduled_plant(window_seed(seed, t))
-            .map_err(|e| settings(&e))?;
-        plant
-            .set_fault(&dirs[d].direction.name, delta)
-            .map_err(|e| settings(&e))?;
-        let data = plant.run(2 * id.window_len());
-        let Ok(r) = id.identify(&SampleRows::new(m, l, &data)) else {
-            continue;
-        };
-        let markov = r.model.markov(k_fit);
-        let iso = isolate(fitter.fit(&markov));
-        out.push((d, iso.winner, iso.margin.unwrap_or(MARGIN_CAP)));
-    }
-    Ok(out)
+    let big_t = config.ident().window_len();
+    let out = map_indexed(
+        trials * dirs.len(),
+        || {
+            Ok::<_, IdentError>((
+                MarkovFitter::for_config(config).map_err(|e| settings(&e))?,
+                Identifier::new(config.ident().clone())?,
+            ))
+        },
+        |(fitter, id), t| {
+            let d = t % dirs.len();
+            let (lo, hi) = dirs[d].range;
+            let delta = if (t / dirs.len()).is_multiple_of(2) {
+                size.min(hi)
+            } else {
+                (-size).max(lo)
+            };
+            let mut plant = config
+                .unscheduled_plant(window_seed(seed, t))
+                .map_err(|e| settings(&e))?;
+            plant
+                .set_fault(&dirs[d].direction.name, delta)
+                .map_err(|e| settings(&e))?;
+            let data = plant.run(2 * big_t);
+            progress.advance(1);
+            let Ok(r) = id.identify(&SampleRows::new(m, l, &data)) else {
+                return Ok(None);
+            };
+            let markov = r.model.markov(k_fit);
+            let iso = isolate(fitter.fit(&markov));
+            Ok(Some((d, iso.winner, iso.margin.unwrap_or(MARGIN_CAP))))
+        },
+    )?;
+    out.into_iter().filter_map(Result::transpose).collect()
 }
 
 /// The smallest margin level ℓ such that of the `trials` (true, isolated, margin) with
@@ -88,11 +99,18 @@ pub fn margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f64, usize, 
 ///
 /// # Errors
 /// A fault that cannot be simulated.
-pub fn calibrate_isolation(config: &Config) -> Result<Option<IsolationCalibration>, IdentError> {
+pub fn calibrate_isolation(
+    config: &Config,
+    progress: &dyn Progress,
+) -> Result<Option<IsolationCalibration>, IdentError> {
     let det = config.detection();
     if config.faults().len() < 2 {
         return Ok(None);
     }
+    progress.stage(
+        Stage::Isolation,
+        (det.isolation_trials * det.isolation_deltas.len() * config.faults().len()) as u64,
+    );
     let mut trials = Vec::new();
     for (i, &size) in det.isolation_deltas.iter().enumerate() {
         trials.extend(isolation_trials(
@@ -100,6 +118,7 @@ pub fn calibrate_isolation(config: &Config) -> Result<Option<IsolationCalibratio
             size,
             det.isolation_trials,
             window_seed(det.seed ^ ISOLATION_SEED_OFFSET, i),
+            progress,
         )?);
     }
     let (level, decided, wrong) = margin_level(&trials, det.isolation_error);

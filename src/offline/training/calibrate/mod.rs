@@ -24,7 +24,7 @@ pub use record::{
     RECORD_SPANS, RecordCalibration, calibrate_sequential_on_record, record_calibration_samples,
 };
 pub use sequential::{DIRECTIONAL_FLOOR, calibrate_sequential};
-pub use window::calibrate;
+pub use window::{TRACKED_CHECK_SPREAD, TRACKED_CHECK_WINDOWS, WindowsIdentified, calibrate};
 
 /// Lowest consistency threshold on the batch path: noise-free healthy windows sit near
 /// 1e-16 there.
@@ -57,6 +57,7 @@ mod tests {
     use crate::numeric::ident::IdentSettings;
     use crate::numeric::window::Samples;
     use crate::offline::data::IoData;
+    use crate::offline::training::progress::Silent;
 
     #[test]
     fn quantile_by_nearest_rank() {
@@ -85,7 +86,7 @@ mod tests {
             ..config.ident().clone()
         };
         let config = config.with_ident(ident).unwrap();
-        let t = calibrate(&config).unwrap();
+        let t = calibrate(&config, &Silent).unwrap().0;
         assert_eq!(t.consistency, CONSISTENCY_FLOOR);
         assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
         assert_eq!(t.path, IdentPath::Batch);
@@ -96,7 +97,7 @@ mod tests {
         // The tracked path reads s_(r+1)/s₁ from H Hᵀ: rounding keeps it far below the
         // floor, which in turn is far below any real change.
         let config = quick(Config::paper());
-        let t = calibrate(&config).unwrap();
+        let t = calibrate(&config, &Silent).unwrap().0;
         assert_eq!(t.path, IdentPath::Tracked);
         assert_eq!(t.consistency, TRACKED_CONSISTENCY_FLOOR);
         assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
@@ -113,6 +114,18 @@ mod tests {
         Config::from_toml(&text).unwrap()
     }
 
+    /// At the paper size with noise the tracked consistency ratio (λ_(r+1) read from one
+    /// complement vector) is not the batch one — measured: differences up to half its
+    /// spread over windows — so the threshold windows stay tracked there.
+    #[test]
+    fn paper_size_thresholds_stay_on_tracked_windows() {
+        let config = quick(noisy_paper());
+        assert_eq!(config.ident().path, IdentPath::Tracked);
+        let (t, how) = calibrate(&config, &Silent).unwrap();
+        assert_eq!(how, WindowsIdentified::Tracked);
+        assert!(t.consistency > TRACKED_CONSISTENCY_FLOOR, "{t:?}");
+    }
+
     fn run(config: &Config, seed: u64, samples: usize) -> IoData {
         let mut plant = config.unscheduled_plant(seed).unwrap();
         IoData::from_values(1, 1, plant.run(samples)).unwrap()
@@ -122,7 +135,7 @@ mod tests {
     fn a_long_record_calibrates_on_its_own_windows_and_a_short_one_falls_back() {
         let config = noisy_paper();
         let short = run(&config, 1, 500);
-        let r = calibrate_sequential_on_record(&config, &short).unwrap();
+        let r = calibrate_sequential_on_record(&config, &short, &Silent).unwrap();
         assert!(r.calibration.is_none());
         assert!(
             r.reason.contains("too few") && r.reason.contains("552"),
@@ -130,7 +143,7 @@ mod tests {
             r.reason
         );
         let record = run(&config, 2, 8000);
-        let r = calibrate_sequential_on_record(&config, &record).unwrap();
+        let r = calibrate_sequential_on_record(&config, &record, &Silent).unwrap();
         let cal = r.calibration.expect("8000 samples are enough at T = 23");
         assert!(cal.method.starts_with("record windows"), "{}", cal.method);
         assert!(cal.threshold.is_finite() && cal.threshold > cal.base_level);
@@ -138,7 +151,7 @@ mod tests {
         // 20 expected at ARL₀ = 2000; the bound allows the extrapolation from 4000
         // windows to err by a factor 2 (and 5 more for the count's own scatter).
         let fresh = run(&config, 3, 40_000);
-        let stream = record_stream(&config, &fresh, 0..fresh.len()).unwrap();
+        let stream = record_stream(&config, &fresh, 0..fresh.len(), &Silent).unwrap();
         let count = config.markov();
         let mut det = Detector::with_clear_reference(cal.threshold, cal.threshold);
         let raises = stream
@@ -167,7 +180,7 @@ mod tests {
                 "d = [[0.0]]\ninput_offset = [5.0]\noutput_offset = [5.0]",
             );
         let offset = Config::from_toml(&text).unwrap();
-        let again = calibrate_sequential_on_record(&offset, &shifted).unwrap();
+        let again = calibrate_sequential_on_record(&offset, &shifted, &Silent).unwrap();
         let again = again.calibration.unwrap();
         assert!((again.threshold - cal.threshold).abs() < 1e-3 * cal.threshold);
     }

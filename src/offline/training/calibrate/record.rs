@@ -7,6 +7,7 @@ use crate::estimator::sequential::SequentialCalibration;
 use crate::numeric::error::IdentError;
 use crate::numeric::window::Samples;
 use crate::offline::data::IoData;
+use crate::offline::training::progress::{Progress, Stage};
 
 /// Fewest window lengths T each half of a record must span, after its burn-in of 2T
 /// samples, for [`calibrate_sequential_on_record`]: windows T apart share no sample, so
@@ -38,6 +39,7 @@ pub(super) fn record_stream(
     config: &Config,
     data: &IoData,
     rows: std::ops::Range<usize>,
+    progress: &dyn Progress,
 ) -> Result<StreamStats, IdentError> {
     let m = config.model().n_inputs();
     let op = config.operating_point();
@@ -45,6 +47,7 @@ pub(super) fn record_stream(
     stream_stats(
         config,
         |_| rows.len(),
+        progress,
         |t, u, y| {
             let sample = data.sample(first + t);
             for ((v, s), o) in u.iter_mut().zip(&sample[..m]).zip(&op.input) {
@@ -75,6 +78,7 @@ pub(super) fn record_stream(
 pub fn calibrate_sequential_on_record(
     config: &Config,
     data: &IoData,
+    progress: &dyn Progress,
 ) -> Result<RecordCalibration, IdentError> {
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     if data.n_inputs() != m || data.n_outputs() != l {
@@ -100,8 +104,17 @@ pub fn calibrate_sequential_on_record(
             windows: 0,
         });
     }
-    let fit = record_stream(config, data, 0..half)?;
-    let test = record_stream(config, data, half..data.len())?;
+    progress.stage(Stage::Sequential, data.len() as u64);
+    // The halves side by side, on two threads.
+    let (fit, test) = std::thread::scope(|scope| {
+        let fit = scope.spawn(|| record_stream(config, data, 0..half, progress));
+        let test = record_stream(config, data, half..data.len(), progress);
+        (
+            fit.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
+            test,
+        )
+    });
+    let (fit, test) = (fit?, test?);
     let windows = fit.consistency.len() + test.consistency.len();
     let cal = from_streams(config, &[fit], &[test], "record windows: ");
     Ok(RecordCalibration {

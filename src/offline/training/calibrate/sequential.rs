@@ -8,13 +8,15 @@ use super::{CONSISTENCY_FLOOR, RESIDUE_FLOOR, TRACKED_CONSISTENCY_FLOOR};
 use crate::config::Config;
 use crate::estimator::features::features_into;
 use crate::estimator::sequential::{
-    BASE_QUANTILE, Directional, SequentialCalibration, TailMap, episode_maxima,
-    extrapolate_threshold,
+    BASE_QUANTILE, Directional, LOWER_BASE_QUANTILES, MIN_EPISODES, SequentialCalibration, TailMap,
+    episode_maxima, extrapolate_threshold,
 };
 use crate::numeric::error::IdentError;
 use crate::numeric::ident::{IdentPath, SlidingIdentifier};
 use crate::numeric::model::{Markov, MarkovScratch};
 use crate::numeric::residue::Residue;
+use crate::offline::parallel::map_indexed;
+use crate::offline::training::progress::{Progress, Stage};
 use crate::offline::training::sbt::window_seed;
 
 /// Floor of the directional residue statistic (in units of its healthy standard
@@ -25,7 +27,7 @@ pub const DIRECTIONAL_FLOOR: f64 = 1.0;
 const STREAM_SEED_OFFSET: u64 = 0x5345_5143;
 
 /// Streams simulated for the sequential calibration (the first half for the healthy
-/// distributions, the second for the episodes), run on as many threads.
+/// distributions, the second for the episodes), run on the worker threads.
 const STREAMS: usize = 4;
 
 /// The statistics of every window of one healthy stream: consistency ratios, and the
@@ -41,6 +43,7 @@ pub(super) struct StreamStats {
 pub(super) fn stream_stats(
     config: &Config,
     len: impl FnOnce(usize) -> usize,
+    progress: &dyn Progress,
     mut step: impl FnMut(usize, &mut [f64], &mut [f64]) -> Result<(), IdentError>,
 ) -> Result<StreamStats, IdentError> {
     let mut identifier = SlidingIdentifier::new(config.ident().clone())?;
@@ -63,6 +66,9 @@ pub(super) fn stream_stats(
     let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     let mut flat = Vec::with_capacity(k * l * m);
     for t in 0..total {
+        if t % PROGRESS_EVERY == PROGRESS_EVERY - 1 {
+            progress.advance(PROGRESS_EVERY as u64);
+        }
         step(t, &mut u, &mut y)?;
         identifier.push(&u, &y)?;
         if !identifier.is_full() {
@@ -78,18 +84,33 @@ pub(super) fn stream_stats(
         residue.flatten_into(&mut flat);
         out.residue.extend_from_slice(&flat);
     }
+    progress.advance((total % PROGRESS_EVERY) as u64);
     Ok(out)
+}
+
+/// Samples of a stream between two progress reports.
+const PROGRESS_EVERY: usize = 64;
+
+/// The samples [`stream_stats`] runs for `kept` kept windows: the 2T burn-in and them.
+pub(super) fn stream_samples(config: &Config, kept: usize) -> usize {
+    2 * config.ident().window_len() + kept
 }
 
 /// Run one healthy stream of `samples` windows (after a burn-in of two windows) through
 /// the service's sliding identifier.
-fn healthy_stream(config: &Config, seed: u64, samples: usize) -> Result<StreamStats, IdentError> {
+fn healthy_stream(
+    config: &Config,
+    seed: u64,
+    samples: usize,
+    progress: &dyn Progress,
+) -> Result<StreamStats, IdentError> {
     let mut plant = config
         .unscheduled_plant(seed)
         .map_err(|e| IdentError::Settings(e.to_string()))?;
     stream_stats(
         config,
         |burn_in| burn_in + samples,
+        progress,
         |_, u, y| {
             plant.step(u, y);
             Ok(())
@@ -180,26 +201,26 @@ fn directional(residues: &[f64], count: usize, floor: f64, gradients: &[Vec<f64>
 ///
 /// # Errors
 /// The first [`IdentError`] of a healthy window (healthy data must identify).
-pub fn calibrate_sequential(config: &Config) -> Result<SequentialCalibration, IdentError> {
+pub fn calibrate_sequential(
+    config: &Config,
+    progress: &dyn Progress,
+) -> Result<SequentialCalibration, IdentError> {
     let det = config.detection();
     let per_stream = det.calibration_samples.div_ceil(STREAMS);
+    progress.stage(
+        Stage::Sequential,
+        (STREAMS * stream_samples(config, per_stream)) as u64,
+    );
     let seeds: Vec<u64> = (0..STREAMS)
         .map(|s| window_seed(det.seed ^ STREAM_SEED_OFFSET, s))
         .collect();
-    let streams: Vec<Result<StreamStats, IdentError>> = std::thread::scope(|scope| {
-        let handles: Vec<_> = seeds
-            .iter()
-            .map(|&seed| scope.spawn(move || healthy_stream(config, seed, per_stream)))
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(IdentError::Settings("calibration thread panicked".into()))
-                })
-            })
-            .collect()
-    });
+    // On the worker threads (not one thread per stream: at plant sizes each stream's
+    // identifier holds megabytes, and more streams than cores share the caches).
+    let streams = map_indexed(
+        STREAMS,
+        || Ok::<_, IdentError>(()),
+        |(), s| healthy_stream(config, seeds[s], per_stream, progress),
+    )?;
     let streams = streams.into_iter().collect::<Result<Vec<_>, _>>()?;
     let (fit_half, test_half) = streams.split_at(STREAMS / 2);
     Ok(from_streams(config, fit_half, test_half, ""))
@@ -268,8 +289,9 @@ pub(super) fn from_streams(
 }
 
 /// κ of `cal` (its healthy maps already fitted) from the scores of `test_half`: the
-/// base level (the [`BASE_QUANTILE`] of the scores), the maxima of the episodes above it
-/// and their exponential tail extrapolated to the target ARL₀; sets `threshold`,
+/// base level (the [`BASE_QUANTILE`] of the scores, or the first of
+/// [`LOWER_BASE_QUANTILES`] above which the streams hold [`MIN_EPISODES`]), the maxima of
+/// the episodes above it and their exponential tail extrapolated to the target ARL₀; sets `threshold`,
 /// `samples` (the scores), `episodes`, `base_level`, `tail_rate` and `method`.
 fn set_threshold(
     cal: &mut SequentialCalibration,
@@ -290,14 +312,28 @@ fn set_threshold(
     let mut all: Vec<f64> = scores.iter().flatten().copied().collect();
     let samples = all.len();
     all.sort_by(f64::total_cmp);
-    let base = all[((BASE_QUANTILE * samples as f64) as usize).min(samples - 1)];
     let max_score = all[samples - 1];
-    let mut maxima = Vec::new();
-    if base > 0.0 {
-        for s in &scores {
-            episode_maxima(s, base, &mut maxima);
+    let episodes_above = |q: f64, maxima: &mut Vec<f64>| {
+        let base = all[((q * samples as f64) as usize).min(samples - 1)];
+        maxima.clear();
+        if base > 0.0 {
+            for s in &scores {
+                episode_maxima(s, base, maxima);
+            }
         }
-    }
+        base
+    };
+    let mut maxima = Vec::new();
+    // The first level with enough episodes; the default one (and the fallback below)
+    // when none has.
+    let quantile = std::iter::once(BASE_QUANTILE)
+        .chain(LOWER_BASE_QUANTILES)
+        .find(|&q| {
+            episodes_above(q, &mut maxima);
+            maxima.len() >= MIN_EPISODES
+        })
+        .unwrap_or(BASE_QUANTILE);
+    let base = episodes_above(quantile, &mut maxima);
     let episodes = maxima.len();
     let (kappa, theta) = extrapolate_threshold(
         &mut maxima,
@@ -311,9 +347,9 @@ fn set_threshold(
     cal.episodes = episodes;
     cal.base_level = base;
     cal.tail_rate = theta;
-    cal.method = if theta.is_some() {
-        "exponential tail of the episode maxima".into()
-    } else {
-        "too few episodes: above every healthy score".into()
+    cal.method = match theta {
+        Some(_) if quantile == BASE_QUANTILE => "exponential tail of the episode maxima".into(),
+        Some(_) => format!("exponential tail of the episode maxima above the {quantile} quantile"),
+        None => "too few episodes: above every healthy score".into(),
     };
 }
