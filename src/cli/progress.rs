@@ -46,7 +46,20 @@ impl StageBars {
         }
     }
 
-    /// End the running stage: its bar stays where it stands, its line is printed.
+    /// `f` on the running stage, if one is (a poisoned lock is a panicked worker: its
+    /// stage is still the one to report on).
+    fn with_running(&self, f: impl FnOnce(&mut Running)) {
+        if let Some(r) = self
+            .running
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_mut()
+        {
+            f(r);
+        }
+    }
+
+    /// End the running stage: its bar is cleared and its line printed.
     pub fn finish(&self) {
         let mut running = self.running.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(r) = running.take() {
@@ -86,45 +99,26 @@ impl Progress for StageBars {
     }
 
     fn advance(&self, n: u64) {
-        if let Some(r) = self
-            .running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .as_ref()
-        {
-            r.bar.inc(n);
-        }
+        self.with_running(|r| r.bar.inc(n));
     }
 
     fn note(&self, text: String) {
-        if let Some(r) = self
-            .running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .as_mut()
-        {
-            r.note = Some(text);
-        }
+        self.with_running(|r| r.note = Some(text));
     }
 
     fn epoch(&self, direction: &str, rec: &EpochRecord) {
         if !self.draw {
             return;
         }
-        if let Some(r) = self
-            .running
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .as_ref()
-        {
-            let val = rec
-                .val_mse
-                .map_or(String::new(), |v| format!("  val {v:.2e}"));
+        let val = rec
+            .val_mse
+            .map_or(String::new(), |v| format!("  val {v:.2e}"));
+        self.with_running(|r| {
             r.bar.set_message(format!(
                 "{direction} epoch {}: mse {:.2e}{val}",
                 rec.epoch, rec.train_mse
             ));
-        }
+        });
     }
 }
 
