@@ -110,16 +110,19 @@ impl<'a> WindowStats<'a> {
 
 /// Whether batch windows carry the tracked windows' statistics: over the `checked`
 /// (tracked, batch) pairs, every difference within [`TRACKED_CHECK_SPREAD`] of the batch
-/// statistic's standard deviation.
-fn batch_stands_for_tracked(checked: &[(Stats, Stats)]) -> bool {
+/// statistic's standard deviation, or within its threshold `floors` (consistency,
+/// residue norm), below which a difference cannot move a threshold off its floor
+/// (noise-free windows, whose spread is rounding).
+fn batch_stands_for_tracked(checked: &[(Stats, Stats)], floors: Stats) -> bool {
     let agree = |pick: fn(&Stats) -> f64| {
         let b: Vec<f64> = checked.iter().map(|c| pick(&c.1)).collect();
         let mean = b.iter().sum::<f64>() / b.len() as f64;
         let sd = (b.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (b.len().max(2) - 1) as f64)
             .sqrt();
+        let tolerance = (TRACKED_CHECK_SPREAD * sd).max(pick(&floors));
         checked
             .iter()
-            .all(|c| (pick(&c.0) - pick(&c.1)).abs() <= TRACKED_CHECK_SPREAD * sd)
+            .all(|c| (pick(&c.0) - pick(&c.1)).abs() <= tolerance)
     };
     checked.len() >= 2 && agree(|s| s.0) && agree(|s| s.1)
 }
@@ -182,7 +185,9 @@ pub fn calibrate(
     })?
     .into_iter()
     .collect::<Result<Vec<_>, IdentError>>()?;
-    let how = if !tracked || batch_stands_for_tracked(&pairs) {
+    let scale = nominal.h[1..].iter().map(|h| h.amax()).fold(1.0, f64::max);
+    let floors = (TRACKED_CONSISTENCY_FLOOR, RESIDUE_FLOOR * scale);
+    let how = if !tracked || batch_stands_for_tracked(&pairs, floors) {
         WindowsIdentified::Batch
     } else {
         WindowsIdentified::Tracked
@@ -213,7 +218,6 @@ pub fn calibrate(
     .into_iter()
     .collect::<Result<Vec<_>, IdentError>>()?;
     let (mut cons, mut res): (Vec<f64>, Vec<f64>) = pairs.iter().map(|p| p.0).chain(rest).unzip();
-    let scale = nominal.h[1..].iter().map(|h| h.amax()).fold(1.0, f64::max);
     let half = det.false_alarm / 2.0;
     let thresholds = Thresholds {
         false_alarm: det.false_alarm,
@@ -242,16 +246,19 @@ mod tests {
         let batch: Vec<(f64, f64)> = (0..10).map(|i| (0.01 * i as f64, 1.0 + i as f64)).collect();
         // sd of 0..9 steps is 3.03: of the consistency 0.0303, of the residue 3.03.
         let same: Vec<_> = batch.iter().map(|&b| (b, b)).collect();
-        assert!(batch_stands_for_tracked(&same));
+        let none = (0.0, 0.0);
+        assert!(batch_stands_for_tracked(&same, none));
         let close: Vec<_> = batch
             .iter()
             .map(|&b| ((b.0 + 2e-4, b.1 - 2e-2), b))
             .collect();
-        assert!(batch_stands_for_tracked(&close));
+        assert!(batch_stands_for_tracked(&close, none));
         let off: Vec<_> = batch.iter().map(|&b| ((b.0 + 1e-3, b.1), b)).collect();
-        assert!(!batch_stands_for_tracked(&off));
+        assert!(!batch_stands_for_tracked(&off, none));
+        // Within the floor a difference does not count (noise-free windows).
+        assert!(batch_stands_for_tracked(&off, (2e-3, 0.0)));
         let off: Vec<_> = batch.iter().map(|&b| ((b.0, b.1 + 0.1), b)).collect();
-        assert!(!batch_stands_for_tracked(&off));
-        assert!(!batch_stands_for_tracked(&same[..1]));
+        assert!(!batch_stands_for_tracked(&off, none));
+        assert!(!batch_stands_for_tracked(&same[..1], none));
     }
 }
