@@ -11,7 +11,7 @@
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use markov_fdi::numeric::excitation::Excitation;
 use markov_fdi::numeric::model::MarkovScratch;
-use markov_fdi::numeric::sim::{Noise, Plant, paper_model};
+use markov_fdi::numeric::sim::{Noise, Plant, paper_model, random_stable_model};
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, SlidingIdentifier, StateSpace, Window};
 use nalgebra::{DMatrix, DVector};
 
@@ -93,33 +93,6 @@ fn bench_batch_window(
     });
 }
 
-/// A random stable minimal system of order n with m inputs and l outputs (seeded), for
-/// the MIMO sizes of the comparison with NumPy.
-fn random_model(n: usize, m: usize, l: usize, seed: u64) -> StateSpace {
-    use rand::{Rng, SeedableRng};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    // Block-diagonal A of damped rotations and real poles, spectral radius ≤ 0.85.
-    let mut a = DMatrix::zeros(n, n);
-    let mut k = 0;
-    while k < n {
-        let radius = rng.random_range(0.3..0.85);
-        if k + 1 < n {
-            let angle: f64 = rng.random_range(0.2..2.8);
-            a[(k, k)] = radius * angle.cos();
-            a[(k, k + 1)] = radius * angle.sin();
-            a[(k + 1, k)] = -radius * angle.sin();
-            a[(k + 1, k + 1)] = radius * angle.cos();
-            k += 2;
-        } else {
-            a[(k, k)] = -radius;
-            k += 1;
-        }
-    }
-    let b = DMatrix::from_fn(n, m, |_, _| rng.random_range(-1.0..1.0));
-    let c = DMatrix::from_fn(l, n, |_, _| rng.random_range(-1.0..1.0));
-    StateSpace::new(a, b, c, DMatrix::zeros(l, m)).expect("valid model")
-}
-
 /// Per sample through the path the service uses (`SlidingIdentifier`: push, identify —
 /// tracked, with its trust test — and h_1..h_5), noise σ = 0.01, for the sizes of the
 /// NumPy comparison (m, l, n, i, j).
@@ -143,7 +116,7 @@ fn sliding(c: &mut Criterion) {
         } else if (m, l, n) == (2, 2, 4) && i == 4 {
             mimo_model()
         } else {
-            random_model(n, m, l, 11)
+            random_stable_model(n, m, l, 11)
         };
         let mut id = SlidingIdentifier::new(IdentSettings::new(m, l, i, j, Order::Fixed(n)))
             .expect("valid settings");
@@ -329,7 +302,7 @@ fn batch_window(c: &mut Criterion) {
         let model = if (m, l, n) == (1, 1, 2) {
             paper_model()
         } else {
-            random_model(n, m, l, 11)
+            random_stable_model(n, m, l, 11)
         };
         // Tens of milliseconds per window at the plant sizes: fewer samples.
         group.sample_size(if i > 4 { 20 } else { 100 });

@@ -3,7 +3,11 @@
 //!
 //! Scenario: the paper plant with input uniform in [0, 1) and a fault on `a_row1` whose
 //! δ jumps to a new value drawn in the stable interval (−1.25, 0.40) every `hold` samples
-//! (so every window is either one LTI system, or a transient holding two).
+//! (so every window is either one LTI system, or a transient holding two). With `m l n i`
+//! after the first four arguments: a random stable system of that size
+//! (`random_stable_model`, seed 11, the benches' and the NumPy comparison's) with i block
+//! rows and a gain fault on its first input (column 1 of B scaled by 1 + δ, δ in
+//! (−0.5, 0.5)).
 //!
 //! Printed per case: slides, the tracked / batch path counts (and batch reasons), the
 //! largest and median relative difference max_k |ĥ_k(tracked) − ĥ_k(batch)| / max(1,
@@ -11,16 +15,19 @@
 //! windows; under noise also the error against the true h_k of both paths; and the
 //! tracked path's and the batch path's time per slide.
 //!
-//! Run: `cargo run --release --example sliding_equivalence -- [slides] [j] [sigma] [hold]`
-//! (defaults 100000, 16, 0, 200). The README's 10⁶-slide figures:
-//! `cargo run --release --example sliding_equivalence -- 1000000 16 0`, `… 1000000 100 0.01`.
+//! Run: `cargo run --release --example sliding_equivalence -- [slides] [j] [sigma] [hold]
+//! [m l n i]` (defaults 100000, 16, 0, 200, the paper plant's 1 1 2 4). The README's
+//! 10⁶-slide figures: `cargo run --release --example sliding_equivalence -- 1000000 16 0`,
+//! `… 1000000 100 0.01`; at a MIMO size `… 1000000 400 0.01 200 3 3 6 8`. `COMPARE=0`
+//! skips the batch computation, `COMPARE_EVERY=N` compares every N-th slide only (the
+//! batch window costs ~10 tracked slides at plant sizes).
 
 use std::time::Instant;
 
 use markov_fdi::numeric::excitation::Excitation;
-use markov_fdi::numeric::fault::FaultDirection;
+use markov_fdi::numeric::fault::{FaultDirection, FaultTarget};
 use markov_fdi::numeric::model::MarkovScratch;
-use markov_fdi::numeric::sim::{Noise, Plant, paper_model};
+use markov_fdi::numeric::sim::{Noise, Plant, paper_model, random_stable_model};
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, SlidingIdentifier};
 use rand::{Rng, SeedableRng};
 
@@ -32,8 +39,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let j: usize = args.next().map_or(Ok(16), |a| a.parse())?;
     let sigma: f64 = args.next().map_or(Ok(0.0), |a| a.parse())?;
     let hold: usize = args.next().map_or(Ok(200), |a| a.parse())?;
-    let nominal = paper_model();
-    let dir = FaultDirection::a_row1(&nominal)?;
+    let size: Vec<usize> = args.map(|a| a.parse()).collect::<Result<_, _>>()?;
+    let (m, l, n, i, range) = match size[..] {
+        [] => (1, 1, 2, 4, (-1.25, 0.40)),
+        [m, l, n, i] => (m, l, n, i, (-0.5, 0.5)),
+        _ => return Err("give all four of m l n i, or none".into()),
+    };
+    let paper = size.is_empty();
+    let nominal = if paper {
+        paper_model()
+    } else {
+        random_stable_model(n, m, l, 11)
+    };
+    let dir = if paper {
+        FaultDirection::a_row1(&nominal)?
+    } else {
+        let mut e = nalgebra::DMatrix::zeros(n, m);
+        e.set_column(0, &nominal.b().column(0));
+        FaultDirection::new("gain_u1", FaultTarget::B, e, &nominal)?
+    };
     let mut plant = Plant::new(
         nominal.clone(),
         vec![dir.clone()],
@@ -44,15 +68,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Noise::measurement(sigma),
         1,
     )?;
-    let settings = IdentSettings::new(1, 1, 4, j, Order::Fixed(2));
+    let settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
     let big_t = settings.window_len();
     let mut sliding = SlidingIdentifier::new(settings.clone())?;
     let mut batch = Identifier::new(settings)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let (mut mt, mut mb, mut truth) = (
-        Markov::new(1, 1, K),
-        Markov::new(1, 1, K),
-        Markov::new(1, 1, K),
+        Markov::new(l, m, K),
+        Markov::new(l, m, K),
+        Markov::new(l, m, K),
     );
     let mut scratch = MarkovScratch::default();
     let (mut lti, mut transient) = (Vec::new(), Vec::new());
@@ -61,14 +85,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut t_tracked, mut t_batch) = (0.0f64, 0.0f64);
     let mut last_change = 0usize;
     let mut delta = 0.0;
-    let (mut u, mut y) = ([0.0], [0.0]);
+    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     let total = slides + big_t;
     // COMPARE=0 skips the batch computation (to profile the sliding path alone).
     let compare = std::env::var("COMPARE").map_or(true, |v| v != "0");
+    let every: usize = std::env::var("COMPARE_EVERY").map_or(Ok(1), |v| v.parse())?;
+    let mut compared = 0usize;
     for k in 0..total {
         if k > 0 && k % hold == 0 {
-            delta = rng.random_range(-1.25..0.40);
-            plant.set_fault("a_row1", delta)?;
+            delta = rng.random_range(range.0..range.1);
+            plant.set_fault(&dir.name, delta)?;
             last_change = k;
         }
         plant.step(&mut u, &mut y);
@@ -86,9 +112,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             cons_first.push(consistency);
         }
         t_tracked += t0.elapsed().as_secs_f64();
-        if !compare {
+        if !compare || k % every.max(1) != 0 {
             continue;
         }
+        compared += 1;
         let t1 = Instant::now();
         let b = batch.identify(&sliding.window())?;
         b.model.markov_into(&mut mb, &mut scratch);
@@ -121,7 +148,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let st = sliding.stats();
-    println!("case: paper plant, i = 4, j = {j} (T = {big_t}), sigma = {sigma}, hold = {hold}");
+    println!(
+        "case: {} (m, l, n) = ({m}, {l}, {n}), i = {i}, j = {j} (T = {big_t}), sigma = {sigma}, hold = {hold}, compared every {every}",
+        if paper {
+            "paper plant"
+        } else {
+            "random system"
+        }
+    );
     println!(
         "slides: {}  tracked: {}  batch: {} (start {}, not_converged {}, breakdown {}, singular {}, refresh {})",
         st.tracked + st.batch,
@@ -150,9 +184,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let n = (st.tracked + st.batch) as f64;
     println!(
-        "time per slide: sliding (push + identify + Markov) {:.2} us, batch {:.2} us",
+        "time per slide: sliding (push + identify + Markov) {:.2} us, batch {:.2} us (per compared window)",
         1e6 * t_tracked / n,
-        1e6 * t_batch / n
+        1e6 * t_batch / compared.max(1) as f64
     );
     Ok(())
 }

@@ -6,7 +6,7 @@
 //! x(k+1) = A(k) x(k) + B(k) u(k) + w(k), where (A, B, C)(k) include the faults active at
 //! k. An A or B fault starting at k₀ therefore first shows in y(k₀ + 1); a C fault in y(k₀).
 
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -20,6 +20,34 @@ use crate::numeric::model::StateSpace;
 /// The paper's nominal model (eq. 17), owned by [`crate::numeric::model`] so that the tests of the
 /// lower modules need not import `sim`; re-exported here where plants are built.
 pub use crate::numeric::model::paper_model;
+
+/// A random stable system of order n with m inputs and l outputs (seeded): A
+/// block-diagonal of damped rotations and real poles of modulus in [0.3, 0.85), B and C
+/// uniform in [−1, 1), D = 0. The MIMO systems of the benches, the NumPy comparison's
+/// sizes and the equivalence example.
+pub fn random_stable_model(n: usize, m: usize, l: usize, seed: u64) -> StateSpace {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut a = DMatrix::zeros(n, n);
+    let mut k = 0;
+    while k < n {
+        let radius = rng.random_range(0.3..0.85);
+        if k + 1 < n {
+            let angle: f64 = rng.random_range(0.2..2.8);
+            a[(k, k)] = radius * angle.cos();
+            a[(k, k + 1)] = radius * angle.sin();
+            a[(k + 1, k)] = -radius * angle.sin();
+            a[(k + 1, k + 1)] = radius * angle.cos();
+            k += 2;
+        } else {
+            a[(k, k)] = -radius;
+            k += 1;
+        }
+    }
+    let b = DMatrix::from_fn(n, m, |_, _| rng.random_range(-1.0..1.0));
+    let c = DMatrix::from_fn(l, n, |_, _| rng.random_range(-1.0..1.0));
+    // Invariant: the shapes agree and every entry is finite.
+    StateSpace::new(a, b, c, DMatrix::zeros(l, m)).expect("a valid model")
+}
 
 /// Gaussian noise levels (standard deviations); zero means none.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
