@@ -16,7 +16,7 @@ use markov_fdi::offline::commission::{
     CommissionSettings, Commissioning, WindowChoice, commission,
 };
 use markov_fdi::offline::training::calibrate::{
-    RECORD_SPANS, TRACKED_CHECK_WINDOWS, record_calibration_samples,
+    RECORD_SPANS, checked_windows, record_calibration_samples, simulated_samples,
 };
 
 use super::args::{at_least_one, interval, open_fraction, positive_f64};
@@ -254,16 +254,15 @@ fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std:
     let simulated_sequential = c.samples < record_calibration_samples(big_t);
     let (t, d) = (config.training(), config.detection());
     let directions = config.faults().len();
-    // The threshold windows: the first TRACKED_CHECK_WINDOWS followed through the
-    // tracker (T + 1 identifications each), the rest once each on the batch path where
+    // The threshold windows: the checked ones followed through the tracker (T + 1
+    // identifications and a batch one each), the rest once each on the batch path where
     // they agree (the records' case).
-    let checked = TRACKED_CHECK_WINDOWS.min(d.calibration_windows);
+    let checked = checked_windows(config);
     let windows = directions * (t.points + t.heldout_points)
         + (d.calibration_windows - checked)
         + checked * (big_t + 2)
         + if simulated_sequential {
-            // Four streams, each with a burn-in of 2T.
-            d.calibration_samples + 4 * 2 * big_t
+            simulated_samples(config)
         } else {
             c.samples
         }

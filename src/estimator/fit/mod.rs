@@ -479,8 +479,8 @@ impl MarkovFitter {
         let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
         let mut delta = f64::NAN;
         let grid = start.is_none();
-        if self.slope[d].is_some() {
-            return self.fit_affine(d, grid);
+        if let Some(g) = self.slope[d].as_deref() {
+            return self.fit_affine(d, g, grid);
         }
         if let Some(x) = start {
             delta = x.clamp(lo, hi);
@@ -545,11 +545,8 @@ impl MarkovFitter {
     /// interval — what the grid and Levenberg–Marquardt converge to, in one pass over
     /// the N residuals instead of ~50 evaluations of the recursion. A flat direction
     /// (g = 0) stays at lo, as the grid leaves it; non-finite ĥ gives a NaN fit.
-    fn fit_affine(&self, d: usize, grid: bool) -> DirectionFit {
+    fn fit_affine(&self, d: usize, g: &[f64], grid: bool) -> DirectionFit {
         let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
-        let Some(g) = self.slope[d].as_deref() else {
-            unreachable!("fit_affine is called for directions with a slope");
-        };
         let (mut gr, mut gg) = (0.0, 0.0);
         for ((&t, &h0), &gk) in self.target.iter().zip(&self.nominal_h).zip(g) {
             gr += gk * (t - h0);

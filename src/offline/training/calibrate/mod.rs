@@ -23,8 +23,10 @@ pub use isolation::{calibrate_isolation, isolation_trials, margin_level};
 pub use record::{
     RECORD_SPANS, RecordCalibration, calibrate_sequential_on_record, record_calibration_samples,
 };
-pub use sequential::{DIRECTIONAL_FLOOR, calibrate_sequential};
-pub use window::{TRACKED_CHECK_SPREAD, TRACKED_CHECK_WINDOWS, WindowsIdentified, calibrate};
+pub use sequential::{DIRECTIONAL_FLOOR, calibrate_sequential, simulated_samples};
+pub use window::{
+    TRACKED_CHECK_SPREAD, TRACKED_CHECK_WINDOWS, WindowsIdentified, calibrate, checked_windows,
+};
 
 /// Lowest consistency threshold on the batch path: noise-free healthy windows sit near
 /// 1e-16 there.

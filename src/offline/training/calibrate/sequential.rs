@@ -192,6 +192,13 @@ fn directional(residues: &[f64], count: usize, floor: f64, gradients: &[Vec<f64>
     }
 }
 
+/// Samples [`calibrate_sequential`] simulates and identifies: `calibration_samples`
+/// split over its streams, each with its burn-in of 2T.
+pub fn simulated_samples(config: &Config) -> usize {
+    let per_stream = config.detection().calibration_samples.div_ceil(STREAMS);
+    STREAMS * stream_samples(config, per_stream)
+}
+
 /// Calibrate the sequential rule on `config.detection.calibration_samples` samples of
 /// healthy streams of the configured plant (its excitation and noise, no faults),
 /// identified through the [`SlidingIdentifier`] on the configured path like the
@@ -207,10 +214,7 @@ pub fn calibrate_sequential(
 ) -> Result<SequentialCalibration, IdentError> {
     let det = config.detection();
     let per_stream = det.calibration_samples.div_ceil(STREAMS);
-    progress.stage(
-        Stage::Sequential,
-        (STREAMS * stream_samples(config, per_stream)) as u64,
-    );
+    progress.stage(Stage::Sequential, simulated_samples(config) as u64);
     let seeds: Vec<u64> = (0..STREAMS)
         .map(|s| window_seed(det.seed ^ STREAM_SEED_OFFSET, s))
         .collect();

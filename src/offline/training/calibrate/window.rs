@@ -69,20 +69,20 @@ impl<'a> WindowStats<'a> {
         Ok(plant.run(2 * self.config.ident().window_len()))
     }
 
-    fn stats(&mut self, id: &Identification) -> Stats {
-        id.model.markov_into(&mut self.markov, &mut self.scratch);
-        self.residue.compute_into(self.nominal, &self.markov);
-        (id.report.consistency, residue_norm(&self.residue))
-    }
-
     /// The last T samples of `data` identified on the batch path.
     fn batch(&mut self, data: &[f64]) -> Result<Stats, IdentError> {
         let (m, l) = (
             self.config.model().n_inputs(),
             self.config.model().n_outputs(),
         );
-        let id = self.batch.identify(&SampleRows::new(m, l, data))?.clone();
-        Ok(self.stats(&id))
+        let id = self.batch.identify(&SampleRows::new(m, l, data))?;
+        Ok(stats(
+            id,
+            self.nominal,
+            &mut self.markov,
+            &mut self.scratch,
+            &mut self.residue,
+        ))
     }
 
     /// `data` followed by the service's sliding identifier on the tracked path: every
@@ -103,8 +103,37 @@ impl<'a> WindowStats<'a> {
                 sliding.identify()?;
             }
         }
-        let id = sliding.identify()?.clone();
-        Ok(self.stats(&id))
+        let id = sliding.identify()?;
+        Ok(stats(
+            id,
+            self.nominal,
+            &mut self.markov,
+            &mut self.scratch,
+            &mut self.residue,
+        ))
+    }
+}
+
+/// The [`Stats`] of identification `id` against the `nominal` Markov parameters.
+fn stats(
+    id: &Identification,
+    nominal: &Markov,
+    markov: &mut Markov,
+    scratch: &mut MarkovScratch,
+    residue: &mut Residue,
+) -> Stats {
+    id.model.markov_into(markov, scratch);
+    residue.compute_into(nominal, markov);
+    (id.report.consistency, residue_norm(residue))
+}
+
+/// Threshold windows [`calibrate`] identifies both ways before it decides: the first
+/// [`TRACKED_CHECK_WINDOWS`] on the tracked path, none on the batch path.
+pub fn checked_windows(config: &Config) -> usize {
+    if config.ident().path == IdentPath::Tracked {
+        TRACKED_CHECK_WINDOWS.min(config.detection().calibration_windows)
+    } else {
+        0
     }
 }
 
@@ -172,11 +201,7 @@ pub fn calibrate(
     let windows = det.calibration_windows;
     progress.stage(Stage::Thresholds, windows as u64);
     let init = |tracked| move || WindowStats::new(config, nominal, tracked);
-    let checked = if tracked {
-        TRACKED_CHECK_WINDOWS.min(windows)
-    } else {
-        0
-    };
+    let checked = checked_windows(config);
     let pairs = map_indexed(checked, init(true), |ws, w| {
         let data = ws.run(w)?;
         let pair = (ws.tracked(&data)?, ws.batch(&data)?);
