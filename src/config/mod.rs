@@ -163,8 +163,8 @@ impl Config {
     }
 
     /// Noise levels of the simulated plant.
-    pub fn noise(&self) -> Noise {
-        self.noise
+    pub fn noise(&self) -> &Noise {
+        &self.noise
     }
 
     /// Seed of the simulation.
@@ -287,7 +287,7 @@ impl Config {
             self.model.clone(),
             self.faults.iter().map(|f| f.direction.clone()).collect(),
             self.excitation.clone(),
-            self.noise,
+            self.noise.clone(),
             seed,
         )
     }

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::message::DetectionRule;
 use crate::numeric::nn::TrainConfig;
+use crate::numeric::sim::Noise;
 
 /// The `[training]` table: Simulation-Before-Test sweep and network training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -16,8 +17,13 @@ pub struct Training {
     pub margin: f64,
     /// Seed of the sweep's excitation windows (each δ gets its own stream).
     pub seed: u64,
-    /// Measurement noise std in the sweep's windows (0 = noise-free SBT).
+    /// Measurement noise std in the sweep's windows (0 = noise-free SBT), for every
+    /// output without an entry in `output_std`.
     pub measurement_std: f64,
+    /// Measurement noise std per output in the sweep's windows (empty: `measurement_std`
+    /// for all).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub output_std: Vec<f64>,
     /// Held-out δ values drawn for the accuracy figure stored in the model file.
     pub heldout_points: usize,
     /// Network and Levenberg–Marquardt settings.
@@ -31,8 +37,20 @@ impl Default for Training {
             margin: 0.01,
             seed: 1,
             measurement_std: 0.0,
+            output_std: Vec::new(),
             heldout_points: 200,
             network: TrainConfig::default(),
+        }
+    }
+}
+
+impl Training {
+    /// The sweep windows' noise: measurement noise only, per output where given.
+    pub fn noise(&self) -> Noise {
+        Noise {
+            process_std: 0.0,
+            measurement_std: self.measurement_std,
+            output_std: self.output_std.clone(),
         }
     }
 }

@@ -198,6 +198,16 @@ fn validate_training(training: &Training) -> Result<(), ConfigError> {
             format!("{} must be finite and >= 0", training.measurement_std),
         ));
     }
+    if let Some(bad) = training
+        .output_std
+        .iter()
+        .find(|s| !(**s >= 0.0 && s.is_finite()))
+    {
+        return Err(ConfigError::invalid(
+            "training.output_std",
+            format!("{bad} must be finite and >= 0"),
+        ));
+    }
     training
         .network
         .validate()
@@ -293,6 +303,16 @@ impl Config {
         }
         self.ident.validate()?;
         validate_training(&self.training)?;
+        let outputs = self.model.n_outputs();
+        if !self.training.output_std.is_empty() && self.training.output_std.len() != outputs {
+            return Err(ConfigError::invalid(
+                "training.output_std",
+                format!(
+                    "{} entries for {outputs} outputs (give one per output, or none)",
+                    self.training.output_std.len()
+                ),
+            ));
+        }
         validate_detection(&self.detection)?;
         for s in &self.schedule {
             self.check_delta(&s.fault, s.delta)?;

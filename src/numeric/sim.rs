@@ -50,15 +50,19 @@ pub fn random_stable_model(n: usize, m: usize, l: usize, seed: u64) -> StateSpac
 }
 
 /// Gaussian noise levels (standard deviations); zero means none.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Noise {
     /// Std of w(k), added to every state.
     #[serde(default)]
     pub process_std: f64,
-    /// Std of v(k), added to every output.
+    /// Std of v(k), added to every output that has no entry in `output_std`.
     #[serde(default)]
     pub measurement_std: f64,
+    /// Std of v(k) per output (empty: `measurement_std` for all). A plant's outputs are
+    /// in their own units, so one level for all drowns the small-valued ones.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub output_std: Vec<f64>,
 }
 
 impl Noise {
@@ -67,7 +71,33 @@ impl Noise {
         Self {
             process_std: 0.0,
             measurement_std: std,
+            output_std: Vec::new(),
         }
+    }
+
+    /// Measurement noise of std `std[i]` on output i, no process noise.
+    pub fn per_output(std: &[f64]) -> Self {
+        Self {
+            process_std: 0.0,
+            measurement_std: std.iter().copied().fold(0.0, f64::max),
+            output_std: std.to_vec(),
+        }
+    }
+
+    /// The measurement std of output `i`.
+    pub fn output(&self, i: usize) -> f64 {
+        self.output_std
+            .get(i)
+            .copied()
+            .unwrap_or(self.measurement_std)
+    }
+
+    /// The largest measurement std of any output.
+    pub fn largest_output(&self) -> f64 {
+        self.output_std
+            .iter()
+            .copied()
+            .fold(self.measurement_std, f64::max)
     }
 }
 
@@ -111,6 +141,14 @@ pub enum PlantError {
         process: f64,
         /// Measurement std.
         measurement: f64,
+    },
+    /// `output_std` does not give one std per output.
+    #[error("noise.output_std has {got} entries for {want} outputs (give one per output, or none)")]
+    OutputNoise {
+        /// Entries given.
+        got: usize,
+        /// Outputs of the model.
+        want: usize,
     },
     /// A fault direction does not fit the nominal model, or δ along it (with the other
     /// faults in force then) makes a model that is not finite.
@@ -169,6 +207,18 @@ impl Plant {
             return Err(PlantError::Noise {
                 process: noise.process_std,
                 measurement: noise.measurement_std,
+            });
+        }
+        if let Some(&bad) = noise.output_std.iter().find(|&&s| !ok(s)) {
+            return Err(PlantError::Noise {
+                process: noise.process_std,
+                measurement: bad,
+            });
+        }
+        if !noise.output_std.is_empty() && noise.output_std.len() != nominal.n_outputs() {
+            return Err(PlantError::OutputNoise {
+                got: noise.output_std.len(),
+                want: nominal.n_outputs(),
             });
         }
         for dir in &directions {
@@ -353,10 +403,10 @@ impl Plant {
         }
         self.input.next_into(u);
         self.current.step(&mut self.x, u, y, &mut self.scratch);
-        if self.noise.measurement_std > 0.0 {
-            for v in y.iter_mut() {
+        if self.noise.largest_output() > 0.0 {
+            for (i, v) in y.iter_mut().enumerate() {
                 let z: f64 = self.noise_rng.sample(StandardNormal);
-                *v += self.noise.measurement_std * z;
+                *v += self.noise.output(i) * z;
             }
         }
         if self.noise.process_std > 0.0 {
@@ -396,6 +446,7 @@ mod tests {
             Noise {
                 process_std: noise,
                 measurement_std: noise,
+                output_std: Vec::new(),
             },
             seed,
         )
@@ -411,6 +462,41 @@ mod tests {
         for (ra, rb) in a.chunks(2).zip(b.chunks(2)) {
             assert_eq!(ra[0], rb[0]);
         }
+    }
+
+    #[test]
+    fn output_noise_is_per_output_and_checked() {
+        let model = crate::numeric::sim::random_stable_model(3, 1, 2, 5);
+        let run = |noise: Noise| {
+            Plant::new(
+                model.clone(),
+                Vec::new(),
+                Excitation::uniform(0.0, 1.0),
+                noise,
+                7,
+            )
+            .map(|mut p| p.run(4000))
+        };
+        let clean = run(Noise::default()).unwrap();
+        let noisy = run(Noise::per_output(&[0.0, 0.5])).unwrap();
+        // Sum of squared differences per output (columns u, y1, y2).
+        let mut ss = [0.0; 2];
+        for (c, n) in clean.chunks(3).zip(noisy.chunks(3)) {
+            for i in 0..2 {
+                ss[i] += (c[1 + i] - n[1 + i]).powi(2);
+            }
+        }
+        assert_eq!(ss[0], 0.0, "output 1 has no noise");
+        let sd = (ss[1] / 4000.0).sqrt();
+        assert!((sd - 0.5).abs() < 0.03, "output 2 noise sd {sd}");
+        // One std for all outputs draws as before the per-output field existed.
+        let one = run(Noise::measurement(0.5)).unwrap();
+        let both = run(Noise::per_output(&[0.5, 0.5])).unwrap();
+        assert_eq!(one, both);
+        let e = run(Noise::per_output(&[0.1])).unwrap_err().to_string();
+        assert!(e.contains("1 entries for 2 outputs"), "{e}");
+        let e = run(Noise::per_output(&[0.1, f64::NAN])).unwrap_err();
+        assert!(matches!(e, PlantError::Noise { .. }), "{e}");
     }
 
     #[test]

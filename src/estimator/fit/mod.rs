@@ -97,8 +97,10 @@ use crate::numeric::model::{Markov, StateSpace};
 
 mod isolation;
 mod kernel;
+mod weights;
 
 pub use isolation::{Isolation, MARGIN_CAP, isolate, isolate_sums};
+pub use weights::{EIGEN_FLOOR, FitWeights};
 use kernel::{Flat, recurse};
 
 /// Markov parameters in the model-based fit: max(K, 2i). The identified model carries
@@ -171,6 +173,9 @@ pub enum FitError {
     /// No Markov parameter to fit.
     #[error("the fit needs at least one Markov parameter (k_max = 0)")]
     NoMarkovParameters,
+    /// The GLS weights do not fit this fit.
+    #[error("fit weights: {0}")]
+    Weights(String),
     /// E does not have the shape of its target matrix in the nominal model.
     #[error(
         "direction '{direction}': E is {got_rows}x{got_cols}, its target needs \
@@ -220,10 +225,39 @@ pub struct MarkovFitter {
     /// δ g), None for A (h is a polynomial in δ).
     nominal_h: Vec<f64>,
     slope: Vec<Option<Vec<f64>>>,
+    /// The GLS weights and their buffers (None: the plain fit).
+    weighted: Option<Weighted>,
     /// ν, the residual degrees of freedom.
     dof: usize,
     /// t_(ν, 0.975) / z_0.975.
     t_factor: f64,
+}
+
+/// The generalised least-squares fit's state ([`MarkovFitter::with_weights`]).
+#[derive(Debug, Clone)]
+struct Weighted {
+    /// r, the whitened residuals.
+    rank: usize,
+    /// W, r × N row-major.
+    w: Vec<f64>,
+    /// μ, the healthy mean of ĥ (N).
+    reference: Vec<f64>,
+    /// W g per direction where h is affine in δ.
+    slope: Vec<Option<Vec<f64>>>,
+    /// W(ĥ − μ) of the current fit (r).
+    target: Vec<f64>,
+    /// h(δ) − h(0) and dh/dδ at one δ (N each), and W times each (r each).
+    step: Vec<f64>,
+    grad: Vec<f64>,
+    w_step: Vec<f64>,
+    w_grad: Vec<f64>,
+}
+
+/// y = W x for W r × N row-major.
+fn apply_rows(w: &[f64], x: &[f64], y: &mut [f64]) {
+    for (yi, row) in y.iter_mut().zip(w.chunks_exact(x.len())) {
+        *yi = row.iter().zip(x).map(|(a, b)| a * b).sum();
+    }
 }
 
 /// S, Σ g·r and Σ g² at one δ (r = ĥ − h(δ)).
@@ -319,15 +353,12 @@ impl MarkovFitter {
             .iter()
             .enumerate()
             .map(|(d, dir)| {
-                if dir.target == FaultTarget::A {
-                    return None;
-                }
                 let mut g = vec![0.0; k_max * lm];
                 recurse(&mut flat, dir.target, d, 0.0, k_max, |k, h, dh| {
                     nominal_h[k * lm..(k + 1) * lm].copy_from_slice(h);
                     g[k * lm..(k + 1) * lm].copy_from_slice(dh);
                 });
-                Some(g)
+                (dir.target != FaultTarget::A).then_some(g)
             })
             .collect();
         let dof = (k_max * l * m).min(n * (m + l)) - 1;
@@ -348,9 +379,65 @@ impl MarkovFitter {
             directions: dirs,
             nominal_h,
             slope,
+            weighted: None,
             h: vec![DMatrix::zeros(l, m); k_max],
             dh: vec![DMatrix::zeros(l, m); k_max],
         })
+    }
+
+    /// This fitter as a generalised least-squares fit with `weights`: every direction
+    /// fits ĥ − μ against h(δ) − h(0) in the whitened coordinates W, the standard error
+    /// and the isolation residuals are whitened too, and ν = r − 1 ([`FitWeights`] has
+    /// the reasons).
+    ///
+    /// # Errors
+    /// [`FitError::Weights`] when the weights are for other sizes or not finite.
+    pub fn with_weights(mut self, weights: &FitWeights) -> Result<Self, FitError> {
+        let (k_max, l, m) = (self.h.len(), self.flat.l, self.flat.m);
+        weights.check(k_max, l, m).map_err(FitError::Weights)?;
+        let count = k_max * l * m;
+        let rank = weights.rank();
+        let w: Vec<f64> = weights.whitening.iter().flatten().copied().collect();
+        let slope = self
+            .slope
+            .iter()
+            .map(|g| {
+                g.as_ref().map(|g| {
+                    let mut wg = vec![0.0; rank];
+                    apply_rows(&w, g, &mut wg);
+                    wg
+                })
+            })
+            .collect();
+        self.weighted = Some(Weighted {
+            rank,
+            w,
+            reference: weights.reference.clone(),
+            slope,
+            target: vec![0.0; rank],
+            step: vec![0.0; count],
+            grad: vec![0.0; count],
+            w_step: vec![0.0; rank],
+            w_grad: vec![0.0; rank],
+        });
+        self.dof = rank - 1;
+        self.t_factor = if self.dof == 0 {
+            f64::INFINITY
+        } else {
+            t_quantile_975(self.dof) / Z_975
+        };
+        self.warm = false;
+        Ok(self)
+    }
+
+    /// Whether the fit is weighted ([`MarkovFitter::with_weights`]).
+    pub fn is_weighted(&self) -> bool {
+        self.weighted.is_some()
+    }
+
+    /// ν, the residual degrees of freedom of one fit.
+    pub fn dof(&self) -> usize {
+        self.dof
     }
 
     /// K, the number of Markov parameters fitted.
@@ -404,6 +491,33 @@ impl MarkovFitter {
             jtj: 0.0,
         };
         let lm = self.flat.l * self.flat.m;
+        if let Some(wt) = self.weighted.as_mut() {
+            let (step, grad, h0) = (&mut wt.step, &mut wt.grad, &self.nominal_h);
+            recurse(
+                &mut self.flat,
+                self.directions[d].target,
+                d,
+                delta,
+                self.h.len(),
+                |k, h, dh| {
+                    let at = k * lm..(k + 1) * lm;
+                    for ((s, &hk), &h0k) in step[at.clone()].iter_mut().zip(h).zip(&h0[at.clone()])
+                    {
+                        *s = hk - h0k;
+                    }
+                    grad[at].copy_from_slice(dh);
+                },
+            );
+            apply_rows(&wt.w, &wt.step, &mut wt.w_step);
+            apply_rows(&wt.w, &wt.grad, &mut wt.w_grad);
+            for ((&t, &hs), &g) in wt.target.iter().zip(&wt.w_step).zip(&wt.w_grad) {
+                let r = t - hs;
+                out.s += r * r;
+                out.jtr += g * r;
+                out.jtj += g * g;
+            }
+            return out;
+        }
         let target = &self.target;
         recurse(
             &mut self.flat,
@@ -459,6 +573,12 @@ impl MarkovFitter {
             change2 += (x - y) * (x - y);
             norm2 += x * x;
         }
+        if let Some(wt) = self.weighted.as_mut() {
+            for ((s, &t), &mu) in wt.step.iter_mut().zip(&self.target).zip(&wt.reference) {
+                *s = t - mu;
+            }
+            apply_rows(&wt.w, &wt.step, &mut wt.target);
+        }
         let warm = self.warm
             && self.since_grid + 1 < GRID_EVERY
             && change2 <= WARM_CHANGE * WARM_CHANGE * norm2;
@@ -479,7 +599,11 @@ impl MarkovFitter {
         let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
         let mut delta = f64::NAN;
         let grid = start.is_none();
-        if let Some(g) = self.slope[d].as_deref() {
+        if let Some(wt) = &self.weighted {
+            if let Some(wg) = wt.slope[d].as_deref() {
+                return self.fit_affine_weighted(d, wt, wg, grid);
+            }
+        } else if let Some(g) = self.slope[d].as_deref() {
             return self.fit_affine(d, g, grid);
         }
         if let Some(x) = start {
@@ -586,6 +710,52 @@ impl MarkovFitter {
         }
     }
 
+    /// [`MarkovFitter::fit_affine`] in the whitened coordinates: W(h(δ) − h(0)) = δ Wg,
+    /// so δ̂ = ⟨W(ĥ − μ), Wg⟩ / ‖Wg‖² clamped to [lo, hi], in r numbers per direction
+    /// (W(ĥ − μ) is computed once per fit for all directions).
+    fn fit_affine_weighted(&self, d: usize, wt: &Weighted, wg: &[f64], grid: bool) -> DirectionFit {
+        let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
+        let (mut gr, mut gg) = (0.0, 0.0);
+        for (&t, &g) in wt.target.iter().zip(wg) {
+            gr += g * t;
+            gg += g * g;
+        }
+        let delta = if gg > 0.0 {
+            (gr / gg).clamp(lo, hi)
+        } else {
+            lo
+        };
+        let s: f64 = wt
+            .target
+            .iter()
+            .zip(wg)
+            .map(|(&t, &g)| (t - delta * g).powi(2))
+            .sum();
+        if !(s.is_finite() && delta.is_finite()) {
+            return DirectionFit {
+                delta: f64::NAN,
+                stderr: f64::NAN,
+                ssr: f64::NAN,
+                iterations: 0,
+                converged: false,
+                grid,
+            };
+        }
+        debug_assert_eq!(wt.target.len(), wt.rank);
+        DirectionFit {
+            delta,
+            stderr: self.stderr(Eval {
+                s,
+                jtr: 0.0,
+                jtj: gg,
+            }),
+            ssr: s,
+            iterations: 0,
+            converged: true,
+            grid,
+        }
+    }
+
     /// Standard error of δ̂ from S(δ̂) and Σ‖g_k‖² (see the module doc): ∞ when S does
     /// not depend on δ or there is no residual degree of freedom.
     fn stderr(&self, at: Eval) -> f64 {
@@ -611,3 +781,6 @@ fn t_quantile_975(nu: usize) -> f64 {
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod weighted_tests;

@@ -151,17 +151,22 @@ impl Commissioning {
     /// `[excitation]`, `[noise]` and `[training]`: the simulated plant from the record.
     fn simulation_tables(&self) -> String {
         let noise = self.noise_std.iter().copied().fold(0.0, f64::max);
+        let per_output = format!("{:?}", self.noise_std);
         let ustd = self.input_std.iter().copied().fold(0.0, f64::max);
         let mut o = String::new();
         o += "# Simulated plant for `train` (calibration) and `simulate`: Gaussian inputs of the\n";
-        o += "# record's input std (a single std: the largest over inputs), output noise of the\n";
-        o += "# largest held-out residual std. `train --calibration-data` calibrates the sequential\n";
-        o += "# rule on the record's own windows instead where the record is long enough.\n";
+        o += "# record's input std (a single std: the largest over inputs), output noise of each\n";
+        o += "# output's held-out residual std (output_std; measurement_std is the largest).\n";
+        o += "# `train --calibration-data` calibrates the sequential rule on the record's own\n";
+        o += "# windows instead where the record is long enough.\n";
         o += &format!("[excitation]\nkind = \"gaussian\"\nmean = 0.0\nstd = {ustd:?}\n\n");
-        o += &format!("[noise]\nprocess_std = 0.0\nmeasurement_std = {noise:?}\n\n");
+        o += &format!(
+            "[noise]\nprocess_std = 0.0\nmeasurement_std = {noise:?}\noutput_std = {per_output}\n\n"
+        );
         o += "[training]\npoints = 100\nheldout_points = 50\n";
         o += &format!(
-            "measurement_std = {noise:?}       # SBT windows carry the measured noise\n\n"
+            "measurement_std = {noise:?}       # SBT windows carry the measured noise\n\
+             output_std = {per_output}\n\n"
         );
         o
     }

@@ -17,7 +17,7 @@ use crate::numeric::window::SampleRows;
 pub struct Simulator {
     nominal: StateSpace,
     excitation: Excitation,
-    measurement_std: f64,
+    noise: Noise,
     identifier: Identifier,
     markov: Markov,
     scratch: MarkovScratch,
@@ -67,7 +67,8 @@ pub fn window_seed(seed: u64, index: usize) -> u64 {
 
 impl Simulator {
     /// A simulator for the configuration's plant, excitation and identification
-    /// settings, with the sweep's measurement noise.
+    /// settings, with the sweep's measurement noise (`[training] measurement_std`, or
+    /// `output_std` per output).
     ///
     /// # Errors
     /// [`IdentError::Settings`] if the identification settings are unusable.
@@ -75,7 +76,7 @@ impl Simulator {
         Self::new(
             config.model().clone(),
             config.excitation().clone(),
-            config.training().measurement_std,
+            config.training().noise(),
             Identifier::new(config.ident().clone())?,
             config.markov(),
         )
@@ -88,7 +89,7 @@ impl Simulator {
     pub fn new(
         nominal: StateSpace,
         excitation: Excitation,
-        measurement_std: f64,
+        noise: Noise,
         identifier: Identifier,
         k_max: usize,
     ) -> Result<Self, IdentError> {
@@ -106,7 +107,7 @@ impl Simulator {
             markov: Markov::new(nominal.n_outputs(), nominal.n_inputs(), k_max),
             nominal,
             excitation,
-            measurement_std,
+            noise,
             identifier,
             scratch: MarkovScratch::default(),
         })
@@ -136,7 +137,7 @@ impl Simulator {
             model,
             Vec::new(),
             self.excitation.clone(),
-            Noise::measurement(self.measurement_std),
+            self.noise.clone(),
             seed,
         )
         .map_err(|e| IdentError::Settings(e.to_string()))?;
