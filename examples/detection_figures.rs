@@ -307,7 +307,7 @@ fn isolation(trials: usize, windows: usize) {
         let sizes = [0.02, 0.05, 0.1];
         let error = config.detection().isolation_error;
         let level = if windows == 1 {
-            calibrate_isolation(&config, &Silent)
+            calibrate_isolation(&config, None, &Silent)
                 .expect("calibrates")
                 .expect("four directions")
                 .level

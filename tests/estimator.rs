@@ -616,14 +616,14 @@ fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
     assert_eq!(margin_level(&trials[..2], 0.01), (1.0, 2, 0));
     // Calibrated on the four directions under noise, it holds on fresh windows.
     let config = four_direction_config(0.01, 16);
-    let cal = calibrate_isolation(&config, &Silent)
+    let cal = calibrate_isolation(&config, None, &Silent)
         .unwrap()
         .expect("four directions");
     assert!(
         cal.level >= 1.0 && cal.wrong as f64 <= cal.error * cal.decided as f64,
         "{cal:?}"
     );
-    let fresh = isolation_trials(&config, 0.1, 100, 4242, &Silent).unwrap();
+    let fresh = isolation_trials(&config, 0.1, 100, 4242, None, &Silent).unwrap();
     let decided: Vec<_> = fresh.iter().filter(|t| t.2 >= cal.level).collect();
     let wrong = decided.iter().filter(|t| t.0 != t.1).count();
     assert!(!decided.is_empty(), "{cal:?}");
@@ -634,7 +634,7 @@ fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
     );
     // One direction: nothing to calibrate.
     assert!(
-        calibrate_isolation(&Config::paper(), &Silent)
+        calibrate_isolation(&Config::paper(), None, &Silent)
             .unwrap()
             .is_none()
     );

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::Config;
 use crate::config::DetectionRule;
 use crate::estimator::detect::Thresholds;
+use crate::estimator::fit::{FitWeights, fit_markov_count};
 use crate::estimator::sequential::SequentialCalibration;
 use crate::numeric::fault::FaultTarget;
 use crate::numeric::ident::Scaling;
@@ -118,6 +119,11 @@ pub struct FaultModel {
     /// existed and with one direction: the Estimate's `isolated` is then null).
     #[serde(default)]
     pub isolation: Option<IsolationCalibration>,
+    /// The weights of the generalised least-squares fault estimate: the healthy mean of
+    /// ĥ and the whitening by its healthy covariance (absent in files written before it
+    /// existed and for noise-free plants: the fit is then the plain least squares).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit_weights: Option<FitWeights>,
 }
 
 /// The abstaining isolation rule, calibrated by `train` on simulated faulty windows: a
@@ -275,6 +281,10 @@ impl FaultModel {
             iso.check()
                 .map_err(|e| ModelFileError::Malformed(format!("isolation: {e}")))?;
         }
+        if let Some(w) = &self.fit_weights {
+            w.check(w.k_max, f.n_outputs, f.n_inputs)
+                .map_err(|e| ModelFileError::Malformed(format!("fit weights: {e}")))?;
+        }
         Ok(())
     }
 
@@ -288,7 +298,17 @@ impl FaultModel {
         self.check_features(config)?;
         self.check_directions(config)?;
         self.check_detection(config)?;
-        self.check_identification(config)
+        self.check_identification(config)?;
+        if let Some(w) = &self.fit_weights {
+            let k = fit_markov_count(config);
+            if w.k_max != k {
+                return Err(ModelFileError::Malformed(format!(
+                    "fit weights for K = {}, the config's fit uses K = {k}",
+                    w.k_max
+                )));
+            }
+        }
+        Ok(())
     }
 
     /// The nominal (A, B, C, D) is the config's.

@@ -93,7 +93,7 @@ impl Estimator {
             config.markov(),
         );
         let k_fit = fit_markov_count(config);
-        let fitter = MarkovFitter::for_config(config)?;
+        let fitter = MarkovFitter::for_model(config, model)?;
         let rule = config.detection().rule;
         // check_against refused a sequential rule without its calibration.
         let sequential = match rule {

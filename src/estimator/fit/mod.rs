@@ -92,6 +92,7 @@ use serde::Serialize;
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
 use crate::config::Config;
+use crate::estimator::model_file::FaultModel;
 use crate::numeric::fault::{FaultDirection, FaultTarget};
 use crate::numeric::model::{Markov, StateSpace};
 
@@ -100,8 +101,8 @@ mod kernel;
 mod weights;
 
 pub use isolation::{Isolation, MARGIN_CAP, isolate, isolate_sums};
-pub use weights::{EIGEN_FLOOR, FitWeights};
 use kernel::{Flat, recurse};
+pub use weights::{EIGEN_FLOOR, FitWeights};
 
 /// Markov parameters in the model-based fit: max(K, 2i). The identified model carries
 /// only n(m+l) numbers, but more terms weigh the slowly decaying modes; the fit's
@@ -284,6 +285,19 @@ impl MarkovFitter {
         let ranges: Vec<(f64, f64)> = config.faults().iter().map(|f| f.range).collect();
         let k_fit = fit_markov_count(config);
         Self::new(config.model(), &directions, &ranges, k_fit)
+    }
+
+    /// [`MarkovFitter::for_config`], weighted by `model`'s [`FitWeights`] where it has
+    /// them (the plain fit otherwise): the fitter of the Estimator.
+    ///
+    /// # Errors
+    /// As [`MarkovFitter::new`] and [`MarkovFitter::with_weights`].
+    pub fn for_model(config: &Config, model: &FaultModel) -> Result<Self, FitError> {
+        let fitter = Self::for_config(config)?;
+        match &model.fit_weights {
+            Some(w) => fitter.with_weights(w),
+            None => Ok(fitter),
+        }
     }
 
     /// A fitter for `directions` of `nominal`, fitting h_1..h_K with K = `k_max`.

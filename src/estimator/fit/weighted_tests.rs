@@ -77,17 +77,26 @@ fn the_reference_takes_a_healthy_offset_out() {
     let e = DMatrix::from_row_slice(2, 3, &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
     let dir = FaultDirection::new("c2", FaultTarget::C, e, &model).unwrap();
     let k = 6;
-    let mut plain = MarkovFitter::new(&model, std::slice::from_ref(&dir), &[(-1.0, 1.0)], k)
-        .unwrap();
+    let mut plain =
+        MarkovFitter::new(&model, std::slice::from_ref(&dir), &[(-1.0, 1.0)], k).unwrap();
     let count = k * 4;
     let offset: Vec<f64> = (0..count).map(|i| 1e-3 * ((i * 7) % 5) as f64).collect();
-    let reference: Vec<f64> = plain.nominal_h.iter().zip(&offset).map(|(h, b)| h + b).collect();
+    let reference: Vec<f64> = plain
+        .nominal_h
+        .iter()
+        .zip(&offset)
+        .map(|(h, b)| h + b)
+        .collect();
     let g = plain.slope[0].clone().unwrap();
     let weights = FitWeights {
         k_max: k,
         reference: reference.clone(),
         whitening: (0..count)
-            .map(|i| (0..count).map(|j| if i == j { 100.0 } else { 0.0 }).collect())
+            .map(|i| {
+                (0..count)
+                    .map(|j| if i == j { 100.0 } else { 0.0 })
+                    .collect()
+            })
             .collect(),
         windows: 0,
         source: "test".into(),
@@ -121,11 +130,41 @@ fn weights_that_do_not_fit_are_refused() {
     };
     assert!(plain.clone().with_weights(&good).is_ok());
     let cases = [
-        (FitWeights { k_max: 4, ..good.clone() }, "K = 4"),
-        (FitWeights { reference: vec![0.0; 7], ..good.clone() }, "7 numbers"),
-        (FitWeights { whitening: vec![], ..good.clone() }, "at least one row"),
-        (FitWeights { whitening: vec![vec![1.0; 3]], ..good.clone() }, "at least one row"),
-        (FitWeights { reference: vec![f64::NAN; 8], ..good.clone() }, "not finite"),
+        (
+            FitWeights {
+                k_max: 4,
+                ..good.clone()
+            },
+            "K = 4",
+        ),
+        (
+            FitWeights {
+                reference: vec![0.0; 7],
+                ..good.clone()
+            },
+            "7 numbers",
+        ),
+        (
+            FitWeights {
+                whitening: vec![],
+                ..good.clone()
+            },
+            "at least one row",
+        ),
+        (
+            FitWeights {
+                whitening: vec![vec![1.0; 3]],
+                ..good.clone()
+            },
+            "at least one row",
+        ),
+        (
+            FitWeights {
+                reference: vec![f64::NAN; 8],
+                ..good.clone()
+            },
+            "not finite",
+        ),
     ];
     for (w, want) in cases {
         let e = plain.clone().with_weights(&w).unwrap_err().to_string();
@@ -158,8 +197,7 @@ impl Units {
         let dirs = vec![
             FaultDirection::new("sensor_y1", FaultTarget::C, row(0), &model).unwrap(),
             FaultDirection::new("sensor_y2", FaultTarget::C, row(1), &model).unwrap(),
-            FaultDirection::new("actuator_u1", FaultTarget::B, model.b().clone(), &model)
-                .unwrap(),
+            FaultDirection::new("actuator_u1", FaultTarget::B, model.b().clone(), &model).unwrap(),
         ];
         Self {
             model,
@@ -266,7 +304,9 @@ fn weighted_stderr_covers_and_healthy_windows_are_unbiased() {
     for (d, z) in z.iter_mut().enumerate() {
         z.sort_by(f64::total_cmp);
         let median = z[z.len() / 2];
-        assert!(median.abs() <= 0.5, "direction {d}: median δ̂/stderr {median}");
+        assert!(
+            median.abs() <= 0.5,
+            "direction {d}: median δ̂/stderr {median}"
+        );
     }
 }
-

@@ -99,7 +99,10 @@ impl FitWeights {
             return None;
         }
         let tiny = top_sd * EIGEN_FLOOR;
-        let scale: Vec<f64> = sd.iter().map(|&s| if s > tiny { 1.0 / s } else { 0.0 }).collect();
+        let scale: Vec<f64> = sd
+            .iter()
+            .map(|&s| if s > tiny { 1.0 / s } else { 0.0 })
+            .collect();
         for c in 0..count {
             for r in 0..count {
                 cov[(r, c)] *= scale[r] * scale[c];
@@ -143,14 +146,17 @@ impl FitWeights {
     /// # Errors
     /// What does not fit, in words.
     pub fn check(&self, k_max: usize, l: usize, m: usize) -> Result<(), String> {
-        let count = k_max * l * m;
-        if self.k_max != k_max || self.reference.len() != count {
+        // Checked: the sizes may be a file's, and hostile ones overflow.
+        let count = k_max.checked_mul(l).and_then(|x| x.checked_mul(m));
+        let Some(count) = count.filter(|&c| self.k_max == k_max && self.reference.len() == c)
+        else {
             return Err(format!(
-                "weights for K = {} and {} numbers; the fit has K = {k_max} and {count}",
+                "weights for K = {} and {} numbers; the fit has K = {k_max} and {} numbers",
                 self.k_max,
-                self.reference.len()
+                self.reference.len(),
+                count.map_or_else(|| "too many".to_string(), |c| c.to_string())
             ));
-        }
+        };
         if self.whitening.is_empty() || self.whitening.iter().any(|w| w.len() != count) {
             return Err(format!(
                 "the whitening needs at least one row of {count} numbers"

@@ -14,7 +14,7 @@ use crate::offline::data::IoData;
 use crate::offline::parallel::map_indexed;
 use crate::offline::training::calibrate::{
     RecordCalibration, calibrate, calibrate_isolation, calibrate_sequential,
-    calibrate_sequential_on_record,
+    calibrate_sequential_on_record, fit_weights,
 };
 use crate::offline::training::progress::{Epochs, Progress, Stage};
 use crate::offline::training::sbt::{Simulator, Sweep, grid, midpoints, window_seed};
@@ -279,15 +279,21 @@ pub fn train_model_with_record(
             training: trained.report,
         });
     }
-    let (thresholds, _) = calibrate(config, progress)?;
+    let windows = calibrate(config, progress)?;
     let from_record = record
         .map(|data| calibrate_sequential_on_record(config, data, progress))
         .transpose()?;
+    let fit_weights = fit_weights(
+        config,
+        &windows,
+        from_record.as_ref().and_then(|r| r.reference.as_deref()),
+    );
+    let thresholds = windows.thresholds;
     let sequential = match from_record.as_ref().and_then(|r| r.calibration.clone()) {
         Some(cal) => Some(cal),
         None => Some(calibrate_sequential(config, progress)?),
     };
-    let isolation = calibrate_isolation(config, progress)?;
+    let isolation = calibrate_isolation(config, fit_weights.as_ref(), progress)?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let model = FaultModel {
         format: MODEL_FORMAT.to_string(),
@@ -311,6 +317,7 @@ pub fn train_model_with_record(
         thresholds,
         sequential,
         isolation,
+        fit_weights,
     };
     Ok((model, from_record))
 }

@@ -2,7 +2,7 @@
 //! of every direction.
 
 use crate::config::Config;
-use crate::estimator::fit::MARGIN_CAP;
+use crate::estimator::fit::{FitWeights, MARGIN_CAP};
 use crate::estimator::model_file::IsolationCalibration;
 use crate::numeric::error::IdentError;
 use crate::offline::parallel::map_indexed;
@@ -15,7 +15,8 @@ const ISOLATION_SEED_OFFSET: u64 = 0x150_1a7e;
 /// (true direction, isolated direction, margin) of `trials` fresh faulty windows per
 /// direction of `config` with δ = ±`size` (alternating signs; sizes outside a
 /// direction's range are clipped to it), each identified on the batch path after T
-/// samples of warm-up, on the worker threads. Windows that do not identify are left out.
+/// samples of warm-up and fitted with `weights` where given (as the Estimator of a model
+/// file with them), on the worker threads. Windows that do not identify are left out.
 ///
 /// # Errors
 /// A fault that cannot be applied or simulated.
@@ -24,6 +25,7 @@ pub fn isolation_trials(
     size: f64,
     trials: usize,
     seed: u64,
+    weights: Option<&FitWeights>,
     progress: &dyn Progress,
 ) -> Result<Vec<(usize, usize, f64)>, IdentError> {
     use crate::Identifier;
@@ -38,10 +40,12 @@ pub fn isolation_trials(
     let out = map_indexed(
         trials * dirs.len(),
         || {
-            Ok::<_, IdentError>((
-                MarkovFitter::for_config(config).map_err(|e| settings(&e))?,
-                Identifier::new(config.ident().clone())?,
-            ))
+            let fitter = MarkovFitter::for_config(config).map_err(|e| settings(&e))?;
+            let fitter = match weights {
+                Some(w) => fitter.with_weights(w).map_err(|e| settings(&e))?,
+                None => fitter,
+            };
+            Ok::<_, IdentError>((fitter, Identifier::new(config.ident().clone())?))
         },
         |(fitter, id), t| {
             let d = t % dirs.len();
@@ -94,13 +98,14 @@ pub fn margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f64, usize, 
 
 /// Calibrate the abstaining isolation level on `[detection] isolation_trials` faulty
 /// windows per direction and size in `isolation_deltas`, with the configured excitation
-/// and noise; the level holds the wrong decisions to `isolation_error` of the decided
+/// and noise, fitted with `weights` where given; the level holds the wrong decisions to `isolation_error` of the decided
 /// windows, pooled over the sizes. None with fewer than two directions (no margin).
 ///
 /// # Errors
 /// A fault that cannot be simulated.
 pub fn calibrate_isolation(
     config: &Config,
+    weights: Option<&FitWeights>,
     progress: &dyn Progress,
 ) -> Result<Option<IsolationCalibration>, IdentError> {
     let det = config.detection();
@@ -118,6 +123,7 @@ pub fn calibrate_isolation(
             size,
             det.isolation_trials,
             window_seed(det.seed ^ ISOLATION_SEED_OFFSET, i),
+            weights,
             progress,
         )?);
     }

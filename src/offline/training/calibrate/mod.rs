@@ -17,6 +17,7 @@
 mod isolation;
 mod record;
 mod sequential;
+mod weights;
 mod window;
 
 pub use isolation::{calibrate_isolation, isolation_trials, margin_level};
@@ -24,8 +25,10 @@ pub use record::{
     RECORD_SPANS, RecordCalibration, calibrate_sequential_on_record, record_calibration_samples,
 };
 pub use sequential::{DIRECTIONAL_FLOOR, calibrate_sequential, simulated_samples};
+pub use weights::fit_weights;
 pub use window::{
-    TRACKED_CHECK_SPREAD, TRACKED_CHECK_WINDOWS, WindowsIdentified, calibrate, checked_windows,
+    TRACKED_CHECK_SPREAD, TRACKED_CHECK_WINDOWS, WindowCalibration, WindowsIdentified, calibrate,
+    checked_windows,
 };
 
 /// Lowest consistency threshold on the batch path: noise-free healthy windows sit near
@@ -88,7 +91,7 @@ mod tests {
             ..config.ident().clone()
         };
         let config = config.with_ident(ident).unwrap();
-        let t = calibrate(&config, &Silent).unwrap().0;
+        let t = calibrate(&config, &Silent).unwrap().thresholds;
         assert_eq!(t.consistency, CONSISTENCY_FLOOR);
         assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
         assert_eq!(t.path, IdentPath::Batch);
@@ -99,7 +102,7 @@ mod tests {
         // The tracked path reads s_(r+1)/s₁ from H Hᵀ: rounding keeps it far below the
         // floor, which in turn is far below any real change.
         let config = quick(Config::paper());
-        let t = calibrate(&config, &Silent).unwrap().0;
+        let t = calibrate(&config, &Silent).unwrap().thresholds;
         assert_eq!(t.path, IdentPath::Tracked);
         assert_eq!(t.consistency, TRACKED_CONSISTENCY_FLOOR);
         assert_eq!(t.residue, RESIDUE_FLOOR * 1.2);
@@ -123,7 +126,9 @@ mod tests {
     fn paper_size_thresholds_stay_on_tracked_windows() {
         let config = quick(noisy_paper());
         assert_eq!(config.ident().path, IdentPath::Tracked);
-        let (t, how) = calibrate(&config, &Silent).unwrap();
+        let WindowCalibration {
+            thresholds: t, how, ..
+        } = calibrate(&config, &Silent).unwrap();
         assert_eq!(how, WindowsIdentified::Tracked);
         assert!(t.consistency > TRACKED_CONSISTENCY_FLOOR, "{t:?}");
     }

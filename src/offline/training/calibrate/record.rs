@@ -31,6 +31,10 @@ pub struct RecordCalibration {
     pub reason: String,
     /// Healthy windows scored (both halves).
     pub windows: usize,
+    /// The mean ĥ_1..ĥ_K of the fit over those windows (K = `fit_markov_count`, flat as
+    /// [`crate::estimator::fit::FitWeights::reference`]): where the real plant's healthy
+    /// windows land. `None` when the record is too short.
+    pub reference: Option<Vec<f64>>,
 }
 
 /// The statistics of every window of `data`'s rows `rows` (the operating point taken
@@ -102,6 +106,7 @@ pub fn calibrate_sequential_on_record(
                 record_calibration_samples(big_t)
             ),
             windows: 0,
+            reference: None,
         });
     }
     progress.stage(Stage::Sequential, data.len() as u64);
@@ -116,6 +121,12 @@ pub fn calibrate_sequential_on_record(
     });
     let (fit, test) = (fit?, test?);
     let windows = fit.consistency.len() + test.consistency.len();
+    let reference = fit
+        .markov_sum
+        .iter()
+        .zip(&test.markov_sum)
+        .map(|(a, b)| (a + b) / windows.max(1) as f64)
+        .collect();
     let cal = from_streams(config, &[fit], &[test], "record windows: ");
     Ok(RecordCalibration {
         reason: format!(
@@ -125,5 +136,6 @@ pub fn calibrate_sequential_on_record(
         ),
         calibration: Some(cal),
         windows,
+        reference: Some(reference),
     })
 }

@@ -7,6 +7,7 @@ use nalgebra::{DMatrix, DVector};
 use super::{CONSISTENCY_FLOOR, RESIDUE_FLOOR, TRACKED_CONSISTENCY_FLOOR};
 use crate::config::Config;
 use crate::estimator::features::features_into;
+use crate::estimator::fit::fit_markov_count;
 use crate::estimator::sequential::{
     BASE_QUANTILE, Directional, LOWER_BASE_QUANTILES, MIN_EPISODES, SequentialCalibration, TailMap,
     episode_maxima, extrapolate_threshold,
@@ -35,6 +36,9 @@ const STREAMS: usize = 4;
 pub(super) struct StreamStats {
     pub(super) consistency: Vec<f64>,
     pub(super) residue: Vec<f64>,
+    /// Σ over the kept windows of ĥ_1..ĥ_K of the fit (K = [`fit_markov_count`], flat
+    /// as [`crate::estimator::fit::FitWeights::reference`]).
+    pub(super) markov_sum: Vec<f64>,
 }
 
 /// The statistics of every window of a stream identified by the service's sliding
@@ -53,7 +57,8 @@ pub(super) fn stream_stats(
         config.markov(),
     );
     let nominal = config.model().markov(k);
-    let mut markov = Markov::new(l, m, k);
+    let k_fit = fit_markov_count(config);
+    let mut markov = Markov::new(l, m, k_fit);
     let mut scratch = MarkovScratch::default();
     let mut residue = Residue::new(l, m, k);
     let burn_in = 2 * identifier.window_len();
@@ -62,6 +67,7 @@ pub(super) fn stream_stats(
     let mut out = StreamStats {
         consistency: Vec::with_capacity(kept),
         residue: Vec::with_capacity(kept * k * l * m),
+        markov_sum: vec![0.0; k_fit * l * m],
     };
     let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     let mut flat = Vec::with_capacity(k * l * m);
@@ -83,6 +89,10 @@ pub(super) fn stream_stats(
         residue.compute_into(&nominal, &markov);
         residue.flatten_into(&mut flat);
         out.residue.extend_from_slice(&flat);
+        let hs = markov.h[1..].iter().flat_map(|h| h.as_slice().iter());
+        for (s, &h) in out.markov_sum.iter_mut().zip(hs) {
+            *s += h;
+        }
     }
     progress.advance((total % PROGRESS_EVERY) as u64);
     Ok(out)

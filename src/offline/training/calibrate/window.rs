@@ -5,6 +5,7 @@
 use super::{CONSISTENCY_FLOOR, RESIDUE_FLOOR, TRACKED_CONSISTENCY_FLOOR, upper_quantile};
 use crate::config::Config;
 use crate::estimator::detect::{Thresholds, residue_norm};
+use crate::estimator::fit::fit_markov_count;
 use crate::numeric::error::IdentError;
 use crate::numeric::ident::{IdentPath, Identification, Identifier, SlidingIdentifier};
 use crate::numeric::model::{Markov, MarkovScratch};
@@ -26,6 +27,10 @@ pub const TRACKED_CHECK_SPREAD: f64 = 0.01;
 /// A window's (consistency ratio, residue norm).
 type Stats = (f64, f64);
 
+/// A window's [`Stats`] and its ĥ_1..ĥ_K of the fit (K = [`fit_markov_count`], flat as
+/// [`crate::estimator::fit::FitWeights::reference`]).
+type Window = (Stats, Vec<f64>);
+
 /// One calibration window's [`Stats`], either way.
 struct WindowStats<'a> {
     config: &'a Config,
@@ -44,6 +49,7 @@ impl<'a> WindowStats<'a> {
             config.model().n_outputs(),
             config.markov(),
         );
+        let k_fit = fit_markov_count(config);
         Ok(Self {
             config,
             nominal,
@@ -53,7 +59,7 @@ impl<'a> WindowStats<'a> {
             } else {
                 None
             },
-            markov: Markov::new(l, m, k),
+            markov: Markov::new(l, m, k_fit),
             scratch: MarkovScratch::default(),
             residue: Residue::new(l, m, k),
         })
@@ -70,7 +76,7 @@ impl<'a> WindowStats<'a> {
     }
 
     /// The last T samples of `data` identified on the batch path.
-    fn batch(&mut self, data: &[f64]) -> Result<Stats, IdentError> {
+    fn batch(&mut self, data: &[f64]) -> Result<Window, IdentError> {
         let (m, l) = (
             self.config.model().n_inputs(),
             self.config.model().n_outputs(),
@@ -87,7 +93,7 @@ impl<'a> WindowStats<'a> {
 
     /// `data` followed by the service's sliding identifier on the tracked path: every
     /// window identified (the first from scratch, then T slides tracked), the last kept.
-    fn tracked(&mut self, data: &[f64]) -> Result<Stats, IdentError> {
+    fn tracked(&mut self, data: &[f64]) -> Result<Window, IdentError> {
         let (m, l) = (
             self.config.model().n_inputs(),
             self.config.model().n_outputs(),
@@ -114,17 +120,21 @@ impl<'a> WindowStats<'a> {
     }
 }
 
-/// The [`Stats`] of identification `id` against the `nominal` Markov parameters.
+/// The [`Window`] of identification `id` against the `nominal` Markov parameters.
 fn stats(
     id: &Identification,
     nominal: &Markov,
     markov: &mut Markov,
     scratch: &mut MarkovScratch,
     residue: &mut Residue,
-) -> Stats {
+) -> Window {
     id.model.markov_into(markov, scratch);
     residue.compute_into(nominal, markov);
-    (id.report.consistency, residue_norm(residue))
+    let flat = markov.h[1..]
+        .iter()
+        .flat_map(|h| h.as_slice().iter().copied())
+        .collect();
+    ((id.report.consistency, residue_norm(residue)), flat)
 }
 
 /// Threshold windows [`calibrate`] identifies both ways before it decides: the first
@@ -168,6 +178,19 @@ pub enum WindowsIdentified {
     Batch,
 }
 
+/// What [`calibrate`] gives.
+#[derive(Debug, Clone)]
+pub struct WindowCalibration {
+    /// The per-window thresholds.
+    pub thresholds: Thresholds,
+    /// How the windows were identified.
+    pub how: WindowsIdentified,
+    /// ĥ_1..ĥ_K of the fit (K = [`fit_markov_count`]) of every window, flat (K·l·m
+    /// numbers each, as [`crate::estimator::fit::FitWeights::reference`]): independent
+    /// healthy windows, from which `train` estimates the fit's weights.
+    pub markov: Vec<f64>,
+}
+
 /// Calibrate on `config.detection.calibration_windows` independent healthy windows:
 /// each a fresh run of the configured plant (its excitation and noise, no faults) from
 /// x(0) = 0 with its own seed, 2T samples long (a burn-in of T lets the state leave
@@ -186,15 +209,15 @@ pub enum WindowsIdentified {
 /// paper size, whose tracked consistency ratio is read from one complement vector) the
 /// rest is identified once each on the batch path. Either way the thresholds keep
 /// [`TRACKED_CONSISTENCY_FLOOR`] when the configured path is the tracked one (its
-/// noise-free floor, ~1e-8). Returns how the windows were identified beside the
-/// thresholds.
+/// noise-free floor, ~1e-8). Returns how the windows were identified and their Markov
+/// parameters beside the thresholds.
 ///
 /// # Errors
 /// The first [`IdentError`] of a healthy window (healthy data must identify).
 pub fn calibrate(
     config: &Config,
     progress: &dyn Progress,
-) -> Result<(Thresholds, WindowsIdentified), IdentError> {
+) -> Result<WindowCalibration, IdentError> {
     let det = &config.detection();
     let tracked = config.ident().path == IdentPath::Tracked;
     let nominal = &config.model().markov(config.markov());
@@ -212,7 +235,8 @@ pub fn calibrate(
     .collect::<Result<Vec<_>, IdentError>>()?;
     let scale = nominal.h[1..].iter().map(|h| h.amax()).fold(1.0, f64::max);
     let floors = (TRACKED_CONSISTENCY_FLOOR, RESIDUE_FLOOR * scale);
-    let how = if !tracked || batch_stands_for_tracked(&pairs, floors) {
+    let checked_stats: Vec<(Stats, Stats)> = pairs.iter().map(|p| (p.0.0, p.1.0)).collect();
+    let how = if !tracked || batch_stands_for_tracked(&checked_stats, floors) {
         WindowsIdentified::Batch
     } else {
         WindowsIdentified::Tracked
@@ -242,7 +266,16 @@ pub fn calibrate(
     )?
     .into_iter()
     .collect::<Result<Vec<_>, IdentError>>()?;
-    let (mut cons, mut res): (Vec<f64>, Vec<f64>) = pairs.iter().map(|p| p.0).chain(rest).unzip();
+    let mut markov = Vec::new();
+    let (mut cons, mut res): (Vec<f64>, Vec<f64>) = pairs
+        .into_iter()
+        .map(|p| p.0)
+        .chain(rest)
+        .map(|(stats, flat)| {
+            markov.extend(flat);
+            stats
+        })
+        .unzip();
     let half = det.false_alarm / 2.0;
     let thresholds = Thresholds {
         false_alarm: det.false_alarm,
@@ -259,7 +292,11 @@ pub fn calibrate(
         columns: config.ident().columns,
         path: config.ident().path,
     };
-    Ok((thresholds, how))
+    Ok(WindowCalibration {
+        thresholds,
+        how,
+        markov,
+    })
 }
 
 #[cfg(test)]
