@@ -95,7 +95,7 @@ impl FitWeights {
         // spread of a small-valued one's.
         let sd: Vec<f64> = (0..count).map(|i| cov[(i, i)].sqrt()).collect();
         let top_sd = sd.iter().copied().fold(0.0, f64::max);
-        if !(top_sd > floor) {
+        if top_sd.is_nan() || top_sd <= floor {
             return None;
         }
         let tiny = top_sd * EIGEN_FLOOR;
