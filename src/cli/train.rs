@@ -83,12 +83,18 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
             s.threshold, s.base_level, s.samples, s.episodes, s.method
         );
     }
+    let fit = match &model.fit_weights {
+        Some(w) => format!("generalised least squares: {}", w.source),
+        None => "plain least squares (noise-free healthy windows)".to_string(),
+    };
+    eprintln!("model-based fit: {fit}");
     let summary = json!({
         "out": args.out,
         "directions": directions,
         "thresholds": model.thresholds,
         "sequential": sequential,
         "calibration": {"source": source, "reason": reason},
+        "fit": fit,
     });
     let mut out = std::io::stdout().lock();
     serde_json::to_writer(&mut out, &summary)?;

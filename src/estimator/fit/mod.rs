@@ -85,6 +85,22 @@
 //! n(m+l) fits too few parameters near δ = −1.3, where h_k decays slowly; K = 2i = 8 is
 //! used here.
 //!
+//! # Weighted fit
+//!
+//! Everything above weighs each entry of h alike, in the plant's units. With a model file
+//! that carries [`FitWeights`] (`train` estimates them for any noisy plant) the Estimator's
+//! fitter is [`MarkovFitter::with_weights`]: the generalised least squares
+//! S_W(δ) = ‖W(ĥ − μ − (h(δ) − h(0)))‖², with μ the healthy mean of ĥ and W the whitening
+//! by its healthy covariance in its top r ≤ n(m+l) eigenpairs (of the correlation matrix,
+//! so the cut does not depend on units; [`weights`](FitWeights) has the reasons). δ̂, its
+//! standard error (the formula above with S_W and ‖Wg‖², ν = r − 1) and the ssr that
+//! [`isolate`] compares are then all whitened: each entry counts by its information. The
+//! tests `weighted_isolation_sees_the_small_valued_output` (an output 1000 times smaller
+//! than the other: the plain fit isolates its sensor gain in at most 70 % of windows, the
+//! weighted one in 95 %) and `weighted_stderr_covers_and_healthy_windows_are_unbiased`
+//! (coverage ≥ 0.93 along every direction, median δ̂ within 0.5 stderr of 0 on healthy
+//! windows) show it; `bash scripts/gls_effect.sh` measures it on real records.
+//!
 //! All buffers live in the [`MarkovFitter`]; [`MarkovFitter::fit`] allocates nothing.
 
 use nalgebra::DMatrix;

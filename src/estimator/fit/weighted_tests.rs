@@ -310,3 +310,44 @@ fn weighted_stderr_covers_and_healthy_windows_are_unbiased() {
         );
     }
 }
+
+#[test]
+fn the_whitening_does_not_depend_on_units_and_skips_noise_free_windows() {
+    // Samples of rank 3 in 6 numbers (plus a little full-rank noise), and the same with
+    // the entries in other units: the whitened length of any vector is the same.
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let units = [1.0, 1e-4, 1e3, 1.0, 1e-6, 10.0];
+    let basis: Vec<[f64; 6]> = (0..3)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+        .collect();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for _ in 0..400 {
+        let c: [f64; 3] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+        for i in 0..6 {
+            let x = (0..3).map(|q| c[q] * basis[q][i]).sum::<f64>()
+                + 1e-3 * rng.random_range(-1.0..1.0);
+            a.push(x);
+            b.push(x * units[i]);
+        }
+    }
+    let wa = FitWeights::estimate(&a, 6, 3, 3, 0.0, "").unwrap();
+    let wb = FitWeights::estimate(&b, 6, 3, 3, 0.0, "").unwrap();
+    assert_eq!((wa.rank(), wb.rank()), (3, 3));
+    let length = |w: &FitWeights, x: &[f64]| -> f64 {
+        w.whitening
+            .iter()
+            .map(|row| row.iter().zip(x).map(|(r, v)| r * v).sum::<f64>().powi(2))
+            .sum()
+    };
+    for _ in 0..5 {
+        let x: [f64; 6] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+        let y: Vec<f64> = x.iter().zip(&units).map(|(v, u)| v * u).collect();
+        let (la, lb) = (length(&wa, &x), length(&wb, &y));
+        assert!((la - lb).abs() <= 1e-6 * la, "{la} vs {lb}");
+    }
+    // Healthy windows that do not spread beyond the floor give no weights.
+    let flat: Vec<f64> = (0..60).map(|i| f64::from(i % 6)).collect();
+    assert!(FitWeights::estimate(&flat, 6, 1, 3, 1e-9, "").is_none());
+    assert!(FitWeights::estimate(&a[..6], 6, 1, 3, 0.0, "").is_none());
+}

@@ -16,6 +16,9 @@ pub enum Stage {
     Thresholds,
     /// The sequential rule's healthy streams (or the record's): one unit a sample.
     Sequential,
+    /// A healthy record too short for the sequential rule, streamed for the fit's
+    /// reference (the mean ĥ of its windows): one unit a sample.
+    Reference,
     /// The isolation level's faulty windows: one unit a window.
     Isolation,
 }
@@ -28,6 +31,7 @@ impl Stage {
             Self::Networks => "networks",
             Self::Thresholds => "window thresholds",
             Self::Sequential => "sequential rule",
+            Self::Reference => "record reference",
             Self::Isolation => "isolation level",
         }
     }
@@ -37,7 +41,7 @@ impl Stage {
         match self {
             Self::Sweep | Self::Thresholds | Self::Isolation => "windows",
             Self::Networks => "networks",
-            Self::Sequential => "samples",
+            Self::Sequential | Self::Reference => "samples",
         }
     }
 }

@@ -23,6 +23,7 @@ mod window;
 pub use isolation::{calibrate_isolation, isolation_trials, margin_level};
 pub use record::{
     RECORD_SPANS, RecordCalibration, calibrate_sequential_on_record, record_calibration_samples,
+    record_reference,
 };
 pub use sequential::{DIRECTIONAL_FLOOR, calibrate_sequential, simulated_samples};
 pub use weights::fit_weights;

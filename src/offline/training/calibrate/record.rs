@@ -139,3 +139,33 @@ pub fn calibrate_sequential_on_record(
         reference: Some(reference),
     })
 }
+
+/// The mean ĥ_1..ĥ_K of the fit (K = `fit_markov_count`) over every window of a healthy
+/// `data` after its burn-in of 2T samples, and the number of windows: the fit's reference
+/// where the record is too short for [`calibrate_sequential_on_record`] (the mean needs
+/// far fewer windows than a tail). `None` when no window is left after the burn-in.
+///
+/// # Errors
+/// [`IdentError`] of a window of the record.
+pub fn record_reference(
+    config: &Config,
+    data: &IoData,
+    progress: &dyn Progress,
+) -> Result<Option<(Vec<f64>, usize)>, IdentError> {
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
+    if data.n_inputs() != m || data.n_outputs() != l {
+        return Ok(None);
+    }
+    progress.stage(Stage::Reference, data.len() as u64);
+    let stream = record_stream(config, data, 0..data.len(), progress)?;
+    let windows = stream.consistency.len();
+    if windows == 0 {
+        return Ok(None);
+    }
+    let mean = stream
+        .markov_sum
+        .iter()
+        .map(|s| s / windows as f64)
+        .collect();
+    Ok(Some((mean, windows)))
+}
