@@ -700,67 +700,44 @@ impl MarkovFitter {
     /// the N residuals instead of ~50 evaluations of the recursion. A flat direction
     /// (g = 0) stays at lo, as the grid leaves it; non-finite ĥ gives a NaN fit.
     fn fit_affine(&self, d: usize, g: &[f64], grid: bool) -> DirectionFit {
-        let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
-        let (mut gr, mut gg) = (0.0, 0.0);
-        for ((&t, &h0), &gk) in self.target.iter().zip(&self.nominal_h).zip(g) {
-            gr += gk * (t - h0);
-            gg += gk * gk;
-        }
-        let delta = if gg > 0.0 {
-            (gr / gg).clamp(lo, hi)
-        } else {
-            lo
-        };
-        let mut s = 0.0;
-        for ((&t, &h0), &gk) in self.target.iter().zip(&self.nominal_h).zip(g) {
-            let r = t - h0 - delta * gk;
-            s += r * r;
-        }
-        if !(s.is_finite() && delta.is_finite()) {
-            return DirectionFit {
-                delta: f64::NAN,
-                stderr: f64::NAN,
-                ssr: f64::NAN,
-                iterations: 0,
-                converged: false,
-                grid,
-            };
-        }
-        DirectionFit {
-            delta,
-            stderr: self.stderr(Eval {
-                s,
-                jtr: 0.0,
-                jtj: gg,
-            }),
-            ssr: s,
-            iterations: 0,
-            converged: true,
-            grid,
-        }
+        let pairs = self
+            .target
+            .iter()
+            .zip(&self.nominal_h)
+            .zip(g)
+            .map(|((&t, &h0), &gk)| (t - h0, gk));
+        self.fit_parabola(d, pairs, grid)
     }
 
     /// [`MarkovFitter::fit_affine`] in the whitened coordinates: W(h(δ) − h(0)) = δ Wg,
     /// so δ̂ = ⟨W(ĥ − μ), Wg⟩ / ‖Wg‖² clamped to [lo, hi], in r numbers per direction
     /// (W(ĥ − μ) is computed once per fit for all directions).
     fn fit_affine_weighted(&self, d: usize, wt: &Weighted, wg: &[f64], grid: bool) -> DirectionFit {
+        debug_assert_eq!(wt.target.len(), wt.rank);
+        let pairs = wt.target.iter().copied().zip(wg.iter().copied());
+        self.fit_parabola(d, pairs, grid)
+    }
+
+    /// The least squares of residuals y − δ x over `pairs` (y, x), δ clamped to the
+    /// direction's interval.
+    fn fit_parabola(
+        &self,
+        d: usize,
+        pairs: impl Iterator<Item = (f64, f64)> + Clone,
+        grid: bool,
+    ) -> DirectionFit {
         let (lo, hi) = (self.directions[d].lo, self.directions[d].hi);
         let (mut gr, mut gg) = (0.0, 0.0);
-        for (&t, &g) in wt.target.iter().zip(wg) {
-            gr += g * t;
-            gg += g * g;
+        for (y, x) in pairs.clone() {
+            gr += x * y;
+            gg += x * x;
         }
         let delta = if gg > 0.0 {
             (gr / gg).clamp(lo, hi)
         } else {
             lo
         };
-        let s: f64 = wt
-            .target
-            .iter()
-            .zip(wg)
-            .map(|(&t, &g)| (t - delta * g).powi(2))
-            .sum();
+        let s: f64 = pairs.map(|(y, x)| (y - delta * x).powi(2)).sum();
         if !(s.is_finite() && delta.is_finite()) {
             return DirectionFit {
                 delta: f64::NAN,
@@ -771,7 +748,6 @@ impl MarkovFitter {
                 grid,
             };
         }
-        debug_assert_eq!(wt.target.len(), wt.rank);
         DirectionFit {
             delta,
             stderr: self.stderr(Eval {
