@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{paper_toml, schedule, table};
+use common::{PaperToml, paper_toml, schedule, table};
 
 use markov_fdi::config::Config;
 use markov_fdi::estimator::features::features_into;
@@ -595,6 +595,154 @@ fn sequential_rule_meets_a_quick_target_under_noise() {
     assert!(
         delays.iter().all(|d| d.is_some_and(|d| d < 23)),
         "{delays:?}"
+    );
+}
+
+#[test]
+fn an_alarm_accumulates_its_evidence_and_updates_when_it_decides() {
+    use markov_fdi::estimator::model_file::AccumulatedLevel;
+    use markov_fdi::message::AlarmEvent;
+    // Four directions under noise, a model trained small; its accumulated levels then
+    // set by hand (undecided below 100 windows, any margin from 100 on) so that the
+    // decision's timing is known: a b2 step of 0.3 from k = 400.
+    let onset = 400u64;
+    let config = four_direction_config(0.01, 100);
+    let small = |t: PaperToml| {
+        t.set("training.points", 5)
+            .set("training.heldout_points", 3)
+            .set("detection.false_alarm", 0.005)
+            .set("detection.calibration_windows", 2000)
+            .set("detection.calibration_samples", 20_000)
+            .set("detection.isolation_trials", 100)
+            .set("detection.isolation_streams", 0)
+    };
+    let text = small(
+        FOUR_DIRECTIONS
+            .iter()
+            .fold(paper_toml().remove("fault"), |t, f| {
+                t.push("fault", table(f))
+            })
+            .set("identification.columns", 100)
+            .set("excitation.low", -0.5)
+            .set("excitation.high", 0.5)
+            .set("noise.measurement_std", 0.01),
+    );
+    let trained_config = text.clone().config();
+    assert_eq!(trained_config.model(), config.model());
+    let mut model = trained(&trained_config);
+    let iso = model.isolation.as_mut().expect("four directions");
+    assert!(
+        iso.accumulated.is_empty(),
+        "isolation_streams = 0 calibrates none"
+    );
+    let level = |windows: usize, level: f64| AccumulatedLevel {
+        windows,
+        level,
+        streams: 0,
+        decided: 0,
+        wrong: 0,
+    };
+    iso.accumulated = vec![level(1, f64::INFINITY), level(100, 1.0)];
+    let config = text
+        .push("schedule", schedule("b2", onset, None, 0.3))
+        .config();
+    let mut plant = config.plant(3).unwrap();
+    let mut est = Estimator::new(&config, &model).unwrap();
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let (mut decided_at, mut raised_at, mut last_c, mut stderr_at_1) = (None, None, 0, None);
+    let mut updates_with_isolation = 0;
+    for _ in 0..900 {
+        let k = plant.step(&mut u, &mut y);
+        let e = est.push(k, &u, &y).unwrap().clone();
+        if let Some(a) = est.alarm() {
+            match a.event {
+                AlarmEvent::Raise => raised_at = Some(k),
+                AlarmEvent::Update if a.isolated.is_some() => updates_with_isolation += 1,
+                _ => {}
+            }
+            assert_eq!(a.evidence_windows, e.evidence_windows);
+        }
+        let Some(c) = e.evidence_windows else {
+            assert!(e.direction_accumulated.is_none() && e.delta_accumulated.is_none());
+            continue;
+        };
+        assert!(c == last_c || c == last_c + 1, "k={k}: {c} after {last_c}");
+        last_c = c;
+        if c == 0 {
+            continue;
+        }
+        let stderr = e.delta_accumulated_stderr.unwrap();
+        if c == 1 {
+            stderr_at_1 = Some(stderr);
+        }
+        if c < 100 {
+            assert!(e.isolated.is_none(), "k={k}: decided at {c} windows");
+        } else {
+            assert_eq!(e.isolated, e.direction_accumulated, "k={k}");
+            decided_at.get_or_insert(k);
+        }
+    }
+    assert!(
+        raised_at.is_some_and(|k| k > onset),
+        "raised at {raised_at:?}"
+    );
+    assert!(last_c > 150, "{last_c} windows of evidence");
+    assert!(decided_at.is_some() && updates_with_isolation >= 1);
+    // The last accumulated estimate: the true direction, δ̂ within 2 stderr, and a
+    // standard error below the first window's.
+    let e = est.push(900, &[0.0], &[0.0]).unwrap();
+    assert_eq!(e.direction_accumulated.as_deref(), Some("b2"), "{e:?}");
+    let (d, se) = (
+        e.delta_accumulated.unwrap(),
+        e.delta_accumulated_stderr.unwrap(),
+    );
+    assert!((d - 0.3).abs() <= 2.0 * se, "{d} ± {se}");
+    assert!(se < stderr_at_1.unwrap(), "{se} vs {stderr_at_1:?}");
+}
+
+#[test]
+fn accumulated_evidence_decides_more_and_holds_its_level_on_fresh_streams() {
+    use markov_fdi::config::ACCUMULATION_COUNTS;
+    use markov_fdi::offline::training::calibrate::{accumulated_levels, isolation_streams};
+    // The four directions under noise at j = 100: levels calibrated at 1, 10 and 100
+    // windows of evidence on 200 streams per direction; on 40 fresh streams per
+    // direction (|δ| = 0.02, 0.05, 0.1 in turn) each level keeps the wrong decisions near its 1 % (at most
+    // 3 % of the decided, or one).
+    let config = four_direction_config(0.01, 100);
+    assert_eq!(config.detection().isolation_streams, 200);
+    let levels = accumulated_levels(&config, None, &Silent).unwrap();
+    let counts: Vec<usize> = levels.iter().map(|l| l.windows).collect();
+    assert_eq!(counts, ACCUMULATION_COUNTS);
+    let fresh = isolation_streams(&config, &[0.02, 0.05, 0.1], 40, 777, None, &Silent).unwrap();
+    assert_eq!(fresh.len(), 160);
+    let mut decided = Vec::new();
+    for (q, level) in levels.iter().enumerate() {
+        let at: Vec<_> = fresh
+            .iter()
+            .map(|t| t[q])
+            .filter(|t| t.2 >= level.level)
+            .collect();
+        let wrong = at.iter().filter(|t| t.0 != t.1).count();
+        eprintln!(
+            "{} windows: level {:.3}, calibration {}/{} decided ({} wrong); fresh {}/160 decided, {wrong} wrong",
+            level.windows,
+            level.level,
+            level.decided,
+            level.streams,
+            level.wrong,
+            at.len()
+        );
+        assert!(
+            wrong <= 1usize.max(at.len() * 3 / 100),
+            "{} windows: {wrong} wrong of {} decided",
+            level.windows,
+            at.len()
+        );
+        decided.push(at.len());
+    }
+    assert!(
+        decided[2] > decided[0],
+        "decided at 1, 10, 100 windows: {decided:?}"
     );
 }
 

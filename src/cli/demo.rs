@@ -291,7 +291,7 @@ impl Seen {
                         alarm.delta_model.map_or("-".into(), |x| format!("{x:.4}")),
                     );
                 }
-                self.alarms.push(alarm);
+                self.alarms.push(*alarm);
             }
             Event::Estimates { estimates, .. } => {
                 for e in &estimates {

@@ -18,7 +18,10 @@ use crate::numeric::ident::IdentSettings;
 use crate::numeric::model::StateSpace;
 use crate::numeric::sim::{Noise, Plant, PlantError, ScheduledFault};
 
-pub use tables::{ClearReference, Detection, DetectionRule, MIN_CALIBRATION_SAMPLES, Training};
+pub use tables::{
+    ACCUMULATION_COUNTS, ACCUMULATION_WINDOWS, ClearReference, Detection, DetectionRule,
+    MIN_CALIBRATION_SAMPLES, Training,
+};
 
 /// The default configuration: the paper's benchmark.
 pub const PAPER_TOML: &str = include_str!("../../config/paper.toml");

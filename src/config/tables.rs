@@ -84,6 +84,10 @@ pub struct Detection {
     pub isolation_deltas: Vec<f64>,
     /// Faulty windows simulated per direction and size for the isolation calibration.
     pub isolation_trials: usize,
+    /// Faulty streams simulated per direction and size for the accumulated isolation
+    /// levels (each [`ACCUMULATION_WINDOWS`] consecutive windows long; 0: none, the
+    /// alarm's `isolated` then follows the one-window rule).
+    pub isolation_streams: usize,
     /// Seed of the calibration runs.
     pub seed: u64,
     /// What an active sequential alarm's evidence drifts against: `threshold` (κ, the
@@ -115,11 +119,19 @@ impl Default for Detection {
             isolation_error: 0.01,
             isolation_deltas: vec![0.02, 0.05, 0.1],
             isolation_trials: 200,
+            isolation_streams: 200,
             seed: 7,
             clear_reference: ClearReference::Threshold,
         }
     }
 }
+
+/// Consecutive windows of each accumulated-isolation calibration stream: the levels are
+/// calibrated at 1, 10 and this many windows of an alarm's evidence.
+pub const ACCUMULATION_WINDOWS: usize = 100;
+
+/// The window counts at which the accumulated isolation levels are calibrated.
+pub const ACCUMULATION_COUNTS: [usize; 3] = [1, 10, ACCUMULATION_WINDOWS];
 
 /// Fewest calibration samples of the sequential rule.
 pub const MIN_CALIBRATION_SAMPLES: usize = 20_000;

@@ -147,9 +147,59 @@ pub struct IsolationCalibration {
     pub wrong: usize,
     /// Output noise standard deviation of the simulated windows.
     pub measurement_std: f64,
+    /// The levels of the accumulated margin √(Σ ssr of the runner-up / Σ ssr of the
+    /// winner) over an alarm's first c faulty windows, per calibrated count c (empty in
+    /// files written before them, or with `isolation_streams` = 0).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub accumulated: Vec<AccumulatedLevel>,
+}
+
+/// The isolation level of the evidence of `windows` consecutive faulty windows.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AccumulatedLevel {
+    /// c, the windows accumulated.
+    pub windows: usize,
+    /// The margin level at c (as [`IsolationCalibration::level`]); infinite (written as
+    /// null) where the calibration streams could not show the wrong-decision bound.
+    #[serde(with = "level_or_null")]
+    pub level: f64,
+    /// Calibration streams, of which decided at c and wrongly decided.
+    pub streams: usize,
+    /// Decided at c.
+    pub decided: usize,
+    /// Wrongly decided at c.
+    pub wrong: usize,
+}
+
+/// An infinite level as JSON null (JSON has no infinity).
+mod level_or_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+    }
 }
 
 impl IsolationCalibration {
+    /// The level for an accumulated margin over `windows` windows: the level of the
+    /// largest calibrated count at or below it (the one-window level below the first).
+    pub fn level_for(&self, windows: usize) -> f64 {
+        self.accumulated
+            .iter()
+            .filter(|a| a.windows <= windows)
+            .max_by_key(|a| a.windows)
+            .map_or(self.level, |a| a.level)
+    }
+
     /// Check the numbers (a hand-edited file).
     ///
     /// # Errors
@@ -157,6 +207,15 @@ impl IsolationCalibration {
     pub fn check(&self) -> Result<(), String> {
         if !(self.level.is_finite() && self.level >= 1.0) {
             return Err(format!("level {} must be finite and >= 1", self.level));
+        }
+        for a in &self.accumulated {
+            if a.level.is_nan() || a.level < 1.0 || a.windows == 0 {
+                return Err(format!(
+                    "accumulated level {} at {} windows must be >= 1 (infinite: undecided), \
+                     at >= 1 window",
+                    a.level, a.windows
+                ));
+            }
         }
         if !(self.error > 0.0 && self.error < 0.5) {
             return Err(format!("error {} must lie in (0, 0.5)", self.error));

@@ -7,9 +7,10 @@ use std::sync::Arc;
 
 use crate::config::{ClearReference, Config};
 use crate::estimator::detect::{Thresholds, residue_norm};
+use crate::estimator::evidence::Evidence;
 use crate::estimator::features::features_into;
 use crate::estimator::fit::{FitError, MarkovFitter, fit_markov_count, isolate};
-use crate::estimator::model_file::{FaultModel, ModelFileError};
+use crate::estimator::model_file::{FaultModel, IsolationCalibration, ModelFileError};
 use crate::estimator::sequential::{Detector, SequentialCalibration, Step};
 use crate::message::{
     Alarm, AlarmEvent, DetectionRule, Estimate, HealthState, MatrixList, WindowReset,
@@ -60,6 +61,10 @@ pub struct Estimator {
     rule: DetectionRule,
     /// The calibrated isolation margin level (None: `isolated` stays null).
     isolation_level: Option<f64>,
+    /// The isolation calibration, with the accumulated levels where `train` made them.
+    isolation: Option<IsolationCalibration>,
+    /// The active alarm's accumulated evidence.
+    evidence: Evidence,
     /// The sequential rule's calibration (with `rule` = sequential).
     sequential: Option<SequentialCalibration>,
     detector: Detector,
@@ -119,6 +124,8 @@ impl Estimator {
             offset,
             rule,
             isolation_level: model.isolation.as_ref().map(|c| c.level),
+            isolation: model.isolation.clone(),
+            evidence: Evidence::new(config.faults().len(), config.ident().window_len()),
             sequential,
             detector,
             active: None,
@@ -256,7 +263,7 @@ impl Estimator {
         est.residue
             .get_or_insert_with(|| std::mem::take(spare_residue))
             .set_from(&self.residue.r);
-        self.estimate_delta(state);
+        self.estimate_delta(state, active);
         self.alarm_step(k, state, active);
         Ok(&self.estimate)
     }
@@ -310,11 +317,17 @@ impl Estimator {
         }
     }
 
-    /// δ̂ of every direction's fit, the isolation, and the winner's network δ̂.
-    fn estimate_delta(&mut self, state: HealthState) {
+    /// δ̂ of every direction's fit, the isolation (from the alarm's accumulated evidence
+    /// where `train` calibrated its levels), and the winner's network δ̂.
+    fn estimate_delta(&mut self, state: HealthState, active: bool) {
         let est = &mut self.estimate;
         let fits = self.fitter.fit(&self.markov);
         let iso = isolate(fits);
+        if !active {
+            self.evidence.clear();
+        } else if state == HealthState::Faulty {
+            self.evidence.add(fits);
+        }
         let winner = &fits[iso.winner];
         est.delta_model = Some(winner.delta);
         est.delta_model_stderr = Some(winner.stderr);
@@ -327,10 +340,37 @@ impl Estimator {
             }
             _ => None,
         };
+        let acc = self.evidence.summary();
+        est.evidence_windows = active.then(|| self.evidence.windows());
+        est.direction_accumulated = acc.map(|a| self.names[a.winner].clone());
+        est.margin_accumulated = acc.and_then(|a| a.margin);
+        est.delta_accumulated = acc.map(|a| a.delta);
+        est.delta_accumulated_stderr = acc.map(|a| a.stderr);
+        let calibrated = self
+            .isolation
+            .as_ref()
+            .filter(|c| !c.accumulated.is_empty());
+        if let (Some(cal), Some(a)) = (calibrated, acc) {
+            let level = cal.level_for(usize::try_from(a.windows).unwrap_or(usize::MAX));
+            est.isolated = a
+                .margin
+                .filter(|&m| m >= level)
+                .map(|_| self.names[a.winner].clone());
+        }
         features_into(&self.markov, self.k_max, &mut self.features);
         let mut out = [0.0];
         self.networks[iso.winner].predict_into(&self.features, &mut out);
         est.delta_ann = Some(out[0]);
+    }
+
+    /// Whether `isolated` comes from accumulated evidence (then a change of it is an
+    /// alarm update).
+    fn accumulating(&self) -> bool {
+        self.evidence.windows() > 0
+            && self
+                .isolation
+                .as_ref()
+                .is_some_and(|c| !c.accumulated.is_empty())
     }
 
     /// Raise, update or clear the alarm (filled in `alarm`, flagged `alarm_ready`) and
@@ -343,6 +383,11 @@ impl Estimator {
             }
             (Some(_), false) => Some(AlarmEvent::Clear),
             (Some(_), true) if self.last_state != Some(state) => Some(AlarmEvent::Update),
+            (Some(_), true)
+                if self.accumulating() && self.alarm.isolated != self.estimate.isolated =>
+            {
+                Some(AlarmEvent::Update)
+            }
             _ => None,
         };
         if let Some(event) = event {
@@ -384,5 +429,10 @@ fn clear_numbers(est: &mut Estimate, spare: &mut [MatrixList; 2]) {
     est.margin = None;
     est.runner_up = None;
     est.isolated = None;
+    est.evidence_windows = None;
+    est.direction_accumulated = None;
+    est.margin_accumulated = None;
+    est.delta_accumulated = None;
+    est.delta_accumulated_stderr = None;
     est.score = None;
 }

@@ -72,8 +72,8 @@ pub struct Alarm {
     pub runner_up: Option<Arc<str>>,
     /// √(ssr runner-up / ssr winner).
     pub margin: Option<f64>,
-    /// The decided direction: `direction` when the margin reaches the isolation level
-    /// calibrated by `train`; null when undecided (or not calibrated).
+    /// The decided direction (as the Estimate's `isolated`: from the accumulated evidence
+    /// where calibrated); null when undecided (or not calibrated).
     pub isolated: Option<Arc<str>>,
     /// Model-based δ̂ along `direction` at that sample.
     pub delta_model: Option<f64>,
@@ -81,6 +81,21 @@ pub struct Alarm {
     pub delta_model_stderr: Option<f64>,
     /// Network δ̂ at that sample.
     pub delta_ann: Option<f64>,
+    /// Faulty windows of accumulated evidence at that sample (as the Estimate's).
+    #[serde(default)]
+    pub evidence_windows: Option<u64>,
+    /// The direction of the accumulated evidence.
+    #[serde(default)]
+    pub direction_accumulated: Option<Arc<str>>,
+    /// Its accumulated margin.
+    #[serde(default)]
+    pub margin_accumulated: Option<f64>,
+    /// Mean δ̂ along it over the accumulated windows.
+    #[serde(default)]
+    pub delta_accumulated: Option<f64>,
+    /// Its standard error.
+    #[serde(default)]
+    pub delta_accumulated_stderr: Option<f64>,
     /// The detection score of the window (sequential rule: −ln of its healthy exceedance
     /// probability; window rule: the largest statistic / threshold ratio).
     pub score: Option<f64>,
@@ -131,6 +146,11 @@ impl Alarm {
             delta_model: None,
             delta_model_stderr: None,
             delta_ann: None,
+            evidence_windows: None,
+            direction_accumulated: None,
+            margin_accumulated: None,
+            delta_accumulated: None,
+            delta_accumulated_stderr: None,
             score: None,
             threshold: None,
         }
@@ -158,6 +178,12 @@ impl Alarm {
         self.delta_model = estimate.delta_model;
         self.delta_model_stderr = estimate.delta_model_stderr;
         self.delta_ann = estimate.delta_ann;
+        self.evidence_windows = estimate.evidence_windows;
+        self.direction_accumulated
+            .clone_from(&estimate.direction_accumulated);
+        self.margin_accumulated = estimate.margin_accumulated;
+        self.delta_accumulated = estimate.delta_accumulated;
+        self.delta_accumulated_stderr = estimate.delta_accumulated_stderr;
         self.score = estimate.score;
         self.threshold = threshold;
     }

@@ -145,11 +145,33 @@ pub struct Estimate {
     pub margin: Option<f64>,
     /// The runner-up direction.
     pub runner_up: Option<Arc<str>>,
-    /// The decided direction: `direction` when the window is not healthy and `margin`
-    /// reaches the isolation level calibrated by `train`; null otherwise (undecided, a
-    /// healthy window, one direction, or a model file without that calibration).
+    /// The decided direction: while an alarm holds accumulated evidence (with a model
+    /// file that calibrated its levels), `direction_accumulated` when
+    /// `margin_accumulated` reaches the level for `evidence_windows`; else `direction`
+    /// when the window is not healthy and `margin` reaches the one-window level; null
+    /// otherwise (undecided, a healthy window, one direction, or a model file without
+    /// that calibration).
     #[serde(default)]
     pub isolated: Option<Arc<str>>,
+    /// While an alarm is active: the faulty (not transient) windows whose evidence is
+    /// accumulated since its raise, c; null otherwise.
+    #[serde(default)]
+    pub evidence_windows: Option<u64>,
+    /// The direction of smallest ssr summed over those c windows.
+    #[serde(default)]
+    pub direction_accumulated: Option<Arc<str>>,
+    /// √(Σ ssr of the runner-up / Σ ssr of the winner) over the c windows; `isolated`
+    /// names `direction_accumulated` when it reaches the level `train` calibrated for c
+    /// windows.
+    #[serde(default)]
+    pub margin_accumulated: Option<f64>,
+    /// The mean δ̂ along `direction_accumulated` over the c windows.
+    #[serde(default)]
+    pub delta_accumulated: Option<f64>,
+    /// Its standard error: the windows' mean stderr² times the overlap factor R(c) of c
+    /// windows of T samples (falls as 1/c once c ≫ T; `estimator::pipeline`).
+    #[serde(default)]
+    pub delta_accumulated_stderr: Option<f64>,
     /// The detection score of the window: sequential rule, z = −ln of the healthy
     /// exceedance probability of its most extreme statistic; window rule, the largest
     /// ratio statistic / per-window threshold.

@@ -87,8 +87,8 @@ pub enum Event {
         plant: String,
         /// The key it came on.
         key: String,
-        /// The alarm.
-        alarm: Alarm,
+        /// The alarm (boxed: it is the largest event by far).
+        alarm: Box<Alarm>,
     },
     /// The δ in force at a simulated plant's sample ([`Client::watch_with_truth`] only).
     Truth {
@@ -123,7 +123,7 @@ impl Watch {
         tokio::select! {
             s = self.alarms.recv_async() => s.ok().map(|s| {
                 self.event(&s, |b| serde_json::from_slice(b), |plant, key, alarm| {
-                    Event::Alarm { plant, key, alarm }
+                    Event::Alarm { plant, key, alarm: Box::new(alarm) }
                 })
             }),
             s = self.estimates.recv_async() => s.ok().map(|s| {

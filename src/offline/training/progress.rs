@@ -17,10 +17,12 @@ pub enum Stage {
     /// The sequential rule's healthy streams (or the record's): one unit a sample.
     Sequential,
     /// A healthy record too short for the sequential rule, streamed for the fit's
-    /// reference (the mean ĥ of its windows): one unit a sample.
+    /// weights (the mean and spread of ĥ over its windows): one unit a sample.
     Reference,
     /// The isolation level's faulty windows: one unit a window.
     Isolation,
+    /// The accumulated isolation levels' faulty streams: one unit a window.
+    Accumulation,
 }
 
 impl Stage {
@@ -33,13 +35,14 @@ impl Stage {
             Self::Sequential => "sequential rule",
             Self::Reference => "record reference",
             Self::Isolation => "isolation level",
+            Self::Accumulation => "accumulated isolation",
         }
     }
 
     /// What one unit of the stage is.
     pub fn unit(self) -> &'static str {
         match self {
-            Self::Sweep | Self::Thresholds | Self::Isolation => "windows",
+            Self::Sweep | Self::Thresholds | Self::Isolation | Self::Accumulation => "windows",
             Self::Networks => "networks",
             Self::Sequential | Self::Reference => "samples",
         }

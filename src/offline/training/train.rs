@@ -14,7 +14,7 @@ use crate::offline::data::IoData;
 use crate::offline::parallel::map_indexed;
 use crate::offline::training::calibrate::{
     RecordCalibration, calibrate, calibrate_isolation, calibrate_sequential,
-    calibrate_sequential_on_record, fit_weights, record_reference,
+    calibrate_sequential_on_record, fit_weights, record_moments,
 };
 use crate::offline::training::progress::{Epochs, Progress, Stage};
 use crate::offline::training::sbt::{Simulator, Sweep, grid, midpoints, window_seed};
@@ -283,15 +283,12 @@ pub fn train_model_with_record(
     let from_record = record
         .map(|data| calibrate_sequential_on_record(config, data, progress))
         .transpose()?;
-    let reference = match (
-        record,
-        from_record.as_ref().and_then(|r| r.reference.clone()),
-    ) {
-        (_, Some(r)) => Some(r),
-        (Some(data), None) => record_reference(config, data, progress)?.map(|(r, _)| r),
+    let moments = match (record, from_record.as_ref().and_then(|r| r.moments.clone())) {
+        (_, Some(m)) => Some(m),
+        (Some(data), None) => record_moments(config, data, progress)?,
         (None, None) => None,
     };
-    let fit_weights = fit_weights(config, &windows, reference.as_deref());
+    let fit_weights = fit_weights(config, &windows, moments.as_ref());
     let thresholds = windows.thresholds;
     let sequential = match from_record.as_ref().and_then(|r| r.calibration.clone()) {
         Some(cal) => Some(cal),

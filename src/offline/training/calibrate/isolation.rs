@@ -2,8 +2,9 @@
 //! of every direction.
 
 use crate::config::Config;
+use crate::config::{ACCUMULATION_COUNTS, ACCUMULATION_WINDOWS};
 use crate::estimator::fit::{FitWeights, MARGIN_CAP};
-use crate::estimator::model_file::IsolationCalibration;
+use crate::estimator::model_file::{AccumulatedLevel, IsolationCalibration};
 use crate::numeric::error::IdentError;
 use crate::offline::parallel::map_indexed;
 use crate::offline::training::progress::{Progress, Stage};
@@ -96,6 +97,37 @@ pub fn margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f64, usize, 
     best
 }
 
+/// The smallest margin level ℓ such that among the `trials` (true, isolated, margin) with
+/// margin ≥ ℓ the one-sided 95 % upper confidence bound of the wrong fraction is at most
+/// `error` (the Poisson bound of the wrong count, χ²_0.95(2w + 2)/2: 3.0 for none wrong,
+/// so at least 3/`error` decisions are needed); ∞ (decide nothing) when no level gets
+/// there. Returns (ℓ, decided, wrong). Where [`margin_level`] takes the point estimate —
+/// fine with thousands of windows — a level from a few hundred streams needs the bound:
+/// with 80 streams it left 3 % wrong on fresh ones for a 1 % target.
+pub fn confident_margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f64, usize, usize) {
+    let mut sorted: Vec<(f64, bool)> = trials.iter().map(|&(d, w, m)| (m, d == w)).collect();
+    sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut wrong = 0usize;
+    let mut best = (f64::INFINITY, 0, 0);
+    for (i, &(m, ok)) in sorted.iter().enumerate() {
+        wrong += usize::from(!ok);
+        let closed = sorted.get(i + 1).is_none_or(|n| n.0 < m);
+        if closed && poisson_upper_95(wrong) <= error * (i + 1) as f64 {
+            best = (m.max(1.0), i + 1, wrong);
+        }
+    }
+    best
+}
+
+/// The one-sided 95 % upper confidence bound of a Poisson mean after `k` events.
+fn poisson_upper_95(k: usize) -> f64 {
+    use statrs::distribution::{ContinuousCDF, Gamma};
+    // Invariant: shape k + 1 ≥ 1 and rate 1 are valid.
+    Gamma::new(k as f64 + 1.0, 1.0)
+        .expect("a valid gamma distribution")
+        .inverse_cdf(0.95)
+}
+
 /// Calibrate the abstaining isolation level on `[detection] isolation_trials` faulty
 /// windows per direction and size in `isolation_deltas`, with the configured excitation
 /// and noise, fitted with `weights` where given; the level holds the wrong decisions to `isolation_error` of the decided
@@ -128,6 +160,7 @@ pub fn calibrate_isolation(
         )?);
     }
     let (level, decided, wrong) = margin_level(&trials, det.isolation_error);
+    let accumulated = accumulated_levels(config, weights, progress)?;
     Ok(Some(IsolationCalibration {
         level: level.min(MARGIN_CAP),
         error: det.isolation_error,
@@ -136,5 +169,150 @@ pub fn calibrate_isolation(
         decided,
         wrong,
         measurement_std: config.noise().measurement_std,
+        accumulated,
     }))
 }
+
+/// Per stream of [`isolation_streams`], (true direction, winner, accumulated margin) at
+/// each count of [`ACCUMULATION_COUNTS`].
+pub type StreamTrial = [(usize, usize, f64); ACCUMULATION_COUNTS.len()];
+
+/// `streams` faulty streams per direction of `config`: stream t has δ = ±size along
+/// direction t mod p (alternating signs; the sizes of `sizes` in turn), from the first
+/// sample; after a burn-in of T samples the service's sliding identifier runs
+/// [`ACCUMULATION_WINDOWS`] consecutive windows (the first from scratch, then tracked),
+/// each fitted (with `weights` where given), and the ssr of every direction summed; at
+/// each count c of [`ACCUMULATION_COUNTS`] the winner and the margin √(Σ ssr runner-up /
+/// Σ ssr winner) of the first c windows are kept. Streams whose windows do not all
+/// identify are left out. On the worker threads.
+///
+/// # Errors
+/// A fault that cannot be applied or simulated.
+pub fn isolation_streams(
+    config: &Config,
+    sizes: &[f64],
+    streams: usize,
+    seed: u64,
+    weights: Option<&FitWeights>,
+    progress: &dyn Progress,
+) -> Result<Vec<StreamTrial>, IdentError> {
+    use crate::estimator::fit::{MarkovFitter, fit_markov_count, isolate_sums};
+    use crate::numeric::ident::SlidingIdentifier;
+    use crate::numeric::model::{Markov, MarkovScratch};
+    let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
+    let dirs = config.faults();
+    let p = dirs.len();
+    let k_fit = fit_markov_count(config);
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
+    let big_t = config.ident().window_len();
+    let out = map_indexed(
+        streams * p,
+        || {
+            let fitter = MarkovFitter::for_config(config).map_err(|e| settings(&e))?;
+            let fitter = match weights {
+                Some(w) => fitter.with_weights(w).map_err(|e| settings(&e))?,
+                None => fitter,
+            };
+            Ok::<_, IdentError>((
+                fitter,
+                SlidingIdentifier::new(config.ident().clone())?,
+                Markov::new(l, m, k_fit),
+                MarkovScratch::default(),
+            ))
+        },
+        |(fitter, id, markov, scratch), t| {
+            let d = t % p;
+            let size = sizes[(t / (2 * p)) % sizes.len().max(1)];
+            let (lo, hi) = dirs[d].range;
+            let delta = if (t / p).is_multiple_of(2) {
+                size.min(hi)
+            } else {
+                (-size).max(lo)
+            };
+            let mut plant = config
+                .unscheduled_plant(window_seed(seed, t))
+                .map_err(|e| settings(&e))?;
+            plant
+                .set_fault(&dirs[d].direction.name, delta)
+                .map_err(|e| settings(&e))?;
+            let data = plant.run(2 * big_t + ACCUMULATION_WINDOWS - 1);
+            id.reset();
+            fitter.reset();
+            let mut sums = vec![0.0; p];
+            let mut kept: StreamTrial = [(d, d, 1.0); ACCUMULATION_COUNTS.len()];
+            let mut windows = 0;
+            for row in data.chunks_exact(m + l).skip(big_t) {
+                id.push(&row[..m], &row[m..])?;
+                if !id.is_full() {
+                    continue;
+                }
+                let Ok(r) = id.identify() else {
+                    progress.advance((ACCUMULATION_WINDOWS - windows) as u64);
+                    return Ok(None);
+                };
+                r.model.markov_into(markov, scratch);
+                for (s, f) in sums.iter_mut().zip(fitter.fit(markov)) {
+                    *s += f.ssr;
+                }
+                windows += 1;
+                progress.advance(1);
+                if let Some(q) = ACCUMULATION_COUNTS.iter().position(|&c| c == windows) {
+                    let iso = isolate_sums(&sums);
+                    kept[q] = (d, iso.winner, iso.margin.unwrap_or(MARGIN_CAP));
+                }
+            }
+            Ok(Some(kept))
+        },
+    )?;
+    out.into_iter().filter_map(Result::transpose).collect()
+}
+
+/// The accumulated isolation levels: `[detection] isolation_streams` streams per
+/// direction ([`isolation_streams`], the sizes of `isolation_deltas` in turn), and at
+/// each count c the margin level holding the wrong decisions to `isolation_error` with
+/// 95 % confidence ([`confident_margin_level`]; ∞, decide nothing, where the streams
+/// are too few to show it). Empty with `isolation_streams` = 0.
+///
+/// # Errors
+/// A fault that cannot be simulated.
+pub fn accumulated_levels(
+    config: &Config,
+    weights: Option<&FitWeights>,
+    progress: &dyn Progress,
+) -> Result<Vec<AccumulatedLevel>, IdentError> {
+    let det = config.detection();
+    if det.isolation_streams == 0 {
+        return Ok(Vec::new());
+    }
+    let p = config.faults().len();
+    progress.stage(
+        Stage::Accumulation,
+        (det.isolation_streams * p * ACCUMULATION_WINDOWS) as u64,
+    );
+    let trials = isolation_streams(
+        config,
+        &det.isolation_deltas,
+        det.isolation_streams,
+        window_seed(det.seed ^ ACCUMULATION_SEED_OFFSET, 0),
+        weights,
+        progress,
+    )?;
+    Ok(ACCUMULATION_COUNTS
+        .iter()
+        .enumerate()
+        .map(|(q, &windows)| {
+            let at: Vec<_> = trials.iter().map(|t| t[q]).collect();
+            let (level, decided, wrong) = confident_margin_level(&at, det.isolation_error);
+            AccumulatedLevel {
+                windows,
+                level,
+                streams: at.len(),
+                decided,
+                wrong,
+            }
+        })
+        .collect())
+}
+
+/// Seed offset of the accumulated isolation streams.
+const ACCUMULATION_SEED_OFFSET: u64 = 0xacc_0111;

@@ -20,13 +20,16 @@ mod sequential;
 mod weights;
 mod window;
 
-pub use isolation::{calibrate_isolation, isolation_trials, margin_level};
+pub use isolation::{
+    StreamTrial, accumulated_levels, calibrate_isolation, confident_margin_level,
+    isolation_streams, isolation_trials, margin_level,
+};
 pub use record::{
     RECORD_SPANS, RecordCalibration, calibrate_sequential_on_record, record_calibration_samples,
-    record_reference,
+    record_moments,
 };
 pub use sequential::{DIRECTIONAL_FLOOR, calibrate_sequential, simulated_samples};
-pub use weights::fit_weights;
+pub use weights::{Moments, fit_weights};
 pub use window::{
     TRACKED_CHECK_SPREAD, TRACKED_CHECK_WINDOWS, WindowCalibration, WindowsIdentified, calibrate,
     checked_windows,

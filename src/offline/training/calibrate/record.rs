@@ -2,6 +2,7 @@
 //! ([`calibrate_sequential_on_record`]), where the record is long enough.
 
 use super::sequential::{StreamStats, from_streams, stream_stats};
+use super::weights::Moments;
 use crate::config::Config;
 use crate::estimator::sequential::SequentialCalibration;
 use crate::numeric::error::IdentError;
@@ -31,10 +32,10 @@ pub struct RecordCalibration {
     pub reason: String,
     /// Healthy windows scored (both halves).
     pub windows: usize,
-    /// The mean ĥ_1..ĥ_K of the fit over those windows (K = `fit_markov_count`, flat as
-    /// [`crate::estimator::fit::FitWeights::reference`]): where the real plant's healthy
-    /// windows land. `None` when the record is too short.
-    pub reference: Option<Vec<f64>>,
+    /// The moments of ĥ_1..ĥ_K of the fit over those windows (K = `fit_markov_count`),
+    /// for the fit's weights ([`super::fit_weights`]). `None` when the record is too
+    /// short.
+    pub moments: Option<Moments>,
 }
 
 /// The statistics of every window of `data`'s rows `rows` (the operating point taken
@@ -50,6 +51,7 @@ pub(super) fn record_stream(
     let first = rows.start;
     stream_stats(
         config,
+        true,
         |_| rows.len(),
         progress,
         |t, u, y| {
@@ -106,7 +108,7 @@ pub fn calibrate_sequential_on_record(
                 record_calibration_samples(big_t)
             ),
             windows: 0,
-            reference: None,
+            moments: None,
         });
     }
     progress.stage(Stage::Sequential, data.len() as u64);
@@ -121,12 +123,8 @@ pub fn calibrate_sequential_on_record(
     });
     let (fit, test) = (fit?, test?);
     let windows = fit.consistency.len() + test.consistency.len();
-    let reference = fit
-        .markov_sum
-        .iter()
-        .zip(&test.markov_sum)
-        .map(|(a, b)| (a + b) / windows.max(1) as f64)
-        .collect();
+    let mut moments = fit.moments.clone();
+    moments.merge(&test.moments);
     let cal = from_streams(config, &[fit], &[test], "record windows: ");
     Ok(RecordCalibration {
         reason: format!(
@@ -136,36 +134,28 @@ pub fn calibrate_sequential_on_record(
         ),
         calibration: Some(cal),
         windows,
-        reference: Some(reference),
+        moments: Some(moments),
     })
 }
 
-/// The mean ĥ_1..ĥ_K of the fit (K = `fit_markov_count`) over every window of a healthy
-/// `data` after its burn-in of 2T samples, and the number of windows: the fit's reference
-/// where the record is too short for [`calibrate_sequential_on_record`] (the mean needs
-/// far fewer windows than a tail). `None` when no window is left after the burn-in.
+/// The moments of ĥ_1..ĥ_K of the fit (K = `fit_markov_count`) over every window of a
+/// healthy `data` after its burn-in of 2T samples, for the fit's weights where the record
+/// is too short for [`calibrate_sequential_on_record`] (a mean and r variances need far
+/// fewer windows than a tail). `None` when no window is left after the burn-in or the
+/// record is not the plant's width.
 ///
 /// # Errors
 /// [`IdentError`] of a window of the record.
-pub fn record_reference(
+pub fn record_moments(
     config: &Config,
     data: &IoData,
     progress: &dyn Progress,
-) -> Result<Option<(Vec<f64>, usize)>, IdentError> {
+) -> Result<Option<Moments>, IdentError> {
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     if data.n_inputs() != m || data.n_outputs() != l {
         return Ok(None);
     }
     progress.stage(Stage::Reference, data.len() as u64);
     let stream = record_stream(config, data, 0..data.len(), progress)?;
-    let windows = stream.consistency.len();
-    if windows == 0 {
-        return Ok(None);
-    }
-    let mean = stream
-        .markov_sum
-        .iter()
-        .map(|s| s / windows as f64)
-        .collect();
-    Ok(Some((mean, windows)))
+    Ok((stream.moments.windows() > 0).then_some(stream.moments))
 }

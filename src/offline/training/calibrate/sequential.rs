@@ -4,6 +4,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
+use super::weights::Moments;
 use super::{CONSISTENCY_FLOOR, RESIDUE_FLOOR, TRACKED_CONSISTENCY_FLOOR};
 use crate::config::Config;
 use crate::estimator::features::features_into;
@@ -36,9 +37,9 @@ const STREAMS: usize = 4;
 pub(super) struct StreamStats {
     pub(super) consistency: Vec<f64>,
     pub(super) residue: Vec<f64>,
-    /// Σ over the kept windows of ĥ_1..ĥ_K of the fit (K = [`fit_markov_count`], flat
-    /// as [`crate::estimator::fit::FitWeights::reference`]).
-    pub(super) markov_sum: Vec<f64>,
+    /// The moments over the kept windows of ĥ_1..ĥ_K of the fit (K =
+    /// [`fit_markov_count`], flat as [`crate::estimator::fit::FitWeights::reference`]).
+    pub(super) moments: Moments,
 }
 
 /// The statistics of every window of a stream identified by the service's sliding
@@ -46,6 +47,7 @@ pub(super) struct StreamStats {
 /// the windows of the first 2T (the burn-in) are not kept.
 pub(super) fn stream_stats(
     config: &Config,
+    second_moment: bool,
     len: impl FnOnce(usize) -> usize,
     progress: &dyn Progress,
     mut step: impl FnMut(usize, &mut [f64], &mut [f64]) -> Result<(), IdentError>,
@@ -67,8 +69,9 @@ pub(super) fn stream_stats(
     let mut out = StreamStats {
         consistency: Vec::with_capacity(kept),
         residue: Vec::with_capacity(kept * k * l * m),
-        markov_sum: vec![0.0; k_fit * l * m],
+        moments: Moments::new(k_fit * l * m, second_moment),
     };
+    let mut hat = Vec::with_capacity(k_fit * l * m);
     let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
     let mut flat = Vec::with_capacity(k * l * m);
     for t in 0..total {
@@ -89,10 +92,9 @@ pub(super) fn stream_stats(
         residue.compute_into(&nominal, &markov);
         residue.flatten_into(&mut flat);
         out.residue.extend_from_slice(&flat);
-        let hs = markov.h[1..].iter().flat_map(|h| h.as_slice().iter());
-        for (s, &h) in out.markov_sum.iter_mut().zip(hs) {
-            *s += h;
-        }
+        hat.clear();
+        hat.extend(markov.h[1..].iter().flat_map(|h| h.as_slice().iter()));
+        out.moments.add(&hat);
     }
     progress.advance((total % PROGRESS_EVERY) as u64);
     Ok(out)
@@ -119,6 +121,7 @@ fn healthy_stream(
         .map_err(|e| IdentError::Settings(e.to_string()))?;
     stream_stats(
         config,
+        false,
         |burn_in| burn_in + samples,
         progress,
         |_, u, y| {
