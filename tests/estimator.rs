@@ -603,8 +603,8 @@ fn an_alarm_accumulates_its_evidence_and_updates_when_it_decides() {
     use markov_fdi::estimator::model_file::AccumulatedLevel;
     use markov_fdi::message::AlarmEvent;
     // Four directions under noise, a model trained small; its accumulated levels then
-    // set by hand (undecided below 100 windows, any margin from 100 on) so that the
-    // decision's timing is known: a b2 step of 0.3 from k = 400.
+    // set by hand (none below 100 windows, where the one-window rule decides; any margin
+    // from 100 on) so that the decision's timing is known: a b2 step of 0.3 from k = 400.
     let onset = 400u64;
     let config = four_direction_config(0.01, 100);
     let small = |t: PaperToml| {
@@ -650,17 +650,27 @@ fn an_alarm_accumulates_its_evidence_and_updates_when_it_decides() {
     let mut est = Estimator::new(&config, &model).unwrap();
     let (mut u, mut y) = ([0.0], [0.0]);
     let (mut decided_at, mut raised_at, mut last_c, mut stderr_at_1) = (None, None, 0, None);
-    let mut updates_with_isolation = 0;
+    let mut previous: Option<std::sync::Arc<str>> = None;
     for _ in 0..900 {
         let k = plant.step(&mut u, &mut y);
         let e = est.push(k, &u, &y).unwrap().clone();
-        if let Some(a) = est.alarm() {
-            match a.event {
-                AlarmEvent::Raise => raised_at = Some(k),
-                AlarmEvent::Update if a.isolated.is_some() => updates_with_isolation += 1,
-                _ => {}
+        let alarm = est.alarm().cloned();
+        if let Some(a) = &alarm {
+            if a.event == AlarmEvent::Raise {
+                raised_at = Some(k);
             }
             assert_eq!(a.evidence_windows, e.evidence_windows);
+        }
+        // While the accumulated rule decides, a change of `isolated` is an update.
+        let changed = std::mem::replace(&mut previous, e.isolated.clone()) != e.isolated;
+        if changed && e.evidence_windows.is_some_and(|c| c >= 100) {
+            let a = alarm
+                .as_ref()
+                .expect("an alarm message where isolated changed");
+            assert!(
+                a.event == AlarmEvent::Update && a.isolated == e.isolated,
+                "k={k}: {a:?}"
+            );
         }
         let Some(c) = e.evidence_windows else {
             assert!(e.direction_accumulated.is_none() && e.delta_accumulated.is_none());
@@ -676,7 +686,12 @@ fn an_alarm_accumulates_its_evidence_and_updates_when_it_decides() {
             stderr_at_1 = Some(stderr);
         }
         if c < 100 {
-            assert!(e.isolated.is_none(), "k={k}: decided at {c} windows");
+            // No accumulated level below 100 windows: the one-window rule decides.
+            assert!(
+                e.isolated.is_none() || e.isolated == e.direction,
+                "k={k}: {:?} at {c} windows",
+                e.isolated
+            );
         } else {
             assert_eq!(e.isolated, e.direction_accumulated, "k={k}");
             decided_at.get_or_insert(k);
@@ -687,7 +702,7 @@ fn an_alarm_accumulates_its_evidence_and_updates_when_it_decides() {
         "raised at {raised_at:?}"
     );
     assert!(last_c > 150, "{last_c} windows of evidence");
-    assert!(decided_at.is_some() && updates_with_isolation >= 1);
+    assert!(decided_at.is_some());
     // The last accumulated estimate: the true direction, δ̂ within 2 stderr, and a
     // standard error below the first window's.
     let e = est.push(900, &[0.0], &[0.0]).unwrap();

@@ -88,6 +88,23 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<()> {
         None => "plain least squares (noise-free healthy windows)".to_string(),
     };
     eprintln!("model-based fit: {fit}");
+    if let Some(iso) = &model.isolation {
+        eprintln!(
+            "isolation: one-window level {:.3} ({} of {} calibration windows decided, {} wrong)",
+            iso.level, iso.decided, iso.windows, iso.wrong
+        );
+        for a in &iso.accumulated {
+            let level = if a.level.is_finite() {
+                format!("level {:.3}", a.level)
+            } else {
+                "no level (too few streams for the bound: the one-window rule decides)".into()
+            };
+            eprintln!(
+                "  accumulated over {} windows: {level}; {} of {} streams decided, {} wrong",
+                a.windows, a.decided, a.streams, a.wrong
+            );
+        }
+    }
     let summary = json!({
         "out": args.out,
         "directions": directions,

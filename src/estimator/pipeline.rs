@@ -350,12 +350,16 @@ impl Estimator {
             .isolation
             .as_ref()
             .filter(|c| !c.accumulated.is_empty());
+        // The accumulated rule where its level at this count is calibrated (finite: the
+        // streams showed the wrong-decision bound), else the one-window rule stands.
         if let (Some(cal), Some(a)) = (calibrated, acc) {
             let level = cal.level_for(usize::try_from(a.windows).unwrap_or(usize::MAX));
-            est.isolated = a
-                .margin
-                .filter(|&m| m >= level)
-                .map(|_| self.names[a.winner].clone());
+            if level.is_finite() {
+                est.isolated = a
+                    .margin
+                    .filter(|&m| m >= level)
+                    .map(|_| self.names[a.winner].clone());
+            }
         }
         features_into(&self.markov, self.k_max, &mut self.features);
         let mut out = [0.0];
@@ -366,11 +370,12 @@ impl Estimator {
     /// Whether `isolated` comes from accumulated evidence (then a change of it is an
     /// alarm update).
     fn accumulating(&self) -> bool {
-        self.evidence.windows() > 0
+        let c = usize::try_from(self.evidence.windows()).unwrap_or(usize::MAX);
+        c > 0
             && self
                 .isolation
                 .as_ref()
-                .is_some_and(|c| !c.accumulated.is_empty())
+                .is_some_and(|cal| !cal.accumulated.is_empty() && cal.level_for(c).is_finite())
     }
 
     /// Raise, update or clear the alarm (filled in `alarm`, flagged `alarm_ready`) and

@@ -145,12 +145,11 @@ pub struct Estimate {
     pub margin: Option<f64>,
     /// The runner-up direction.
     pub runner_up: Option<Arc<str>>,
-    /// The decided direction: while an alarm holds accumulated evidence (with a model
-    /// file that calibrated its levels), `direction_accumulated` when
-    /// `margin_accumulated` reaches the level for `evidence_windows`; else `direction`
-    /// when the window is not healthy and `margin` reaches the one-window level; null
-    /// otherwise (undecided, a healthy window, one direction, or a model file without
-    /// that calibration).
+    /// The decided direction: while an alarm holds accumulated evidence and the model
+    /// file has a (finite) level for `evidence_windows` windows, `direction_accumulated`
+    /// when `margin_accumulated` reaches it; else `direction` when the window is not
+    /// healthy and `margin` reaches the one-window level; null otherwise (undecided, a
+    /// healthy window, one direction, or a model file without that calibration).
     #[serde(default)]
     pub isolated: Option<Arc<str>>,
     /// While an alarm is active: the faulty (not transient) windows whose evidence is

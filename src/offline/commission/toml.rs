@@ -18,6 +18,7 @@
 use nalgebra::DMatrix;
 
 use super::{Commissioning, MARKOV, WindowOption};
+use crate::config::ACCUMULATION_WINDOWS;
 use crate::config::{Config, MIN_CALIBRATION_SAMPLES};
 
 fn fmt_row(v: &[f64]) -> String {
@@ -211,6 +212,24 @@ pub fn sequential_samples(seconds_per_window: f64, threads: usize) -> usize {
     fit.clamp(MIN_CALIBRATION_SAMPLES, MAX_SEQUENTIAL_SAMPLES)
 }
 
+/// Wall time `train`'s accumulated isolation streams are sized to.
+pub const ACCUMULATION_BUDGET_SECONDS: f64 = 40.0;
+
+/// `isolation_streams` per direction for `directions` directions and a window identified
+/// in `seconds_per_window` on `threads` threads: what fits in
+/// [`ACCUMULATION_BUDGET_SECONDS`], between 20 and 200 (the default). Fewer than ~300
+/// streams in all cannot show a 1 % wrong rate at 95 % confidence: their levels then stay
+/// undecided and the one-window rule isolates.
+pub fn accumulation_streams(seconds_per_window: f64, threads: usize, directions: usize) -> usize {
+    let per_stream = seconds_per_window * ACCUMULATION_WINDOWS as f64 * directions.max(1) as f64;
+    let fit = ACCUMULATION_BUDGET_SECONDS * threads as f64 / per_stream;
+    if fit.is_finite() {
+        (fit as usize).clamp(20, 200)
+    } else {
+        200
+    }
+}
+
 impl Commissioning {
     /// `[detection]`: the sequential rule and its calibration, sized to what the chosen
     /// window costs here.
@@ -238,6 +257,12 @@ impl Commissioning {
         o += "# per-window level (also tells transient from faulty inside an alarm): 1000\n";
         o += "# independent windows, each identified once on the batch path\n";
         o += "false_alarm = 1e-2\ncalibration_windows = 1000\nseed = 7\n";
+        let streams = accumulation_streams(seconds, threads, self.faults.len());
+        o += &format!(
+            "# faulty streams per direction of {ACCUMULATION_WINDOWS} windows for the levels of \
+             an alarm's\n# accumulated isolation: about {ACCUMULATION_BUDGET_SECONDS:.0} s here, \
+             between 20 and 200\nisolation_streams = {streams}\n"
+        );
         o
     }
 }
@@ -245,6 +270,15 @@ impl Commissioning {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn accumulation_streams_fit_the_budget_within_bounds() {
+        assert_eq!(accumulation_streams(1e-5, 2, 4), 200);
+        // Evaporator: 6 directions, 4.5 ms a window: 40 × 2 / (0.45 × 6) = 29.
+        assert_eq!(accumulation_streams(4.5e-3, 2, 6), 29);
+        assert_eq!(accumulation_streams(0.1, 1, 9), 20);
+        assert_eq!(accumulation_streams(0.0, 2, 3), 200);
+    }
 
     #[test]
     fn sequential_samples_fit_the_budget_within_bounds() {
