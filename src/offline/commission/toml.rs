@@ -215,18 +215,31 @@ pub fn sequential_samples(seconds_per_window: f64, threads: usize) -> usize {
 /// Wall time `train`'s accumulated isolation streams are sized to.
 pub const ACCUMULATION_BUDGET_SECONDS: f64 = 40.0;
 
+/// Fewest calibration streams in all (every direction) for the accumulated levels to
+/// have a chance at a 1 % bound: the bound needs 300 decisions, and not every stream
+/// decides.
+pub const MIN_ACCUMULATION_STREAMS: usize = 600;
+
 /// `isolation_streams` per direction for `directions` directions and a window identified
 /// in `seconds_per_window` on `threads` threads: what fits in
-/// [`ACCUMULATION_BUDGET_SECONDS`], between 20 and 200 (the default). Fewer than ~300
-/// streams in all cannot show a 1 % wrong rate at 95 % confidence: their levels then stay
-/// undecided and the one-window rule isolates.
+/// [`ACCUMULATION_BUDGET_SECONDS`], at most 200 (the default; more with fewer than three
+/// directions, up to what [`MIN_ACCUMULATION_STREAMS`] needs); 0 (no accumulated levels:
+/// the one-window rule isolates) when that is fewer than [`MIN_ACCUMULATION_STREAMS`]
+/// in all, which could not show a 1 % wrong rate at 95 % confidence anyway.
 pub fn accumulation_streams(seconds_per_window: f64, threads: usize, directions: usize) -> usize {
     let per_stream = seconds_per_window * ACCUMULATION_WINDOWS as f64 * directions.max(1) as f64;
     let fit = ACCUMULATION_BUDGET_SECONDS * threads as f64 / per_stream;
-    if fit.is_finite() {
-        (fit as usize).clamp(20, 200)
+    // At most 200 a direction, or what the minimum needs with few directions.
+    let cap = 200.max(MIN_ACCUMULATION_STREAMS.div_ceil(directions.max(1)));
+    let fit = if fit.is_finite() {
+        (fit as usize).min(cap)
     } else {
-        200
+        cap
+    };
+    if fit * directions.max(1) < MIN_ACCUMULATION_STREAMS {
+        0
+    } else {
+        fit
     }
 }
 
@@ -261,7 +274,8 @@ impl Commissioning {
         o += &format!(
             "# faulty streams per direction of {ACCUMULATION_WINDOWS} windows for the levels of \
              an alarm's\n# accumulated isolation: about {ACCUMULATION_BUDGET_SECONDS:.0} s here, \
-             between 20 and 200\nisolation_streams = {streams}\n"
+             at most 200 (300 with two\n# directions); 0 where that is fewer than {MIN_ACCUMULATION_STREAMS} in all, too few for a\n# 1 % bound (the one-window rule \
+             isolates)\nisolation_streams = {streams}\n"
         );
         o
     }
@@ -274,10 +288,15 @@ mod tests {
     #[test]
     fn accumulation_streams_fit_the_budget_within_bounds() {
         assert_eq!(accumulation_streams(1e-5, 2, 4), 200);
-        // Evaporator: 6 directions, 4.5 ms a window: 40 × 2 / (0.45 × 6) = 29.
-        assert_eq!(accumulation_streams(4.5e-3, 2, 6), 29);
-        assert_eq!(accumulation_streams(0.1, 1, 9), 20);
+        // 2 ms a window, 4 directions: 40 × 2 / (0.2 × 4) = 100 a direction, 400 in all.
+        assert_eq!(accumulation_streams(2e-3, 2, 4), 0);
+        assert_eq!(accumulation_streams(1e-3, 2, 4), 200);
+        // Evaporator: 6 directions, 4.5 ms a window: 29 a direction, 174 in all: none.
+        assert_eq!(accumulation_streams(4.5e-3, 2, 6), 0);
+        assert_eq!(accumulation_streams(0.1, 1, 9), 0);
         assert_eq!(accumulation_streams(0.0, 2, 3), 200);
+        // Two directions (cstr, ~0.15 ms a window): 300 each.
+        assert_eq!(accumulation_streams(1.5e-4, 2, 2), 300);
     }
 
     #[test]
