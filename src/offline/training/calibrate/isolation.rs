@@ -3,9 +3,10 @@
 
 use crate::config::Config;
 use crate::config::{ACCUMULATION_COUNTS, ACCUMULATION_WINDOWS};
-use crate::estimator::fit::{FitWeights, MARGIN_CAP};
+use crate::estimator::fit::{FitWeights, MARGIN_CAP, MarkovFitter};
 use crate::estimator::model_file::{AccumulatedLevel, IsolationCalibration};
 use crate::numeric::error::IdentError;
+use crate::numeric::sim::Plant;
 use crate::offline::parallel::map_indexed;
 use crate::offline::training::progress::{Progress, Stage};
 use crate::offline::training::sbt::window_seed;
@@ -30,10 +31,8 @@ pub fn isolation_trials(
     progress: &dyn Progress,
 ) -> Result<Vec<(usize, usize, f64)>, IdentError> {
     use crate::Identifier;
-    use crate::estimator::fit::MarkovFitter;
     use crate::estimator::fit::{fit_markov_count, isolate};
     use crate::numeric::window::SampleRows;
-    let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
     let dirs = config.faults();
     let k_fit = fit_markov_count(config);
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
@@ -41,28 +40,14 @@ pub fn isolation_trials(
     let out = map_indexed(
         trials * dirs.len(),
         || {
-            let fitter = MarkovFitter::for_config(config).map_err(|e| settings(&e))?;
-            let fitter = match weights {
-                Some(w) => fitter.with_weights(w).map_err(|e| settings(&e))?,
-                None => fitter,
-            };
-            Ok::<_, IdentError>((fitter, Identifier::new(config.ident().clone())?))
+            Ok::<_, IdentError>((
+                fitter(config, weights)?,
+                Identifier::new(config.ident().clone())?,
+            ))
         },
         |(fitter, id), t| {
             let d = t % dirs.len();
-            let (lo, hi) = dirs[d].range;
-            let delta = if (t / dirs.len()).is_multiple_of(2) {
-                size.min(hi)
-            } else {
-                (-size).max(lo)
-            };
-            let mut plant = config
-                .unscheduled_plant(window_seed(seed, t))
-                .map_err(|e| settings(&e))?;
-            plant
-                .set_fault(&dirs[d].direction.name, delta)
-                .map_err(|e| settings(&e))?;
-            let data = plant.run(2 * big_t);
+            let data = faulty_plant(config, size, seed, t)?.run(2 * big_t);
             progress.advance(1);
             let Ok(r) = id.identify(&SampleRows::new(m, l, &data)) else {
                 return Ok(None);
@@ -73,6 +58,38 @@ pub fn isolation_trials(
         },
     )?;
     out.into_iter().filter_map(Result::transpose).collect()
+}
+
+/// The fitter of `config`, weighted by `weights` where given (as the Estimator of a model
+/// file with them).
+fn fitter(config: &Config, weights: Option<&FitWeights>) -> Result<MarkovFitter, IdentError> {
+    let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
+    let fitter = MarkovFitter::for_config(config).map_err(|e| settings(&e))?;
+    match weights {
+        Some(w) => fitter.with_weights(w).map_err(|e| settings(&e)),
+        None => Ok(fitter),
+    }
+}
+
+/// Trial `t`'s plant: δ = ±`size` along direction t mod p (the sign alternating every p
+/// trials; clipped to the direction's range), from x(0) = 0, seeded by `seed` and t.
+fn faulty_plant(config: &Config, size: f64, seed: u64, t: usize) -> Result<Plant, IdentError> {
+    let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
+    let dirs = config.faults();
+    let d = t % dirs.len();
+    let (lo, hi) = dirs[d].range;
+    let delta = if (t / dirs.len()).is_multiple_of(2) {
+        size.min(hi)
+    } else {
+        (-size).max(lo)
+    };
+    let mut plant = config
+        .unscheduled_plant(window_seed(seed, t))
+        .map_err(|e| settings(&e))?;
+    plant
+        .set_fault(&dirs[d].direction.name, delta)
+        .map_err(|e| settings(&e))?;
+    Ok(plant)
 }
 
 /// The smallest margin level ℓ such that of the `trials` (true, isolated, margin) with
@@ -196,10 +213,9 @@ pub fn isolation_streams(
     weights: Option<&FitWeights>,
     progress: &dyn Progress,
 ) -> Result<Vec<StreamTrial>, IdentError> {
-    use crate::estimator::fit::{MarkovFitter, fit_markov_count, isolate_sums};
+    use crate::estimator::fit::{fit_markov_count, isolate_sums};
     use crate::numeric::ident::SlidingIdentifier;
     use crate::numeric::model::{Markov, MarkovScratch};
-    let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
     let dirs = config.faults();
     let p = dirs.len();
     let k_fit = fit_markov_count(config);
@@ -208,13 +224,8 @@ pub fn isolation_streams(
     let out = map_indexed(
         streams * p,
         || {
-            let fitter = MarkovFitter::for_config(config).map_err(|e| settings(&e))?;
-            let fitter = match weights {
-                Some(w) => fitter.with_weights(w).map_err(|e| settings(&e))?,
-                None => fitter,
-            };
             Ok::<_, IdentError>((
-                fitter,
+                fitter(config, weights)?,
                 SlidingIdentifier::new(config.ident().clone())?,
                 Markov::new(l, m, k_fit),
                 MarkovScratch::default(),
@@ -223,19 +234,8 @@ pub fn isolation_streams(
         |(fitter, id, markov, scratch), t| {
             let d = t % p;
             let size = sizes[(t / (2 * p)) % sizes.len().max(1)];
-            let (lo, hi) = dirs[d].range;
-            let delta = if (t / p).is_multiple_of(2) {
-                size.min(hi)
-            } else {
-                (-size).max(lo)
-            };
-            let mut plant = config
-                .unscheduled_plant(window_seed(seed, t))
-                .map_err(|e| settings(&e))?;
-            plant
-                .set_fault(&dirs[d].direction.name, delta)
-                .map_err(|e| settings(&e))?;
-            let data = plant.run(2 * big_t + ACCUMULATION_WINDOWS - 1);
+            let data =
+                faulty_plant(config, size, seed, t)?.run(2 * big_t + ACCUMULATION_WINDOWS - 1);
             id.reset();
             fitter.reset();
             let mut sums = vec![0.0; p];
