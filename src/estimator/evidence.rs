@@ -88,13 +88,12 @@ impl Evidence {
         self.windows
     }
 
-    /// Add one window's fits (one per direction); a window with a fit that is not a
-    /// number is left out.
+    /// Add one window's fits (one per direction); a window whose ssr is not a number
+    /// for some direction is left out (the sums compare directions). A direction's
+    /// infinite stderr (one that does not move h) makes its accumulated stderr infinite,
+    /// as it should, without holding the others back.
     pub fn add(&mut self, fits: &[DirectionFit]) {
-        let finite = fits.len() == self.ssr.len()
-            && fits
-                .iter()
-                .all(|f| f.ssr.is_finite() && f.delta.is_finite() && f.stderr.is_finite());
+        let finite = fits.len() == self.ssr.len() && fits.iter().all(|f| f.ssr.is_finite());
         if !finite {
             return;
         }
@@ -165,7 +164,7 @@ mod tests {
         assert!(e.summary().is_none());
         e.add(&[fit(0.1, 0.2, 1.0), fit(0.5, 0.2, 4.0)]);
         e.add(&[fit(0.3, 0.2, 1.0), fit(0.5, 0.2, 12.0)]);
-        e.add(&[fit(f64::NAN, 0.2, 1.0), fit(0.5, 0.2, 12.0)]);
+        e.add(&[fit(0.2, 0.2, f64::NAN), fit(0.5, 0.2, 12.0)]);
         let s = e.summary().unwrap();
         assert_eq!((s.winner, s.windows), (0, 2));
         assert!((s.margin.unwrap() - 8f64.sqrt()).abs() < 1e-12);

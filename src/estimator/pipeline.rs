@@ -59,9 +59,8 @@ pub struct Estimator {
     /// Why the window was last emptied, for the next Estimate.
     pending_reset: Option<WindowReset>,
     rule: DetectionRule,
-    /// The calibrated isolation margin level (None: `isolated` stays null).
-    isolation_level: Option<f64>,
-    /// The isolation calibration, with the accumulated levels where `train` made them.
+    /// The isolation calibration: the one-window margin level (None: `isolated` stays
+    /// null) and the accumulated levels where `train` made them.
     isolation: Option<IsolationCalibration>,
     /// The active alarm's accumulated evidence.
     evidence: Evidence,
@@ -123,7 +122,6 @@ impl Estimator {
             centred: vec![0.0; offset.len()],
             offset,
             rule,
-            isolation_level: model.isolation.as_ref().map(|c| c.level),
             isolation: model.isolation.clone(),
             evidence: Evidence::new(config.faults().len(), config.ident().window_len()),
             sequential,
@@ -163,7 +161,7 @@ impl Estimator {
 
     /// The calibrated isolation margin level, if the model file has one.
     pub fn isolation_level(&self) -> Option<f64> {
-        self.isolation_level
+        self.isolation.as_ref().map(|c| c.level)
     }
 
     /// The rule that raises and clears alarms.
@@ -334,7 +332,7 @@ impl Estimator {
         est.direction = Some(self.names[iso.winner].clone());
         est.margin = iso.margin;
         est.runner_up = iso.runner_up.map(|d| self.names[d].clone());
-        est.isolated = match (self.isolation_level, iso.margin) {
+        est.isolated = match (self.isolation.as_ref().map(|c| c.level), iso.margin) {
             (Some(level), Some(margin)) if state != HealthState::Healthy && margin >= level => {
                 Some(self.names[iso.winner].clone())
             }
