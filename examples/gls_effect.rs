@@ -21,16 +21,17 @@
 
 use markov_fdi::Identifier;
 use markov_fdi::config::Config;
-use markov_fdi::estimator::fit::{MarkovFitter, fit_markov_count, isolate};
+use markov_fdi::estimator::fit::{MarkovFitter, fit_markov_count, isolate_sums};
 use markov_fdi::estimator::model_file::FaultModel;
 use markov_fdi::numeric::ident::SlidingIdentifier;
 use markov_fdi::numeric::model::{Markov, MarkovScratch};
 use markov_fdi::numeric::window::{SampleRows, Samples};
 use markov_fdi::offline::data::{DataOptions, IoData, parse_columns};
 use markov_fdi::offline::parallel::map_indexed;
-use markov_fdi::offline::training::calibrate::{calibrate, fit_weights, margin_level};
+use markov_fdi::offline::training::calibrate::{
+    calibrate, faulty_plant, fit_weights, margin_level,
+};
 use markov_fdi::offline::training::progress::Silent;
-use markov_fdi::offline::training::sbt::window_seed;
 
 fn env(name: &str, default: f64) -> f64 {
     std::env::var(name)
@@ -101,13 +102,9 @@ fn main() {
             } else {
                 (-size).max(lo)
             };
-            let mut plant = config
-                .unscheduled_plant(window_seed(0x6e55, t))
-                .expect("plant");
-            plant
-                .set_fault(&dirs[d].direction.name, delta)
-                .expect("fault");
-            let data = plant.run(2 * config.ident().window_len());
+            let data = faulty_plant(&config, size, 0x6e55, t)
+                .expect("plant")
+                .run(2 * config.ident().window_len());
             let r = id.identify(&SampleRows::new(m, l, &data)).ok()?;
             let markov = r.model.markov(k_fit);
             let pick = |f: &[markov_fdi::estimator::fit::DirectionFit]| -> Fits {
@@ -126,20 +123,8 @@ fn main() {
         for (tally, fits) in tally.iter_mut().zip([&pf, &wf]) {
             let (dh, se, _) = fits[d];
             tally.covered += usize::from((dh - delta).abs() <= 2.0 * se);
-            let fake: Vec<_> = fits
-                .iter()
-                .map(
-                    |&(delta, stderr, ssr)| markov_fdi::estimator::fit::DirectionFit {
-                        delta,
-                        stderr,
-                        ssr,
-                        iterations: 0,
-                        converged: true,
-                        grid: true,
-                    },
-                )
-                .collect();
-            let iso = isolate(&fake);
+            let ssr: Vec<f64> = fits.iter().map(|f| f.2).collect();
+            let iso = isolate_sums(&ssr);
             tally.right += usize::from(iso.winner == d);
             tally
                 .trials

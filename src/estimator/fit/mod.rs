@@ -253,9 +253,7 @@ pub struct MarkovFitter {
 /// The generalised least-squares fit's state ([`MarkovFitter::with_weights`]).
 #[derive(Debug, Clone)]
 struct Weighted {
-    /// r, the whitened residuals.
-    rank: usize,
-    /// W, r × N row-major.
+    /// W, r × N row-major (r = the length of `target`).
     w: Vec<f64>,
     /// μ, the healthy mean of ĥ (N).
     reference: Vec<f64>,
@@ -440,7 +438,6 @@ impl MarkovFitter {
             })
             .collect();
         self.weighted = Some(Weighted {
-            rank,
             w,
             reference: weights.reference.clone(),
             slope,
@@ -713,7 +710,6 @@ impl MarkovFitter {
     /// so δ̂ = ⟨W(ĥ − μ), Wg⟩ / ‖Wg‖² clamped to [lo, hi], in r numbers per direction
     /// (W(ĥ − μ) is computed once per fit for all directions).
     fn fit_affine_weighted(&self, d: usize, wt: &Weighted, wg: &[f64], grid: bool) -> DirectionFit {
-        debug_assert_eq!(wt.target.len(), wt.rank);
         let pairs = wt.target.iter().copied().zip(wg.iter().copied());
         self.fit_parabola(d, pairs, grid)
     }

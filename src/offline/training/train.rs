@@ -283,12 +283,21 @@ pub fn train_model_with_record(
     let from_record = record
         .map(|data| calibrate_sequential_on_record(config, data, progress))
         .transpose()?;
-    let moments = match (record, from_record.as_ref().and_then(|r| r.moments.clone())) {
+    // The record's moments from its sequential calibration, or one pass of their own
+    // where the record was too short for it.
+    let streamed;
+    let moments = match (
+        record,
+        from_record.as_ref().and_then(|r| r.moments.as_ref()),
+    ) {
         (_, Some(m)) => Some(m),
-        (Some(data), None) => record_moments(config, data, progress)?,
+        (Some(data), None) => {
+            streamed = record_moments(config, data, progress)?;
+            streamed.as_ref()
+        }
         (None, None) => None,
     };
-    let fit_weights = fit_weights(config, &windows, moments.as_ref());
+    let fit_weights = fit_weights(config, &windows, moments);
     let thresholds = windows.thresholds;
     let sequential = match from_record.as_ref().and_then(|r| r.calibration.clone()) {
         Some(cal) => Some(cal),

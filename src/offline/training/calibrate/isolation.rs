@@ -73,7 +73,10 @@ fn fitter(config: &Config, weights: Option<&FitWeights>) -> Result<MarkovFitter,
 
 /// Trial `t`'s plant: δ = ±`size` along direction t mod p (the sign alternating every p
 /// trials; clipped to the direction's range), from x(0) = 0, seeded by `seed` and t.
-fn faulty_plant(config: &Config, size: f64, seed: u64, t: usize) -> Result<Plant, IdentError> {
+///
+/// # Errors
+/// A fault that cannot be applied or simulated.
+pub fn faulty_plant(config: &Config, size: f64, seed: u64, t: usize) -> Result<Plant, IdentError> {
     let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
     let dirs = config.faults();
     let d = t % dirs.len();
@@ -96,19 +99,10 @@ fn faulty_plant(config: &Config, size: f64, seed: u64, t: usize) -> Result<Plant
 /// margin ≥ ℓ at most a fraction `error` is wrong; 1 (decide everything: margins are ≥
 /// 1) when all of them pass. Returns (ℓ, decided, wrong).
 pub fn margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f64, usize, usize) {
-    let mut sorted: Vec<(f64, bool)> = trials.iter().map(|&(d, w, m)| (m, d == w)).collect();
-    sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let mut wrong = 0usize;
-    let mut best = (f64::INFINITY, 0, 0);
-    for (i, &(m, ok)) in sorted.iter().enumerate() {
-        wrong += usize::from(!ok);
-        // Only where the margin changes: ties are decided together.
-        let closed = sorted.get(i + 1).is_none_or(|n| n.0 < m);
-        if closed && wrong as f64 <= error * (i + 1) as f64 {
-            best = (m, i + 1, wrong);
-        }
-    }
-    if best.1 == sorted.len() {
+    let mut best = level_scan(trials, |wrong, decided| {
+        wrong as f64 <= error * decided as f64
+    });
+    if best.1 == trials.len() {
         best.0 = 1.0;
     }
     best
@@ -122,15 +116,29 @@ pub fn margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f64, usize, 
 /// fine with thousands of windows — a level from a few hundred streams needs the bound:
 /// with 80 streams it left 3 % wrong on fresh ones for a 1 % target.
 pub fn confident_margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f64, usize, usize) {
+    let (level, decided, wrong) = level_scan(trials, |wrong, decided| {
+        poisson_upper_95(wrong) <= error * decided as f64
+    });
+    (level.max(1.0), decided, wrong)
+}
+
+/// The smallest margin m of `trials` such that the trials with margin ≥ m, `decided` of
+/// them `wrong`ly, pass `accept(wrong, decided)` (ties decided together); (∞, 0, 0) when
+/// none does.
+fn level_scan(
+    trials: &[(usize, usize, f64)],
+    accept: impl Fn(usize, usize) -> bool,
+) -> (f64, usize, usize) {
     let mut sorted: Vec<(f64, bool)> = trials.iter().map(|&(d, w, m)| (m, d == w)).collect();
     sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
     let mut wrong = 0usize;
     let mut best = (f64::INFINITY, 0, 0);
     for (i, &(m, ok)) in sorted.iter().enumerate() {
         wrong += usize::from(!ok);
+        // Only where the margin changes: ties are decided together.
         let closed = sorted.get(i + 1).is_none_or(|n| n.0 < m);
-        if closed && poisson_upper_95(wrong) <= error * (i + 1) as f64 {
-            best = (m.max(1.0), i + 1, wrong);
+        if closed && accept(wrong, i + 1) {
+            best = (m, i + 1, wrong);
         }
     }
     best

@@ -21,7 +21,7 @@ mod weights;
 mod window;
 
 pub use isolation::{
-    StreamTrial, accumulated_levels, calibrate_isolation, confident_margin_level,
+    StreamTrial, accumulated_levels, calibrate_isolation, confident_margin_level, faulty_plant,
     isolation_streams, isolation_trials, margin_level,
 };
 pub use record::{

@@ -11,7 +11,6 @@ use crate::estimator::fit::{FitWeights, fit_markov_count};
 /// [`FitWeights::reference`]); the second (N × N, lower triangle) only where asked for.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Moments {
-    count: usize,
     windows: usize,
     sum: Vec<f64>,
     outer: Vec<f64>,
@@ -21,7 +20,6 @@ impl Moments {
     /// Empty moments of vectors of `count` numbers, with the second moment if `outer`.
     pub fn new(count: usize, outer: bool) -> Self {
         Self {
-            count,
             windows: 0,
             sum: vec![0.0; count],
             outer: if outer {
@@ -34,13 +32,13 @@ impl Moments {
 
     /// Add one window's ĥ (`count` numbers).
     pub fn add(&mut self, x: &[f64]) {
-        debug_assert_eq!(x.len(), self.count);
+        debug_assert_eq!(x.len(), self.sum.len());
         self.windows += 1;
         for (s, v) in self.sum.iter_mut().zip(x) {
             *s += v;
         }
         if !self.outer.is_empty() {
-            let n = self.count;
+            let n = self.sum.len();
             for (c, &xc) in x.iter().enumerate() {
                 let col = &mut self.outer[c * n..(c + 1) * n];
                 for (o, &xr) in col[c..].iter_mut().zip(&x[c..]) {
@@ -52,7 +50,7 @@ impl Moments {
 
     /// Both streams' windows together (moments of the same size and kind).
     pub fn merge(&mut self, other: &Moments) {
-        debug_assert!(self.count == other.count && self.outer.len() == other.outer.len());
+        debug_assert!(self.sum.len() == other.sum.len() && self.outer.len() == other.outer.len());
         self.windows += other.windows;
         for (a, b) in self.sum.iter_mut().zip(&other.sum) {
             *a += b;
@@ -75,10 +73,10 @@ impl Moments {
     /// wᵀ C w, C the sample covariance of the windows (None without the second moment or
     /// with fewer than two windows).
     pub fn variance_along(&self, w: &[f64]) -> Option<f64> {
-        if self.outer.is_empty() || self.windows < 2 || w.len() != self.count {
+        if self.outer.is_empty() || self.windows < 2 || w.len() != self.sum.len() {
             return None;
         }
-        let (n, k) = (self.count, self.windows as f64);
+        let (n, k) = (self.sum.len(), self.windows as f64);
         // Σ (wᵀx)² from the lower triangle of Σ x xᵀ, and (wᵀ Σx)².
         let mut square = 0.0;
         for c in 0..n {
@@ -137,7 +135,7 @@ pub fn fit_weights(
         weights.windows,
         weights.rank()
     );
-    let Some(record) = record.filter(|r| r.count == count && r.windows > 0) else {
+    let Some(record) = record.filter(|r| r.sum.len() == count && r.windows > 0) else {
         weights.source = format!("{simulated}; reference: their mean");
         return Some(weights);
     };
