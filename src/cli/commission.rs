@@ -232,9 +232,37 @@ fn report_faults(err: &mut impl Write, c: &Commissioning) -> std::io::Result<()>
                 )
             }
         });
+        // What the evidence of 10 and 100 consecutive windows resolves (and tells apart).
+        let e = iso
+            .as_ref()
+            .and_then(|i| c.proposed.iter().position(|n| *n == i.told_from));
+        let accumulated: Vec<String> = chosen
+            .zip(d)
+            .map(|(w, d)| {
+                w.accumulated
+                    .iter()
+                    .filter(|a| a.windows > 1)
+                    .map(|a| {
+                        let told =
+                            e.map_or(String::new(), |e| format!(" / {:.3}", a.told_apart[d][e]));
+                        // Independent spans of that many samples the record had.
+                        let spans = (a.positions + a.samples) as f64 / a.samples as f64;
+                        format!(
+                            "{} windows ({} samples, {spans:.1} independent spans) {:.3}{told}",
+                            a.windows, a.samples, a.resolvable[d]
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let accumulated = if accumulated.is_empty() {
+            String::new()
+        } else {
+            format!("; accumulated: {}", accumulated.join(", "))
+        };
         writeln!(
             err,
-            "fault {}: {}, delta in [{lo}, {hi}]{resolves}{told}",
+            "fault {}: {}, delta in [{lo}, {hi}]{resolves}{told}{accumulated}",
             f.name, f.meaning
         )?;
     }

@@ -453,6 +453,29 @@ mod tests {
             );
         }
         for w in &c.windows {
+            // The evidence of c windows: c = 1 is the one-window figure; the mean of more
+            // windows is no noisier than one (Jensen: the mean's square is at most the
+            // mean of squares, position by position, up to the edges' positions).
+            let counts: Vec<usize> = w.accumulated.iter().map(|a| a.windows).collect();
+            assert_eq!(counts[0], 1, "{counts:?}");
+            assert!(counts.windows(2).all(|c| c[0] < c[1]), "{counts:?}");
+            let one = &w.accumulated[0];
+            assert_eq!(one.samples, w.window_samples);
+            for (a, b) in one.resolvable.iter().zip(&w.resolvable) {
+                assert!((a - b).abs() <= 1e-12 * b, "{a} against {b}");
+            }
+            for a in &w.accumulated[1..] {
+                assert_eq!(a.samples, w.window_samples + a.windows - 1);
+                for (r, r1) in a.resolvable.iter().zip(&w.resolvable) {
+                    assert!(
+                        r.is_finite() && *r <= 1.05 * r1,
+                        "{} windows: {r} against {r1}",
+                        a.windows
+                    );
+                }
+            }
+        }
+        for w in &c.windows {
             // h is linear in each gain: the actuator's g is the sum of the sensors' (rows
             // 1 and 2 of h, orthogonal), so what a fit along sensor_y2 leaves of an
             // actuator fault is exactly sensor_y1's g.

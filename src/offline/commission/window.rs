@@ -10,6 +10,7 @@ use super::faults::{Isolability, ProposedFault, direction_gradient};
 use super::order::Nominal;
 use super::{COLUMN_CANDIDATES, CommissionError, CommissionSettings, MARKOV};
 use crate::IdentSettings;
+use crate::config::ACCUMULATION_COUNTS;
 use crate::numeric::ident::{IdentPath, Order, SlidingIdentifier};
 use crate::numeric::model::{Markov, MarkovScratch};
 use crate::numeric::window::Samples;
@@ -50,6 +51,31 @@ pub struct WindowOption {
     /// range (the smallest of them when it resolves none): the smallest gain change it
     /// resolves along every direction it can monitor.
     pub resolvable_delta: f64,
+    /// What the evidence of c consecutive windows resolves, for each c of
+    /// [`ACCUMULATION_COUNTS`] the record has windows for (c = 1 repeats `resolvable` and
+    /// `told_apart`).
+    pub accumulated: Vec<AccumulatedFigures>,
+}
+
+/// [`WindowOption::resolvable`] and [`WindowOption::told_apart`] for the mean δ̂ of c
+/// consecutive windows (what an alarm's accumulated δ̂ and summed ssr weigh): 3 × the RMS
+/// over the record's positions of that mean. Measured on the record, so whatever of the
+/// spread is a slow drift or the model's bias stays in it, where independent noise would
+/// fall with the samples the windows span.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct AccumulatedFigures {
+    /// c.
+    pub windows: usize,
+    /// Samples the c windows span: T + c − 1.
+    pub samples: usize,
+    /// Positions of c consecutive windows the record had: the RMS is over these, and
+    /// they overlap, so the record holds only about (positions + samples) / samples
+    /// independent ones — a figure from a short record is itself uncertain.
+    pub positions: usize,
+    /// Per direction, as [`WindowOption::resolvable`].
+    pub resolvable: Vec<f64>,
+    /// As [`WindowOption::told_apart`].
+    pub told_apart: Vec<Vec<f64>>,
 }
 
 /// How the window j was chosen.
@@ -181,6 +207,11 @@ fn measure(
     let (mut sum, mut count) = (0.0, 0usize);
     let mut along = vec![0.0; probes.g.len()];
     let mut dots = vec![0.0; probes.g.len()];
+    // The last max(c) windows' δ̂ per probe (a ring), and per count c the sum of squares
+    // of the c-window means and how many positions had c windows.
+    let longest = ACCUMULATION_COUNTS.iter().copied().max().unwrap_or(1);
+    let mut ring = vec![vec![0.0; probes.g.len()]; longest];
+    let mut means = vec![(vec![0.0; probes.g.len()], 0usize); ACCUMULATION_COUNTS.len()];
     for t in 0..len {
         let sample = data.sample(t);
         sliding.push(&sample[..m], &sample[m..])?;
@@ -200,22 +231,52 @@ fn measure(
                     *dot += r.dot(&g[k - 1]);
                 }
             }
-            for ((acc, dot), g2) in along.iter_mut().zip(&dots).zip(&probes.g2) {
-                *acc += (dot / g2).powi(2);
+            let slot = &mut ring[count % longest];
+            for (((acc, dot), g2), v) in along.iter_mut().zip(&dots).zip(&probes.g2).zip(slot) {
+                *v = dot / g2;
+                *acc += v.powi(2);
             }
             count += 1;
+            for (&c, (sums, positions)) in ACCUMULATION_COUNTS.iter().zip(&mut means) {
+                if count < c {
+                    continue;
+                }
+                for (q, acc) in sums.iter_mut().enumerate() {
+                    let mean = (count - c..count)
+                        .map(|w| ring[w % longest][q])
+                        .sum::<f64>();
+                    *acc += (mean / c as f64).powi(2);
+                }
+                *positions += 1;
+            }
         }
     }
     if count == 0 {
         return Ok(None);
     }
-    let figure = |q: usize| {
+    let spread = |sums: &[f64], positions: usize, q: usize| {
         if probes.flat[q] {
             f64::INFINITY
         } else {
-            3.0 * (along[q] / count as f64).sqrt()
+            3.0 * (sums[q] / positions as f64).sqrt()
         }
     };
+    let figure = |q: usize| spread(&along, count, q);
+    let accumulated = ACCUMULATION_COUNTS
+        .iter()
+        .zip(&means)
+        .filter(|(_, (_, positions))| *positions > 0)
+        .map(|(&c, (sums, positions))| {
+            let figure = |q: usize| spread(sums, *positions, q);
+            AccumulatedFigures {
+                windows: c,
+                samples: big_t + c - 1,
+                positions: *positions,
+                resolvable: (0..probes.p).map(figure).collect(),
+                told_apart: probes.told_apart(&figure),
+            }
+        })
+        .collect();
     Ok(Some(WindowOption {
         columns: j,
         window_samples: big_t,
@@ -225,6 +286,7 @@ fn measure(
         told_apart: probes.told_apart(&figure),
         seconds_per_window: identifying.as_secs_f64() / count as f64,
         resolvable_delta: f64::NAN,
+        accumulated,
     }))
 }
 
