@@ -10,6 +10,11 @@
 //!   the per-window rule at 1e-3 on the same streams.
 //! - `isolation TRIALS [WINDOWS]`: confusion matrices of four directions (a11, a12, b2,
 //!   c1) with the abstaining rule, from one window or from the ssr summed over WINDOWS.
+//! - `streams STREAMS`: the same four directions end to end through the Estimator of a
+//!   trained model (sequential detection, one-window and accumulated isolation as the
+//!   service runs them): per direction and |δ|, STREAMS faulty streams (signs
+//!   alternating), what the alarm's `isolated` says at the end, how many streams ever
+//!   named a wrong direction, and how many samples after the raise it first decided.
 //!
 //! Run: `bash scripts/detection_figures.sh` (release build, `nice`).
 
@@ -307,10 +312,14 @@ fn isolation(trials: usize, windows: usize) {
         let sizes = [0.02, 0.05, 0.1];
         let error = config.detection().isolation_error;
         let level = if windows == 1 {
-            calibrate_isolation(&config, None, &Silent)
+            let cal = calibrate_isolation(&config, None, &Silent)
                 .expect("calibrates")
-                .expect("four directions")
-                .level
+                .expect("four directions");
+            eprintln!(
+                "sigma {sigma}: level {:.3}, calibration {} of {} windows decided, {} wrong",
+                cal.level, cal.decided, cal.windows, cal.wrong
+            );
+            cal.level
         } else {
             let calibration: Vec<_> = sizes
                 .iter()
@@ -346,6 +355,153 @@ fn isolation(trials: usize, windows: usize) {
     }
 }
 
+/// One faulty stream through the Estimator: the fault from `onset` for `horizon` samples.
+struct StreamOutcome {
+    /// Samples from the onset to the first raise after it (None: not detected).
+    delay: Option<u64>,
+    /// Raises before the onset (false alarms of the healthy part).
+    early: usize,
+    /// The first direction `isolated` named after the raise, and samples from the raise.
+    first: Option<(usize, u64)>,
+    /// What `isolated` says on the last sample (None: undecided, or no alarm).
+    last: Option<usize>,
+    /// Samples whose `isolated` named another direction than the fault's.
+    wrong: usize,
+}
+
+fn stream(
+    config: &Config,
+    model: &FaultModel,
+    direction: usize,
+    delta: f64,
+    seed: u64,
+) -> StreamOutcome {
+    let (onset, horizon) = (400u64, 1000u64);
+    let names: Vec<&str> = FOUR.iter().map(|f| f.0).collect();
+    let mut plant = config.plant(seed).expect("plant");
+    let mut est = Estimator::new(config, model).expect("estimator");
+    let (mut u, mut y) = ([0.0], [0.0]);
+    let mut out = StreamOutcome {
+        delay: None,
+        early: 0,
+        first: None,
+        last: None,
+        wrong: 0,
+    };
+    let mut raised = None;
+    for _ in 0..onset + horizon {
+        if plant.k() == onset {
+            plant.set_fault(names[direction], delta).expect("fault");
+        }
+        let k = plant.step(&mut u, &mut y);
+        let e = est.push(k, &u, &y).expect("sample");
+        let isolated = e
+            .isolated
+            .as_deref()
+            .map(|n| names.iter().position(|&m| m == n).expect("a direction"));
+        if let Some(a) = est.alarm()
+            && a.event == AlarmEvent::Raise
+        {
+            if k < onset {
+                out.early += 1;
+            } else if raised.is_none() {
+                raised = Some(k);
+                out.delay = Some(k - onset);
+            }
+        }
+        if let (Some(r), Some(d), None) = (raised, isolated, out.first) {
+            out.first = Some((d, k - r));
+        }
+        if isolated.is_some_and(|w| w != direction) {
+            out.wrong += 1;
+        }
+        out.last = isolated;
+    }
+    if raised.is_none() {
+        out.last = None;
+    }
+    out
+}
+
+/// The end-to-end confusion: per σ, |δ| and true direction, what the Estimator's
+/// `isolated` says at the end of each faulty stream, and when it first decided.
+fn streams(count: u64) {
+    println!(
+        "| σ | \\|δ\\| | true | detected | median delay | isolated at the end: a11, a12, b2, c1 (+ undecided) | streams wrong: first decision / any sample | first decision after the raise: median (p90) samples |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for sigma in [0.01, 0.05] {
+        // Trained as `train` does, with the default accumulated levels (200 streams).
+        let config = four_directions(sigma, 200);
+        let model = model(&config);
+        if let Some(iso) = &model.isolation {
+            let levels: Vec<String> = iso
+                .accumulated
+                .iter()
+                .map(|a| format!("{}: {:.2}", a.windows, a.level))
+                .collect();
+            eprintln!(
+                "sigma {sigma}: one-window level {:.2}; accumulated levels {}",
+                iso.level,
+                levels.join(", ")
+            );
+        }
+        for size in [0.02, 0.05, 0.1] {
+            for (d, four) in FOUR.iter().enumerate() {
+                let runs: Vec<StreamOutcome> = (0..count)
+                    .map(|s| {
+                        let sign = if s % 2 == 0 { 1.0 } else { -1.0 };
+                        stream(
+                            &config,
+                            &model,
+                            d,
+                            sign * size,
+                            50_000 + 1000 * d as u64 + s,
+                        )
+                    })
+                    .collect();
+                let mut delays: Vec<u64> = runs.iter().filter_map(|r| r.delay).collect();
+                delays.sort_unstable();
+                let mut at_end = [0usize; 5];
+                for r in &runs {
+                    at_end[r.last.unwrap_or(4)] += 1;
+                }
+                let first_wrong = runs
+                    .iter()
+                    .filter(|r| r.first.is_some_and(|(w, _)| w != d))
+                    .count();
+                let wrong = runs.iter().filter(|r| r.wrong > 0).count();
+                let mut after: Vec<u64> =
+                    runs.iter().filter_map(|r| r.first.map(|f| f.1)).collect();
+                after.sort_unstable();
+                let q = |v: &[u64], p: f64| {
+                    v.get(((v.len().max(1) - 1) as f64 * p).round() as usize)
+                        .map_or("–".to_string(), u64::to_string)
+                };
+                let early: usize = runs.iter().map(|r| r.early).sum();
+                println!(
+                    "| {sigma} | {size} | {} | {}/{count}{} | {} | {}, {}, {}, {} (+{}) | {first_wrong} / {wrong} | {} ({}) |",
+                    four.0,
+                    delays.len(),
+                    if early > 0 {
+                        format!(" ({early} before the fault)")
+                    } else {
+                        String::new()
+                    },
+                    q(&delays, 0.5),
+                    at_end[0],
+                    at_end[1],
+                    at_end[2],
+                    at_end[3],
+                    at_end[4],
+                    q(&after, 0.5),
+                    q(&after, 0.9),
+                );
+            }
+        }
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let n = |i: usize, default: u64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(default);
@@ -353,8 +509,9 @@ fn main() {
         Some("arl") => arl(n(2, 10_000_000)),
         Some("delay") => delay(n(2, 100)),
         Some("isolation") => isolation(n(2, 200) as usize, n(3, 1) as usize),
+        Some("streams") => streams(n(2, 50)),
         _ => eprintln!(
-            "usage: detection_figures arl SAMPLES | delay SEEDS | isolation TRIALS [WINDOWS]"
+            "usage: detection_figures arl SAMPLES | delay SEEDS | isolation TRIALS [WINDOWS] | streams STREAMS"
         ),
     }
 }

@@ -777,8 +777,9 @@ fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
     assert_eq!(margin_level(&trials, 0.01), (5.0, 2, 0));
     assert_eq!(margin_level(&trials, 0.4), (1.0, 5, 2));
     assert_eq!(margin_level(&trials[..2], 0.01), (1.0, 2, 0));
-    // Calibrated on the four directions under noise, it holds on fresh windows.
-    let config = four_direction_config(0.01, 16);
+    // Calibrated on the four directions under noise, it holds on fresh windows. (At
+    // j = 16 the 95 % bound lets no level decide: 2400 windows do not show ≤ 1 % wrong.)
+    let config = four_direction_config(0.01, 100);
     let cal = calibrate_isolation(&config, None, &Silent)
         .unwrap()
         .expect("four directions");

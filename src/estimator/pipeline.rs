@@ -333,7 +333,9 @@ impl Estimator {
         est.margin = iso.margin;
         est.runner_up = iso.runner_up.map(|d| self.names[d].clone());
         est.isolated = match (self.isolation.as_ref().map(|c| c.level), iso.margin) {
-            (Some(level), Some(margin)) if state != HealthState::Healthy && margin >= level => {
+            // Faulty windows only, as calibrated (a transient window mixes the systems
+            // before and after the change).
+            (Some(level), Some(margin)) if state == HealthState::Faulty && margin >= level => {
                 Some(self.names[iso.winner].clone())
             }
             _ => None,

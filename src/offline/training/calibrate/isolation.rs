@@ -184,7 +184,11 @@ pub fn calibrate_isolation(
             progress,
         )?);
     }
-    let (level, decided, wrong) = margin_level(&trials, det.isolation_error);
+    // The bound, not the point estimate: a record's config decided 5 of 1200 windows at
+    // the point-estimate level (0 wrong), and that level then isolated the real record's
+    // actuator fault to the sensor for 50 samples; on the paper plant the point estimate
+    // left 4.6 % of the decided windows wrong at |δ| = 0.05.
+    let (level, decided, wrong) = confident_margin_level(&trials, det.isolation_error);
     let accumulated = accumulated_levels(config, weights, progress)?;
     Ok(Some(IsolationCalibration {
         level: level.min(MARGIN_CAP),
