@@ -917,6 +917,64 @@ async fn commissioned_dryer_replayed_through_zenoh_with_plant_data() {
     // The last window (T = 161 < 250) holds post-fault data only; 0.05 is two standard
     // errors of one window's delta_model at this noise (about 0.025 there).
     assert!((delta - 0.1).abs() < 0.05, "delta_hat {delta}");
+    // Offline, `replay --schedule` plays the same record through the same recorded plant
+    // and estimator: the run it writes is the zenoh run, estimate by estimate and alarm
+    // by alarm, with the truth where the schedule changes δ.
+    let offline = replay_run(&[
+        "replay",
+        "--schedule",
+        "--config",
+        tmp("dryer_fault.toml").to_str().unwrap(),
+        "--model",
+        model,
+        "--data",
+        dryer,
+        "--skip-rows",
+        "500",
+    ]);
+    assert_eq!(offline.truth.len(), 2, "{:?}", offline.truth);
+    assert_eq!((offline.truth[0].k, offline.truth[1].k), (0, 250));
+    assert!(offline.truth[0].deltas.values().all(|&d| d == 0.0));
+    assert_eq!(offline.truth[1].deltas["gain"], 0.1);
+    let events: Vec<(u64, String)> = offline
+        .alarms
+        .iter()
+        .map(|a| (a.k, format!("{:?}", a.event).to_lowercase()))
+        .collect();
+    // The zenoh run ends with `stale` when the plant leaves; a replay has no liveliness.
+    let published: Vec<(u64, String)> = fault
+        .alarms
+        .iter()
+        .filter(|(_, e)| e != "stale")
+        .cloned()
+        .collect();
+    assert_eq!(events, published);
+    assert_eq!(offline.estimates.len(), fault.estimates.len());
+    for (a, b) in offline.estimates.iter().zip(&fault.estimates) {
+        assert_eq!((a.k, a.state, a.alarm_id), (b.k, b.state, b.alarm_id));
+        // The zenoh path carries the samples as JSON: equal to rounding.
+        if let (Some(x), Some(y)) = (a.delta_model, b.delta_model) {
+            assert!(
+                (x - y).abs() <= 1e-9 * (1.0 + y.abs()),
+                "k {}: {x} vs {y}",
+                a.k
+            );
+        } else {
+            assert_eq!(a.delta_model, b.delta_model, "k {}", a.k);
+        }
+    }
+}
+
+/// `replay --schedule`'s output, read as `report` reads a run.
+fn replay_run(args: &[&str]) -> markov_fdi::offline::report::Run {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "{args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    markov_fdi::offline::report::Run::parse(&String::from_utf8_lossy(&out.stdout), None)
+        .expect("a run report reads")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1146,6 +1204,190 @@ fn cstr_commissioned(tag: &str) -> Option<(String, String, String, Value, Value)
         &[&["--calibration-data", cstr][..], &rows].concat(),
     );
     Some((cstr.to_string(), config, model, c, t))
+}
+
+/// One run of `replay --schedule` on a record: the record's second half with the config's
+/// schedule (none: healthy).
+struct Scheduled {
+    name: String,
+    fault: Option<(String, f64)>,
+    run: markov_fdi::offline::report::Run,
+}
+
+impl Scheduled {
+    fn raises(&self) -> Vec<u64> {
+        use markov_fdi::message::AlarmEvent;
+        self.run
+            .alarms
+            .iter()
+            .filter(|a| a.event == AlarmEvent::Raise)
+            .map(|a| a.k)
+            .collect()
+    }
+}
+
+/// `replay --schedule` of `data` (`--columns`, `--skip-rows` of `tail`) with `config` and
+/// each of `faults` (direction, δ from `onset`; and once healthy), two runs at a time.
+fn replay_scheduled(
+    (config, model): (&str, &str),
+    (data, columns, skip): (&str, &str, &str),
+    faults: &[(&str, f64)],
+    onset: u64,
+) -> Vec<Scheduled> {
+    let text = std::fs::read_to_string(config).unwrap();
+    let cases: Vec<Option<(String, f64)>> = std::iter::once(None)
+        .chain(faults.iter().map(|&(f, d)| Some((f.to_string(), d))))
+        .collect();
+    let one = |fault: &Option<(String, f64)>| {
+        let name = fault
+            .as_ref()
+            .map_or("healthy".to_string(), |(f, d)| format!("{f}_{d}"));
+        let path = tmp(&format!("sched-{name}.toml"));
+        let schedule = fault.as_ref().map_or(String::new(), |(f, d)| {
+            format!("\n[[schedule]]\nfault = \"{f}\"\nstart = {onset}\ndelta = {d:?}\n")
+        });
+        std::fs::write(&path, format!("{text}{schedule}")).unwrap();
+        let run = replay_run(&[
+            "replay",
+            "--schedule",
+            "--config",
+            path.to_str().unwrap(),
+            "--model",
+            model,
+            "--data",
+            data,
+            "--columns",
+            columns,
+            "--skip-rows",
+            skip,
+        ]);
+        Scheduled {
+            name,
+            fault: fault.clone(),
+            run,
+        }
+    };
+    let mut out = Vec::new();
+    for pair in cases.chunks(2) {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = pair.iter().map(|f| s.spawn(move || one(f))).collect();
+            out.extend(handles.into_iter().map(|h| h.join().unwrap()));
+        });
+    }
+    out
+}
+
+#[test]
+fn evaporator_commissioned_on_its_first_half_replays_its_second_half_with_faults() {
+    // DaISy's evaporator (6305 rows, 3 inputs, 3 outputs): commissioned and trained on
+    // rows 1..3152, the second half replayed through the recorded plant and the
+    // estimator (`replay --schedule`, the code of `plant --data` and `diagnose`), healthy
+    // and with gain faults from its middle. The table of docs/commissioning.md (*Real
+    // records end to end*, `bash scripts/daisy_run.sh evaporator`); this test holds its
+    // claims: the false alarms within the calibrated bound, no isolation ever wrong, the
+    // 0.3 gains of sensor_y2 and actuator_u3 detected and sized within 2 stderr, while
+    // the 0.1 gains (below the 0.20 and 0.34 one window resolves) are not claimed.
+    let Some(shared) = common::daisy_or_skip("the test reads evaporator.dat in place") else {
+        return;
+    };
+    let evaporator = shared.join("data/daisy/evaporator.dat");
+    let evaporator = evaporator.to_str().unwrap();
+    let rows = ["--columns", "0,1,2,3,4,5", "--rows", "3152"];
+    let (config, model, c, t) = commission_and_train(
+        "evaporator",
+        evaporator,
+        // The order and window commission chooses on its own (scripts/daisy_run.sh), given
+        // here to spare the test the j trade-off of five window sizes.
+        &[
+            &["--inputs", "3", "--outputs", "3", "--name", "evaporator"][..],
+            &["--order", "7", "--window-columns", "400"],
+            &rows,
+        ]
+        .concat(),
+        &[&["--calibration-data", evaporator][..], &rows].concat(),
+    );
+    assert_eq!(
+        (c["n"].as_u64(), c["window_samples"].as_u64()),
+        (Some(7), Some(427)),
+        "{c}"
+    );
+    let arl0 = t["sequential"]["mean_samples_between_false_alarms"]
+        .as_f64()
+        .unwrap();
+    let onset = 1576;
+    let faults = [
+        ("sensor_y2", 0.1),
+        ("actuator_u1", 0.1),
+        ("sensor_y2", 0.3),
+        ("actuator_u3", 0.3),
+    ];
+    let runs = replay_scheduled(
+        (&config, &model),
+        (evaporator, "0,1,2,3,4,5", "3152"),
+        &faults,
+        onset,
+    );
+    let healthy = &runs[0];
+    assert!(healthy.fault.is_none());
+    assert_eq!(healthy.run.estimates.len(), 3153);
+    // 3153 samples at ARL0 = 1e4: 0.32 false alarms expected; a Poisson count of that
+    // mean exceeds 2 with probability 0.004.
+    assert!(arl0 >= 1e4, "{arl0}");
+    assert!(healthy.raises().len() <= 2, "{:?}", healthy.run.alarms);
+    for r in &runs {
+        let last = r.run.estimates.last().unwrap();
+        eprintln!(
+            "{}: raises {:?}; last window {:?} {:?} +- {:?}; accumulated {:?} {:?} +- {:?} ({:?} windows); isolated {:?}",
+            r.name,
+            r.raises(),
+            last.direction,
+            last.delta_model,
+            last.delta_model_stderr,
+            last.direction_accumulated,
+            last.delta_accumulated,
+            last.delta_accumulated_stderr,
+            last.evidence_windows,
+            last.isolated
+        );
+        // The schedule changes nothing before its onset (the actuator's share starts
+        // from rest at the fault).
+        for (a, b) in r.run.estimates.iter().zip(&healthy.run.estimates) {
+            if a.k >= onset {
+                break;
+            }
+            assert_eq!(
+                (a.k, a.delta_model, a.alarm_id),
+                (b.k, b.delta_model, b.alarm_id)
+            );
+        }
+        // Never a wrong isolation: a named direction is the fault's, after its onset.
+        for e in &r.run.estimates {
+            if let Some(d) = e.isolated.as_deref() {
+                let (f, _) = r.fault.as_ref().expect("no isolation on healthy data");
+                assert!(d == f && e.k >= onset, "{}: k {} isolated {d}", r.name, e.k);
+            }
+        }
+        let Some((f, delta)) = &r.fault else { continue };
+        assert_eq!(
+            r.run.truth.last().map(|t| (t.k, t.deltas[f])),
+            Some((onset, *delta))
+        );
+        if *delta < 0.3 {
+            continue;
+        }
+        // The 0.3 gains: raised after the onset, and the last window (all post-fault
+        // data) along the true direction within 2 stderr of the truth.
+        assert!(
+            r.raises().iter().any(|&k| k >= onset),
+            "{}: {:?}",
+            r.name,
+            r.run.alarms
+        );
+        let last = r.run.estimates.last().unwrap();
+        assert_eq!(last.direction.as_deref(), Some(f.as_str()), "{}", r.name);
+        let (d, se) = (last.delta_model.unwrap(), last.delta_model_stderr.unwrap());
+        assert!((d - delta).abs() < 2.0 * se, "{}: {d} +- {se}", r.name);
+    }
 }
 
 #[test]
@@ -1387,6 +1629,19 @@ fn plant_data_refuses_bad_records_before_it_starts() {
         "plant",
         "--config",
         &config,
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert!(e.contains("cannot be applied to a recorded plant"), "{e}");
+    // `replay --schedule` plays the record the same way, and refuses the same schedule.
+    let model = common::model_file();
+    let e = err_text(&[
+        "replay",
+        "--schedule",
+        "--config",
+        &config,
+        "--model",
+        model.to_str().unwrap(),
         "--data",
         data.to_str().unwrap(),
     ]);

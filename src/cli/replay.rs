@@ -25,6 +25,13 @@ pub struct ReplayArgs {
     model: PathBuf,
     #[command(flatten)]
     data: DataArgs,
+    /// Apply the config's `[[schedule]]` to the record as `plant --data` does (a sensor
+    /// gain scales its output about the operating point, an actuator gain adds its share
+    /// through the nominal model) and write the run `report` reads: a `{"truth": …}`
+    /// line wherever δ changes (and at the start), one Estimate per sample, an
+    /// `{"alarm": …}` line per alarm event.
+    #[arg(long)]
+    schedule: bool,
 }
 
 /// Read and check a model file against a config.
@@ -47,8 +54,14 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     })?;
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let data = super::read_data(&args.data, (m, l))?;
-    // The estimator takes the configured operating point off each sample.
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    if args.schedule {
+        return scheduled(&config, &mut estimator, data, &mut out);
+    }
+    if !config.schedule().is_empty() {
+        eprintln!("note: the config's [[schedule]] is not applied to the record (give --schedule)");
+    }
+    // The estimator takes the configured operating point off each sample.
     for t in 0..data.len() {
         let sample = data.sample(t);
         let estimate = estimator
@@ -56,6 +69,52 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
             .with_context(|| format!("sample {t}"))?;
         serde_json::to_writer(&mut out, estimate)?;
         writeln!(out)?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// `replay --schedule`: the record played by a [`RecordedPlant`] with the config's
+/// schedule, written as a run (truth, estimates, alarms).
+fn scheduled(
+    config: &markov_fdi::config::Config,
+    estimator: &mut Estimator,
+    data: markov_fdi::offline::data::IoData,
+    out: &mut impl Write,
+) -> anyhow::Result<()> {
+    use markov_fdi::message::Truth;
+    use markov_fdi::offline::recorded::RecordedPlant;
+    let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
+    let mut plant = RecordedPlant::new(config, std::sync::Arc::new(data), false)
+        .context("the config's schedule on this record")?;
+    let names: Vec<String> = plant.directions().iter().map(|d| d.name.clone()).collect();
+    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
+    let mut last: Option<Vec<f64>> = None;
+    while let Some(k) = plant.step(&mut u, &mut y) {
+        // The plant applies a schedule entry at its k: the deltas now hold that sample's.
+        if last.as_deref() != Some(plant.deltas()) {
+            let truth = Truth {
+                schema: Default::default(),
+                k,
+                deltas: names
+                    .iter()
+                    .cloned()
+                    .zip(plant.deltas().iter().copied())
+                    .collect(),
+            };
+            serde_json::to_writer(&mut *out, &serde_json::json!({ "truth": truth }))?;
+            writeln!(out)?;
+            last = Some(plant.deltas().to_vec());
+        }
+        let estimate = estimator
+            .push(k, &u, &y)
+            .with_context(|| format!("sample {k}"))?;
+        serde_json::to_writer(&mut *out, estimate)?;
+        writeln!(out)?;
+        if let Some(alarm) = estimator.alarm() {
+            serde_json::to_writer(&mut *out, &serde_json::json!({ "alarm": alarm }))?;
+            writeln!(out)?;
+        }
     }
     out.flush()?;
     Ok(())
