@@ -11,7 +11,9 @@
 //!    wrong decisions to 1 % decides (`margin_level`, in-sample for both fits).
 //! 2. With a record (the held-out healthy part of a commissioned record, in the plant's
 //!    units): every window identified as the service does (the config's operating point
-//!    taken off), and per direction the median δ̂ and the median δ̂/stderr.
+//!    taken off), and per direction the median δ̂, the median δ̂/stderr, and what one
+//!    window resolves: 3 × the RMS of δ̂ over those healthy windows (bias included, as
+//!    `commission`'s figure, which is the plain fit's linearised δ̂ on the first half).
 //!
 //! ```text
 //! cargo run --release --example gls_effect -- CONFIG MODEL [DATA COLUMNS SKIP_ROWS ROWS]
@@ -201,6 +203,7 @@ fn healthy_record(
             }
         }
     }
+    let resolves = |v: &[f64]| 3.0 * (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
     let median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
         v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
@@ -212,12 +215,13 @@ fn healthy_record(
         args[0]
     );
     println!(
-        "| direction | plain median delta | plain median delta/stderr | weighted median delta | weighted median delta/stderr |"
+        "| direction | plain median delta | plain median delta/stderr | weighted median delta | weighted median delta/stderr | one window resolves: plain | weighted |"
     );
-    println!("|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|");
     for d in 0..p {
+        let (rp, rw) = (resolves(&delta[0][d]), resolves(&delta[1][d]));
         println!(
-            "| {} | {:+.4} | {:+.2} | {:+.4} | {:+.2} |",
+            "| {} | {:+.4} | {:+.2} | {:+.4} | {:+.2} | {rp:.3} | {rw:.3} |",
             names[d],
             median(&mut delta[0][d]),
             median(&mut z[0][d]),
