@@ -777,6 +777,24 @@ fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
     assert_eq!(margin_level(&trials, 0.01), (5.0, 2, 0));
     assert_eq!(margin_level(&trials, 0.4), (1.0, 5, 2));
     assert_eq!(margin_level(&trials[..2], 0.01), (1.0, 2, 0));
+    // On two halves (alternate trials here, block 1): each half's bound-level, the larger
+    // kept. At error 0.5 the bound needs 6 right decisions: the even half gets there at
+    // margin 4 (its four wrong decisions below 2 keep it from going lower), the odd half
+    // at 3; one scan of all the trials goes down to 1.2 and decides the four wrong ones.
+    use markov_fdi::offline::training::calibrate::{confident_margin_level, split_margin_level};
+    let even = [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 1.5, 1.4, 1.3, 1.2];
+    let odd = [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 3.5, 3.2, 3.1, 3.0];
+    let halves: Vec<(usize, usize, f64)> = even
+        .iter()
+        .zip(&odd)
+        .flat_map(|(&e, &o)| {
+            // The even half's low margins are wrong decisions.
+            let e = if e < 2.0 { (0, 1, e) } else { (0, 0, e) };
+            [e, (1, 1, o)]
+        })
+        .collect();
+    assert_eq!(confident_margin_level(&halves, 0.5), (1.2, 20, 4));
+    assert_eq!(split_margin_level(&halves, 1, 0.5), (4.0, 12, 0));
     // Calibrated on the four directions under noise, it holds on fresh windows. (At
     // j = 16 the 95 % bound lets no level decide: 2400 windows do not show ≤ 1 % wrong.)
     let config = four_direction_config(0.01, 100);

@@ -122,6 +122,36 @@ pub fn confident_margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f6
     (level.max(1.0), decided, wrong)
 }
 
+/// [`confident_margin_level`] chosen on each half of `trials` (alternate blocks of
+/// `block` consecutive trials, so that each half holds every direction and sign), the
+/// larger of the two kept; (ℓ, decided, wrong) of all the trials at ℓ. One scan over the
+/// levels finds, somewhere, a stretch of trials luckier than the rest — the bound holds
+/// at a fixed level, not at the level a scan picks — and two halves must both be lucky
+/// there. Measured on the four directions at σ = 0.01, j = 100 (2400 windows, 12 000
+/// fresh): one scan 2.06 with 1.37 % of the fresh decided windows wrong; the halves 3.16
+/// and 2.96, with 0.55 % and 0.61 %.
+pub fn split_margin_level(
+    trials: &[(usize, usize, f64)],
+    block: usize,
+    error: f64,
+) -> (f64, usize, usize) {
+    let block = block.max(1);
+    let half = |h: usize| -> Vec<(usize, usize, f64)> {
+        trials
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| (i / block) % 2 == h)
+            .map(|(_, t)| *t)
+            .collect()
+    };
+    let level = confident_margin_level(&half(0), error)
+        .0
+        .max(confident_margin_level(&half(1), error).0);
+    let at: Vec<_> = trials.iter().filter(|t| t.2 >= level).collect();
+    let wrong = at.iter().filter(|t| t.0 != t.1).count();
+    (level, at.len(), wrong)
+}
+
 /// The smallest margin m of `trials` such that the trials with margin ≥ m, `decided` of
 /// them `wrong`ly, pass `accept(wrong, decided)` (ties decided together); (∞, 0, 0) when
 /// none does.
@@ -187,8 +217,11 @@ pub fn calibrate_isolation(
     // The bound, not the point estimate: a record's config decided 5 of 1200 windows at
     // the point-estimate level (0 wrong), and that level then isolated the real record's
     // actuator fault to the sensor for 50 samples; on the paper plant the point estimate
-    // left 4.6 % of the decided windows wrong at |δ| = 0.05.
-    let (level, decided, wrong) = confident_margin_level(&trials, det.isolation_error);
+    // left 4.6 % of the decided windows wrong at |δ| = 0.05. And the bound on two
+    // halves ([`split_margin_level`]): on one set of 2400 windows the bound alone chose
+    // 2.06, which left 1.37 % of 12 000 fresh windows wrong.
+    let (level, decided, wrong) =
+        split_margin_level(&trials, 2 * config.faults().len(), det.isolation_error);
     let accumulated = accumulated_levels(config, weights, progress)?;
     Ok(Some(IsolationCalibration {
         level: level.min(MARGIN_CAP),
