@@ -10,6 +10,9 @@
 //!   the per-window rule at 1e-3 on the same streams.
 //! - `isolation TRIALS [WINDOWS]`: confusion matrices of four directions (a11, a12, b2,
 //!   c1) with the abstaining rule, from one window or from the ssr summed over WINDOWS.
+//! - `levels TRIALS`: the one-window level chosen by one scan of the bound over all the
+//!   calibration windows against the larger of two halves' (`split_margin_level`), each
+//!   checked on five fresh sets of the same size (σ = 0.01).
 //! - `streams STREAMS`: the same four directions end to end through the Estimator of a
 //!   trained model (sequential detection, one-window and accumulated isolation as the
 //!   service runs them): per direction and |δ|, STREAMS faulty streams (signs
@@ -502,6 +505,64 @@ fn streams(count: u64) {
     }
 }
 
+/// The one-window level: one scan of the 95 % bound over all the calibration windows, or
+/// the larger of its two halves' levels (what `train` uses), for two calibration sets,
+/// each checked on the same five fresh sets (four directions, σ = 0.01, the sizes of
+/// `isolation_deltas`).
+fn levels(trials: usize) {
+    use markov_fdi::offline::training::calibrate::{
+        confident_margin_level, isolation_trials as trial_windows, split_margin_level,
+    };
+    let config = four_directions(0.01, trials);
+    let det = config.detection();
+    let set = |base: u64| -> Vec<(usize, usize, f64)> {
+        det.isolation_deltas
+            .iter()
+            .enumerate()
+            .flat_map(|(i, &s)| {
+                trial_windows(&config, s, trials, base + i as u64, None, &Silent).expect("trials")
+            })
+            .collect()
+    };
+    let fresh: Vec<_> = (0..5).flat_map(|r| set(100 + 10 * r)).collect();
+    println!(
+        "| calibration set | rule | level | calibration decided (wrong) | fresh decided | fresh wrong |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for base in [None, Some(9100), Some(9200)] {
+        // `train`'s own windows first, then two other sets.
+        let calibration = match base {
+            None => {
+                markov_fdi::offline::training::calibrate::calibration_trials(&config, None, &Silent)
+                    .expect("trials")
+            }
+            Some(b) => set(b),
+        };
+        let name = base.map_or("train's".to_string(), |b| format!("seed {b}"));
+        let block = 2 * config.faults().len();
+        for (rule, (level, decided, wrong)) in [
+            (
+                "one scan",
+                confident_margin_level(&calibration, det.isolation_error),
+            ),
+            (
+                "two halves",
+                split_margin_level(&calibration, block, det.isolation_error),
+            ),
+        ] {
+            let at: Vec<_> = fresh.iter().filter(|t| t.2 >= level).collect();
+            let bad = at.iter().filter(|t| t.0 != t.1).count();
+            println!(
+                "| {name} ({} windows) | {rule} | {level:.3} | {decided} ({wrong}) | {} of {} | {bad} ({:.2} %) |",
+                calibration.len(),
+                at.len(),
+                fresh.len(),
+                100.0 * bad as f64 / at.len().max(1) as f64
+            );
+        }
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let n = |i: usize, default: u64| args.get(i).and_then(|s| s.parse().ok()).unwrap_or(default);
@@ -510,8 +571,9 @@ fn main() {
         Some("delay") => delay(n(2, 100)),
         Some("isolation") => isolation(n(2, 200) as usize, n(3, 1) as usize),
         Some("streams") => streams(n(2, 50)),
+        Some("levels") => levels(n(2, 200) as usize),
         _ => eprintln!(
-            "usage: detection_figures arl SAMPLES | delay SEEDS | isolation TRIALS [WINDOWS] | streams STREAMS"
+            "usage: detection_figures arl SAMPLES | delay SEEDS | isolation TRIALS [WINDOWS] | levels TRIALS | streams STREAMS"
         ),
     }
 }

@@ -127,9 +127,11 @@ pub fn confident_margin_level(trials: &[(usize, usize, f64)], error: f64) -> (f6
 /// larger of the two kept; (ℓ, decided, wrong) of all the trials at ℓ. One scan over the
 /// levels finds, somewhere, a stretch of trials luckier than the rest — the bound holds
 /// at a fixed level, not at the level a scan picks — and two halves must both be lucky
-/// there. Measured on the four directions at σ = 0.01, j = 100 (2400 windows, 12 000
-/// fresh): one scan 2.06 with 1.37 % of the fresh decided windows wrong; the halves 3.16
-/// and 2.96, with 0.55 % and 0.61 %.
+/// there. Measured on the four directions at σ = 0.01, j = 100 (calibration sets of 2400
+/// windows, 12 000 fresh; `detection_figures levels 200`): on `train`'s set one scan
+/// chose 2.06, which left 1.37 % of the fresh decided windows wrong, the halves 2.72
+/// (0.71 %); on two other sets one scan 3.16 and 2.96 (0.55 %, 0.61 %), the halves 4.40
+/// and 3.80 (0.20 %, 0.34 %). The level varies this much between calibration sets.
 pub fn split_margin_level(
     trials: &[(usize, usize, f64)],
     block: usize,
@@ -183,6 +185,31 @@ fn poisson_upper_95(k: usize) -> f64 {
         .inverse_cdf(0.95)
 }
 
+/// The windows [`calibrate_isolation`] calibrates on: [`isolation_trials`] of every size
+/// of `isolation_deltas` in turn, with the calibration's seeds.
+///
+/// # Errors
+/// A fault that cannot be simulated.
+pub fn calibration_trials(
+    config: &Config,
+    weights: Option<&FitWeights>,
+    progress: &dyn Progress,
+) -> Result<Vec<(usize, usize, f64)>, IdentError> {
+    let det = config.detection();
+    let mut trials = Vec::new();
+    for (i, &size) in det.isolation_deltas.iter().enumerate() {
+        trials.extend(isolation_trials(
+            config,
+            size,
+            det.isolation_trials,
+            window_seed(det.seed ^ ISOLATION_SEED_OFFSET, i),
+            weights,
+            progress,
+        )?);
+    }
+    Ok(trials)
+}
+
 /// Calibrate the abstaining isolation level on `[detection] isolation_trials` faulty
 /// windows per direction and size in `isolation_deltas`, with the configured excitation
 /// and noise, fitted with `weights` where given; the level holds the wrong decisions to `isolation_error` of the decided
@@ -203,23 +230,13 @@ pub fn calibrate_isolation(
         Stage::Isolation,
         (det.isolation_trials * det.isolation_deltas.len() * config.faults().len()) as u64,
     );
-    let mut trials = Vec::new();
-    for (i, &size) in det.isolation_deltas.iter().enumerate() {
-        trials.extend(isolation_trials(
-            config,
-            size,
-            det.isolation_trials,
-            window_seed(det.seed ^ ISOLATION_SEED_OFFSET, i),
-            weights,
-            progress,
-        )?);
-    }
+    let trials = calibration_trials(config, weights, progress)?;
     // The bound, not the point estimate: a record's config decided 5 of 1200 windows at
     // the point-estimate level (0 wrong), and that level then isolated the real record's
     // actuator fault to the sensor for 50 samples; on the paper plant the point estimate
     // left 4.6 % of the decided windows wrong at |δ| = 0.05. And the bound on two
-    // halves ([`split_margin_level`]): on one set of 2400 windows the bound alone chose
-    // 2.06, which left 1.37 % of 12 000 fresh windows wrong.
+    // halves ([`split_margin_level`]): on this set of 2400 windows one scan of the bound
+    // chose 2.06, which left 1.37 % of 12 000 fresh windows wrong.
     let (level, decided, wrong) =
         split_margin_level(&trials, 2 * config.faults().len(), det.isolation_error);
     let accumulated = accumulated_levels(config, weights, progress)?;
