@@ -1811,3 +1811,99 @@ async fn refused_history_samples_are_counted_and_logged_with_their_reason() {
     );
     s.close().await;
 }
+
+/// The keys of every reply to a `get` of `key` with the default consolidation (errors
+/// left out), sorted.
+async fn reply_keys(s: &zenoh::Session, key: &str) -> Vec<String> {
+    let replies = s.get(key).timeout(Duration::from_secs(5)).await.unwrap();
+    let mut keys = Vec::new();
+    // The channel closes when the query ends (every replier done, or the timeout).
+    while let Ok(Ok(reply)) = tokio::time::timeout(PATIENCE, replies.recv_async()).await {
+        if let Ok(sample) = reply.result() {
+            keys.push(sample.key_expr().to_string());
+        }
+    }
+    keys.sort();
+    keys
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_status_reply_carries_its_repliers_key_so_a_default_get_sees_them_all() {
+    // Two diagnosers and two plants on one session. A `get` with the default
+    // consolidation keeps one reply per key expression: replies on the query's own key
+    // (as they were) left one diagnoser of two, and one plant of two.
+    let s = local_session().await;
+    let mut diagnosers = Vec::new();
+    for id in ["d1", "d2"] {
+        let cancel = tokio_util::sync::CancellationToken::new();
+        let opts = DiagnoserOptions {
+            id: markov_fdi::service::keys::Name::new("diagnoser id", id).unwrap(),
+            ..Default::default()
+        };
+        let task = common::spawn_diagnoser(s.clone(), opts, cancel.clone());
+        wait_alive(&s, &format!("fdi/_diagnoser/{id}/alive")).await;
+        diagnosers.push((cancel, task));
+    }
+    let est = s.declare_subscriber("fdi/*/estimate").await.unwrap();
+    let plants = [
+        Plant::spawn(&s, "p1", Config::paper(), 1, plant_opts(None, 100.0))
+            .alive()
+            .await,
+        Plant::spawn(&s, "p2", Config::paper(), 2, plant_opts(None, 100.0))
+            .alive()
+            .await,
+    ];
+    // Both plants publish and both diagnosers have seen both once an estimate of each
+    // plant came twice for one k (once from each diagnoser).
+    let mut seen = BTreeMap::<(String, u64), usize>::new();
+    tokio::time::timeout(PATIENCE, async {
+        while ["p1", "p2"]
+            .iter()
+            .any(|p| !seen.iter().any(|((q, _), &n)| q == p && n >= 2))
+        {
+            let sample = est.recv_async().await.unwrap();
+            let plant = sample
+                .key_expr()
+                .as_str()
+                .split('/')
+                .nth(1)
+                .unwrap()
+                .to_string();
+            let e: Estimate = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+            *seen.entry((plant, e.k)).or_default() += 1;
+        }
+    })
+    .await
+    .expect("both diagnosers estimate both plants");
+    assert_eq!(
+        reply_keys(&s, "fdi/_diagnoser/*/status").await,
+        ["fdi/_diagnoser/d1/status", "fdi/_diagnoser/d2/status"]
+    );
+    assert_eq!(
+        reply_keys(&s, "fdi/*/status/plant").await,
+        ["fdi/p1/status/plant", "fdi/p2/status/plant"]
+    );
+    assert_eq!(
+        reply_keys(&s, "fdi/*/history?from=0").await,
+        ["fdi/p1/history", "fdi/p2/history"]
+    );
+    // Per plant, the plant's status and the diagnosers' status of it: two keys under one
+    // wildcard (both diagnosers answer on p1's diagnoser key: one reply after
+    // consolidation), and every plant's diagnoser status under another.
+    assert_eq!(
+        reply_keys(&s, "fdi/p1/status/*").await,
+        ["fdi/p1/status/diagnoser", "fdi/p1/status/plant"]
+    );
+    assert_eq!(
+        reply_keys(&s, "fdi/*/status/diagnoser").await,
+        ["fdi/p1/status/diagnoser", "fdi/p2/status/diagnoser"]
+    );
+    for p in plants {
+        p.stop().await;
+    }
+    for (cancel, task) in diagnosers {
+        cancel.cancel();
+        task.await.unwrap().unwrap();
+    }
+    let _ = s.close().await;
+}

@@ -436,11 +436,12 @@ impl Serving {
             tokio::time::interval(every)
         });
         let shared = &self.shared;
+        let status_key = keys::diagnoser_status(prefix, id);
         loop {
             tokio::select! {
                 _ = cancel.cancelled() => break,
                 () = next_sweep(sweep.as_mut()) => self.evict_idle().await,
-                q = status_q.recv_async() => if let Ok(q) = q { answer_status(&q, shared).await },
+                q = status_q.recv_async() => if let Ok(q) = q { answer_status(&q, shared, &status_key).await },
                 q = plant_status_q.recv_async() => if let Ok(q) = q { reply_plant_status(&q, shared, prefix).await },
                 r = next_request(self.fetch.as_ref()) => if let Ok(r) = r { self.history(r) },
                 a = alive.recv_async() => if let Ok(a) = a { self.liveliness(&a).await },
@@ -496,11 +497,13 @@ impl Serving {
     }
 }
 
-/// Answer the diagnoser's status query (`plants=none`, `plants_prefix=P`).
-async fn answer_status(q: &zenoh::query::Query, shared: &Shared) {
-    let key = q.key_expr().to_string();
+/// Answer the diagnoser's status query (`plants=none`, `plants_prefix=P`) on its own key
+/// `<prefix>/_diagnoser/<id>/status`, never the query's: a `get` of
+/// `<prefix>/_diagnoser/*/status` with the default consolidation keeps one reply per key,
+/// so replies on the query's key would hide all diagnosers but one.
+async fn answer_status(q: &zenoh::query::Query, shared: &Shared, key: &str) {
     let sq = StatusQuery::from_parameters(q.parameters());
-    reply_json(q, &key, &shared.snapshot(&sq)).await;
+    reply_json(q, key, &shared.snapshot(&sq)).await;
 }
 
 /// Ask the plant's history queryable for its samples from `request.from`: the first

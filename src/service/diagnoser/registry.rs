@@ -190,7 +190,9 @@ impl Shared {
     }
 }
 
-/// Answer `<prefix>/<plant>/status/diagnoser`: one reply per plant the key covers.
+/// Answer `<prefix>/<plant>/status/diagnoser`: one reply per plant the key covers, each on
+/// that plant's own key (never the query's, which may hold wildcards: a default,
+/// consolidated `get` keeps one reply per key).
 pub(super) async fn reply_plant_status(q: &zenoh::query::Query, shared: &Shared, prefix: &str) {
     let key = q.key_expr().to_string();
     let concrete = keys::plant_of(prefix, &key).filter(|p| !p.contains(['*', '$']));
@@ -200,7 +202,8 @@ pub(super) async fn reply_plant_status(q: &zenoh::query::Query, shared: &Shared,
         Some(name) => {
             if let Some(e) = shared.find(name) {
                 any = true;
-                reply_json(q, &key, &e.stats.snapshot(shared.started)).await;
+                let k = PlantKeys::new(prefix, &e.name).diagnoser_status();
+                reply_json(q, &k, &e.stats.snapshot(shared.started)).await;
             }
         }
         None => {

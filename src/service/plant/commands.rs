@@ -165,16 +165,16 @@ impl Runner {
         self.status.clone()
     }
 
-    /// Take a command from the control queryable: apply it and answer the ack, or the
-    /// reason it was refused.
-    pub(super) async fn command(&mut self, query: &Query) {
+    /// Take a command from the control queryable: apply it and answer the ack on the
+    /// queryable's own `key` (a command sent to a wildcard reaches several plants, and
+    /// each ack must say whose it is), or the reason it was refused.
+    pub(super) async fn command(&mut self, query: &Query, key: &zenoh::key_expr::KeyExpr<'_>) {
         let result = self.apply(query.payload().map(|p| p.to_bytes()).as_deref());
         match result {
             Ok(ack) => {
                 self.status.commands_applied += 1;
                 tracing::info!(plant = %self.name, applied = ?ack.applied, from_k = ack.from_k, "fault command applied");
-                let key = query.key_expr().to_string();
-                reply_json(query, &key, &ack).await;
+                reply_json(query, key.as_str(), &ack).await;
             }
             Err(message) => {
                 self.status.commands_rejected += 1;

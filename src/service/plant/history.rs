@@ -96,9 +96,10 @@ pub fn history_from(parameters: &str) -> Result<u64, String> {
     Ok(0)
 }
 
-/// Answer a history query: the samples from `from` as one binary batch, or an error
+/// Answer a history query: the samples from `from` as one binary batch on the plant's
+/// history `key` (not the query's: a wildcard query reaches several plants), or an error
 /// reply when there are none (or `from` is unreadable).
-pub(super) async fn answer_history(history: &mut History, query: &Query) {
+pub(super) async fn answer_history(history: &mut History, query: &Query, key: &str) {
     let from = match history_from(query.parameters().as_str()) {
         Ok(from) => from,
         Err(message) => return reply_error(query, message).await,
@@ -106,9 +107,8 @@ pub(super) async fn answer_history(history: &mut History, query: &Query) {
     let Some(body) = history.encode_from(from) else {
         return reply_error(query, format!("no samples kept from k = {from}")).await;
     };
-    let key = query.key_expr().to_string();
     if let Err(e) = query
-        .reply(key, body.to_vec())
+        .reply(key.to_string(), body.to_vec())
         .encoding(binary_encoding())
         .await
     {

@@ -96,7 +96,7 @@ impl Entities {
                     // Matched, or the listener is gone: publish.
                     _ => return Ok(true),
                 },
-                q = self.control.recv_async() => if let Ok(q) = q { runner.command(&q).await },
+                q = self.control.recv_async() => if let Ok(q) = q { runner.command(&q, self.control.key_expr()).await },
             }
         }
     }
@@ -111,6 +111,11 @@ async fn queryable(
         .declare_queryable(key)
         .await
         .map_err(zenoh_err(context))
+}
+
+/// The key of an optional queryable ("" without one: then no query arrives).
+fn history_key(q: Option<&Queries>) -> &str {
+    q.map_or("", |q| q.key_expr().as_str())
 }
 
 /// The next query of an optional queryable (never, without one).
@@ -132,11 +137,11 @@ async fn turn(ticker: Option<&mut tokio::time::Interval>) {
     }
 }
 
-/// Answer `.../status/plant`.
-async fn answer_status(runner: &mut Runner, query: &Query) {
+/// Answer `.../status/plant` on the queryable's own (concrete) key, not the query's: a
+/// default, consolidated `get` of `<prefix>/*/status/plant` keeps one reply per key.
+async fn answer_status(runner: &mut Runner, query: &Query, key: &str) {
     let s = runner.snapshot();
-    let key = query.key_expr().to_string();
-    reply_json(query, &key, &s).await;
+    reply_json(query, key, &s).await;
 }
 
 /// The publishing side of the loop: the buffers reused on every sample.
@@ -260,9 +265,9 @@ pub(super) async fn run_source(
         tokio::select! {
             biased;
             _ = cancel.cancelled() => break,
-            q = e.control.recv_async() => if let Ok(q) = q { runner.command(&q).await },
-            q = e.status.recv_async() => if let Ok(q) = q { answer_status(&mut runner, &q).await },
-            q = next_query(e.history.as_ref()) => if let Ok(q) = q { answer_history(&mut runner.history, &q).await },
+            q = e.control.recv_async() => if let Ok(q) = q { runner.command(&q, e.control.key_expr()).await },
+            q = e.status.recv_async() => if let Ok(q) = q { answer_status(&mut runner, &q, e.status.key_expr().as_str()).await },
+            q = next_query(e.history.as_ref()) => if let Ok(q) = q { answer_history(&mut runner.history, &q, history_key(e.history.as_ref())).await },
             () = turn(ticker.as_mut()) => if !out.next(&session, &e, &mut runner).await? { break },
         }
     }
