@@ -584,9 +584,14 @@ impl Cdp {
             }
             std::thread::sleep(Duration::from_millis(50));
         };
-        tcp.set_read_timeout(Some(Duration::from_millis(250)))
-            .unwrap();
+        // The handshake waits as long as the test does (a busy machine's Chromium took
+        // more than 250 ms to answer it: `HandshakeError::Interrupted`); then reads poll
+        // for events every 250 ms.
+        tcp.set_read_timeout(Some(PATIENCE)).unwrap();
         let (ws, _) = tungstenite::client(url, tcp).expect("devtools websocket");
+        ws.get_ref()
+            .set_read_timeout(Some(Duration::from_millis(250)))
+            .unwrap();
         Self {
             ws,
             next: 1,
