@@ -1286,7 +1286,7 @@ fn evaporator_commissioned_on_its_first_half_replays_its_second_half_with_faults
     // records end to end*, `bash scripts/daisy_run.sh evaporator`); this test holds its
     // claims: the false alarms within the calibrated bound, no isolation ever wrong, the
     // 0.3 gains of sensor_y2 and actuator_u3 detected and sized within 2 stderr, while
-    // the 0.1 gains (below the 0.20 and 0.34 one window resolves) are not claimed.
+    // the 0.1 gains (below the 0.20 and 0.34 one window resolves) are left to the script.
     let Some(shared) = common::daisy_or_skip("the test reads evaporator.dat in place") else {
         return;
     };
@@ -1315,12 +1315,8 @@ fn evaporator_commissioned_on_its_first_half_replays_its_second_half_with_faults
         .as_f64()
         .unwrap();
     let onset = 1576;
-    let faults = [
-        ("sensor_y2", 0.1),
-        ("actuator_u1", 0.1),
-        ("sensor_y2", 0.3),
-        ("actuator_u3", 0.3),
-    ];
+    // The 0.1 gains are the script's rows (not detected); the test runs what it claims.
+    let faults = [("sensor_y2", 0.3), ("actuator_u3", 0.3)];
     let runs = replay_scheduled(
         (&config, &model),
         (evaporator, "0,1,2,3,4,5", "3152"),
@@ -1372,9 +1368,6 @@ fn evaporator_commissioned_on_its_first_half_replays_its_second_half_with_faults
             r.run.truth.last().map(|t| (t.k, t.deltas[f])),
             Some((onset, *delta))
         );
-        if *delta < 0.3 {
-            continue;
-        }
         // The 0.3 gains: raised after the onset, and the last window (all post-fault
         // data) along the true direction within 2 stderr of the truth.
         assert!(
