@@ -31,7 +31,7 @@ use markov_fdi::numeric::window::{SampleRows, Samples};
 use markov_fdi::offline::data::{DataOptions, IoData, parse_columns};
 use markov_fdi::offline::parallel::map_indexed;
 use markov_fdi::offline::training::calibrate::{
-    calibrate, faulty_plant, fit_weights, margin_level,
+    calibrate, faulty_plant, fit_weights, margin_level, trial_fault,
 };
 use markov_fdi::offline::training::progress::Silent;
 
@@ -97,13 +97,7 @@ fn main() {
             ))
         },
         |(p, w, id), t| {
-            let d = t % dirs.len();
-            let (lo, hi) = dirs[d].range;
-            let delta = if (t / dirs.len()).is_multiple_of(2) {
-                size.min(hi)
-            } else {
-                (-size).max(lo)
-            };
+            let (d, delta) = trial_fault(&config, size, t);
             let data = faulty_plant(&config, size, 0x6e55, t)
                 .expect("plant")
                 .run(2 * config.ident().window_len());

@@ -71,13 +71,9 @@ fn fitter(config: &Config, weights: Option<&FitWeights>) -> Result<MarkovFitter,
     }
 }
 
-/// Trial `t`'s plant: δ = ±`size` along direction t mod p (the sign alternating every p
-/// trials; clipped to the direction's range), from x(0) = 0, seeded by `seed` and t.
-///
-/// # Errors
-/// A fault that cannot be applied or simulated.
-pub fn faulty_plant(config: &Config, size: f64, seed: u64, t: usize) -> Result<Plant, IdentError> {
-    let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
+/// Trial `t`'s fault: direction t mod p and δ = ±`size` (the sign alternating every p
+/// trials; clipped to the direction's range).
+pub fn trial_fault(config: &Config, size: f64, t: usize) -> (usize, f64) {
     let dirs = config.faults();
     let d = t % dirs.len();
     let (lo, hi) = dirs[d].range;
@@ -86,11 +82,21 @@ pub fn faulty_plant(config: &Config, size: f64, seed: u64, t: usize) -> Result<P
     } else {
         (-size).max(lo)
     };
+    (d, delta)
+}
+
+/// Trial `t`'s plant: the fault of [`trial_fault`], from x(0) = 0, seeded by `seed` and t.
+///
+/// # Errors
+/// A fault that cannot be applied or simulated.
+pub fn faulty_plant(config: &Config, size: f64, seed: u64, t: usize) -> Result<Plant, IdentError> {
+    let settings = |e: &dyn std::fmt::Display| IdentError::Settings(e.to_string());
+    let (d, delta) = trial_fault(config, size, t);
     let mut plant = config
         .unscheduled_plant(window_seed(seed, t))
         .map_err(|e| settings(&e))?;
     plant
-        .set_fault(&dirs[d].direction.name, delta)
+        .set_fault(&config.faults()[d].direction.name, delta)
         .map_err(|e| settings(&e))?;
     Ok(plant)
 }
