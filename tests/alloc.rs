@@ -7,6 +7,7 @@ mod common;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
+use markov_fdi::numeric::ident::SlowWindows;
 use markov_fdi::numeric::model::MarkovScratch;
 use markov_fdi::numeric::residue::Residue;
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, Window};
@@ -177,7 +178,8 @@ fn estimator_pipeline_allocates_nothing_per_sample() {
 /// The sliding identifier (the service's path): tracked steps, step 0, the intersection,
 /// the least squares, shadow refreshes of G, and the batch path where it falls back — on
 /// noise-free and noisy streams with a fault change inside the counted part.
-/// Returns the windows that were tracked with guard vectors.
+/// Returns the windows that were tracked with the remedy for slow windows (guard vectors
+/// or the updated eigendecomposition, whichever `slow` names).
 fn sliding_path_allocates_nothing(
     n: usize,
     m: usize,
@@ -185,6 +187,18 @@ fn sliding_path_allocates_nothing(
     i: usize,
     j: usize,
     sigma: f64,
+) -> usize {
+    sliding_path_allocates_nothing_with(n, m, l, i, j, sigma, SlowWindows::EigenUpdate)
+}
+
+fn sliding_path_allocates_nothing_with(
+    n: usize,
+    m: usize,
+    l: usize,
+    i: usize,
+    j: usize,
+    sigma: f64,
+    slow: SlowWindows,
 ) -> usize {
     use markov_fdi::SlidingIdentifier;
     use markov_fdi::numeric::fault::FaultDirection;
@@ -199,6 +213,7 @@ fn sliding_path_allocates_nothing(
     let settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
     let mut settings_refresh = settings.clone();
     settings_refresh.tracking.refresh_interval = 50;
+    settings_refresh.tracking.slow_windows = slow;
     let mut id = SlidingIdentifier::new(settings_refresh).unwrap();
     let big_t = id.window_len();
     let total = 2 * big_t + 600;
@@ -217,15 +232,19 @@ fn sliding_path_allocates_nothing(
     }
     let mut markov = Markov::new(l, m, 5);
     let mut scratch = MarkovScratch::default();
-    let mut guarded = 0usize;
+    let mut remedied = 0usize;
     let mut step = |t: usize| {
         let row = &data[t * (m + l)..(t + 1) * (m + l)];
         id.push(&row[..m], &row[m..]).unwrap();
         if id.is_full() {
             let result = id.identify().unwrap();
             result.model.markov_into(&mut markov, &mut scratch);
-            if result.report.tracking.is_some_and(|t| t.guard_vectors > 0) {
-                guarded += 1;
+            if result
+                .report
+                .tracking
+                .is_some_and(|t| t.guard_vectors > 0 || t.eigen_update)
+            {
+                remedied += 1;
             }
         }
     };
@@ -246,7 +265,7 @@ fn sliding_path_allocates_nothing(
         st.tracked > 500 && st.refresh > 5,
         "the tracked path really ran: {st:?}"
     );
-    guarded
+    remedied
 }
 
 #[test]
@@ -265,7 +284,13 @@ fn sliding_mimo_allocates_nothing() {
 #[test]
 fn sliding_plant_size_allocates_nothing() {
     sliding_path_allocates_nothing(6, 3, 3, 8, 400, 0.01);
-    // Noise at the signal's level: no gap after s_r, so the tracker iterates with guard
-    // vectors and extracts by Rayleigh–Ritz, allocation-free as well.
+    // Noise at the signal's level: no gap after s_r, so the tracker updates the
+    // eigendecomposition of G (j ≥ 2p: all 2p pairs; j < 2p: j pairs, one dropped and one
+    // added per slide), or iterates with guard vectors and extracts by Rayleigh–Ritz,
+    // allocation-free each.
     assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 120, 3.0) > 0);
+    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 80, 3.0) > 0);
+    assert!(
+        sliding_path_allocates_nothing_with(6, 3, 3, 8, 120, 3.0, SlowWindows::GuardVectors) > 0
+    );
 }

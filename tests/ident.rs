@@ -912,6 +912,65 @@ fn sliding_refresh_compares_both_paths() {
     assert!(st.refresh_max_difference > 0.0 || st.refresh_last_difference == 0.0);
 }
 
+/// Windows without a gap after s_r (noise at the signal's level) take the updated
+/// eigendecomposition of G: it gives the batch windows' Markov parameters to rounding,
+/// with j ≥ 2p (all 2p pairs kept) and j < 2p (j pairs: a pair dropped and one added per
+/// slide), through G's recomputation every j slides, two samples between windows (G
+/// decomposed afresh) and the periodic refresh.
+#[test]
+fn sliding_windows_without_a_gap_follow_the_batch_windows_by_eigen_updates() {
+    use markov_fdi::Samples;
+    for (j, seed) in [(60usize, 41u64), (24, 42)] {
+        let (m, l, n, i) = (2, 2, 3, 4);
+        let mut rng = rng(seed);
+        let model = random_stable(n, m, l, &mut rng);
+        let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+        settings.tracking.refresh_interval = 97;
+        let big_t = settings.window_len();
+        let mut data = simulate_gaussian(&model, &DVector::zeros(n), big_t + 400, &mut rng);
+        for (t, v) in data.iter_mut().enumerate() {
+            if t % (m + l) >= m {
+                *v += 3.0 * rng.random_range(-1.0..1.0);
+            }
+        }
+        let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
+        let mut batch = Identifier::new(settings).unwrap();
+        let (mut diffs, mut updated, mut afresh) = (Vec::new(), 0, 0);
+        for (t, row) in data.chunks_exact(m + l).enumerate() {
+            sliding.push(&row[..m], &row[m..]).unwrap();
+            // Every 50th window waits for a second sample.
+            if !sliding.is_full() || t % 50 == 49 {
+                continue;
+            }
+            let tracked = sliding.identify().unwrap();
+            if let Some(tr) = tracked.report.tracking {
+                updated += usize::from(tr.eigen_update);
+                afresh += usize::from(tr.eigen_update && tr.steps == 1);
+                assert!(tr.converged, "j={j} t={t}: {tr:?}");
+            }
+            let tracked = tracked.model.markov(8);
+            let window = sliding.window();
+            assert_eq!(window.len(), big_t);
+            let reference = batch.identify(&window).unwrap().model.markov(8);
+            diffs.push(markov_rel_error(&reference, &tracked, 0));
+        }
+        let stats = *sliding.stats();
+        assert!(
+            updated >= 350,
+            "j={j}: {updated} updated windows, {stats:?}"
+        );
+        assert!(afresh >= 5, "j={j}: {afresh} windows decomposed afresh");
+        assert!(stats.gram_refreshes >= 400 / j as u64 - 1, "{stats:?}");
+        assert_eq!(
+            stats.not_converged + stats.breakdown + stats.singular,
+            0,
+            "{stats:?}"
+        );
+        let worst = max(&diffs);
+        assert!(worst <= 1e-9, "j={j}: tracked vs batch up to {worst:e}");
+    }
+}
+
 /// The tracked path on real multi-channel records, where s_(r+1)/s_r is close to one:
 /// with guard vectors it converges to the batch windows (docs/performance.md, *Plant
 /// sizes*; `python3 scripts/tracked_vs_batch.py evaporator` for the figures over 374

@@ -6,7 +6,9 @@ use anyhow::{Context, bail};
 use clap::Args;
 use serde::Serialize;
 
-use markov_fdi::numeric::ident::{Fallback, IdentPath, IdentReport, OrderCriterion, Scaling};
+use markov_fdi::numeric::ident::{
+    Fallback, IdentPath, IdentReport, OrderCriterion, Scaling, SlowWindows,
+};
 use markov_fdi::numeric::model::{Markov, MarkovScratch, matrix_to_rows};
 use markov_fdi::numeric::window::Samples;
 use markov_fdi::offline::data::IoData;
@@ -63,6 +65,11 @@ pub struct IdentifyArgs {
     /// vectors buy (s²_(r+g+1)/s²_r ≤ this; 1: no guard vectors).
     #[arg(long, default_value_t = markov_fdi::numeric::ident::DEFAULT_TRACKING_GUARD_RATE)]
     guard_rate: f64,
+    /// With --sliding and the tracked path: the remedy where plain subspace iteration is
+    /// slow (no clean gap after s_r): the updated eigendecomposition of G, or guard
+    /// vectors.
+    #[arg(long, value_enum, default_value = "eigen-update")]
+    slow_windows: SlowWindowsArg,
     /// With --sliding: print only k and h_0..h_K per window, and at the end one JSON
     /// line on stderr with the time spent identifying (push, identify, Markov
     /// parameters; output excluded) per window and the path counts.
@@ -74,6 +81,12 @@ pub struct IdentifyArgs {
 enum ScalingArg {
     None,
     Rms,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum SlowWindowsArg {
+    EigenUpdate,
+    GuardVectors,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -305,6 +318,10 @@ fn sliding_identifier(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<Slid
         PathArg::Batch => IdentPath::Batch,
     };
     settings.tracking.guard_rate = args.guard_rate;
+    settings.tracking.slow_windows = match args.slow_windows {
+        SlowWindowsArg::EigenUpdate => SlowWindows::EigenUpdate,
+        SlowWindowsArg::GuardVectors => SlowWindows::GuardVectors,
+    };
     let identifier = SlidingIdentifier::new(settings)?;
     if data.len() < window {
         bail!(

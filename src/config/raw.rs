@@ -6,7 +6,7 @@ use serde::Deserialize;
 
 use crate::numeric::excitation::Excitation;
 use crate::numeric::fault::FaultTarget;
-use crate::numeric::ident::{IdentPath, Scaling, TrackingSettings};
+use crate::numeric::ident::{IdentPath, Scaling, SlowWindows, TrackingSettings};
 use crate::numeric::sim::{Noise, ScheduledFault};
 
 use super::{Detection, Training};
@@ -108,6 +108,8 @@ pub(super) struct RawTracking {
     pub(super) ill_separated: f64,
     #[serde(default = "default_guard_rate")]
     pub(super) guard_rate: f64,
+    #[serde(default)]
+    pub(super) slow_windows: SlowWindows,
     #[serde(default = "default_refresh_interval")]
     pub(super) refresh_interval: u64,
 }
@@ -121,6 +123,7 @@ impl Default for RawTracking {
             absolute_tolerance: t.absolute_tolerance,
             ill_separated: t.ill_separated,
             guard_rate: t.guard_rate,
+            slow_windows: t.slow_windows,
             refresh_interval: t.refresh_interval,
         }
     }

@@ -144,6 +144,7 @@ fn ident_settings(id: RawIdent, model: &StateSpace) -> Result<IdentSettings, Con
         absolute_tolerance: id.tracking.absolute_tolerance,
         ill_separated: id.tracking.ill_separated,
         guard_rate: id.tracking.guard_rate,
+        slow_windows: id.tracking.slow_windows,
         refresh_interval: id.tracking.refresh_interval,
     };
     Ok(ident)

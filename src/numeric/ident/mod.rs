@@ -50,7 +50,7 @@ use least_squares::write_model;
 pub use settings::{
     DEFAULT_RANK_TOLERANCE, DEFAULT_TRACKING_ABSOLUTE_TOLERANCE, DEFAULT_TRACKING_GUARD_RATE,
     DEFAULT_TRACKING_ILL_SEPARATED, DEFAULT_TRACKING_MAX_STEPS, DEFAULT_TRACKING_REFRESH_INTERVAL,
-    DEFAULT_TRACKING_RELATIVE_TOLERANCE, IdentPath, IdentSettings, Order, Scaling,
+    DEFAULT_TRACKING_RELATIVE_TOLERANCE, IdentPath, IdentSettings, Order, Scaling, SlowWindows,
     TrackingSettings,
 };
 pub use sliding::{Fallback, SlidingIdentifier, SlidingStats, TrackingReport};

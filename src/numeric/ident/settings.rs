@@ -88,6 +88,33 @@ impl IdentPath {
     }
 }
 
+/// What the tracked path does on windows without a clean gap after s_r, where plain
+/// subspace iteration converges slowly (s²_(r+1)/s²_r > 10 · `guard_rate` at the last
+/// batch window: real records).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SlowWindows {
+    /// Keep the whole eigendecomposition of G (its min(2p, j) vectors) and update it by
+    /// the slide's two rank-one changes (secular equation, Gu–Eisenstat vectors): exact,
+    /// no iteration, no dependence on the gap; 2p·K² multiply–adds per change (K ≤
+    /// min(2p, j) the pairs not deflated).
+    #[default]
+    EigenUpdate,
+    /// Iterate on r + g vectors (guard vectors, `guard_rate`) and extract the r signal
+    /// ones by Rayleigh–Ritz every window.
+    GuardVectors,
+}
+
+impl SlowWindows {
+    /// The name used in config: "eigen_update" or "guard_vectors".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SlowWindows::EigenUpdate => "eigen_update",
+            SlowWindows::GuardVectors => "guard_vectors",
+        }
+    }
+}
+
 /// Tuning of the tracked path ([`IdentPath::Tracked`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackingSettings {
@@ -113,6 +140,8 @@ pub struct TrackingSettings {
     /// them, fewer than j − r), iterates on r + g vectors and extracts the r signal ones by
     /// Rayleigh–Ritz. 1 or more: never.
     pub guard_rate: f64,
+    /// The remedy for those slow windows (`guard_rate` ≥ 1: neither, plain iteration).
+    pub slow_windows: SlowWindows,
     /// Every this many tracked samples, the window is also identified by the batch
     /// computation, the difference of the Markov parameters is recorded, and the tracker
     /// restarts from the batch subspace (0: never).
@@ -146,6 +175,7 @@ impl Default for TrackingSettings {
             absolute_tolerance: DEFAULT_TRACKING_ABSOLUTE_TOLERANCE,
             ill_separated: DEFAULT_TRACKING_ILL_SEPARATED,
             guard_rate: DEFAULT_TRACKING_GUARD_RATE,
+            slow_windows: SlowWindows::EigenUpdate,
             refresh_interval: DEFAULT_TRACKING_REFRESH_INTERVAL,
         }
     }

@@ -41,7 +41,9 @@ use serde::Serialize;
 
 use crate::numeric::error::IdentError;
 use crate::numeric::ident::tracker::{Tracker, Untrusted};
-use crate::numeric::ident::{IdentPath, IdentSettings, Identification, Identifier, Order, Scaling};
+use crate::numeric::ident::{
+    IdentPath, IdentSettings, Identification, Identifier, Order, Scaling, SlowWindows,
+};
 use crate::numeric::model::{Markov, MarkovScratch, StateSpace};
 use crate::numeric::window::{Samples, Window};
 
@@ -92,6 +94,10 @@ pub struct TrackingReport {
     /// Guard vectors iterated beside the r signal ones (chosen at the last batch window
     /// for [`crate::numeric::ident::TrackingSettings::guard_rate`]).
     pub guard_vectors: usize,
+    /// Whether the subspace came from the updated eigendecomposition of G
+    /// ([`crate::numeric::ident::SlowWindows::EigenUpdate`]; `steps` is then 1 where G was
+    /// decomposed afresh, else 0).
+    pub eigen_update: bool,
 }
 
 /// Counters of a [`SlidingIdentifier`] since it was made.
@@ -186,14 +192,20 @@ impl SlidingIdentifier {
         // Room for guard vectors: at most r of them, and fewer than j − r, so that the
         // block stays within H's rank.
         let r = 2 * m * i + n;
-        let max_guard = if tracking && settings.tracking.guard_rate < 1.0 {
+        // The remedy for slow windows: the updated eigendecomposition of G (it follows the
+        // slides, so not with per-window scaling), or guard vectors.
+        let slow = tracking && settings.tracking.guard_rate < 1.0;
+        let eigen_update = slow
+            && settings.tracking.slow_windows == SlowWindows::EigenUpdate
+            && settings.scaling == Scaling::None;
+        let max_guard = if slow && !eigen_update {
             r.min(settings.columns.saturating_sub(r + 1))
         } else {
             0
         };
         Ok(Self {
             ring: Window::new(m, l, big_t + 1),
-            tracker: Tracker::new(m, l, i, n, max_guard),
+            tracker: Tracker::new((m, l, i, settings.columns), n, max_guard, eigen_update),
             tracked: Identification {
                 model: StateSpace::zeros(n, m, l),
                 report: batch.last().report.clone(),
@@ -400,7 +412,7 @@ impl SlidingIdentifier {
         }
         let refresh_due = self.settings.tracking.refresh_interval > 0
             && self.since_refresh >= self.settings.tracking.refresh_interval;
-        match self.run_tracked(one_slide) {
+        match self.run_tracked(slides, one_slide) {
             Ok(()) if !refresh_due => {
                 self.since_refresh += 1;
                 self.stats.tracked += 1;
@@ -431,7 +443,7 @@ impl SlidingIdentifier {
     }
 
     /// The tracked path on the current G.
-    fn run_tracked(&mut self, one_slide: bool) -> Result<(), Untrusted> {
+    fn run_tracked(&mut self, slides: u64, exact: bool) -> Result<(), Untrusted> {
         let settings = self.settings.tracking;
         let g: &[f64] = if self.settings.scaling == Scaling::Rms {
             let big_t = self.window_len() as f64;
@@ -451,9 +463,9 @@ impl SlidingIdentifier {
         } else {
             &self.g
         };
-        let slide = (one_slide && self.settings.scaling == Scaling::None)
+        let columns = (slides == 1 && self.settings.scaling == Scaling::None)
             .then_some((self.h_new.as_slice(), self.h_old.as_slice()));
-        self.tracker.advance(g, slide, &settings)?;
+        self.tracker.advance(g, columns, exact, &settings)?;
         self.tracker.solve(
             &self.scale,
             &settings,

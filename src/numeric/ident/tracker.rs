@@ -44,9 +44,10 @@ use nalgebra::{DMatrix, DVector};
 use crate::numeric::ident::{IdentPath, IdentReport, OrderCriterion, write_model};
 use crate::numeric::ident::{TrackingReport, TrackingSettings};
 use crate::numeric::linalg::{
-    EigenScratch, ORTHOGONAL_CLUSTER, axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t,
-    gram, mat_mul, mat_mul_lower, mat_tmul, orthonormalize, orthonormalize_scratch, project_out,
-    symmetric_eigen, symmetric_eigen_top, symmetric_eigenvalues,
+    EigenScratch, ORTHOGONAL_CLUSTER, UpdatedEigen, axpy, cholesky, cholesky_solve, dot_fast,
+    gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower, mat_tmul, orthonormalize,
+    orthonormalize_scratch, project_out, symmetric_eigen, symmetric_eigen_top,
+    symmetric_eigenvalues,
 };
 use crate::numeric::model::StateSpace;
 
@@ -112,6 +113,21 @@ pub(crate) struct Tracker {
     tv_raw: Vec<f64>,
     tv: Vec<f64>,
     t_scratch: EigenScratch,
+    /// The updated eigendecomposition of G ([`crate::numeric::ident::SlowWindows::EigenUpdate`]):
+    /// whether it is in use (chosen at each seed), whether it is G's, whether the window's
+    /// rank is j (then a downdate leaves a pair at rounding, dropped), and the room for a
+    /// full decomposition of G (a copy of G, its eigenvalues and vectors, scratch), used
+    /// when the slide's columns are not known (more than one sample since the last
+    /// window). `probe` is a fixed random unit vector for the residual estimate.
+    eigen: UpdatedEigen,
+    eigen_mode: bool,
+    eigen_valid: bool,
+    eigen_rank_is_j: bool,
+    eigen_work: Vec<f64>,
+    eigen_full_w: Vec<f64>,
+    eigen_full_v: Vec<f64>,
+    eigen_full_scratch: EigenScratch,
+    probe: Vec<f64>,
     /// Plain steps to take before the first Rayleigh–Ritz of the next window, and the
     /// last Rayleigh–Ritz's estimate of the steps its bound still needs.
     predicted: usize,
@@ -185,16 +201,44 @@ pub(crate) struct Tracker {
 }
 
 impl Tracker {
-    /// A tracker for H with d = 2(m+l)i rows and order n (r = 2mi + n), with room for up
-    /// to `max_guard` guard vectors (at most d − r are used).
-    pub(crate) fn new(m: usize, l: usize, i: usize, n: usize, max_guard: usize) -> Self {
+    /// A tracker for H with d = 2(m+l)i rows, j columns and order n (r = 2mi + n), with
+    /// room for up to `max_guard` guard vectors (at most d − r are used) and, with
+    /// `eigen_update`, for the updated eigendecomposition of G (min(d, j) pairs).
+    pub(crate) fn new(
+        (m, l, i, j): (usize, usize, usize, usize),
+        n: usize,
+        max_guard: usize,
+        eigen_update: bool,
+    ) -> Self {
         let p = (m + l) * i;
         let d = 2 * p;
         let r = 2 * m * i + n;
         let max_guard = max_guard.min(d - r);
         let wide = if max_guard > 0 { r + max_guard } else { 0 };
         let kb = r;
+        let cap = if eigen_update { d.min(j) } else { 0 };
+        let full = if eigen_update { d } else { 0 };
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut probe: Vec<f64> = (0..d)
+            .map(|_| {
+                seed = seed
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+            })
+            .collect();
+        let norm = dot_fast(&probe, &probe).sqrt();
+        probe.iter_mut().for_each(|x| *x /= norm);
         Self {
+            eigen: UpdatedEigen::new(d, cap),
+            eigen_mode: false,
+            eigen_valid: false,
+            eigen_rank_is_j: cap == j,
+            eigen_work: vec![0.0; full * full],
+            eigen_full_w: vec![0.0; full],
+            eigen_full_v: vec![0.0; full * cap],
+            eigen_full_scratch: EigenScratch::new(full, cap),
+            probe,
             guard: 0,
             max_guard,
             kb,
@@ -281,7 +325,16 @@ impl Tracker {
         self.guard = 0;
         let s_r = s[r - 1];
         let slow = r < s.len() && s[r] * s[r] > GUARD_TRIGGER * guard_rate * s_r * s_r;
+        self.eigen_mode = false;
+        if slow && self.eigen.capacity() > 0 {
+            let count = s.len().min(u.ncols());
+            self.eigen_valid =
+                self.eigen
+                    .set_descending(count, |c| s[c] * s[c], |row, c| u[(row, c)]);
+            self.eigen_mode = self.eigen_valid && self.eigen.len() >= r;
+        }
         while slow
+            && !self.eigen_mode
             && self.guard < self.max_guard
             && r + self.guard < s.len()
             && s[r + self.guard] * s[r + self.guard] > guard_rate * s_r * s_r
@@ -335,21 +388,114 @@ impl Tracker {
         self.k_valid = false;
     }
 
-    /// Advance the subspace to the dominant one of `g` (d × d, column-major). `slide`
-    /// gives the columns that entered and left H since the last call, when G changed by
-    /// exactly h_new h_newᵀ − h_old h_oldᵀ (then G Q_prev costs 4dr instead of d²r).
+    /// Advance the subspace to the dominant one of `g` (d × d, column-major). `columns`
+    /// gives the columns that entered and left H since the last call when exactly one
+    /// sample slid the window, and `exact` whether G changed by exactly
+    /// h_new h_newᵀ − h_old h_oldᵀ (not after G was recomputed from the window: then
+    /// G Q_prev costs 4dr instead of d²r; the eigendecomposition follows the slide either
+    /// way).
     pub(crate) fn advance(
         &mut self,
         g: &[f64],
-        slide: Option<(&[f64], &[f64])>,
+        columns: Option<(&[f64], &[f64])>,
+        exact: bool,
         settings: &TrackingSettings,
     ) -> Result<(), Untrusted> {
+        if self.eigen_mode {
+            return self.advance_eigen(g, columns, settings);
+        }
+        let slide = columns.filter(|_| exact);
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
             return unsafe { self.advance_avx2(g, slide, settings) };
         }
         self.advance_inline(g, slide, settings)
+    }
+
+    /// [`Tracker::advance`] with the updated eigendecomposition of G: the slide's
+    /// downdate by h_old and update by h_new (a full decomposition of G where the columns
+    /// are not known), Q the r dominant eigenvectors, B their eigenvalues (diagonal), and
+    /// for the bound the residual ‖G − V Λ Vᵀ‖_F estimated as √d ‖(G − V Λ Vᵀ) x‖ for the
+    /// fixed random unit x (an estimate, not a bound: the decomposition is exact to the
+    /// rounding of its updates, and this measures their drift from G, which is itself
+    /// recomputed from the window every j samples).
+    fn advance_eigen(
+        &mut self,
+        g: &[f64],
+        columns: Option<(&[f64], &[f64])>,
+        settings: &TrackingSettings,
+    ) -> Result<(), Untrusted> {
+        let (d, r) = (self.d, self.r);
+        self.steps = 0;
+        let updated = match columns {
+            Some((h_new, h_old)) if self.eigen_valid => {
+                let down = self.eigen.update(h_old, -1.0, false);
+                if self.eigen_rank_is_j {
+                    // G had rank ≤ j − 1 between the two changes.
+                    self.eigen.remove_smallest();
+                }
+                down && self.eigen.update(h_new, 1.0, true)
+            }
+            _ => false,
+        };
+        if !updated {
+            self.eigen_valid = false;
+            let cap = self.eigen.capacity();
+            self.eigen_work.copy_from_slice(&g[..d * d]);
+            if !symmetric_eigen_top(
+                &mut self.eigen_work,
+                d,
+                cap,
+                ORTHOGONAL_CLUSTER,
+                &mut self.eigen_full_w,
+                &mut self.eigen_full_v,
+                &mut self.eigen_full_scratch,
+            ) {
+                return Err(Untrusted::Breakdown);
+            }
+            let (w, v) = (&self.eigen_full_w, &self.eigen_full_v);
+            if !self
+                .eigen
+                .set_descending(cap, |c| w[c], |row, c| v[c * d + row])
+            {
+                return Err(Untrusted::Breakdown);
+            }
+            self.steps = 1;
+        }
+        self.eigen_valid = true;
+        let len = self.eigen.len();
+        if len < r {
+            self.eigen_valid = false;
+            return Err(Untrusted::Breakdown);
+        }
+        self.b.fill(0.0);
+        self.chol.fill(0.0);
+        {
+            let (values, vectors) = (self.eigen.values(), self.eigen.vectors());
+            for c in 0..r {
+                let src = len - 1 - c;
+                let lambda = values[src];
+                if lambda.is_nan() || lambda <= 0.0 {
+                    return Err(Untrusted::Breakdown);
+                }
+                self.q[c * d..(c + 1) * d].copy_from_slice(&vectors[src * d..(src + 1) * d]);
+                self.b[c * r + c] = lambda;
+                self.chol[c * r + c] = lambda.sqrt();
+            }
+            self.lambda_1 = values[len - 1];
+            self.lambda_r = values[len - r];
+            self.lambda_next = if len > r { values[len - 1 - r] } else { 0.0 };
+        }
+        self.residual = self.eigen.residual(g, &self.probe, &mut self.gv) * (d as f64).sqrt();
+        self.k_valid = false;
+        self.y_valid = false;
+        self.set_bound(settings);
+        if self.converged {
+            Ok(())
+        } else {
+            self.unconverged(settings)
+        }
     }
 
     /// [`Tracker::advance`] compiled for AVX2: the kernels are inlined into it, so that
@@ -1014,6 +1160,7 @@ impl Tracker {
             converged: self.converged,
             intersection_steps: self.intersection_steps,
             guard_vectors: self.guard,
+            eigen_update: self.eigen_mode,
         });
         report.fallback = None;
         report.svd = None;

@@ -15,9 +15,11 @@ use nalgebra::{DMatrix, DVector};
 
 mod blocked;
 pub mod dense;
+mod eigen_update;
 mod kernels;
 mod tridiagonal;
 
+pub use eigen_update::UpdatedEigen;
 pub use kernels::{
     axpy, cholesky, cholesky_solve, dot_fast, gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower,
     mat_tmul, orthonormalize, orthonormalize_scratch, project_out, symmetric_eigen,
