@@ -46,8 +46,8 @@ use crate::numeric::ident::{TrackingReport, TrackingSettings};
 use crate::numeric::linalg::{
     EigenScratch, ORTHOGONAL_CLUSTER, UpdatedEigen, axpy, cholesky, cholesky_solve, dot_fast,
     gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower, mat_tmul, orthonormalize,
-    orthonormalize_scratch, project_out, symmetric_eigen, symmetric_eigen_top,
-    symmetric_eigenvalues,
+    orthonormalize_scratch, project_out, symmetric_eigen, symmetric_eigen_largest,
+    symmetric_eigen_top, symmetric_eigenvalues,
 };
 use crate::numeric::model::StateSpace;
 
@@ -1018,8 +1018,11 @@ impl Tracker {
             }
             self.k_valid = true;
         }
-        // The n dominant eigenvectors of MᵀM = Cᵀ (K − K²) C.
-        if !(self.vq_valid && self.intersection_iterate(settings)) {
+        // The n dominant eigenvectors of MᵀM = Cᵀ (K − K²) C. Warm-started iteration
+        // needs Q to move continuously from window to window; the eigenvectors of the
+        // updated decomposition do not (their signs and order are the decomposition's).
+        let warm = self.vq_valid && !self.eigen_mode;
+        if !(warm && self.intersection_iterate(settings)) {
             self.intersection_full();
         }
         // 𝒯'ᵀ = Q_p (I − K) C Vq  (p × n).
@@ -1030,7 +1033,18 @@ impl Tracker {
         }
         mat_mul(&mut self.qf, &self.q, &self.f2, d, r, n);
         // W = Q C (the least squares reads rows 0..p+m+l).
-        mat_mul_lower(self.w.as_mut_slice(), &self.q, &self.chol, d, r);
+        if self.eigen_mode {
+            // C is diagonal (Q holds eigenvectors of G): W scales Q's columns.
+            let w = self.w.as_mut_slice();
+            for c in 0..r {
+                let s = self.chol[c * r + c];
+                for (wv, qv) in w[c * d..(c + 1) * d].iter_mut().zip(&self.q[c * d..]) {
+                    *wv = s * qv;
+                }
+            }
+        } else {
+            mat_mul_lower(self.w.as_mut_slice(), &self.q, &self.chol, d, r);
+        }
     }
 
     /// Warm-started subspace iteration for the n dominant eigenvectors of MᵀM; false if
@@ -1094,11 +1108,21 @@ impl Tracker {
     fn intersection_full(&mut self) {
         let (r, n) = (self.r, self.n);
         self.intersection_steps = 0;
-        mat_mul_lower(&mut self.rr, &self.kn, &self.chol, r, r);
-        mat_tmul(&mut self.mtm, &self.chol, &self.rr, r, r, r);
+        if self.eigen_mode {
+            // C diagonal: (MᵀM)_ij = c_i (K − K²)_ij c_j.
+            for j in 0..r {
+                let cj = self.chol[j * r + j];
+                for i in 0..r {
+                    self.mtm[j * r + i] = self.chol[i * r + i] * self.kn[j * r + i] * cj;
+                }
+            }
+        } else {
+            mat_mul_lower(&mut self.rr, &self.kn, &self.chol, r, r);
+            mat_tmul(&mut self.mtm, &self.chol, &self.rr, r, r, r);
+        }
         symmetrize(&mut self.mtm, r);
         self.rr.copy_from_slice(&self.mtm);
-        let top = symmetric_eigen_top(
+        let top = symmetric_eigen_largest(
             &mut self.rr,
             r,
             n,

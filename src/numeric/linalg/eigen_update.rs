@@ -479,32 +479,54 @@ impl UpdatedEigen {
 /// is the nearer end; the last root lies in (d_(K−1), d_(K−1) + ρ]. Each iteration fits
 /// the two sums on either side of the root by one pole each (Bunch–Nielsen–Sorensen)
 /// and solves the model, bisecting where the model's root leaves the bracket.
+pub static ITERS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 #[inline(always)]
 fn secular_root(i: usize, d: &[f64], w: &[f64], rho: f64, delta: &mut [f64]) -> (usize, f64) {
     let kn = d.len();
+    if kn == 1 {
+        return (0, rho);
+    }
     let last = i + 1 == kn;
-    let (o, mut lo, mut hi) = if last {
-        (i, 0.0, rho)
+    // The bracket, the origin, and (interior roots) the value at the middle less the
+    // two nearest poles' terms, for the first guess.
+    let (o, mut lo, mut hi, rest) = if last {
+        (i, 0.0, rho, f64::NAN)
     } else {
         let gap = d[i + 1] - d[i];
         let mid = d[i] + 0.5 * gap;
         let f = 1.0 + pole_sums(d, w, mid).0;
+        let rest = f - w[i] / (d[i] - mid) - w[i + 1] / (d[i + 1] - mid);
         if f >= 0.0 {
-            (i, 0.0, 0.5 * gap)
+            (i, 0.0, 0.5 * gap, rest)
         } else {
-            (i + 1, -0.5 * gap, 0.0)
+            (i + 1, -0.5 * gap, 0.0, rest)
         }
     };
-    if kn == 1 {
-        return (0, rho);
-    }
     let base = d[o];
     for (dl, dk) in delta[..kn].iter_mut().zip(d) {
         *dl = dk - base;
     }
     let delta = &delta[..kn];
-    let mut tau = 0.5 * (lo + hi);
+    // First guess (LAPACK dlaed4): the two nearest poles exact, the rest constant at its
+    // value in the middle: rest + w_i/(δ_i − τ) + w_(i+1)/(δ_(i+1) − τ) = 0.
+    let mut tau = if last {
+        0.5 * (lo + hi)
+    } else {
+        let (d1, d2) = (delta[i], delta[i + 1]);
+        let (qa, qb, qc) = (
+            rest,
+            rest * (d1 + d2) + w[i] + w[i + 1],
+            rest * d1 * d2 + w[i] * d2 + w[i + 1] * d1,
+        );
+        let guess = model_root(qa, qb, qc, lo.max(d1), hi.min(d2));
+        if guess > lo && guess < hi {
+            guess
+        } else {
+            0.5 * (lo + hi)
+        }
+    };
     for _ in 0..80 {
+        ITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let (psi, dpsi) = pole_sums(&delta[..=i], &w[..=i], tau);
         let (phi, dphi) = pole_sums(&delta[i + 1..], &w[i + 1..], tau);
         let g = 1.0 + psi + phi;
@@ -545,9 +567,64 @@ fn secular_root(i: usize, d: &[f64], w: &[f64], rho: f64, delta: &mut [f64]) -> 
     (o, tau)
 }
 
-/// Σ w_k/(δ_k − τ) and its derivative Σ w_k/(δ_k − τ)², in four lanes.
+/// Σ w_k/(δ_k − τ) and its derivative Σ w_k/(δ_k − τ)² (the secular solver's inner loop:
+/// two 256-bit lanes of divisions where the CPU has AVX2).
 #[inline(always)]
 fn pole_sums(delta: &[f64], w: &[f64], tau: f64) -> (f64, f64) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+        return unsafe { pole_sums_avx2(delta, w, tau) };
+    }
+    pole_sums_portable(delta, w, tau)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn pole_sums_avx2(delta: &[f64], w: &[f64], tau: f64) -> (f64, f64) {
+    use std::arch::x86_64::{
+        __m256d, _mm256_add_pd, _mm256_div_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_mul_pd,
+        _mm256_set1_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd,
+    };
+    let n = delta.len().min(w.len());
+    let (tv, one) = (_mm256_set1_pd(tau), _mm256_set1_pd(1.0));
+    let (mut s0, mut s1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+    let (mut d0, mut d1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+    let mut k = 0;
+    while k + 8 <= n {
+        // SAFETY: k + 8 ≤ n ≤ both lengths: the eight loads are in bounds.
+        let (x0, x1, w0, w1) = unsafe {
+            (
+                _mm256_loadu_pd(delta.as_ptr().add(k)),
+                _mm256_loadu_pd(delta.as_ptr().add(k + 4)),
+                _mm256_loadu_pd(w.as_ptr().add(k)),
+                _mm256_loadu_pd(w.as_ptr().add(k + 4)),
+            )
+        };
+        let t0 = _mm256_div_pd(one, _mm256_sub_pd(x0, tv));
+        let t1 = _mm256_div_pd(one, _mm256_sub_pd(x1, tv));
+        let (wt0, wt1) = (_mm256_mul_pd(w0, t0), _mm256_mul_pd(w1, t1));
+        s0 = _mm256_add_pd(s0, wt0);
+        s1 = _mm256_add_pd(s1, wt1);
+        d0 = _mm256_fmadd_pd(wt0, t0, d0);
+        d1 = _mm256_fmadd_pd(wt1, t1, d1);
+        k += 8;
+    }
+    let lanes = |v: __m256d| {
+        let mut out = [0.0f64; 4];
+        // SAFETY: `out` holds four doubles.
+        unsafe { _mm256_storeu_pd(out.as_mut_ptr(), v) };
+        (out[0] + out[1]) + (out[2] + out[3])
+    };
+    let (tail_s, tail_d) = pole_sums_portable(&delta[k..n], &w[k..n], tau);
+    (
+        lanes(_mm256_add_pd(s0, s1)) + tail_s,
+        lanes(_mm256_add_pd(d0, d1)) + tail_d,
+    )
+}
+
+#[inline(always)]
+fn pole_sums_portable(delta: &[f64], w: &[f64], tau: f64) -> (f64, f64) {
     let (mut s, mut ds) = ([0.0f64; 4], [0.0f64; 4]);
     let (dc, wc) = (delta.chunks_exact(4), w.chunks_exact(4));
     let (dr, wr) = (dc.remainder(), wc.remainder());

@@ -15,7 +15,7 @@ use nalgebra::{DMatrix, DVector};
 
 mod blocked;
 pub mod dense;
-mod eigen_update;
+pub mod eigen_update;
 mod kernels;
 mod tridiagonal;
 
@@ -25,7 +25,9 @@ pub use kernels::{
     mat_tmul, orthonormalize, orthonormalize_scratch, project_out, symmetric_eigen,
     symmetric_eigenvalues,
 };
-pub use tridiagonal::{EigenScratch, ORTHOGONAL_CLUSTER, symmetric_eigen_top};
+pub use tridiagonal::{
+    EigenScratch, ORTHOGONAL_CLUSTER, symmetric_eigen_largest, symmetric_eigen_top,
+};
 
 /// The largest dimension for which nalgebra's `gemm` multiplies by itself (nalgebra 0.35,
 /// `SMALL_DIM` in `base/blas_uninit.rs`): when every dimension of a product exceeds it,

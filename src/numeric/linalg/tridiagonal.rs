@@ -107,9 +107,35 @@ pub fn symmetric_eigen_top(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-        return unsafe { eigen_top_avx2(a, n, k, cluster, w, v, s) };
+        return unsafe { eigen_top_avx2(a, n, k, cluster, w, v, s, true) };
     }
-    eigen_top(a, n, k, cluster, w, v, s)
+    eigen_top(a, n, k, cluster, w, v, s, true)
+}
+
+/// [`symmetric_eigen_top`] where only the `k` largest eigenvalues are wanted (into
+/// `w[..k]`, decreasing; the rest of `w` is scratch): for k ≤ n/4 they come from
+/// bisection on Sturm counts, the k bisections run side by side (independent chains of
+/// divisions, in vectors), instead of all n by implicit QL, whose chain of square roots
+/// and divisions is latency-bound.
+///
+/// # Panics
+/// As [`symmetric_eigen_top`].
+#[allow(clippy::too_many_arguments)]
+pub fn symmetric_eigen_largest(
+    a: &mut [f64],
+    n: usize,
+    k: usize,
+    cluster: f64,
+    w: &mut [f64],
+    v: &mut [f64],
+    s: &mut EigenScratch,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+        return unsafe { eigen_top_avx2(a, n, k, cluster, w, v, s, false) };
+    }
+    eigen_top(a, n, k, cluster, w, v, s, false)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -123,8 +149,9 @@ fn eigen_top_avx2(
     w: &mut [f64],
     v: &mut [f64],
     s: &mut EigenScratch,
+    all: bool,
 ) -> bool {
-    eigen_top(a, n, k, cluster, w, v, s)
+    eigen_top(a, n, k, cluster, w, v, s, all)
 }
 
 #[inline(always)]
@@ -137,6 +164,7 @@ fn eigen_top(
     w: &mut [f64],
     v: &mut [f64],
     s: &mut EigenScratch,
+    all: bool,
 ) -> bool {
     assert!(
         n <= s.n
@@ -150,13 +178,17 @@ fn eigen_top(
         return true;
     }
     tridiagonalize(a, n, s);
-    // Eigenvalues of T, from copies of its diagonals.
-    w[..n].copy_from_slice(&s.diag[..n]);
-    s.u0[..n].copy_from_slice(&s.off[..n]);
-    if !tridiagonal_eigenvalues(&mut w[..n], &mut s.u0[..n]) {
+    if all || 4 * k > n {
+        // Eigenvalues of T, from copies of its diagonals.
+        w[..n].copy_from_slice(&s.diag[..n]);
+        s.u0[..n].copy_from_slice(&s.off[..n]);
+        if !tridiagonal_eigenvalues(&mut w[..n], &mut s.u0[..n]) {
+            return false;
+        }
+        w[..n].sort_by(|x, y| y.total_cmp(x));
+    } else if !largest_by_bisection(n, k, &mut w[..k], s) {
         return false;
     }
-    w[..n].sort_by(|x, y| y.total_cmp(x));
     let norm = (0..n)
         .map(|i| {
             s.diag[i].abs()
@@ -345,6 +377,82 @@ fn tridiagonalize(a: &mut [f64], n: usize, s: &mut EigenScratch) {
     }
 }
 
+/// Most bisection steps: from the Gershgorin interval to eps‖T‖ takes ~53.
+const MAX_BISECTION_STEPS: usize = 120;
+
+/// The k largest eigenvalues of T (`s.diag`, `s.off`) into `w` (decreasing), by
+/// bisection on Sturm counts to eps‖T‖ (LAPACK dlaebz's count, with its pivot floor),
+/// the k intervals halved side by side. Uses `s.u0` (e²), `s.u1`, `s.u2` (the intervals),
+/// `s.mult` (the midpoints), `s.x` (the pivots) and `s.p` (the counts). False if T is
+/// not finite.
+#[inline(always)]
+fn largest_by_bisection(n: usize, k: usize, w: &mut [f64], s: &mut EigenScratch) -> bool {
+    let (d, e) = (&s.diag[..n], &s.off[..n]);
+    let (mut gl, mut gu, mut e2_max) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
+    for i in 0..n {
+        let below = if i > 0 { e[i - 1].abs() } else { 0.0 };
+        let above = if i + 1 < n { e[i].abs() } else { 0.0 };
+        gl = gl.min(d[i] - below - above);
+        gu = gu.max(d[i] + below + above);
+        s.u0[i] = if i + 1 < n { e[i] * e[i] } else { 0.0 };
+        e2_max = e2_max.max(s.u0[i]);
+    }
+    if !(gl.is_finite() && gu.is_finite() && e2_max.is_finite()) {
+        return false;
+    }
+    let t_norm = gl.abs().max(gu.abs());
+    let pivmin = f64::MIN_POSITIVE * e2_max.max(1.0);
+    let tol = (2.0 * f64::EPSILON * t_norm).max(pivmin);
+    let widen = 2.0 * f64::EPSILON * t_norm + 2.0 * pivmin;
+    let (lo, hi) = (&mut s.u1[..k], &mut s.u2[..k]);
+    lo.fill(gl - widen);
+    hi.fill(gu + widen);
+    let (mid, q, count) = (&mut s.mult[..k], &mut s.x[..k], &mut s.p[..k]);
+    let e2 = &s.u0[..n];
+    for _ in 0..MAX_BISECTION_STEPS {
+        let mut open = false;
+        for j in 0..k {
+            mid[j] = 0.5 * (lo[j] + hi[j]);
+            open |= hi[j] - lo[j] > tol;
+        }
+        if !open {
+            break;
+        }
+        // Sturm counts: eigenvalues of T below each midpoint.
+        for j in 0..k {
+            let mut t = d[0] - mid[j];
+            if t.abs() < pivmin {
+                t = -pivmin;
+            }
+            q[j] = t;
+            count[j] = if t < 0.0 { 1.0 } else { 0.0 };
+        }
+        for i in 1..n {
+            let (di, e2i) = (d[i], e2[i - 1]);
+            for j in 0..k {
+                let mut t = (di - mid[j]) - e2i / q[j];
+                if t.abs() < pivmin {
+                    t = -pivmin;
+                }
+                q[j] = t;
+                count[j] += if t < 0.0 { 1.0 } else { 0.0 };
+            }
+        }
+        // The j-th largest is below the midpoint iff at least n − j eigenvalues are.
+        for j in 0..k {
+            if count[j] >= (n - j) as f64 {
+                hi[j] = mid[j];
+            } else {
+                lo[j] = mid[j];
+            }
+        }
+    }
+    for j in 0..k {
+        w[j] = 0.5 * (lo[j] + hi[j]);
+    }
+    true
+}
+
 /// Eigenvalues of the symmetric tridiagonal matrix (diagonal `d`, off-diagonal `e`,
 /// e[i] between rows i and i + 1; both destroyed) by implicit QL with Wilkinson shifts
 /// (Numerical Recipes' tqli without the vectors); into `d`, unordered.
@@ -504,10 +612,23 @@ mod tests {
         let mut work = sym.as_slice().to_vec();
         let (mut jv, mut jw) = (vec![0.0; n * n], vec![0.0; n]);
         symmetric_eigen(&mut work, n, &mut jv, &mut jw);
+        // Both entry points: all eigenvalues, and only the k largest.
+        for all in [true, false] {
+            check_one(sym, k, &jw, all);
+        }
+    }
+
+    fn check_one(sym: &DMatrix<f64>, k: usize, jw: &[f64], all: bool) {
+        let n = sym.nrows();
         let mut a = sym.as_slice().to_vec();
         let (mut w, mut v) = (vec![0.0; n], vec![0.0; n * k]);
         let mut s = EigenScratch::new(n + 3, k);
-        assert!(symmetric_eigen_top(
+        let entry = if all {
+            symmetric_eigen_top
+        } else {
+            symmetric_eigen_largest
+        };
+        assert!(entry(
             &mut a,
             n,
             k,
@@ -517,7 +638,7 @@ mod tests {
             &mut s
         ));
         let scale = jw.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-300);
-        for c in 0..n {
+        for c in 0..if all { n } else { k } {
             assert!(
                 (w[c] - jw[c]).abs() <= 1e-13 * scale,
                 "n={n} eigenvalue {c}: {} vs {}",
@@ -546,6 +667,8 @@ mod tests {
             (17, 7, 5),
             (40, 40, 6),
             (91, 7, 7),
+            (91, 22, 8),
+            (168, 7, 9),
         ] {
             let a = pseudo_random(n + 4, n, 300 + seed);
             check(&(a.transpose() * &a), k);
