@@ -479,7 +479,6 @@ impl UpdatedEigen {
 /// is the nearer end; the last root lies in (d_(K−1), d_(K−1) + ρ]. Each iteration fits
 /// the two sums on either side of the root by one pole each (Bunch–Nielsen–Sorensen)
 /// and solves the model, bisecting where the model's root leaves the bracket.
-pub static ITERS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 #[inline(always)]
 fn secular_root(i: usize, d: &[f64], w: &[f64], rho: f64, delta: &mut [f64]) -> (usize, f64) {
     let kn = d.len();
@@ -526,7 +525,6 @@ fn secular_root(i: usize, d: &[f64], w: &[f64], rho: f64, delta: &mut [f64]) -> 
         }
     };
     for _ in 0..80 {
-        ITERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let (psi, dpsi) = pole_sums(&delta[..=i], &w[..=i], tau);
         let (phi, dphi) = pole_sums(&delta[i + 1..], &w[i + 1..], tau);
         let g = 1.0 + psi + phi;

@@ -15,7 +15,7 @@ use nalgebra::{DMatrix, DVector};
 
 mod blocked;
 pub mod dense;
-pub mod eigen_update;
+mod eigen_update;
 mod kernels;
 mod tridiagonal;
 
