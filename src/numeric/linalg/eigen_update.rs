@@ -340,7 +340,22 @@ impl UpdatedEigen {
             self.tau[i] = t;
         }
         self.recompute_zhat(kn, rho);
-        self.secular_vectors(kn);
+        let sign = if flip { -1.0 } else { 1.0 };
+        if kn == n && self.order[..n].iter().enumerate().all(|(k, &c)| k == c) {
+            // Nothing deflated and V already ascending (the usual case): V U straight
+            // into the next V, U's rows and columns reversed for ρ < 0 so that the
+            // columns of V are its own and the new pairs come out ascending.
+            self.secular_vectors(kn, flip);
+            mat_mul(&mut self.next_vectors, &self.vectors, &self.u, rows, n, n);
+            for i in 0..n {
+                let at = if flip { n - 1 - i } else { i };
+                self.next_values[at] = sign * (self.kd[self.origin[i]] + self.tau[i]);
+            }
+            std::mem::swap(&mut self.vectors, &mut self.next_vectors);
+            std::mem::swap(&mut self.values, &mut self.next_values);
+            return true;
+        }
+        self.secular_vectors(kn, false);
         // V U for the columns not deflated.
         for (j, &c) in self.kcol[..kn].iter().enumerate() {
             self.gathered[j * rows..(j + 1) * rows]
@@ -349,7 +364,6 @@ impl UpdatedEigen {
         mat_mul(&mut self.product, &self.gathered, &self.u, rows, kn, kn);
         // New pairs: deflated ones keep value and (rotated) vector; the others from the
         // roots. Collected, then written in ascending order of the true eigenvalue.
-        let sign = if flip { -1.0 } else { 1.0 };
         let mut root = 0;
         for k in 0..n {
             // Pair k's eigenvalue (into `zz`, no longer needed) and where its vector is:
@@ -455,19 +469,24 @@ impl UpdatedEigen {
         }
     }
 
-    /// Column i of U: ẑ_k / (d_k − λ_i), normalized.
+    /// Column i of U: ẑ_k / (d_k − λ_i), normalized; `reversed`: at row K−1−k of column
+    /// K−1−i.
     #[inline(always)]
-    fn secular_vectors(&mut self, kn: usize) {
+    fn secular_vectors(&mut self, kn: usize, reversed: bool) {
         for i in 0..kn {
             let base = self.kd[self.origin[i]];
             let t = self.tau[i];
-            let col = &mut self.u[i * kn..(i + 1) * kn];
+            let at = if reversed { kn - 1 - i } else { i };
+            let col = &mut self.u[at * kn..(at + 1) * kn];
             for ((u, &dk), &zk) in col.iter_mut().zip(&self.kd[..kn]).zip(&self.zhat[..kn]) {
                 *u = zk / ((dk - base) - t);
             }
-            let norm = dot_fast(col, col).sqrt();
+            if reversed {
+                col.reverse();
+            }
+            let scale = 1.0 / dot_fast(col, col).sqrt();
             for u in col.iter_mut() {
-                *u /= norm;
+                *u *= scale;
             }
         }
     }
@@ -556,11 +575,16 @@ fn secular_root(i: usize, d: &[f64], w: &[f64], rho: f64, delta: &mut [f64]) -> 
             model_root(qa, qb, qc, d1, d2)
         };
         let next = tau + eta;
-        tau = if next > lo && next < hi {
-            next
+        if next > lo && next < hi {
+            tau = next;
+            // A model step this small leaves an error of its square: converged without
+            // another evaluation.
+            if eta.abs() <= 1e-10 * tau.abs() {
+                break;
+            }
         } else {
-            0.5 * (lo + hi)
-        };
+            tau = 0.5 * (lo + hi);
+        }
     }
     (o, tau)
 }
