@@ -291,6 +291,79 @@ fn products(c: &mut Criterion) {
     group.finish();
 }
 
+/// The parts of a window without a clean gap (the records), on random data of the
+/// records' sizes: one slide's two rank-one updates of G's eigendecomposition
+/// (`UpdatedEigen`: the downdate by the leaving column, the update by the entering one;
+/// d = 168 with all 168 pairs as at evaporator, d = 252 with j = 150 pairs as at
+/// glassfurnace, where the downdate's pair at rounding is dropped), and the intersection's
+/// 7 largest eigenpairs of a 91 × 91 matrix (`symmetric_eigen_largest`, bisection) against
+/// `symmetric_eigen_top` (every eigenvalue by QL). Run: `cargo bench --bench ident --
+/// eigen_update`.
+fn eigen_update(c: &mut Criterion) {
+    use markov_fdi::numeric::linalg::{
+        EigenScratch, ORTHOGONAL_CLUSTER, UpdatedEigen, symmetric_eigen_largest,
+        symmetric_eigen_top,
+    };
+    use rand::{Rng, SeedableRng};
+    let mut group = c.benchmark_group("eigen_update");
+    for (d, j) in [(168usize, 400usize), (252, 150)] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let columns: Vec<Vec<f64>> = (0..j + 4000)
+            .map(|_| (0..d).map(|_| rng.random_range(-0.5..0.5)).collect())
+            .collect();
+        let mut e = UpdatedEigen::new(d, d.min(j));
+        for col in &columns[..j] {
+            assert!(e.update(col, 1.0, true));
+        }
+        let rank_is_j = j <= d;
+        let mut next = 0usize;
+        group.bench_function(BenchmarkId::new("slide", format!("d{d}_j{j}")), |bench| {
+            bench.iter(|| {
+                let k = next % 4000;
+                next += 1;
+                assert!(e.update(&columns[k], -1.0, false));
+                if rank_is_j {
+                    e.remove_smallest();
+                }
+                assert!(e.update(&columns[j + k], 1.0, true));
+            })
+        });
+    }
+    let (r, k) = (91usize, 7usize);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+    let x: Vec<f64> = (0..r * r).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut sym = vec![0.0; r * r];
+    for i in 0..r {
+        for l in 0..r {
+            sym[i * r + l] = x[i * r + l] + x[l * r + i];
+        }
+    }
+    let mut scratch = EigenScratch::new(r, k);
+    let (mut w, mut v, mut work) = (vec![0.0; r], vec![0.0; r * k], vec![0.0; r * r]);
+    for (name, all) in [("bisection", false), ("all_by_ql", true)] {
+        group.bench_function(BenchmarkId::new("intersection_r91_n7", name), |bench| {
+            bench.iter(|| {
+                work.copy_from_slice(&sym);
+                let entry = if all {
+                    symmetric_eigen_top
+                } else {
+                    symmetric_eigen_largest
+                };
+                assert!(entry(
+                    &mut work,
+                    r,
+                    k,
+                    ORTHOGONAL_CLUSTER,
+                    &mut w,
+                    &mut v,
+                    &mut scratch
+                ));
+            })
+        });
+    }
+    group.finish();
+}
+
 /// The batch path alone (`Identifier::identify`: one window from scratch, then h_1..h_5),
 /// σ = 0.01, at the paper's size and at the commissioned DaISy windows' sizes (random
 /// systems): evaporator (m, l, n, i, j) = (3, 3, 7, 14, 400), H 168 × 400, and
@@ -325,6 +398,7 @@ criterion_group!(
     svd_step,
     estimator,
     products,
+    eigen_update,
     batch_window
 );
 criterion_main!(benches);

@@ -2,7 +2,8 @@
 //! window has filled and its buffers have taken their shapes (measured with a counting
 //! global allocator: live bytes before and after building 100 of them, divided by 100),
 //! for the paper's window (j = 16) and for j = 100 and j = 1000; then the sliding
-//! identifier alone at the DaISy plant sizes, with and without guard vectors.
+//! identifier alone at the DaISy plant sizes, with the room for the updated
+//! eigendecomposition (default), for guard vectors, and for neither.
 //!
 //! Run: `cargo run --release --example plant_memory`
 
@@ -91,19 +92,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
 /// The identifier alone (`SlidingIdentifier`: window, G and its shadow, the tracker, the
 /// batch path's workspace and faer's scratch) at the commissioned DaISy sizes, with room
-/// for guard vectors (the default) and without (`guard_rate` = 1), after one full window
-/// of pseudo-random data identified once.
+/// for the updated eigendecomposition of G (the default), for guard vectors instead, and
+/// for neither (`guard_rate` = 1), after one full window of pseudo-random data identified
+/// once.
 fn sliding_at_plant_sizes() -> Result<(), Box<dyn std::error::Error>> {
     use markov_fdi::SlidingIdentifier;
-    use markov_fdi::numeric::ident::Order;
+    use markov_fdi::numeric::ident::{Order, SlowWindows};
     println!();
-    println!("| (m, l, n, i, j) | guard_rate | heap bytes per identifier |");
+    println!("| (m, l, n, i, j) | slow windows | heap bytes per identifier |");
     println!("|---|---|---|");
     const COUNT: usize = 10;
     for (m, l, j) in [(3usize, 3usize, 400usize), (3, 6, 150)] {
-        for guard_rate in [0.01, 1.0] {
+        for (name, slow, guard_rate) in [
+            ("eigen_update", SlowWindows::EigenUpdate, 0.01),
+            ("guard_vectors", SlowWindows::GuardVectors, 0.01),
+            ("neither (guard_rate 1)", SlowWindows::EigenUpdate, 1.0),
+        ] {
             let mut settings = IdentSettings::new(m, l, 14, j, Order::Fixed(7));
             settings.tracking.guard_rate = guard_rate;
+            settings.tracking.slow_windows = slow;
             let mut seed = 7u64;
             let samples: Vec<f64> = (0..(settings.window_len() + 1) * (m + l))
                 .map(|_| {
@@ -125,7 +132,7 @@ fn sliding_at_plant_sizes() -> Result<(), Box<dyn std::error::Error>> {
             }
             let after = LIVE.load(Ordering::Relaxed);
             let measured = (after - before) as usize / COUNT;
-            println!("| {m}, {l}, 7, 14, {j} | {guard_rate} | {measured} |");
+            println!("| {m}, {l}, 7, 14, {j} | {name} | {measured} |");
             drop(all);
         }
     }

@@ -11,7 +11,7 @@ use clap::Args;
 use serde_json::json;
 
 use markov_fdi::Order;
-use markov_fdi::config::Config;
+use markov_fdi::config::{ACCUMULATION_WINDOWS, Config};
 use markov_fdi::offline::commission::{
     CommissionSettings, Commissioning, WindowChoice, commission,
 };
@@ -273,7 +273,8 @@ fn report_faults(err: &mut impl Write, c: &Commissioning) -> std::io::Result<()>
 /// `train` identifies about this many windows (the SBT, threshold and isolation ones once
 /// each on the batch path, whose cost at plant sizes is near a tracked one's; the
 /// simulated sequential calibration, with its burn-in, only where the record is too short
-/// for its own), on the worker threads.
+/// for its own; the accumulated isolation streams' tracked windows), on the worker
+/// threads.
 fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std::io::Result<()> {
     let Some(w) = c.windows.iter().find(|w| w.columns == c.columns) else {
         return Ok(());
@@ -296,6 +297,7 @@ fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std:
         }
         + if directions > 1 {
             d.isolation_trials * d.isolation_deltas.len() * directions
+                + d.isolation_streams * directions * ACCUMULATION_WINDOWS
         } else {
             0
         };
