@@ -20,7 +20,8 @@
 //! 10⁶-slide figures: `cargo run --release --example sliding_equivalence -- 1000000 16 0`,
 //! `… 1000000 100 0.01`; at a MIMO size `… 1000000 400 0.01 200 3 3 6 8`. `COMPARE=0`
 //! skips the batch computation, `COMPARE_EVERY=N` compares every N-th slide only (the
-//! batch window costs ~10 tracked slides at plant sizes).
+//! batch window costs ~10 tracked slides at plant sizes), `GUARD_RATE=1e-9` makes every
+//! noisy window use the updated eigendecomposition of G (the records' path).
 
 use std::time::Instant;
 
@@ -68,7 +69,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Noise::measurement(sigma),
         1,
     )?;
-    let settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+    let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+    // GUARD_RATE sets `tracking.guard_rate`: a tiny one (1e-9) sends every noisy window
+    // to the remedy for slow windows, the updated eigendecomposition of G.
+    if let Ok(v) = std::env::var("GUARD_RATE") {
+        settings.tracking.guard_rate = v.parse()?;
+    }
     let big_t = settings.window_len();
     let mut sliding = SlidingIdentifier::new(settings.clone())?;
     let mut batch = Identifier::new(settings)?;
@@ -91,6 +97,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let compare = std::env::var("COMPARE").map_or(true, |v| v != "0");
     let every: usize = std::env::var("COMPARE_EVERY").map_or(Ok(1), |v| v.parse())?;
     let mut compared = 0usize;
+    let mut updated = 0usize;
     for k in 0..total {
         if k > 0 && k % hold == 0 {
             delta = rng.random_range(range.0..range.1);
@@ -104,6 +111,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             continue;
         }
         let id = sliding.identify()?;
+        updated += usize::from(id.report.tracking.is_some_and(|t| t.eigen_update));
         id.model.markov_into(&mut mt, &mut scratch);
         let consistency = id.report.consistency;
         if last_change + big_t <= k + 1 {
@@ -168,11 +176,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         st.refresh
     );
     println!(
-        "refresh difference: max {:.2e}, G shadow refreshes {}, steps per tracked window {:.3}, unconverged {}",
+        "refresh difference: max {:.2e}, G shadow refreshes {}, steps per tracked window {:.3}, unconverged {}, by the updated eigendecomposition {}",
         st.refresh_max_difference,
         st.gram_refreshes,
         st.steps as f64 / st.tracked.max(1) as f64,
-        st.unconverged
+        st.unconverged,
+        updated
     );
     report("consistency, one-system windows", &mut cons_lti);
     report("consistency, first sample after a change", &mut cons_first);

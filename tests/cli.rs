@@ -1293,18 +1293,48 @@ fn evaporator_commissioned_on_its_first_half_replays_its_second_half_with_faults
     let evaporator = shared.join("data/daisy/evaporator.dat");
     let evaporator = evaporator.to_str().unwrap();
     let rows = ["--columns", "0,1,2,3,4,5", "--rows", "3152"];
-    let (config, model, c, t) = commission_and_train(
-        "evaporator",
-        evaporator,
-        // The order and window commission chooses on its own (scripts/daisy_run.sh), given
-        // here to spare the test the j trade-off of five window sizes.
+    let config = tmp("evaporator.toml").to_str().unwrap().to_string();
+    let model = tmp("evaporator.json").to_str().unwrap().to_string();
+    let c = ok_json(
         &[
-            &["--inputs", "3", "--outputs", "3", "--name", "evaporator"][..],
+            &["commission", "--data", evaporator][..],
+            // The order and window commission chooses on its own (scripts/daisy_run.sh),
+            // given here to spare the test the j trade-off of five window sizes.
+            &["--inputs", "3", "--outputs", "3", "--name", "evaporator"],
             &["--order", "7", "--window-columns", "400"],
+            &rows,
+            &["--out", &config],
+        ]
+        .concat(),
+    );
+    // `commission` sizes the simulated sequential calibration by what ~40 s of this
+    // machine's tracked windows identify, so the threshold — and this test's count of
+    // false alarms on the real healthy half — would depend on the machine's speed: the
+    // test pins the configuration's minimum, 20 000 samples (κ ≈ 7.7, one false alarm).
+    // With the ~70 000 a fast machine affords, κ ≈ 5.6 and the healthy half raises five:
+    // the simulated calibration understates the real record's healthy scores
+    // (docs/limits.md; issue of the real-record reference).
+    let text = std::fs::read_to_string(&config).unwrap();
+    let pinned: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with("calibration_samples =") {
+                "calibration_samples = 20000".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(text, pinned, "commission writes calibration_samples");
+    std::fs::write(&config, pinned).unwrap();
+    let t = ok_json(
+        &[
+            &["train", "--config", &config, "--out", &model, "--quiet"][..],
+            &["--calibration-data", evaporator],
             &rows,
         ]
         .concat(),
-        &[&["--calibration-data", evaporator][..], &rows].concat(),
     );
     assert_eq!(
         (c["n"].as_u64(), c["window_samples"].as_u64()),

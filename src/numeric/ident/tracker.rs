@@ -430,9 +430,11 @@ impl Tracker {
         self.steps = 0;
         let updated = match columns {
             Some((h_new, h_old)) if self.eigen_valid => {
+                let full = self.eigen.len() == self.eigen.capacity();
                 let down = self.eigen.update(h_old, -1.0, false);
-                if self.eigen_rank_is_j {
-                    // G had rank ≤ j − 1 between the two changes.
+                if self.eigen_rank_is_j && full {
+                    // G had rank ≤ j − 1 between the two changes: the smallest pair is
+                    // at rounding (with fewer pairs than j, there is room to grow).
                     self.eigen.remove_smallest();
                 }
                 down && self.eigen.update(h_new, 1.0, true)
