@@ -45,7 +45,7 @@ use crate::numeric::ident::{IdentPath, IdentReport, OrderCriterion, write_model}
 use crate::numeric::ident::{TrackingReport, TrackingSettings};
 use crate::numeric::linalg::{
     EigenScratch, ORTHOGONAL_CLUSTER, UpdatedEigen, axpy, cholesky, cholesky_solve, dot_fast,
-    gemv_sub, gemv_t, gram, mat_mul, mat_mul_lower, mat_tmul, orthonormalize,
+    gemv_sub, gemv_t, gram, lcg_uniform, mat_mul, mat_mul_lower, mat_tmul, orthonormalize,
     orthonormalize_scratch, project_out, symmetric_eigen, symmetric_eigen_largest,
     symmetric_eigen_top, symmetric_eigenvalues,
 };
@@ -219,14 +219,7 @@ impl Tracker {
         let cap = if eigen_update { d.min(j) } else { 0 };
         let full = if eigen_update { d } else { 0 };
         let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut probe: Vec<f64> = (0..d)
-            .map(|_| {
-                seed = seed
-                    .wrapping_mul(6_364_136_223_846_793_005)
-                    .wrapping_add(1_442_695_040_888_963_407);
-                ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-            })
-            .collect();
+        let mut probe: Vec<f64> = (0..d).map(|_| lcg_uniform(&mut seed)).collect();
         let norm = dot_fast(&probe, &probe).sqrt();
         probe.iter_mut().for_each(|x| *x /= norm);
         Self {
@@ -374,10 +367,7 @@ impl Tracker {
                     }
                 } else {
                     for x in col.iter_mut() {
-                        seed = seed
-                            .wrapping_mul(6_364_136_223_846_793_005)
-                            .wrapping_add(1_442_695_040_888_963_407);
-                        *x = ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5;
+                        *x = lcg_uniform(&mut seed);
                     }
                 }
             }

@@ -702,13 +702,7 @@ mod tests {
     use super::*;
     use crate::numeric::linalg::symmetric_eigen;
 
-    /// Deterministic pseudo-random numbers in [−0.5, 0.5).
-    fn noise(seed: &mut u64) -> f64 {
-        *seed = seed
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(1_442_695_040_888_963_407);
-        ((*seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-    }
+    use crate::numeric::linalg::lcg_uniform as noise;
 
     /// A = Σ h hᵀ over `cols` random columns of `rows` entries (rank min(rows, cols)).
     fn gram_of(h: &[Vec<f64>], rows: usize) -> Vec<f64> {

@@ -54,6 +54,16 @@ pub(crate) fn mat_mul_into(c: &mut DMatrix<f64>, a: &DMatrix<f64>, b: &DMatrix<f
     }
 }
 
+/// The next number of a deterministic pseudo-random sequence (Knuth's 64-bit LCG,
+/// the top 53 bits), uniform in [−0.5, 0.5): start vectors and probes that must not
+/// depend on the data or on a random source.
+pub(crate) fn lcg_uniform(state: &mut u64) -> f64 {
+    *state = state
+        .wrapping_mul(6_364_136_223_846_793_005)
+        .wrapping_add(1_442_695_040_888_963_407);
+    ((*state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+}
+
 /// Resize `m` to `rows`x`cols` only if its shape differs (the only allocation here).
 pub fn ensure_shape(m: &mut DMatrix<f64>, rows: usize, cols: usize) {
     if m.shape() != (rows, cols) {

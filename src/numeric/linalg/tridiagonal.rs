@@ -104,12 +104,7 @@ pub fn symmetric_eigen_top(
     v: &mut [f64],
     s: &mut EigenScratch,
 ) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-        return unsafe { eigen_top_avx2(a, n, k, cluster, w, v, s, true) };
-    }
-    eigen_top(a, n, k, cluster, w, v, s, true)
+    eigen_dispatch(a, n, k, cluster, w, v, s, true)
 }
 
 /// [`symmetric_eigen_top`] where only the `k` largest eigenvalues are wanted (into
@@ -130,12 +125,29 @@ pub fn symmetric_eigen_largest(
     v: &mut [f64],
     s: &mut EigenScratch,
 ) -> bool {
+    eigen_dispatch(a, n, k, cluster, w, v, s, false)
+}
+
+/// [`eigen_top`] compiled for AVX2 and FMA where the CPU has them (`all`: every
+/// eigenvalue by QL, else only the k largest by bisection where k ≤ n/4).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn eigen_dispatch(
+    a: &mut [f64],
+    n: usize,
+    k: usize,
+    cluster: f64,
+    w: &mut [f64],
+    v: &mut [f64],
+    s: &mut EigenScratch,
+    all: bool,
+) -> bool {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-        return unsafe { eigen_top_avx2(a, n, k, cluster, w, v, s, false) };
+        return unsafe { eigen_top_avx2(a, n, k, cluster, w, v, s, all) };
     }
-    eigen_top(a, n, k, cluster, w, v, s, false)
+    eigen_top(a, n, k, cluster, w, v, s, all)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -224,10 +236,7 @@ fn eigen_top(
         factor_shifted(n, shift, floor, s);
         let mut seed = 0x9e37_79b9_7f4a_7c15_u64 ^ (c as u64);
         for x in s.x[..n].iter_mut() {
-            seed = seed
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            *x = ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5;
+            *x = super::lcg_uniform(&mut seed);
         }
         for _ in 0..INVERSE_STEPS {
             solve_shifted(n, s);
