@@ -341,11 +341,11 @@ impl UpdatedEigen {
         }
         self.recompute_zhat(kn, rho);
         let sign = if flip { -1.0 } else { 1.0 };
-        if kn == n && self.order[..n].iter().enumerate().all(|(k, &c)| k == c) {
-            // Nothing deflated and V already ascending (the usual case): V U straight
-            // into the next V, U's rows and columns reversed for ρ < 0 so that the
-            // columns of V are its own and the new pairs come out ascending.
-            self.secular_vectors(kn, flip);
+        if kn == n {
+            // Nothing deflated (the usual case): V U straight into the next V, U's rows
+            // placed at the columns of V they belong to and its columns in ascending
+            // order of the new eigenvalues (reversed for ρ < 0).
+            self.secular_vectors(kn, Some(flip));
             mat_mul(&mut self.next_vectors, &self.vectors, &self.u, rows, n, n);
             for i in 0..n {
                 let at = if flip { n - 1 - i } else { i };
@@ -355,7 +355,7 @@ impl UpdatedEigen {
             std::mem::swap(&mut self.values, &mut self.next_values);
             return true;
         }
-        self.secular_vectors(kn, false);
+        self.secular_vectors(kn, None);
         // V U for the columns not deflated.
         for (j, &c) in self.kcol[..kn].iter().enumerate() {
             self.gathered[j * rows..(j + 1) * rows]
@@ -469,20 +469,28 @@ impl UpdatedEigen {
         }
     }
 
-    /// Column i of U: ẑ_k / (d_k − λ_i), normalized; `reversed`: at row K−1−k of column
-    /// K−1−i.
+    /// Column i of U: ẑ_k / (d_k − λ_i), normalized. `placed = Some(flip)` (nothing
+    /// deflated): entry k at row `kcol[k]` (the column of V it multiplies), column i at
+    /// K−1−i where `flip`; `None`: as computed.
     #[inline(always)]
-    fn secular_vectors(&mut self, kn: usize, reversed: bool) {
+    fn secular_vectors(&mut self, kn: usize, placed: Option<bool>) {
         for i in 0..kn {
             let base = self.kd[self.origin[i]];
             let t = self.tau[i];
-            let at = if reversed { kn - 1 - i } else { i };
+            let at = if placed == Some(true) { kn - 1 - i } else { i };
             let col = &mut self.u[at * kn..(at + 1) * kn];
-            for ((u, &dk), &zk) in col.iter_mut().zip(&self.kd[..kn]).zip(&self.zhat[..kn]) {
-                *u = zk / ((dk - base) - t);
-            }
-            if reversed {
-                col.reverse();
+            if placed.is_some() {
+                for ((&row, &dk), &zk) in self.kcol[..kn]
+                    .iter()
+                    .zip(&self.kd[..kn])
+                    .zip(&self.zhat[..kn])
+                {
+                    col[row] = zk / ((dk - base) - t);
+                }
+            } else {
+                for ((u, &dk), &zk) in col.iter_mut().zip(&self.kd[..kn]).zip(&self.zhat[..kn]) {
+                    *u = zk / ((dk - base) - t);
+                }
             }
             let scale = 1.0 / dot_fast(col, col).sqrt();
             for u in col.iter_mut() {
