@@ -356,12 +356,15 @@ impl UpdatedEigen {
             return true;
         }
         self.secular_vectors(kn, None);
-        // V U for the columns not deflated.
+        // V U for the columns not deflated (none: a change below the tolerance in every
+        // direction leaves every pair as it is).
         for (j, &c) in self.kcol[..kn].iter().enumerate() {
             self.gathered[j * rows..(j + 1) * rows]
                 .copy_from_slice(&self.vectors[c * rows..(c + 1) * rows]);
         }
-        mat_mul(&mut self.product, &self.gathered, &self.u, rows, kn, kn);
+        if kn > 0 {
+            mat_mul(&mut self.product, &self.gathered, &self.u, rows, kn, kn);
+        }
         // New pairs: deflated ones keep value and (rotated) vector; the others from the
         // roots. Collected, then written in ascending order of the true eigenvalue.
         let mut root = 0;
@@ -448,6 +451,9 @@ impl UpdatedEigen {
     /// vectors.
     #[inline(always)]
     fn recompute_zhat(&mut self, kn: usize, rho: f64) {
+        if kn == 0 {
+            return;
+        }
         let d = &self.kd[..kn];
         let prod = &mut self.delta[..kn];
         let (o, t) = (d[self.origin[kn - 1]], self.tau[kn - 1]);
@@ -847,6 +853,14 @@ mod tests {
         let (recon, orth) = errors(&e, &a);
         assert!(recon < 1e-14, "reconstruction {recon:e}");
         assert!(orth < 1e-14, "orthogonality {orth:e}");
+        // A change below the tolerance in every direction deflates every pair: the same
+        // eigenvalues, the same matrix (vectors of a repeated eigenvalue may trade places).
+        let before = e.values().to_vec();
+        assert!(e.update(&[1e-20, 0.0, 1e-20, 0.0, 0.0, 0.0, 1e-20, 0.0], 1.0, false));
+        assert!(e.update(&[1e-20; 8], -1.0, false));
+        assert_eq!(before, e.values());
+        let (recon, orth) = errors(&e, &a);
+        assert!(recon < 1e-14 && orth < 1e-14, "{recon:e} {orth:e}");
         // Untouched axes keep their eigenvalue exactly: 0 (axes 0, 2 and the zero
         // block's rotated remainder), 2 (axis 6, and the rotated pair of 4 and 5).
         let w = e.values();
