@@ -13,6 +13,9 @@ use markov_fdi::numeric::residue::Residue;
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, Window};
 use nalgebra::{DMatrix, DVector};
 
+/// The default remedy for windows without a gap.
+const EIGEN: SlowWindows = SlowWindows::EigenUpdate;
+
 struct Counting;
 
 thread_local! {
@@ -187,17 +190,6 @@ fn sliding_path_allocates_nothing(
     i: usize,
     j: usize,
     sigma: f64,
-) -> usize {
-    sliding_path_allocates_nothing_with(n, m, l, i, j, sigma, SlowWindows::EigenUpdate)
-}
-
-fn sliding_path_allocates_nothing_with(
-    n: usize,
-    m: usize,
-    l: usize,
-    i: usize,
-    j: usize,
-    sigma: f64,
     slow: SlowWindows,
 ) -> usize {
     use markov_fdi::SlidingIdentifier;
@@ -270,27 +262,25 @@ fn sliding_path_allocates_nothing_with(
 
 #[test]
 fn sliding_paper_size_allocates_nothing() {
-    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.0);
-    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.01);
+    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.0, EIGEN);
+    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.01, EIGEN);
 }
 
 #[test]
 fn sliding_mimo_allocates_nothing() {
-    sliding_path_allocates_nothing(3, 2, 2, 3, 100, 0.01);
+    sliding_path_allocates_nothing(3, 2, 2, 3, 100, 0.01, EIGEN);
 }
 
 /// At a plant's size (d = 96, r = 54) the products and the Gram–Schmidt take the tiled
 /// kernels (`linalg::blocked`), which allocate nothing either.
 #[test]
 fn sliding_plant_size_allocates_nothing() {
-    sliding_path_allocates_nothing(6, 3, 3, 8, 400, 0.01);
+    sliding_path_allocates_nothing(6, 3, 3, 8, 400, 0.01, EIGEN);
     // Noise at the signal's level: no gap after s_r, so the tracker updates the
     // eigendecomposition of G (j ≥ 2p: all 2p pairs; j < 2p: j pairs, one dropped and one
     // added per slide), or iterates with guard vectors and extracts by Rayleigh–Ritz,
     // allocation-free each.
-    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 120, 3.0) > 0);
-    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 80, 3.0) > 0);
-    assert!(
-        sliding_path_allocates_nothing_with(6, 3, 3, 8, 120, 3.0, SlowWindows::GuardVectors) > 0
-    );
+    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 120, 3.0, EIGEN) > 0);
+    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 80, 3.0, EIGEN) > 0);
+    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 120, 3.0, SlowWindows::GuardVectors) > 0);
 }

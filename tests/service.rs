@@ -1875,29 +1875,30 @@ async fn every_status_reply_carries_its_repliers_key_so_a_default_get_sees_them_
     })
     .await
     .expect("both diagnosers estimate both plants");
-    assert_eq!(
-        reply_keys(&s, "fdi/_diagnoser/*/status").await,
-        ["fdi/_diagnoser/d1/status", "fdi/_diagnoser/d2/status"]
-    );
-    assert_eq!(
-        reply_keys(&s, "fdi/*/status/plant").await,
-        ["fdi/p1/status/plant", "fdi/p2/status/plant"]
-    );
-    assert_eq!(
-        reply_keys(&s, "fdi/*/history?from=0").await,
-        ["fdi/p1/history", "fdi/p2/history"]
-    );
-    // Per plant, the plant's status and the diagnosers' status of it: two keys under one
-    // wildcard (both diagnosers answer on p1's diagnoser key: one reply after
-    // consolidation), and every plant's diagnoser status under another.
-    assert_eq!(
-        reply_keys(&s, "fdi/p1/status/*").await,
-        ["fdi/p1/status/diagnoser", "fdi/p1/status/plant"]
-    );
-    assert_eq!(
-        reply_keys(&s, "fdi/*/status/diagnoser").await,
-        ["fdi/p1/status/diagnoser", "fdi/p2/status/diagnoser"]
-    );
+    // The last two: per plant, the plant's status and the diagnosers' status of it, two
+    // keys under one wildcard (both diagnosers answer on p1's diagnoser key: one reply
+    // after consolidation), and every plant's diagnoser status under another.
+    for (selector, keys) in [
+        (
+            "fdi/_diagnoser/*/status",
+            ["fdi/_diagnoser/d1/status", "fdi/_diagnoser/d2/status"],
+        ),
+        (
+            "fdi/*/status/plant",
+            ["fdi/p1/status/plant", "fdi/p2/status/plant"],
+        ),
+        ("fdi/*/history?from=0", ["fdi/p1/history", "fdi/p2/history"]),
+        (
+            "fdi/p1/status/*",
+            ["fdi/p1/status/diagnoser", "fdi/p1/status/plant"],
+        ),
+        (
+            "fdi/*/status/diagnoser",
+            ["fdi/p1/status/diagnoser", "fdi/p2/status/diagnoser"],
+        ),
+    ] {
+        assert_eq!(reply_keys(&s, selector).await, keys, "{selector}");
+    }
     for p in plants {
         p.stop().await;
     }

@@ -412,7 +412,7 @@ impl SlidingIdentifier {
         }
         let refresh_due = self.settings.tracking.refresh_interval > 0
             && self.since_refresh >= self.settings.tracking.refresh_interval;
-        match self.run_tracked(slides, one_slide) {
+        match self.run_tracked(slides == 1, one_slide) {
             Ok(()) if !refresh_due => {
                 self.since_refresh += 1;
                 self.stats.tracked += 1;
@@ -443,7 +443,7 @@ impl SlidingIdentifier {
     }
 
     /// The tracked path on the current G.
-    fn run_tracked(&mut self, slides: u64, exact: bool) -> Result<(), Untrusted> {
+    fn run_tracked(&mut self, slid_once: bool, exact: bool) -> Result<(), Untrusted> {
         let settings = self.settings.tracking;
         let g: &[f64] = if self.settings.scaling == Scaling::Rms {
             let big_t = self.window_len() as f64;
@@ -463,7 +463,7 @@ impl SlidingIdentifier {
         } else {
             &self.g
         };
-        let columns = (slides == 1 && self.settings.scaling == Scaling::None)
+        let columns = (slid_once && self.settings.scaling == Scaling::None)
             .then_some((self.h_new.as_slice(), self.h_old.as_slice()));
         self.tracker.advance(g, columns, exact, &settings)?;
         self.tracker.solve(

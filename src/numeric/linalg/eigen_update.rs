@@ -755,33 +755,38 @@ mod tests {
         (recon / scale, orth)
     }
 
-    fn full_eigen(a: &[f64], rows: usize) -> Vec<f64> {
+    /// Every eigenpair of `a` by cyclic Jacobi: (eigenvalues decreasing, vectors).
+    fn full_eigen(a: &[f64], rows: usize) -> (Vec<f64>, Vec<f64>) {
         let mut work = a.to_vec();
         let mut v = vec![0.0; rows * rows];
         let mut w = vec![0.0; rows];
         symmetric_eigen(&mut work, rows, &mut v, &mut w);
-        w
+        (w, v)
+    }
+
+    /// `cols` pseudo-random columns of `rows` entries.
+    fn columns(rows: usize, cols: usize, seed: &mut u64) -> Vec<Vec<f64>> {
+        (0..cols)
+            .map(|_| (0..rows).map(|_| noise(seed)).collect())
+            .collect()
     }
 
     #[test]
     fn a_sliding_gram_matrix_is_followed_to_rounding_over_many_slides() {
         let (rows, cols) = (24, 60);
         let mut seed = 7;
-        let mut window: Vec<Vec<f64>> = (0..cols)
-            .map(|_| (0..rows).map(|_| noise(&mut seed)).collect())
-            .collect();
+        let mut window = columns(rows, cols, &mut seed);
         let a = gram_of(&window, rows);
         let mut e = UpdatedEigen::new(rows, rows);
-        let w = full_eigen(&a, rows);
-        let mut v = vec![0.0; rows * rows];
-        let mut work = a.clone();
-        let mut w2 = vec![0.0; rows];
-        symmetric_eigen(&mut work, rows, &mut v, &mut w2);
+        let (w, v) = full_eigen(&a, rows);
         assert!(e.set_descending(rows, |c| w[c], |r, c| v[c * rows + r]));
         for slide in 0..500 {
             // A column with a scale that varies, so that eigenvalues cross.
             let scale = 1.0 + 3.0 * ((slide as f64) * 0.1).sin().abs();
-            let new: Vec<f64> = (0..rows).map(|_| scale * noise(&mut seed)).collect();
+            let new: Vec<f64> = columns(rows, 1, &mut seed)[0]
+                .iter()
+                .map(|x| scale * x)
+                .collect();
             let old = window.remove(0);
             assert!(e.update(&old, -1.0, false));
             assert!(e.update(&new, 1.0, true));
@@ -791,7 +796,7 @@ mod tests {
         let (recon, orth) = errors(&e, &a);
         assert!(recon < 1e-12, "reconstruction {recon:e}");
         assert!(orth < 1e-12, "orthogonality {orth:e}");
-        let exact = full_eigen(&a, rows);
+        let (exact, _) = full_eigen(&a, rows);
         let lambda_1 = exact[0];
         for (k, x) in exact.iter().enumerate() {
             let got = e.values()[rows - 1 - k];
@@ -804,9 +809,7 @@ mod tests {
         // cols < rows: A has rank `cols`; the decomposition holds cols vectors.
         let (rows, cols) = (30, 12);
         let mut seed = 11;
-        let mut window: Vec<Vec<f64>> = (0..cols)
-            .map(|_| (0..rows).map(|_| noise(&mut seed)).collect())
-            .collect();
+        let mut window = columns(rows, cols, &mut seed);
         let mut e = UpdatedEigen::new(rows, cols);
         // Built from zero by rank-one additions alone.
         for col in &window {
@@ -814,7 +817,7 @@ mod tests {
         }
         assert_eq!(e.len(), cols);
         for _ in 0..300 {
-            let new: Vec<f64> = (0..rows).map(|_| noise(&mut seed)).collect();
+            let new = columns(rows, 1, &mut seed).remove(0);
             let old = window.remove(0);
             assert!(e.update(&old, -1.0, false));
             e.remove_smallest();
