@@ -762,6 +762,49 @@ fn accumulated_evidence_decides_more_and_holds_its_level_on_fresh_streams() {
 }
 
 #[test]
+fn the_accumulated_stage_stops_only_where_no_level_is_reachable() {
+    use markov_fdi::offline::training::calibrate::{confident_margin_level, level_reachable};
+    // Nothing run yet: a level needs 3.0 / error right decisions (the bound after none
+    // wrong is 2.996), so 300 streams to come can reach one at 1 % and 299 cannot.
+    assert!(level_reachable(&[], 300, 0.01));
+    assert!(!level_reachable(&[], 299, 0.01));
+    // Every stop is exact: where a level of the joined trials exists, the first part
+    // alone said it was reachable. Random first parts and rests (right with probability
+    // 0.95, margins uniform in [1, 3)).
+    let mut state = 7u64;
+    let mut draw = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut stops, mut levels) = (0, 0);
+    let trials = |draw: &mut dyn FnMut() -> f64| -> Vec<(usize, usize, f64)> {
+        (0..(draw() * 80.0) as usize)
+            .map(|_| (0, usize::from(draw() >= 0.95), 1.0 + 2.0 * draw()))
+            .collect()
+    };
+    for _ in 0..400 {
+        let first = trials(&mut draw);
+        let rest = trials(&mut draw);
+        let joined: Vec<_> = first.iter().chain(&rest).copied().collect();
+        let level = confident_margin_level(&joined, 0.1).0;
+        let reachable = level_reachable(&first, rest.len(), 0.1);
+        assert!(
+            reachable || level.is_infinite(),
+            "{first:?} then {rest:?}: {level}"
+        );
+        stops += usize::from(!reachable);
+        levels += usize::from(level.is_finite());
+    }
+    // Both cases occur: it stops where it can, and levels are found.
+    assert!(
+        stops > 20 && levels > 20,
+        "{stops} stops, {levels} levels of 400"
+    );
+}
+
+#[test]
 fn the_isolation_level_leaves_the_ambiguous_windows_undecided() {
     use markov_fdi::offline::training::calibrate::{
         calibrate_isolation, isolation_trials, margin_level,

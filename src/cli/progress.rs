@@ -63,12 +63,19 @@ impl StageBars {
     pub fn finish(&self) {
         let mut running = self.running.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(r) = running.take() {
+            // What ran (finishing sets the position to the total): a stage may stop
+            // before its total, and say why in its note.
+            let done = r.bar.position();
             r.bar.finish_and_clear();
             if !self.quiet {
+                let count = if done < r.total {
+                    format!("{done} of {}", r.total)
+                } else {
+                    r.total.to_string()
+                };
                 eprintln!(
-                    "{}: {} {} in {:.1} s{}",
+                    "{}: {count} {} in {:.1} s{}",
                     r.stage.name(),
-                    r.total,
                     r.stage.unit(),
                     r.started.elapsed().as_secs_f64(),
                     r.note.map_or(String::new(), |n| format!(" ({n})"))

@@ -7,7 +7,7 @@ use crate::estimator::fit::{FitWeights, MARGIN_CAP, MarkovFitter};
 use crate::estimator::model_file::{AccumulatedLevel, IsolationCalibration};
 use crate::numeric::error::IdentError;
 use crate::numeric::sim::Plant;
-use crate::offline::parallel::map_indexed;
+use crate::offline::parallel::{map_indexed, workers};
 use crate::offline::training::progress::{Progress, Stage};
 use crate::offline::training::sbt::window_seed;
 
@@ -182,6 +182,20 @@ fn level_scan(
     best
 }
 
+/// Whether [`confident_margin_level`] could still find a level once `remaining` more
+/// trials join `trials`, whatever they show: at any level the joined trials decide at
+/// most `remaining` more and are wrong at least as often, and the bound grows with the
+/// wrong count, so a level of the joined set passes here too. False means the joined
+/// set's level is ∞, exactly.
+pub fn level_reachable(trials: &[(usize, usize, f64)], remaining: usize, error: f64) -> bool {
+    // The level above every margin so far: nothing decided yet, nothing wrong.
+    poisson_upper_95(0) <= error * remaining as f64
+        || level_scan(trials, |wrong, decided| {
+            poisson_upper_95(wrong) <= error * (decided + remaining) as f64
+        })
+        .1 > 0
+}
+
 /// The one-sided 95 % upper confidence bound of a Poisson mean after `k` events.
 fn poisson_upper_95(k: usize) -> f64 {
     use statrs::distribution::{ContinuousCDF, Gamma};
@@ -281,6 +295,19 @@ pub fn isolation_streams(
     weights: Option<&FitWeights>,
     progress: &dyn Progress,
 ) -> Result<Vec<StreamTrial>, IdentError> {
+    let trials = 0..streams * config.faults().len();
+    isolation_streams_in(config, sizes, trials, seed, weights, progress)
+}
+
+/// [`isolation_streams`]' streams t of `trials` only (t as there).
+fn isolation_streams_in(
+    config: &Config,
+    sizes: &[f64],
+    trials: std::ops::Range<usize>,
+    seed: u64,
+    weights: Option<&FitWeights>,
+    progress: &dyn Progress,
+) -> Result<Vec<StreamTrial>, IdentError> {
     use crate::estimator::fit::{fit_markov_count, isolate_sums};
     use crate::numeric::ident::SlidingIdentifier;
     use crate::numeric::model::{Markov, MarkovScratch};
@@ -290,7 +317,7 @@ pub fn isolation_streams(
     let (m, l) = (config.model().n_inputs(), config.model().n_outputs());
     let big_t = config.ident().window_len();
     let out = map_indexed(
-        streams * p,
+        trials.len(),
         || {
             Ok::<_, IdentError>((
                 fitter(config, weights)?,
@@ -300,6 +327,7 @@ pub fn isolation_streams(
             ))
         },
         |(fitter, id, markov, scratch), t| {
+            let t = trials.start + t;
             let d = t % p;
             let size = sizes[(t / (2 * p)) % sizes.len().max(1)];
             let data =
@@ -357,14 +385,37 @@ pub fn accumulated_levels(
         Stage::Accumulation,
         (det.isolation_streams * p * ACCUMULATION_WINDOWS) as u64,
     );
-    let trials = isolation_streams(
-        config,
-        &det.isolation_deltas,
-        det.isolation_streams,
-        window_seed(det.seed ^ ACCUMULATION_SEED_OFFSET, 0),
-        weights,
-        progress,
-    )?;
+    // In chunks that hold every direction, sign and size alike; stopped where no count
+    // can reach a level whatever the remaining streams show ([`level_reachable`]): the
+    // levels are then ∞ as the full run would leave them (the glassfurnace and
+    // evaporator configs decide nothing at these sizes; the stage took half of `train`).
+    let total = det.isolation_streams * p;
+    let chunk = (2 * p * det.isolation_deltas.len().max(1)).max(2 * workers());
+    let seed = window_seed(det.seed ^ ACCUMULATION_SEED_OFFSET, 0);
+    let mut trials = Vec::with_capacity(total);
+    let mut done = 0;
+    while done < total {
+        let next = (done + chunk).min(total);
+        trials.extend(isolation_streams_in(
+            config,
+            &det.isolation_deltas,
+            done..next,
+            seed,
+            weights,
+            progress,
+        )?);
+        done = next;
+        let reachable = (0..ACCUMULATION_COUNTS.len()).any(|q| {
+            let at: Vec<_> = trials.iter().map(|t| t[q]).collect();
+            level_reachable(&at, total - done, det.isolation_error)
+        });
+        if !reachable && done < total {
+            progress.note(format!(
+                "stopped after {done} of {total} streams: no count can reach a level"
+            ));
+            break;
+        }
+    }
     Ok(ACCUMULATION_COUNTS
         .iter()
         .enumerate()

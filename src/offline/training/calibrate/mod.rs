@@ -22,8 +22,8 @@ mod window;
 
 pub use isolation::{
     StreamTrial, accumulated_levels, calibrate_isolation, calibration_trials,
-    confident_margin_level, faulty_plant, isolation_streams, isolation_trials, margin_level,
-    split_margin_level, trial_fault,
+    confident_margin_level, faulty_plant, isolation_streams, isolation_trials, level_reachable,
+    margin_level, split_margin_level, trial_fault,
 };
 pub use record::{
     RECORD_SPANS, RecordCalibration, calibrate_sequential_on_record, record_calibration_samples,
