@@ -29,6 +29,7 @@ Run from the repository root (builds nothing itself):
     cargo build --release
     OPENBLAS_NUM_THREADS=1 python3 scripts/compare_numpy.py               # noise-free
     OPENBLAS_NUM_THREADS=1 python3 scripts/compare_numpy.py --sigma 0.01  # output noise
+    ... --method po-moesp  # both sides PO-MOESP (NumPy's: scripts/po_moesp.py, Python loops)
 One BLAS thread: on 2 cores the threaded BLAS only slows these small products down (it
 favours NumPy). Each side runs --repeat times (default 3); medians are printed.
 Needs numpy only. Versions and seeds are printed with the results.
@@ -135,6 +136,20 @@ def identify(h, m, l, n, i, variant):
 
 # Extra arguments of every `markov-fdi identify` run.
 EXTRA = []
+# The subspace algorithm of both sides (--method).
+METHOD = "intersection"
+
+
+def numpy_window(z, s, m, l, n, i, j, variant):
+    """h_0..h_K of the window starting at sample s, by the --method in NumPy."""
+    if METHOD == "intersection":
+        return identify(hankel(z, s, i, j), m, l, n, i, variant)
+    # PO-MOESP: the independent implementation of scripts/po_moesp.py.
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import po_moesp
+    w = z[s:s + j + 2 * i - 1]
+    a, b, c, d, _ = po_moesp.po_moesp(w[:, :m], w[:, m:], i, n)
+    return np.array(po_moesp.markov(a, b, c, d, K))
 
 
 def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp, repeat):
@@ -154,10 +169,10 @@ def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp, repeat):
     # NumPy: pick the faster variant on a few windows, then time all of them.
     probe = min(windows, 50)
     cost = {}
-    for variant in ("svd", "qr"):
+    for variant in (("svd", "qr") if METHOD == "intersection" else ("lq",)):
         t0 = time.perf_counter()
         for s in range(probe):
-            identify(hankel(z, s, i, j), m, l, n, i, variant)
+            numpy_window(z, s, m, l, n, i, j, variant)
         cost[variant] = time.perf_counter() - t0
     variant = min(cost, key=cost.get)
     ref = np.empty((windows, K + 1, l, m))
@@ -165,7 +180,7 @@ def run_case(binary, m, l, n, i, j, windows, sigma, seed, tmp, repeat):
     for _ in range(repeat):
         t0 = time.perf_counter()
         for s in range(windows):
-            ref[s] = identify(hankel(z, s, i, j), m, l, n, i, variant)
+            ref[s] = numpy_window(z, s, m, l, n, i, j, variant)
         numpy_runs.append(1e6 * (time.perf_counter() - t0) / windows)
     numpy_us = statistics.median(numpy_runs)
 
@@ -205,6 +220,9 @@ def main():
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--guard-rate", type=float, default=None,
                     help="passed to identify --guard-rate (1: no guard vectors)")
+    ap.add_argument("--method", choices=["intersection", "po-moesp"], default="intersection",
+                    help="the subspace algorithm of both sides (po-moesp: NumPy's is "
+                         "scripts/po_moesp.py's)")
     ap.add_argument("--repeat", type=int, default=3,
                     help="runs of each side per case; the medians are reported")
     ap.add_argument("--case", action="append", default=[],
@@ -215,9 +233,13 @@ def main():
     cases = [tuple(int(v) for v in c.split(",")) for c in args.case] or DEFAULT_CASES
     if args.guard_rate is not None:
         EXTRA.extend(["--guard-rate", str(args.guard_rate)])
+    global METHOD
+    METHOD = args.method.replace("-", "_")
+    EXTRA.extend(["--method", args.method])
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
     print(f"# numpy {np.__version__}, python {platform.python_version()}, "
-          f"OPENBLAS_NUM_THREADS={threads}, sigma {args.sigma}, seed {args.seed}, "
+          f"OPENBLAS_NUM_THREADS={threads}, method {args.method}, sigma {args.sigma}, "
+          f"seed {args.seed}, "
           f"{args.windows} windows per case, K = {K}, median of {args.repeat} runs")
     print("| m, l, n, i, j | NumPy µs/window (variant) | markov-fdi µs/window | ratio "
           "| markov-fdi whole command µs/window | max rel. difference | tracked / batch "

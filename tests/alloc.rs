@@ -7,7 +7,7 @@ mod common;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use markov_fdi::numeric::ident::SlowWindows;
+use markov_fdi::numeric::ident::{Method, SlowWindows};
 use markov_fdi::numeric::model::MarkovScratch;
 use markov_fdi::numeric::residue::Residue;
 use markov_fdi::{IdentSettings, Identifier, Markov, Order, Window};
@@ -15,6 +15,7 @@ use nalgebra::{DMatrix, DVector};
 
 /// The default remedy for windows without a gap.
 const EIGEN: SlowWindows = SlowWindows::EigenUpdate;
+const INTERSECTION: Method = Method::Intersection;
 
 struct Counting;
 
@@ -184,13 +185,10 @@ fn estimator_pipeline_allocates_nothing_per_sample() {
 /// Returns the windows that were tracked with the remedy for slow windows (guard vectors
 /// or the updated eigendecomposition, whichever `slow` names).
 fn sliding_path_allocates_nothing(
-    n: usize,
-    m: usize,
-    l: usize,
-    i: usize,
-    j: usize,
+    (n, m, l, i, j): (usize, usize, usize, usize, usize),
     sigma: f64,
     slow: SlowWindows,
+    method: Method,
 ) -> usize {
     use markov_fdi::SlidingIdentifier;
     use markov_fdi::numeric::fault::FaultDirection;
@@ -206,6 +204,7 @@ fn sliding_path_allocates_nothing(
     let mut settings_refresh = settings.clone();
     settings_refresh.tracking.refresh_interval = 50;
     settings_refresh.tracking.slow_windows = slow;
+    settings_refresh.method = method;
     let mut id = SlidingIdentifier::new(settings_refresh).unwrap();
     let big_t = id.window_len();
     let total = 2 * big_t + 600;
@@ -262,25 +261,41 @@ fn sliding_path_allocates_nothing(
 
 #[test]
 fn sliding_paper_size_allocates_nothing() {
-    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.0, EIGEN);
-    sliding_path_allocates_nothing(2, 1, 1, 4, 16, 0.01, EIGEN);
+    sliding_path_allocates_nothing((2, 1, 1, 4, 16), 0.0, EIGEN, INTERSECTION);
+    sliding_path_allocates_nothing((2, 1, 1, 4, 16), 0.01, EIGEN, INTERSECTION);
+}
+
+/// PO-MOESP's tracked path (the method on the slid G) and its batch fallbacks, noise-free
+/// (a rank-deficient past) and noisy, at the paper's size and a plant's.
+#[test]
+fn sliding_po_moesp_allocates_nothing() {
+    sliding_path_allocates_nothing((2, 1, 1, 4, 16), 0.0, EIGEN, Method::PoMoesp);
+    sliding_path_allocates_nothing((2, 1, 1, 4, 100), 0.01, EIGEN, Method::PoMoesp);
+    sliding_path_allocates_nothing((6, 3, 3, 8, 400), 0.01, EIGEN, Method::PoMoesp);
 }
 
 #[test]
 fn sliding_mimo_allocates_nothing() {
-    sliding_path_allocates_nothing(3, 2, 2, 3, 100, 0.01, EIGEN);
+    sliding_path_allocates_nothing((3, 2, 2, 3, 100), 0.01, EIGEN, INTERSECTION);
 }
 
 /// At a plant's size (d = 96, r = 54) the products and the Gram–Schmidt take the tiled
 /// kernels (`linalg::blocked`), which allocate nothing either.
 #[test]
 fn sliding_plant_size_allocates_nothing() {
-    sliding_path_allocates_nothing(6, 3, 3, 8, 400, 0.01, EIGEN);
+    sliding_path_allocates_nothing((6, 3, 3, 8, 400), 0.01, EIGEN, INTERSECTION);
     // Noise at the signal's level: no gap after s_r, so the tracker updates the
     // eigendecomposition of G (j ≥ 2p: all 2p pairs; j < 2p: j pairs, one dropped and one
     // added per slide), or iterates with guard vectors and extracts by Rayleigh–Ritz,
     // allocation-free each.
-    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 120, 3.0, EIGEN) > 0);
-    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 80, 3.0, EIGEN) > 0);
-    assert!(sliding_path_allocates_nothing(6, 3, 3, 8, 120, 3.0, SlowWindows::GuardVectors) > 0);
+    assert!(sliding_path_allocates_nothing((6, 3, 3, 8, 120), 3.0, EIGEN, INTERSECTION) > 0);
+    assert!(sliding_path_allocates_nothing((6, 3, 3, 8, 80), 3.0, EIGEN, INTERSECTION) > 0);
+    assert!(
+        sliding_path_allocates_nothing(
+            (6, 3, 3, 8, 120),
+            3.0,
+            SlowWindows::GuardVectors,
+            INTERSECTION
+        ) > 0
+    );
 }

@@ -537,6 +537,40 @@ fn noise_free_alarms_raise_update_and_clear_once() {
     assert_eq!(est.active_alarm(), None);
 }
 
+/// The PO-MOESP option end to end: a paper config with `identification.method =
+/// "po_moesp"` trains (every calibration identifies by it), its Estimator runs it on the
+/// tracked path (the method on the slid G), and δ = 0.2 steps under noise are detected
+/// and sized.
+#[test]
+fn po_moesp_config_trains_and_detects() {
+    let config = paper_toml()
+        .set("identification.method", "po_moesp")
+        .set("identification.columns", 100)
+        .set("noise.measurement_std", 0.01)
+        .set("detection.mean_samples_between_false_alarms", 2000.0)
+        .set("detection.calibration_samples", 20_000)
+        .set("training.points", 40)
+        .config();
+    assert_eq!(
+        config.ident().method,
+        markov_fdi::numeric::ident::Method::PoMoesp
+    );
+    let model = trained(&config);
+    let delays = detection_delays(&config, &model, 0.2, 0..5, 300);
+    println!("po_moesp, delta 0.2 delays: {delays:?}");
+    assert!(delays.iter().all(Option::is_some), "{delays:?}");
+    // The windows of a healthy stream are identified on the tracked path.
+    let mut plant = config.plant(9).unwrap();
+    let mut est = Estimator::new(&config, &model).unwrap();
+    let (mut u, mut y, mut tracked) = ([0.0], [0.0], 0);
+    for _ in 0..400 {
+        let k = plant.step(&mut u, &mut y);
+        let e = est.push(k, &u, &y).unwrap();
+        tracked += usize::from(e.path == Some(markov_fdi::numeric::ident::IdentPath::Tracked));
+    }
+    assert!(tracked > 250, "{tracked} tracked windows of 400");
+}
+
 /// A quick check of the sequential rule under noise (j = 16 so that it takes seconds):
 /// calibrated for ARL₀ = 2000 samples, 2e5 healthy samples give about 100 false alarms,
 /// measured within a factor 2 of the target; each raise is cleared before the next, by

@@ -1028,3 +1028,127 @@ fn sliding_on_real_records_converges_to_the_batch_windows() {
         assert!(median(&steps) <= 2.0, "{file}: steps {steps:?}");
     }
 }
+
+/// PO-MOESP against its independent NumPy implementation (`python3 scripts/po_moesp.py
+/// golden`: LQ by QR of the regrouped H, SVD of L32, x₀/B/D by lstsq on regressors built
+/// by simulation — where markov-fdi takes the Cholesky factor of the regrouped G, an
+/// eigendecomposition of L32 L32ᵀ and normal equations): the paper plant noise-free and
+/// with σ = 0.01 / 0.05, two random MIMO systems with σ = 0.01.
+#[test]
+fn po_moesp_matches_its_numpy_reference() {
+    use markov_fdi::numeric::ident::Method;
+    let text = include_str!("data/golden_po_moesp.json");
+    let golden: Value = serde_json::from_str(text).unwrap();
+    let cases = golden["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 5);
+    for case in cases {
+        let name = case["name"].as_str().unwrap();
+        let size = |k: &str| case[k].as_u64().unwrap() as usize;
+        let (m, l, n, i) = (size("m"), size("l"), size("n"), size("block_rows"));
+        let u: Vec<Vec<f64>> = serde_json::from_value(case["u"].clone()).unwrap();
+        let y: Vec<Vec<f64>> = serde_json::from_value(case["y"].clone()).unwrap();
+        let data: Vec<f64> = u
+            .iter()
+            .zip(&y)
+            .flat_map(|(u, y)| u.iter().chain(y).copied().collect::<Vec<_>>())
+            .collect();
+        let mut settings = IdentSettings::for_samples(m, l, i, u.len(), Order::Fixed(n));
+        settings.method = Method::PoMoesp;
+        let mut id = Identifier::new(settings).unwrap();
+        let result = id.identify(&SampleRows::new(m, l, &data)).unwrap();
+        let want = matrix3(&case["markov"]);
+        let got = result.model.markov(want.len() - 1);
+        let scale = want.iter().map(|h| h.amax()).fold(1.0, f64::max);
+        for (k, (w, g)) in want.iter().zip(&got.h).enumerate() {
+            let diff = (w - g).amax();
+            assert!(diff < 1e-9 * scale, "{name}: h{k} differs by {diff:e}");
+        }
+        let sv = floats(&case["l32_singular_values"]);
+        let s = &result.report.singular_values;
+        assert_eq!(s.len(), l * i, "{name}");
+        for (k, (a, b)) in s.iter().zip(&sv).enumerate() {
+            if *b > 1e-6 * sv[0] {
+                assert!((a - b).abs() < 1e-10 * sv[0], "{name}: s[{k}] {a} vs {b}");
+            } else {
+                // Noise-free null values: at the eigen route's √eps · s₁.
+                assert!(*a < 1e-7 * sv[0], "{name}: s[{k}] {a}");
+            }
+        }
+        assert_eq!(result.report.n_states, n);
+    }
+}
+
+/// PO-MOESP's tracked path (the method on the slid G) gives the batch path's windows —
+/// noise-free (rank-deficient past, dependent pivots) and noisy, SISO and MIMO, across
+/// G's recomputation every j slides, two samples between windows and the refresh; and the
+/// same stream identified by the paper's method differs (the option is really taken).
+#[test]
+fn sliding_po_moesp_follows_its_batch_windows() {
+    use markov_fdi::Samples;
+    use markov_fdi::numeric::ident::Method;
+    for (m, l, n, i, j, sigma, seed) in [
+        (1, 1, 2, 4, 16, 0.0, 51u64),
+        (1, 1, 2, 4, 100, 0.05, 52),
+        (2, 2, 3, 4, 60, 0.01, 53),
+    ] {
+        let mut rng = rng(seed);
+        // The paper's plant for SISO (a random one's weaker mode can sit at the noise
+        // level, where A comes out unstable and the x₀/B/D fit is singular).
+        let model = if m == 1 {
+            paper_model()
+        } else {
+            random_stable(n, m, l, &mut rng)
+        };
+        let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+        settings.method = Method::PoMoesp;
+        settings.tracking.refresh_interval = 97;
+        let big_t = settings.window_len();
+        let mut data = simulate_gaussian(&model, &DVector::zeros(n), big_t + 400, &mut rng);
+        for (t, v) in data.iter_mut().enumerate() {
+            if t % (m + l) >= m {
+                *v += sigma * rng.random_range(-1.7..1.7);
+            }
+        }
+        let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
+        let mut batch = Identifier::new(settings.clone()).unwrap();
+        let mut paper = Identifier::new(IdentSettings {
+            method: Method::Intersection,
+            ..settings
+        })
+        .unwrap();
+        let (mut diffs, mut methods) = (Vec::new(), Vec::new());
+        for (t, row) in data.chunks_exact(m + l).enumerate() {
+            sliding.push(&row[..m], &row[m..]).unwrap();
+            if !sliding.is_full() || t % 50 == 49 {
+                continue;
+            }
+            let tracked = sliding.identify().unwrap().model.markov(8);
+            let window = sliding.window();
+            assert_eq!(window.len(), big_t);
+            let reference = batch.identify(&window).unwrap().model.markov(8);
+            diffs.push(markov_rel_error(&reference, &tracked, 0));
+            let other = paper.identify(&window).unwrap().model.markov(8);
+            methods.push(markov_rel_error(&reference, &other, 0));
+        }
+        let stats = *sliding.stats();
+        assert!(stats.tracked >= 350, "{stats:?}");
+        assert!(stats.gram_refreshes >= 400 / j as u64 - 1, "{stats:?}");
+        assert_eq!(stats.singular, 0, "{stats:?}");
+        let worst = max(&diffs);
+        assert!(
+            worst <= 1e-9,
+            "j={j} σ={sigma}: tracked vs batch up to {worst:e}"
+        );
+        if sigma > 0.0 {
+            let median = {
+                let mut v = methods.clone();
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            assert!(
+                median > 1e-6,
+                "σ={sigma}: the two methods agree to {median:e}"
+            );
+        }
+    }
+}

@@ -7,7 +7,7 @@ use clap::Args;
 use serde::Serialize;
 
 use markov_fdi::numeric::ident::{
-    Fallback, IdentPath, IdentReport, OrderCriterion, Scaling, SlowWindows,
+    Fallback, IdentPath, IdentReport, Method, OrderCriterion, Scaling, SlowWindows,
 };
 use markov_fdi::numeric::model::{Markov, MarkovScratch, matrix_to_rows};
 use markov_fdi::numeric::window::Samples;
@@ -46,6 +46,10 @@ pub struct IdentifyArgs {
     /// Per-channel scaling of the data: none (the paper) or rms.
     #[arg(long, value_enum, default_value = "none")]
     scaling: ScalingArg,
+    /// The subspace algorithm: the paper's intersection, or PO-MOESP (consistent under
+    /// output noise).
+    #[arg(long, value_enum, default_value = "intersection")]
+    method: MethodArg,
     /// Relative rank tolerance for singular values.
     #[arg(long, default_value_t = markov_fdi::numeric::ident::DEFAULT_RANK_TOLERANCE, value_parser = open_fraction)]
     rank_tolerance: f64,
@@ -81,6 +85,12 @@ pub struct IdentifyArgs {
 enum ScalingArg {
     None,
     Rms,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum MethodArg {
+    Intersection,
+    PoMoesp,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -200,6 +210,10 @@ fn settings(args: &IdentifyArgs, samples: usize) -> IdentSettings {
     s.scaling = match args.scaling {
         ScalingArg::None => Scaling::None,
         ScalingArg::Rms => Scaling::Rms,
+    };
+    s.method = match args.method {
+        MethodArg::Intersection => Method::Intersection,
+        MethodArg::PoMoesp => Method::PoMoesp,
     };
     s
 }

@@ -6,7 +6,7 @@ use serde::Deserialize;
 
 use crate::numeric::excitation::Excitation;
 use crate::numeric::fault::FaultTarget;
-use crate::numeric::ident::{IdentPath, Scaling, SlowWindows, TrackingSettings};
+use crate::numeric::ident::{IdentPath, Method, Scaling, SlowWindows, TrackingSettings};
 use crate::numeric::sim::{Noise, ScheduledFault};
 
 use super::{Detection, Training};
@@ -88,6 +88,8 @@ pub(super) struct RawIdent {
     pub(super) rank_tolerance: f64,
     #[serde(default)]
     pub(super) scaling: Scaling,
+    #[serde(default)]
+    pub(super) method: Method,
     #[serde(default)]
     pub(super) path: IdentPath,
     #[serde(default)]

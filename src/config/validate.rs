@@ -137,6 +137,7 @@ fn ident_settings(id: RawIdent, model: &StateSpace) -> Result<IdentSettings, Con
     );
     ident.rank_tolerance = id.rank_tolerance;
     ident.scaling = id.scaling;
+    ident.method = id.method;
     ident.path = id.path;
     ident.tracking = TrackingSettings {
         max_steps: id.tracking.max_steps,

@@ -12,8 +12,9 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::least_squares::{LsWorkspace, least_squares};
+use super::po_moesp::{PoMoespWorkspace, identify_from_gram};
 use super::{
-    IdentPath, IdentReport, IdentSettings, Identification, Order, OrderCriterion, Scaling,
+    IdentPath, IdentReport, IdentSettings, Identification, Method, Order, OrderCriterion, Scaling,
 };
 use crate::numeric::error::IdentError;
 use crate::numeric::linalg::dense::{DenseScratch, block, mat_mul_views, svd_left};
@@ -56,6 +57,10 @@ struct Workspace {
     /// W = U[:, 0:r] S11.
     w: DMatrix<f64>,
     ls: LsWorkspace,
+    /// PO-MOESP: G = H Hᵀ of the (scaled) window and the method's buffers.
+    gram: Vec<f64>,
+    column: Vec<f64>,
+    po: PoMoespWorkspace,
 }
 
 /// Identifies (A, B, C, D) from windows of T samples, reusing its buffers.
@@ -156,6 +161,10 @@ impl Identifier {
         report.path = IdentPath::Batch;
         report.tracking = None;
         report.fallback = None;
+        if self.settings.method == Method::PoMoesp {
+            self.identify_po_moesp(data, start)?;
+            return Ok(&self.result);
+        }
         let mut svd = self.decompose(data, start)?;
         let n = self.choose_order(data, start)?;
         svd = svd.and(self.intersect(n)?);
@@ -187,6 +196,57 @@ impl Identifier {
             tracing::debug!(sweeps = svd.sweeps, "a Jacobi SVD did not converge");
         }
         Ok(&self.result)
+    }
+
+    /// PO-MOESP on the window from `start`: the channel scales, G = H Hᵀ of the scaled
+    /// window, then [`identify_from_gram`] (the tracked path's code on its slid G).
+    fn identify_po_moesp<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+        start: usize,
+    ) -> Result<(), IdentError> {
+        let st = &self.settings;
+        let (m, l, i, j) = (st.n_inputs, st.n_outputs, st.block_rows, st.columns);
+        let d = st.hankel_rows();
+        let ws = &mut self.ws;
+        channel_scales(data, start, st.window_len(), st.scaling, &mut ws.scale)?;
+        ws.gram.clear();
+        ws.gram.resize(d * d, 0.0);
+        ws.column.resize(d, 0.0);
+        let column = ws.column.as_mut_slice();
+        for t in 0..j {
+            for b in 0..2 * i {
+                let sample = data.sample(start + t + b);
+                let dst = &mut column[b * (m + l)..(b + 1) * (m + l)];
+                for ((dv, value), scale) in dst.iter_mut().zip(sample).zip(&ws.scale) {
+                    *dv = value / scale;
+                }
+            }
+            for c in 0..d {
+                let a_c = column[c];
+                for (g, a) in ws.gram[c * d..(c + 1) * d].iter_mut().zip(column.iter()) {
+                    *g += a * a_c;
+                }
+            }
+        }
+        let report = &mut self.result.report;
+        report.svd = Some(JacobiReport {
+            sweeps: 0,
+            converged: true,
+        });
+        identify_from_gram(
+            &mut ws.po,
+            &ws.gram,
+            data,
+            start,
+            st.window_len(),
+            &ws.scale,
+            (m, l, i),
+            st.order,
+            st.rank_tolerance,
+            &mut self.result.model,
+            report,
+        )
     }
 
     /// Check the data's shape and length; the first sample of the window.

@@ -40,6 +40,7 @@
 
 mod batch;
 mod least_squares;
+pub mod po_moesp;
 mod settings;
 pub mod sliding;
 mod tracker;
@@ -50,8 +51,8 @@ use least_squares::write_model;
 pub use settings::{
     DEFAULT_RANK_TOLERANCE, DEFAULT_TRACKING_ABSOLUTE_TOLERANCE, DEFAULT_TRACKING_GUARD_RATE,
     DEFAULT_TRACKING_ILL_SEPARATED, DEFAULT_TRACKING_MAX_STEPS, DEFAULT_TRACKING_REFRESH_INTERVAL,
-    DEFAULT_TRACKING_RELATIVE_TOLERANCE, IdentPath, IdentSettings, Order, Scaling, SlowWindows,
-    TrackingSettings,
+    DEFAULT_TRACKING_RELATIVE_TOLERANCE, IdentPath, IdentSettings, Method, Order, Scaling,
+    SlowWindows, TrackingSettings,
 };
 pub use sliding::{Fallback, SlidingIdentifier, SlidingStats, TrackingReport};
 

@@ -65,6 +65,30 @@ pub enum Scaling {
     Rms,
 }
 
+/// The subspace algorithm that turns a window into (A, B, C, D).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The paper's SVD intersection algorithm of Moonen et al. (deterministic: exact on
+    /// noise-free data, biased under noise).
+    #[default]
+    Intersection,
+    /// PO-MOESP ([`crate::numeric::ident::po_moesp`]): the past inputs and outputs as
+    /// instruments, consistent under white output noise; B and D by least squares on the
+    /// window's samples.
+    PoMoesp,
+}
+
+impl Method {
+    /// The name used in messages and config: "intersection" or "po_moesp".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Intersection => "intersection",
+            Method::PoMoesp => "po_moesp",
+        }
+    }
+}
+
 /// Which computation identifies the windows of a stream ([`crate::numeric::ident::SlidingIdentifier`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -198,6 +222,8 @@ pub struct IdentSettings {
     pub rank_tolerance: f64,
     /// Channel scaling.
     pub scaling: Scaling,
+    /// The subspace algorithm.
+    pub method: Method,
     /// How a stream's windows are identified (the batch [`crate::numeric::ident::Identifier`]
     /// ignores it).
     pub path: IdentPath,
@@ -228,6 +254,7 @@ impl IdentSettings {
             order,
             rank_tolerance: DEFAULT_RANK_TOLERANCE,
             scaling: Scaling::None,
+            method: Method::Intersection,
             path: IdentPath::default(),
             tracking: TrackingSettings::default(),
         }
@@ -343,6 +370,14 @@ impl IdentSettings {
                 "order {n} needs l·i >= n, but l·i = {}; raise the block rows to at least {}",
                 l * i,
                 n.div_ceil(l)
+            ));
+        }
+        if self.method == Method::PoMoesp && n + l > l * i {
+            return bad(format!(
+                "po_moesp: order {n} needs l·(i − 1) >= n (the shift of the observability \
+                 matrix), but l·(i − 1) = {}; raise the block rows to at least {}",
+                l * (i - 1),
+                n.div_ceil(l) + 1
             ));
         }
         let need_columns = 2 * m * i + n + 1;

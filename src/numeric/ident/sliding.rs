@@ -40,9 +40,10 @@
 use serde::Serialize;
 
 use crate::numeric::error::IdentError;
+use crate::numeric::ident::po_moesp::{PoMoespWorkspace, identify_from_gram};
 use crate::numeric::ident::tracker::{Tracker, Untrusted};
 use crate::numeric::ident::{
-    IdentPath, IdentSettings, Identification, Identifier, Order, Scaling, SlowWindows,
+    IdentPath, IdentSettings, Identification, Identifier, Method, Order, Scaling, SlowWindows,
 };
 use crate::numeric::model::{Markov, MarkovScratch, StateSpace};
 use crate::numeric::window::{Samples, Window};
@@ -169,6 +170,8 @@ pub struct SlidingIdentifier {
     markov_a: Markov,
     markov_b: Markov,
     scratch: MarkovScratch,
+    /// PO-MOESP's buffers (its tracked path: the method on the slid G).
+    po: PoMoespWorkspace,
 }
 
 impl SlidingIdentifier {
@@ -194,7 +197,9 @@ impl SlidingIdentifier {
         let r = 2 * m * i + n;
         // The remedy for slow windows: the updated eigendecomposition of G (it follows the
         // slides, so not with per-window scaling), or guard vectors.
-        let slow = tracking && settings.tracking.guard_rate < 1.0;
+        // PO-MOESP needs no subspace: its tracked path is the method on the slid G.
+        let po_moesp = settings.method == Method::PoMoesp;
+        let slow = tracking && !po_moesp && settings.tracking.guard_rate < 1.0;
         let eigen_update = slow
             && settings.tracking.slow_windows == SlowWindows::EigenUpdate
             && settings.scaling == Scaling::None;
@@ -237,6 +242,7 @@ impl SlidingIdentifier {
             markov_a: Markov::new(l, m, k),
             markov_b: Markov::new(l, m, k),
             scratch: MarkovScratch::for_model(n, m),
+            po: PoMoespWorkspace::default(),
             settings,
         })
     }
@@ -444,21 +450,12 @@ impl SlidingIdentifier {
 
     /// The tracked path on the current G.
     fn run_tracked(&mut self, slid_once: bool, exact: bool) -> Result<(), Untrusted> {
+        if self.settings.method == Method::PoMoesp {
+            return self.run_tracked_po_moesp();
+        }
         let settings = self.settings.tracking;
-        let g: &[f64] = if self.settings.scaling == Scaling::Rms {
-            let big_t = self.window_len() as f64;
-            for (s, acc) in self.scale.iter_mut().zip(&self.sumsq) {
-                let rms = (acc.max(0.0) / big_t).sqrt();
-                *s = if rms > 0.0 { rms } else { 1.0 };
-            }
-            let d = self.h_new.len();
-            let w = self.scale.len();
-            for c in 0..d {
-                for r in 0..d {
-                    self.g_scaled[c * d + r] =
-                        self.g[c * d + r] / (self.scale[r % w] * self.scale[c % w]);
-                }
-            }
+        self.rescale_gram();
+        let g = if self.settings.scaling == Scaling::Rms {
             &self.g_scaled
         } else {
             &self.g
@@ -472,6 +469,63 @@ impl SlidingIdentifier {
             &mut self.tracked.model,
             &mut self.tracked.report,
         )
+    }
+
+    /// PO-MOESP on the slid G: the batch path's computation, without building G. Any
+    /// error (a singular fit, a dependent input on this window) leaves the window to the
+    /// batch path, which reports it.
+    fn run_tracked_po_moesp(&mut self) -> Result<(), Untrusted> {
+        self.rescale_gram();
+        let g = if self.settings.scaling == Scaling::Rms {
+            &self.g_scaled
+        } else {
+            &self.g
+        };
+        let st = &self.settings;
+        let big_t = st.window_len();
+        let window = WindowView {
+            ring: &self.ring,
+            len: big_t,
+        };
+        let report = &mut self.tracked.report;
+        report.path = IdentPath::Tracked;
+        report.tracking = None;
+        report.fallback = None;
+        report.svd = None;
+        identify_from_gram(
+            &mut self.po,
+            g,
+            &window,
+            0,
+            big_t,
+            &self.scale,
+            (st.n_inputs, st.n_outputs, st.block_rows),
+            st.order,
+            st.rank_tolerance,
+            &mut self.tracked.model,
+            report,
+        )
+        .map_err(|_| Untrusted::Singular)
+    }
+
+    /// With [`Scaling::Rms`], the channel RMS of the window into `scale` and G scaled by
+    /// them into `g_scaled`.
+    fn rescale_gram(&mut self) {
+        if self.settings.scaling == Scaling::Rms {
+            let big_t = self.window_len() as f64;
+            for (s, acc) in self.scale.iter_mut().zip(&self.sumsq) {
+                let rms = (acc.max(0.0) / big_t).sqrt();
+                *s = if rms > 0.0 { rms } else { 1.0 };
+            }
+            let d = self.h_new.len();
+            let w = self.scale.len();
+            for c in 0..d {
+                for r in 0..d {
+                    self.g_scaled[c * d + r] =
+                        self.g[c * d + r] / (self.scale[r % w] * self.scale[c % w]);
+                }
+            }
+        }
     }
 
     /// The batch path on the current window; on success the tracker restarts from it.
@@ -495,8 +549,10 @@ impl SlidingIdentifier {
             return Err(e);
         }
         if self.tracking {
-            let (u, s) = self.batch.left_singular();
-            self.tracker.seed(u, s, self.settings.tracking.guard_rate);
+            if self.settings.method == Method::Intersection {
+                let (u, s) = self.batch.left_singular();
+                self.tracker.seed(u, s, self.settings.tracking.guard_rate);
+            }
             self.scale.copy_from_slice(self.batch.scales());
             self.seeded = true;
             self.since_refresh = 0;
