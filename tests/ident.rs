@@ -1076,6 +1076,19 @@ fn po_moesp_matches_its_numpy_reference() {
         }
         assert_eq!(result.report.n_states, n);
     }
+    // Its domain, refused with the reason outside it: j < 2(m+l)i (the glassfurnace
+    // record's window, j = 150 < 252) and l(i − 1) < n.
+    for (m, l, n, i, j, says) in [
+        (3, 6, 7, 14, 150, "at least as many columns"),
+        (1, 1, 3, 3, 100, "l·(i − 1) >= n"),
+    ] {
+        let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+        settings.method = Method::PoMoesp;
+        let err = Identifier::new(settings.clone()).unwrap_err().to_string();
+        assert!(err.contains(says), "{err}");
+        settings.method = Method::Intersection;
+        assert!(Identifier::new(settings).is_ok());
+    }
 }
 
 /// PO-MOESP's tracked path (the method on the slid G) gives the batch path's windows —

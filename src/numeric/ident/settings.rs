@@ -372,6 +372,18 @@ impl IdentSettings {
                 n.div_ceil(l)
             ));
         }
+        if self.method == Method::PoMoesp && self.columns < self.hankel_rows() {
+            // With j < 2p the regrouped G has rank ≤ j < 2p: which of its near-zero
+            // pivots count as zero is decided by rounding (a sliding G and a recomputed
+            // one then part by up to 7e-2 on the glassfurnace record), and the past
+            // instruments interpolate the window rather than average its noise.
+            return bad(format!(
+                "po_moesp needs at least as many columns j as Hankel rows 2(m+l)i = {}, \
+                 got j = {}: lengthen the window or lower the block rows",
+                self.hankel_rows(),
+                self.columns
+            ));
+        }
         if self.method == Method::PoMoesp && n + l > l * i {
             return bad(format!(
                 "po_moesp: order {n} needs l·(i − 1) >= n (the shift of the observability \
