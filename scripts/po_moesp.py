@@ -39,6 +39,9 @@ import tempfile
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from compare_numpy import simulate  # noqa: E402  (the same simulation, one place)
+
 A_PAPER = np.array([[-0.2, 0.3], [1.0, 0.0]])
 B_PAPER = np.array([[1.0], [0.0]])
 C_PAPER = np.array([[1.0, -1.0]])
@@ -110,15 +113,6 @@ def markov(a, b, c, d, k_max):
         hs.append(c @ x)
         x = a @ x
     return hs
-
-
-def simulate(a, b, c, d, u, sigma, rng):
-    x = np.zeros(a.shape[0])
-    y = np.empty((u.shape[0], c.shape[0]))
-    for t in range(u.shape[0]):
-        y[t] = c @ x + d @ u[t]
-        x = a @ x + b @ u[t]
-    return y + sigma * rng.standard_normal(y.shape)
 
 
 def random_system(rng, n, m, l):

@@ -927,12 +927,7 @@ fn sliding_windows_without_a_gap_follow_the_batch_windows_by_eigen_updates() {
         let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
         settings.tracking.refresh_interval = 97;
         let big_t = settings.window_len();
-        let mut data = simulate_gaussian(&model, &DVector::zeros(n), big_t + 400, &mut rng);
-        for (t, v) in data.iter_mut().enumerate() {
-            if t % (m + l) >= m {
-                *v += 3.0 * rng.random_range(-1.0..1.0);
-            }
-        }
+        let data = noisy_stream(&model, big_t + 400, 3.0, &mut rng);
         let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
         let mut batch = Identifier::new(settings).unwrap();
         let (mut diffs, mut updated, mut afresh) = (Vec::new(), 0, 0);
@@ -969,6 +964,24 @@ fn sliding_windows_without_a_gap_follow_the_batch_windows_by_eigen_updates() {
         let worst = max(&diffs);
         assert!(worst <= 1e-9, "j={j}: tracked vs batch up to {worst:e}");
     }
+}
+
+/// `samples` rows of `model` driven by Gaussian input from x = 0, each output plus noise
+/// uniform in ±`amplitude`.
+fn noisy_stream(
+    model: &StateSpace,
+    samples: usize,
+    amplitude: f64,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> Vec<f64> {
+    let (m, l, n) = (model.n_inputs(), model.n_outputs(), model.n_states());
+    let mut data = simulate_gaussian(model, &DVector::zeros(n), samples, rng);
+    for (t, v) in data.iter_mut().enumerate() {
+        if t % (m + l) >= m && amplitude > 0.0 {
+            *v += rng.random_range(-amplitude..amplitude);
+        }
+    }
+    data
 }
 
 /// The tracked path on real multi-channel records, where s_(r+1)/s_r is close to one:
@@ -1116,12 +1129,7 @@ fn sliding_po_moesp_follows_its_batch_windows() {
         settings.method = Method::PoMoesp;
         settings.tracking.refresh_interval = 97;
         let big_t = settings.window_len();
-        let mut data = simulate_gaussian(&model, &DVector::zeros(n), big_t + 400, &mut rng);
-        for (t, v) in data.iter_mut().enumerate() {
-            if t % (m + l) >= m {
-                *v += sigma * rng.random_range(-1.7..1.7);
-            }
-        }
+        let data = noisy_stream(&model, big_t + 400, 1.7 * sigma, &mut rng);
         let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
         let mut batch = Identifier::new(settings.clone()).unwrap();
         let mut paper = Identifier::new(IdentSettings {

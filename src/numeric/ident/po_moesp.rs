@@ -445,21 +445,7 @@ fn fit_b_d<S: Samples + ?Sized>(
         }
         ws.rhs[c] *= ws.equil[c];
     }
-    let solved = cholesky_solve(&mut ws.normal, q, &mut ws.rhs, 1);
-    // The spread of the Cholesky factor's diagonal: a lower estimate of the regressors'
-    // condition (the normal matrix's is its square).
-    let (mut pmin, mut pmax) = (f64::INFINITY, 0.0f64);
-    for k in 0..q {
-        let v = ws.normal[k * q + k];
-        pmin = pmin.min(v);
-        pmax = pmax.max(v);
-    }
-    report.ls_condition = if solved { pmax / pmin } else { f64::INFINITY };
-    if !solved || report.ls_condition.powi(2) * (q as f64) * f64::EPSILON > 1e-2 {
-        return Err(IdentError::Singular {
-            condition: report.ls_condition,
-        });
-    }
+    solve_normal(&mut ws.normal, q, &mut ws.rhs, 1, report)?;
     for (x, e) in ws.rhs.iter_mut().zip(&ws.equil) {
         *x *= e;
     }
@@ -568,19 +554,7 @@ fn fit_b_d_from_l(
             ws.normal[r * q + c] = ws.normal[c * q + r];
         }
     }
-    let solved = cholesky_solve(&mut ws.normal, q, &mut ws.tz_rhs, m);
-    let (mut pmin, mut pmax) = (f64::INFINITY, 0.0f64);
-    for k in 0..q {
-        let v = ws.normal[k * q + k];
-        pmin = pmin.min(v);
-        pmax = pmax.max(v);
-    }
-    report.ls_condition = if solved { pmax / pmin } else { f64::INFINITY };
-    if !solved || report.ls_condition.powi(2) * (q as f64) * f64::EPSILON > 1e-2 {
-        return Err(IdentError::Singular {
-            condition: report.ls_condition,
-        });
-    }
+    solve_normal(&mut ws.normal, q, &mut ws.tz_rhs, m, report)?;
     // θ = [x₀ = 0, vec B, vec D].
     sized(&mut ws.rhs, n + n * m + l * m);
     for u in 0..m {
@@ -628,6 +602,37 @@ fn semidefinite_cholesky(a: &mut [f64], d: usize, tol: f64) -> usize {
         a[k * d..k * d + k].fill(0.0);
     }
     rank
+}
+
+/// Solve the normal equations `a` X = `b` (q × q, k right sides; [`cholesky_solve`]) of
+/// a least-squares fit, its condition in the report: the spread of the Cholesky
+/// factor's diagonal, a lower estimate of the regressors' condition (the normal
+/// matrix's is its square).
+///
+/// # Errors
+/// [`IdentError::Singular`] where a pivot is not positive or the condition leaves fewer
+/// than ~2 digits.
+fn solve_normal(
+    a: &mut [f64],
+    q: usize,
+    b: &mut [f64],
+    k: usize,
+    report: &mut IdentReport,
+) -> Result<(), IdentError> {
+    let solved = cholesky_solve(a, q, b, k);
+    let (mut pmin, mut pmax) = (f64::INFINITY, 0.0f64);
+    for c in 0..q {
+        let v = a[c * q + c];
+        pmin = pmin.min(v);
+        pmax = pmax.max(v);
+    }
+    report.ls_condition = if solved { pmax / pmin } else { f64::INFINITY };
+    if !solved || report.ls_condition.powi(2) * (q as f64) * f64::EPSILON > 1e-2 {
+        return Err(IdentError::Singular {
+            condition: report.ls_condition,
+        });
+    }
+    Ok(())
 }
 
 /// Solve A X = B for the symmetric positive definite `a` (n × n, column-major; replaced
