@@ -1105,17 +1105,19 @@ fn po_moesp_matches_its_numpy_reference() {
 }
 
 /// PO-MOESP's tracked path (the method on the slid G) gives the batch path's windows —
-/// noise-free (rank-deficient past, dependent pivots) and noisy, SISO and MIMO, across
+/// noise-free (rank-deficient past, dependent pivots) and noisy, SISO and MIMO (also with
+/// channels scaled by their RMS), across
 /// G's recomputation every j slides, two samples between windows and the refresh; and the
 /// same stream identified by the paper's method differs (the option is really taken).
 #[test]
 fn sliding_po_moesp_follows_its_batch_windows() {
     use markov_fdi::Samples;
     use markov_fdi::numeric::ident::Method;
-    for (m, l, n, i, j, sigma, seed) in [
-        (1, 1, 2, 4, 16, 0.0, 51u64),
-        (1, 1, 2, 4, 100, 0.05, 52),
-        (2, 2, 3, 4, 60, 0.01, 53),
+    for (m, l, n, i, j, sigma, seed, scaling) in [
+        (1, 1, 2, 4, 16, 0.0, 51u64, Scaling::None),
+        (1, 1, 2, 4, 100, 0.05, 52, Scaling::None),
+        (2, 2, 3, 4, 60, 0.01, 53, Scaling::None),
+        (2, 2, 3, 4, 60, 0.01, 54, Scaling::Rms),
     ] {
         let mut rng = rng(seed);
         // The paper's plant for SISO (a random one's weaker mode can sit at the noise
@@ -1127,6 +1129,7 @@ fn sliding_po_moesp_follows_its_batch_windows() {
         };
         let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
         settings.method = Method::PoMoesp;
+        settings.scaling = scaling;
         settings.tracking.refresh_interval = 97;
         let big_t = settings.window_len();
         let data = noisy_stream(&model, big_t + 400, 1.7 * sigma, &mut rng);
