@@ -89,27 +89,28 @@ fn floats(v: &Value) -> Vec<f64> {
     serde_json::from_value(v.clone()).unwrap()
 }
 
+/// A golden case's sizes (m, l, n, i) and its samples as row-major [u, y] rows.
+fn golden_case(case: &Value) -> ((usize, usize, usize, usize), Vec<f64>) {
+    let size = |k: &str| case[k].as_u64().unwrap() as usize;
+    let u: Vec<Vec<f64>> = serde_json::from_value(case["u"].clone()).unwrap();
+    let y: Vec<Vec<f64>> = serde_json::from_value(case["y"].clone()).unwrap();
+    let data = u
+        .iter()
+        .zip(&y)
+        .flat_map(|(u, y)| u.iter().chain(y).copied().collect::<Vec<_>>())
+        .collect();
+    ((size("m"), size("l"), size("n"), size("block_rows")), data)
+}
+
 #[test]
 fn golden_cases_match_numpy_reference() {
     let text = include_str!("data/golden_ident.json");
     let golden: Value = serde_json::from_str(text).unwrap();
     for case in golden["cases"].as_array().unwrap() {
         let name = case["name"].as_str().unwrap();
-        let (m, l, n, i) = (
-            case["m"].as_u64().unwrap() as usize,
-            case["l"].as_u64().unwrap() as usize,
-            case["n"].as_u64().unwrap() as usize,
-            case["block_rows"].as_u64().unwrap() as usize,
-        );
-        let u: Vec<Vec<f64>> = serde_json::from_value(case["u"].clone()).unwrap();
-        let y: Vec<Vec<f64>> = serde_json::from_value(case["y"].clone()).unwrap();
-        let data: Vec<f64> = u
-            .iter()
-            .zip(&y)
-            .flat_map(|(u, y)| u.iter().chain(y).copied().collect::<Vec<_>>())
-            .collect();
+        let ((m, l, n, i), data) = golden_case(case);
         let samples = SampleRows::new(m, l, &data);
-        let settings = IdentSettings::for_samples(m, l, i, u.len(), Order::Fixed(n));
+        let settings = IdentSettings::for_samples(m, l, i, data.len() / (m + l), Order::Fixed(n));
         let mut id = Identifier::new(settings).unwrap();
         let result = id.identify(&samples).unwrap();
         let rep = &result.report;
@@ -1056,16 +1057,9 @@ fn po_moesp_matches_its_numpy_reference() {
     assert_eq!(cases.len(), 5);
     for case in cases {
         let name = case["name"].as_str().unwrap();
-        let size = |k: &str| case[k].as_u64().unwrap() as usize;
-        let (m, l, n, i) = (size("m"), size("l"), size("n"), size("block_rows"));
-        let u: Vec<Vec<f64>> = serde_json::from_value(case["u"].clone()).unwrap();
-        let y: Vec<Vec<f64>> = serde_json::from_value(case["y"].clone()).unwrap();
-        let data: Vec<f64> = u
-            .iter()
-            .zip(&y)
-            .flat_map(|(u, y)| u.iter().chain(y).copied().collect::<Vec<_>>())
-            .collect();
-        let mut settings = IdentSettings::for_samples(m, l, i, u.len(), Order::Fixed(n));
+        let ((m, l, n, i), data) = golden_case(case);
+        let mut settings =
+            IdentSettings::for_samples(m, l, i, data.len() / (m + l), Order::Fixed(n));
         settings.method = Method::PoMoesp;
         let mut id = Identifier::new(settings).unwrap();
         let result = id.identify(&SampleRows::new(m, l, &data)).unwrap();

@@ -208,16 +208,7 @@ pub(crate) fn identify_from_gram<S: Samples + ?Sized>(
     report.rank = rank;
     // 2. N = L32 L32ᵀ (rows mi + p.. of L, columns mi..mi + p) and its eigenpairs.
     sized(&mut ws.n_mat, li * li);
-    for c in 0..li {
-        for r in c..li {
-            let (rr, cc) = (mi + p + r, mi + p + c);
-            let s: f64 = (mi..mi + p)
-                .map(|k| ws.l[k * d + rr] * ws.l[k * d + cc])
-                .sum();
-            ws.n_mat[c * li + r] = s;
-            ws.n_mat[r * li + c] = s;
-        }
-    }
+    l32_gram(ws, (mi, p, li));
     if n_max + l > li {
         return Err(IdentError::OrderTooHigh {
             requested: n_max,
@@ -246,16 +237,7 @@ pub(crate) fn identify_from_gram<S: Samples + ?Sized>(
     if !ok {
         // The QL iteration did not converge (or N is not finite): cyclic Jacobi on N
         // again (rare).
-        for c in 0..li {
-            for r in c..li {
-                let (rr, cc) = (mi + p + r, mi + p + c);
-                let s: f64 = (mi..mi + p)
-                    .map(|k| ws.l[k * d + rr] * ws.l[k * d + cc])
-                    .sum();
-                ws.n_mat[c * li + r] = s;
-                ws.n_mat[r * li + c] = s;
-            }
-        }
+        l32_gram(ws, (mi, p, li));
         sized(&mut ws.eig_full, li * li);
         symmetric_eigen(&mut ws.n_mat, li, &mut ws.eig_full, &mut ws.eig_w);
         ws.eig_v.copy_from_slice(&ws.eig_full[..li * vectors]);
@@ -340,6 +322,22 @@ pub(crate) fn identify_from_gram<S: Samples + ?Sized>(
     };
     write_model(x, (m, l, n), scale, model);
     Ok(())
+}
+
+/// N = L32 L32ᵀ into `ws.n_mat` (li × li) from the factor in `ws.l`: L32 is rows
+/// mi + p.. and columns mi..mi + p of L (d = 2p).
+fn l32_gram(ws: &mut PoMoespWorkspace, (mi, p, li): (usize, usize, usize)) {
+    let d = 2 * p;
+    for c in 0..li {
+        for r in c..li {
+            let (rr, cc) = (mi + p + r, mi + p + c);
+            let s: f64 = (mi..mi + p)
+                .map(|k| ws.l[k * d + rr] * ws.l[k * d + cc])
+                .sum();
+            ws.n_mat[c * li + r] = s;
+            ws.n_mat[r * li + c] = s;
+        }
+    }
 }
 
 /// The (x₀, B, D) least squares of the module doc into `ws.rhs` (θ), from A in `ws.a`
