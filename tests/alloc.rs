@@ -23,24 +23,28 @@ thread_local! {
     // Per thread: the test harness runs tests in parallel threads.
     static COUNTING: Cell<bool> = const { Cell::new(false) };
     static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    // Bytes allocated minus bytes freed while counting (a test frees on its own thread).
+    static NET_BYTES: Cell<isize> = const { Cell::new(0) };
 }
 
-fn count_one() {
+fn count_one(allocation: bool, bytes: isize) {
     if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + 1));
+        let _ = ALLOCATIONS.try_with(|a| a.set(a.get() + usize::from(allocation)));
+        let _ = NET_BYTES.try_with(|b| b.set(b.get() + bytes));
     }
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count_one();
+        count_one(true, layout.size() as isize);
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        count_one(false, -(layout.size() as isize));
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count_one();
+        count_one(true, new_size as isize - layout.size() as isize);
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -55,6 +59,116 @@ fn allocations_in(f: impl FnOnce()) -> usize {
     f();
     COUNTING.with(|c| c.set(false));
     ALLOCATIONS.with(Cell::get) - before
+}
+
+/// Heap bytes `f` leaves allocated on this thread (in what it returns or elsewhere).
+fn bytes_kept_by<T>(f: impl FnOnce() -> T) -> (T, isize) {
+    let before = NET_BYTES.with(Cell::get);
+    COUNTING.with(|c| c.set(true));
+    let kept = f();
+    COUNTING.with(|c| c.set(false));
+    (kept, NET_BYTES.with(Cell::get) - before)
+}
+
+/// A stream of `len` samples of `m + l` channels from a fixed pseudo-random sequence.
+fn lcg_stream(len: usize, channels: usize, seed: u64) -> Vec<f64> {
+    let mut state = seed;
+    (0..len * channels)
+        .map(|_| {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        })
+        .collect()
+}
+
+/// The batch path's buffers belong to the thread, not to the identifier: a second
+/// identifier of the same shape on the thread keeps less than the first by at least H
+/// (d × j), which the first identification allocated for both. (On a thread of its own:
+/// its pool starts empty.)
+#[test]
+fn identifiers_on_one_thread_share_the_batch_workspace() {
+    std::thread::spawn(share_the_batch_workspace)
+        .join()
+        .unwrap();
+}
+
+fn share_the_batch_workspace() {
+    use markov_fdi::SlidingIdentifier;
+    let (m, l, i, j) = (2, 2, 6, 200);
+    let settings = IdentSettings::new(m, l, i, j, Order::Fixed(3));
+    let data = lcg_stream(settings.window_len(), m + l, 11);
+    let fill = |settings: &IdentSettings| {
+        let mut id = SlidingIdentifier::new(settings.clone()).unwrap();
+        for row in data.chunks_exact(m + l) {
+            id.push(&row[..m], &row[m..]).unwrap();
+        }
+        id.identify().unwrap();
+        id
+    };
+    let (first, first_bytes) = bytes_kept_by(|| fill(&settings));
+    let (second, second_bytes) = bytes_kept_by(|| fill(&settings));
+    let h_bytes = (2 * (m + l) * i * j * std::mem::size_of::<f64>()) as isize;
+    assert!(
+        second_bytes + h_bytes < first_bytes,
+        "the first identifier kept {first_bytes} bytes, the second {second_bytes} (H is {h_bytes})"
+    );
+    assert_eq!(first.last().model.a(), second.last().model.a());
+}
+
+/// Plants of two window shapes served by one thread, every window by the batch path:
+/// each shape has its workspace in the thread's pool, so alternating between them
+/// allocates nothing once both exist.
+#[test]
+fn plants_of_two_shapes_on_one_thread_allocate_nothing() {
+    std::thread::spawn(two_shapes_allocate_nothing)
+        .join()
+        .unwrap();
+}
+
+fn two_shapes_allocate_nothing() {
+    use markov_fdi::SlidingIdentifier;
+    use markov_fdi::numeric::ident::IdentPath;
+    let shapes = [(1usize, 1usize, 4usize, 16usize, 2usize), (2, 2, 6, 200, 3)];
+    let mut plants: Vec<(SlidingIdentifier, Vec<f64>, usize)> = shapes
+        .iter()
+        .enumerate()
+        .map(|(k, &(m, l, i, j, n))| {
+            let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+            settings.path = IdentPath::Batch;
+            let data = lcg_stream(plants_window_len(&shapes) + 60, m + l, 3 + k as u64);
+            (SlidingIdentifier::new(settings).unwrap(), data, m + l)
+        })
+        .collect();
+    let mut step = |t: usize| {
+        for (id, data, w) in plants.iter_mut() {
+            let row = &data[t * *w..(t + 1) * *w];
+            let m = id.settings().n_inputs;
+            id.push(&row[..m], &row[m..]).unwrap();
+            if id.is_full() {
+                id.identify().unwrap();
+            }
+        }
+    };
+    let warm = plants_window_len(&shapes) + 2;
+    for t in 0..warm {
+        step(t);
+    }
+    let count = allocations_in(|| {
+        for t in warm..warm + 40 {
+            step(t);
+        }
+    });
+    assert_eq!(count, 0, "{count} allocations in 40 samples of two plants");
+}
+
+fn plants_window_len(shapes: &[(usize, usize, usize, usize, usize)]) -> usize {
+    shapes
+        .iter()
+        .map(|&(_, _, i, j, _)| j + 2 * i - 1)
+        .max()
+        .unwrap()
 }
 
 fn per_sample_path_allocates_nothing(

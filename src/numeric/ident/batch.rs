@@ -9,6 +9,8 @@
 //! faer's SVD of H and of the intersection matrix ([`crate::numeric::linalg::dense`]),
 //! backward stable (singular values to a small multiple of eps·s₁).
 
+use std::cell::RefCell;
+
 use nalgebra::{DMatrix, DVector};
 
 use super::least_squares::{LsWorkspace, least_squares};
@@ -33,7 +35,52 @@ use crate::numeric::window::Samples;
 /// 252 a window takes ~10 instead of 50–100 ms (docs/performance.md, *Plant sizes*).
 pub const DENSE_MIN_ROWS: usize = 20;
 
-/// Reusable buffers of one identification.
+/// How many window shapes one thread keeps a batch workspace for
+/// ([`Identifier`]'s pool); past them the least recently used one is freed.
+pub const POOLED_SHAPES: usize = 8;
+
+/// What fixes the shapes of a [`Workspace`]'s buffers: (m, l, i, j), the order (or the
+/// largest automatic one, marked by the flag) and the method.
+type ShapeKey = (usize, usize, usize, usize, usize, bool, Method);
+
+thread_local! {
+    /// The batch workspaces of this thread, one per window shape, least recently used
+    /// first: an identification checks its shape's out and back in, so every
+    /// [`Identifier`] (every plant a worker thread serves) shares them.
+    static POOL: RefCell<Vec<(ShapeKey, Workspace)>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Move this thread's workspace of `key` into `ws` (left as it is, empty, where the
+/// thread has none yet: the identification then sizes it).
+fn check_out(key: ShapeKey, ws: &mut Workspace) {
+    let _ = POOL.try_with(|pool| {
+        if let Ok(mut pool) = pool.try_borrow_mut()
+            && let Some(at) = pool.iter().position(|(k, _)| *k == key)
+        {
+            *ws = pool.remove(at).1;
+        }
+    });
+}
+
+/// Return `ws` to this thread's pool as its most recently used shape (freeing the least
+/// recently used one past [`POOLED_SHAPES`]); `ws` is left empty.
+fn check_in(key: ShapeKey, ws: &mut Workspace) {
+    let ws = std::mem::take(ws);
+    let _ = POOL.try_with(|pool| {
+        if let Ok(mut pool) = pool.try_borrow_mut() {
+            if pool.capacity() == 0 {
+                pool.reserve_exact(POOLED_SHAPES);
+            }
+            if pool.len() >= POOLED_SHAPES {
+                pool.remove(0);
+            }
+            pool.push((key, ws));
+        }
+    });
+}
+
+/// Reusable buffers of one identification, shared by the identifiers of a thread
+/// ([`POOL`]): nothing in them outlives a call.
 #[derive(Debug, Default)]
 struct Workspace {
     scale: Vec<f64>,
@@ -63,10 +110,15 @@ struct Workspace {
     po: PoMoespWorkspace,
 }
 
-/// Identifies (A, B, C, D) from windows of T samples, reusing its buffers.
+/// Identifies (A, B, C, D) from windows of T samples. Its buffers (Hᵀ or H, U, the
+/// intersection's, faer's scratch: 0.1–3 MB at plant sizes) belong to the thread, one set
+/// per window shape ([`POOLED_SHAPES`]), and are lent to the identification in progress:
+/// the identifiers of the plants a worker thread serves share them, and once a thread
+/// has identified a shape it allocates nothing for it again.
 #[derive(Debug)]
 pub struct Identifier {
     settings: IdentSettings,
+    /// The thread's workspace while an identification runs; empty between calls.
     ws: Workspace,
     result: Identification,
 }
@@ -100,10 +152,7 @@ impl Identifier {
             svd: None,
         };
         Ok(Self {
-            ws: Workspace {
-                scale: vec![1.0; m + l],
-                ..Workspace::default()
-            },
+            ws: Workspace::default(),
             result: Identification {
                 model: StateSpace::zeros(n, m, l),
                 report,
@@ -132,17 +181,6 @@ impl Identifier {
         &mut self.result
     }
 
-    /// U of the last identified H (of the channel-scaled H with scaling) and its
-    /// singular values: what the tracked path starts from.
-    pub(crate) fn left_singular(&self) -> (&DMatrix<f64>, &DVector<f64>) {
-        (&self.ws.u, &self.ws.s)
-    }
-
-    /// The channel scales of the last identification.
-    pub(crate) fn scales(&self) -> &[f64] {
-        &self.ws.scale
-    }
-
     /// Identify from the most recent T samples of `data`, in four steps: the block
     /// Hankel matrix and its SVD (`decompose`), the order (`choose_order`), the
     /// intersection of past and future (`intersect`), and the least squares for
@@ -156,14 +194,54 @@ impl Identifier {
         &mut self,
         data: &S,
     ) -> Result<&Identification, IdentError> {
+        self.identify_then(data, |_, _, _| ())?;
+        Ok(&self.result)
+    }
+
+    /// [`Self::identify`], then — on success, while the thread's workspace is lent to
+    /// it — `then(U, s, scales)`: U of the identified H (of the channel-scaled H with
+    /// scaling), its singular values and the channel scales, what the tracked path
+    /// starts from.
+    pub(crate) fn identify_then<S: Samples + ?Sized>(
+        &mut self,
+        data: &S,
+        then: impl FnOnce(&DMatrix<f64>, &DVector<f64>, &[f64]),
+    ) -> Result<(), IdentError> {
+        let st = &self.settings;
+        let (order, auto) = match st.order {
+            Order::Fixed(n) => (n, false),
+            Order::Auto { max } => (max, true),
+        };
+        let key = (
+            st.n_inputs,
+            st.n_outputs,
+            st.block_rows,
+            st.columns,
+            order,
+            auto,
+            st.method,
+        );
+        check_out(key, &mut self.ws);
+        let result = self.identify_here(data);
+        if result.is_ok() {
+            then(&self.ws.u, &self.ws.s, &self.ws.scale);
+        }
+        check_in(key, &mut self.ws);
+        result
+    }
+
+    /// [`Self::identify`] in the workspace checked out.
+    fn identify_here<S: Samples + ?Sized>(&mut self, data: &S) -> Result<(), IdentError> {
         let start = self.check_window(data)?;
+        self.ws
+            .scale
+            .resize(self.settings.n_inputs + self.settings.n_outputs, 1.0);
         let report = &mut self.result.report;
         report.path = IdentPath::Batch;
         report.tracking = None;
         report.fallback = None;
         if self.settings.method == Method::PoMoesp {
-            self.identify_po_moesp(data, start)?;
-            return Ok(&self.result);
+            return self.identify_po_moesp(data, start);
         }
         let mut svd = self.decompose(data, start)?;
         let n = self.choose_order(data, start)?;
@@ -195,7 +273,7 @@ impl Identifier {
         if !svd.converged {
             tracing::debug!(sweeps = svd.sweeps, "a Jacobi SVD did not converge");
         }
-        Ok(&self.result)
+        Ok(())
     }
 
     /// PO-MOESP on the window from `start`: the channel scales, G = H Hᵀ of the scaled

@@ -544,16 +544,22 @@ impl SlidingIdentifier {
             ring: &self.ring,
             len: self.settings.window_len(),
         };
-        if let Err(e) = self.batch.identify(&window) {
+        let (tracking, method) = (self.tracking, self.settings.method);
+        let guard_rate = self.settings.tracking.guard_rate;
+        let (tracker, scale) = (&mut self.tracker, &mut self.scale);
+        let seeded = self.batch.identify_then(&window, |u, s, scales| {
+            if tracking {
+                if method == Method::Intersection {
+                    tracker.seed(u, s, guard_rate);
+                }
+                scale.copy_from_slice(scales);
+            }
+        });
+        if let Err(e) = seeded {
             self.seeded = false;
             return Err(e);
         }
         if self.tracking {
-            if self.settings.method == Method::Intersection {
-                let (u, s) = self.batch.left_singular();
-                self.tracker.seed(u, s, self.settings.tracking.guard_rate);
-            }
-            self.scale.copy_from_slice(self.batch.scales());
             self.seeded = true;
             self.since_refresh = 0;
         }
