@@ -802,6 +802,16 @@ fn the_accumulated_stage_stops_only_where_no_level_is_reachable() {
     // wrong is 2.996), so 300 streams to come can reach one at 1 % and 299 cannot.
     assert!(level_reachable(&[], 300, 0.01));
     assert!(!level_reachable(&[], 299, 0.01));
+    // So of 834 streams (evaporator's) at least 535 run, whatever they show: the fewest
+    // `commission` counts in its estimate of `train`.
+    use markov_fdi::offline::training::calibrate::accumulated_streams_at_least;
+    assert_eq!(accumulated_streams_at_least(834, 0.01), 535);
+    assert_eq!(accumulated_streams_at_least(200, 0.01), 0);
+    for (total, error) in [(834, 0.01), (612, 0.005), (5000, 0.001)] {
+        let fewest = accumulated_streams_at_least(total, error);
+        assert!(fewest == 0 || level_reachable(&[], total - (fewest - 1), error));
+        assert!(!level_reachable(&[], total - fewest, error));
+    }
     // Every stop is exact: where a level of the joined trials exists, the first part
     // alone said it was reachable. Random first parts and rests (right with probability
     // 0.95, margins uniform in [1, 3)).

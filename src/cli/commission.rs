@@ -16,7 +16,8 @@ use markov_fdi::offline::commission::{
     CommissionSettings, Commissioning, WindowChoice, commission,
 };
 use markov_fdi::offline::training::calibrate::{
-    RECORD_SPANS, checked_windows, record_calibration_samples, simulated_samples,
+    RECORD_SPANS, accumulated_streams_at_least, checked_windows, record_calibration_samples,
+    simulated_samples,
 };
 
 use super::args::{at_least_one, interval, open_fraction, positive_f64};
@@ -271,10 +272,13 @@ fn report_faults(err: &mut impl Write, c: &Commissioning) -> std::io::Result<()>
 
 /// What the chosen window costs here: the service identifies one window per sample, and
 /// `train` identifies about this many windows (the SBT, threshold and isolation ones once
-/// each on the batch path, whose cost at plant sizes is near a tracked one's; the
-/// simulated sequential calibration, with its burn-in, only where the record is too short
-/// for its own; the accumulated isolation streams' tracked windows), on the worker
-/// threads.
+/// each on the batch path, at the cost of the batch windows measured here; the checked
+/// threshold windows, the simulated sequential calibration with its burn-in — only where
+/// the record is too short for its own — and the accumulated isolation streams, all of
+/// them or as few as the stage runs before it can stop, on the tracked path), on the
+/// worker threads. The identifications only: simulation, fits and training add to it
+/// (evaporator: estimated 87–104 s, `train` took 102 s, its accumulated stage stopped
+/// after 396 of 678 streams).
 fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std::io::Result<()> {
     let Some(w) = c.windows.iter().find(|w| w.columns == c.columns) else {
         return Ok(());
@@ -287,32 +291,67 @@ fn report_cost(err: &mut impl Write, c: &Commissioning, config: &Config) -> std:
     // identifications and a batch one each), the rest once each on the batch path where
     // they agree (the records' case).
     let checked = checked_windows(config);
-    let windows = directions * (t.points + t.heldout_points)
+    let batch = directions * (t.points + t.heldout_points)
         + (d.calibration_windows - checked)
-        + checked * (big_t + 2)
+        + if directions > 1 {
+            d.isolation_trials * d.isolation_deltas.len() * directions
+        } else {
+            0
+        };
+    let tracked = checked * (big_t + 2)
         + if simulated_sequential {
             simulated_samples(config)
         } else {
             c.samples
-        }
-        + if directions > 1 {
-            d.isolation_trials * d.isolation_deltas.len() * directions
-                + d.isolation_streams * directions * ACCUMULATION_WINDOWS
-        } else {
-            0
         };
+    let streams = if directions > 1 {
+        d.isolation_streams * directions
+    } else {
+        0
+    };
+    let fewest = accumulated_streams_at_least(streams, d.isolation_error);
+    let (least, most) = (
+        batch + tracked + fewest * ACCUMULATION_WINDOWS,
+        batch + tracked + streams * ACCUMULATION_WINDOWS,
+    );
     let threads = markov_fdi::offline::parallel::workers();
+    let batch_seconds = if w.seconds_per_batch_window.is_finite() {
+        w.seconds_per_batch_window
+    } else {
+        w.seconds_per_window
+    };
+    let time = |windows: usize| {
+        let seconds =
+            batch as f64 * batch_seconds + (windows - batch) as f64 * w.seconds_per_window;
+        match seconds / threads as f64 {
+            s if s < 120.0 => format!("{s:.0} s"),
+            s => format!("{:.0} min", s / 60.0),
+        }
+    };
+    let windows = if least == most {
+        format!(
+            "about {most} windows ({batch} on the batch path, {:.3} ms each here) on {threads} \
+             threads, about {} for the identifications",
+            batch_seconds * 1e3,
+            time(most)
+        )
+    } else {
+        format!(
+            "{least}–{most} windows ({batch} on the batch path, {:.3} ms each here) on \
+             {threads} threads, about {}–{} for the identifications (the fewer where the \
+             accumulated isolation stage stops early, after at least {fewest} of its \
+             {streams} streams, because no count can reach a level)",
+            batch_seconds * 1e3,
+            time(least),
+            time(most)
+        )
+    };
     writeln!(
         err,
         "cost here: one window identifies in {:.3} ms (tracked), so the diagnoser spends that \
-         per sample per plant (at most {:.0} samples/s per core); `train` identifies about \
-         {windows} windows on {threads} threads, {}",
+         per sample per plant (at most {:.0} samples/s per core); `train` identifies {windows}",
         w.seconds_per_window * 1e3,
         1.0 / w.seconds_per_window,
-        match windows as f64 * w.seconds_per_window / threads as f64 {
-            s if s < 120.0 => format!("about {s:.0} s"),
-            s => format!("about {:.0} min", s / 60.0),
-        }
     )
 }
 

@@ -47,6 +47,10 @@ pub struct WindowOption {
     /// service's per-sample cost per plant on this machine; informational, not a
     /// benchmark).
     pub seconds_per_window: f64,
+    /// Mean wall-clock seconds of the windows among them that the batch path identified
+    /// (the first, the refreshes, any fallback): what `train`'s SBT, threshold and
+    /// isolation windows cost each.
+    pub seconds_per_batch_window: f64,
     /// The largest of `resolvable` among the directions this window resolves inside the δ
     /// range (the smallest of them when it resolves none): the smallest gain change it
     /// resolves along every direction it can monitor.
@@ -202,6 +206,7 @@ fn measure(
     let h0 = nominal.model.markov(MARKOV);
     let mut sliding = SlidingIdentifier::new(settings)?;
     let mut identifying = std::time::Duration::ZERO;
+    let (mut batch_time, mut batch_count) = (std::time::Duration::ZERO, 0u32);
     let mut markov = Markov::new(l, m, MARKOV);
     let mut scratch = MarkovScratch::default();
     let (mut sum, mut count) = (0.0, 0usize);
@@ -220,7 +225,15 @@ fn measure(
         }
         let started = std::time::Instant::now();
         let identified = sliding.identify();
-        identifying += started.elapsed();
+        let took = started.elapsed();
+        identifying += took;
+        if identified
+            .as_ref()
+            .is_ok_and(|id| id.report.path == IdentPath::Batch)
+        {
+            batch_time += took;
+            batch_count += 1;
+        }
         if let Ok(id) = identified {
             id.model.markov_into(&mut markov, &mut scratch);
             dots.fill(0.0);
@@ -285,6 +298,7 @@ fn measure(
         resolvable: (0..probes.p).map(figure).collect(),
         told_apart: probes.told_apart(&figure),
         seconds_per_window: identifying.as_secs_f64() / count as f64,
+        seconds_per_batch_window: batch_time.as_secs_f64() / f64::from(batch_count),
         resolvable_delta: f64::NAN,
         accumulated,
     }))

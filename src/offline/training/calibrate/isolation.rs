@@ -196,6 +196,17 @@ pub fn level_reachable(trials: &[(usize, usize, f64)], remaining: usize, error: 
         .1 > 0
 }
 
+/// The fewest of `total` accumulated streams [`accumulated_levels`] runs: while
+/// `remaining` streams could still all decide rightly, a level stays reachable
+/// ([`level_reachable`]'s first test), so the stage cannot stop before this many. Where
+/// no count reaches a level (the DaISy records' configs) it stops within a chunk of it.
+pub fn accumulated_streams_at_least(total: usize, error: f64) -> usize {
+    let zero_wrong = poisson_upper_95(0);
+    (0..=total)
+        .find(|&done| zero_wrong > error * (total - done) as f64)
+        .unwrap_or(total)
+}
+
 /// The one-sided 95 % upper confidence bound of a Poisson mean after `k` events.
 fn poisson_upper_95(k: usize) -> f64 {
     use statrs::distribution::{ContinuousCDF, Gamma};

@@ -21,9 +21,9 @@ mod weights;
 mod window;
 
 pub use isolation::{
-    StreamTrial, accumulated_levels, calibrate_isolation, calibration_trials,
-    confident_margin_level, faulty_plant, isolation_streams, isolation_trials, level_reachable,
-    margin_level, split_margin_level, trial_fault,
+    StreamTrial, accumulated_levels, accumulated_streams_at_least, calibrate_isolation,
+    calibration_trials, confident_margin_level, faulty_plant, isolation_streams, isolation_trials,
+    level_reachable, margin_level, split_margin_level, trial_fault,
 };
 pub use record::{
     RECORD_SPANS, RecordCalibration, calibrate_sequential_on_record, record_calibration_samples,
