@@ -288,6 +288,30 @@ fn products(c: &mut Criterion) {
             bench.iter(|| assert!(orthonormalize(&mut z, &y, d, r, &mut scratch)))
         });
     }
+    // The updated eigendecomposition's V U (d × K by K × K; K = 168 pairs at evaporator,
+    // 150 at glassfurnace): the tiles against faer's product.
+    for (d, k) in [(168usize, 168usize), (252, 150)] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let v: Vec<f64> = (0..d * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let u: Vec<f64> = (0..k * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut out = vec![0.0; d * k];
+        let name = format!("d{d}_k{k}");
+        group.bench_function(BenchmarkId::new("v_times_u_tiles", &name), |bench| {
+            bench.iter(|| mat_mul(&mut out, &v, &u, d, k, k))
+        });
+        group.bench_function(BenchmarkId::new("v_times_u_faer", &name), |bench| {
+            bench.iter(|| {
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_column_major_slice_mut(&mut out, d, k),
+                    faer::Accum::Replace,
+                    faer::MatRef::from_column_major_slice(&v, d, k),
+                    faer::MatRef::from_column_major_slice(&u, k, k),
+                    1.0,
+                    faer::Par::Seq,
+                )
+            })
+        });
+    }
     group.finish();
 }
 
