@@ -242,7 +242,7 @@ def peers(seeds):
                         errs[f"sippy_{k}"].append(
                             err(markov(sm.A, sm.B, sm.C, sm.D, 5)))
             med = {k: statistics.median(v) if v else None for k, v in errs.items()}
-            rows.append((sigma, t_len, med, agree))
+            rows.append((sigma, t_len, med, agree, errs))
     print(f"\nmedian over {seeds} seeds of max_k<=5 |h_k - h_k(true)|, paper plant, i = 4")
     cols = ["intersection", "po_moesp", "numpy_po_moesp", "nfoursid"] + [
         f"sippy_{k}" for k in sippy_methods]
@@ -250,11 +250,42 @@ def peers(seeds):
           "(this file) | nfoursid | SIPPY N4SID | SIPPY MOESP | SIPPY CVA |"
           " markov-fdi vs NumPy PO-MOESP, max diff |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for sigma, t_len, med, agree in rows:
+    for sigma, t_len, med, agree, _ in rows:
         f = [f"{med[k]:.2e}" if med[k] is not None else "n/a" for k in cols]
         print(f"| {sigma} | {t_len} | {' | '.join(f)} | {agree:.1e} |")
+    paired(rows)
     print(f"\npython {platform.python_version()}, numpy {np.__version__}, seeds 1000.."
           f"{1000 + seeds - 1}")
+
+
+def paired(rows):
+    """markov-fdi's po_moesp against each peer on the same seeds: how often its error is
+    the smaller (and the two-sided sign test's p), and the ratio of the medians with a
+    95 % bootstrap interval over the seeds (2000 resamples, a fixed seed)."""
+    from math import comb
+    print("\npo_moesp against each peer, paired over the seeds")
+    print("| sigma | N | peer | po_moesp smaller | sign test p | median ratio po_moesp / peer "
+          "[95 % bootstrap] |")
+    print("|---|---|---|---|---|---|")
+    rng = np.random.default_rng(20261221)
+    for sigma, t_len, _, _, errs in rows:
+        mine = np.array(errs["po_moesp"])
+        for peer in ["nfoursid", "sippy_N4SID", "sippy_MOESP", "sippy_CVA"]:
+            if not errs[peer]:
+                continue
+            other = np.array(errs[peer])
+            n = len(mine)
+            wins = int(np.sum(mine < other))
+            ties = int(np.sum(mine == other))
+            m = n - ties
+            k = min(wins, m - wins)
+            p = min(1.0, 2 * sum(comb(m, x) for x in range(k + 1)) / 2 ** m) if m else 1.0
+            idx = rng.integers(0, n, (2000, n))
+            ratios = np.median(mine[idx], axis=1) / np.median(other[idx], axis=1)
+            lo, hi = np.percentile(ratios, [2.5, 97.5])
+            ratio = np.median(mine) / np.median(other)
+            print(f"| {sigma} | {t_len} | {peer} | {wins} of {n} | {p:.2g} | "
+                  f"{ratio:.3f} [{lo:.3f}, {hi:.3f}] |")
 
 
 def main():

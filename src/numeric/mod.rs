@@ -14,6 +14,8 @@
 //!   schedule; [`excitation`]: seeded uniform, Gaussian and PRBS inputs.
 //! - [`linalg`]: the small in-place kernels (Householder, one-sided Jacobi SVD; the
 //!   tracked path's column-major products, Gram–Schmidt, Cholesky).
+//! - [`pool`]: per-thread scratch lent to the call in progress (shared by a worker's
+//!   plants).
 //! - [`error`]: the typed errors of the core.
 //!
 //! [`Identifier`]: ident::Identifier
@@ -26,6 +28,7 @@ pub mod ident;
 pub mod linalg;
 pub mod model;
 pub mod nn;
+pub mod pool;
 pub mod residue;
 pub mod sim;
 pub mod window;

@@ -22,6 +22,7 @@ use crate::numeric::error::IdentError;
 use crate::numeric::linalg::dense::{DenseScratch, block, mat_mul_views, svd_left};
 use crate::numeric::linalg::{JacobiReport, ensure_len, ensure_shape, householder_r, jacobi_svd};
 use crate::numeric::model::StateSpace;
+use crate::numeric::pool::{self, Pool};
 use crate::numeric::window::Samples;
 
 /// The number of rows of H (d = 2(m + l)i) from which the batch path takes faer's SVDs
@@ -35,48 +36,14 @@ use crate::numeric::window::Samples;
 /// 252 a window takes ~10 instead of 50–100 ms (docs/performance.md, *Plant sizes*).
 pub const DENSE_MIN_ROWS: usize = 20;
 
-/// How many window shapes one thread keeps a batch workspace for
-/// ([`Identifier`]'s pool); past them the least recently used one is freed.
-pub const POOLED_SHAPES: usize = 8;
-
 /// What fixes the shapes of a [`Workspace`]'s buffers: (m, l, i, j), the order (or the
 /// largest automatic one, marked by the flag) and the method.
 type ShapeKey = (usize, usize, usize, usize, usize, bool, Method);
 
 thread_local! {
-    /// The batch workspaces of this thread, one per window shape, least recently used
-    /// first: an identification checks its shape's out and back in, so every
+    /// The batch workspaces of this thread, one per window shape ([`pool`]): every
     /// [`Identifier`] (every plant a worker thread serves) shares them.
-    static POOL: RefCell<Vec<(ShapeKey, Workspace)>> = const { RefCell::new(Vec::new()) };
-}
-
-/// Move this thread's workspace of `key` into `ws` (left as it is, empty, where the
-/// thread has none yet: the identification then sizes it).
-fn check_out(key: ShapeKey, ws: &mut Workspace) {
-    let _ = POOL.try_with(|pool| {
-        if let Ok(mut pool) = pool.try_borrow_mut()
-            && let Some(at) = pool.iter().position(|(k, _)| *k == key)
-        {
-            *ws = pool.remove(at).1;
-        }
-    });
-}
-
-/// Return `ws` to this thread's pool as its most recently used shape (freeing the least
-/// recently used one past [`POOLED_SHAPES`]); `ws` is left empty.
-fn check_in(key: ShapeKey, ws: &mut Workspace) {
-    let ws = std::mem::take(ws);
-    let _ = POOL.try_with(|pool| {
-        if let Ok(mut pool) = pool.try_borrow_mut() {
-            if pool.capacity() == 0 {
-                pool.reserve_exact(POOLED_SHAPES);
-            }
-            if pool.len() >= POOLED_SHAPES {
-                pool.remove(0);
-            }
-            pool.push((key, ws));
-        }
-    });
+    static POOL: Pool<ShapeKey, Workspace> = const { RefCell::new(Vec::new()) };
 }
 
 /// Reusable buffers of one identification, shared by the identifiers of a thread
@@ -112,7 +79,7 @@ struct Workspace {
 
 /// Identifies (A, B, C, D) from windows of T samples. Its buffers (Hᵀ or H, U, the
 /// intersection's, faer's scratch: 0.1–3 MB at plant sizes) belong to the thread, one set
-/// per window shape ([`POOLED_SHAPES`]), and are lent to the identification in progress:
+/// per window shape ([`crate::numeric::pool::POOLED_SHAPES`]), and are lent to the identification in progress:
 /// the identifiers of the plants a worker thread serves share them, and once a thread
 /// has identified a shape it allocates nothing for it again.
 #[derive(Debug)]
@@ -221,12 +188,14 @@ impl Identifier {
             auto,
             st.method,
         );
-        check_out(key, &mut self.ws);
+        if let Some(ws) = pool::check_out(&POOL, &key) {
+            self.ws = ws;
+        }
         let result = self.identify_here(data);
         if result.is_ok() {
             then(&self.ws.u, &self.ws.s, &self.ws.scale);
         }
-        check_in(key, &mut self.ws);
+        pool::check_in(&POOL, key, std::mem::take(&mut self.ws));
         result
     }
 

@@ -39,6 +39,8 @@
 //! floating point the residual cannot fall below ~eps·λ₁, so the bound itself refuses the
 //! windows whose dynamic range G cannot resolve (G squares the condition number).
 
+use std::cell::RefCell;
+
 use nalgebra::{DMatrix, DVector};
 
 use crate::numeric::ident::{IdentPath, IdentReport, OrderCriterion, write_model};
@@ -50,6 +52,7 @@ use crate::numeric::linalg::{
     symmetric_eigen_top, symmetric_eigenvalues,
 };
 use crate::numeric::model::StateSpace;
+use crate::numeric::pool::{self, Pool};
 
 /// Smallest λ_r/λ₁ of G for which an ill-separated window is accepted unconverged: below
 /// it λ_r and λ_(r+1) are not resolved in G at all (a window whose output grows by orders
@@ -85,6 +88,32 @@ pub(crate) enum Untrusted {
     Singular,
 }
 
+/// A decomposition of G afresh (more than one sample since the last window): a copy of
+/// G, its eigenvalues and vectors and the eigensolver's scratch — the thread's, per
+/// (d, pairs) ([`pool`]).
+#[derive(Debug)]
+struct FreshScratch {
+    g: Vec<f64>,
+    w: Vec<f64>,
+    v: Vec<f64>,
+    scratch: EigenScratch,
+}
+
+impl FreshScratch {
+    fn new(d: usize, cap: usize) -> Self {
+        Self {
+            g: vec![0.0; d * d],
+            w: vec![0.0; d],
+            v: vec![0.0; d * cap],
+            scratch: EigenScratch::new(d, cap),
+        }
+    }
+}
+
+thread_local! {
+    static FRESH_POOL: Pool<(usize, usize), FreshScratch> = const { RefCell::new(Vec::new()) };
+}
+
 /// Buffers and state of the tracker (sizes fixed at construction).
 #[derive(Debug, Clone)]
 pub(crate) struct Tracker {
@@ -115,18 +144,14 @@ pub(crate) struct Tracker {
     t_scratch: EigenScratch,
     /// The updated eigendecomposition of G ([`crate::numeric::ident::SlowWindows::EigenUpdate`]):
     /// whether it is in use (chosen at each seed), whether it is G's, whether the window's
-    /// rank is j (then a downdate leaves a pair at rounding, dropped), and the room for a
-    /// full decomposition of G (a copy of G, its eigenvalues and vectors, scratch), used
-    /// when the slide's columns are not known (more than one sample since the last
-    /// window). `probe` is a fixed random unit vector for the residual estimate.
+    /// rank is j (then a downdate leaves a pair at rounding, dropped); a full
+    /// decomposition of G, where the slide's columns are not known (more than one sample
+    /// since the last window), works in the thread's [`FreshScratch`]. `probe` is a fixed
+    /// random unit vector for the residual estimate.
     eigen: UpdatedEigen,
     eigen_mode: bool,
     eigen_valid: bool,
     eigen_rank_is_j: bool,
-    eigen_work: Vec<f64>,
-    eigen_full_w: Vec<f64>,
-    eigen_full_v: Vec<f64>,
-    eigen_full_scratch: EigenScratch,
     probe: Vec<f64>,
     /// Plain steps to take before the first Rayleigh–Ritz of the next window, and the
     /// last Rayleigh–Ritz's estimate of the steps its bound still needs.
@@ -217,7 +242,10 @@ impl Tracker {
         let wide = if max_guard > 0 { r + max_guard } else { 0 };
         let kb = r;
         let cap = if eigen_update { d.min(j) } else { 0 };
-        let full = if eigen_update { d } else { 0 };
+        if cap > 0 {
+            // This thread's first decomposition of G afresh then allocates nothing.
+            pool::ensure(&FRESH_POOL, (d, cap), || FreshScratch::new(d, cap));
+        }
         let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
         let mut probe: Vec<f64> = (0..d).map(|_| lcg_uniform(&mut seed)).collect();
         let norm = dot_fast(&probe, &probe).sqrt();
@@ -227,10 +255,6 @@ impl Tracker {
             eigen_mode: false,
             eigen_valid: false,
             eigen_rank_is_j: cap == j,
-            eigen_work: vec![0.0; full * full],
-            eigen_full_w: vec![0.0; full],
-            eigen_full_v: vec![0.0; full * cap],
-            eigen_full_scratch: EigenScratch::new(full, cap),
             probe,
             guard: 0,
             max_guard,
@@ -434,23 +458,24 @@ impl Tracker {
         if !updated {
             self.eigen_valid = false;
             let cap = self.eigen.capacity();
-            self.eigen_work.copy_from_slice(&g[..d * d]);
-            if !symmetric_eigen_top(
-                &mut self.eigen_work,
+            let mut fresh = pool::check_out(&FRESH_POOL, &(d, cap))
+                .unwrap_or_else(|| FreshScratch::new(d, cap));
+            fresh.g.copy_from_slice(&g[..d * d]);
+            let decomposed = symmetric_eigen_top(
+                &mut fresh.g,
                 d,
                 cap,
                 ORTHOGONAL_CLUSTER,
-                &mut self.eigen_full_w,
-                &mut self.eigen_full_v,
-                &mut self.eigen_full_scratch,
-            ) {
-                return Err(Untrusted::Breakdown);
-            }
-            let (w, v) = (&self.eigen_full_w, &self.eigen_full_v);
-            if !self
-                .eigen
-                .set_descending(cap, |c| w[c], |row, c| v[c * d + row])
-            {
+                &mut fresh.w,
+                &mut fresh.v,
+                &mut fresh.scratch,
+            ) && {
+                let (w, v) = (&fresh.w, &fresh.v);
+                self.eigen
+                    .set_descending(cap, |c| w[c], |row, c| v[c * d + row])
+            };
+            pool::check_in(&FRESH_POOL, (d, cap), fresh);
+            if !decomposed {
                 return Err(Untrusted::Breakdown);
             }
             self.steps = 1;

@@ -15,9 +15,14 @@
 //! on everything orthogonal to the span and to that direction), and
 //! [`UpdatedEigen::remove_smallest`] drops a pair whose eigenvalue fell to rounding.
 //!
-//! Everything runs in buffers sized at construction: an update allocates nothing.
+//! Everything runs in buffers sized at construction, but for an update's U, gathered
+//! columns and V U, which are the thread's ([`crate::numeric::pool`]), sized at its first
+//! update of the shape: after that an update allocates nothing.
+
+use std::cell::RefCell;
 
 use super::kernels::{dot_fast, gemv_t, mat_mul, orthonormalize};
+use crate::numeric::pool::{self, Pool};
 
 /// Relative size of the part of an added vector outside the held vectors' span below
 /// which it is dropped (rounding) instead of adding a vector.
@@ -54,15 +59,37 @@ pub struct UpdatedEigen {
     tau: Vec<f64>,
     zhat: Vec<f64>,
     delta: Vec<f64>,
-    /// U (K × K), the gathered columns of V (rows × K) and V U.
-    u: Vec<f64>,
-    gathered: Vec<f64>,
-    product: Vec<f64>,
+    /// U, the gathered columns of V and V U: the thread's, lent to each update.
+    lent: UpdateScratch,
     /// Output order (indices into the pairs of the secular problem), and for each pair
     /// not deflated its column of V U.
     order: Vec<usize>,
     src: Vec<usize>,
     coef: Vec<f64>,
+}
+
+/// An update's K × K rotation U, the gathered columns of V (rows × K) and V U: scratch
+/// of one update, kept per thread and shape ([`pool`]).
+#[derive(Debug, Clone, Default)]
+struct UpdateScratch {
+    u: Vec<f64>,
+    gathered: Vec<f64>,
+    product: Vec<f64>,
+}
+
+impl UpdateScratch {
+    fn new(rows: usize, cap: usize) -> Self {
+        Self {
+            u: vec![0.0; cap * cap],
+            gathered: vec![0.0; rows * cap],
+            product: vec![0.0; rows * cap],
+        }
+    }
+}
+
+thread_local! {
+    /// This thread's [`UpdateScratch`] per (rows, capacity).
+    static UPDATE_POOL: Pool<(usize, usize), UpdateScratch> = const { RefCell::new(Vec::new()) };
 }
 
 impl UpdatedEigen {
@@ -71,6 +98,9 @@ impl UpdatedEigen {
     pub fn new(rows: usize, cap: usize) -> Self {
         let cap = cap.min(rows);
         let n = cap + 1;
+        if cap > 0 {
+            pool::ensure(&UPDATE_POOL, (rows, cap), || UpdateScratch::new(rows, cap));
+        }
         Self {
             rows,
             cap,
@@ -92,9 +122,7 @@ impl UpdatedEigen {
             tau: vec![0.0; n],
             zhat: vec![0.0; n],
             delta: vec![0.0; n],
-            u: vec![0.0; cap * cap],
-            gathered: vec![0.0; rows * cap],
-            product: vec![0.0; rows * cap],
+            lent: UpdateScratch::default(),
             order: vec![0; n],
             src: vec![0; n],
             coef: vec![0.0; super::orthonormalize_scratch(cap)],
@@ -206,6 +234,16 @@ impl UpdatedEigen {
     /// `a` is ignored (the caller knows it is rounding: a downdate by a vector of A's
     /// range). False, with the decomposition unchanged, if `a` or ρ is not finite.
     pub fn update(&mut self, a: &[f64], rho: f64, grow: bool) -> bool {
+        let key = (self.rows, self.cap);
+        self.lent = pool::check_out(&UPDATE_POOL, &key)
+            .unwrap_or_else(|| UpdateScratch::new(self.rows, self.cap));
+        let updated = self.update_lent(a, rho, grow);
+        pool::check_in(&UPDATE_POOL, key, std::mem::take(&mut self.lent));
+        updated
+    }
+
+    /// [`Self::update`] with the thread's scratch in `lent`.
+    fn update_lent(&mut self, a: &[f64], rho: f64, grow: bool) -> bool {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
@@ -346,7 +384,14 @@ impl UpdatedEigen {
             // placed at the columns of V they belong to and its columns in ascending
             // order of the new eigenvalues (reversed for ρ < 0).
             self.secular_vectors(kn, Some(flip));
-            mat_mul(&mut self.next_vectors, &self.vectors, &self.u, rows, n, n);
+            mat_mul(
+                &mut self.next_vectors,
+                &self.vectors,
+                &self.lent.u,
+                rows,
+                n,
+                n,
+            );
             for i in 0..n {
                 let at = if flip { n - 1 - i } else { i };
                 self.next_values[at] = sign * (self.kd[self.origin[i]] + self.tau[i]);
@@ -359,11 +404,18 @@ impl UpdatedEigen {
         // V U for the columns not deflated (none: a change below the tolerance in every
         // direction leaves every pair as it is).
         for (j, &c) in self.kcol[..kn].iter().enumerate() {
-            self.gathered[j * rows..(j + 1) * rows]
+            self.lent.gathered[j * rows..(j + 1) * rows]
                 .copy_from_slice(&self.vectors[c * rows..(c + 1) * rows]);
         }
         if kn > 0 {
-            mat_mul(&mut self.product, &self.gathered, &self.u, rows, kn, kn);
+            mat_mul(
+                &mut self.lent.product,
+                &self.lent.gathered,
+                &self.lent.u,
+                rows,
+                kn,
+                kn,
+            );
         }
         // New pairs: deflated ones keep value and (rotated) vector; the others from the
         // roots. Collected, then written in ascending order of the true eigenvalue.
@@ -395,7 +447,7 @@ impl UpdatedEigen {
                 out.copy_from_slice(&self.vectors[c * rows..(c + 1) * rows]);
             } else {
                 let j = self.src[k];
-                out.copy_from_slice(&self.product[j * rows..(j + 1) * rows]);
+                out.copy_from_slice(&self.lent.product[j * rows..(j + 1) * rows]);
             }
         }
         std::mem::swap(&mut self.vectors, &mut self.next_vectors);
@@ -484,7 +536,7 @@ impl UpdatedEigen {
             let base = self.kd[self.origin[i]];
             let t = self.tau[i];
             let at = if placed == Some(true) { kn - 1 - i } else { i };
-            let col = &mut self.u[at * kn..(at + 1) * kn];
+            let col = &mut self.lent.u[at * kn..(at + 1) * kn];
             if placed.is_some() {
                 for ((&row, &dk), &zk) in self.kcol[..kn]
                     .iter()
