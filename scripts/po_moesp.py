@@ -26,6 +26,9 @@ Modes (run from the repository root):
       file's NumPy PO-MOESP, nfoursid (`pip install nfoursid pandas`) and SIPPY's
       N4SID, MOESP and CVA with f = 4 and D estimated (`pip install sippy-unipi`); a peer
       that is not installed is left out with a note. The same data for every method.
+      Then po_moesp against each peer paired over the seeds: how often its error is the
+      smaller (two-sided sign test) and the ratio of the medians with a 95 % bootstrap
+      interval. docs/po_moesp.md's figures: --seeds 1000 (2 min 40 s).
 """
 
 import argparse
