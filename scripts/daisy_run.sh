@@ -10,8 +10,9 @@
 #   bash scripts/daisy_run.sh RECORD [DAISY_DIR]
 #   RECORD: evaporator | glassfurnace | cstr | thermic_res_wall | winding | dryer
 #   env DELTAS="0.1 0.3" (sizes), SENSOR=sensor_yK / ACTUATOR=actuator_uK (default: the
-#   kept direction of each kind that one window resolves best), OUT (default
-#   target/daisy-run/RECORD).
+#   kept direction of each kind that one window resolves best), METHOD=po-moesp
+#   (`commission --method`, default intersection), OUT (default target/daisy-run/RECORD,
+#   target/daisy-run/RECORD-po-moesp with METHOD=po-moesp).
 # Release build; measured on 2 cores when built: evaporator 4.5 minutes (commission 1.5,
 # train 1.5, five replays 1.5), glassfurnace 3, cstr 2.
 set -euo pipefail
@@ -19,7 +20,12 @@ cd "$(dirname "$0")/.."
 record=${1:?usage: daisy_run.sh RECORD [DAISY_DIR]}
 daisy=${2:-../shared/data/daisy}
 deltas=${DELTAS:-0.1 0.3}
-out=${OUT:-target/daisy-run/$record}
+method=${METHOD:-intersection}
+if [ "$method" = intersection ]; then
+    out=${OUT:-target/daisy-run/$record}
+else
+    out=${OUT:-target/daisy-run/$record-$method}
+fi
 # name file inputs outputs columns rows(first half) rows(second half)
 line=$(awk -v r="$record" '$1 == r' <<'EOF'
 evaporator evaporator.dat 3 3 0,1,2,3,4,5 3152 3153
@@ -39,7 +45,7 @@ bin=target/release/markov-fdi
 mkdir -p "$out"
 echo "commission $record on rows 1-$half" >&2
 "$bin" commission --data "$data" --inputs "$m" --outputs "$l" --columns "$cols" \
-    --rows "$half" --name "$record" --out "$out/config.toml" \
+    --rows "$half" --name "$record" --method "$method" --out "$out/config.toml" \
     >"$out/commission.json" 2>"$out/commission.err"
 echo "train on the same rows" >&2
 "$bin" train --config "$out/config.toml" --out "$out/model.json" --quiet \

@@ -22,6 +22,7 @@ use markov_fdi::offline::training::calibrate::{
 
 use super::args::{at_least_one, interval, open_fraction, positive_f64};
 use super::data_args::{DataArgs, SizeArgs};
+use super::identify::MethodArg;
 
 /// Arguments of `commission`.
 #[derive(Debug, Args)]
@@ -60,6 +61,11 @@ pub struct CommissionArgs {
     /// Plant name in the config (topic keys).
     #[arg(long, default_value = "plant")]
     name: String,
+    /// The subspace algorithm of the nominal model, the candidate windows and the config:
+    /// the paper's intersection, or PO-MOESP (consistent under output noise; needs
+    /// j ≥ 2(m + l)i).
+    #[arg(long, value_enum, default_value = "intersection")]
+    method: MethodArg,
     /// Where to write the configuration (TOML).
     #[arg(long)]
     out: PathBuf,
@@ -83,6 +89,7 @@ impl CommissionArgs {
         s.columns = self.window_columns;
         s.rate_hz = self.rate_hz;
         s.name = self.name.clone();
+        s.method = self.method.method();
         s
     }
 }

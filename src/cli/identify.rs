@@ -87,10 +87,21 @@ enum ScalingArg {
     Rms,
 }
 
+/// `--method`: the subspace algorithm.
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum MethodArg {
+pub(super) enum MethodArg {
     Intersection,
     PoMoesp,
+}
+
+impl MethodArg {
+    /// The method it names.
+    pub(super) fn method(self) -> Method {
+        match self {
+            MethodArg::Intersection => Method::Intersection,
+            MethodArg::PoMoesp => Method::PoMoesp,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -211,10 +222,7 @@ fn settings(args: &IdentifyArgs, samples: usize) -> IdentSettings {
         ScalingArg::None => Scaling::None,
         ScalingArg::Rms => Scaling::Rms,
     };
-    s.method = match args.method {
-        MethodArg::Intersection => Method::Intersection,
-        MethodArg::PoMoesp => Method::PoMoesp,
-    };
+    s.method = args.method.method();
     s
 }
 

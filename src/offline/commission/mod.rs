@@ -38,6 +38,7 @@ mod toml;
 mod window;
 
 use crate::numeric::error::IdentError;
+use crate::numeric::ident::Method;
 use crate::numeric::model::StateSpace;
 use crate::numeric::window::Samples;
 use crate::offline::data::IoData;
@@ -87,6 +88,10 @@ pub struct CommissionSettings {
     pub name: String,
     /// Sample rate, for the delays in seconds (optional).
     pub rate_hz: Option<f64>,
+    /// The subspace algorithm of the nominal model, of every candidate window and of the
+    /// written config (a PO-MOESP window needs j ≥ 2(m + l)i: shorter candidates are
+    /// left out).
+    pub method: Method,
 }
 
 impl CommissionSettings {
@@ -104,6 +109,7 @@ impl CommissionSettings {
             columns: None,
             name: "plant".into(),
             rate_hz: None,
+            method: Method::Intersection,
         }
     }
 }
@@ -278,7 +284,7 @@ pub fn commission(
     };
     let nominal = order::nominal(&data, ident_len, n, s)?;
     let proposed = propose_faults(&nominal.model);
-    let mut windows = window::options(&data, ident_len, &nominal, n, &proposed)?;
+    let mut windows = window::options(&data, ident_len, &nominal, (n, s.method), &proposed)?;
     let widest = s.delta_range.0.abs().max(s.delta_range.1);
     let (chosen, choice) =
         window::choose(&mut windows, s, total, ident_len, n, nominal.block_rows)?;
@@ -371,6 +377,32 @@ mod tests {
         for k in 1..=3 {
             assert!((&h.h[k] - &h0.h[k] * 1.2).amax() < 1e-12);
         }
+    }
+
+    /// `--method po-moesp`: the nominal model, every candidate window and the config are
+    /// PO-MOESP's, and the windows it cannot take (j < 2(m + l)i) are not offered.
+    #[test]
+    fn commissions_with_po_moesp_where_asked() {
+        let data = record(2000, 0.02, 5);
+        let mut s = CommissionSettings::new(1, 1);
+        s.method = Method::PoMoesp;
+        let c = commission(&data, &s).unwrap();
+        assert_eq!(c.model.n_states(), 2, "orders {:?}", c.orders);
+        assert!(c.vaf[0] > 99.0, "{:?}", c.vaf);
+        let config = c.config().unwrap();
+        assert_eq!(config.ident().method, Method::PoMoesp);
+        assert!(c.to_toml().contains("method = \"po_moesp\""));
+        let floor = 2 * 2 * c.block_rows;
+        assert!(!c.windows.is_empty());
+        assert!(
+            c.windows.iter().all(|w| w.columns >= floor),
+            "{:?}",
+            c.windows.iter().map(|w| w.columns).collect::<Vec<_>>()
+        );
+        // The default stays the paper's algorithm, and says nothing of a method.
+        let plain = commission(&data, &CommissionSettings::new(1, 1)).unwrap();
+        assert_eq!(plain.config().unwrap().ident().method, Method::Intersection);
+        assert!(!plain.to_toml().contains("method ="));
     }
 
     #[test]

@@ -50,7 +50,9 @@ pub(super) fn operating_point(data: &IoData) -> Result<(Vec<f64>, Vec<f64>), Com
 /// or [`block_rows_for_order`]).
 fn settings_for(s: &CommissionSettings, len: usize, n: usize) -> IdentSettings {
     let i = s.block_rows.unwrap_or_else(|| block_rows_for_order(n));
-    IdentSettings::for_samples(s.n_inputs, s.n_outputs, i, len, Order::Fixed(n))
+    let mut settings = IdentSettings::for_samples(s.n_inputs, s.n_outputs, i, len, Order::Fixed(n));
+    settings.method = s.method;
+    settings
 }
 
 /// The held-out choice among 1..=`max_order` on the centred record: every order tried,

@@ -20,6 +20,7 @@ use nalgebra::DMatrix;
 use super::{Commissioning, MARKOV, WindowOption};
 use crate::config::ACCUMULATION_WINDOWS;
 use crate::config::{Config, MIN_CALIBRATION_SAMPLES};
+use crate::numeric::ident::Method;
 
 fn fmt_row(v: &[f64]) -> String {
     let items: Vec<String> = v.iter().map(|x| format!("{x:?}")).collect();
@@ -145,6 +146,9 @@ impl Commissioning {
         }
         o += &format!("order = {}\n", self.model.n_states());
         o += &format!("markov = {MARKOV}\n");
+        if self.settings.method == Method::PoMoesp {
+            o += "method = \"po_moesp\"                # commission --method po-moesp: the nominal model and every window\n";
+        }
         o += "path = \"tracked\"\n\n";
         o
     }

@@ -11,7 +11,7 @@ use super::order::Nominal;
 use super::{COLUMN_CANDIDATES, CommissionError, CommissionSettings, MARKOV};
 use crate::IdentSettings;
 use crate::config::ACCUMULATION_COUNTS;
-use crate::numeric::ident::{IdentPath, Order, SlidingIdentifier};
+use crate::numeric::ident::{IdentPath, Method, Order, SlidingIdentifier};
 use crate::numeric::model::{Markov, MarkovScratch};
 use crate::numeric::window::Samples;
 use crate::offline::data::IoData;
@@ -165,7 +165,7 @@ pub(super) fn options(
     data: &IoData,
     len: usize,
     nominal: &Nominal,
-    n: usize,
+    (n, method): (usize, Method),
     proposed: &[ProposedFault],
 ) -> Result<Vec<WindowOption>, CommissionError> {
     let gradients: Vec<Vec<DMatrix<f64>>> = proposed
@@ -183,6 +183,7 @@ pub(super) fn options(
             Order::Fixed(n),
         );
         settings.path = IdentPath::Tracked;
+        settings.method = method;
         // At least two disjoint windows, so the spread is not one window's bias.
         if settings.validate().is_err() || 2 * settings.window_len() > len {
             continue;
