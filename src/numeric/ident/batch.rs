@@ -78,10 +78,10 @@ struct Workspace {
 }
 
 /// Identifies (A, B, C, D) from windows of T samples. Its buffers (Hᵀ or H, U, the
-/// intersection's, faer's scratch: 0.1–3 MB at plant sizes) belong to the thread, one set
-/// per window shape ([`crate::numeric::pool::POOLED_SHAPES`]), and are lent to the identification in progress:
-/// the identifiers of the plants a worker thread serves share them, and once a thread
-/// has identified a shape it allocates nothing for it again.
+/// intersection's, faer's scratch: 0.1–3 MB at plant sizes) belong to the thread, one
+/// set per window shape ([`crate::numeric::pool`]), and are lent to the identification
+/// in progress: the identifiers of the plants a worker thread serves share them, and
+/// once a thread has identified a shape it allocates nothing for it again.
 #[derive(Debug)]
 pub struct Identifier {
     settings: IdentSettings,
