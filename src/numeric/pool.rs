@@ -58,3 +58,36 @@ pub(crate) fn ensure<K: PartialEq, T>(
     let set = check_out(pool, &key).unwrap_or_else(make);
     check_in(pool, key, set);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    thread_local! {
+        static TEST_POOL: Pool<usize, Vec<f64>> = const { RefCell::new(Vec::new()) };
+    }
+
+    #[test]
+    fn a_set_is_lent_once_and_the_least_recently_used_shape_goes_first() {
+        assert!(check_out(&TEST_POOL, &0).is_none());
+        for key in 0..POOLED_SHAPES {
+            check_in(&TEST_POOL, key, vec![key as f64; 4]);
+        }
+        // Lent: out of the pool until it is checked back in.
+        let set = check_out(&TEST_POOL, &0).unwrap();
+        assert_eq!(set, vec![0.0; 4]);
+        assert!(check_out(&TEST_POOL, &0).is_none());
+        // Back in as the most recently used; one more shape frees the least recently
+        // used one, now shape 1.
+        check_in(&TEST_POOL, 0, set);
+        check_in(&TEST_POOL, POOLED_SHAPES, vec![0.5; 2]);
+        assert!(check_out(&TEST_POOL, &1).is_none());
+        for key in [0, 2, POOLED_SHAPES] {
+            assert!(check_out(&TEST_POOL, &key).is_some(), "shape {key}");
+        }
+        // `ensure` makes a set only where there is none.
+        ensure(&TEST_POOL, 3, || unreachable!("shape 3 has a set"));
+        ensure(&TEST_POOL, 99, || vec![9.0]);
+        assert_eq!(check_out(&TEST_POOL, &99), Some(vec![9.0]));
+    }
+}
