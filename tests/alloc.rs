@@ -84,8 +84,8 @@ fn lcg_stream(len: usize, channels: usize, seed: u64) -> Vec<f64> {
 }
 
 /// The batch path's buffers belong to the thread, not to the identifier: a second
-/// identifier of the same shape on the thread keeps less than the first by at least H
-/// (d × j), which the first identification allocated for both. (On a thread of its own:
+/// batch identifier of the same shape on the thread keeps less than the first by more
+/// than H (d × j), which the first identification allocated for both. (On a thread of its own:
 /// its pool starts empty.)
 #[test]
 fn identifiers_on_one_thread_share_the_batch_workspace() {
@@ -95,25 +95,30 @@ fn identifiers_on_one_thread_share_the_batch_workspace() {
 }
 
 fn share_the_batch_workspace() {
-    use markov_fdi::SlidingIdentifier;
     let (m, l, i, j) = (2, 2, 6, 200);
     let settings = IdentSettings::new(m, l, i, j, Order::Fixed(3));
     let data = lcg_stream(settings.window_len(), m + l, 11);
+    let mut window = Window::new(m, l, settings.window_len());
+    for row in data.chunks_exact(m + l) {
+        window.push(&row[..m], &row[m..]).unwrap();
+    }
+    // The batch identifier alone: nothing else of it is the thread's.
     let fill = |settings: &IdentSettings| {
-        let mut id = SlidingIdentifier::new(settings.clone()).unwrap();
-        for row in data.chunks_exact(m + l) {
-            id.push(&row[..m], &row[m..]).unwrap();
-        }
-        id.identify().unwrap();
+        let mut id = Identifier::new(settings.clone()).unwrap();
+        id.identify(&window).unwrap();
         id
     };
+    // The first also keeps what a thread sets up once (the pool, faer's caches).
     let (first, first_bytes) = bytes_kept_by(|| fill(&settings));
     let (second, second_bytes) = bytes_kept_by(|| fill(&settings));
+    let (third, third_bytes) = bytes_kept_by(|| fill(&settings));
     let h_bytes = (2 * (m + l) * i * j * std::mem::size_of::<f64>()) as isize;
     assert!(
-        second_bytes + h_bytes < first_bytes,
-        "the first identifier kept {first_bytes} bytes, the second {second_bytes} (H is {h_bytes})"
+        second_bytes < h_bytes && third_bytes < h_bytes && first_bytes > h_bytes,
+        "the identifiers kept {first_bytes}, {second_bytes} and {third_bytes} bytes (H is \
+         {h_bytes})"
     );
+    assert_eq!(first.last().model.a(), third.last().model.a());
     assert_eq!(first.last().model.a(), second.last().model.a());
 }
 
