@@ -44,7 +44,8 @@
 use super::{IdentReport, Order, OrderCriterion, write_model};
 use crate::numeric::error::IdentError;
 use crate::numeric::linalg::{
-    EigenScratch, ORTHOGONAL_CLUSTER, symmetric_eigen, symmetric_eigen_top,
+    EigenScratch, ORTHOGONAL_CLUSTER, cholesky, cholesky_solve, symmetric_eigen,
+    symmetric_eigen_top,
 };
 use crate::numeric::model::StateSpace;
 use crate::numeric::window::Samples;
@@ -85,6 +86,8 @@ pub(crate) struct PoMoespWorkspace {
     cxi: Vec<f64>,
     phi: Vec<f64>,
     normal: Vec<f64>,
+    /// The Cholesky factor of the last normal matrix (or of Γ_upᵀ Γ_up for A).
+    factor: Vec<f64>,
     rhs: Vec<f64>,
     equil: Vec<f64>,
     /// The scaled sample.
@@ -126,6 +129,7 @@ impl PoMoespWorkspace {
         grow(&mut self.cxi, l * n * m);
         grow(&mut self.phi, q);
         grow(&mut self.normal, q * q);
+        grow(&mut self.factor, q.max(n) * q.max(n));
         grow(&mut self.rhs, q);
         grow(&mut self.equil, q);
         grow(&mut self.sample, m + l);
@@ -296,7 +300,7 @@ pub(crate) fn identify_from_gram<S: Samples + ?Sized>(
             ws.atb[b * n + a] = cross;
         }
     }
-    if !cholesky_solve(&mut ws.ata, n, &mut ws.atb, n) {
+    if !cholesky_solve_into(&ws.ata, n, &mut ws.atb, n, &mut ws.factor) {
         return Err(IdentError::Singular {
             condition: f64::INFINITY,
         });
@@ -443,7 +447,7 @@ fn fit_b_d<S: Samples + ?Sized>(
         }
         ws.rhs[c] *= ws.equil[c];
     }
-    solve_normal(&mut ws.normal, q, &mut ws.rhs, 1, report)?;
+    solve_normal(&ws.normal, q, &mut ws.rhs, 1, &mut ws.factor, report)?;
     for (x, e) in ws.rhs.iter_mut().zip(&ws.equil) {
         *x *= e;
     }
@@ -552,7 +556,7 @@ fn fit_b_d_from_l(
             ws.normal[r * q + c] = ws.normal[c * q + r];
         }
     }
-    solve_normal(&mut ws.normal, q, &mut ws.tz_rhs, m, report)?;
+    solve_normal(&ws.normal, q, &mut ws.tz_rhs, m, &mut ws.factor, report)?;
     // θ = [x₀ = 0, vec B, vec D].
     sized(&mut ws.rhs, n + n * m + l * m);
     for u in 0..m {
@@ -602,7 +606,7 @@ fn semidefinite_cholesky(a: &mut [f64], d: usize, tol: f64) -> usize {
     rank
 }
 
-/// Solve the normal equations `a` X = `b` (q × q, k right sides; [`cholesky_solve`]) of
+/// Solve the normal equations `a` X = `b` (q × q, k right sides; [`cholesky_solve_into`]) of
 /// a least-squares fit, its condition in the report: the spread of the Cholesky
 /// factor's diagonal, a lower estimate of the regressors' condition (the normal
 /// matrix's is its square).
@@ -611,16 +615,17 @@ fn semidefinite_cholesky(a: &mut [f64], d: usize, tol: f64) -> usize {
 /// [`IdentError::Singular`] where a pivot is not positive or the condition leaves fewer
 /// than ~2 digits.
 fn solve_normal(
-    a: &mut [f64],
+    a: &[f64],
     q: usize,
     b: &mut [f64],
     k: usize,
+    l: &mut Vec<f64>,
     report: &mut IdentReport,
 ) -> Result<(), IdentError> {
-    let solved = cholesky_solve(a, q, b, k);
+    let solved = cholesky_solve_into(a, q, b, k, l);
     let (mut pmin, mut pmax) = (f64::INFINITY, 0.0f64);
     for c in 0..q {
-        let v = a[c * q + c];
+        let v = l[c * q + c];
         pmin = pmin.min(v);
         pmax = pmax.max(v);
     }
@@ -633,44 +638,16 @@ fn solve_normal(
     Ok(())
 }
 
-/// Solve A X = B for the symmetric positive definite `a` (n × n, column-major; replaced
-/// by its Cholesky factor in the lower triangle) and `b` (n × k, column-major; replaced
-/// by X). False when a pivot is not positive.
-fn cholesky_solve(a: &mut [f64], n: usize, b: &mut [f64], k: usize) -> bool {
-    for c in 0..n {
-        let mut pivot = a[c * n + c];
-        for j in 0..c {
-            pivot -= a[j * n + c] * a[j * n + c];
-        }
-        if pivot.is_nan() || pivot <= 0.0 {
-            return false;
-        }
-        let root = pivot.sqrt();
-        a[c * n + c] = root;
-        for r in c + 1..n {
-            let mut v = a[c * n + r];
-            for j in 0..c {
-                v -= a[j * n + r] * a[j * n + c];
-            }
-            a[c * n + r] = v / root;
-        }
+/// Solve A X = B for the symmetric positive definite `a` (n × n, column-major) and `b`
+/// (n × k, column-major; replaced by X) by the kernels' Cholesky, its factor into `l`.
+/// False when a pivot is not positive.
+fn cholesky_solve_into(a: &[f64], n: usize, b: &mut [f64], k: usize, l: &mut Vec<f64>) -> bool {
+    sized(l, n * n);
+    if !cholesky(l, a, n) {
+        return false;
     }
-    for col in 0..k {
-        let x = &mut b[col * n..col * n + n];
-        for r in 0..n {
-            let mut v = x[r];
-            for j in 0..r {
-                v -= a[j * n + r] * x[j];
-            }
-            x[r] = v / a[r * n + r];
-        }
-        for r in (0..n).rev() {
-            let mut v = x[r];
-            for j in r + 1..n {
-                v -= a[r * n + j] * x[j];
-            }
-            x[r] = v / a[r * n + r];
-        }
+    for x in b[..n * k].chunks_exact_mut(n) {
+        cholesky_solve(l, x, n);
     }
     true
 }
