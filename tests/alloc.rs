@@ -70,16 +70,12 @@ fn bytes_kept_by<T>(f: impl FnOnce() -> T) -> (T, isize) {
     (kept, NET_BYTES.with(Cell::get) - before)
 }
 
-/// A stream of `len` samples of `m + l` channels from a fixed pseudo-random sequence.
-fn lcg_stream(len: usize, channels: usize, seed: u64) -> Vec<f64> {
-    let mut state = seed;
+/// A stream of `len` samples of `channels` channels, uniform in [−0.5, 0.5).
+fn uniform_stream(len: usize, channels: usize, seed: u64) -> Vec<f64> {
+    use rand::Rng;
+    let mut rng = common::rng(seed);
     (0..len * channels)
-        .map(|_| {
-            state = state
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        })
+        .map(|_| rng.random_range(-0.5..0.5))
         .collect()
 }
 
@@ -97,7 +93,7 @@ fn identifiers_on_one_thread_share_the_batch_workspace() {
 fn share_the_batch_workspace() {
     let (m, l, i, j) = (2, 2, 6, 200);
     let settings = IdentSettings::new(m, l, i, j, Order::Fixed(3));
-    let data = lcg_stream(settings.window_len(), m + l, 11);
+    let data = uniform_stream(settings.window_len(), m + l, 11);
     let mut window = Window::new(m, l, settings.window_len());
     for row in data.chunks_exact(m + l) {
         window.push(&row[..m], &row[m..]).unwrap();
@@ -142,7 +138,7 @@ fn two_shapes_allocate_nothing() {
         .map(|(k, &(m, l, i, j, n))| {
             let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
             settings.path = IdentPath::Batch;
-            let data = lcg_stream(plants_window_len(&shapes) + 60, m + l, 3 + k as u64);
+            let data = uniform_stream(plants_window_len(&shapes) + 60, m + l, 3 + k as u64);
             (SlidingIdentifier::new(settings).unwrap(), data, m + l)
         })
         .collect();
