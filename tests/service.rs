@@ -1836,8 +1836,10 @@ async fn every_status_reply_carries_its_repliers_key_so_a_default_get_sees_them_
     let mut diagnosers = Vec::new();
     for id in ["d1", "d2"] {
         let cancel = tokio_util::sync::CancellationToken::new();
+        // Both serve every plant (no sharing): the test asks each for both.
         let opts = DiagnoserOptions {
             id: markov_fdi::service::keys::Name::new("diagnoser id", id).unwrap(),
+            share_plants: false,
             ..Default::default()
         };
         let task = common::spawn_diagnoser(s.clone(), opts, cancel.clone());
@@ -1907,4 +1909,259 @@ async fn every_status_reply_carries_its_repliers_key_so_a_default_get_sees_them_
         task.await.unwrap().unwrap();
     }
     let _ = s.close().await;
+}
+
+/// The status of diagnoser `id` (without its per-plant map unless `plants`).
+async fn diagnoser_status(s: &zenoh::Session, id: &str, plants: bool) -> DiagnoserStatus {
+    try_diagnoser_status(s, id, plants)
+        .await
+        .unwrap_or_else(|| panic!("{id} answers its status"))
+}
+
+/// The status of diagnoser `id`, or `None` when it does not answer (not up yet).
+async fn try_diagnoser_status(
+    s: &zenoh::Session,
+    id: &str,
+    plants: bool,
+) -> Option<DiagnoserStatus> {
+    let key = if plants {
+        format!("fdi/_diagnoser/{id}/status")
+    } else {
+        format!("fdi/_diagnoser/{id}/status?plants=none")
+    };
+    let replies = s.get(key).timeout(Duration::from_secs(5)).await.unwrap();
+    // The channel closes when the query ends: without a reply if nobody answered.
+    let reply = tokio::time::timeout(PATIENCE, replies.recv_async())
+        .await
+        .ok()?
+        .ok()?;
+    Some(serde_json::from_slice(&reply.result().unwrap().payload().to_bytes()).unwrap())
+}
+
+/// Wait (bounded) until every diagnoser of `ids` sees exactly the members `ids`.
+async fn wait_members(s: &zenoh::Session, ids: &[&str]) {
+    tokio::time::timeout(PATIENCE, async {
+        'poll: loop {
+            for id in ids {
+                let st = try_diagnoser_status(s, id, false).await;
+                let seen: Option<Vec<&str>> = st
+                    .as_ref()
+                    .map(|st| st.fleet.members.iter().map(|m| m.id.as_str()).collect());
+                if seen.as_deref() != Some(ids) {
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                    continue 'poll;
+                }
+            }
+            return;
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("the diagnosers never all saw the members {ids:?}"));
+}
+
+/// Which diagnoser of `ids` serves each plant, from their statuses (a plant served by
+/// two is listed twice).
+async fn served_by(s: &zenoh::Session, ids: &[&str]) -> BTreeMap<String, Vec<String>> {
+    let mut out = BTreeMap::<String, Vec<String>>::new();
+    for id in ids {
+        let st = diagnoser_status(s, id, true).await;
+        for plant in st.plants.unwrap().keys() {
+            out.entry(plant.clone()).or_default().push(id.to_string());
+        }
+    }
+    out
+}
+
+/// The (plant, k) of every Estimate of a full window (`markov` given) in the order they
+/// came, recorded by a callback (which never holds the publishers up, however long the
+/// test looks elsewhere).
+#[derive(Clone, Default)]
+struct EstimateLog(std::sync::Arc<std::sync::Mutex<Vec<(String, u64)>>>);
+
+impl EstimateLog {
+    async fn record(&self, s: &zenoh::Session) -> zenoh::pubsub::Subscriber<()> {
+        let log = self.clone();
+        s.declare_subscriber("fdi/*/estimate")
+            .callback(move |sample| {
+                let plant = sample
+                    .key_expr()
+                    .as_str()
+                    .split('/')
+                    .nth(1)
+                    .unwrap()
+                    .to_string();
+                let e: Estimate = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                if e.markov.is_some() {
+                    log.0.lock().unwrap().push((plant, e.k));
+                }
+            })
+            .await
+            .unwrap()
+    }
+
+    fn len(&self) -> usize {
+        self.0.lock().unwrap().len()
+    }
+
+    fn since(&self, mark: usize) -> Vec<(String, u64)> {
+        self.0.lock().unwrap()[mark..].to_vec()
+    }
+
+    /// Wait (bounded) until every plant of `names` has `n` estimates after `mark`.
+    async fn wait_each(&self, mark: usize, names: &[String], n: usize, what: &str) {
+        tokio::time::timeout(PATIENCE, async {
+            while !names
+                .iter()
+                .all(|p| self.since(mark).iter().filter(|(q, _)| q == p).count() >= n)
+            {
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        })
+        .await
+        .unwrap_or_else(|_| panic!("{what}: not every plant estimated {n} times"));
+    }
+}
+
+/// Per plant, the k estimated more than once in `log`, and the largest step between
+/// consecutive estimated k.
+fn twice_and_gaps(log: &[(String, u64)]) -> BTreeMap<String, (usize, u64)> {
+    let mut ks = BTreeMap::<String, Vec<u64>>::new();
+    for (p, k) in log {
+        ks.entry(p.clone()).or_default().push(*k);
+    }
+    ks.into_iter()
+        .map(|(p, mut k)| {
+            k.sort_unstable();
+            let n = k.len();
+            k.dedup();
+            let gap = k.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0);
+            (p, (n - k.len(), gap))
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_leaves_and_returns() {
+    use markov_fdi::service::diagnoser::fleet::{Member, Members};
+    // Three diagnosers and nine plants on one session. Each plant is served by the
+    // member rendezvous hashing gives it, and by no other: every (plant, k) is estimated
+    // once. One member stops: its plants go to the two others, warm (no step between
+    // the k of full-window estimates longer than a few samples, where a cold window
+    // would wait T − 1 = 22),
+    // and the others' plants stay. It comes back: its plants, and only those, come back.
+    let s = local_session().await;
+    let ids = ["d1", "d2", "d3"];
+    let start = |id: &str| {
+        let cancel = tokio_util::sync::CancellationToken::new();
+        let opts = DiagnoserOptions {
+            id: markov_fdi::service::keys::Name::new("diagnoser id", id).unwrap(),
+            workers: 1,
+            ..Default::default()
+        };
+        (
+            cancel.clone(),
+            common::spawn_diagnoser(s.clone(), opts, cancel),
+        )
+    };
+    let mut diagnosers: BTreeMap<&str, _> = ids.iter().map(|id| (*id, start(id))).collect();
+    wait_members(&s, &ids).await;
+    let log = EstimateLog::default();
+    let _est = log.record(&s).await;
+    let names: Vec<String> = (1..=9).map(|i| format!("p{i}")).collect();
+    let mut plants = Vec::new();
+    for (i, name) in names.iter().enumerate() {
+        plants.push(
+            Plant::spawn(&s, name, Config::paper(), i as u64, plant_opts(None, 200.0))
+                .alive()
+                .await,
+        );
+    }
+    let owners = |members: &[&str]| -> BTreeMap<String, Vec<String>> {
+        let f = Members::of(members.iter().map(|id| Member {
+            id: id.to_string(),
+            weight: 1.0,
+        }));
+        names
+            .iter()
+            .map(|p| (p.clone(), vec![f.owner(p).unwrap().to_string()]))
+            .collect()
+    };
+    let by = owners(&ids);
+    for id in ids {
+        assert!(
+            by.values().any(|o| o[0] == id),
+            "{id} would serve nothing: {by:?}"
+        );
+    }
+    let moved: Vec<String> = names
+        .iter()
+        .filter(|p| by[*p][0] == "d2")
+        .cloned()
+        .collect();
+
+    // Steady state: every (plant, k) estimated once, each plant by its owner.
+    log.wait_each(0, &names, 40, "three members").await;
+    assert_eq!(served_by(&s, &ids).await, by);
+    let steady = twice_and_gaps(&log.since(0));
+    assert!(steady.values().all(|(twice, _)| *twice == 0), "{steady:?}");
+
+    // d2 leaves.
+    let leave = log.len();
+    let (cancel, task) = diagnosers.remove("d2").unwrap();
+    cancel.cancel();
+    let d2 = task.await.unwrap().unwrap();
+    assert!(d2.fleet.shared && d2.fleet.not_owned > 0, "{:?}", d2.fleet);
+    wait_members(&s, &["d1", "d3"]).await;
+    let left = log.len();
+    log.wait_each(left, &names, 40, "after the leave").await;
+    assert_eq!(served_by(&s, &["d1", "d3"]).await, owners(&["d1", "d3"]));
+    let during = twice_and_gaps(&log.since(leave));
+    for (p, (twice, gap)) in &during {
+        assert!(
+            *gap <= 11,
+            "{p}: a step of {gap} samples between estimates at the hand-over"
+        );
+        if !moved.contains(p) {
+            assert_eq!(*twice, 0, "{p} did not move but was estimated twice");
+        }
+    }
+
+    // d2 returns: its plants, and only those, come back to it.
+    let back = log.len();
+    diagnosers.insert("d2", start("d2"));
+    wait_members(&s, &ids).await;
+    log.wait_each(log.len(), &names, 40, "after the return")
+        .await;
+    assert_eq!(served_by(&s, &ids).await, by);
+    let returned = twice_and_gaps(&log.since(back));
+    for (p, (twice, gap)) in &returned {
+        assert!(
+            *gap <= 11,
+            "{p}: a step of {gap} samples between estimates at the return"
+        );
+        if moved.contains(p) {
+            // Both serve it from d2's start until the others see its token.
+            assert!(*twice <= 100, "{p}: {twice} estimates twice at the return");
+        } else {
+            assert_eq!(*twice, 0, "{p} did not move but was estimated twice");
+        }
+    }
+    let mut released = 0;
+    for id in ["d1", "d3"] {
+        released += diagnoser_status(&s, id, false).await.fleet.released_plants;
+    }
+    assert_eq!(
+        released,
+        moved.len() as u64,
+        "the others handed back exactly d2's plants"
+    );
+
+    for p in plants {
+        p.stop().await;
+    }
+    for (_, (cancel, task)) in diagnosers {
+        cancel.cancel();
+        task.await.unwrap().unwrap();
+    }
+    s.close().await.unwrap();
 }

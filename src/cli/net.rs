@@ -180,6 +180,14 @@ pub struct DiagnoserArgs {
     /// resets; 0 = no budget).
     #[arg(long, default_value = "100", value_parser = args::millis)]
     latency_budget_ms: Duration,
+    /// This diagnoser's share of the prefix's plants relative to the other diagnosers'
+    /// on it (plants are shared by rendezvous hashing over the live members).
+    #[arg(long, default_value_t = 1.0, value_parser = args::positive_f64)]
+    weight: f64,
+    /// Serve every plant of the prefix, whatever other diagnosers on it serve (a hot
+    /// standby), instead of sharing them.
+    #[arg(long)]
+    no_share: bool,
 }
 
 impl DiagnoserArgs {
@@ -192,6 +200,8 @@ impl DiagnoserArgs {
             queue_capacity: self.queue,
             workers: self.workers.unwrap_or(defaults.workers),
             latency_budget: unless_zero(self.latency_budget_ms),
+            weight: self.weight,
+            share_plants: !self.no_share,
             ..defaults
         }
     }

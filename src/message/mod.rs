@@ -39,7 +39,10 @@ pub use control::{DeltaValue, ErrorReply, FaultAck, FaultCommand};
 pub use detection::{Alarm, AlarmEvent, DetectionRule, HealthState, Thresholds};
 pub use estimate::{Estimate, MatrixList, WindowReset};
 pub use io::{IoSample, Truth};
-pub use status::{Counts, DiagnoserStatus, ModelInfo, PlantCounters, PlantStatus, Totals};
+pub use status::{
+    Counts, DiagnoserStatus, FleetMember, FleetStatus, ModelInfo, PlantCounters, PlantStatus,
+    Totals,
+};
 
 /// The version of the message schema this build reads and writes.
 pub const SCHEMA_VERSION: u32 = 1;

@@ -167,6 +167,45 @@ pub struct ModelInfo {
     pub thresholds: Thresholds,
 }
 
+/// One live diagnoser of the prefix.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FleetMember {
+    /// Its id.
+    pub id: String,
+    /// Its weight: its share of the plants relative to the others'.
+    pub weight: f64,
+}
+
+/// A diagnoser's view of its fleet: the diagnosers of one prefix share the plants by
+/// weighted rendezvous hashing over their liveliness tokens.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FleetStatus {
+    /// The plants are shared among the members (false: this diagnoser serves every plant
+    /// whatever the others do).
+    pub shared: bool,
+    /// This diagnoser's weight.
+    pub weight: f64,
+    /// The live members, this one included, sorted by id.
+    pub members: Vec<FleetMember>,
+    /// io messages of plants another member serves (not processed here).
+    pub not_owned: u64,
+    /// Plants this diagnoser stopped serving because another member now owns them.
+    pub released_plants: u64,
+}
+
+impl Default for FleetStatus {
+    /// A diagnoser alone (what a status without the field meant).
+    fn default() -> Self {
+        FleetStatus {
+            shared: false,
+            weight: 1.0,
+            members: Vec::new(),
+            not_owned: 0,
+            released_plants: 0,
+        }
+    }
+}
+
 /// The diagnoser's status (its status queryable and its final report).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiagnoserStatus {
@@ -205,6 +244,9 @@ pub struct DiagnoserStatus {
     /// Samples that reached their worker just as their plant was evicted, not processed.
     #[serde(default)]
     pub evicted_samples: u64,
+    /// The fleet of diagnosers on the prefix as this one sees it, and what it owns.
+    #[serde(default)]
+    pub fleet: FleetStatus,
     /// Sums over the plants reported (all, or those the query selected).
     pub totals: Totals,
     /// Per plant (left out of a reply to a query with `plants=none`).

@@ -87,6 +87,25 @@ fn estimate() -> Estimate {
     }
 }
 
+fn fleet() -> FleetStatus {
+    FleetStatus {
+        shared: true,
+        weight: 1.0,
+        members: vec![
+            FleetMember {
+                id: "d".into(),
+                weight: 1.0,
+            },
+            FleetMember {
+                id: "e".into(),
+                weight: 2.0,
+            },
+        ],
+        not_owned: 40,
+        released_plants: 1,
+    }
+}
+
 fn counters() -> PlantCounters {
     PlantCounters {
         schema: Schema,
@@ -190,6 +209,7 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
             }),
         ),
         ("PlantCounters", v(&counters())),
+        ("FleetStatus", v(&fleet())),
         (
             "DiagnoserStatus",
             v(&DiagnoserStatus {
@@ -206,6 +226,7 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
                 refused_plants: 3,
                 evicted_plants: 1,
                 evicted_samples: 0,
+                fleet: fleet(),
                 totals: Totals::of([&counters()]),
                 plants: Some(BTreeMap::from([("p1".to_string(), counters())])),
                 model: ModelInfo {
@@ -249,7 +270,10 @@ fn every_message_survives_a_round_trip() {
     round_trip(&thresholds());
     // Typed round trips of the rest, through the examples' JSON.
     for (name, value) in examples() {
-        assert_eq!(value["schema"], SCHEMA_VERSION, "{name} carries the schema");
+        // A part of a message (not sent alone) carries no schema of its own.
+        if name != "FleetStatus" {
+            assert_eq!(value["schema"], SCHEMA_VERSION, "{name} carries the schema");
+        }
         let text = value.to_string();
         let again = match name {
             "IoSample" => serde_json::to_value(serde_json::from_str::<IoSample>(&text).unwrap()),
@@ -271,6 +295,9 @@ fn every_message_survives_a_round_trip() {
             }
             "DiagnoserStatus" => {
                 serde_json::to_value(serde_json::from_str::<DiagnoserStatus>(&text).unwrap())
+            }
+            "FleetStatus" => {
+                serde_json::to_value(serde_json::from_str::<FleetStatus>(&text).unwrap())
             }
             other => panic!("no reader for {other}"),
         }

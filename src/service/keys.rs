@@ -262,6 +262,45 @@ pub fn diagnoser_alive(prefix: &str, id: &str) -> String {
     format!("{prefix}/_diagnoser/{id}/alive")
 }
 
+/// `<prefix>/_diagnoser/**`: every diagnoser's liveliness tokens (the fleet's
+/// membership: `…/<id>/alive`, and `…/<id>/weight/<w>`).
+pub fn all_diagnoser_tokens(prefix: &str) -> String {
+    format!("{prefix}/_diagnoser/**")
+}
+
+/// `<prefix>/_diagnoser/<id>/weight/<w>`: the liveliness token that carries a member's
+/// weight (declared before its `alive` token).
+pub fn diagnoser_weight(prefix: &str, id: &str, weight: f64) -> String {
+    format!("{prefix}/_diagnoser/{id}/weight/{weight}")
+}
+
+/// A diagnoser token's meaning: `<prefix>/_diagnoser/<id>/alive` or
+/// `<prefix>/_diagnoser/<id>/weight/<w>` (`None` for any other key, or a weight that is
+/// not a positive finite number).
+pub fn diagnoser_token<'a>(prefix: &str, key: &'a str) -> Option<DiagnoserToken<'a>> {
+    let rest = key.strip_prefix(prefix)?.strip_prefix("/_diagnoser/")?;
+    let mut chunks = rest.split('/');
+    let id = chunks.next().filter(|id| !id.is_empty())?;
+    let token = match (chunks.next()?, chunks.next()) {
+        ("alive", None) => DiagnoserToken::Alive(id),
+        ("weight", Some(w)) => {
+            let w: f64 = w.parse().ok().filter(|w: &f64| w.is_finite() && *w > 0.0)?;
+            DiagnoserToken::Weight(id, w)
+        }
+        _ => return None,
+    };
+    chunks.next().is_none().then_some(token)
+}
+
+/// What a diagnoser's liveliness token says ([`diagnoser_token`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DiagnoserToken<'a> {
+    /// The diagnoser `id` is running.
+    Alive(&'a str),
+    /// Its weight.
+    Weight(&'a str, f64),
+}
+
 /// The plant name in a key `<prefix>/<plant>/<suffix...>`, if the key is under `prefix`.
 pub fn plant_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
     let rest = key.strip_prefix(prefix)?.strip_prefix('/')?;
@@ -272,6 +311,38 @@ pub fn plant_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn diagnoser_tokens_are_read_back() {
+        use DiagnoserToken::*;
+        let p = "fdi/zone";
+        assert_eq!(
+            diagnoser_token(p, &diagnoser_alive(p, "d1")),
+            Some(Alive("d1"))
+        );
+        assert_eq!(
+            diagnoser_token(p, &diagnoser_weight(p, "d1", 2.5)),
+            Some(Weight("d1", 2.5))
+        );
+        assert_eq!(
+            diagnoser_token(p, &diagnoser_weight(p, "d1", 1.0)),
+            Some(Weight("d1", 1.0))
+        );
+        for bad in [
+            "fdi/zone/_diagnoser/d1/status",
+            "fdi/zone/_diagnoser/d1/alive/x",
+            "fdi/zone/_diagnoser//alive",
+            "fdi/zone/_diagnoser/d1/weight/-1",
+            "fdi/zone/_diagnoser/d1/weight/NaN",
+            "fdi/zone/_diagnoser/d1/weight/inf",
+            "fdi/zone/_diagnoser/d1/weight",
+            "fdi/zone/_diagnoser/d1/weight/2/x",
+            "fdi/other/_diagnoser/d1/alive",
+            "fdi/zone/p1/alive/plant",
+        ] {
+            assert_eq!(diagnoser_token(p, bad), None, "{bad}");
+        }
+    }
 
     #[test]
     fn keys_and_names() {

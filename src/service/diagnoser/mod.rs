@@ -35,6 +35,7 @@
 //! none that joins the held samples, and the plant starts cold as before.
 
 mod dashboard;
+pub mod fleet;
 pub mod outbox;
 mod registry;
 mod router;
@@ -102,6 +103,13 @@ pub struct DiagnoserOptions {
     /// Serve the live dashboard and `/metrics` on this address ([`crate::service::http`]);
     /// `None` (the default): no HTTP. A non-loopback address is bound with a warning.
     pub http: Option<SocketAddr>,
+    /// Share the prefix's plants with the other diagnosers on it (the default): each
+    /// serves the plants that rendezvous hashing over the live members gives it
+    /// ([`fleet`]). False: serve every plant, whatever the others do (a hot standby).
+    pub share_plants: bool,
+    /// This diagnoser's weight in the fleet: its share of the plants relative to the
+    /// others' (1 by default; must be a positive finite number).
+    pub weight: f64,
 }
 
 /// Most history queries in flight at once; beyond, a plant starts cold (so that a flood
@@ -122,6 +130,8 @@ impl Default for DiagnoserOptions {
             history_timeout: Some(Duration::from_millis(500)),
             age_from_publication: true,
             http: None,
+            share_plants: true,
+            weight: 1.0,
         }
     }
 }
@@ -140,6 +150,12 @@ pub async fn run_diagnoser(
 ) -> Result<DiagnoserStatus, ServiceError> {
     // Fail before subscribing if the model does not belong to the config.
     Estimator::new(&config, &model)?;
+    if !(opts.weight.is_finite() && opts.weight > 0.0) {
+        return Err(ServiceError::Config(format!(
+            "the diagnoser's weight must be a positive number, not {}",
+            opts.weight
+        )));
+    }
     // Bind first: a taken port fails the start before anything runs.
     let listener = match opts.http {
         Some(addr) => Some(dashboard::bind(addr).await?),
@@ -156,6 +172,12 @@ pub async fn run_diagnoser(
             Some(dashboard::start(&session, &opts, listener, view, cancel.child_token()).await?)
         }
         None => None,
+    };
+    // The fleet before the first message: a member that starts serving alone would
+    // take every plant of the prefix for a moment.
+    let members = match opts.share_plants {
+        true => Some(join_fleet(&session, &opts.prefix, &shared).await?),
+        false => None,
     };
     let router = pool.router(&shared, &config, &opts);
     let subscriber = session
@@ -177,7 +199,7 @@ pub async fn run_diagnoser(
         prefix: opts.prefix.to_string(),
         idle_timeout: opts.idle_timeout,
     };
-    serving.run(&session, &opts.id, cancel).await?;
+    serving.run(&session, &opts, members, cancel).await?;
     // No more messages after the undeclaration; each worker finishes what its queue
     // holds, sees the stop flag once idle, and stops.
     if let Err(e) = subscriber.undeclare().await {
@@ -205,6 +227,7 @@ impl Shared {
             evicted_samples: AtomicU64::new(0),
             id: opts.id.to_string(),
             workers,
+            fleet: registry::FleetState::new(&opts.id, opts.share_plants, opts.weight),
             model: ModelInfo {
                 created_by: model.created_by.clone(),
                 directions: model.directions.iter().map(|d| d.name.clone()).collect(),
@@ -380,6 +403,69 @@ async fn next_request(fetch: Option<&HistoryFetch>) -> Result<HistoryRequest, fl
     }
 }
 
+/// The subscriber to the fleet's liveliness tokens.
+type TokenSubscriber =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// How long a diagnoser waits, at its start, for the liveliness tokens of the fleet
+/// that is already there (the query ends as soon as every peer and router answered).
+pub const FLEET_QUERY_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Subscribe to the prefix's diagnoser tokens and read those already declared into the
+/// roster. The subscriber comes first, so that no change between the two is missed
+/// (the roster takes a token twice alike).
+async fn join_fleet(
+    session: &Session,
+    prefix: &Prefix,
+    shared: &Shared,
+) -> Result<TokenSubscriber, ServiceError> {
+    let key = keys::all_diagnoser_tokens(prefix);
+    let members = session
+        .liveliness()
+        .declare_subscriber(&key)
+        .await
+        .map_err(zenoh_err("declare fleet liveliness subscriber"))?;
+    let replies = session
+        .liveliness()
+        .get(&key)
+        .timeout(FLEET_QUERY_TIMEOUT)
+        .await
+        .map_err(zenoh_err("query the fleet's liveliness tokens"))?;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            fleet_token(shared, prefix, sample);
+        }
+    }
+    let roster = shared.fleet.roster();
+    let ids: Vec<&str> = roster
+        .members()
+        .list()
+        .iter()
+        .map(|m| m.id.as_str())
+        .collect();
+    tracing::info!(members = ?ids, "fleet joined: plants shared by rendezvous hashing");
+    Ok(members)
+}
+
+/// Apply one diagnoser token to the roster; true if the members changed.
+fn fleet_token(shared: &Shared, prefix: &str, sample: &zenoh::sample::Sample) -> bool {
+    let Some(token) = keys::diagnoser_token(prefix, sample.key_expr().as_str()) else {
+        return false;
+    };
+    let present = sample.kind() == zenoh::sample::SampleKind::Put;
+    shared.fleet.roster_mut().apply(token, present)
+}
+
+/// The next change of the fleet's tokens (never, when the plants are not shared).
+async fn next_token(
+    members: Option<&TokenSubscriber>,
+) -> Result<zenoh::sample::Sample, zenoh::Error> {
+    match members {
+        Some(m) => m.recv_async().await,
+        None => std::future::pending().await,
+    }
+}
+
 /// The next tick of the idle sweep (never, without one).
 async fn next_sweep(sweep: Option<&mut tokio::time::Interval>) {
     match sweep {
@@ -406,10 +492,12 @@ impl Serving {
     async fn run(
         &self,
         session: &Session,
-        id: &str,
+        opts: &DiagnoserOptions,
+        members: Option<TokenSubscriber>,
         cancel: CancellationToken,
     ) -> Result<(), ServiceError> {
         let prefix = self.prefix.as_str();
+        let id = opts.id.as_str();
         let status_q = session
             .declare_queryable(keys::diagnoser_status(prefix, id))
             .await
@@ -418,6 +506,20 @@ impl Serving {
             .declare_queryable(keys::all_diagnoser_status(prefix))
             .await
             .map_err(zenoh_err("declare plant status queryable"))?;
+        // The weight first: a member that sees the alive token knows the weight by then
+        // (one session's declarations arrive in order).
+        let _weight = match opts.share_plants {
+            true => Some(
+                session
+                    .liveliness()
+                    .declare_token(keys::diagnoser_weight(prefix, id, opts.weight))
+                    .await
+                    .map_err(zenoh_err("declare weight token"))?,
+            ),
+            false => None,
+        };
+        // Declared after the io subscriber: the others hand their plants over only once
+        // this diagnoser already receives them (duplicates at the hand-over, not a gap).
         let _token = session
             .liveliness()
             .declare_token(keys::diagnoser_alive(prefix, id))
@@ -445,6 +547,7 @@ impl Serving {
                 q = plant_status_q.recv_async() => if let Ok(q) = q { reply_plant_status(&q, shared, prefix).await },
                 r = next_request(self.fetch.as_ref()) => if let Ok(r) = r { self.history(r) },
                 a = alive.recv_async() => if let Ok(a) = a { self.liveliness(&a).await },
+                t = next_token(members.as_ref()) => if let Ok(t) = t { self.fleet_changed(&t).await },
             }
         }
         Ok(())
@@ -464,6 +567,36 @@ impl Serving {
                 .is_err()
             {
                 tracing::error!(worker = w, "worker gone: eviction not delivered");
+            }
+        }
+    }
+
+    /// A diagnoser token came or went: where the members changed, hand the plants
+    /// another member now owns over (their workers drop them; that member's first
+    /// message of each starts it warm from the plant's history).
+    async fn fleet_changed(&self, sample: &zenoh::sample::Sample) {
+        if !fleet_token(&self.shared, &self.prefix, sample) {
+            return;
+        }
+        let released = self.shared.release_unowned();
+        {
+            let roster = self.shared.fleet.roster();
+            let ids: Vec<&str> = roster
+                .members()
+                .list()
+                .iter()
+                .map(|m| m.id.as_str())
+                .collect();
+            tracing::info!(members = ?ids, released = released.len(), "fleet changed");
+        }
+        for plant in released {
+            let w = plant.worker;
+            if self.queues[w]
+                .send_async(Job::of(plant, Task::Evict))
+                .await
+                .is_err()
+            {
+                tracing::error!(worker = w, "worker gone: hand-over not delivered");
             }
         }
     }

@@ -2,14 +2,18 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, RwLock};
 use std::time::Instant;
 
-use crate::message::{DiagnoserStatus, ModelInfo, PlantCounters, Schema, Totals};
+use crate::message::{
+    DiagnoserStatus, FleetMember, FleetStatus, ModelInfo, PlantCounters, Schema, Totals,
+};
 use crate::service::ident_time::IdentTimes;
 use crate::service::keys::{self, PlantKeys};
 use crate::service::stats::{PlantEntry, PlantStats, process_usage};
 use crate::service::{reply_error, reply_json};
+
+use super::fleet::Roster;
 
 /// Which plants a status covers (query parameters `plants=none` and `plants_prefix=P`).
 #[derive(Debug, Clone, Default)]
@@ -60,6 +64,68 @@ pub(super) struct Shared {
     pub(super) id: String,
     pub(super) workers: usize,
     pub(super) model: ModelInfo,
+    pub(super) fleet: FleetState,
+}
+
+/// What the router and the status read of the fleet ([`super::fleet`]).
+pub(super) struct FleetState {
+    /// Share the plants (false: serve every plant).
+    pub(super) share: bool,
+    /// This diagnoser's weight.
+    pub(super) weight: f64,
+    /// The members as the diagnoser's loop last learnt them (it alone writes them).
+    pub(super) roster: RwLock<Roster>,
+    /// io messages of plants another member owns.
+    pub(super) not_owned: AtomicU64,
+    /// Plants handed to another member.
+    pub(super) released_plants: AtomicU64,
+}
+
+impl FleetState {
+    pub(super) fn new(id: &str, share: bool, weight: f64) -> Self {
+        FleetState {
+            share,
+            weight,
+            roster: RwLock::new(Roster::new(id, weight)),
+            not_owned: AtomicU64::new(0),
+            released_plants: AtomicU64::new(0),
+        }
+    }
+
+    pub(super) fn roster(&self) -> std::sync::RwLockReadGuard<'_, Roster> {
+        self.roster.read().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub(super) fn roster_mut(&self) -> std::sync::RwLockWriteGuard<'_, Roster> {
+        self.roster.write().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Whether diagnoser `me` serves `plant`.
+    fn owns(&self, me: &str, plant: &str) -> bool {
+        !self.share || self.roster().members().owner(plant).is_none_or(|o| o == me)
+    }
+
+    fn status(&self) -> FleetStatus {
+        FleetStatus {
+            shared: self.share,
+            weight: self.weight,
+            members: if self.share {
+                self.roster()
+                    .members()
+                    .list()
+                    .iter()
+                    .map(|m| FleetMember {
+                        id: m.id.clone(),
+                        weight: m.weight,
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            not_owned: self.not_owned.load(Ordering::Relaxed),
+            released_plants: self.released_plants.load(Ordering::Relaxed),
+        }
+    }
 }
 
 impl Shared {
@@ -70,12 +136,19 @@ impl Shared {
     }
 
     /// The plant's entry, made on first sight and given the worker with the fewest
-    /// plants; `None` (the message refused, counted in `refused_plants`) when a new
-    /// plant would exceed `max_plants`.
+    /// plants; `None` when another member of the fleet serves the plant (counted in
+    /// `not_owned`), or (the message refused, counted in `refused_plants`) when a new
+    /// plant would exceed `max_plants`. A plant that has an entry is this diagnoser's:
+    /// when the members change, [`Shared::release_unowned`] takes out the others after
+    /// the roster is written (so an entry made under the old roster goes too).
     pub(super) fn entry(&self, name: &str) -> Option<Arc<PlantEntry>> {
         let mut reg = self.registry();
         if let Some(e) = reg.by_name.get(name) {
             return Some(e.clone());
+        }
+        if !self.fleet.owns(&self.id, name) {
+            self.fleet.not_owned.fetch_add(1, Ordering::Relaxed);
+            return None;
         }
         if reg.by_name.len() >= self.max_plants {
             let first = self.refused_plants.fetch_add(1, Ordering::Relaxed) == 0;
@@ -140,6 +213,30 @@ impl Shared {
         out
     }
 
+    /// Take the plants another member now owns out of the registry and mark them
+    /// evicted, as [`Shared::evict_idle`] does (their workers drop their pipelines).
+    pub(super) fn release_unowned(&self) -> Vec<Arc<PlantEntry>> {
+        let mut reg = self.registry();
+        let gone: Vec<Arc<str>> = reg
+            .by_name
+            .keys()
+            .filter(|name| !self.fleet.owns(&self.id, name))
+            .cloned()
+            .collect();
+        let mut out = Vec::with_capacity(gone.len());
+        for name in gone {
+            if let Some(e) = reg.by_name.remove(&name) {
+                e.evicted.store(true, Ordering::Release);
+                reg.live[e.worker] -= 1;
+                out.push(e);
+            }
+        }
+        self.fleet
+            .released_plants
+            .fetch_add(out.len() as u64, Ordering::Relaxed);
+        out
+    }
+
     /// An evicted plant's slot is free again (called by its worker once dropped).
     pub(super) fn free_slot(&self, worker: usize, slot: usize) {
         self.registry().free_slots[worker].push(slot);
@@ -183,6 +280,7 @@ impl Shared {
             refused_plants: self.refused_plants.load(Ordering::Relaxed),
             evicted_plants: self.evicted_plants.load(Ordering::Relaxed),
             evicted_samples: self.evicted_samples.load(Ordering::Relaxed),
+            fleet: self.fleet.status(),
             totals: Totals::of(plants.values()),
             plants: (!q.omit_plants).then_some(plants),
             model: self.model.clone(),

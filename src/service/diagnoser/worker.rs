@@ -156,7 +156,7 @@ impl Worker {
                     *slot = None;
                 }
                 self.shared.free_slot(self.index, plant.slot);
-                tracing::info!(plant = %plant.name, "idle plant evicted");
+                tracing::info!(plant = %plant.name, "plant dropped (idle, or handed to another member)");
                 return;
             }
             Task::Stale => {
