@@ -1972,9 +1972,9 @@ async fn served_by(s: &zenoh::Session, ids: &[&str]) -> BTreeMap<String, Vec<Str
     out
 }
 
-/// The (plant, k) of every Estimate of a full window (`markov` given) in the order they
-/// came, recorded by a callback (which never holds the publishers up, however long the
-/// test looks elsewhere).
+/// Pairs recorded by a zenoh callback, in the order they came (which never holds the
+/// publishers up, however long the test looks elsewhere): by [`EstimateLog::record`],
+/// the (plant, k) of every Estimate of a full window (`markov` given).
 #[derive(Clone, Default)]
 struct EstimateLog(std::sync::Arc<std::sync::Mutex<Vec<(String, u64)>>>);
 
@@ -2163,5 +2163,124 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
         cancel.cancel();
         task.await.unwrap().unwrap();
     }
+    s.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_active_alarm_follows_its_plant_to_a_new_member_and_back_with_its_id() {
+    use markov_fdi::message::Alarm;
+    use markov_fdi::service::diagnoser::fleet::{Member, Members};
+    // d1 alone serves the plant; a fault raises alarm X. d2 joins and the hashing gives
+    // it the plant: d2 learns X from the fleet's status (it was raised before d2
+    // existed) and continues it. d2 stops: d1 takes the plant back and continues X, as
+    // it followed the alarm topic. The fault ends: X clears. One raise in all, and
+    // every estimate of the faulty plant after each hand-over carries X.
+    let s = local_session().await;
+    let start = |id: &str| {
+        let cancel = tokio_util::sync::CancellationToken::new();
+        let opts = DiagnoserOptions {
+            id: markov_fdi::service::keys::Name::new("diagnoser id", id).unwrap(),
+            workers: 1,
+            ..Default::default()
+        };
+        (
+            cancel.clone(),
+            common::spawn_diagnoser(s.clone(), opts, cancel),
+        )
+    };
+    let both = Members::of(["d1", "d2"].map(|id| Member {
+        id: id.into(),
+        weight: 1.0,
+    }));
+    let name = (0..100)
+        .map(|i| format!("moving{i}"))
+        .find(|p| both.owner(p) == Some("d2"))
+        .expect("a plant name that d2 would own");
+    let alarm_log = EstimateLog::default();
+    let alarms = {
+        let log = alarm_log.clone();
+        s.declare_subscriber(format!("fdi/{name}/alarm"))
+            .callback(move |sample| {
+                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                let event = format!("{:?}", a.event);
+                log.0
+                    .lock()
+                    .unwrap()
+                    .push((event, a.id.unwrap_or(u64::MAX)));
+            })
+            .await
+            .unwrap()
+    };
+    let est = s
+        .declare_subscriber(format!("fdi/{name}/estimate"))
+        .await
+        .unwrap();
+    let d1 = start("d1");
+    wait_members(&s, &["d1"]).await;
+    let plant = Plant::spawn(&s, &name, Config::paper(), 5, plant_opts(None, 500.0))
+        .alive()
+        .await;
+    estimates_until(&est, |e| e.state == Some(HealthState::Healthy)).await;
+    command(&s, &name, r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    let raised = estimates_until(&est, |e| e.alarm_id.is_some()).await;
+    let id = raised.alarm_id.unwrap();
+
+    // d2 joins and takes the plant with its alarm.
+    let d2 = start("d2");
+    wait_members(&s, &["d1", "d2"]).await;
+    let at_join = estimates_until(&est, |e| e.markov.is_some()).await.k;
+    let later = estimates_until(&est, |e| e.k > at_join + 50 && e.markov.is_some()).await;
+    assert_eq!(
+        later.alarm_id,
+        Some(id),
+        "d2 continues alarm {id}: {later:?}"
+    );
+    let st = diagnoser_status(&s, "d2", true).await;
+    assert!(st.plants.unwrap().contains_key(&name), "d2 serves {name}");
+    let st = diagnoser_status(&s, "d1", true).await;
+    assert!(!st.plants.unwrap().contains_key(&name), "d1 let {name} go");
+    assert_eq!(st.fleet.released_plants, 1, "{:?}", st.fleet);
+    let counters: PlantCounters = status(&s, &format!("fdi/{name}/status/diagnoser")).await;
+    assert_eq!(counters.active_alarm.and_then(|a| a.id), Some(id));
+
+    // d2 leaves: d1 takes the plant back, still with the alarm.
+    d2.0.cancel();
+    d2.1.await.unwrap().unwrap();
+    wait_members(&s, &["d1"]).await;
+    let at_leave = estimates_until(&est, |e| e.markov.is_some()).await.k;
+    let later = estimates_until(&est, |e| e.k > at_leave + 50 && e.markov.is_some()).await;
+    assert_eq!(
+        later.alarm_id,
+        Some(id),
+        "d1 continues alarm {id}: {later:?}"
+    );
+
+    // The fault ends: the alarm clears under its id.
+    command(&s, &name, r#"{"clear": true}"#).await.unwrap();
+    tokio::time::timeout(PATIENCE, async {
+        while !alarm_log.since(0).iter().any(|(e, _)| e == "Clear") {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the alarm clears");
+    let events = alarm_log.since(0);
+    let raises: Vec<_> = events.iter().filter(|(e, _)| e == "Raise").collect();
+    assert_eq!(raises.len(), 1, "one raise in all: {events:?}");
+    assert!(
+        events.iter().all(|(e, i)| *i == id || e == "Stale"),
+        "every event of alarm {id}: {events:?}"
+    );
+    assert_eq!(
+        events.iter().filter(|(e, _)| e == "Clear").count(),
+        1,
+        "{events:?}"
+    );
+    drop(alarms);
+    plant.stop().await;
+    d1.0.cancel();
+    d1.1.await.unwrap().unwrap();
     s.close().await.unwrap();
 }

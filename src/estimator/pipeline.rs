@@ -178,6 +178,18 @@ impl Estimator {
         }
     }
 
+    /// Continue the alarm `id`, raised elsewhere, as this estimator's active alarm in
+    /// `state` (its last state): the next windows update or clear it under its id
+    /// instead of raising another (a plant handed over from another diagnoser with its
+    /// alarm active). Under the sequential rule its evidence starts at the cap κ.
+    pub fn resume_alarm(&mut self, id: u64, state: Option<HealthState>) {
+        self.active = Some(id);
+        self.last_state = state;
+        if self.sequential.is_some() {
+            self.detector.resume();
+        }
+    }
+
     /// The id (sample of the raise) of the active alarm, if any.
     pub fn active_alarm(&self) -> Option<u64> {
         self.active

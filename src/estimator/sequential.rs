@@ -355,6 +355,13 @@ impl Detector {
         self.evidence > 0.0
     }
 
+    /// Continue an alarm another detector raised (a plant handed over with its alarm
+    /// active): the evidence at its cap κ, as just after a raise, so that the alarm
+    /// clears only after windows below the clear reference bring it down.
+    pub fn resume(&mut self) {
+        self.evidence = self.threshold;
+    }
+
     /// Take the score of one window (+∞ and NaN count as +∞).
     pub fn step(&mut self, z: f64) -> Step {
         let z = if z.is_nan() { f64::INFINITY } else { z };

@@ -262,6 +262,11 @@ pub fn diagnoser_alive(prefix: &str, id: &str) -> String {
     format!("{prefix}/_diagnoser/{id}/alive")
 }
 
+/// `<prefix>/*/alarm`: every plant's alarms (a fleet member follows them all).
+pub fn all_alarms(prefix: &str) -> String {
+    format!("{prefix}/*/alarm")
+}
+
 /// `<prefix>/_diagnoser/**`: every diagnoser's liveliness tokens (the fleet's
 /// membership: `…/<id>/alive`, and `…/<id>/weight/<w>`).
 pub fn all_diagnoser_tokens(prefix: &str) -> String {

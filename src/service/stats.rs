@@ -221,6 +221,14 @@ impl PlantStats {
         self.alarms.fetch_add(1, Relaxed);
     }
 
+    /// Whether the plant has an active alarm.
+    pub fn alarmed(&self) -> bool {
+        self.active_alarm
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .is_some()
+    }
+
     /// An alarm was published: a raise or update is the plant's active alarm, a clear
     /// ends it.
     pub fn alarm_state(&self, alarm: &Alarm) {
@@ -303,6 +311,10 @@ pub struct PlantEntry {
     /// Set when the plant is evicted (idle too long): a message still on its way to the
     /// worker with this entry is then not processed (see the diagnoser's `evicted_samples`).
     pub evicted: std::sync::atomic::AtomicBool,
+    /// The last event of the plant's alarm that was active on the bus when this
+    /// diagnoser took the plant (raised by the member that served it before): the
+    /// pipeline continues it.
+    pub resumed: Option<Alarm>,
 }
 
 /// Process CPU time (user + system, seconds) and resident set size (bytes), from

@@ -56,7 +56,7 @@ use super::{ServiceError, reply_json, zenoh_err};
 use crate::config::Config;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
-use crate::message::{DiagnoserStatus, ModelInfo};
+use crate::message::{Alarm, DiagnoserStatus, ModelInfo, PlantCounters};
 
 use outbox::{OUTBOX_BYTES, OUTBOX_MESSAGES, Outbox};
 use registry::{Registry, Shared, StatusQuery, reply_plant_status};
@@ -177,6 +177,12 @@ pub async fn run_diagnoser(
     // take every plant of the prefix for a moment.
     let members = match opts.share_plants {
         true => Some(join_fleet(&session, &opts.prefix, &shared).await?),
+        false => None,
+    };
+    // A fleet member follows every alarm of the prefix, so that a plant it takes over
+    // (its owner gone, even killed) continues its active alarm instead of raising one.
+    let _alarms = match opts.share_plants {
+        true => Some(follow_alarms(&session, &opts.prefix, &shared).await?),
         false => None,
     };
     let router = pool.router(&shared, &config, &opts);
@@ -445,6 +451,67 @@ async fn join_fleet(
         .collect();
     tracing::info!(members = ?ids, "fleet joined: plants shared by rendezvous hashing");
     Ok(members)
+}
+
+/// Subscribe to the prefix's alarms into `shared`'s table of active ones (a callback:
+/// alarms are rare, the table's lock is held for one insertion).
+async fn follow_alarms(
+    session: &Session,
+    prefix: &Prefix,
+    shared: &Arc<Shared>,
+) -> Result<zenoh::pubsub::Subscriber<()>, ServiceError> {
+    let (shared_cb, prefix_s) = (shared.clone(), prefix.to_string());
+    let warned = AtomicBool::new(false);
+    let subscriber = session
+        .declare_subscriber(keys::all_alarms(prefix))
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let Some(plant) = keys::plant_of(&prefix_s, key) else {
+                return;
+            };
+            let Ok(alarm) = serde_json::from_slice::<Alarm>(&sample.payload().to_bytes()) else {
+                tracing::debug!(key, "unreadable alarm on the bus: not followed");
+                return;
+            };
+            if !shared_cb
+                .fleet
+                .follow_alarm(plant, &alarm, shared_cb.max_plants)
+                && !warned.swap(true, Ordering::Relaxed)
+            {
+                tracing::warn!(
+                    max_plants = shared_cb.max_plants,
+                    "alarms of more plants than max_plants active: the others are not followed"
+                );
+            }
+        })
+        .await
+        .map_err(zenoh_err("declare alarm subscriber"))?;
+    // And the alarms already active (raised before this member started): every member
+    // answers for the plants it serves that have one.
+    let replies = session
+        .get(format!("{}?alarmed", keys::all_diagnoser_status(prefix)))
+        .timeout(FLEET_QUERY_TIMEOUT)
+        .await
+        .map_err(zenoh_err("query the fleet's active alarms"))?;
+    let mut active = 0;
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else {
+            continue; // a member without plants says so
+        };
+        let counters = serde_json::from_slice::<PlantCounters>(&sample.payload().to_bytes());
+        if let (
+            Some(plant),
+            Ok(PlantCounters {
+                active_alarm: Some(alarm),
+                ..
+            }),
+        ) = (keys::plant_of(prefix, sample.key_expr().as_str()), counters)
+        {
+            active += usize::from(shared.fleet.follow_alarm(plant, &alarm, shared.max_plants));
+        }
+    }
+    tracing::debug!(active, "active alarms of the fleet learnt");
+    Ok(subscriber)
 }
 
 /// Apply one diagnoser token to the roster; true if the members changed.

@@ -6,7 +6,8 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::Instant;
 
 use crate::message::{
-    DiagnoserStatus, FleetMember, FleetStatus, ModelInfo, PlantCounters, Schema, Totals,
+    Alarm, AlarmEvent, DiagnoserStatus, FleetMember, FleetStatus, ModelInfo, PlantCounters, Schema,
+    Totals,
 };
 use crate::service::ident_time::IdentTimes;
 use crate::service::keys::{self, PlantKeys};
@@ -75,6 +76,9 @@ pub(super) struct FleetState {
     pub(super) weight: f64,
     /// The members as the diagnoser's loop last learnt them (it alone writes them).
     pub(super) roster: RwLock<Roster>,
+    /// The alarms active on the prefix's alarm topics, by plant (all members', this
+    /// one's too): a plant taken over continues its alarm. At most `max_plants`.
+    pub(super) alarms: Mutex<HashMap<Arc<str>, Alarm>>,
     /// io messages of plants another member owns.
     pub(super) not_owned: AtomicU64,
     /// Plants handed to another member.
@@ -87,6 +91,7 @@ impl FleetState {
             share,
             weight,
             roster: RwLock::new(Roster::new(id, weight)),
+            alarms: Mutex::new(HashMap::new()),
             not_owned: AtomicU64::new(0),
             released_plants: AtomicU64::new(0),
         }
@@ -100,8 +105,37 @@ impl FleetState {
         self.roster.write().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// The alarm active on `plant`'s alarm topic, if any.
+    fn active_alarm(&self, plant: &str) -> Option<Alarm> {
+        let alarms = self.alarms.lock().unwrap_or_else(|p| p.into_inner());
+        alarms.get(plant).cloned()
+    }
+
+    /// An alarm event seen on `plant`'s alarm topic: a raise or an update makes (or
+    /// keeps) it active, a clear or a stale plant ends it. False when a new plant's
+    /// alarm was not kept because `cap` plants already have one.
+    pub(super) fn follow_alarm(&self, plant: &str, alarm: &Alarm, cap: usize) -> bool {
+        let mut alarms = self.alarms.lock().unwrap_or_else(|p| p.into_inner());
+        match (alarm.event, alarm.id) {
+            (AlarmEvent::Raise | AlarmEvent::Update, Some(_)) => {
+                if let Some(a) = alarms.get_mut(plant) {
+                    a.clone_from(alarm);
+                } else if alarms.len() < cap {
+                    alarms.insert(Arc::from(plant), alarm.clone());
+                } else {
+                    return false;
+                }
+            }
+            (AlarmEvent::Clear | AlarmEvent::Stale, _) => {
+                alarms.remove(plant);
+            }
+            _ => {}
+        }
+        true
+    }
+
     /// Whether diagnoser `me` serves `plant`.
-    fn owns(&self, me: &str, plant: &str) -> bool {
+    pub(super) fn owns(&self, me: &str, plant: &str) -> bool {
         !self.share || self.roster().members().owner(plant).is_none_or(|o| o == me)
     }
 
@@ -182,6 +216,7 @@ impl Shared {
             slot,
             stats: PlantStats::default(),
             evicted: AtomicBool::new(false),
+            resumed: self.fleet.active_alarm(&name),
         });
         reg.by_name.insert(name, e.clone());
         Some(e)
@@ -305,18 +340,28 @@ pub(super) async fn reply_plant_status(q: &zenoh::query::Query, shared: &Shared,
             }
         }
         None => {
+            // `alarmed`: only the plants with an active alarm (a joining fleet member
+            // learns them so).
+            let alarmed = q.parameters().get("alarmed").is_some();
             for e in shared.entries() {
                 let k = PlantKeys::new(prefix, &e.name).diagnoser_status();
                 let matches = zenoh::key_expr::KeyExpr::try_from(k.as_str())
                     .is_ok_and(|ke| q.key_expr().intersects(&ke));
-                if matches {
+                if matches && (!alarmed || e.stats.alarmed()) {
                     any = true;
                     reply_json(q, &k, &e.stats.snapshot(shared.started)).await;
                 }
             }
         }
     }
-    if !any {
+    // In a fleet, the plant's owner says it has not seen it; the other members say
+    // nothing (a consolidated `get` keeps one reply per key: an error of a member that
+    // does not serve the plant could hide the owner's counters).
+    let answerable = match concrete {
+        Some(name) => shared.fleet.owns(&shared.id, name),
+        None => !shared.fleet.share || shared.fleet.roster().members().list().len() <= 1,
+    };
+    if !any && answerable {
         reply_error(q, format!("no plant seen for {key}")).await;
     }
 }

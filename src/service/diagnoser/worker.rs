@@ -10,7 +10,7 @@ use zenoh::key_expr::KeyExpr;
 use crate::config::Config;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
-use crate::message::{Alarm, HealthState, WindowReset};
+use crate::message::{Alarm, AlarmEvent, HealthState, WindowReset};
 use crate::numeric::error::IdentError;
 use crate::service::ServiceError;
 use crate::service::ident_time::PushTime;
@@ -118,10 +118,20 @@ impl Worker {
         }
     }
 
-    pub(super) fn make_slot(&self, name: &str) -> Result<Slot, ServiceError> {
-        let keys = PlantKeys::new(&self.prefix, name);
+    /// A plant's pipeline; it continues the alarm that was active on the plant's alarm
+    /// topic when this diagnoser took the plant over.
+    pub(super) fn make_slot(&self, plant: &PlantEntry) -> Result<Slot, ServiceError> {
+        let keys = PlantKeys::new(&self.prefix, &plant.name);
+        let mut estimator = Estimator::new(&self.config, &self.model)?;
+        if let Some(alarm) = &plant.resumed
+            && let Some(id) = alarm.id
+        {
+            estimator.resume_alarm(id, alarm.to);
+            plant.stats.alarm_state(alarm);
+            tracing::info!(plant = %plant.name, id, "plant taken over with its alarm active: continued");
+        }
         Ok(Slot {
-            estimator: Estimator::new(&self.config, &self.model)?,
+            estimator,
             estimate_key: key(keys.estimate())?,
             alarm_key: key(keys.alarm())?,
             state: None,
@@ -280,6 +290,13 @@ impl Worker {
         // The replayed samples' alarm events go to the status; the last one is published
         // if its alarm is still active at the end (a restarted diagnoser announces it).
         let mut event = None;
+        // A continued alarm (the plant taken over) that the replay cleared: published,
+        // or the alarm would stay active for its readers.
+        let resumed = slot
+            .estimator
+            .active_alarm()
+            .filter(|_| plant.resumed.is_some());
+        let mut resumed_clear = None;
         // Refused samples of the reply: how many, and the first one's reason.
         let (mut refused, mut first_refusal) = (0u64, None);
         if readable_history(plant, decoder, payload, (m, l)) {
@@ -293,6 +310,9 @@ impl Worker {
                         (n, gap, last) = (n + 1, gap || g, k);
                         if let Some(alarm) = slot.estimator.alarm() {
                             plant.stats.alarm_state(alarm);
+                            if alarm.event == AlarmEvent::Clear && alarm.id == resumed {
+                                resumed_clear = Some(alarm.clone());
+                            }
                             event = Some(alarm.clone());
                         }
                     }
@@ -306,6 +326,10 @@ impl Worker {
         if let Some(why) = first_refusal {
             plant.stats.replay_rejected(refused);
             tracing::warn!(plant = %plant.name, samples = refused, first = %why, "samples of the plant's history refused (counted as replay_rejected)");
+        }
+        if let Some(clear) = resumed_clear {
+            slot.publish_alarm(outbox, plant, &clear);
+            plant.stats.alarm();
         }
         if let Some(alarm) = event.filter(|_| slot.estimator.active_alarm().is_some()) {
             slot.publish_alarm(outbox, plant, &alarm);
@@ -425,7 +449,7 @@ impl Worker {
         if self.slots[plant.slot].is_some() {
             return true;
         }
-        match self.make_slot(&plant.name) {
+        match self.make_slot(plant) {
             Ok(slot) => {
                 self.slots[plant.slot] = Some(slot);
                 true
