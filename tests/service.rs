@@ -7,7 +7,8 @@ mod common;
 
 use common::{
     PAPER, PATIENCE, Plant, Service, client_session, free_port, local_session, model_file,
-    plant_opts, spawn, spawn_diagnose, spawn_reading, terminate, tmp, wait_alive, wait_exit,
+    plant_opts, signal, spawn, spawn_diagnose, spawn_reading, terminate, tmp, wait_alive,
+    wait_exit,
 };
 
 use std::collections::BTreeMap;
@@ -2283,4 +2284,192 @@ async fn an_active_alarm_follows_its_plant_to_a_new_member_and_back_with_its_id(
     d1.0.cancel();
     d1.1.await.unwrap().unwrap();
     s.close().await.unwrap();
+}
+
+/// Per plant, the k of its full-window estimates in `log` after `mark`, sorted.
+fn ks_after(log: &EstimateLog, mark: usize) -> BTreeMap<String, Vec<u64>> {
+    let mut out = BTreeMap::<String, Vec<u64>>::new();
+    for (p, k) in log.since(mark) {
+        out.entry(p).or_default().push(k);
+    }
+    for ks in out.values_mut() {
+        ks.sort_unstable();
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_restart() {
+    use markov_fdi::message::Alarm;
+    use markov_fdi::service::diagnoser::fleet::{Member, Members};
+    // Three `diagnose` processes and one `plant --count 30` process (100 samples/s
+    // each), all clients of a router; the test observes through the router too. Steady
+    // state: every (plant, k) estimated once, by the member the hashing names. One
+    // member is killed with SIGKILL: its plants resume on the two others, warm (no step
+    // between full-window estimates longer than a few samples), and the alarm active on
+    // one of them continues under its id. It restarts: its plants move back.
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let router = open_router(&endpoint).await;
+    let s = client_session(&endpoint).await;
+    let diagnose = |id: &str| {
+        spawn_diagnose(&[
+            "--id",
+            id,
+            "--workers",
+            "1",
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+        ])
+    };
+    let ids = ["d1", "d2", "d3"];
+    let mut procs: BTreeMap<&str, _> = ids.iter().map(|id| (*id, diagnose(id))).collect();
+    wait_members(&s, &ids).await;
+    let log = EstimateLog::default();
+    let _est = log.record(&s).await;
+    let raises = EstimateLog::default();
+    let _alarms = {
+        let log = raises.clone();
+        s.declare_subscriber("fdi/*/alarm")
+            .callback(move |sample| {
+                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                let plant = sample
+                    .key_expr()
+                    .as_str()
+                    .split('/')
+                    .nth(1)
+                    .unwrap()
+                    .to_string();
+                log.0
+                    .lock()
+                    .unwrap()
+                    .push((format!("{plant} {:?}", a.event), a.id.unwrap_or(u64::MAX)));
+            })
+            .await
+            .unwrap()
+    };
+    let names: Vec<String> = (0..30).map(|i| format!("f-{i:02}")).collect();
+    let _plants = spawn(&[
+        "plant",
+        "--config",
+        PAPER,
+        "--name",
+        "f",
+        "--count",
+        "30",
+        "--rate-hz",
+        "100",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+    ]);
+    let owners = |members: &[&str]| -> BTreeMap<String, Vec<String>> {
+        let f = Members::of(members.iter().map(|id| Member {
+            id: id.to_string(),
+            weight: 1.0,
+        }));
+        names
+            .iter()
+            .map(|p| (p.clone(), vec![f.owner(p).unwrap().to_string()]))
+            .collect()
+    };
+    let by = owners(&ids);
+    let moved: Vec<String> = names
+        .iter()
+        .filter(|p| by[*p][0] == "d2")
+        .cloned()
+        .collect();
+    assert!(!moved.is_empty(), "{by:?}");
+    log.wait_each(0, &names, 30, "three processes").await;
+    assert_eq!(served_by(&s, &ids).await, by);
+    let steady = twice_and_gaps(&log.since(0));
+    assert!(steady.values().all(|(twice, _)| *twice == 0), "{steady:?}");
+
+    // An alarm on one of d2's plants.
+    let faulty = moved[0].clone();
+    command(&s, &faulty, r#"{"direction": "a_row1", "delta": 0.3}"#)
+        .await
+        .unwrap();
+    let raised = tokio::time::timeout(PATIENCE, async {
+        loop {
+            let hit = raises
+                .since(0)
+                .into_iter()
+                .find(|(e, _)| *e == format!("{faulty} Raise"));
+            if let Some((_, id)) = hit {
+                return id;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the fault raises an alarm");
+
+    // kill -9 d2.
+    let killed_at = log.len();
+    let t_kill = std::time::Instant::now();
+    signal(&procs["d2"], "KILL");
+    drop(procs.remove("d2"));
+    wait_members(&s, &["d1", "d3"]).await;
+    let t_members = t_kill.elapsed();
+    log.wait_each(log.len(), &names, 30, "after the kill").await;
+    assert_eq!(served_by(&s, &["d1", "d3"]).await, owners(&["d1", "d3"]));
+    let after = ks_after(&log, killed_at);
+    let mut worst = 0;
+    for p in &moved {
+        // The step across the hand-over, in samples of 10 ms.
+        let step = after[p].windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0);
+        worst = worst.max(step);
+    }
+    eprintln!(
+        "kill -9: members updated after {t_members:?}; largest step between full-window \
+         estimates of the {} moved plants: {worst} samples (10 ms each)",
+        moved.len()
+    );
+    assert!(
+        worst <= 22,
+        "a moved plant restarted cold: a step of {worst} samples"
+    );
+    let continued = tokio::time::timeout(PATIENCE, async {
+        loop {
+            let st: Option<PlantCounters> =
+                try_status(&s, &format!("fdi/{faulty}/status/diagnoser")).await;
+            if let Some(a) = st.and_then(|st| st.active_alarm) {
+                return a;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the new owner reports the plant's alarm");
+    assert_eq!(continued.id, Some(raised), "{continued:?}");
+
+    // d2 restarts: its plants move back.
+    let back = log.len();
+    procs.insert("d2", diagnose("d2"));
+    wait_members(&s, &ids).await;
+    log.wait_each(log.len(), &names, 30, "after the restart")
+        .await;
+    assert_eq!(served_by(&s, &ids).await, by);
+    let returned = twice_and_gaps(&log.since(back));
+    let twice: usize = returned.values().map(|(t, _)| *t).sum();
+    eprintln!("restart: estimates made twice at the hand-back: {twice}");
+    for (p, (t, gap)) in &returned {
+        assert!(*gap <= 22, "{p}: a step of {gap} samples at the return");
+        if !moved.contains(p) {
+            assert_eq!(*t, 0, "{p} did not move but was estimated twice");
+        }
+    }
+    let events = raises.since(0);
+    let raised_twice: Vec<_> = events
+        .iter()
+        .filter(|(e, _)| *e == format!("{faulty} Raise"))
+        .collect();
+    assert_eq!(raised_twice.len(), 1, "one raise of {faulty}: {events:?}");
+    drop(procs);
+    let _ = s.close().await;
+    let _ = router.close().await;
 }
