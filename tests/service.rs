@@ -2312,8 +2312,13 @@ async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_res
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let router = open_router(&endpoint).await;
     let s = client_session(&endpoint).await;
+    // The shipped client config: its 1 s link lease lets the router close a frozen
+    // member's link.
+    let client_config = concat!(env!("CARGO_MANIFEST_DIR"), "/config/zenoh-client.json5");
     let diagnose = |id: &str| {
         spawn_diagnose(&[
+            "--zenoh-config",
+            client_config,
             "--id",
             id,
             "--workers",
@@ -2463,6 +2468,50 @@ async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_res
             assert_eq!(*t, 0, "{p} did not move but was estimated twice");
         }
     }
+
+    // A partition: d3 frozen (SIGSTOP) sends nothing, not even keep-alives; the router
+    // closes its link after the 1 s lease and the others take its plants. Thawed, it
+    // reconnects, sees the fleet again and gets its plants back; the two owners of a
+    // plant publish side by side only until the rosters agree.
+    let d3_plants: Vec<String> = names
+        .iter()
+        .filter(|p| by[*p][0] == "d3")
+        .cloned()
+        .collect();
+    let t_stop = std::time::Instant::now();
+    signal(&procs["d3"], "STOP");
+    wait_members(&s, &["d1", "d2"]).await;
+    let t_gone = t_stop.elapsed();
+    let frozen = log.len();
+    log.wait_each(frozen, &d3_plants, 20, "d3 frozen").await;
+    let t_served = t_stop.elapsed();
+    signal(&procs["d3"], "CONT");
+    let t_cont = std::time::Instant::now();
+    let thawed = log.len();
+    wait_members(&s, &ids).await;
+    let t_back = t_cont.elapsed();
+    log.wait_each(log.len(), &names, 30, "after the thaw").await;
+    assert_eq!(served_by(&s, &ids).await, by);
+    let thaw = twice_and_gaps(&log.since(thawed));
+    let twice: usize = thaw.values().map(|(t, _)| *t).sum();
+    let twice_plants = thaw.values().filter(|(t, _)| *t > 0).count();
+    eprintln!(
+        "partition: d3 left the others' roster {t_gone:?} after SIGSTOP, its {} plants \
+         served again {t_served:?} after it; after SIGCONT the rosters agreed within \
+         {t_back:?}; {twice} estimates made twice, on {twice_plants} plants",
+        d3_plants.len()
+    );
+    assert!(
+        t_gone < Duration::from_secs(5),
+        "the lease (1 s) should end a silent link: {t_gone:?}"
+    );
+    // Each plant is estimated twice at most for the few samples until the rosters
+    // agree and for what the frozen member still had queued.
+    assert!(
+        twice <= 30 * 50,
+        "{twice} estimates twice after the thaw: {thaw:?}"
+    );
+
     let events = raises.since(0);
     let raised_twice: Vec<_> = events
         .iter()
