@@ -315,6 +315,18 @@ async fn metrics_agree_with_the_status() {
         value(&m, "fdi_plants_by_state", &[("state", "stale")]),
         Some(1.0)
     );
+    // The fleet: this diagnoser alone, as its status says.
+    assert_eq!(
+        value(&m, "fdi_fleet_members", &[]),
+        Some(st.fleet.members.len() as f64)
+    );
+    assert_eq!(st.fleet.members.len(), 1, "{:?}", st.fleet);
+    for (metric, count) in [
+        ("fdi_not_owned_messages_total", st.fleet.not_owned),
+        ("fdi_released_plants_total", st.fleet.released_plants),
+    ] {
+        assert_eq!(value(&m, metric, &[]), Some(count as f64), "{metric}");
+    }
     // δ̂ and its direction, as the last Estimate said.
     let dir = last.direction.as_deref().unwrap();
     assert_eq!(

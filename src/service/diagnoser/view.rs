@@ -51,6 +51,13 @@ impl Source for View {
             refused_plants: s.refused_plants.load(Relaxed),
             evicted_plants: s.evicted_plants.load(Relaxed),
             evicted_samples: s.evicted_samples.load(Relaxed),
+            fleet_members: if s.fleet.share {
+                s.fleet.roster().members().list().len()
+            } else {
+                0
+            },
+            not_owned: s.fleet.not_owned.load(Relaxed),
+            released_plants: s.fleet.released_plants.load(Relaxed),
             queue_depth: self.queues.iter().map(flume::Sender::len).collect(),
             queue_capacity: self.queue_capacity,
             ident: IdentTimeSnapshot::of(&s.ident_time),

@@ -356,6 +356,16 @@ fn service_counters(o: &mut String, svc: &ServiceNumbers, board: &Board) {
             svc.evicted_samples,
         ),
         (
+            "fdi_not_owned_messages_total",
+            "Messages of plants another member of the fleet serves (not processed here).",
+            svc.not_owned,
+        ),
+        (
+            "fdi_released_plants_total",
+            "Plants handed over to another member of the fleet.",
+            svc.released_plants,
+        ),
+        (
             "fdi_dashboard_dropped_messages_total",
             "Estimate and alarm messages the dashboard's queue had no room for.",
             board.dropped.load(Relaxed),
@@ -364,6 +374,8 @@ fn service_counters(o: &mut String, svc: &ServiceNumbers, board: &Board) {
     for (name, help, v) in counters {
         single(o, name, "counter", help, v);
     }
+    let help = "Live members of the fleet as this diagnoser sees them (0: not sharing).";
+    single(o, "fdi_fleet_members", "gauge", help, svc.fleet_members);
     let clients = board.clients.load(Relaxed);
     single(
         o,

@@ -91,6 +91,13 @@ pub struct ServiceNumbers {
     pub evicted_plants: u64,
     /// Samples that reached their worker just after their plant's eviction.
     pub evicted_samples: u64,
+    /// Live members of the diagnoser's fleet as it sees them, itself included (0 when it
+    /// does not share the plants).
+    pub fleet_members: usize,
+    /// io messages of plants another member serves.
+    pub not_owned: u64,
+    /// Plants handed over to another member.
+    pub released_plants: u64,
     /// Messages waiting in each worker's queue.
     pub queue_depth: Vec<usize>,
     /// Capacity of each worker's queue (messages).
