@@ -52,6 +52,9 @@ enum Command {
     Plant(net::PlantArgs),
     /// Run the diagnosis service: estimates and alarms for every plant on zenoh.
     Diagnose(net::DiagnoseArgs),
+    /// Run a zenoh router on loopback (for plants, diagnosers and clients in client mode,
+    /// e.g. a fleet of diagnosers on one machine).
+    Router(net::RouterArgs),
     /// Send a fault command to a plant and print its answer.
     Inject(net::InjectArgs),
     /// Print live estimates and alarms (optionally record them as JSON lines).
@@ -76,6 +79,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Report(args) => report::run(&args),
         Command::Plant(args) => net::plant(&args),
         Command::Diagnose(args) => net::diagnose(&args),
+        Command::Router(args) => net::router(&args),
         Command::Inject(args) => net::inject(&args),
         Command::Watch(args) => watch::watch(&args),
         Command::Demo(args) => demo::demo(&args),

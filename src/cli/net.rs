@@ -344,3 +344,43 @@ pub fn inject(args: &InjectArgs) -> anyhow::Result<()> {
         }
     })
 }
+
+/// Arguments of `router`.
+#[derive(Debug, Args)]
+pub struct RouterArgs {
+    /// The default: a router listening on tcp/127.0.0.1:7447, as config/zenoh-router.json5
+    /// (--listen to change the endpoint, --zenoh-config for a file of yours).
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+/// Run a zenoh router until SIGINT/SIGTERM: what plants, diagnosers and clients in
+/// client mode connect to (any zenoh router, e.g. `zenohd`, does the same).
+pub fn router(args: &RouterArgs) -> anyhow::Result<()> {
+    let mut opts = args.zenoh.session_options();
+    let own_file = opts.config_file.is_some();
+    if !own_file {
+        opts.mode.get_or_insert_with(|| "router".into());
+        if opts.listen.is_empty() {
+            opts.listen.push("tcp/127.0.0.1:7447".into());
+        }
+    }
+    let mut config = session::zenoh_config(&opts)?;
+    if !own_file {
+        // As the shipped config/zenoh-router.json5: a silent link closes after 1 s.
+        config
+            .insert_json5("transport/link/tx/lease", "1000")
+            .map_err(|e| anyhow::anyhow!("zenoh config: {e}"))?;
+    }
+    runtime()?.block_on(async {
+        let session = zenoh::open(config)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot open the router: {e}"))?;
+        tracing::info!(zid = %session.zid(), listen = ?opts.listen, "router running");
+        let cancel = CancellationToken::new();
+        cancel_on_signal(&cancel);
+        cancel.cancelled().await;
+        let _ = session.close().await;
+        Ok(())
+    })
+}
