@@ -2303,14 +2303,15 @@ async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_res
     use markov_fdi::message::Alarm;
     use markov_fdi::service::diagnoser::fleet::{Member, Members};
     // Three `diagnose` processes and one `plant --count 30` process (100 samples/s
-    // each), all clients of a router; the test observes through the router too. Steady
+    // each), all clients of a `markov-fdi router` process; the test observes through the router too. Steady
     // state: every (plant, k) estimated once, by the member the hashing names. One
     // member is killed with SIGKILL: its plants resume on the two others, warm (no step
     // between full-window estimates longer than a few samples), and the alarm active on
     // one of them continues under its id. It restarts: its plants move back.
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let router = open_router(&endpoint).await;
+    // The router is `markov-fdi router` (a process too).
+    let _router = spawn(&["router", "--listen", &endpoint]);
     let s = client_session(&endpoint).await;
     // The shipped client config: its 1 s link lease lets the router close a frozen
     // member's link.
@@ -2520,5 +2521,4 @@ async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_res
     assert_eq!(raised_twice.len(), 1, "one raise of {faulty}: {events:?}");
     drop(procs);
     let _ = s.close().await;
-    let _ = router.close().await;
 }
