@@ -2000,6 +2000,29 @@ impl EstimateLog {
             .unwrap()
     }
 
+    /// Record ("<plant> <diagnoser>", k) of every Estimate: who made it.
+    async fn record_makers(&self, s: &zenoh::Session) -> zenoh::pubsub::Subscriber<()> {
+        let log = self.clone();
+        s.declare_subscriber("fdi/*/estimate")
+            .callback(move |sample| {
+                let plant = sample
+                    .key_expr()
+                    .as_str()
+                    .split('/')
+                    .nth(1)
+                    .unwrap()
+                    .to_string();
+                let e: Estimate = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                let maker = e.diagnoser.as_deref().unwrap_or("none").to_string();
+                log.0
+                    .lock()
+                    .unwrap()
+                    .push((format!("{plant} {maker}"), e.k));
+            })
+            .await
+            .unwrap()
+    }
+
     fn len(&self) -> usize {
         self.0.lock().unwrap().len()
     }
@@ -2068,6 +2091,8 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
     wait_members(&s, &ids).await;
     let log = EstimateLog::default();
     let _est = log.record(&s).await;
+    let makers = EstimateLog::default();
+    let _makers = makers.record_makers(&s).await;
     let names: Vec<String> = (1..=9).map(|i| format!("p{i}")).collect();
     let mut plants = Vec::new();
     for (i, name) in names.iter().enumerate() {
@@ -2105,6 +2130,12 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
     assert_eq!(served_by(&s, &ids).await, by);
     let steady = twice_and_gaps(&log.since(0));
     assert!(steady.values().all(|(twice, _)| *twice == 0), "{steady:?}");
+    // Every Estimate names its maker: the plant's owner.
+    let made: std::collections::BTreeSet<String> =
+        makers.since(0).into_iter().map(|(pm, _)| pm).collect();
+    let expected: std::collections::BTreeSet<String> =
+        by.iter().map(|(p, o)| format!("{p} {}", o[0])).collect();
+    assert_eq!(made, expected, "who made the estimates");
 
     // d2 leaves.
     let leave = log.len();

@@ -178,6 +178,18 @@ impl Estimator {
         }
     }
 
+    /// Name the diagnoser that runs this estimator in every Estimate and Alarm it makes
+    /// (`diagnoser`; null by default, offline).
+    pub fn set_diagnoser(&mut self, id: Arc<str>) {
+        self.estimate.diagnoser = Some(id.clone());
+        self.alarm.diagnoser = Some(id);
+    }
+
+    /// The diagnoser named in its messages ([`Estimator::set_diagnoser`]).
+    pub fn diagnoser(&self) -> Option<Arc<str>> {
+        self.estimate.diagnoser.clone()
+    }
+
     /// Continue the alarm `id`, raised elsewhere, as this estimator's active alarm in
     /// `state` (its last state): the next windows update or clear it under its id
     /// instead of raising another (a plant handed over from another diagnoser with its

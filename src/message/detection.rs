@@ -101,6 +101,9 @@ pub struct Alarm {
     pub score: Option<f64>,
     /// The score at which an alarm is raised.
     pub threshold: Option<f64>,
+    /// The id of the diagnoser that made it (null offline).
+    #[serde(default)]
+    pub diagnoser: Option<Arc<str>>,
 }
 
 impl Alarm {
@@ -153,6 +156,7 @@ impl Alarm {
             delta_accumulated_stderr: None,
             score: None,
             threshold: None,
+            diagnoser: None,
         }
     }
 
@@ -186,6 +190,7 @@ impl Alarm {
         self.delta_accumulated_stderr = estimate.delta_accumulated_stderr;
         self.score = estimate.score;
         self.threshold = threshold;
+        self.diagnoser.clone_from(&estimate.diagnoser);
     }
 }
 

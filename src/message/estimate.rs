@@ -185,6 +185,10 @@ pub struct Estimate {
     /// then fills again over T − 1 samples, with null numbers meanwhile).
     #[serde(default)]
     pub reset: Option<WindowReset>,
+    /// The id of the diagnoser that made it (null offline): in a fleet, two Estimates of
+    /// one k at a hand-over say which member made each.
+    #[serde(default)]
+    pub diagnoser: Option<Arc<str>>,
 }
 
 /// Why a plant's window was emptied.

@@ -84,6 +84,7 @@ fn estimate() -> Estimate {
         alarm_id: Some(30),
         error: Some("not identified".into()),
         reset: Some(WindowReset::Overload),
+        diagnoser: Some("d1".into()),
     }
 }
 

@@ -296,6 +296,7 @@ impl Workers {
                 decoder: IoDecoder::new(),
                 out: Vec::new(),
                 history: history.clone(),
+                diagnoser: Arc::from(opts.id.as_str()),
             };
             let stop = me.stop.clone();
             let handle = std::thread::Builder::new()

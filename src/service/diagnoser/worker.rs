@@ -92,6 +92,8 @@ pub(super) struct Worker {
     /// Where to ask for a plant's history when it starts mid-stream or after a gap;
     /// `None`: cold starts only.
     pub(super) history: Option<flume::Sender<HistoryRequest>>,
+    /// The diagnoser's id, named in every Estimate and Alarm.
+    pub(super) diagnoser: Arc<str>,
 }
 
 /// How often an idle worker looks at the stop flag.
@@ -123,6 +125,7 @@ impl Worker {
     pub(super) fn make_slot(&self, plant: &PlantEntry) -> Result<Slot, ServiceError> {
         let keys = PlantKeys::new(&self.prefix, &plant.name);
         let mut estimator = Estimator::new(&self.config, &self.model)?;
+        estimator.set_diagnoser(self.diagnoser.clone());
         if let Some(alarm) = &plant.resumed
             && let Some(id) = alarm.id
         {
@@ -549,7 +552,10 @@ impl Slot {
             return;
         }
         let active = self.estimator.active_alarm();
-        let alarm = Alarm::stale(self.last_k.unwrap_or(0), self.state, active);
+        let alarm = Alarm {
+            diagnoser: self.estimator.diagnoser(),
+            ..Alarm::stale(self.last_k.unwrap_or(0), self.state, active)
+        };
         tracing::info!(plant = %plant.name, k = alarm.k, from = ?alarm.from, "plant gone: stale");
         // The status first: whoever sees the alarm and then asks finds the plant stale.
         self.state = Some(HealthState::Stale);
