@@ -1,5 +1,5 @@
 //! `DiagnoserOptions::http`: bind the address, feed the board from this session's own
-//! estimates and alarms, serve until the diagnoser stops.
+//! estimates and alarms (every member's, in a fleet), serve until the diagnoser stops.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -40,7 +40,10 @@ pub(super) async fn start(
     cancel: CancellationToken,
 ) -> Result<Dashboard, ServiceError> {
     let board = Arc::new(Board::new(&opts.prefix, opts.max_plants));
-    let feed = board.feed(session, opts.idle_timeout).await?;
+    // In a fleet the page shows every member's plants, each with the member serving it.
+    let feed = board
+        .feed(session, opts.idle_timeout, opts.share_plants)
+        .await?;
     if let Ok(addr) = listener.local_addr() {
         tracing::info!(%addr, "dashboard on http://{addr}/ (metrics on /metrics)");
     }

@@ -71,6 +71,8 @@ pub struct Latest {
     pub consistency: Option<f64>,
     /// Detection score.
     pub score: Option<f64>,
+    /// The diagnoser that made it (in a fleet, the plant's owner).
+    pub diagnoser: Option<Arc<str>>,
 }
 
 /// A plant on the board.
@@ -168,8 +170,9 @@ impl Board {
         self.plants.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Subscribe to this session's own estimates and alarms and start the board's
-    /// thread; plants with no Estimate for `idle` are taken off the board.
+    /// Subscribe to this session's own estimates and alarms (`fleet`: every member's on
+    /// the prefix) and start the board's thread; plants with no Estimate for `idle` are
+    /// taken off the board.
     ///
     /// # Errors
     /// [`ServiceError`] when a subscriber cannot be declared or the thread started.
@@ -177,13 +180,19 @@ impl Board {
         self: &Arc<Self>,
         session: &Session,
         idle: Option<Duration>,
+        fleet: bool,
     ) -> Result<Feed, ServiceError> {
+        let origin = if fleet {
+            Locality::Any
+        } else {
+            Locality::SessionLocal
+        };
         let (tx, rx) = flume::bounded::<(Kind, Sample)>(QUEUE);
         let subscribe = |kind: Kind, key: String| {
             let (tx, board) = (tx.clone(), self.clone());
             session
                 .declare_subscriber(key)
-                .allowed_origin(Locality::SessionLocal)
+                .allowed_origin(origin)
                 .callback(move |s| {
                     if tx.try_send((kind, s)).is_err() {
                         board.dropped.fetch_add(1, Relaxed);
@@ -382,6 +391,8 @@ struct Lite<'a> {
     isolated: Option<Cow<'a, str>>,
     #[serde(default)]
     score: Option<f64>,
+    #[serde(default, borrow)]
+    diagnoser: Option<Cow<'a, str>>,
 }
 
 impl Lite<'_> {
@@ -396,6 +407,7 @@ impl Lite<'_> {
             isolated: self.isolated.map(|d| Arc::from(d.as_ref())),
             consistency: self.consistency,
             score: self.score,
+            diagnoser: self.diagnoser.map(|d| Arc::from(d.as_ref())),
         }
     }
 }

@@ -106,6 +106,7 @@ struct Summary {
 #[derive(Serialize)]
 struct Row<'a> {
     plant: &'a str,
+    served_by: Option<&'a str>,
     k: u64,
     state: &'static str,
     delta: Option<f64>,
@@ -330,6 +331,7 @@ fn rows<'a>(
             let c = source.plant(name);
             Some(Row {
                 plant: name,
+                served_by: v.latest.diagnoser.as_deref(),
                 k: v.latest.k,
                 state: state_str(v.latest.state),
                 delta: v.latest.delta,
@@ -422,6 +424,46 @@ mod tests {
 
     fn estimate(k: u64) -> String {
         format!(r#"{{"k":{k},"state":"healthy","delta_model":0.1,"consistency":0.01}}"#)
+    }
+
+    #[test]
+    fn a_row_says_which_diagnoser_serves_its_plant() {
+        // In a fleet the board shows every member's plants: each row names the member
+        // that made its latest Estimate (null where the Estimate did not say).
+        let board = Board::new("fdi", 100);
+        let t0 = std::time::Instant::now();
+        let by_d2 = r#"{"k":5,"state":"healthy","diagnoser":"d2"}"#;
+        assert!(board.feed_one("a", by_d2, t0));
+        assert!(board.feed_one("b", &estimate(3), t0));
+        let ask = Ask {
+            select: Vec::new(),
+            filter: None,
+        };
+        let (mut row_seq, mut alarm_seq) = (0, u64::MAX);
+        let json = build(
+            &board,
+            &NoCounters,
+            &ask,
+            true,
+            &mut row_seq,
+            &mut alarm_seq,
+            &mut HashMap::new(),
+        )
+        .unwrap();
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let served: HashMap<String, serde_json::Value> = v["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                (
+                    r["plant"].as_str().unwrap().to_string(),
+                    r["served_by"].clone(),
+                )
+            })
+            .collect();
+        assert_eq!(served["a"], "d2");
+        assert!(served["b"].is_null(), "{served:?}");
     }
 
     #[test]
