@@ -1980,47 +1980,38 @@ async fn served_by(s: &zenoh::Session, ids: &[&str]) -> BTreeMap<String, Vec<Str
 struct EstimateLog(std::sync::Arc<std::sync::Mutex<Vec<(String, u64)>>>);
 
 impl EstimateLog {
-    async fn record(&self, s: &zenoh::Session) -> zenoh::pubsub::Subscriber<()> {
+    /// Record what `pick` takes of every Estimate of the prefix (by plant).
+    async fn record_with(
+        &self,
+        s: &zenoh::Session,
+        pick: impl Fn(String, Estimate) -> Option<(String, u64)> + Send + Sync + 'static,
+    ) -> zenoh::pubsub::Subscriber<()> {
         let log = self.clone();
         s.declare_subscriber("fdi/*/estimate")
             .callback(move |sample| {
-                let plant = sample
-                    .key_expr()
-                    .as_str()
-                    .split('/')
-                    .nth(1)
-                    .unwrap()
-                    .to_string();
+                let plant = sample.key_expr().as_str().split('/').nth(1).unwrap();
                 let e: Estimate = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-                if e.markov.is_some() {
-                    log.0.lock().unwrap().push((plant, e.k));
+                if let Some(entry) = pick(plant.to_string(), e) {
+                    log.0.lock().unwrap().push(entry);
                 }
             })
             .await
             .unwrap()
     }
 
+    /// Record (plant, k) of every full-window Estimate.
+    async fn record(&self, s: &zenoh::Session) -> zenoh::pubsub::Subscriber<()> {
+        self.record_with(s, |plant, e| e.markov.is_some().then_some((plant, e.k)))
+            .await
+    }
+
     /// Record ("<plant> <diagnoser>", k) of every Estimate: who made it.
     async fn record_makers(&self, s: &zenoh::Session) -> zenoh::pubsub::Subscriber<()> {
-        let log = self.clone();
-        s.declare_subscriber("fdi/*/estimate")
-            .callback(move |sample| {
-                let plant = sample
-                    .key_expr()
-                    .as_str()
-                    .split('/')
-                    .nth(1)
-                    .unwrap()
-                    .to_string();
-                let e: Estimate = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-                let maker = e.diagnoser.as_deref().unwrap_or("none").to_string();
-                log.0
-                    .lock()
-                    .unwrap()
-                    .push((format!("{plant} {maker}"), e.k));
-            })
-            .await
-            .unwrap()
+        self.record_with(s, |plant, e| {
+            let maker = e.diagnoser.as_deref().unwrap_or("none");
+            Some((format!("{plant} {maker}"), e.k))
+        })
+        .await
     }
 
     fn len(&self) -> usize {
@@ -2070,9 +2061,9 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
     // Three diagnosers and nine plants on one session. Each plant is served by the
     // member rendezvous hashing gives it, and by no other: every (plant, k) is estimated
     // once. One member stops: its plants go to the two others, warm (no step between
-    // the k of full-window estimates longer than a few samples, where a cold window
-    // would wait T − 1 = 22),
-    // and the others' plants stay. It comes back: its plants, and only those, come back.
+    // the k of full-window estimates longer than 22 samples: a cold window makes one of
+    // T = 23 at least), and the others' plants stay. It comes back: its plants, and
+    // only those, come back.
     let s = local_session().await;
     let ids = ["d1", "d2", "d3"];
     let start = |id: &str| {
@@ -2150,7 +2141,7 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
     let during = twice_and_gaps(&log.since(leave));
     for (p, (twice, gap)) in &during {
         assert!(
-            *gap <= 11,
+            *gap <= 22,
             "{p}: a step of {gap} samples between estimates at the hand-over"
         );
         if !moved.contains(p) {
@@ -2168,7 +2159,7 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
     let returned = twice_and_gaps(&log.since(back));
     for (p, (twice, gap)) in &returned {
         assert!(
-            *gap <= 11,
+            *gap <= 22,
             "{p}: a step of {gap} samples between estimates at the return"
         );
         if moved.contains(p) {

@@ -180,9 +180,11 @@ impl PlantStats {
         self.reject(why, n);
     }
 
-    /// One sample went through the pipeline.
+    /// One sample went through the pipeline. Released, and read first (acquired) by
+    /// [`PlantStats::snapshot`]: a status that counts the sample also shows the window
+    /// the worker stored before it ([`PlantStats::window`]).
     pub fn processed(&self, k: u64, identified: bool, alarm: bool, gap: bool) {
-        self.processed.fetch_add(1, Relaxed);
+        self.processed.fetch_add(1, std::sync::atomic::Ordering::Release);
         self.identified.fetch_add(u64::from(identified), Relaxed);
         self.alarms.fetch_add(u64::from(alarm), Relaxed);
         self.gaps.fetch_add(u64::from(gap), Relaxed);
@@ -271,7 +273,8 @@ impl PlantStats {
             counts: Counts {
                 messages: self.messages.load(Relaxed),
                 received,
-                processed: self.processed.load(Relaxed),
+                // Acquired: the window stored before the count is seen with it.
+                processed: self.processed.load(std::sync::atomic::Ordering::Acquire),
                 identified: self.identified.load(Relaxed),
                 alarms: self.alarms.load(Relaxed),
                 gaps: self.gaps.load(Relaxed),

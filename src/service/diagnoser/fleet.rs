@@ -83,6 +83,11 @@ impl Members {
         &self.list
     }
 
+    /// The members' ids, sorted.
+    pub fn ids(&self) -> Vec<&str> {
+        self.list.iter().map(|m| m.id.as_str()).collect()
+    }
+
     /// Whether `id` is a member.
     pub fn contains(&self, id: &str) -> bool {
         self.list

@@ -57,6 +57,7 @@ use crate::config::Config;
 use crate::estimator::model_file::FaultModel;
 use crate::estimator::pipeline::Estimator;
 use crate::message::{Alarm, DiagnoserStatus, ModelInfo, PlantCounters};
+use crate::service::stats::PlantEntry;
 
 use outbox::{OUTBOX_BYTES, OUTBOX_MESSAGES, Outbox};
 use registry::{Registry, Shared, StatusQuery, reply_plant_status};
@@ -443,14 +444,8 @@ async fn join_fleet(
             fleet_token(shared, prefix, sample);
         }
     }
-    let roster = shared.fleet.roster();
-    let ids: Vec<&str> = roster
-        .members()
-        .list()
-        .iter()
-        .map(|m| m.id.as_str())
-        .collect();
-    tracing::info!(members = ?ids, "fleet joined: plants shared by rendezvous hashing");
+    let members = shared.fleet.roster().members().ids().join(", ");
+    tracing::info!(%members, "fleet joined: plants shared by rendezvous hashing");
     Ok(members)
 }
 
@@ -626,17 +621,8 @@ impl Serving {
         let Some(idle) = self.idle_timeout else {
             return;
         };
-        for plant in self.shared.evict_idle(idle) {
-            let w = plant.worker;
-            // Waits for room: the worker is draining its queue.
-            if self.queues[w]
-                .send_async(Job::of(plant, Task::Evict))
-                .await
-                .is_err()
-            {
-                tracing::error!(worker = w, "worker gone: eviction not delivered");
-            }
-        }
+        let idle = self.shared.evict_idle(idle);
+        self.drop_plants(idle, "idle").await;
     }
 
     /// A diagnoser token came or went: where the members changed, hand the plants
@@ -647,24 +633,22 @@ impl Serving {
             return;
         }
         let released = self.shared.release_unowned();
-        {
-            let roster = self.shared.fleet.roster();
-            let ids: Vec<&str> = roster
-                .members()
-                .list()
-                .iter()
-                .map(|m| m.id.as_str())
-                .collect();
-            tracing::info!(members = ?ids, released = released.len(), "fleet changed");
-        }
-        for plant in released {
+        let members = self.shared.fleet.roster().members().ids().join(", ");
+        tracing::info!(%members, released = released.len(), "fleet changed");
+        self.drop_plants(released, "hand-over").await;
+    }
+
+    /// Tell the workers of `plants` (taken out of the registry) to drop them.
+    async fn drop_plants(&self, plants: Vec<Arc<PlantEntry>>, why: &str) {
+        for plant in plants {
             let w = plant.worker;
+            // Waits for room: the worker is draining its queue.
             if self.queues[w]
                 .send_async(Job::of(plant, Task::Evict))
                 .await
                 .is_err()
             {
-                tracing::error!(worker = w, "worker gone: hand-over not delivered");
+                tracing::error!(worker = w, why, "worker gone: plant not dropped");
             }
         }
     }

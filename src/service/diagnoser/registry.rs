@@ -228,44 +228,39 @@ impl Shared {
     pub(super) fn evict_idle(&self, idle: std::time::Duration) -> Vec<Arc<PlantEntry>> {
         let now_ns = self.started.elapsed().as_nanos() as u64;
         let idle_ns = idle.as_nanos() as u64;
+        let out = self.take_out(|e| now_ns.saturating_sub(e.stats.last_seen_ns()) > idle_ns);
+        self.evicted_plants
+            .fetch_add(out.len() as u64, Ordering::Relaxed);
+        out
+    }
+
+    /// Take the plants that `gone` selects out of the registry and mark them evicted:
+    /// a message still on its way to their worker is then not processed, and the
+    /// worker, told by a [`super::router::Task::Evict`], drops the pipeline and frees
+    /// the slot ([`Shared::free_slot`]).
+    fn take_out(&self, gone: impl Fn(&PlantEntry) -> bool) -> Vec<Arc<PlantEntry>> {
         let mut reg = self.registry();
-        let idle_names: Vec<Arc<str>> = reg
+        let names: Vec<Arc<str>> = reg
             .by_name
             .values()
-            .filter(|e| now_ns.saturating_sub(e.stats.last_seen_ns()) > idle_ns)
+            .filter(|e| gone(e))
             .map(|e| e.name.clone())
             .collect();
-        let mut out = Vec::with_capacity(idle_names.len());
-        for name in idle_names {
+        let mut out = Vec::with_capacity(names.len());
+        for name in names {
             if let Some(e) = reg.by_name.remove(&name) {
                 e.evicted.store(true, Ordering::Release);
                 reg.live[e.worker] -= 1;
                 out.push(e);
             }
         }
-        self.evicted_plants
-            .fetch_add(out.len() as u64, Ordering::Relaxed);
         out
     }
 
     /// Take the plants another member now owns out of the registry and mark them
     /// evicted, as [`Shared::evict_idle`] does (their workers drop their pipelines).
     pub(super) fn release_unowned(&self) -> Vec<Arc<PlantEntry>> {
-        let mut reg = self.registry();
-        let gone: Vec<Arc<str>> = reg
-            .by_name
-            .keys()
-            .filter(|name| !self.fleet.owns(&self.id, name))
-            .cloned()
-            .collect();
-        let mut out = Vec::with_capacity(gone.len());
-        for name in gone {
-            if let Some(e) = reg.by_name.remove(&name) {
-                e.evicted.store(true, Ordering::Release);
-                reg.live[e.worker] -= 1;
-                out.push(e);
-            }
-        }
+        let out = self.take_out(|e| !self.fleet.owns(&self.id, &e.name));
         self.fleet
             .released_plants
             .fetch_add(out.len() as u64, Ordering::Relaxed);

@@ -628,6 +628,9 @@ impl Slot {
         }
         self.state = new_state;
         self.last_k = Some(k);
+        // The window before the count: a status that counts this sample shows it.
+        let (fill, len) = (self.estimator.window_fill(), self.estimator.window_len());
+        stats.window(fill, len, self.state);
         stats.processed(k, new_state.is_some(), alarm.is_some(), gap);
         true
     }

@@ -426,6 +426,32 @@ mod tests {
         format!(r#"{{"k":{k},"state":"healthy","delta_model":0.1,"consistency":0.01}}"#)
     }
 
+    /// The rows the first event of a new stream asking `ask` sends.
+    fn first_rows(board: &Board, ask: &Ask) -> serde_json::Value {
+        let (mut row_seq, mut alarm_seq) = (0, u64::MAX);
+        let json = build(
+            board,
+            &NoCounters,
+            ask,
+            true,
+            &mut row_seq,
+            &mut alarm_seq,
+            &mut HashMap::new(),
+        )
+        .unwrap();
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        v["rows"].clone()
+    }
+
+    /// Every row of the board (no selection, no filter).
+    fn all_rows(board: &Board) -> serde_json::Value {
+        let ask = Ask {
+            select: Vec::new(),
+            filter: None,
+        };
+        first_rows(board, &ask)
+    }
+
     #[test]
     fn a_row_says_which_diagnoser_serves_its_plant() {
         // In a fleet the board shows every member's plants: each row names the member
@@ -435,23 +461,7 @@ mod tests {
         let by_d2 = r#"{"k":5,"state":"healthy","diagnoser":"d2"}"#;
         assert!(board.feed_one("a", by_d2, t0));
         assert!(board.feed_one("b", &estimate(3), t0));
-        let ask = Ask {
-            select: Vec::new(),
-            filter: None,
-        };
-        let (mut row_seq, mut alarm_seq) = (0, u64::MAX);
-        let json = build(
-            &board,
-            &NoCounters,
-            &ask,
-            true,
-            &mut row_seq,
-            &mut alarm_seq,
-            &mut HashMap::new(),
-        )
-        .unwrap();
-        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
-        let served: HashMap<String, serde_json::Value> = v["rows"]
+        let served: HashMap<String, serde_json::Value> = all_rows(&board)
             .as_array()
             .unwrap()
             .iter()
@@ -526,19 +536,8 @@ mod tests {
             select: Vec::new(),
             filter: Some("p01".into()),
         };
-        let (mut row_seq, mut alarm_seq) = (0, u64::MAX);
-        let json = build(
-            &board,
-            &NoCounters,
-            &ask,
-            true,
-            &mut row_seq,
-            &mut alarm_seq,
-            &mut HashMap::new(),
-        )
-        .unwrap();
-        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
-        let rows = v["rows"].as_array().unwrap();
+        let rows = first_rows(&board, &ask);
+        let rows = rows.as_array().unwrap();
         assert_eq!(rows.len(), 100, "p0100..p0199");
         assert!(
             rows.iter()
