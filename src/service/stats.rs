@@ -184,7 +184,8 @@ impl PlantStats {
     /// [`PlantStats::snapshot`]: a status that counts the sample also shows the window
     /// the worker stored before it ([`PlantStats::window`]).
     pub fn processed(&self, k: u64, identified: bool, alarm: bool, gap: bool) {
-        self.processed.fetch_add(1, std::sync::atomic::Ordering::Release);
+        self.processed
+            .fetch_add(1, std::sync::atomic::Ordering::Release);
         self.identified.fetch_add(u64::from(identified), Relaxed);
         self.alarms.fetch_add(u64::from(alarm), Relaxed);
         self.gaps.fetch_add(u64::from(gap), Relaxed);

@@ -444,8 +444,8 @@ async fn join_fleet(
             fleet_token(shared, prefix, sample);
         }
     }
-    let members = shared.fleet.roster().members().ids().join(", ");
-    tracing::info!(%members, "fleet joined: plants shared by rendezvous hashing");
+    let ids = shared.fleet.roster().members().ids().join(", ");
+    tracing::info!(members = %ids, "fleet joined: plants shared by rendezvous hashing");
     Ok(members)
 }
 
