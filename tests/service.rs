@@ -2544,3 +2544,45 @@ async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_res
     drop(procs);
     let _ = s.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_diagnoser_of_the_same_id_says_so() {
+    // Two diagnosers of one id count as one member (both serve its plants): the second
+    // to start finds the first's token and warns.
+    warnings();
+    let s = local_session().await;
+    let start = || {
+        let cancel = tokio_util::sync::CancellationToken::new();
+        let opts = DiagnoserOptions {
+            id: markov_fdi::service::keys::Name::new("diagnoser id", "twin").unwrap(),
+            workers: 1,
+            ..Default::default()
+        };
+        (
+            cancel.clone(),
+            common::spawn_diagnoser(s.clone(), opts, cancel),
+        )
+    };
+    let first = start();
+    wait_members(&s, &["twin"]).await;
+    let said = || {
+        let text = String::from_utf8_lossy(&warnings().lock().unwrap()).into_owned();
+        text.lines().any(|l| {
+            l.contains("id=twin") && l.contains("another diagnoser on this prefix has this id")
+        })
+    };
+    assert!(!said(), "the first diagnoser of an id does not warn");
+    let second = start();
+    tokio::time::timeout(PATIENCE, async {
+        while !said() {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the second diagnoser of id twin warns");
+    for (cancel, task) in [first, second] {
+        cancel.cancel();
+        task.await.unwrap().unwrap();
+    }
+    s.close().await.unwrap();
+}

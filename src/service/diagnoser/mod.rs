@@ -439,10 +439,20 @@ async fn join_fleet(
         .timeout(FLEET_QUERY_TIMEOUT)
         .await
         .map_err(zenoh_err("query the fleet's liveliness tokens"))?;
+    let mut twin = false;
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(sample) = reply.result() {
+            // This diagnoser has declared no token yet: an `alive` of its id is another's.
+            twin |= keys::diagnoser_token(prefix, sample.key_expr().as_str())
+                == Some(keys::DiagnoserToken::Alive(&shared.id));
             fleet_token(shared, prefix, sample);
         }
+    }
+    if twin {
+        tracing::warn!(
+            id = %shared.id,
+            "another diagnoser on this prefix has this id: the two count as one member and both serve its plants (give each its own --id)"
+        );
     }
     let ids = shared.fleet.roster().members().ids().join(", ");
     tracing::info!(members = %ids, "fleet joined: plants shared by rendezvous hashing");
