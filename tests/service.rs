@@ -1912,6 +1912,46 @@ async fn every_status_reply_carries_its_repliers_key_so_a_default_get_sees_them_
     let _ = s.close().await;
 }
 
+/// A diagnoser of id `id` (one worker, the default options otherwise) on `s`: the token
+/// that stops it and its task.
+fn member(
+    s: &zenoh::Session,
+    id: &str,
+) -> (
+    tokio_util::sync::CancellationToken,
+    common::Task<DiagnoserStatus>,
+) {
+    let cancel = tokio_util::sync::CancellationToken::new();
+    let opts = DiagnoserOptions {
+        id: markov_fdi::service::keys::Name::new("diagnoser id", id).unwrap(),
+        workers: 1,
+        ..Default::default()
+    };
+    (
+        cancel.clone(),
+        common::spawn_diagnoser(s.clone(), opts, cancel),
+    )
+}
+
+/// The fleet of members `ids`, each of weight 1.
+fn fleet_of(ids: &[&str]) -> markov_fdi::service::diagnoser::fleet::Members {
+    use markov_fdi::service::diagnoser::fleet::{Member, Members};
+    Members::of(ids.iter().map(|id| Member {
+        id: id.to_string(),
+        weight: 1.0,
+    }))
+}
+
+/// Which member of `members` (weights 1) serves each plant of `names`, in the form of
+/// [`served_by`].
+fn owners(names: &[String], members: &[&str]) -> BTreeMap<String, Vec<String>> {
+    let f = fleet_of(members);
+    names
+        .iter()
+        .map(|p| (p.clone(), vec![f.owner(p).unwrap().to_string()]))
+        .collect()
+}
+
 /// The status of diagnoser `id` (without its per-plant map unless `plants`).
 async fn diagnoser_status(s: &zenoh::Session, id: &str, plants: bool) -> DiagnoserStatus {
     try_diagnoser_status(s, id, plants)
@@ -2057,7 +2097,6 @@ fn twice_and_gaps(log: &[(String, u64)]) -> BTreeMap<String, (usize, u64)> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_leaves_and_returns() {
-    use markov_fdi::service::diagnoser::fleet::{Member, Members};
     // Three diagnosers and nine plants on one session. Each plant is served by the
     // member rendezvous hashing gives it, and by no other: every (plant, k) is estimated
     // once. One member stops: its plants go to the two others, warm (no step between
@@ -2066,18 +2105,7 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
     // only those, come back.
     let s = local_session().await;
     let ids = ["d1", "d2", "d3"];
-    let start = |id: &str| {
-        let cancel = tokio_util::sync::CancellationToken::new();
-        let opts = DiagnoserOptions {
-            id: markov_fdi::service::keys::Name::new("diagnoser id", id).unwrap(),
-            workers: 1,
-            ..Default::default()
-        };
-        (
-            cancel.clone(),
-            common::spawn_diagnoser(s.clone(), opts, cancel),
-        )
-    };
+    let start = |id: &str| member(&s, id);
     let mut diagnosers: BTreeMap<&str, _> = ids.iter().map(|id| (*id, start(id))).collect();
     wait_members(&s, &ids).await;
     let log = EstimateLog::default();
@@ -2093,16 +2121,7 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
                 .await,
         );
     }
-    let owners = |members: &[&str]| -> BTreeMap<String, Vec<String>> {
-        let f = Members::of(members.iter().map(|id| Member {
-            id: id.to_string(),
-            weight: 1.0,
-        }));
-        names
-            .iter()
-            .map(|p| (p.clone(), vec![f.owner(p).unwrap().to_string()]))
-            .collect()
-    };
+    let owners = |members: &[&str]| owners(&names, members);
     let by = owners(&ids);
     for id in ids {
         assert!(
@@ -2192,29 +2211,14 @@ async fn a_fleet_of_three_shares_the_plants_and_hands_them_over_when_a_member_le
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_active_alarm_follows_its_plant_to_a_new_member_and_back_with_its_id() {
     use markov_fdi::message::Alarm;
-    use markov_fdi::service::diagnoser::fleet::{Member, Members};
     // d1 alone serves the plant; a fault raises alarm X. d2 joins and the hashing gives
     // it the plant: d2 learns X from the fleet's status (it was raised before d2
     // existed) and continues it. d2 stops: d1 takes the plant back and continues X, as
     // it followed the alarm topic. The fault ends: X clears. One raise in all, and
     // every estimate of the faulty plant after each hand-over carries X.
     let s = local_session().await;
-    let start = |id: &str| {
-        let cancel = tokio_util::sync::CancellationToken::new();
-        let opts = DiagnoserOptions {
-            id: markov_fdi::service::keys::Name::new("diagnoser id", id).unwrap(),
-            workers: 1,
-            ..Default::default()
-        };
-        (
-            cancel.clone(),
-            common::spawn_diagnoser(s.clone(), opts, cancel),
-        )
-    };
-    let both = Members::of(["d1", "d2"].map(|id| Member {
-        id: id.into(),
-        weight: 1.0,
-    }));
+    let start = |id: &str| member(&s, id);
+    let both = fleet_of(&["d1", "d2"]);
     let name = (0..100)
         .map(|i| format!("moving{i}"))
         .find(|p| both.owner(p) == Some("d2"))
@@ -2323,7 +2327,6 @@ fn ks_after(log: &EstimateLog, mark: usize) -> BTreeMap<String, Vec<u64>> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_restart() {
     use markov_fdi::message::Alarm;
-    use markov_fdi::service::diagnoser::fleet::{Member, Members};
     // Three `diagnose` processes and one `plant --count 30` process (100 samples/s
     // each), all clients of a `markov-fdi router` process; the test observes through the router too. Steady
     // state: every (plant, k) estimated once, by the member the hashing names. One
@@ -2394,16 +2397,7 @@ async fn a_fleet_of_three_processes_through_a_router_survives_a_kill_9_and_a_res
         "--connect",
         &endpoint,
     ]);
-    let owners = |members: &[&str]| -> BTreeMap<String, Vec<String>> {
-        let f = Members::of(members.iter().map(|id| Member {
-            id: id.to_string(),
-            weight: 1.0,
-        }));
-        names
-            .iter()
-            .map(|p| (p.clone(), vec![f.owner(p).unwrap().to_string()]))
-            .collect()
-    };
+    let owners = |members: &[&str]| owners(&names, members);
     let by = owners(&ids);
     let moved: Vec<String> = names
         .iter()
@@ -2551,18 +2545,7 @@ async fn a_second_diagnoser_of_the_same_id_says_so() {
     // to start finds the first's token and warns.
     warnings();
     let s = local_session().await;
-    let start = || {
-        let cancel = tokio_util::sync::CancellationToken::new();
-        let opts = DiagnoserOptions {
-            id: markov_fdi::service::keys::Name::new("diagnoser id", "twin").unwrap(),
-            workers: 1,
-            ..Default::default()
-        };
-        (
-            cancel.clone(),
-            common::spawn_diagnoser(s.clone(), opts, cancel),
-        )
-    };
+    let start = || member(&s, "twin");
     let first = start();
     wait_members(&s, &["twin"]).await;
     let said = || {

@@ -13,7 +13,7 @@
 //! Pure: no zenoh, no clock. The diagnoser feeds it the tokens it sees
 //! ([`Members::insert`], [`Members::remove`]) and asks [`Members::owner`] per plant.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 
 use crate::service::keys::DiagnoserToken;
 
@@ -116,8 +116,8 @@ impl Members {
 #[derive(Debug, Clone)]
 pub struct Roster {
     me: String,
+    /// This diagnoser and the others whose `alive` token is present.
     members: Members,
-    alive: BTreeSet<String>,
     weights: BTreeMap<String, f64>,
 }
 
@@ -130,7 +130,6 @@ impl Roster {
                 id: me.to_string(),
                 weight,
             }]),
-            alive: BTreeSet::new(),
             weights: BTreeMap::new(),
         }
     }
@@ -145,20 +144,16 @@ impl Roster {
         }
         match (token, present) {
             (DiagnoserToken::Alive(_), true) => {
-                self.alive.insert(id.to_string());
                 let weight = self.weights.get(id).copied().unwrap_or(1.0);
                 self.members.insert(Member {
                     id: id.to_string(),
                     weight,
                 })
             }
-            (DiagnoserToken::Alive(_), false) => {
-                self.alive.remove(id);
-                self.members.remove(id)
-            }
+            (DiagnoserToken::Alive(_), false) => self.members.remove(id),
             (DiagnoserToken::Weight(_, w), true) => {
                 self.weights.insert(id.to_string(), w);
-                self.alive.contains(id)
+                self.members.contains(id)
                     && self.members.insert(Member {
                         id: id.to_string(),
                         weight: w,
@@ -166,7 +161,7 @@ impl Roster {
             }
             (DiagnoserToken::Weight(_, _), false) => {
                 self.weights.remove(id);
-                self.alive.contains(id)
+                self.members.contains(id)
                     && self.members.insert(Member {
                         id: id.to_string(),
                         weight: 1.0,
