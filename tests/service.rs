@@ -2569,3 +2569,123 @@ async fn a_second_diagnoser_of_the_same_id_says_so() {
     }
     s.close().await.unwrap();
 }
+
+/// A diagnoser alone (no fleet) with its alarm journal at `path`.
+fn journaling(
+    s: &zenoh::Session,
+    path: &std::path::Path,
+) -> (
+    tokio_util::sync::CancellationToken,
+    common::Task<DiagnoserStatus>,
+) {
+    use markov_fdi::service::journal::JournalOptions;
+    let cancel = tokio_util::sync::CancellationToken::new();
+    let opts = DiagnoserOptions {
+        workers: 1,
+        share_plants: false,
+        journal: Some(JournalOptions::at(path)),
+        ..Default::default()
+    };
+    (
+        cancel.clone(),
+        common::spawn_diagnoser(s.clone(), opts, cancel),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_active_one() {
+    use markov_fdi::message::{Alarm, AlarmEvent};
+    use markov_fdi::service::journal::{HistoryQuery, Journal, JournalOptions};
+    // A fault raises alarm X; the diagnoser stops while X is active and starts again on
+    // the same journal: the plant's first estimates after the restart carry X, no second
+    // raise comes, and the clear is X's. What the bus saw is what the journal holds, in
+    // order.
+    let dir = std::env::temp_dir().join(format!("fdi-journal-restart-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let path = dir.join("journal.sqlite");
+    let s = local_session().await;
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Alarm>::new()));
+    let alarms = {
+        let seen = seen.clone();
+        s.declare_subscriber("fdi/journaled/alarm")
+            .callback(move |sample| {
+                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                seen.lock().unwrap().push(a);
+            })
+            .await
+            .unwrap()
+    };
+    let est = s
+        .declare_subscriber("fdi/journaled/estimate")
+        .await
+        .unwrap();
+    let d = journaling(&s, &path);
+    let plant = Plant::spawn(&s, "journaled", Config::paper(), 5, plant_opts(None, 500.0))
+        .alive()
+        .await;
+    estimates_until(&est, |e| e.state == Some(HealthState::Healthy)).await;
+    command(&s, "journaled", r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    let id = estimates_until(&est, |e| e.alarm_id.is_some())
+        .await
+        .alarm_id
+        .unwrap();
+    d.0.cancel();
+    let st = d.1.await.unwrap().unwrap();
+    let journal = st.journal.expect("the status shows the journal");
+    assert!(journal.ok, "{journal:?}");
+    assert!(journal.written >= 1, "{journal:?}");
+
+    let d = journaling(&s, &path);
+    let k_restart = estimates_until(&est, |e| e.markov.is_some()).await.k;
+    let later = estimates_until(&est, |e| e.k > k_restart + 50 && e.markov.is_some()).await;
+    assert_eq!(
+        later.alarm_id,
+        Some(id),
+        "the restart continues alarm {id}: {later:?}"
+    );
+    command(&s, "journaled", r#"{"clear": true}"#)
+        .await
+        .unwrap();
+    tokio::time::timeout(PATIENCE, async {
+        while !seen
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|a| a.event == AlarmEvent::Clear)
+        {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the alarm clears");
+    plant.stop().await;
+    d.0.cancel();
+    let st = d.1.await.unwrap().unwrap();
+    drop(alarms);
+    let seen = seen.lock().unwrap().clone();
+    let raises = seen.iter().filter(|a| a.event == AlarmEvent::Raise).count();
+    assert_eq!(raises, 1, "one raise across the restart: {seen:?}");
+    assert!(
+        seen.iter()
+            .filter(|a| a.event != AlarmEvent::Stale)
+            .all(|a| a.id == Some(id)),
+        "every event is alarm {id}'s: {seen:?}"
+    );
+    // The journal, read on its own: the same alarms, in the order published.
+    let j = Journal::open(&JournalOptions::at(&path)).unwrap();
+    let page = j
+        .history(&HistoryQuery {
+            plant: Some("journaled".into()),
+            limit: 1000,
+            ..Default::default()
+        })
+        .unwrap();
+    let journaled: Vec<Alarm> = page.entries.into_iter().map(|e| e.alarm).collect();
+    assert_eq!(journaled, seen, "the journal holds what was published");
+    assert!(j.active().unwrap().is_empty(), "nothing left active");
+    assert_eq!(st.journal.unwrap().failures, 0);
+    s.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -52,6 +52,14 @@ pub fn at_least_one(s: &str) -> Result<usize, String> {
     }
 }
 
+/// A whole number ≥ 1 (64-bit).
+pub fn at_least_one_u64(s: &str) -> Result<u64, String> {
+    match s.trim().parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("'{s}': give a whole number >= 1")),
+    }
+}
+
 /// An interval `LO,HI` of finite numbers with LO < HI.
 pub fn interval(s: &str) -> Result<(f64, f64), String> {
     let Some((lo, hi)) = s.split_once(',') else {

@@ -16,6 +16,7 @@ use markov_fdi::config::Config;
 use markov_fdi::message::{DeltaValue, FaultCommand};
 use markov_fdi::service::client::{Client, QueryError};
 use markov_fdi::service::diagnoser::{DiagnoserOptions, run_diagnoser};
+use markov_fdi::service::journal::{JournalOptions, Synchronous};
 use markov_fdi::service::keys::{Name, Prefix};
 use markov_fdi::service::plant::{PlantOptions, default_history, run_plants, run_recorded_plants};
 use markov_fdi::service::session;
@@ -188,6 +189,22 @@ pub struct DiagnoserArgs {
     /// standby), instead of sharing them.
     #[arg(long)]
     no_share: bool,
+    /// Keep an alarm journal in this SQLite file (made if missing): every alarm is
+    /// written to it before it is published, a restart continues the alarms it left
+    /// active, and `<prefix>/<plant>/alarms` answers history from it.
+    #[arg(long, value_name = "FILE")]
+    journal: Option<PathBuf>,
+    /// An fsync per journaled alarm, so that it survives a power loss too (~270 µs per
+    /// alarm here, against ~13 µs; without it a committed alarm survives the process
+    /// dying).
+    #[arg(long, requires = "journal")]
+    journal_full_sync: bool,
+    /// Keep only the newest this many journal entries (~750 bytes each).
+    #[arg(long, default_value_t = 100_000, value_parser = args::at_least_one_u64, requires = "journal")]
+    journal_max_entries: u64,
+    /// A hard quota on the journal file (MB): when it is full the oldest tenth goes.
+    #[arg(long, value_parser = args::at_least_one_u64, requires = "journal")]
+    journal_max_mb: Option<u64>,
 }
 
 impl DiagnoserArgs {
@@ -202,6 +219,16 @@ impl DiagnoserArgs {
             latency_budget: unless_zero(self.latency_budget_ms),
             weight: self.weight,
             share_plants: !self.no_share,
+            journal: self.journal.as_ref().map(|path| JournalOptions {
+                synchronous: if self.journal_full_sync {
+                    Synchronous::Full
+                } else {
+                    Synchronous::Normal
+                },
+                max_entries: self.journal_max_entries,
+                max_bytes: self.journal_max_mb.map(|mb| mb << 20),
+                ..JournalOptions::at(path)
+            }),
             ..defaults
         }
     }

@@ -40,8 +40,8 @@ pub use detection::{Alarm, AlarmEvent, DetectionRule, HealthState, Thresholds};
 pub use estimate::{Estimate, MatrixList, WindowReset};
 pub use io::{IoSample, Truth};
 pub use status::{
-    Counts, DiagnoserStatus, FleetMember, FleetStatus, ModelInfo, PlantCounters, PlantStatus,
-    Totals,
+    Counts, DiagnoserStatus, FleetMember, FleetStatus, JournalStatus, ModelInfo, PlantCounters,
+    PlantStatus, Totals,
 };
 
 /// The version of the message schema this build reads and writes.

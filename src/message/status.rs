@@ -206,6 +206,26 @@ impl Default for FleetStatus {
     }
 }
 
+/// How the diagnoser's alarm journal fares (`diagnose --journal`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct JournalStatus {
+    /// The journal's file.
+    pub path: String,
+    /// "normal" (a committed alarm survives the process dying) or "full" (a power loss
+    /// too).
+    pub synchronous: String,
+    /// Open, and its last write went in.
+    pub ok: bool,
+    /// Alarms written since the start.
+    pub written: u64,
+    /// Alarms not written (published all the same), and a failure to open.
+    pub failures: u64,
+    /// Entries in the file (null when it cannot be read).
+    pub entries: Option<u64>,
+    /// The last error, while the journal fails.
+    pub last_error: Option<String>,
+}
+
 /// The diagnoser's status (its status queryable and its final report).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiagnoserStatus {
@@ -247,6 +267,9 @@ pub struct DiagnoserStatus {
     /// The fleet of diagnosers on the prefix as this one sees it, and what it owns.
     #[serde(default)]
     pub fleet: FleetStatus,
+    /// The alarm journal (null when the diagnoser keeps none).
+    #[serde(default)]
+    pub journal: Option<JournalStatus>,
     /// Sums over the plants reported (all, or those the query selected).
     pub totals: Totals,
     /// Per plant (left out of a reply to a query with `plants=none`).

@@ -88,6 +88,18 @@ fn estimate() -> Estimate {
     }
 }
 
+fn journal() -> JournalStatus {
+    JournalStatus {
+        path: "/var/lib/markov-fdi/journal.sqlite".into(),
+        synchronous: "normal".into(),
+        ok: false,
+        written: 12,
+        failures: 1,
+        entries: Some(40),
+        last_error: Some("database or disk is full".into()),
+    }
+}
+
 fn fleet() -> FleetStatus {
     FleetStatus {
         shared: true,
@@ -211,6 +223,7 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
         ),
         ("PlantCounters", v(&counters())),
         ("FleetStatus", v(&fleet())),
+        ("JournalStatus", v(&journal())),
         (
             "DiagnoserStatus",
             v(&DiagnoserStatus {
@@ -228,6 +241,7 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
                 evicted_plants: 1,
                 evicted_samples: 0,
                 fleet: fleet(),
+                journal: Some(journal()),
                 totals: Totals::of([&counters()]),
                 plants: Some(BTreeMap::from([("p1".to_string(), counters())])),
                 model: ModelInfo {

@@ -21,6 +21,7 @@ pub mod client;
 pub mod diagnoser;
 pub mod http;
 pub mod ident_time;
+pub mod journal;
 pub mod keys;
 pub mod loadgen;
 pub mod plant;

@@ -50,6 +50,7 @@ use std::time::{Duration, Instant};
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
+use super::journal::{JournalOptions, SharedJournal};
 use super::keys::{self, Name, Prefix};
 use super::wire::IoDecoder;
 use super::{ServiceError, reply_json, zenoh_err};
@@ -111,6 +112,10 @@ pub struct DiagnoserOptions {
     /// This diagnoser's weight in the fleet: its share of the plants relative to the
     /// others' (1 by default; must be a positive finite number).
     pub weight: f64,
+    /// Keep an alarm journal ([`journal`]): every alarm is written to it before it is
+    /// published, a restart continues the alarms it left active, and
+    /// `<prefix>/<plant>/alarms` answers from it. `None` (the default): no journal.
+    pub journal: Option<JournalOptions>,
 }
 
 /// Most history queries in flight at once; beyond, a plant starts cold (so that a flood
@@ -133,6 +138,7 @@ impl Default for DiagnoserOptions {
             http: None,
             share_plants: true,
             weight: 1.0,
+            journal: None,
         }
     }
 }
@@ -163,7 +169,20 @@ pub async fn run_diagnoser(
         None => None,
     };
     let workers = opts.workers.max(1);
-    let shared = Arc::new(Shared::new(&opts, workers, &model));
+    let journal = opts
+        .journal
+        .as_ref()
+        .map(|j| Arc::new(SharedJournal::open(j)));
+    let shared = Arc::new(Shared::new(&opts, workers, &model, journal));
+    // The alarms this diagnoser left active: a plant's first message continues its
+    // alarm (same id, no second raise), as for a plant taken over from a fleet member.
+    if let Some(journal) = &shared.journal {
+        let active = journal.active();
+        for (plant, alarm) in &active {
+            shared.fleet.follow_alarm(plant, alarm, shared.max_plants);
+        }
+        tracing::info!(alarms = active.len(), "active alarms read from the journal");
+    }
     let (history_tx, history_rx) = flume::bounded::<HistoryRequest>(HISTORY_IN_FLIGHT);
     let history = opts.history_timeout.map(|_| history_tx);
     let pool = Workers::start(&session, &config, &model, &opts, &shared, history)?;
@@ -221,7 +240,12 @@ pub async fn run_diagnoser(
 
 impl Shared {
     /// The registry of a diagnoser of `workers` workers serving `model`, empty.
-    fn new(opts: &DiagnoserOptions, workers: usize, model: &FaultModel) -> Self {
+    fn new(
+        opts: &DiagnoserOptions,
+        workers: usize,
+        model: &FaultModel,
+        journal: Option<Arc<SharedJournal>>,
+    ) -> Self {
         Shared {
             registry: Mutex::new(Registry::default()),
             started: Instant::now(),
@@ -235,6 +259,7 @@ impl Shared {
             id: opts.id.to_string(),
             workers,
             fleet: registry::FleetState::new(&opts.id, opts.share_plants, opts.weight),
+            journal,
             model: ModelInfo {
                 created_by: model.created_by.clone(),
                 directions: model.directions.iter().map(|d| d.name.clone()).collect(),
@@ -281,6 +306,7 @@ impl Workers {
                 format!("fdi-publish-{w}"),
                 (OUTBOX_MESSAGES, OUTBOX_BYTES),
                 opts.latency_budget,
+                shared.journal.clone(),
             )
             .map_err(|e| ServiceError::Config(format!("cannot start publisher thread: {e}")))?;
             me.publishers.push(publisher);

@@ -15,7 +15,8 @@
 //! (counted from when it was made) is dropped too and counted as `unsent`: the budget
 //! bounds what a reader sees, not only what the workers start on.
 //!
-//! Alarms are never dropped: the worker waits for room for them (alarms are rare
+//! Alarms are never dropped: before it is queued, an alarm is written to the diagnoser's
+//! journal when it keeps one ([`crate::service::journal`]), and the worker waits for room for them (alarms are rare
 //! events; the wait is bounded by zenoh's own `Block` timeout on the stalled link). An
 //! alarm goes through the same outbox as the estimates, so a subscriber sees a plant's
 //! estimates and alarms in the order they were made.
@@ -30,6 +31,8 @@ use zenoh::bytes::Encoding;
 use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 
+use crate::message::Alarm;
+use crate::service::journal::SharedJournal;
 use crate::service::stats::PlantEntry;
 
 /// Most messages waiting in one worker's outbox.
@@ -55,6 +58,8 @@ pub(super) struct Outbox {
     /// Payload bytes waiting (taken off by the publisher thread once put).
     bytes: Arc<AtomicUsize>,
     max_bytes: usize,
+    /// Where every alarm is written before it is queued.
+    journal: Option<Arc<SharedJournal>>,
 }
 
 impl Outbox {
@@ -67,6 +72,7 @@ impl Outbox {
         name: String,
         (max_messages, max_bytes): (usize, usize),
         max_age: Option<Duration>,
+        journal: Option<Arc<SharedJournal>>,
     ) -> std::io::Result<(Self, std::thread::JoinHandle<()>)> {
         let (tx, rx) = flume::bounded::<Outgoing>(max_messages.max(1));
         let bytes = Arc::new(AtomicUsize::new(0));
@@ -79,6 +85,7 @@ impl Outbox {
                 tx,
                 bytes,
                 max_bytes,
+                journal,
             },
             thread,
         ))
@@ -120,8 +127,18 @@ impl Outbox {
         }
     }
 
-    /// Queue an encoded alarm of `plant`, waiting for room (alarms are not dropped).
-    pub(super) fn alarm(&self, key: &KeyExpr<'static>, body: Vec<u8>, plant: &Arc<PlantEntry>) {
+    /// Journal `alarm` of `plant` and queue it (encoded: `body`), waiting for room
+    /// (alarms are not dropped).
+    pub(super) fn alarm(
+        &self,
+        key: &KeyExpr<'static>,
+        alarm: &Alarm,
+        body: Vec<u8>,
+        plant: &Arc<PlantEntry>,
+    ) {
+        if let Some(journal) = &self.journal {
+            journal.record(&plant.name, alarm, &body);
+        }
         let len = body.len();
         self.bytes.fetch_add(len, Ordering::AcqRel);
         let message = Outgoing {

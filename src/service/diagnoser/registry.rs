@@ -10,6 +10,7 @@ use crate::message::{
     Totals,
 };
 use crate::service::ident_time::IdentTimes;
+use crate::service::journal::SharedJournal;
 use crate::service::keys::{self, PlantKeys};
 use crate::service::stats::{PlantEntry, PlantStats, process_usage};
 use crate::service::{reply_error, reply_json};
@@ -66,6 +67,8 @@ pub(super) struct Shared {
     pub(super) workers: usize,
     pub(super) model: ModelInfo,
     pub(super) fleet: FleetState,
+    /// The alarm journal, when the diagnoser keeps one.
+    pub(super) journal: Option<Arc<SharedJournal>>,
 }
 
 /// What the router and the status read of the fleet ([`super::fleet`]).
@@ -311,6 +314,7 @@ impl Shared {
             evicted_plants: self.evicted_plants.load(Ordering::Relaxed),
             evicted_samples: self.evicted_samples.load(Ordering::Relaxed),
             fleet: self.fleet.status(),
+            journal: self.journal.as_ref().map(|j| j.status()),
             totals: Totals::of(plants.values()),
             plants: (!q.omit_plants).then_some(plants),
             model: self.model.clone(),

@@ -541,7 +541,7 @@ impl Slot {
     /// Encode `alarm` and queue it for the plant's alarm key; a failure is logged.
     fn publish_alarm(&self, outbox: &Outbox, plant: &Arc<PlantEntry>, alarm: &Alarm) {
         match crate::service::encode("alarm", alarm) {
-            Ok(body) => outbox.alarm(&self.alarm_key, body, plant),
+            Ok(body) => outbox.alarm(&self.alarm_key, alarm, body, plant),
             Err(e) => tracing::warn!(plant = %plant.name, error = %e, "alarm not published"),
         }
     }

@@ -1,0 +1,799 @@
+//! The alarm journal: every alarm a diagnoser publishes (raise, update, clear, stale,
+//! with its whole evidence as published) is first written to an SQLite file on the
+//! diagnoser's disk, one transaction per alarm. A restarted diagnoser reads from it the
+//! alarms it left active and continues them; the history queryable answers from it.
+//!
+//! Why SQLite (through rusqlite, the bundled library) in WAL mode: weighed against redb
+//! on this machine (`scripts/weigh_store`, docs/service.md *The alarm journal*), a
+//! commit costs ~13 µs with `synchronous = NORMAL` and every committed alarm survives the
+//! process dying (`kill -9`: WAL frames are in the OS cache once the commit returns);
+//! the last commits before a power loss or an OS crash may be lost (they reach the disk
+//! at the next checkpoint). `synchronous = FULL` survives power loss too, at ~270 µs
+//! per alarm (an fsync each). redb with `Durability::None` lost every commit to a
+//! process abort, and with `Immediate` costs as much as FULL. The queries by plant, time
+//! and k are SQL, with an index.
+//!
+//! Bounded disk: entries older than `max_age` and beyond the newest `max_entries` are
+//! deleted (on open and every [`PRUNE_EVERY`] writes; freed pages are reused, so the
+//! file stops growing), and `max_bytes`, when set, is a hard quota on the file (SQLite's
+//! `max_page_count`): a write that finds it full deletes the oldest tenth of the entries
+//! and tries once more. A failing journal (disk full, corrupt file, unwritable
+//! directory) never stops the diagnosis: the error is counted and shown in the status,
+//! and the alarm is published all the same.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use rusqlite::{Connection, OptionalExtension, params};
+
+use crate::message::{Alarm, AlarmEvent, JournalStatus};
+
+/// Prune by age and count every this many writes.
+pub const PRUNE_EVERY: u64 = 1000;
+
+/// Most entries one history query returns (one page).
+pub const MAX_PAGE: usize = 1000;
+
+/// When a committed alarm is on the disk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Synchronous {
+    /// It survives the process dying; the last ones may be lost to a power loss.
+    #[default]
+    Normal,
+    /// It survives a power loss too (an fsync per alarm).
+    Full,
+}
+
+impl Synchronous {
+    fn pragma(self) -> &'static str {
+        match self {
+            Synchronous::Normal => "NORMAL",
+            Synchronous::Full => "FULL",
+        }
+    }
+}
+
+/// Where and how the journal is kept.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JournalOptions {
+    /// The SQLite file (its directory is made if missing).
+    pub path: PathBuf,
+    /// When a committed alarm is on the disk.
+    pub synchronous: Synchronous,
+    /// Entries older than this are deleted; `None`: kept by count only.
+    pub max_age: Option<Duration>,
+    /// Only the newest this many entries are kept.
+    pub max_entries: u64,
+    /// A hard quota on the file's size; `None`: bounded by the retention alone.
+    pub max_bytes: Option<u64>,
+}
+
+impl JournalOptions {
+    /// The defaults at `path`: NORMAL, 30 days, 100 000 entries (~75 MB), no quota.
+    pub fn at(path: impl Into<PathBuf>) -> Self {
+        Self {
+            path: path.into(),
+            synchronous: Synchronous::Normal,
+            max_age: Some(Duration::from_secs(30 * 24 * 3600)),
+            max_entries: 100_000,
+            max_bytes: None,
+        }
+    }
+}
+
+/// What can go wrong with the journal.
+#[derive(Debug, thiserror::Error)]
+pub enum JournalError {
+    /// SQLite refused (not a database, corrupt, disk full, ...).
+    #[error("alarm journal {path}: {source}")]
+    Sqlite {
+        /// The journal's file.
+        path: String,
+        /// SQLite's reason.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// The file or its directory cannot be made or used.
+    #[error("alarm journal {path}: {source}")]
+    Io {
+        /// The journal's file.
+        path: String,
+        /// The system's reason.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The alarm cannot be written as text.
+    #[error("alarm journal: cannot encode the alarm: {0}")]
+    Encode(#[from] serde_json::Error),
+}
+
+/// One journal entry: an alarm as it was published, with where and when.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct JournalEntry {
+    /// Its place in this diagnoser's journal (increasing; the paging cursor).
+    pub seq: u64,
+    /// The plant of the alarm.
+    pub plant: String,
+    /// When it was written (ms since the Unix epoch, this machine's clock).
+    pub time_ms: u64,
+    /// The alarm as it was published.
+    pub alarm: Alarm,
+}
+
+/// A history query (the selector parameters of `<prefix>/<plant>/alarms`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct HistoryQuery {
+    /// One plant, or all.
+    pub plant: Option<String>,
+    /// Written at or after (ms since the epoch).
+    pub since_ms: Option<u64>,
+    /// Written before (ms since the epoch).
+    pub until_ms: Option<u64>,
+    /// k at or after.
+    pub from_k: Option<u64>,
+    /// k before.
+    pub to_k: Option<u64>,
+    /// Only this event.
+    pub event: Option<AlarmEvent>,
+    /// Only entries after this seq (the previous page's `next`).
+    pub after: Option<u64>,
+    /// Page size (at most [`MAX_PAGE`]).
+    pub limit: usize,
+}
+
+/// One page of history, oldest first; `next`: the `after` of the next page, if any.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HistoryPage {
+    /// The entries, oldest first.
+    pub entries: Vec<JournalEntry>,
+    /// The `after` of the next page; `None` on the last.
+    pub next: Option<u64>,
+}
+
+fn event_name(e: AlarmEvent) -> &'static str {
+    match e {
+        AlarmEvent::Raise => "raise",
+        AlarmEvent::Update => "update",
+        AlarmEvent::Clear => "clear",
+        AlarmEvent::Stale => "stale",
+    }
+}
+
+/// An open journal.
+pub struct Journal {
+    conn: Connection,
+    opts: JournalOptions,
+    writes: u64,
+}
+
+impl std::fmt::Debug for Journal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Journal").field("opts", &self.opts).finish()
+    }
+}
+
+impl Journal {
+    fn err(&self, source: rusqlite::Error) -> JournalError {
+        JournalError::Sqlite {
+            path: self.opts.path.display().to_string(),
+            source,
+        }
+    }
+
+    /// Open (or make) the journal at `opts.path`, and prune it.
+    ///
+    /// # Errors
+    /// [`JournalError`]: the directory cannot be made, the file is not a journal (or is
+    /// corrupt), the disk refuses.
+    pub fn open(opts: &JournalOptions) -> Result<Self, JournalError> {
+        let path = opts.path.display().to_string();
+        if let Some(dir) = opts.path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|source| JournalError::Io {
+                path: path.clone(),
+                source,
+            })?;
+        }
+        let sqlite = |source| JournalError::Sqlite {
+            path: path.clone(),
+            source,
+        };
+        let conn = Connection::open(&opts.path).map_err(sqlite)?;
+        // A busy file (another process writing) is waited for a little, not failed.
+        conn.busy_timeout(Duration::from_millis(200))
+            .map_err(sqlite)?;
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(sqlite)?;
+        conn.pragma_update(None, "synchronous", opts.synchronous.pragma())
+            .map_err(sqlite)?;
+        conn.execute_batch(
+            "CREATE TABLE IF NOT EXISTS alarm_journal (
+                seq INTEGER PRIMARY KEY AUTOINCREMENT,
+                plant TEXT NOT NULL,
+                alarm_id INTEGER,
+                event TEXT NOT NULL,
+                k INTEGER NOT NULL,
+                time_ms INTEGER NOT NULL,
+                diagnoser TEXT,
+                body TEXT NOT NULL
+             );
+             CREATE INDEX IF NOT EXISTS alarm_journal_plant ON alarm_journal (plant, seq);
+             CREATE INDEX IF NOT EXISTS alarm_journal_time ON alarm_journal (time_ms);",
+        )
+        .map_err(sqlite)?;
+        if let Some(max) = opts.max_bytes {
+            let page: i64 = conn
+                .pragma_query_value(None, "page_size", |r| r.get(0))
+                .map_err(sqlite)?;
+            let pages = (max / page.max(1) as u64).max(8);
+            conn.pragma_update(None, "max_page_count", pages as i64)
+                .map_err(sqlite)?;
+        }
+        let mut me = Self {
+            conn,
+            opts: opts.clone(),
+            writes: 0,
+        };
+        me.prune(SystemTime::now())?;
+        Ok(me)
+    }
+
+    /// The options it was opened with.
+    pub fn options(&self) -> &JournalOptions {
+        &self.opts
+    }
+
+    /// Write `alarm` of `plant` (encoded as published: `body`) at `now`; its seq.
+    ///
+    /// # Errors
+    /// [`JournalError`] when the write fails (after one retry with the oldest tenth
+    /// deleted, if the quota is full).
+    pub fn record(
+        &mut self,
+        plant: &str,
+        alarm: &Alarm,
+        body: &[u8],
+        now: SystemTime,
+    ) -> Result<u64, JournalError> {
+        let body = std::str::from_utf8(body).map_err(|_| {
+            JournalError::Encode(serde::de::Error::custom("the alarm is not UTF-8"))
+        })?;
+        let time_ms = now
+            .duration_since(UNIX_EPOCH)
+            .unwrap_or_default()
+            .as_millis() as i64;
+        let insert = |conn: &Connection| {
+            conn.prepare_cached(
+                "INSERT INTO alarm_journal (plant, alarm_id, event, k, time_ms, diagnoser, body)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            )?
+            .execute(params![
+                plant,
+                alarm.id.map(|i| i as i64),
+                event_name(alarm.event),
+                alarm.k as i64,
+                time_ms,
+                alarm.diagnoser.as_deref(),
+                body
+            ])?;
+            Ok::<_, rusqlite::Error>(conn.last_insert_rowid() as u64)
+        };
+        let seq = match insert(&self.conn) {
+            Err(rusqlite::Error::SqliteFailure(e, _))
+                if e.code == rusqlite::ErrorCode::DiskFull =>
+            {
+                self.drop_oldest_tenth()?;
+                insert(&self.conn).map_err(|e| self.err(e))?
+            }
+            other => other.map_err(|e| self.err(e))?,
+        };
+        self.writes += 1;
+        if self.writes.is_multiple_of(PRUNE_EVERY) {
+            self.prune(now)?;
+        }
+        Ok(seq)
+    }
+
+    fn drop_oldest_tenth(&mut self) -> Result<(), JournalError> {
+        let n: i64 = self
+            .conn
+            .query_row("SELECT count(*) FROM alarm_journal", [], |r| r.get(0))
+            .map_err(|e| self.err(e))?;
+        self.conn
+            .execute(
+                "DELETE FROM alarm_journal WHERE seq IN
+                 (SELECT seq FROM alarm_journal ORDER BY seq LIMIT ?1)",
+                [(n / 10).max(1)],
+            )
+            .map_err(|e| self.err(e))?;
+        Ok(())
+    }
+
+    /// Delete what the retention no longer keeps; how many.
+    ///
+    /// # Errors
+    /// [`JournalError`] when the deletion fails.
+    pub fn prune(&mut self, now: SystemTime) -> Result<u64, JournalError> {
+        let mut n = 0;
+        if let Some(age) = self.opts.max_age {
+            let cut = now
+                .checked_sub(age)
+                .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+                .map_or(0, |d| d.as_millis() as i64);
+            n += self
+                .conn
+                .execute("DELETE FROM alarm_journal WHERE time_ms < ?1", [cut])
+                .map_err(|e| self.err(e))?;
+        }
+        n += self
+            .conn
+            .execute(
+                "DELETE FROM alarm_journal WHERE seq <= (SELECT max(seq) FROM alarm_journal) - ?1",
+                [self.opts.max_entries.min(i64::MAX as u64) as i64],
+            )
+            .map_err(|e| self.err(e))?;
+        Ok(n as u64)
+    }
+
+    /// The alarms left active: per plant, its last entry when that is a raise or an
+    /// update (a clear ends an alarm; a stale entry ends the plant's, the plant gone).
+    ///
+    /// # Errors
+    /// [`JournalError`] when the read fails; an entry whose body cannot be read is
+    /// skipped with a warning.
+    pub fn active(&self) -> Result<Vec<(String, Alarm)>, JournalError> {
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT j.plant, j.body FROM alarm_journal j
+                 JOIN (SELECT plant, max(seq) AS last FROM alarm_journal GROUP BY plant) l
+                   ON j.seq = l.last
+                 WHERE j.event IN ('raise', 'update') ORDER BY j.seq",
+            )
+            .map_err(|e| self.err(e))?;
+        let rows = st
+            .query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?)))
+            .map_err(|e| self.err(e))?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (plant, body) = row.map_err(|e| self.err(e))?;
+            match serde_json::from_str::<Alarm>(&body) {
+                Ok(alarm) => out.push((plant, alarm)),
+                Err(e) => {
+                    tracing::warn!(plant, error = %e, "unreadable alarm in the journal: skipped")
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// One page of the history that `q` selects, oldest first.
+    ///
+    /// # Errors
+    /// [`JournalError`] when the read fails.
+    pub fn history(&self, q: &HistoryQuery) -> Result<HistoryPage, JournalError> {
+        let limit = q.limit.clamp(1, MAX_PAGE);
+        let big = |v: Option<u64>, none: i64| v.map_or(none, |v| v.min(i64::MAX as u64) as i64);
+        let mut st = self
+            .conn
+            .prepare_cached(
+                "SELECT seq, plant, time_ms, body FROM alarm_journal
+                 WHERE (?1 IS NULL OR plant = ?1) AND time_ms >= ?2 AND time_ms < ?3
+                   AND k >= ?4 AND k < ?5 AND (?6 IS NULL OR event = ?6) AND seq > ?7
+                 ORDER BY seq LIMIT ?8",
+            )
+            .map_err(|e| self.err(e))?;
+        let rows = st
+            .query_map(
+                params![
+                    q.plant,
+                    big(q.since_ms, 0),
+                    big(q.until_ms, i64::MAX),
+                    big(q.from_k, 0),
+                    big(q.to_k, i64::MAX),
+                    q.event.map(event_name),
+                    big(q.after, 0),
+                    (limit + 1) as i64
+                ],
+                |r| {
+                    Ok((
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, i64>(2)?,
+                        r.get::<_, String>(3)?,
+                    ))
+                },
+            )
+            .map_err(|e| self.err(e))?;
+        let mut entries = Vec::new();
+        for row in rows {
+            let (seq, plant, time_ms, body) = row.map_err(|e| self.err(e))?;
+            match serde_json::from_str::<Alarm>(&body) {
+                Ok(alarm) => entries.push(JournalEntry {
+                    seq: seq as u64,
+                    plant,
+                    time_ms: time_ms as u64,
+                    alarm,
+                }),
+                Err(e) => {
+                    tracing::warn!(seq, error = %e, "unreadable alarm in the journal: skipped")
+                }
+            }
+        }
+        let next = (entries.len() > limit).then(|| {
+            entries.truncate(limit);
+            entries.last().map_or(0, |e| e.seq)
+        });
+        Ok(HistoryPage { entries, next })
+    }
+
+    /// Entries in the journal.
+    ///
+    /// # Errors
+    /// [`JournalError`] when the read fails.
+    pub fn entries(&self) -> Result<u64, JournalError> {
+        self.conn
+            .query_row("SELECT count(*) FROM alarm_journal", [], |r| {
+                r.get::<_, i64>(0)
+            })
+            .map(|n| n as u64)
+            .map_err(|e| self.err(e))
+    }
+
+    /// The last seq written (0 when empty).
+    ///
+    /// # Errors
+    /// [`JournalError`] when the read fails.
+    pub fn last_seq(&self) -> Result<u64, JournalError> {
+        self.conn
+            .query_row("SELECT max(seq) FROM alarm_journal", [], |r| {
+                r.get::<_, Option<i64>>(0)
+            })
+            .optional()
+            .map(|n| n.flatten().unwrap_or(0) as u64)
+            .map_err(|e| self.err(e))
+    }
+}
+
+/// The journal as the diagnoser shares it: its workers write through it, the history
+/// queryable reads through it, the status shows how it fares.
+#[derive(Debug)]
+pub struct SharedJournal {
+    path: PathBuf,
+    synchronous: Synchronous,
+    inner: Mutex<State>,
+}
+
+#[derive(Debug)]
+struct State {
+    /// `None` when it could not be opened.
+    journal: Option<Journal>,
+    written: u64,
+    failures: u64,
+    last_error: Option<String>,
+}
+
+impl SharedJournal {
+    /// Open the journal; one that cannot be opened gives a failing journal (its error in
+    /// the status, every later write counted as failed) rather than an error: the
+    /// diagnoser diagnoses and publishes without it.
+    pub fn open(opts: &JournalOptions) -> Self {
+        let (journal, last_error) = match Journal::open(opts) {
+            Ok(j) => (Some(j), None),
+            Err(e) => {
+                tracing::error!(error = %e, "the alarm journal cannot be opened: alarms are published but not journaled");
+                (None, Some(e.to_string()))
+            }
+        };
+        Self {
+            path: opts.path.clone(),
+            synchronous: opts.synchronous,
+            inner: Mutex::new(State {
+                journal,
+                written: 0,
+                failures: u64::from(last_error.is_some()),
+                last_error,
+            }),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, State> {
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Write an alarm before it is published; a failure is counted, logged (the first
+    /// of a run of failures as an error) and kept for the status.
+    pub fn record(&self, plant: &str, alarm: &Alarm, body: &[u8]) {
+        let mut s = self.lock();
+        let result = match s.journal.as_mut() {
+            Some(j) => j.record(plant, alarm, body, SystemTime::now()).map(|_| ()),
+            None => Err(JournalError::Io {
+                path: self.path.display().to_string(),
+                source: std::io::Error::other("not open"),
+            }),
+        };
+        match result {
+            Ok(()) => {
+                s.written += 1;
+                if s.last_error.take().is_some() {
+                    tracing::info!("the alarm journal writes again");
+                }
+            }
+            Err(e) => {
+                s.failures += 1;
+                let first = s.last_error.is_none() || s.journal.is_none() && s.failures == 2;
+                if first {
+                    tracing::error!(plant, error = %e, "alarm not journaled (published all the same)");
+                }
+                // A journal that never opened keeps its opening error.
+                if s.journal.is_some() {
+                    s.last_error = Some(e.to_string());
+                }
+            }
+        }
+    }
+
+    /// The alarms left active (none when the journal is not open).
+    pub fn active(&self) -> Vec<(String, Alarm)> {
+        let s = self.lock();
+        match s.journal.as_ref().map(Journal::active) {
+            Some(Ok(a)) => a,
+            Some(Err(e)) => {
+                tracing::error!(error = %e, "the alarm journal cannot be read: no alarm continued");
+                Vec::new()
+            }
+            None => Vec::new(),
+        }
+    }
+
+    /// One page of history.
+    ///
+    /// # Errors
+    /// [`JournalError`] when the journal is not open or the read fails.
+    pub fn history(&self, q: &HistoryQuery) -> Result<HistoryPage, JournalError> {
+        let s = self.lock();
+        match s.journal.as_ref() {
+            Some(j) => j.history(q),
+            None => Err(JournalError::Io {
+                path: self.path.display().to_string(),
+                source: std::io::Error::other(
+                    s.last_error.clone().unwrap_or_else(|| "not open".into()),
+                ),
+            }),
+        }
+    }
+
+    /// How it fares, for the status.
+    pub fn status(&self) -> JournalStatus {
+        let s = self.lock();
+        JournalStatus {
+            path: self.path.display().to_string(),
+            synchronous: self.synchronous.pragma().to_lowercase(),
+            ok: s.journal.is_some() && s.last_error.is_none(),
+            written: s.written,
+            failures: s.failures,
+            entries: s.journal.as_ref().and_then(|j| j.entries().ok()),
+            last_error: s.last_error.clone(),
+        }
+    }
+}
+
+/// Whether `path` looks like a journal file's directory can be written (used by the CLI
+/// to fail early on an obvious typo).
+pub fn parent_exists(path: &Path) -> bool {
+    path.parent()
+        .is_none_or(|d| d.as_os_str().is_empty() || d.exists())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::HealthState;
+
+    fn alarm(k: u64, event: AlarmEvent, id: u64) -> Alarm {
+        Alarm {
+            k,
+            event,
+            id: Some(id),
+            to: Some(match event {
+                AlarmEvent::Clear => HealthState::Healthy,
+                _ => HealthState::Faulty,
+            }),
+            diagnoser: Some("d1".into()),
+            ..Alarm::stale(k, None, None)
+        }
+    }
+
+    fn write(j: &mut Journal, plant: &str, a: &Alarm, t_ms: u64) -> u64 {
+        let body = serde_json::to_vec(a).unwrap();
+        j.record(plant, a, &body, UNIX_EPOCH + Duration::from_millis(t_ms))
+            .unwrap()
+    }
+
+    fn temp(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("fdi-journal-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir.join("journal.sqlite")
+    }
+
+    fn no_age(path: &Path) -> JournalOptions {
+        JournalOptions {
+            max_age: None,
+            ..JournalOptions::at(path)
+        }
+    }
+
+    #[test]
+    fn what_is_written_is_read_back_after_reopening_with_the_active_alarms() {
+        let path = temp("reopen");
+        {
+            let mut j = Journal::open(&no_age(&path)).unwrap();
+            write(&mut j, "p1", &alarm(10, AlarmEvent::Raise, 10), 1);
+            write(&mut j, "p2", &alarm(12, AlarmEvent::Raise, 12), 2);
+            write(&mut j, "p1", &alarm(20, AlarmEvent::Clear, 10), 3);
+            write(&mut j, "p3", &alarm(30, AlarmEvent::Raise, 30), 4);
+            write(&mut j, "p3", &alarm(35, AlarmEvent::Update, 30), 5);
+        }
+        let j = Journal::open(&no_age(&path)).unwrap();
+        assert_eq!(j.entries().unwrap(), 5);
+        let active: Vec<(String, u64, AlarmEvent)> = j
+            .active()
+            .unwrap()
+            .into_iter()
+            .map(|(p, a)| (p, a.id.unwrap(), a.event))
+            .collect();
+        assert_eq!(
+            active,
+            vec![
+                ("p2".into(), 12, AlarmEvent::Raise),
+                ("p3".into(), 30, AlarmEvent::Update)
+            ]
+        );
+        let all = j
+            .history(&HistoryQuery {
+                limit: 100,
+                ..Default::default()
+            })
+            .unwrap();
+        assert_eq!(all.entries.len(), 5);
+        assert_eq!(all.next, None);
+        assert_eq!(all.entries[2].alarm, alarm(20, AlarmEvent::Clear, 10));
+        assert_eq!(all.entries[2].plant, "p1");
+        assert_eq!(all.entries[2].time_ms, 3);
+    }
+
+    #[test]
+    fn history_selects_by_plant_time_k_and_event_and_pages() {
+        let path = temp("history");
+        let mut j = Journal::open(&no_age(&path)).unwrap();
+        for i in 0..50u64 {
+            let plant = if i % 2 == 0 { "even" } else { "odd" };
+            let event = if i % 5 == 0 {
+                AlarmEvent::Raise
+            } else {
+                AlarmEvent::Update
+            };
+            write(&mut j, plant, &alarm(i, event, i - i % 5), 1000 + i);
+        }
+        let q = |q: HistoryQuery| j.history(&HistoryQuery { limit: 100, ..q }).unwrap();
+        let ks = |p: &HistoryPage| p.entries.iter().map(|e| e.alarm.k).collect::<Vec<_>>();
+        let even = q(HistoryQuery {
+            plant: Some("even".into()),
+            ..Default::default()
+        });
+        assert_eq!(ks(&even), (0..50).step_by(2).collect::<Vec<_>>());
+        let window = q(HistoryQuery {
+            since_ms: Some(1010),
+            until_ms: Some(1020),
+            ..Default::default()
+        });
+        assert_eq!(ks(&window), (10..20).collect::<Vec<_>>());
+        let by_k = q(HistoryQuery {
+            from_k: Some(40),
+            to_k: Some(43),
+            ..Default::default()
+        });
+        assert_eq!(ks(&by_k), vec![40, 41, 42]);
+        let raises = q(HistoryQuery {
+            event: Some(AlarmEvent::Raise),
+            ..Default::default()
+        });
+        assert_eq!(ks(&raises), (0..50).step_by(5).collect::<Vec<_>>());
+        // Pages of 7: every entry once, in order, the last page without a next.
+        let mut seen = Vec::new();
+        let mut after = None;
+        for _ in 0..20 {
+            let page = j
+                .history(&HistoryQuery {
+                    after,
+                    limit: 7,
+                    ..Default::default()
+                })
+                .unwrap();
+            seen.extend(ks(&page));
+            match page.next {
+                Some(n) => after = Some(n),
+                None => break,
+            }
+        }
+        assert_eq!(seen, (0..50).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn retention_keeps_the_newest_entries_and_the_recent_ones() {
+        let path = temp("retention");
+        let opts = JournalOptions {
+            max_entries: 30,
+            max_age: Some(Duration::from_secs(10)),
+            ..JournalOptions::at(&path)
+        };
+        let mut j = Journal::open(&opts).unwrap();
+        for i in 0..100u64 {
+            write(&mut j, "p", &alarm(i, AlarmEvent::Update, 0), i * 1000);
+        }
+        // At 100 s: entries written before 90 s are too old, and only 30 are kept.
+        let pruned = j.prune(UNIX_EPOCH + Duration::from_secs(100)).unwrap();
+        assert_eq!(pruned, 90);
+        let left = j
+            .history(&HistoryQuery {
+                limit: 100,
+                ..Default::default()
+            })
+            .unwrap();
+        let ks: Vec<u64> = left.entries.iter().map(|e| e.alarm.k).collect();
+        assert_eq!(ks, (90..100).collect::<Vec<_>>());
+        let _ = j.prune(UNIX_EPOCH + Duration::from_secs(100)).unwrap();
+        // Without the age limit, the count alone.
+        let mut j = Journal::open(&JournalOptions {
+            max_age: None,
+            ..opts
+        })
+        .unwrap();
+        for i in 100..200u64 {
+            write(&mut j, "p", &alarm(i, AlarmEvent::Update, 0), i * 1000);
+        }
+        j.prune(UNIX_EPOCH).unwrap();
+        assert_eq!(j.entries().unwrap(), 30);
+    }
+
+    #[test]
+    fn a_full_quota_drops_the_oldest_and_the_file_stays_bounded() {
+        let path = temp("quota");
+        let opts = JournalOptions {
+            max_bytes: Some(256 * 1024),
+            max_age: None,
+            max_entries: u64::MAX >> 2,
+            ..JournalOptions::at(&path)
+        };
+        let mut j = Journal::open(&opts).unwrap();
+        let mut a = alarm(1, AlarmEvent::Update, 1);
+        a.direction = Some("x".repeat(400).into());
+        for i in 0..5000u64 {
+            a.k = i;
+            write(&mut j, "p", &a, i);
+        }
+        let n = j.entries().unwrap();
+        assert!(n > 50 && n < 5000, "{n} entries kept");
+        assert_eq!(j.last_seq().unwrap(), 5000, "every write went in");
+        let size = std::fs::metadata(&path).unwrap().len();
+        assert!(size <= 256 * 1024, "file {size} bytes");
+    }
+
+    #[test]
+    fn a_corrupt_file_is_a_clear_error_and_the_shared_journal_says_so() {
+        let path = temp("corrupt");
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, vec![0x5a; 8192]).unwrap();
+        let e = Journal::open(&JournalOptions::at(&path)).unwrap_err();
+        assert!(e.to_string().contains("not a database"), "{e}");
+        let shared = SharedJournal::open(&JournalOptions::at(&path));
+        let a = alarm(1, AlarmEvent::Raise, 1);
+        shared.record("p", &a, &serde_json::to_vec(&a).unwrap());
+        let s = shared.status();
+        assert!(!s.ok);
+        assert_eq!((s.written, s.failures), (0, 2));
+        assert!(s.last_error.unwrap().contains("not a database"));
+        assert!(shared.active().is_empty());
+        assert!(shared.history(&HistoryQuery::default()).is_err());
+    }
+}
