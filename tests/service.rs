@@ -2660,6 +2660,27 @@ async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_act
     })
     .await
     .expect("the alarm clears");
+    // The history on the bus: every alarm so far, in order; a bad parameter refused.
+    let client = Client::new(s.clone(), "fdi").unwrap();
+    let on_bus = seen.lock().unwrap().clone();
+    let history = client
+        .alarm_history("journaled", 0, Duration::from_secs(2))
+        .await
+        .unwrap();
+    let history: Vec<Alarm> = history.into_iter().map(|e| e.alarm).collect();
+    assert_eq!(
+        history, on_bus,
+        "the history queryable gives what was published"
+    );
+    let replies = s
+        .get("fdi/journaled/alarms?event=bogus")
+        .timeout(Duration::from_secs(2))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.unwrap();
+    let err = reply.result().expect_err("refused");
+    let reason = String::from_utf8_lossy(&err.payload().to_bytes()).to_string();
+    assert!(reason.contains("event=bogus"), "{reason}");
     plant.stop().await;
     d.0.cancel();
     let st = d.1.await.unwrap().unwrap();
@@ -2686,6 +2707,146 @@ async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_act
     assert_eq!(journaled, seen, "the journal holds what was published");
     assert!(j.active().unwrap().is_empty(), "nothing left active");
     assert_eq!(st.journal.unwrap().failures, 0);
+    s.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_repeat() {
+    use markov_fdi::message::{Alarm, AlarmEvent};
+    use std::io::BufRead;
+    // While no watcher runs, the plant raises and clears an alarm and raises a second.
+    // `watch --since` then prints those (and the updates between) from the journal; the
+    // second clear comes live once they are printed. It prints exactly what the bus carried since, once.
+    let dir = std::env::temp_dir().join(format!("fdi-journal-seam-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let s = zenoh::open(
+        session::zenoh_config(&SessionOptions {
+            listen: vec![endpoint.clone()],
+            ..SessionOptions::default()
+        })
+        .unwrap(),
+    )
+    .await
+    .unwrap();
+    let since = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_millis() as u64;
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Alarm>::new()));
+    let alarms = {
+        let seen = seen.clone();
+        s.declare_subscriber("fdi/seam/alarm")
+            .callback(move |sample| {
+                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                seen.lock().unwrap().push(a);
+            })
+            .await
+            .unwrap()
+    };
+    let events = |seen: &std::sync::Mutex<Vec<Alarm>>, e: AlarmEvent| {
+        seen.lock().unwrap().iter().filter(|a| a.event == e).count()
+    };
+    let wait_for = |e: AlarmEvent, n: usize| {
+        let seen = seen.clone();
+        async move {
+            tokio::time::timeout(PATIENCE, async {
+                while events(&seen, e) < n {
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+            })
+            .await
+            .unwrap_or_else(|_| panic!("{n} {e:?}"));
+        }
+    };
+    let d = journaling(&s, &dir.join("journal.sqlite"));
+    let plant = Plant::spawn(&s, "seam", Config::paper(), 6, plant_opts(None, 500.0))
+        .alive()
+        .await;
+    let fault = r#"{"direction": "a_row1", "delta": 0.2}"#;
+    command(&s, "seam", fault).await.unwrap();
+    wait_for(AlarmEvent::Raise, 1).await;
+    command(&s, "seam", r#"{"clear": true}"#).await.unwrap();
+    wait_for(AlarmEvent::Clear, 1).await;
+    command(&s, "seam", fault).await.unwrap();
+    wait_for(AlarmEvent::Raise, 2).await;
+
+    // What the journal holds by now (updates may come between the raises and clears).
+    let before = seen.lock().unwrap().len();
+    let since_arg = since.to_string();
+    let mut watch = spawn_reading(&[
+        "watch",
+        "--plant",
+        "seam",
+        "--since",
+        &since_arg,
+        "--duration-ms",
+        "6000",
+        "--every-s",
+        "1000",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+    ]);
+    let out = watch.0.stdout.take().unwrap();
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<String>();
+    let reader = std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.starts_with("ALARM ") {
+                let _ = tx.send(line);
+            }
+        }
+    });
+    let mut printed = Vec::new();
+    while printed.len() < before {
+        let line = tokio::time::timeout(PATIENCE, rx.recv())
+            .await
+            .expect("the history's alarms are printed")
+            .expect("watch prints them before it ends");
+        printed.push(line);
+    }
+    // Now live: the second clear.
+    command(&s, "seam", r#"{"clear": true}"#).await.unwrap();
+    wait_for(AlarmEvent::Clear, 2).await;
+    let (ok, err) = tokio::task::spawn_blocking(move || wait_exit(&mut watch))
+        .await
+        .unwrap();
+    assert!(ok, "watch ends by itself: {err}");
+    reader.join().unwrap();
+    while let Ok(line) = rx.try_recv() {
+        printed.push(line);
+    }
+    plant.stop().await;
+    d.0.cancel();
+    d.1.await.unwrap().unwrap();
+    drop(alarms);
+    let on_bus: Vec<Alarm> = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|a| a.event != AlarmEvent::Stale)
+        .cloned()
+        .collect();
+    let watched: Vec<Alarm> = printed
+        .iter()
+        .map(|l| {
+            let json = l.splitn(3, ' ').nth(2).unwrap();
+            serde_json::from_str(json).unwrap()
+        })
+        .collect();
+    let count = |e: AlarmEvent| on_bus.iter().filter(|a| a.event == e).count();
+    assert_eq!(
+        (count(AlarmEvent::Raise), count(AlarmEvent::Clear)),
+        (2, 2),
+        "{on_bus:?}"
+    );
+    assert!(before < on_bus.len(), "the last clear came live");
+    assert_eq!(
+        watched, on_bus,
+        "watch --since printed each alarm once, in order"
+    );
     s.close().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,6 +1,8 @@
 //! `markov-fdi watch`: live estimates and alarms of one plant or of all, through the
 //! library's client ([`markov_fdi::service::client`]), printed a line per plant at most
-//! every `--every-s` and optionally recorded as JSON lines.
+//! every `--every-s` and optionally recorded as JSON lines. With `--since`, the alarms
+//! the diagnosers' journals hold from then come first, then the live ones, without a
+//! gap or a repeat at the seam ([`AlarmSeam`]).
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
@@ -12,7 +14,8 @@ use clap::Args;
 use tokio_util::sync::CancellationToken;
 
 use markov_fdi::message::Estimate;
-use markov_fdi::service::client::{Client, Event};
+use markov_fdi::service::client::{AlarmSeam, Client, Event};
+use markov_fdi::service::keys::PlantKeys;
 use markov_fdi::service::session;
 use markov_fdi::service::shutdown::cancel_on_signal;
 
@@ -35,11 +38,39 @@ pub struct WatchArgs {
     /// Stop after this long.
     #[arg(long)]
     duration_ms: Option<u64>,
+    /// First replay the alarms journaled since then (`30s`, `10m`, `2h`, `1d` ago, or
+    /// ms since the Unix epoch), from every diagnoser that keeps a journal.
+    #[arg(long, value_parser = since_ms)]
+    since: Option<u64>,
     /// Seconds between live lines per plant.
     #[arg(long, default_value = "0.5", value_parser = super::args::seconds)]
     every_s: Duration,
     #[command(flatten)]
     zenoh: ZenohArgs,
+}
+
+/// `--since`: a time ago (`<n>s`, `m`, `h`, `d`) or ms since the Unix epoch, as ms since
+/// the epoch.
+fn since_ms(s: &str) -> Result<u64, String> {
+    let s = s.trim();
+    let unit = match s.chars().last() {
+        Some('s') => Some(1_000u64),
+        Some('m') => Some(60_000),
+        Some('h') => Some(3_600_000),
+        Some('d') => Some(86_400_000),
+        _ => None,
+    };
+    let bad = || format!("'{s}': give a time ago (30s, 10m, 2h, 1d) or ms since the Unix epoch");
+    match unit {
+        Some(unit) => {
+            let n: u64 = s[..s.len() - 1].parse().map_err(|_| bad())?;
+            let now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis() as u64);
+            Ok(now.saturating_sub(n.saturating_mul(unit)))
+        }
+        None => s.parse().map_err(|_| bad()),
+    }
 }
 
 /// `*` (every plant) or a plant name.
@@ -66,6 +97,7 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
         every: args.every_s,
         seen: 0,
         count: args.count,
+        seam: None,
     };
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
@@ -75,6 +107,20 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
         } else {
             client.watch(&args.plant).await?
         };
+        // Subscribed first: what the history misses, the subscription has.
+        if let Some(since) = args.since {
+            let mut seam = AlarmSeam::default();
+            let history = client
+                .alarm_history(&args.plant, since, Duration::from_secs(2))
+                .await?;
+            let mut stdout = std::io::stdout();
+            for entry in history {
+                seam.replayed(&entry.plant, &entry.alarm);
+                let key = PlantKeys::new(&args.zenoh.prefix, &entry.plant).alarm();
+                watcher.alarm(&key, &entry.alarm, &mut stdout)?;
+            }
+            watcher.seam = Some(seam);
+        }
         let cancel = CancellationToken::new();
         cancel_on_signal(&cancel);
         let deadline = args
@@ -123,21 +169,36 @@ struct Watcher {
     seen: u64,
     /// `--count`.
     count: Option<u64>,
+    /// `--since`: the history's alarms, not to be shown again live.
+    seam: Option<AlarmSeam>,
 }
 
 impl Watcher {
+    /// Print and record one alarm.
+    fn alarm(
+        &mut self,
+        key: &str,
+        alarm: &markov_fdi::message::Alarm,
+        stdout: &mut impl Write,
+    ) -> anyhow::Result<()> {
+        let text = serde_json::to_string(alarm)?;
+        writeln!(stdout, "ALARM {key} {text}")?;
+        if let Some(r) = self.record.as_mut() {
+            writeln!(
+                r,
+                "{{\"key\":{},\"alarm\":{text}}}",
+                serde_json::to_string(key)?
+            )?;
+        }
+        Ok(())
+    }
+
     /// Print and record one event; `true` once `--count` estimates have been seen.
     fn take(&mut self, event: Event, stdout: &mut impl Write) -> anyhow::Result<bool> {
         match event {
-            Event::Alarm { key, alarm, .. } => {
-                let text = serde_json::to_string(&alarm)?;
-                writeln!(stdout, "ALARM {key} {text}")?;
-                if let Some(r) = self.record.as_mut() {
-                    writeln!(
-                        r,
-                        "{{\"key\":{},\"alarm\":{text}}}",
-                        serde_json::to_string(&key)?
-                    )?;
+            Event::Alarm { plant, key, alarm } => {
+                if self.seam.as_mut().is_none_or(|s| s.is_new(&plant, &alarm)) {
+                    self.alarm(&key, &alarm, stdout)?;
                 }
             }
             Event::Truth { plant, key, truth } => {

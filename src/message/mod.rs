@@ -13,6 +13,7 @@
 //! | `<prefix>/<plant>/status/plant` | [`PlantStatus`] |
 //! | `<prefix>/<plant>/status/diagnoser` | [`PlantCounters`] |
 //! | `<prefix>/_diagnoser/<id>/status` | [`DiagnoserStatus`] |
+//! | `<prefix>/<plant>/alarms` (a diagnoser's journal) | [`AlarmHistory`] |
 //!
 //! Every message carries `"schema": 1` ([`SCHEMA_VERSION`]). A reader takes a message
 //! without the field as the current version (writers before the field existed) and
@@ -29,6 +30,7 @@
 mod control;
 mod detection;
 mod estimate;
+mod history;
 mod io;
 pub mod names;
 mod status;
@@ -38,6 +40,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 pub use control::{DeltaValue, ErrorReply, FaultAck, FaultCommand};
 pub use detection::{Alarm, AlarmEvent, DetectionRule, HealthState, Thresholds};
 pub use estimate::{Estimate, MatrixList, WindowReset};
+pub use history::{AlarmHistory, JournalEntry};
 pub use io::{IoSample, Truth};
 pub use status::{
     Counts, DiagnoserStatus, FleetMember, FleetStatus, JournalStatus, ModelInfo, PlantCounters,

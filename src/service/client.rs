@@ -24,6 +24,7 @@
 //! # Ok(()) }
 //! ```
 
+use std::collections::BTreeMap;
 use std::time::Duration;
 
 use zenoh::Session;
@@ -34,7 +35,8 @@ use zenoh::sample::Sample;
 use super::keys::{self, PlantKeys, check_name, check_prefix};
 use super::{ServiceError, encode, zenoh_err};
 use crate::message::{
-    Alarm, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand, PlantStatus, Truth,
+    Alarm, AlarmHistory, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand,
+    JournalEntry, PlantStatus, Truth,
 };
 
 /// Why a query got no usable answer.
@@ -183,6 +185,47 @@ pub fn parse_estimates(payload: &[u8]) -> Result<Vec<Estimate>, serde_json::Erro
     }
 }
 
+/// Where a replay of the journals' alarm history meets the live alarms (`watch
+/// --since`): subscribe first, then read the history, and let this drop the live alarms
+/// the history already gave. An alarm is journaled before it is published, so none
+/// falls between the two: journaled after the history was read, it is published after
+/// the subscription.
+#[derive(Debug, Default)]
+pub struct AlarmSeam {
+    seen: std::collections::HashSet<AlarmIdentity>,
+}
+
+/// What tells one published alarm from another: its plant, sample, event, id and maker.
+type AlarmIdentity = (String, u64, &'static str, Option<u64>, Option<String>);
+
+impl AlarmSeam {
+    fn identity(plant: &str, a: &Alarm) -> AlarmIdentity {
+        let event = match a.event {
+            crate::message::AlarmEvent::Raise => "raise",
+            crate::message::AlarmEvent::Update => "update",
+            crate::message::AlarmEvent::Clear => "clear",
+            crate::message::AlarmEvent::Stale => "stale",
+        };
+        (
+            plant.to_string(),
+            a.k,
+            event,
+            a.id,
+            a.diagnoser.as_deref().map(str::to_string),
+        )
+    }
+
+    /// Note an alarm of the history.
+    pub fn replayed(&mut self, plant: &str, alarm: &Alarm) {
+        self.seen.insert(Self::identity(plant, alarm));
+    }
+
+    /// Whether a live alarm is new (false: the history gave it already).
+    pub fn is_new(&mut self, plant: &str, alarm: &Alarm) -> bool {
+        !self.seen.remove(&Self::identity(plant, alarm))
+    }
+}
+
 /// A client on an open zenoh session, for the plants and diagnosers under one prefix.
 #[derive(Clone)]
 pub struct Client {
@@ -270,6 +313,77 @@ impl Client {
             key = format!("{key}?{parameters}");
         }
         self.query(&key, None, timeout).await
+    }
+
+    /// The alarms that the diagnosers' journals hold for `plant` (or every plant with
+    /// `"*"`), written at or after `since_ms` (ms since the Unix epoch), oldest first:
+    /// every page of every diagnoser that answers within `timeout` (per page).
+    ///
+    /// # Errors
+    /// [`QueryError`] for a bad name, a refused query or an unreadable reply; no answer
+    /// at all (no diagnoser keeps a journal) is an empty history.
+    pub async fn alarm_history(
+        &self,
+        plant: &str,
+        since_ms: u64,
+        timeout: Duration,
+    ) -> Result<Vec<JournalEntry>, QueryError> {
+        if plant != "*" {
+            check_name("plant", plant)?;
+        }
+        let key = PlantKeys::new(&self.prefix, plant).alarms();
+        let mut out = Vec::new();
+        // (diagnoser, after) still to ask; None: the first query, to every diagnoser.
+        let mut asks: Vec<Option<(String, u64)>> = vec![None];
+        let mut pages = 0usize;
+        while let Some(ask) = asks.pop() {
+            pages += 1;
+            if pages > 100_000 {
+                break; // a diagnoser that pages without end
+            }
+            let selector = match &ask {
+                None => format!("{key}?since={since_ms}"),
+                Some((d, after)) => format!("{key}?since={since_ms}&diagnoser={d}&after={after}"),
+            };
+            let replies = self
+                .session
+                .get(selector)
+                .consolidation(zenoh::query::ConsolidationMode::None)
+                .timeout(timeout)
+                .await
+                .map_err(zenoh_err("query alarm history"))?;
+            // One next per diagnoser and page (the page's replies, one per plant, all
+            // carry it).
+            let mut next = BTreeMap::<String, u64>::new();
+            while let Ok(reply) = replies.recv_async().await {
+                match reply.result() {
+                    Ok(sample) => {
+                        let h: AlarmHistory = serde_json::from_slice(&sample.payload().to_bytes())
+                            .map_err(|e| QueryError::BadReply {
+                                key: key.clone(),
+                                reason: e.to_string(),
+                            })?;
+                        if let Some(n) = h.next {
+                            next.insert(h.diagnoser.clone(), n);
+                        }
+                        out.extend(h.entries);
+                    }
+                    Err(err) => {
+                        let bytes = err.payload().to_bytes();
+                        let reason = match serde_json::from_slice::<ErrorReply>(&bytes) {
+                            Ok(r) => r.error,
+                            Err(_) => String::from_utf8_lossy(&bytes).into_owned(),
+                        };
+                        return Err(QueryError::Refused { key, reason });
+                    }
+                }
+            }
+            asks.extend(next.into_iter().map(Some));
+        }
+        out.sort_by(|a, b| {
+            (a.time_ms, &a.alarm.diagnoser, a.seq).cmp(&(b.time_ms, &b.alarm.diagnoser, b.seq))
+        });
+        Ok(out)
     }
 
     /// Follow the estimates and alarms of `plant`, or of every plant with `"*"`.
@@ -363,5 +477,32 @@ impl Client {
                 Err(QueryError::Refused { key, reason })
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::AlarmEvent;
+
+    #[test]
+    fn the_seam_drops_a_live_alarm_the_history_gave_once_and_nothing_else() {
+        let alarm = |k: u64, event: AlarmEvent| Alarm {
+            k,
+            event,
+            id: Some(10),
+            diagnoser: Some("d1".into()),
+            ..Alarm::stale(k, None, None)
+        };
+        let mut seam = AlarmSeam::default();
+        seam.replayed("p1", &alarm(10, AlarmEvent::Raise));
+        seam.replayed("p1", &alarm(15, AlarmEvent::Update));
+        // Journaled and published around the history query: given by both.
+        assert!(!seam.is_new("p1", &alarm(15, AlarmEvent::Update)));
+        // The same alarm of another plant, or the next event: new.
+        assert!(seam.is_new("p2", &alarm(15, AlarmEvent::Update)));
+        assert!(seam.is_new("p1", &alarm(20, AlarmEvent::Clear)));
+        // Each replayed alarm is dropped once only.
+        assert!(seam.is_new("p1", &alarm(15, AlarmEvent::Update)));
     }
 }

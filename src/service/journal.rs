@@ -27,7 +27,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use rusqlite::{Connection, OptionalExtension, params};
 
-use crate::message::{Alarm, AlarmEvent, JournalStatus};
+use crate::message::{Alarm, AlarmEvent, JournalEntry, JournalStatus};
 
 /// Prune by age and count every this many writes.
 pub const PRUNE_EVERY: u64 = 1000;
@@ -106,19 +106,6 @@ pub enum JournalError {
     /// The alarm cannot be written as text.
     #[error("alarm journal: cannot encode the alarm: {0}")]
     Encode(#[from] serde_json::Error),
-}
-
-/// One journal entry: an alarm as it was published, with where and when.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct JournalEntry {
-    /// Its place in this diagnoser's journal (increasing; the paging cursor).
-    pub seq: u64,
-    /// The plant of the alarm.
-    pub plant: String,
-    /// When it was written (ms since the Unix epoch, this machine's clock).
-    pub time_ms: u64,
-    /// The alarm as it was published.
-    pub alarm: Alarm,
 }
 
 /// A history query (the selector parameters of `<prefix>/<plant>/alarms`).

@@ -231,10 +231,19 @@ impl PlantKeys {
     pub fn alarm(&self) -> String {
         format!("{}/alarm", self.base)
     }
+    /// `<prefix>/<plant>/alarms`: the alarm history of the diagnosers' journals.
+    pub fn alarms(&self) -> String {
+        format!("{}/alarms", self.base)
+    }
     /// `<prefix>/<plant>/status/diagnoser`.
     pub fn diagnoser_status(&self) -> String {
         format!("{}/status/diagnoser", self.base)
     }
+}
+
+/// `<prefix>/*/alarms`, the queryable of a diagnoser's alarm journal.
+pub fn all_alarm_histories(prefix: &str) -> String {
+    format!("{prefix}/*/alarms")
 }
 
 /// `<prefix>/*/io`, the diagnoser's subscription.

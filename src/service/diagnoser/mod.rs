@@ -36,6 +36,7 @@
 
 mod dashboard;
 pub mod fleet;
+mod history;
 pub mod outbox;
 mod registry;
 mod router;
@@ -565,6 +566,16 @@ async fn next_token(
     }
 }
 
+/// The next query of an optional queryable (never, without one).
+async fn next_query(
+    q: Option<&zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>>,
+) -> Result<zenoh::query::Query, zenoh::Error> {
+    match q {
+        Some(q) => q.recv_async().await,
+        None => std::future::pending().await,
+    }
+}
+
 /// The next tick of the idle sweep (never, without one).
 async fn next_sweep(sweep: Option<&mut tokio::time::Interval>) {
     match sweep {
@@ -605,6 +616,16 @@ impl Serving {
             .declare_queryable(keys::all_diagnoser_status(prefix))
             .await
             .map_err(zenoh_err("declare plant status queryable"))?;
+        // The alarm history, where the diagnoser keeps a journal.
+        let history_q = match &self.shared.journal {
+            Some(_) => Some(
+                session
+                    .declare_queryable(keys::all_alarm_histories(prefix))
+                    .await
+                    .map_err(zenoh_err("declare alarm history queryable"))?,
+            ),
+            None => None,
+        };
         // The weight first: a member that sees the alive token knows the weight by then
         // (one session's declarations arrive in order).
         let _weight = match opts.share_plants {
@@ -644,6 +665,7 @@ impl Serving {
                 () = next_sweep(sweep.as_mut()) => self.evict_idle().await,
                 q = status_q.recv_async() => if let Ok(q) = q { answer_status(&q, shared, &status_key).await },
                 q = plant_status_q.recv_async() => if let Ok(q) = q { reply_plant_status(&q, shared, prefix).await },
+                q = next_query(history_q.as_ref()) => if let (Ok(q), Some(j)) = (q, &shared.journal) { history::answer(&q, j, prefix, id).await },
                 r = next_request(self.fetch.as_ref()) => if let Ok(r) = r { self.history(r) },
                 a = alive.recv_async() => if let Ok(a) = a { self.liveliness(&a).await },
                 t = next_token(members.as_ref()) => if let Ok(t) = t { self.fleet_changed(&t).await },
