@@ -2850,3 +2850,181 @@ async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_re
     s.close().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_kill_9_during_a_burst_of_alarms_loses_none_from_the_journal_and_the_restart_raises_none_again()
+ {
+    use markov_fdi::message::{Alarm, AlarmEvent};
+    use markov_fdi::service::journal::{HistoryQuery, Journal, JournalOptions};
+    // 20 plants turn faulty at once; the diagnoser process is killed (SIGKILL) once the
+    // bus has carried some of the alarms. Every alarm the bus carried is in the journal,
+    // none twice. Restarted on the same journal, the diagnoser continues every plant's
+    // alarm: the journal ends with one raise per plant.
+    let dir = tmp("journal-kill");
+    let _ = std::fs::remove_dir_all(&dir);
+    let journal = dir.join("journal.sqlite");
+    let journal_arg = journal.to_str().unwrap().to_string();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let diagnose = || {
+        spawn_diagnose(&[
+            "--journal",
+            &journal_arg,
+            "--workers",
+            "2",
+            "--listen",
+            &endpoint,
+        ])
+    };
+    let mut d = diagnose();
+    let s = client_session(&endpoint).await;
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<(String, Alarm)>::new()));
+    let _alarms = {
+        let seen = seen.clone();
+        s.declare_subscriber("fdi/*/alarm")
+            .callback(move |sample| {
+                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                let plant = sample.key_expr().as_str().split('/').nth(1).unwrap();
+                seen.lock().unwrap().push((plant.to_string(), a));
+            })
+            .await
+            .unwrap()
+    };
+    let names: Vec<String> = (0..20).map(|i| format!("b-{i:02}")).collect();
+    let plants = spawn(&[
+        "plant",
+        "--config",
+        PAPER,
+        "--name",
+        "b",
+        "--count",
+        "20",
+        "--rate-hz",
+        "200",
+        "--mode",
+        "client",
+        "--connect",
+        &endpoint,
+    ]);
+    for name in &names {
+        wait_alive(&s, &format!("fdi/{name}/alive/plant")).await;
+    }
+    // Every plant diagnosed (healthy) before the burst.
+    tokio::time::timeout(PATIENCE, async {
+        for name in &names {
+            loop {
+                let replies = s
+                    .get(format!("fdi/{name}/status/diagnoser"))
+                    .timeout(Duration::from_secs(2))
+                    .await
+                    .unwrap();
+                let healthy = match replies.recv_async().await.map(|r| r.into_result()) {
+                    Ok(Ok(sample)) => {
+                        serde_json::from_slice::<PlantCounters>(&sample.payload().to_bytes())
+                            .is_ok_and(|c| c.state == Some(HealthState::Healthy))
+                    }
+                    _ => false,
+                };
+                if healthy {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+    })
+    .await
+    .expect("every plant healthy");
+    let mut burst = tokio::task::JoinSet::new();
+    for name in names.clone() {
+        let s = s.clone();
+        burst.spawn(async move {
+            command(&s, &name, r#"{"direction": "a_row1", "delta": 0.25}"#)
+                .await
+                .unwrap()
+        });
+    }
+    while let Some(done) = burst.join_next().await {
+        done.unwrap();
+    }
+    tokio::time::timeout(PATIENCE, async {
+        while seen.lock().unwrap().len() < 8 {
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    })
+    .await
+    .expect("alarms on the bus");
+    signal(&d, "KILL");
+    let _ = tokio::task::spawn_blocking(move || wait_exit(&mut d)).await;
+    let on_bus = seen.lock().unwrap().clone();
+
+    let identity = |p: &str, a: &Alarm| (p.to_string(), a.k, format!("{:?}", a.event), a.id);
+    let read = || {
+        let j = Journal::open(&JournalOptions::at(&journal)).unwrap();
+        let mut all = Vec::new();
+        let mut after = None;
+        loop {
+            let page = j
+                .history(&HistoryQuery {
+                    after,
+                    limit: 1000,
+                    ..Default::default()
+                })
+                .unwrap();
+            all.extend(page.entries.into_iter().map(|e| (e.plant, e.alarm)));
+            match page.next {
+                Some(n) => after = Some(n),
+                None => break all,
+            }
+        }
+    };
+    let journaled = read();
+    let ids: std::collections::BTreeSet<_> =
+        journaled.iter().map(|(p, a)| identity(p, a)).collect();
+    assert_eq!(ids.len(), journaled.len(), "no alarm twice in the journal");
+    for (p, a) in &on_bus {
+        assert!(
+            ids.contains(&identity(p, a)),
+            "{p} {a:?} was published and is in the journal"
+        );
+    }
+
+    // Restart: every plant's fault persists, so every plant ends with its one alarm.
+    let d = diagnose();
+    wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
+    tokio::time::timeout(PATIENCE, async {
+        loop {
+            let active = Journal::open(&JournalOptions::at(&journal))
+                .and_then(|j| j.active())
+                .map_or(0, |a| a.len());
+            let raised = read()
+                .iter()
+                .filter(|(_, a)| a.event == AlarmEvent::Raise)
+                .count();
+            if active == names.len() && raised == names.len() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+    .expect("every plant's alarm active after the restart");
+    tokio::task::spawn_blocking(move || (terminate(d), terminate(plants)))
+        .await
+        .unwrap();
+    let journaled = read();
+    for name in &names {
+        let raises = journaled
+            .iter()
+            .filter(|(p, a)| p == name && a.event == AlarmEvent::Raise)
+            .count();
+        assert_eq!(
+            raises, 1,
+            "{name}: one raise across the kill and the restart"
+        );
+    }
+    let ids: std::collections::BTreeSet<_> =
+        journaled.iter().map(|(p, a)| identity(p, a)).collect();
+    assert_eq!(ids.len(), journaled.len(), "no alarm twice in the journal");
+    s.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
