@@ -88,6 +88,15 @@ fn estimate() -> Estimate {
     }
 }
 
+fn journal_entry() -> JournalEntry {
+    JournalEntry {
+        seq: 40,
+        plant: "p1".into(),
+        time_ms: 1_766_000_000_000,
+        alarm: alarm(),
+    }
+}
+
 fn journal() -> JournalStatus {
     JournalStatus {
         path: "/var/lib/markov-fdi/journal.sqlite".into(),
@@ -224,6 +233,17 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
         ("PlantCounters", v(&counters())),
         ("FleetStatus", v(&fleet())),
         ("JournalStatus", v(&journal())),
+        ("JournalEntry", v(&journal_entry())),
+        (
+            "AlarmHistory",
+            v(&AlarmHistory {
+                schema: Schema,
+                diagnoser: "d".into(),
+                plant: "p1".into(),
+                entries: vec![journal_entry()],
+                next: Some(41),
+            }),
+        ),
         (
             "DiagnoserStatus",
             v(&DiagnoserStatus {
@@ -286,7 +306,7 @@ fn every_message_survives_a_round_trip() {
     // Typed round trips of the rest, through the examples' JSON.
     for (name, value) in examples() {
         // A part of a message (not sent alone) carries no schema of its own.
-        if name != "FleetStatus" {
+        if !["FleetStatus", "JournalStatus", "JournalEntry"].contains(&name) {
             assert_eq!(value["schema"], SCHEMA_VERSION, "{name} carries the schema");
         }
         let text = value.to_string();
@@ -313,6 +333,15 @@ fn every_message_survives_a_round_trip() {
             }
             "FleetStatus" => {
                 serde_json::to_value(serde_json::from_str::<FleetStatus>(&text).unwrap())
+            }
+            "JournalStatus" => {
+                serde_json::to_value(serde_json::from_str::<JournalStatus>(&text).unwrap())
+            }
+            "JournalEntry" => {
+                serde_json::to_value(serde_json::from_str::<JournalEntry>(&text).unwrap())
+            }
+            "AlarmHistory" => {
+                serde_json::to_value(serde_json::from_str::<AlarmHistory>(&text).unwrap())
             }
             other => panic!("no reader for {other}"),
         }
