@@ -2592,6 +2592,54 @@ fn journaling(
     )
 }
 
+/// Every alarm published on a key expression (`fdi/p/alarm`, `fdi/*/alarm`), with its
+/// plant, in the order it arrived.
+#[derive(Clone, Default)]
+struct AlarmLog(std::sync::Arc<std::sync::Mutex<Vec<(String, markov_fdi::message::Alarm)>>>);
+
+impl AlarmLog {
+    /// Record what `s` receives on `key` for as long as the subscriber is kept.
+    async fn record(&self, s: &zenoh::Session, key: &str) -> zenoh::pubsub::Subscriber<()> {
+        let log = self.0.clone();
+        s.declare_subscriber(key.to_string())
+            .callback(move |sample| {
+                let a = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                let plant = sample.key_expr().as_str().split('/').nth(1).unwrap();
+                log.lock().unwrap().push((plant.to_string(), a));
+            })
+            .await
+            .unwrap()
+    }
+
+    fn all(&self) -> Vec<(String, markov_fdi::message::Alarm)> {
+        self.0.lock().unwrap().clone()
+    }
+
+    fn alarms(&self) -> Vec<markov_fdi::message::Alarm> {
+        self.all().into_iter().map(|(_, a)| a).collect()
+    }
+
+    fn count(&self, event: markov_fdi::message::AlarmEvent) -> usize {
+        self.0
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(_, a)| a.event == event)
+            .count()
+    }
+
+    /// Wait (at most [`PATIENCE`]) until `n` alarms of `event` have come.
+    async fn wait_for(&self, event: markov_fdi::message::AlarmEvent, n: usize) {
+        tokio::time::timeout(PATIENCE, async {
+            while self.count(event) < n {
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+        })
+        .await
+        .unwrap_or_else(|_| panic!("{n} {event:?} alarms"));
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_active_one() {
     use markov_fdi::message::{Alarm, AlarmEvent};
@@ -2600,21 +2648,12 @@ async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_act
     // the same journal: the plant's first estimates after the restart carry X, no second
     // raise comes, and the clear is X's. What the bus saw is what the journal holds, in
     // order.
-    let dir = std::env::temp_dir().join(format!("fdi-journal-restart-{}", std::process::id()));
+    let dir = tmp("journal-restart");
     let _ = std::fs::remove_dir_all(&dir);
     let path = dir.join("journal.sqlite");
     let s = local_session().await;
-    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Alarm>::new()));
-    let alarms = {
-        let seen = seen.clone();
-        s.declare_subscriber("fdi/journaled/alarm")
-            .callback(move |sample| {
-                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-                seen.lock().unwrap().push(a);
-            })
-            .await
-            .unwrap()
-    };
+    let seen = AlarmLog::default();
+    let alarms = seen.record(&s, "fdi/journaled/alarm").await;
     let est = s
         .declare_subscriber("fdi/journaled/estimate")
         .await
@@ -2648,21 +2687,10 @@ async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_act
     command(&s, "journaled", r#"{"clear": true}"#)
         .await
         .unwrap();
-    tokio::time::timeout(PATIENCE, async {
-        while !seen
-            .lock()
-            .unwrap()
-            .iter()
-            .any(|a| a.event == AlarmEvent::Clear)
-        {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    })
-    .await
-    .expect("the alarm clears");
+    seen.wait_for(AlarmEvent::Clear, 1).await;
     // The history on the bus: every alarm so far, in order; a bad parameter refused.
     let client = Client::new(s.clone(), "fdi").unwrap();
-    let on_bus = seen.lock().unwrap().clone();
+    let on_bus = seen.alarms();
     let history = client
         .alarm_history("journaled", 0, Duration::from_secs(2))
         .await
@@ -2685,7 +2713,7 @@ async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_act
     d.0.cancel();
     let st = d.1.await.unwrap().unwrap();
     drop(alarms);
-    let seen = seen.lock().unwrap().clone();
+    let seen = seen.alarms();
     let raises = seen.iter().filter(|a| a.event == AlarmEvent::Raise).count();
     assert_eq!(raises, 1, "one raise across the restart: {seen:?}");
     assert!(
@@ -2718,7 +2746,7 @@ async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_re
     // While no watcher runs, the plant raises and clears an alarm and raises a second.
     // `watch --since` then prints those (and the updates between) from the journal; the
     // second clear comes live once they are printed. It prints exactly what the bus carried since, once.
-    let dir = std::env::temp_dir().join(format!("fdi-journal-seam-{}", std::process::id()));
+    let dir = tmp("journal-seam");
     let _ = std::fs::remove_dir_all(&dir);
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let s = zenoh::open(
@@ -2734,46 +2762,22 @@ async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_re
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap()
         .as_millis() as u64;
-    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<Alarm>::new()));
-    let alarms = {
-        let seen = seen.clone();
-        s.declare_subscriber("fdi/seam/alarm")
-            .callback(move |sample| {
-                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-                seen.lock().unwrap().push(a);
-            })
-            .await
-            .unwrap()
-    };
-    let events = |seen: &std::sync::Mutex<Vec<Alarm>>, e: AlarmEvent| {
-        seen.lock().unwrap().iter().filter(|a| a.event == e).count()
-    };
-    let wait_for = |e: AlarmEvent, n: usize| {
-        let seen = seen.clone();
-        async move {
-            tokio::time::timeout(PATIENCE, async {
-                while events(&seen, e) < n {
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
-            })
-            .await
-            .unwrap_or_else(|_| panic!("{n} {e:?}"));
-        }
-    };
+    let seen = AlarmLog::default();
+    let alarms = seen.record(&s, "fdi/seam/alarm").await;
     let d = journaling(&s, &dir.join("journal.sqlite"));
     let plant = Plant::spawn(&s, "seam", Config::paper(), 6, plant_opts(None, 500.0))
         .alive()
         .await;
     let fault = r#"{"direction": "a_row1", "delta": 0.2}"#;
     command(&s, "seam", fault).await.unwrap();
-    wait_for(AlarmEvent::Raise, 1).await;
+    seen.wait_for(AlarmEvent::Raise, 1).await;
     command(&s, "seam", r#"{"clear": true}"#).await.unwrap();
-    wait_for(AlarmEvent::Clear, 1).await;
+    seen.wait_for(AlarmEvent::Clear, 1).await;
     command(&s, "seam", fault).await.unwrap();
-    wait_for(AlarmEvent::Raise, 2).await;
+    seen.wait_for(AlarmEvent::Raise, 2).await;
 
     // What the journal holds by now (updates may come between the raises and clears).
-    let before = seen.lock().unwrap().len();
+    let before = seen.all().len();
     let since_arg = since.to_string();
     let mut watch = spawn_reading(&[
         "watch",
@@ -2809,7 +2813,7 @@ async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_re
     }
     // Now live: the second clear.
     command(&s, "seam", r#"{"clear": true}"#).await.unwrap();
-    wait_for(AlarmEvent::Clear, 2).await;
+    seen.wait_for(AlarmEvent::Clear, 2).await;
     let (ok, err) = tokio::task::spawn_blocking(move || wait_exit(&mut watch))
         .await
         .unwrap();
@@ -2823,11 +2827,9 @@ async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_re
     d.1.await.unwrap().unwrap();
     drop(alarms);
     let on_bus: Vec<Alarm> = seen
-        .lock()
-        .unwrap()
-        .iter()
+        .alarms()
+        .into_iter()
         .filter(|a| a.event != AlarmEvent::Stale)
-        .cloned()
         .collect();
     let watched: Vec<Alarm> = printed
         .iter()
@@ -2878,18 +2880,8 @@ async fn a_kill_9_during_a_burst_of_alarms_loses_none_from_the_journal_and_the_r
     let mut d = diagnose();
     let s = client_session(&endpoint).await;
     wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
-    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::<(String, Alarm)>::new()));
-    let _alarms = {
-        let seen = seen.clone();
-        s.declare_subscriber("fdi/*/alarm")
-            .callback(move |sample| {
-                let a: Alarm = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-                let plant = sample.key_expr().as_str().split('/').nth(1).unwrap();
-                seen.lock().unwrap().push((plant.to_string(), a));
-            })
-            .await
-            .unwrap()
-    };
+    let seen = AlarmLog::default();
+    let _alarms = seen.record(&s, "fdi/*/alarm").await;
     let names: Vec<String> = (0..20).map(|i| format!("b-{i:02}")).collect();
     let plants = spawn(&[
         "plant",
@@ -2947,7 +2939,7 @@ async fn a_kill_9_during_a_burst_of_alarms_loses_none_from_the_journal_and_the_r
         done.unwrap();
     }
     tokio::time::timeout(PATIENCE, async {
-        while seen.lock().unwrap().len() < 8 {
+        while seen.all().len() < 8 {
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
     })
@@ -2955,7 +2947,7 @@ async fn a_kill_9_during_a_burst_of_alarms_loses_none_from_the_journal_and_the_r
     .expect("alarms on the bus");
     signal(&d, "KILL");
     let _ = tokio::task::spawn_blocking(move || wait_exit(&mut d)).await;
-    let on_bus = seen.lock().unwrap().clone();
+    let on_bus = seen.all();
 
     let identity = |p: &str, a: &Alarm| (p.to_string(), a.k, format!("{:?}", a.event), a.id);
     let read = || {
