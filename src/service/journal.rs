@@ -21,7 +21,7 @@
 //! directory) never stops the diagnosis: the error is counted and shown in the status,
 //! and the alarm is published all the same.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -565,15 +565,10 @@ impl SharedJournal {
     }
 }
 
-/// Whether `path` looks like a journal file's directory can be written (used by the CLI
-/// to fail early on an obvious typo).
-pub fn parent_exists(path: &Path) -> bool {
-    path.parent()
-        .is_none_or(|d| d.as_os_str().is_empty() || d.exists())
-}
-
 #[cfg(test)]
 mod tests {
+    use std::path::Path;
+
     use super::*;
     use crate::message::HealthState;
 
