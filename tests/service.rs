@@ -2643,7 +2643,7 @@ impl AlarmLog {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_active_one() {
     use markov_fdi::message::{Alarm, AlarmEvent};
-    use markov_fdi::service::journal::{HistoryQuery, Journal, JournalOptions};
+    use markov_fdi::service::journal::{HistoryQuery, Journal};
     // A fault raises alarm X; the diagnoser stops while X is active and starts again on
     // the same journal: the plant's first estimates after the restart carry X, no second
     // raise comes, and the clear is X's. What the bus saw is what the journal holds, in
@@ -2723,7 +2723,7 @@ async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_act
         "every event is alarm {id}'s: {seen:?}"
     );
     // The journal, read on its own: the same alarms, in the order published.
-    let j = Journal::open(&JournalOptions::at(&path)).unwrap();
+    let j = Journal::open_read_only(&path).unwrap();
     let page = j
         .history(&HistoryQuery {
             plant: Some("journaled".into()),
@@ -2857,7 +2857,7 @@ async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_re
 async fn a_kill_9_during_a_burst_of_alarms_loses_none_from_the_journal_and_the_restart_raises_none_again()
  {
     use markov_fdi::message::{Alarm, AlarmEvent};
-    use markov_fdi::service::journal::{HistoryQuery, Journal, JournalOptions};
+    use markov_fdi::service::journal::{HistoryQuery, Journal};
     // 20 plants turn faulty at once; the diagnoser process is killed (SIGKILL) once the
     // bus has carried some of the alarms. Every alarm the bus carried is in the journal,
     // none twice. Restarted on the same journal, the diagnoser continues every plant's
@@ -2951,7 +2951,7 @@ async fn a_kill_9_during_a_burst_of_alarms_loses_none_from_the_journal_and_the_r
 
     let identity = |p: &str, a: &Alarm| (p.to_string(), a.k, format!("{:?}", a.event), a.id);
     let read = || {
-        let j = Journal::open(&JournalOptions::at(&journal)).unwrap();
+        let j = Journal::open_read_only(&journal).unwrap();
         let mut all = Vec::new();
         let mut after = None;
         loop {
@@ -2985,7 +2985,7 @@ async fn a_kill_9_during_a_burst_of_alarms_loses_none_from_the_journal_and_the_r
     wait_alive(&s, "fdi/_diagnoser/diagnoser/alive").await;
     tokio::time::timeout(PATIENCE, async {
         loop {
-            let active = Journal::open(&JournalOptions::at(&journal))
+            let active = Journal::open_read_only(&journal)
                 .and_then(|j| j.active())
                 .map_or(0, |a| a.len());
             let raised = read()

@@ -225,6 +225,32 @@ impl Journal {
         Ok(me)
     }
 
+    /// Open an existing journal to read it only (another process may be writing it):
+    /// no retention, no schema made, nothing written.
+    ///
+    /// # Errors
+    /// [`JournalError`]: no such file, or not a journal.
+    pub fn open_read_only(path: &std::path::Path) -> Result<Self, JournalError> {
+        let sqlite = |source| JournalError::Sqlite {
+            path: path.display().to_string(),
+            source,
+        };
+        let conn = Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .map_err(sqlite)?;
+        conn.busy_timeout(Duration::from_millis(200))
+            .map_err(sqlite)?;
+        // Fails here, not at the first query, when the file is not a journal.
+        conn.query_row("SELECT count(*) FROM alarm_journal", [], |r| {
+            r.get::<_, i64>(0)
+        })
+        .map_err(sqlite)?;
+        Ok(Self {
+            conn,
+            opts: JournalOptions::at(path),
+            writes: 0,
+        })
+    }
+
     /// The options it was opened with.
     pub fn options(&self) -> &JournalOptions {
         &self.opts
@@ -642,6 +668,21 @@ mod tests {
         assert_eq!(all.entries[2].alarm, alarm(20, AlarmEvent::Clear, 10));
         assert_eq!(all.entries[2].plant, "p1");
         assert_eq!(all.entries[2].time_ms, 3);
+    }
+
+    #[test]
+    fn a_reader_opens_read_only_and_cannot_write() {
+        let path = temp("read-only");
+        let mut j = Journal::open(&no_age(&path)).unwrap();
+        write(&mut j, "p1", &alarm(10, AlarmEvent::Raise, 10), 1);
+        let mut r = Journal::open_read_only(&path).unwrap();
+        assert_eq!(r.active().unwrap().len(), 1);
+        let a = alarm(11, AlarmEvent::Clear, 10);
+        let e = r
+            .record("p1", &a, &serde_json::to_vec(&a).unwrap(), UNIX_EPOCH)
+            .unwrap_err();
+        assert!(e.to_string().contains("readonly"), "{e}");
+        assert!(Journal::open_read_only(&temp("absent").join("none.sqlite")).is_err());
     }
 
     #[test]
