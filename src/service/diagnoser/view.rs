@@ -58,6 +58,7 @@ impl Source for View {
             },
             not_owned: s.fleet.not_owned.load(Relaxed),
             released_plants: s.fleet.released_plants.load(Relaxed),
+            journal: s.journal.as_ref().map(|j| j.status()),
             queue_depth: self.queues.iter().map(flume::Sender::len).collect(),
             queue_capacity: self.queue_capacity,
             ident: IdentTimeSnapshot::of(&s.ident_time),

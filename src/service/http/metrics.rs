@@ -376,6 +376,14 @@ fn service_counters(o: &mut String, svc: &ServiceNumbers, board: &Board) {
     }
     let help = "Live members of the fleet as this diagnoser sees them (0: not sharing).";
     single(o, "fdi_fleet_members", "gauge", help, svc.fleet_members);
+    if let Some(j) = &svc.journal {
+        let help = "1 while the alarm journal is open and its last write went in, else 0.";
+        single(o, "fdi_journal_ok", "gauge", help, u8::from(j.ok));
+        let help = "Alarms written to the journal.";
+        single(o, "fdi_journal_written_total", "counter", help, j.written);
+        let help = "Alarms not journaled (published all the same), and a failure to open.";
+        single(o, "fdi_journal_failures_total", "counter", help, j.failures);
+    }
     let clients = board.clients.load(Relaxed);
     single(
         o,
@@ -397,6 +405,35 @@ fn service_counters(o: &mut String, svc: &ServiceNumbers, board: &Board) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_journal_is_in_the_metrics_only_when_kept() {
+        let board = Board::new("fdi", 10);
+        let mut o = String::new();
+        service_counters(&mut o, &ServiceNumbers::default(), &board);
+        assert!(!o.contains("fdi_journal"), "{o}");
+        let svc = ServiceNumbers {
+            journal: Some(crate::message::JournalStatus {
+                path: "j.sqlite".into(),
+                synchronous: "normal".into(),
+                ok: false,
+                written: 7,
+                failures: 2,
+                entries: Some(7),
+                last_error: Some("database or disk is full".into()),
+            }),
+            ..Default::default()
+        };
+        let mut o = String::new();
+        service_counters(&mut o, &svc, &board);
+        for line in [
+            "fdi_journal_ok 0",
+            "fdi_journal_written_total 7",
+            "fdi_journal_failures_total 2",
+        ] {
+            assert!(o.lines().any(|l| l == line), "{line} in {o}");
+        }
+    }
 
     #[test]
     fn escapes_and_numbers() {

@@ -98,6 +98,8 @@ pub struct ServiceNumbers {
     pub not_owned: u64,
     /// Plants handed over to another member.
     pub released_plants: u64,
+    /// The alarm journal, when the diagnoser keeps one.
+    pub journal: Option<crate::message::JournalStatus>,
     /// Messages waiting in each worker's queue.
     pub queue_depth: Vec<usize>,
     /// Capacity of each worker's queue (messages).
