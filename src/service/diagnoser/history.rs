@@ -6,9 +6,10 @@
 //! `update`, `clear` or `stale`), `after` (the previous page's `next`) and `limit` (page
 //! size, 100 by default, at most [`MAX_PAGE`]), `diagnoser` (only that diagnoser
 //! answers: the pages after the first go to the diagnoser whose `next` they follow). An
-//! unreadable value is refused with the reason. The reply is one [`AlarmHistory`] per plant of the page, on the plant's
-//! own key; every member of a fleet answers from its own journal, so a client asks with
-//! consolidation off and follows each diagnoser's `next`.
+//! unreadable value is refused with the reason. The reply is one [`AlarmHistory`] per
+//! plant of the page, on the plant's own key; every member of a fleet answers from its
+//! own journal, so a client asks with consolidation off and follows each diagnoser's
+//! `next`.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;

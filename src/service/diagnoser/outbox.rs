@@ -16,8 +16,9 @@
 //! bounds what a reader sees, not only what the workers start on.
 //!
 //! Alarms are never dropped: before it is queued, an alarm is written to the diagnoser's
-//! journal when it keeps one ([`crate::service::journal`]), and the worker waits for room for them (alarms are rare
-//! events; the wait is bounded by zenoh's own `Block` timeout on the stalled link). An
+//! journal when it keeps one ([`crate::service::journal`]), and the worker waits for
+//! room for them (alarms are rare events; the wait is bounded by zenoh's own `Block`
+//! timeout on the stalled link). An
 //! alarm goes through the same outbox as the estimates, so a subscriber sees a plant's
 //! estimates and alarms in the order they were made.
 
