@@ -17,7 +17,8 @@
 //! deleted (on open and every [`PRUNE_EVERY`] writes; freed pages are reused, so the
 //! file stops growing), and `max_bytes`, when set, is a hard quota on the file (SQLite's
 //! `max_page_count`): a write that finds it full deletes the oldest tenth of the entries
-//! and tries once more. A failing journal (disk full, corrupt file, unwritable
+//! and tries once more. Beside the file, the WAL takes up to ~4 MB between checkpoints
+//! and is cut back to 1 MB after each. A failing journal (disk full, corrupt file, unwritable
 //! directory) never stops the diagnosis: the error is counted and shown in the status,
 //! and the alarm is published all the same.
 
@@ -192,6 +193,10 @@ impl Journal {
         conn.pragma_update(None, "journal_mode", "WAL")
             .map_err(sqlite)?;
         conn.pragma_update(None, "synchronous", opts.synchronous.pragma())
+            .map_err(sqlite)?;
+        // The WAL beside the file grows to ~4 MB between checkpoints (SQLite's automatic
+        // checkpoint at 1 000 pages); it is cut back to 1 MB after each.
+        conn.pragma_update(None, "journal_size_limit", 1i64 << 20)
             .map_err(sqlite)?;
         conn.execute_batch(
             "CREATE TABLE IF NOT EXISTS alarm_journal (
@@ -800,6 +805,8 @@ mod tests {
         assert_eq!(j.last_seq().unwrap(), 5000, "every write went in");
         let size = std::fs::metadata(&path).unwrap().len();
         assert!(size <= 256 * 1024, "file {size} bytes");
+        let wal = std::fs::metadata(path.with_extension("sqlite-wal")).map_or(0, |m| m.len());
+        assert!(wal <= 4200 * 4096, "WAL {wal} bytes");
     }
 
     #[test]
