@@ -806,7 +806,7 @@ mod tests {
         let size = std::fs::metadata(&path).unwrap().len();
         assert!(size <= 256 * 1024, "file {size} bytes");
         let wal = std::fs::metadata(path.with_extension("sqlite-wal")).map_or(0, |m| m.len());
-        assert!(wal <= 4200 * 4096, "WAL {wal} bytes");
+        assert!(wal <= 1100 * 4096, "WAL {wal} bytes");
     }
 
     #[test]
