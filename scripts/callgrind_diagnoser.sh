@@ -30,10 +30,7 @@ valgrind --tool=callgrind --callgrind-out-file="$out" \
   $bin diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" 2> /dev/null &
 diag=$!
 trap 'kill -TERM $diag 2>/dev/null || true; wait $diag 2>/dev/null || true' EXIT
-for _ in $(seq 600); do
-  (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
-  sleep 0.1
-done
+wait_listening "$port" 1200 || true
 $bin bench --config "$config" --model "$model" --mode client --connect "tcp/127.0.0.1:$port" \
   --no-push-timing --grace-s 10 "$@" 2>&1 | grep -E '^\|'
 kill -TERM $diag

@@ -23,3 +23,20 @@ model_for() {
 free_port() {
   python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'
 }
+
+# Wait until something listens on 127.0.0.1:$1, trying $2 times 50 ms apart (default
+# 400: 20 s); fail (status 1) if process $3, when given, has ended, or at the last try.
+wait_listening() {
+  local tries=${2:-400}
+  for _ in $(seq "$tries"); do
+    (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null && return 0
+    if [[ -n ${3:-} ]] && ! kill -0 "$3" 2>/dev/null; then return 1; fi
+    sleep 0.05
+  done
+  return 1
+}
+
+# The CPU time (user + system, seconds) process $1 has used so far, from /proc.
+cpu_of() {
+  awk -v hz="$(getconf CLK_TCK)" '{ sub(/^.*\) /, ""); print ($12 + $13) / hz }' "/proc/$1/stat"
+}

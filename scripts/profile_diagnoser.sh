@@ -32,18 +32,14 @@ data=target/profiles/diagnoser-$(date +%H%M%S).perf
 $bin diagnose --config "$config" --model "$model" --listen "tcp/127.0.0.1:$port" 2> /dev/null &
 diag=$!
 trap 'kill -TERM $diag 2>/dev/null || true; wait $diag 2>/dev/null || true' EXIT
-for _ in $(seq 400); do
-  (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
-  sleep 0.05
-done
-hz=$(getconf CLK_TCK)
+wait_listening "$port" 400 || true
 $bin bench --config "$config" --model "$model" --mode client --connect "tcp/127.0.0.1:$port" \
   --no-push-timing --duration-s $((seconds + 4)) "$@" > target/profiles/bench.out 2>&1 &
 bench=$!
 sleep 2
-cpu0=$(awk -v hz="$hz" '{ sub(/^.*\) /, ""); print ($12 + $13) / hz }' /proc/$diag/stat)
+cpu0=$(cpu_of $diag)
 perf record -F 1999 -p $diag -o "$data" -- sleep "$seconds" > /dev/null 2>&1
-cpu1=$(awk -v hz="$hz" '{ sub(/^.*\) /, ""); print ($12 + $13) / hz }' /proc/$diag/stat)
+cpu1=$(cpu_of $diag)
 wait $bench || true
 grep -E '^\|' target/profiles/bench.out
 rate=$(python3 - target/profiles/bench.out <<'EOF'

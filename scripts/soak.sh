@@ -45,10 +45,7 @@ cleanup() {
   rm -f "$log"
 }
 trap cleanup EXIT
-for _ in $(seq 400); do
-  (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null && break
-  sleep 0.05
-done
+wait_listening "$port" 400 || true
 report=$(mktemp)
 $bin bench --config "$config" --model "$model" --mode client --connect "tcp/127.0.0.1:$port" \
   --duration-s "$duration" --no-push-timing "${bench_args[@]}" > "$report" 2>&1 &
