@@ -6,9 +6,9 @@
 mod common;
 
 use common::{
-    PAPER, PATIENCE, Plant, Service, client_session, free_port, local_session, model_file,
-    plant_opts, signal, spawn, spawn_diagnose, spawn_reading, terminate, tmp, wait_alive,
-    wait_exit,
+    PAPER, PATIENCE, Plant, Service, client_session, free_port, listening_session, local_session,
+    model_file, plant_opts, signal, spawn, spawn_diagnose, spawn_reading, terminate, tmp,
+    wait_alive, wait_exit,
 };
 
 use std::collections::BTreeMap;
@@ -1578,15 +1578,7 @@ async fn a_reader_that_stops_costs_unsent_estimates_not_the_diagnosis() {
     use markov_fdi::service::wire::{binary_encoding, write_binary_batch};
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let s = zenoh::open(
-        session::zenoh_config(&SessionOptions {
-            listen: vec![endpoint.clone()],
-            ..SessionOptions::default()
-        })
-        .unwrap(),
-    )
-    .await
-    .unwrap();
+    let s = listening_session(&endpoint).await;
     // No latency budget: what is measured here is the output side, not the shedding.
     let opts = DiagnoserOptions {
         latency_budget: None,
@@ -2749,15 +2741,7 @@ async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_re
     let dir = tmp("journal-seam");
     let _ = std::fs::remove_dir_all(&dir);
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let s = zenoh::open(
-        session::zenoh_config(&SessionOptions {
-            listen: vec![endpoint.clone()],
-            ..SessionOptions::default()
-        })
-        .unwrap(),
-    )
-    .await
-    .unwrap();
+    let s = listening_session(&endpoint).await;
     let since = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap()

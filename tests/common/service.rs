@@ -88,6 +88,16 @@ pub async fn local_session() -> zenoh::Session {
     zenoh::open(c).await.unwrap()
 }
 
+/// A peer session listening on `endpoint` (others connect to it as clients).
+pub async fn listening_session(endpoint: &str) -> zenoh::Session {
+    let c = session::zenoh_config(&SessionOptions {
+        listen: vec![endpoint.to_string()],
+        ..SessionOptions::default()
+    })
+    .unwrap();
+    zenoh::open(c).await.unwrap()
+}
+
 /// A client session connected to `endpoint`; it gives up after 10 s instead of
 /// retrying for ever.
 pub async fn client_session(endpoint: &str) -> zenoh::Session {
