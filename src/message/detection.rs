@@ -45,6 +45,26 @@ pub enum AlarmEvent {
     Stale,
 }
 
+impl AlarmEvent {
+    /// Every event.
+    pub const ALL: [AlarmEvent; 4] = [
+        AlarmEvent::Raise,
+        AlarmEvent::Update,
+        AlarmEvent::Clear,
+        AlarmEvent::Stale,
+    ];
+
+    /// The name used in messages: "raise", "update", "clear" or "stale".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            AlarmEvent::Raise => "raise",
+            AlarmEvent::Update => "update",
+            AlarmEvent::Clear => "clear",
+            AlarmEvent::Stale => "stale",
+        }
+    }
+}
+
 /// `<prefix>/<plant>/alarm`: an alarm raised, updated or cleared, with its evidence.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -200,16 +200,10 @@ type AlarmIdentity = (String, u64, &'static str, Option<u64>, Option<String>);
 
 impl AlarmSeam {
     fn identity(plant: &str, a: &Alarm) -> AlarmIdentity {
-        let event = match a.event {
-            crate::message::AlarmEvent::Raise => "raise",
-            crate::message::AlarmEvent::Update => "update",
-            crate::message::AlarmEvent::Clear => "clear",
-            crate::message::AlarmEvent::Stale => "stale",
-        };
         (
             plant.to_string(),
             a.k,
-            event,
+            a.event.as_str(),
             a.id,
             a.diagnoser.as_deref().map(str::to_string),
         )
@@ -369,11 +363,7 @@ impl Client {
                         out.extend(h.entries);
                     }
                     Err(err) => {
-                        let bytes = err.payload().to_bytes();
-                        let reason = match serde_json::from_slice::<ErrorReply>(&bytes) {
-                            Ok(r) => r.error,
-                            Err(_) => String::from_utf8_lossy(&bytes).into_owned(),
-                        };
+                        let reason = refusal(err);
                         return Err(QueryError::Refused { key, reason });
                     }
                 }
@@ -468,15 +458,20 @@ impl Client {
                     reason: e.to_string(),
                 }
             }),
-            Err(err) => {
-                let bytes = err.payload().to_bytes();
-                let reason = match serde_json::from_slice::<ErrorReply>(&bytes) {
-                    Ok(r) => r.error,
-                    Err(_) => String::from_utf8_lossy(&bytes).into_owned(),
-                };
-                Err(QueryError::Refused { key, reason })
-            }
+            Err(err) => Err(QueryError::Refused {
+                key,
+                reason: refusal(err),
+            }),
         }
+    }
+}
+
+/// The reason of an error reply: its [`ErrorReply`], or its bytes as text.
+fn refusal(err: &zenoh::query::ReplyError) -> String {
+    let bytes = err.payload().to_bytes();
+    match serde_json::from_slice::<ErrorReply>(&bytes) {
+        Ok(r) => r.error,
+        Err(_) => String::from_utf8_lossy(&bytes).into_owned(),
     }
 }
 

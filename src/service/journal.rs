@@ -139,15 +139,6 @@ pub struct HistoryPage {
     pub next: Option<u64>,
 }
 
-fn event_name(e: AlarmEvent) -> &'static str {
-    match e {
-        AlarmEvent::Raise => "raise",
-        AlarmEvent::Update => "update",
-        AlarmEvent::Clear => "clear",
-        AlarmEvent::Stale => "stale",
-    }
-}
-
 /// An open journal.
 pub struct Journal {
     conn: Connection,
@@ -288,7 +279,7 @@ impl Journal {
             .execute(params![
                 plant,
                 alarm.id.map(|i| i as i64),
-                event_name(alarm.event),
+                alarm.event.as_str(),
                 alarm.k as i64,
                 time_ms,
                 alarm.diagnoser.as_deref(),
@@ -409,7 +400,7 @@ impl Journal {
                     big(q.until_ms, i64::MAX),
                     big(q.from_k, 0),
                     big(q.to_k, i64::MAX),
-                    q.event.map(event_name),
+                    q.event.map(AlarmEvent::as_str),
                     big(q.after, 0),
                     (limit + 1) as i64
                 ],

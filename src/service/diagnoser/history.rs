@@ -45,13 +45,12 @@ pub(super) fn parse(
     };
     let event = match parameters.get("event") {
         None => None,
-        Some("raise") => Some(AlarmEvent::Raise),
-        Some("update") => Some(AlarmEvent::Update),
-        Some("clear") => Some(AlarmEvent::Clear),
-        Some("stale") => Some(AlarmEvent::Stale),
-        Some(other) => {
-            return Err(format!("event={other}: give raise, update, clear or stale"));
-        }
+        Some(name) => Some(
+            AlarmEvent::ALL
+                .into_iter()
+                .find(|e| e.as_str() == name)
+                .ok_or_else(|| format!("event={name}: give raise, update, clear or stale"))?,
+        ),
     };
     let limit = number("limit")?.map_or(DEFAULT_PAGE, |n| n as usize);
     if limit == 0 || limit > MAX_PAGE {
