@@ -776,6 +776,7 @@ fn message_seeds() -> Vec<Vec<u8>> {
         evicted_samples: 0,
         fleet: markov_fdi::message::FleetStatus::default(),
         journal: None,
+        alarms: Default::default(),
         totals: Totals::of([&counters]),
         plants: Some(BTreeMap::from([("p1".to_string(), counters.clone())])),
         model: ModelInfo {

@@ -2732,6 +2732,180 @@ async fn the_journal_holds_every_published_alarm_and_a_restart_continues_the_act
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_operator_acknowledges_and_shelves_and_the_lifecycle_survives_a_restart() {
+    use markov_fdi::message::{AlarmAction, AlarmCommand, AlarmEvent, AlarmState, SuppressionKind};
+    use markov_fdi::service::client::QueryError;
+    use markov_fdi::service::journal::{HistoryQuery, Journal};
+    // Alarm X is acknowledged by ann; the plant is shelved; X clears (published: its
+    // raise was); a second fault raises Y, journaled but not published; the diagnoser
+    // restarts and still holds the shelve and Y; unshelving announces Y; Y clears. Every
+    // action is in the journal with who and when.
+    let dir = tmp("journal-lifecycle");
+    let _ = std::fs::remove_dir_all(&dir);
+    let path = dir.join("journal.sqlite");
+    let s = local_session().await;
+    let seen = AlarmLog::default();
+    let alarms = seen.record(&s, "fdi/life/alarm").await;
+    let est = s.declare_subscriber("fdi/life/estimate").await.unwrap();
+    let client = Client::new(s.clone(), "fdi").unwrap();
+    let cmd = |action: AlarmAction, id: Option<u64>, for_s: Option<u64>| AlarmCommand {
+        id,
+        for_s,
+        ..AlarmCommand::new(action)
+    };
+    let t = Duration::from_secs(5);
+    let d = journaling(&s, &path);
+    let plant = Plant::spawn(&s, "life", Config::paper(), 5, plant_opts(None, 500.0))
+        .alive()
+        .await;
+    estimates_until(&est, |e| e.state == Some(HealthState::Healthy)).await;
+    command(&s, "life", r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    seen.wait_for(AlarmEvent::Raise, 1).await;
+    let x = seen.alarms()[0].id.unwrap();
+    let acked = client
+        .alarm_command("life", "ann", &cmd(AlarmAction::Ack, Some(x), None), t)
+        .await
+        .unwrap();
+    assert_eq!(acked.acknowledged, vec![x]);
+    assert_eq!(acked.alarms[0].state, AlarmState::Acknowledged);
+    assert_eq!(acked.alarms[0].acknowledged_by.as_deref(), Some("ann"));
+    // Refused with the reason: an unknown alarm, a shelve without its length.
+    let bad = client
+        .alarm_command("life", "ann", &cmd(AlarmAction::Ack, Some(x + 1), None), t)
+        .await;
+    assert!(
+        matches!(&bad, Err(QueryError::Refused { reason, .. }) if reason.contains("no alarm")),
+        "{bad:?}"
+    );
+    let bad = client
+        .alarm_command("life", "ann", &cmd(AlarmAction::Shelve, None, None), t)
+        .await;
+    assert!(
+        matches!(&bad, Err(QueryError::Refused { reason, .. }) if reason.contains("for_s")),
+        "{bad:?}"
+    );
+    let shelved = client
+        .alarm_command("life", "bob", &cmd(AlarmAction::Shelve, None, Some(600)), t)
+        .await
+        .unwrap();
+    let sup = shelved.suppression.expect("shelved");
+    assert_eq!(
+        (sup.kind, sup.by.as_str()),
+        (SuppressionKind::Shelved, "bob")
+    );
+    // X clears: published (its raise was).
+    command(&s, "life", r#"{"clear": true}"#).await.unwrap();
+    seen.wait_for(AlarmEvent::Clear, 1).await;
+    // Y: raised while shelved, on no bus.
+    command(&s, "life", r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    let y = estimates_until(&est, |e| e.alarm_id.is_some_and(|id| id != x))
+        .await
+        .alarm_id
+        .unwrap();
+    let k_y = estimates_until(&est, |e| e.alarm_id == Some(y)).await.k;
+    estimates_until(&est, |e| e.k > k_y + 50).await;
+    assert!(
+        seen.alarms().iter().all(|a| a.id != Some(y)),
+        "a shelved plant publishes no raise: {:?}",
+        seen.alarms()
+    );
+    let counters = client
+        .diagnoser_status("diagnoser", "", t)
+        .await
+        .unwrap()
+        .plants
+        .unwrap()
+        .remove("life")
+        .unwrap();
+    assert_eq!(
+        counters.suppression.map(|s| s.kind),
+        Some(SuppressionKind::Shelved),
+        "the status says the plant is shelved"
+    );
+    d.0.cancel();
+    let st = d.1.await.unwrap().unwrap();
+    assert_eq!(st.alarms.shelved, 1);
+    assert!(st.alarms.unpublished >= 1, "{:?}", st.alarms);
+
+    // The restart reads the shelve and Y back.
+    let d = journaling(&s, &path);
+    let k_restart = estimates_until(&est, |e| e.markov.is_some()).await.k;
+    estimates_until(&est, |e| e.k > k_restart + 50).await;
+    let st = client
+        .diagnoser_status("diagnoser", "plants=none", t)
+        .await
+        .unwrap();
+    assert_eq!(
+        (st.alarms.shelved, st.alarms.unacknowledged),
+        (1, 1),
+        "{:?}",
+        st.alarms
+    );
+    assert!(seen.alarms().iter().all(|a| a.id != Some(y)));
+    let unshelved = client
+        .alarm_command("life", "bob", &cmd(AlarmAction::Unshelve, None, None), t)
+        .await
+        .unwrap();
+    assert!(unshelved.suppression.is_none());
+    // Y is announced, then clears on the bus.
+    tokio::time::timeout(PATIENCE, async {
+        while seen.alarms().iter().all(|a| a.id != Some(y)) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    })
+    .await
+    .expect("unshelving announces the active alarm");
+    command(&s, "life", r#"{"clear": true}"#).await.unwrap();
+    seen.wait_for(AlarmEvent::Clear, 2).await;
+    plant.stop().await;
+    d.0.cancel();
+    d.1.await.unwrap().unwrap();
+    drop(alarms);
+    let on_bus = seen.alarms();
+    assert_eq!(
+        on_bus
+            .iter()
+            .filter(|a| a.event == AlarmEvent::Raise)
+            .count(),
+        1,
+        "X's raise only: Y was announced by its last event, {on_bus:?}"
+    );
+    let j = Journal::open_read_only(&path).unwrap();
+    let actions = j.actions(Some("life"), 0).unwrap();
+    let done: Vec<(AlarmAction, &str)> =
+        actions.iter().map(|a| (a.action, a.by.as_str())).collect();
+    assert_eq!(
+        done,
+        [
+            (AlarmAction::Ack, "ann"),
+            (AlarmAction::Shelve, "bob"),
+            (AlarmAction::Unshelve, "bob")
+        ]
+    );
+    assert_eq!(actions[0].ids, vec![x]);
+    assert!(actions.windows(2).all(|w| w[0].time_ms <= w[1].time_ms));
+    let page = j
+        .history(&HistoryQuery {
+            plant: Some("life".into()),
+            limit: 1000,
+            ..Default::default()
+        })
+        .unwrap();
+    let hidden: Vec<_> = page.entries.iter().filter(|e| !e.published).collect();
+    assert!(
+        !hidden.is_empty(),
+        "Y's first events are journaled, unpublished"
+    );
+    assert!(hidden.iter().all(|e| e.alarm.id == Some(y)));
+    s.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_repeat() {
     use markov_fdi::message::{Alarm, AlarmEvent};
     use std::io::BufRead;

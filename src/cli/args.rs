@@ -88,6 +88,27 @@ fn duration(s: &str, unit_s: f64) -> Result<std::time::Duration, String> {
     Ok(std::time::Duration::from_secs_f64(v * unit_s))
 }
 
+/// A span of time with its unit: `<n>s`, `<n>m`, `<n>h` or `<n>d` (n a whole number > 0).
+pub fn span(s: &str) -> Result<std::time::Duration, String> {
+    let s = s.trim();
+    let bad = || format!("'{s}': give a whole number and a unit: 30s, 10m, 2h, 1d");
+    let unit_s: u64 = match s.chars().last() {
+        Some('s') => 1,
+        Some('m') => 60,
+        Some('h') => 3_600,
+        Some('d') => 86_400,
+        _ => return Err(bad()),
+    };
+    let n: u64 = s[..s.len() - 1].parse().map_err(|_| bad())?;
+    if n == 0 {
+        return Err(bad());
+    }
+    match n.checked_mul(unit_s) {
+        Some(secs) if secs as f64 <= MAX_DURATION_S => Ok(std::time::Duration::from_secs(secs)),
+        _ => Err(format!("'{s}': too long (at most {MAX_DURATION_S:e} s)")),
+    }
+}
+
 /// A time ≥ 0 in seconds (where 0 means "none" or "never").
 pub fn seconds(s: &str) -> Result<std::time::Duration, String> {
     duration(s, 1.0)

@@ -1,5 +1,6 @@
 //! Subcommands. Each returns `anyhow::Result`; `main` prints the error chain once.
 
+mod alarm;
 mod args;
 mod bench;
 mod commission;
@@ -57,6 +58,12 @@ enum Command {
     Router(net::RouterArgs),
     /// Send a fault command to a plant and print its answer.
     Inject(net::InjectArgs),
+    /// Acknowledge an alarm (or every unacknowledged alarm of a plant).
+    Ack(alarm::AckArgs),
+    /// Shelve a plant's alarms for a while, or take it out of service.
+    Shelve(alarm::ShelveArgs),
+    /// End a plant's shelve or out-of-service.
+    Unshelve(alarm::UnshelveArgs),
     /// Print live estimates and alarms (optionally record them as JSON lines).
     Watch(watch::WatchArgs),
     /// The whole thing in one process on a loopback zenoh peer, ending with a table.
@@ -78,6 +85,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Replay(args) => replay::run(&args),
         Command::Report(args) => report::run(&args),
         Command::Plant(args) => net::plant(&args),
+        Command::Ack(args) => alarm::ack(&args),
+        Command::Shelve(args) => alarm::shelve(&args),
+        Command::Unshelve(args) => alarm::unshelve(&args),
         Command::Diagnose(args) => net::diagnose(&args),
         Command::Router(args) => net::router(&args),
         Command::Inject(args) => net::inject(&args),

@@ -205,6 +205,9 @@ pub struct DiagnoserArgs {
     /// A hard quota on the journal file (MB): when it is full the oldest tenth goes.
     #[arg(long, value_parser = args::at_least_one_u64, requires = "journal")]
     journal_max_mb: Option<u64>,
+    /// The longest shelve an operator may ask for (`markov-fdi shelve --for`).
+    #[arg(long, default_value = "7d", value_parser = args::span)]
+    max_shelve: Duration,
 }
 
 impl DiagnoserArgs {
@@ -229,6 +232,7 @@ impl DiagnoserArgs {
                 max_bytes: self.journal_max_mb.map(|mb| mb << 20),
                 ..JournalOptions::at(path)
             }),
+            max_shelve: self.max_shelve,
             ..defaults
         }
     }

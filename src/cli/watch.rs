@@ -53,24 +53,16 @@ pub struct WatchArgs {
 /// the epoch.
 fn since_ms(s: &str) -> Result<u64, String> {
     let s = s.trim();
-    let unit = match s.chars().last() {
-        Some('s') => Some(1_000u64),
-        Some('m') => Some(60_000),
-        Some('h') => Some(3_600_000),
-        Some('d') => Some(86_400_000),
-        _ => None,
-    };
-    let bad = || format!("'{s}': give a time ago (30s, 10m, 2h, 1d) or ms since the Unix epoch");
-    match unit {
-        Some(unit) => {
-            let n: u64 = s[..s.len() - 1].parse().map_err(|_| bad())?;
-            let now = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_millis() as u64);
-            Ok(now.saturating_sub(n.saturating_mul(unit)))
-        }
-        None => s.parse().map_err(|_| bad()),
+    if let Ok(ms) = s.parse::<u64>() {
+        return Ok(ms);
     }
+    let ago = super::args::span(s).map_err(|_| {
+        format!("'{s}': give a time ago (30s, 10m, 2h, 1d) or ms since the Unix epoch")
+    })?;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64);
+    Ok(now.saturating_sub(ago.as_millis() as u64))
 }
 
 /// `*` (every plant) or a plant name.

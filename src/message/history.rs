@@ -13,8 +13,15 @@ pub struct JournalEntry {
     pub plant: String,
     /// When it was written (ms since the Unix epoch, the diagnoser's clock).
     pub time_ms: u64,
-    /// The alarm as it was published.
+    /// Whether it went on the bus (false: its plant was shelved or out of service).
+    #[serde(default = "published")]
+    pub published: bool,
+    /// The alarm as it was published (or would have been).
     pub alarm: Alarm,
+}
+
+fn published() -> bool {
+    true
 }
 
 /// One reply to a history query: one diagnoser's entries of one plant in one page,

@@ -32,6 +32,7 @@ mod detection;
 mod estimate;
 mod history;
 mod io;
+mod lifecycle;
 pub mod names;
 mod status;
 
@@ -42,6 +43,10 @@ pub use detection::{Alarm, AlarmEvent, DetectionRule, HealthState, Thresholds};
 pub use estimate::{Estimate, MatrixList, WindowReset};
 pub use history::{AlarmHistory, JournalEntry};
 pub use io::{IoSample, Truth};
+pub use lifecycle::{
+    AlarmAction, AlarmCommand, AlarmCommandReply, AlarmCounts, AlarmList, AlarmRecord, AlarmState,
+    OperatorAction, Suppression, SuppressionKind,
+};
 pub use status::{
     Counts, DiagnoserStatus, FleetMember, FleetStatus, JournalStatus, ModelInfo, PlantCounters,
     PlantStatus, Totals,

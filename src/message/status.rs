@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Alarm, HealthState, Schema, Thresholds};
+use super::{Alarm, AlarmCounts, HealthState, Schema, Suppression, Thresholds};
 
 /// What a plant did, for its status and its final report.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -132,6 +132,9 @@ pub struct PlantCounters {
     /// The active alarm (its raise, or its latest update), null when none is.
     #[serde(default)]
     pub active_alarm: Option<Alarm>,
+    /// Its alarms silenced by an operator (shelved or out of service), null when not.
+    #[serde(default)]
+    pub suppression: Option<Suppression>,
 }
 
 /// Totals over plants (the sums of their [`Counts`]).
@@ -270,6 +273,9 @@ pub struct DiagnoserStatus {
     /// The alarm journal (null when the diagnoser keeps none).
     #[serde(default)]
     pub journal: Option<JournalStatus>,
+    /// Its alarms by lifecycle state, and the plants silenced.
+    #[serde(default)]
+    pub alarms: AlarmCounts,
     /// Sums over the plants reported (all, or those the query selected).
     pub totals: Totals,
     /// Per plant (left out of a reply to a query with `plants=none`).

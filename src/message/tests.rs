@@ -93,7 +93,45 @@ fn journal_entry() -> JournalEntry {
         seq: 40,
         plant: "p1".into(),
         time_ms: 1_766_000_000_000,
+        published: true,
         alarm: alarm(),
+    }
+}
+
+fn suppression() -> Suppression {
+    Suppression {
+        plant: "p1".into(),
+        kind: SuppressionKind::Shelved,
+        by: "ann".into(),
+        since_ms: 1_766_000_000_000,
+        until_ms: Some(1_766_000_600_000),
+        note: Some("valve swap".into()),
+    }
+}
+
+fn alarm_record() -> AlarmRecord {
+    AlarmRecord {
+        plant: "p1".into(),
+        id: 30,
+        state: AlarmState::Acknowledged,
+        raised_ms: 1_766_000_000_000,
+        cleared_ms: None,
+        acknowledged_by: Some("ann".into()),
+        acknowledged_ms: Some(1_766_000_001_000),
+        published: true,
+        last: alarm(),
+    }
+}
+
+fn alarm_counts() -> AlarmCounts {
+    AlarmCounts {
+        unacknowledged: 1,
+        acknowledged: 2,
+        cleared_unacknowledged: 3,
+        shelved: 1,
+        out_of_service: 0,
+        unpublished: 4,
+        refused_commands: 1,
     }
 }
 
@@ -151,6 +189,7 @@ fn counters() -> PlantCounters {
         window_len: 23,
         state: Some(HealthState::Faulty),
         active_alarm: Some(alarm()),
+        suppression: Some(suppression()),
     }
 }
 
@@ -235,6 +274,54 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
         ("JournalStatus", v(&journal())),
         ("JournalEntry", v(&journal_entry())),
         (
+            "AlarmCommand",
+            v(&AlarmCommand {
+                id: Some(30),
+                for_s: Some(600),
+                note: Some("on it".into()),
+                ..AlarmCommand::new(AlarmAction::Ack)
+            }),
+        ),
+        (
+            "AlarmCommandReply",
+            v(&AlarmCommandReply {
+                schema: Schema,
+                ok: true,
+                plant: "p1".into(),
+                action: AlarmAction::Ack,
+                by: "ann".into(),
+                time_ms: 1_766_000_001_000,
+                diagnoser: "d".into(),
+                acknowledged: vec![30],
+                suppression: Some(suppression()),
+                alarms: vec![alarm_record()],
+            }),
+        ),
+        ("Suppression", v(&suppression())),
+        ("AlarmRecord", v(&alarm_record())),
+        ("AlarmCounts", v(&alarm_counts())),
+        (
+            "OperatorAction",
+            v(&OperatorAction {
+                plant: "p1".into(),
+                action: AlarmAction::Shelve,
+                by: "ann".into(),
+                time_ms: 1_766_000_000_000,
+                ids: vec![],
+                until_ms: Some(1_766_000_600_000),
+                note: None,
+            }),
+        ),
+        (
+            "AlarmList",
+            v(&AlarmList {
+                schema: Schema,
+                alarms: vec![alarm_record()],
+                recent: vec![],
+                suppressed: vec![suppression()],
+            }),
+        ),
+        (
             "AlarmHistory",
             v(&AlarmHistory {
                 schema: Schema,
@@ -262,6 +349,7 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
                 evicted_samples: 0,
                 fleet: fleet(),
                 journal: Some(journal()),
+                alarms: alarm_counts(),
                 totals: Totals::of([&counters()]),
                 plants: Some(BTreeMap::from([("p1".to_string(), counters())])),
                 model: ModelInfo {
@@ -306,7 +394,16 @@ fn every_message_survives_a_round_trip() {
     // Typed round trips of the rest, through the examples' JSON.
     for (name, value) in examples() {
         // A part of a message (not sent alone) carries no schema of its own.
-        if !["FleetStatus", "JournalStatus", "JournalEntry"].contains(&name) {
+        let parts = [
+            "FleetStatus",
+            "JournalStatus",
+            "JournalEntry",
+            "Suppression",
+            "AlarmRecord",
+            "AlarmCounts",
+            "OperatorAction",
+        ];
+        if !parts.contains(&name) {
             assert_eq!(value["schema"], SCHEMA_VERSION, "{name} carries the schema");
         }
         let text = value.to_string();
@@ -343,6 +440,25 @@ fn every_message_survives_a_round_trip() {
             "AlarmHistory" => {
                 serde_json::to_value(serde_json::from_str::<AlarmHistory>(&text).unwrap())
             }
+            "AlarmCommand" => {
+                serde_json::to_value(serde_json::from_str::<AlarmCommand>(&text).unwrap())
+            }
+            "AlarmCommandReply" => {
+                serde_json::to_value(serde_json::from_str::<AlarmCommandReply>(&text).unwrap())
+            }
+            "Suppression" => {
+                serde_json::to_value(serde_json::from_str::<Suppression>(&text).unwrap())
+            }
+            "AlarmRecord" => {
+                serde_json::to_value(serde_json::from_str::<AlarmRecord>(&text).unwrap())
+            }
+            "AlarmCounts" => {
+                serde_json::to_value(serde_json::from_str::<AlarmCounts>(&text).unwrap())
+            }
+            "OperatorAction" => {
+                serde_json::to_value(serde_json::from_str::<OperatorAction>(&text).unwrap())
+            }
+            "AlarmList" => serde_json::to_value(serde_json::from_str::<AlarmList>(&text).unwrap()),
             other => panic!("no reader for {other}"),
         }
         .unwrap();

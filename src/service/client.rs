@@ -35,8 +35,8 @@ use zenoh::sample::Sample;
 use super::keys::{self, PlantKeys, check_name, check_prefix};
 use super::{ServiceError, encode, zenoh_err};
 use crate::message::{
-    Alarm, AlarmHistory, DiagnoserStatus, ErrorReply, Estimate, FaultAck, FaultCommand,
-    JournalEntry, PlantStatus, Truth,
+    Alarm, AlarmCommand, AlarmCommandReply, AlarmHistory, DiagnoserStatus, ErrorReply, Estimate,
+    FaultAck, FaultCommand, JournalEntry, PlantStatus, Truth,
 };
 
 /// Why a query got no usable answer.
@@ -374,6 +374,54 @@ impl Client {
             (a.time_ms, &a.alarm.diagnoser, a.seq).cmp(&(b.time_ms, &b.alarm.diagnoser, b.seq))
         });
         Ok(out)
+    }
+
+    /// Send an alarm command (acknowledge, shelve, ...) on `plant` as `operator`, to every
+    /// diagnoser (each member of a fleet applies it; the plant's owner answers).
+    ///
+    /// # Errors
+    /// [`QueryError::Refused`] with the diagnoser's reason (nothing changed),
+    /// [`QueryError::NoAnswer`] when no diagnoser serves the plant (or the router's
+    /// access control let the command through to none), or another [`QueryError`].
+    pub async fn alarm_command(
+        &self,
+        plant: &str,
+        operator: &str,
+        command: &AlarmCommand,
+        timeout: Duration,
+    ) -> Result<AlarmCommandReply, QueryError> {
+        check_name("plant", plant)?;
+        check_name("operator", operator)?;
+        let key = PlantKeys::new(&self.prefix, plant).control_alarm(operator);
+        let replies = self
+            .session
+            .get(&key)
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .payload(encode("alarm command", command)?)
+            .timeout(timeout)
+            .await
+            .map_err(zenoh_err("alarm command"))?;
+        let reply = tokio::time::timeout(timeout + Duration::from_secs(1), replies.recv_async())
+            .await
+            .ok()
+            .and_then(Result::ok)
+            .ok_or_else(|| QueryError::NoAnswer {
+                key: key.clone(),
+                timeout_ms: timeout.as_millis(),
+            })?;
+        match reply.result() {
+            Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes()).map_err(|e| {
+                QueryError::BadReply {
+                    key,
+                    reason: e.to_string(),
+                }
+            }),
+            Err(err) => Err(QueryError::Refused {
+                key,
+                reason: refusal(err),
+            }),
+        }
     }
 
     /// Follow the estimates and alarms of `plant`, or of every plant with `"*"`.

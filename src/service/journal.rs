@@ -28,7 +28,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use rusqlite::{Connection, OptionalExtension, params};
 
-use crate::message::{Alarm, AlarmEvent, JournalEntry, JournalStatus};
+use crate::message::{Alarm, AlarmEvent, JournalEntry, JournalStatus, OperatorAction};
+use crate::service::alarm_book::Restored;
 
 /// Prune by age and count every this many writes.
 pub const PRUNE_EVERY: u64 = 1000;
@@ -201,9 +202,29 @@ impl Journal {
                 body TEXT NOT NULL
              );
              CREATE INDEX IF NOT EXISTS alarm_journal_plant ON alarm_journal (plant, seq);
-             CREATE INDEX IF NOT EXISTS alarm_journal_time ON alarm_journal (time_ms);",
+             CREATE INDEX IF NOT EXISTS alarm_journal_time ON alarm_journal (time_ms);
+             CREATE INDEX IF NOT EXISTS alarm_journal_id ON alarm_journal (plant, alarm_id);
+             CREATE TABLE IF NOT EXISTS operator_actions (
+                seq INTEGER PRIMARY KEY AUTOINCREMENT,
+                plant TEXT NOT NULL,
+                action TEXT NOT NULL,
+                by TEXT NOT NULL,
+                time_ms INTEGER NOT NULL,
+                body TEXT NOT NULL
+             );",
         )
         .map_err(sqlite)?;
+        // Whether the alarm went on the bus (0: its plant shelved or out of service); a
+        // journal of an earlier version gets the column, every entry published.
+        let has_published = conn
+            .prepare("SELECT published FROM alarm_journal LIMIT 0")
+            .is_ok();
+        if !has_published {
+            conn.execute_batch(
+                "ALTER TABLE alarm_journal ADD COLUMN published INTEGER NOT NULL DEFAULT 1",
+            )
+            .map_err(sqlite)?;
+        }
         if let Some(max) = opts.max_bytes {
             let page: i64 = conn
                 .pragma_query_value(None, "page_size", |r| r.get(0))
@@ -264,17 +285,30 @@ impl Journal {
         body: &[u8],
         now: SystemTime,
     ) -> Result<u64, JournalError> {
+        self.record_as(plant, alarm, body, true, now)
+    }
+
+    /// As [`Journal::record`], saying whether the alarm goes on the bus (`published`
+    /// false: its plant is shelved or out of service).
+    ///
+    /// # Errors
+    /// As [`Journal::record`].
+    pub fn record_as(
+        &mut self,
+        plant: &str,
+        alarm: &Alarm,
+        body: &[u8],
+        published: bool,
+        now: SystemTime,
+    ) -> Result<u64, JournalError> {
         let body = std::str::from_utf8(body).map_err(|_| {
             JournalError::Encode(serde::de::Error::custom("the alarm is not UTF-8"))
         })?;
-        let time_ms = now
-            .duration_since(UNIX_EPOCH)
-            .unwrap_or_default()
-            .as_millis() as i64;
+        let time_ms = ms_of(now);
         let insert = |conn: &Connection| {
             conn.prepare_cached(
-                "INSERT INTO alarm_journal (plant, alarm_id, event, k, time_ms, diagnoser, body)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                "INSERT INTO alarm_journal (plant, alarm_id, event, k, time_ms, diagnoser, body, published)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
             )?
             .execute(params![
                 plant,
@@ -283,10 +317,44 @@ impl Journal {
                 alarm.k as i64,
                 time_ms,
                 alarm.diagnoser.as_deref(),
+                body,
+                published
+            ])?;
+            Ok::<_, rusqlite::Error>(conn.last_insert_rowid() as u64)
+        };
+        self.write(insert, now)
+    }
+
+    /// Write an operator's action; its seq (in the actions' own sequence).
+    ///
+    /// # Errors
+    /// As [`Journal::record`].
+    pub fn record_action(&mut self, action: &OperatorAction) -> Result<u64, JournalError> {
+        let body = serde_json::to_string(action)?;
+        let insert = |conn: &Connection| {
+            conn.prepare_cached(
+                "INSERT INTO operator_actions (plant, action, by, time_ms, body)
+                 VALUES (?1, ?2, ?3, ?4, ?5)",
+            )?
+            .execute(params![
+                action.plant,
+                action.action.as_str(),
+                action.by,
+                action.time_ms.min(i64::MAX as u64) as i64,
                 body
             ])?;
             Ok::<_, rusqlite::Error>(conn.last_insert_rowid() as u64)
         };
+        self.write(insert, UNIX_EPOCH + Duration::from_millis(action.time_ms))
+    }
+
+    /// Run `insert`, once more after freeing room when the quota is full; prune every
+    /// [`PRUNE_EVERY`] writes.
+    fn write(
+        &mut self,
+        insert: impl Fn(&Connection) -> Result<u64, rusqlite::Error>,
+        now: SystemTime,
+    ) -> Result<u64, JournalError> {
         let seq = match insert(&self.conn) {
             Err(rusqlite::Error::SqliteFailure(e, _))
                 if e.code == rusqlite::ErrorCode::DiskFull =>
@@ -341,7 +409,109 @@ impl Journal {
                 [self.opts.max_entries.min(i64::MAX as u64) as i64],
             )
             .map_err(|e| self.err(e))?;
+        // The operators' actions by the same age and count; the last one of each plant
+        // is kept whatever its age (it may hold the plant out of service).
+        let cut = match self.opts.max_age {
+            Some(age) => now.checked_sub(age).map_or(0, ms_of),
+            None => 0,
+        };
+        self.conn
+            .execute(
+                "DELETE FROM operator_actions
+                 WHERE (time_ms < ?1 OR seq <= (SELECT max(seq) FROM operator_actions) - ?2)
+                   AND seq NOT IN (SELECT max(seq) FROM operator_actions GROUP BY plant)",
+                params![cut, self.opts.max_entries.min(i64::MAX as u64) as i64],
+            )
+            .map_err(|e| self.err(e))?;
         Ok(n as u64)
+    }
+
+    /// What restores the alarm book after a restart: the newest `limit` alarms (oldest
+    /// first; each with its first and clear times and whether it was published) and
+    /// every operator action kept, in order.
+    ///
+    /// # Errors
+    /// [`JournalError`] when the read fails; unreadable entries are skipped with a
+    /// warning.
+    pub fn lifecycle(
+        &self,
+        limit: usize,
+    ) -> Result<(Vec<Restored>, Vec<OperatorAction>), JournalError> {
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT j.plant, g.raised_ms, g.cleared_ms, g.published, j.body FROM
+                   (SELECT plant, alarm_id, min(time_ms) AS raised_ms,
+                           max(CASE WHEN event IN ('clear', 'stale') THEN time_ms END) AS cleared_ms,
+                           max(published) AS published, max(seq) AS last
+                    FROM alarm_journal WHERE alarm_id IS NOT NULL GROUP BY plant, alarm_id
+                    ORDER BY last DESC LIMIT ?1) g
+                 JOIN alarm_journal j ON j.seq = g.last ORDER BY g.last",
+            )
+            .map_err(|e| self.err(e))?;
+        let rows = st
+            .query_map([limit.min(i64::MAX as usize) as i64], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, i64>(1)?,
+                    r.get::<_, Option<i64>>(2)?,
+                    r.get::<_, bool>(3)?,
+                    r.get::<_, String>(4)?,
+                ))
+            })
+            .map_err(|e| self.err(e))?;
+        let mut alarms = Vec::new();
+        for row in rows {
+            let (plant, raised, cleared, published, body) = row.map_err(|e| self.err(e))?;
+            match serde_json::from_str::<Alarm>(&body) {
+                Ok(last) => alarms.push(Restored {
+                    plant,
+                    raised_ms: raised.max(0) as u64,
+                    cleared_ms: cleared.map(|c| c.max(0) as u64),
+                    published,
+                    last,
+                }),
+                Err(e) => {
+                    tracing::warn!(plant, error = %e, "unreadable alarm in the journal: skipped")
+                }
+            }
+        }
+        Ok((alarms, self.actions(None, 0)?))
+    }
+
+    /// The operators' actions (of `plant`, or all) written at or after `since_ms`, in
+    /// order.
+    ///
+    /// # Errors
+    /// [`JournalError`] when the read fails; unreadable entries are skipped.
+    pub fn actions(
+        &self,
+        plant: Option<&str>,
+        since_ms: u64,
+    ) -> Result<Vec<OperatorAction>, JournalError> {
+        let mut st = self
+            .conn
+            .prepare_cached(
+                "SELECT body FROM operator_actions
+                 WHERE (?1 IS NULL OR plant = ?1) AND time_ms >= ?2 ORDER BY seq",
+            )
+            .map_err(|e| self.err(e))?;
+        let rows = st
+            .query_map(params![plant, since_ms.min(i64::MAX as u64) as i64], |r| {
+                r.get::<_, String>(0)
+            })
+            .map_err(|e| self.err(e))?;
+        let mut out = Vec::new();
+        for row in rows {
+            let body = row.map_err(|e| self.err(e))?;
+            match serde_json::from_str::<OperatorAction>(&body) {
+                Ok(a) => out.push(a),
+                Err(e) => {
+                    tracing::warn!(error = %e, "unreadable operator action in the journal: skipped")
+                }
+            }
+        }
+        Ok(out)
     }
 
     /// The alarms left active: per plant, its last entry when that is a raise or an
@@ -386,7 +556,7 @@ impl Journal {
         let mut st = self
             .conn
             .prepare_cached(
-                "SELECT seq, plant, time_ms, body FROM alarm_journal
+                "SELECT seq, plant, time_ms, body, published FROM alarm_journal
                  WHERE (?1 IS NULL OR plant = ?1) AND time_ms >= ?2 AND time_ms < ?3
                    AND k >= ?4 AND k < ?5 AND (?6 IS NULL OR event = ?6) AND seq > ?7
                  ORDER BY seq LIMIT ?8",
@@ -410,18 +580,20 @@ impl Journal {
                         r.get::<_, String>(1)?,
                         r.get::<_, i64>(2)?,
                         r.get::<_, String>(3)?,
+                        r.get::<_, bool>(4)?,
                     ))
                 },
             )
             .map_err(|e| self.err(e))?;
         let mut entries = Vec::new();
         for row in rows {
-            let (seq, plant, time_ms, body) = row.map_err(|e| self.err(e))?;
+            let (seq, plant, time_ms, body, published) = row.map_err(|e| self.err(e))?;
             match serde_json::from_str::<Alarm>(&body) {
                 Ok(alarm) => entries.push(JournalEntry {
                     seq: seq as u64,
                     plant,
                     time_ms: time_ms as u64,
+                    published,
                     alarm,
                 }),
                 Err(e) => {
@@ -462,6 +634,12 @@ impl Journal {
             .map(|n| n.flatten().unwrap_or(0) as u64)
             .map_err(|e| self.err(e))
     }
+}
+
+/// Milliseconds since the Unix epoch.
+pub fn ms_of(t: SystemTime) -> i64 {
+    t.duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis().min(i64::MAX as u128) as i64)
 }
 
 /// The journal as the diagnoser shares it: its workers write through it, the history
@@ -510,12 +688,38 @@ impl SharedJournal {
         self.inner.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Write an alarm before it is published; a failure is counted, logged (the first
-    /// of a run of failures as an error) and kept for the status.
-    pub fn record(&self, plant: &str, alarm: &Alarm, body: &[u8]) {
+    /// Write an alarm before it is published (`published` false: it is not, its plant
+    /// silenced); a failure is counted, logged (the first of a run of failures as an
+    /// error) and kept for the status.
+    pub fn record(&self, plant: &str, alarm: &Alarm, body: &[u8], published: bool) {
+        self.write(plant, |j| {
+            j.record_as(plant, alarm, body, published, SystemTime::now())
+        });
+    }
+
+    /// Write an operator's action (as [`SharedJournal::record`]).
+    pub fn record_action(&self, action: &OperatorAction) {
+        self.write(&action.plant, |j| j.record_action(action));
+    }
+
+    /// What restores the alarm book (nothing when the journal is not open or cannot be
+    /// read; the error is logged).
+    pub fn lifecycle(&self, limit: usize) -> (Vec<Restored>, Vec<OperatorAction>) {
+        let s = self.lock();
+        match s.journal.as_ref().map(|j| j.lifecycle(limit)) {
+            Some(Ok(l)) => l,
+            Some(Err(e)) => {
+                tracing::error!(error = %e, "the alarm journal cannot be read: the alarm book starts empty");
+                Default::default()
+            }
+            None => Default::default(),
+        }
+    }
+
+    fn write(&self, plant: &str, f: impl FnOnce(&mut Journal) -> Result<u64, JournalError>) {
         let mut s = self.lock();
         let result = match s.journal.as_mut() {
-            Some(j) => j.record(plant, alarm, body, SystemTime::now()).map(|_| ()),
+            Some(j) => f(j).map(|_| ()),
             None => Err(JournalError::Io {
                 path: self.path.display().to_string(),
                 source: std::io::Error::other("not open"),
@@ -809,7 +1013,7 @@ mod tests {
         assert!(e.to_string().contains("not a database"), "{e}");
         let shared = SharedJournal::open(&JournalOptions::at(&path));
         let a = alarm(1, AlarmEvent::Raise, 1);
-        shared.record("p", &a, &serde_json::to_vec(&a).unwrap());
+        shared.record("p", &a, &serde_json::to_vec(&a).unwrap(), true);
         let s = shared.status();
         assert!(!s.ok);
         assert_eq!((s.written, s.failures), (0, 2));

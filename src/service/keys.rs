@@ -5,6 +5,8 @@
 //! | `fdi/p/io` | samples from the plant |
 //! | `fdi/p/truth` | δ in force (simulated plants) |
 //! | `fdi/p/control/fault` | queryable on the plant: fault commands |
+//! | `fdi/p/control/alarm/<operator>` | queryable on the diagnoser: acknowledge, shelve |
+//! | `fdi/p/alarms` | queryable on the diagnoser: the alarm history of its journal |
 //! | `fdi/p/status/plant` | queryable on the plant: its status |
 //! | `fdi/p/history` | queryable on the plant: its last samples (one binary io batch) |
 //! | `fdi/p/alive/plant` | liveliness token of the plant |
@@ -211,6 +213,11 @@ impl PlantKeys {
     pub fn control_fault(&self) -> String {
         format!("{}/control/fault", self.base)
     }
+    /// `<prefix>/<plant>/control/alarm/<operator>`: an operator's alarm command (the
+    /// last chunk names who; a router's access control can bind it to the user).
+    pub fn control_alarm(&self, operator: &str) -> String {
+        format!("{}/control/alarm/{operator}", self.base)
+    }
     /// `<prefix>/<plant>/status/plant`.
     pub fn plant_status(&self) -> String {
         format!("{}/status/plant", self.base)
@@ -244,6 +251,21 @@ impl PlantKeys {
 /// `<prefix>/*/alarms`, the queryable of a diagnoser's alarm journal.
 pub fn all_alarm_histories(prefix: &str) -> String {
     format!("{prefix}/*/alarms")
+}
+
+/// `<prefix>/*/control/alarm/*`, the diagnoser's queryable of operators' commands.
+pub fn all_alarm_controls(prefix: &str) -> String {
+    format!("{prefix}/*/control/alarm/*")
+}
+
+/// The plant and the operator of an alarm command's key
+/// `<prefix>/<plant>/control/alarm/<operator>` (`None` for another key).
+pub fn alarm_control_of<'a>(prefix: &str, key: &'a str) -> Option<(&'a str, &'a str)> {
+    let rest = key.strip_prefix(prefix)?.strip_prefix('/')?;
+    let (plant, rest) = rest.split_once('/')?;
+    let operator = rest.strip_prefix("control/alarm/")?;
+    (!plant.is_empty() && !operator.is_empty() && !operator.contains('/'))
+        .then_some((plant, operator))
 }
 
 /// `<prefix>/*/io`, the diagnoser's subscription.

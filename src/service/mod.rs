@@ -17,6 +17,7 @@
 //! - [`diagnoser`]: the diagnosis service: one [`crate::estimator::pipeline::Estimator`]
 //!   per plant on worker threads fed by bounded channels, publishing estimates and alarms.
 
+pub mod alarm_book;
 pub mod client;
 pub mod diagnoser;
 pub mod http;

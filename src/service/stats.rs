@@ -296,6 +296,7 @@ impl PlantStats {
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .clone(),
+            suppression: None,
         }
     }
 }

@@ -37,6 +37,7 @@
 mod dashboard;
 pub mod fleet;
 mod history;
+mod operator;
 pub mod outbox;
 mod registry;
 mod router;
@@ -51,6 +52,7 @@ use std::time::{Duration, Instant};
 use tokio_util::sync::CancellationToken;
 use zenoh::Session;
 
+use super::alarm_book::{AlarmBook, MAX_RECORDS, MAX_SHELVE};
 use super::journal::{JournalOptions, SharedJournal};
 use super::keys::{self, Name, Prefix};
 use super::wire::IoDecoder;
@@ -117,6 +119,8 @@ pub struct DiagnoserOptions {
     /// published, a restart continues the alarms it left active, and
     /// `<prefix>/<plant>/alarms` answers from it. `None` (the default): no journal.
     pub journal: Option<JournalOptions>,
+    /// The longest shelve an operator may ask for (`diagnose --max-shelve`).
+    pub max_shelve: Duration,
 }
 
 /// Most history queries in flight at once; beyond, a plant starts cold (so that a flood
@@ -140,6 +144,7 @@ impl Default for DiagnoserOptions {
             share_plants: true,
             weight: 1.0,
             journal: None,
+            max_shelve: MAX_SHELVE,
         }
     }
 }
@@ -183,6 +188,9 @@ pub async fn run_diagnoser(
             shared.fleet.follow_alarm(plant, alarm, shared.max_plants);
         }
         tracing::info!(alarms = active.len(), "active alarms read from the journal");
+        // Their lifecycle: acknowledged or not, the plants shelved or out of service.
+        let (alarms, actions) = journal.lifecycle(MAX_RECORDS);
+        shared.book.restore(alarms, &actions);
     }
     let (history_tx, history_rx) = flume::bounded::<HistoryRequest>(HISTORY_IN_FLIGHT);
     let history = opts.history_timeout.map(|_| history_tx);
@@ -261,6 +269,7 @@ impl Shared {
             workers,
             fleet: registry::FleetState::new(&opts.id, opts.share_plants, opts.weight),
             journal,
+            book: Arc::new(AlarmBook::new(opts.max_shelve)),
             model: ModelInfo {
                 created_by: model.created_by.clone(),
                 directions: model.directions.iter().map(|d| d.name.clone()).collect(),
@@ -308,6 +317,7 @@ impl Workers {
                 (OUTBOX_MESSAGES, OUTBOX_BYTES),
                 opts.latency_budget,
                 shared.journal.clone(),
+                shared.book.clone(),
             )
             .map_err(|e| ServiceError::Config(format!("cannot start publisher thread: {e}")))?;
             me.publishers.push(publisher);
@@ -616,6 +626,14 @@ impl Serving {
             .declare_queryable(keys::all_diagnoser_status(prefix))
             .await
             .map_err(zenoh_err("declare plant status queryable"))?;
+        // The operators' alarm commands (acknowledge, shelve).
+        let operator_q = session
+            .declare_queryable(keys::all_alarm_controls(prefix))
+            .await
+            .map_err(zenoh_err("declare alarm command queryable"))?;
+        // Shelves run out: looked at every second.
+        let mut expiry = tokio::time::interval(Duration::from_secs(1));
+        expiry.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         // The alarm history, where the diagnoser keeps a journal.
         let history_q = match &self.shared.journal {
             Some(_) => Some(
@@ -665,6 +683,8 @@ impl Serving {
                 () = next_sweep(sweep.as_mut()) => self.evict_idle().await,
                 q = status_q.recv_async() => if let Ok(q) = q { answer_status(&q, shared, &status_key).await },
                 q = plant_status_q.recv_async() => if let Ok(q) = q { reply_plant_status(&q, shared, prefix).await },
+                q = operator_q.recv_async() => if let Ok(q) = q { operator::answer(&q, shared, session, prefix).await },
+                _ = expiry.tick() => operator::expire(session, shared, prefix).await,
                 q = next_query(history_q.as_ref()) => if let (Ok(q), Some(j)) = (q, &shared.journal) { history::answer(&q, j, prefix, id).await },
                 r = next_request(self.fetch.as_ref()) => if let Ok(r) = r { self.history(r) },
                 a = alive.recv_async() => if let Ok(a) = a { self.liveliness(&a).await },

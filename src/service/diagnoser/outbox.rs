@@ -24,7 +24,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use zenoh::Session;
 use zenoh::Wait;
@@ -33,7 +33,8 @@ use zenoh::key_expr::KeyExpr;
 use zenoh::qos::CongestionControl;
 
 use crate::message::Alarm;
-use crate::service::journal::SharedJournal;
+use crate::service::alarm_book::AlarmBook;
+use crate::service::journal::{SharedJournal, ms_of};
 use crate::service::stats::PlantEntry;
 
 /// Most messages waiting in one worker's outbox.
@@ -61,6 +62,8 @@ pub(super) struct Outbox {
     max_bytes: usize,
     /// Where every alarm is written before it is queued.
     journal: Option<Arc<SharedJournal>>,
+    /// The alarms' lifecycle: whether an alarm is published (its plant not silenced).
+    book: Arc<AlarmBook>,
 }
 
 impl Outbox {
@@ -74,6 +77,7 @@ impl Outbox {
         (max_messages, max_bytes): (usize, usize),
         max_age: Option<Duration>,
         journal: Option<Arc<SharedJournal>>,
+        book: Arc<AlarmBook>,
     ) -> std::io::Result<(Self, std::thread::JoinHandle<()>)> {
         let (tx, rx) = flume::bounded::<Outgoing>(max_messages.max(1));
         let bytes = Arc::new(AtomicUsize::new(0));
@@ -87,6 +91,7 @@ impl Outbox {
                 bytes,
                 max_bytes,
                 journal,
+                book,
             },
             thread,
         ))
@@ -129,7 +134,7 @@ impl Outbox {
     }
 
     /// Journal `alarm` of `plant` and queue it (encoded: `body`), waiting for room
-    /// (alarms are not dropped).
+    /// (alarms are not dropped); an alarm of a silenced plant is journaled only.
     pub(super) fn alarm(
         &self,
         key: &KeyExpr<'static>,
@@ -137,8 +142,14 @@ impl Outbox {
         body: Vec<u8>,
         plant: &Arc<PlantEntry>,
     ) {
+        let publish = self
+            .book
+            .on_alarm(&plant.name, alarm, ms_of(SystemTime::now()) as u64);
         if let Some(journal) = &self.journal {
-            journal.record(&plant.name, alarm, &body);
+            journal.record(&plant.name, alarm, &body, publish);
+        }
+        if !publish {
+            return;
         }
         let len = body.len();
         self.bytes.fetch_add(len, Ordering::AcqRel);

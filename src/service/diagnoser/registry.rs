@@ -9,6 +9,7 @@ use crate::message::{
     Alarm, AlarmEvent, DiagnoserStatus, FleetMember, FleetStatus, ModelInfo, PlantCounters, Schema,
     Totals,
 };
+use crate::service::alarm_book::AlarmBook;
 use crate::service::ident_time::IdentTimes;
 use crate::service::journal::SharedJournal;
 use crate::service::keys::{self, PlantKeys};
@@ -69,6 +70,8 @@ pub(super) struct Shared {
     pub(super) fleet: FleetState,
     /// The alarm journal, when the diagnoser keeps one.
     pub(super) journal: Option<Arc<SharedJournal>>,
+    /// The alarms' lifecycle (acknowledged, shelved), restored from the journal.
+    pub(super) book: Arc<AlarmBook>,
 }
 
 /// What the router and the status read of the fleet ([`super::fleet`]).
@@ -283,6 +286,13 @@ impl Shared {
         self.registry().by_name.get(name).cloned()
     }
 
+    /// A plant's counters, with its suppression.
+    pub(super) fn counters(&self, e: &PlantEntry) -> PlantCounters {
+        let mut c = e.stats.snapshot(self.started);
+        c.suppression = self.book.suppression(&e.name);
+        c
+    }
+
     pub(super) fn snapshot(&self, q: &StatusQuery) -> DiagnoserStatus {
         let plants: BTreeMap<String, PlantCounters> = self
             .entries()
@@ -292,7 +302,7 @@ impl Shared {
                     .as_deref()
                     .is_none_or(|p| e.name.starts_with(p))
             })
-            .map(|e| (e.name.to_string(), e.stats.snapshot(self.started)))
+            .map(|e| (e.name.to_string(), self.counters(e)))
             .collect();
         let (cpu_s, rss_bytes) = process_usage();
         DiagnoserStatus {
@@ -315,6 +325,7 @@ impl Shared {
             evicted_samples: self.evicted_samples.load(Ordering::Relaxed),
             fleet: self.fleet.status(),
             journal: self.journal.as_ref().map(|j| j.status()),
+            alarms: self.book.counts(),
             totals: Totals::of(plants.values()),
             plants: (!q.omit_plants).then_some(plants),
             model: self.model.clone(),
@@ -335,7 +346,7 @@ pub(super) async fn reply_plant_status(q: &zenoh::query::Query, shared: &Shared,
             if let Some(e) = shared.find(name) {
                 any = true;
                 let k = PlantKeys::new(prefix, &e.name).diagnoser_status();
-                reply_json(q, &k, &e.stats.snapshot(shared.started)).await;
+                reply_json(q, &k, &shared.counters(&e)).await;
             }
         }
         None => {
@@ -348,7 +359,7 @@ pub(super) async fn reply_plant_status(q: &zenoh::query::Query, shared: &Shared,
                     .is_ok_and(|ke| q.key_expr().intersects(&ke));
                 if matches && (!alarmed || e.stats.alarmed()) {
                     any = true;
-                    reply_json(q, &k, &e.stats.snapshot(shared.started)).await;
+                    reply_json(q, &k, &shared.counters(&e)).await;
                 }
             }
         }

@@ -22,16 +22,14 @@ pub(super) struct View {
 
 impl Source for View {
     fn plant(&self, name: &str) -> Option<PlantCounters> {
-        self.shared
-            .find(name)
-            .map(|e| e.stats.snapshot(self.shared.started))
+        self.shared.find(name).map(|e| self.shared.counters(&e))
     }
 
     fn plants(&self) -> Vec<(Arc<str>, PlantCounters)> {
         self.shared
             .entries()
             .into_iter()
-            .map(|e| (e.name.clone(), e.stats.snapshot(self.shared.started)))
+            .map(|e| (e.name.clone(), self.shared.counters(&e)))
             .collect()
     }
 
