@@ -284,6 +284,97 @@ async fn only_the_operator_commands_a_plant() {
     s.diagnoser.await.unwrap().unwrap();
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_the_operator_acknowledges_and_shelves_and_only_under_its_own_name() {
+    use markov_fdi::message::{AlarmAction, AlarmCommand, SuppressionKind};
+    let s = secured(None, Some(200.0)).await;
+    let shelve = |note: &str| AlarmCommand {
+        for_s: Some(600),
+        note: Some(note.into()),
+        ..AlarmCommand::new(AlarmAction::Shelve)
+    };
+    // The diagnoser must know the plant before it is the plant's owner in a fleet; a
+    // lone diagnoser answers for any plant.
+    accounted_some(&s.operator, "p1").await;
+    let reply = s
+        .operator
+        .alarm_command("p1", "operator", &shelve("maintenance"), PATIENCE)
+        .await
+        .expect("the operator shelves under its own name");
+    let sup = reply.suppression.expect("shelved");
+    assert_eq!(
+        (sup.kind, sup.by.as_str()),
+        (SuppressionKind::Shelved, "operator")
+    );
+    // Under another name: stopped at the router, no diagnoser answers.
+    let r = s
+        .operator
+        .alarm_command("p1", "mallory", &shelve("forged name"), NO_ANSWER)
+        .await;
+    assert!(matches!(r, Err(QueryError::NoAnswer { .. })), "{r:?}");
+    // Authenticated users without the operator role: stopped at the router too.
+    for role in ["observer", "plant", "diagnoser"] {
+        let other = Client::new(open_role(role, s.port).await, "fdi").unwrap();
+        for cmd in [AlarmCommand::new(AlarmAction::Unshelve), shelve(role)] {
+            let r = other.alarm_command("p1", "operator", &cmd, NO_ANSWER).await;
+            assert!(
+                matches!(r, Err(QueryError::NoAnswer { .. })),
+                "{role}: {r:?}"
+            );
+        }
+        other.session().close().await.unwrap();
+    }
+    // The shelve is the operator's, untouched; the diagnoser refused nothing (nothing
+    // reached it).
+    let st = s
+        .operator
+        .diagnoser_status("diagnoser", "plants=none", PATIENCE)
+        .await
+        .unwrap();
+    assert_eq!(
+        (st.alarms.shelved, st.alarms.refused_commands),
+        (1, 0),
+        "{:?}",
+        st.alarms
+    );
+    let counters = plant_counters(&s.operator, "fdi/p1/status/diagnoser")
+        .await
+        .unwrap();
+    let sup = counters.suppression.expect("still shelved");
+    assert_eq!(
+        (sup.by.as_str(), sup.note.as_deref()),
+        ("operator", Some("maintenance"))
+    );
+    let reply = s
+        .operator
+        .alarm_command(
+            "p1",
+            "operator",
+            &AlarmCommand::new(AlarmAction::Unshelve),
+            PATIENCE,
+        )
+        .await
+        .unwrap();
+    assert!(reply.suppression.is_none());
+    s.cancel.cancel();
+    s.plant.await.unwrap().unwrap();
+    let last = s.diagnoser.await.unwrap().unwrap();
+    assert_eq!(last.alarms.shelved, 0);
+}
+
+/// Wait until the diagnoser has received samples of `plant`.
+async fn accounted_some(client: &Client, plant: &str) {
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    let key = format!("fdi/{plant}/status/diagnoser");
+    while plant_counters(client, &key)
+        .await
+        .is_none_or(|st| st.counts.received == 0)
+    {
+        assert!(tokio::time::Instant::now() < deadline, "{plant}: no sample");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 fn forged(k: u64) -> Vec<u8> {
     serde_json::to_vec(&IoSample {
         schema: Schema,
