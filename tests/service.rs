@@ -457,7 +457,7 @@ async fn malformed_and_out_of_order_samples_are_counted_not_fatal() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_python_client_reads_estimates_and_injects_faults() {
+async fn a_python_client_reads_estimates_injects_faults_and_manages_alarms() {
     let have_python = Command::new("python3")
         .args(["-c", "import zenoh"])
         .status()
@@ -511,6 +511,14 @@ async fn a_python_client_reads_estimates_and_injects_faults() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("1 passed, 0 failed"), "{stdout}");
+    // The operator's side too: the alarm acknowledged, the plant shelved and unshelved.
+    for line in [
+        "ack: acknowledged=[",
+        "shelve: {",
+        "second unshelve refused: plant py",
+    ] {
+        assert!(stdout.contains(line), "{line}: {stdout}");
+    }
     let _ = s.close().await;
     let (ok, err) = terminate(diag);
     assert!(ok, "{err}");
