@@ -117,6 +117,149 @@ async fn status(s: &zenoh::Session) -> DiagnoserStatus {
         .unwrap()
 }
 
+/// `POST /alarms` with `body`, Basic credentials `user_password`, a content type and an
+/// Origin.
+fn post_command(
+    port: u16,
+    user_password: Option<&str>,
+    content_type: &str,
+    origin: Option<&str>,
+    body: &str,
+) -> Reply {
+    use base64::Engine;
+    let mut req = format!(
+        "POST /alarms HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\nContent-Type: {content_type}\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    if let Some(up) = user_password {
+        let token = base64::engine::general_purpose::STANDARD.encode(up);
+        req.push_str(&format!("Authorization: Basic {token}\r\n"));
+    }
+    if let Some(o) = origin {
+        req.push_str(&format!("Origin: {o}\r\n"));
+    }
+    req.push_str("\r\n");
+    req.push_str(body);
+    raw(port, req.as_bytes(), usize::MAX)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_operator_acknowledges_over_http_and_nobody_else_can() {
+    use markov_fdi::message::{AlarmCommandReply, AlarmList, AlarmState};
+    use markov_fdi::service::http::Operators;
+    let port = free_port();
+    let s = Service::start(DiagnoserOptions {
+        workers: 1,
+        http: Some(SocketAddr::from(([127, 0, 0, 1], port))),
+        http_operators: Some(std::sync::Arc::new(
+            Operators::parse("ann:TEST-ONLY-pw\n", "test").unwrap(),
+        )),
+        ..DiagnoserOptions::default()
+    })
+    .await;
+    let _plant = Plant::spawn(
+        &s,
+        "h1",
+        faulty_config(100, 0.3),
+        7,
+        board_plant(None, 500.0),
+    );
+    // The fault's alarm in the list, unacknowledged.
+    let deadline = Instant::now() + PATIENCE;
+    let alarm = loop {
+        let list: AlarmList = serde_json::from_str(&get(port, "/alarms").body).unwrap();
+        assert!(list.commands, "commands on");
+        if let Some(a) = list.alarms.into_iter().find(|a| a.plant == "h1") {
+            break a;
+        }
+        assert!(Instant::now() < deadline, "no alarm listed");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    assert_eq!(alarm.state, AlarmState::Unacknowledged);
+    let body = format!(r#"{{"plant":"h1","action":"ack","id":{}}}"#, alarm.id);
+    let reply = tokio::task::spawn_blocking(move || {
+        // Refused, nothing sent: no credentials, a wrong password, an unknown user, not
+        // JSON (a form from another page), another origin, not a command.
+        for (creds, ct, origin, want) in [
+            (None, "application/json", None, 401),
+            (Some("ann:wrong"), "application/json", None, 401),
+            (Some("bob:TEST-ONLY-pw"), "application/json", None, 401),
+            (Some("ann:TEST-ONLY-pw"), "text/plain", None, 403),
+            (
+                Some("ann:TEST-ONLY-pw"),
+                "application/json",
+                Some("http://evil.example"),
+                403,
+            ),
+        ] {
+            let r = post_command(port, creds, ct, origin, &body);
+            assert_eq!(r.status, want, "{creds:?} {ct} {origin:?}: {}", r.body);
+            assert!(
+                !r.head.contains("www-authenticate"),
+                "no browser prompt: {}",
+                r.head
+            );
+        }
+        let r = post_command(
+            port,
+            Some("ann:TEST-ONLY-pw"),
+            "application/json",
+            None,
+            r#"{"action":"ack"}"#,
+        );
+        assert_eq!(r.status, 400, "{}", r.body);
+        let r = post_command(
+            port,
+            Some("ann:TEST-ONLY-pw"),
+            "application/json",
+            None,
+            r#"{"plant":"h1","action":"ack","id":1}"#,
+        );
+        assert_eq!(r.status, 409, "the diagnoser's refusal: {}", r.body);
+        assert!(r.body.contains("no alarm 1"), "{}", r.body);
+        let same_origin = format!("http://127.0.0.1:{port}");
+        post_command(
+            port,
+            Some("ann:TEST-ONLY-pw"),
+            "application/json",
+            Some(&same_origin),
+            &body,
+        )
+    })
+    .await
+    .unwrap();
+    assert_eq!(reply.status, 200, "{}", reply.body);
+    let reply: AlarmCommandReply = serde_json::from_str(&reply.body).unwrap();
+    assert_eq!(
+        (reply.by.as_str(), reply.acknowledged.clone()),
+        ("ann", vec![alarm.id])
+    );
+    let list: AlarmList = serde_json::from_str(&get(port, "/alarms").body).unwrap();
+    let a = list.alarms.iter().find(|a| a.id == alarm.id).unwrap();
+    assert_eq!(
+        (a.state, a.acknowledged_by.as_deref()),
+        (AlarmState::Acknowledged, Some("ann"))
+    );
+    // /metrics: alarms by state; the status agrees.
+    let (_, m) = scrape(port);
+    assert_eq!(
+        value(&m, "fdi_alarms", &[("state", "acknowledged")]),
+        Some(1.0)
+    );
+    assert_eq!(
+        value(&m, "fdi_alarms", &[("state", "unacknowledged")]),
+        Some(0.0)
+    );
+    let refused = value(&m, "fdi_alarm_commands_refused_total", &[]);
+    assert_eq!(
+        refused,
+        Some(1.0),
+        "the one the diagnoser refused (the others never reached it)"
+    );
+    let st = status(&s).await;
+    assert_eq!((st.alarms.acknowledged, st.alarms.refused_commands), (1, 1));
+}
+
 // ---------------------------------------------------------------------------------------
 // /metrics against the status
 
@@ -425,6 +568,18 @@ async fn bad_requests_are_answered_and_the_server_stops_with_the_diagnoser() {
         );
         assert_eq!(post.status, 405);
         assert!(post.head.contains("allow: get, head"), "{}", post.head);
+        // Read-only (no --http-operators): the list says so and a command is refused.
+        let list: Value = serde_json::from_str(&get(port, "/alarms").body).unwrap();
+        assert_eq!(list["commands"], false, "{list}");
+        let cmd = post_command(
+            port,
+            Some("ann:pw"),
+            "application/json",
+            None,
+            r#"{"plant":"x","action":"ack"}"#,
+        );
+        assert_eq!(cmd.status, 403, "{}", cmd.body);
+        assert!(cmd.body.contains("read-only"), "{}", cmd.body);
         // Garbage and an oversized header: an error status or a closed connection.
         let junk = raw(port, b"\x00\x01\x02 garbage\r\n\r\n", usize::MAX);
         assert!(junk.status == 400 || junk.status == 0, "{}", junk.status);
@@ -675,6 +830,10 @@ const PROBE: &str = r#"JSON.stringify((() => {
     direction: tr ? tr.querySelector('td.direction').textContent : null,
     points: chart ? Number(chart.dataset.points) : 0,
     alarm: document.querySelector('#alarms li[data-plant="dash1"]')?.textContent || null,
+    lifecycle: document.querySelector('#lifecycle tbody tr[data-plant="dash1"]')?.dataset.state || null,
+    acked_by: document.querySelector('#lifecycle tbody tr[data-plant="dash1"] td:nth-child(6)')?.textContent || null,
+    ack_button: !!document.querySelector('#lifecycle tr[data-plant="dash1"] button[data-action="ack"]'),
+    command: document.getElementById('command-result')?.dataset.ok || null,
   };
 })())"#;
 
@@ -711,7 +870,7 @@ fn poll_until(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_page_shows_a_plant_turn_faulty() {
+async fn the_page_shows_a_plant_turn_faulty_and_an_operator_acknowledges_it() {
     let Some(exe) = chromium() else {
         assert!(
             !common::in_ci(),
@@ -720,12 +879,20 @@ async fn the_page_shows_a_plant_turn_faulty() {
         // Straight to stderr: the test harness captures eprintln! of passing tests.
         let _ = writeln!(
             std::io::stderr(),
-            "SKIPPED the_page_shows_a_plant_turn_faulty: no chromium on PATH (apt-get install chromium, or CHROMIUM=/path)"
+            "SKIPPED the_page_shows_a_plant_turn_faulty_and_an_operator_acknowledges_it: no chromium on PATH (apt-get install chromium, or CHROMIUM=/path)"
         );
         return;
     };
     let port = free_port();
-    let s = start_diagnoser(port).await;
+    let s = Service::start(DiagnoserOptions {
+        workers: 2,
+        http: Some(SocketAddr::from(([127, 0, 0, 1], port))),
+        http_operators: Some(std::sync::Arc::new(
+            markov_fdi::service::http::Operators::parse("ann:TEST-ONLY-pw\n", "test").unwrap(),
+        )),
+        ..DiagnoserOptions::default()
+    })
+    .await;
     let tmp = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
     let artifacts = tmp.parent().unwrap().join("dashboard-artifacts");
     std::fs::create_dir_all(&artifacts).unwrap();
@@ -779,6 +946,35 @@ async fn the_page_shows_a_plant_turn_faulty() {
             "the same page, never reloaded"
         );
         assert_eq!(faulty["direction"], "a_row1");
+        // The alarm in the lifecycle table; the operator acknowledges it from the page.
+        let listed = poll_until(
+            &mut cdp,
+            &mut states,
+            "the alarm is listed, unacknowledged",
+            |v| v["lifecycle"] == "unacknowledged" && v["ack_button"] == true,
+        );
+        assert_eq!(listed["acked_by"], "—");
+        cdp.eval(
+            "document.getElementById('op-user').value = 'ann'; \
+             document.getElementById('op-password').value = 'wrong'; \
+             document.querySelector('#lifecycle tr[data-plant=\"dash1\"] button[data-action=\"ack\"]').click(); true",
+        );
+        poll_until(&mut cdp, &mut states, "a wrong password is refused", |v| {
+            v["command"] == "0"
+        });
+        cdp.eval(
+            "document.getElementById('op-password').value = 'TEST-ONLY-pw'; \
+             document.querySelector('#lifecycle tr[data-plant=\"dash1\"] button[data-action=\"ack\"]').click(); true",
+        );
+        let acked = poll_until(&mut cdp, &mut states, "the operator's ack shows", |v| {
+            v["command"] == "1" && v["lifecycle"] == "acknowledged"
+        });
+        assert!(
+            acked["acked_by"]
+                .as_str()
+                .is_some_and(|t| t.starts_with("ann ")),
+            "{acked}"
+        );
         let first_faulty = states.iter().position(|s| s == "faulty").unwrap();
         let first_healthy = states.iter().position(|s| s == "healthy").unwrap();
         assert!(
@@ -800,6 +996,7 @@ async fn the_page_shows_a_plant_turn_faulty() {
             .filter_map(|e| e["params"]["request"]["url"].as_str().map(str::to_string))
             .collect();
         assert!(urls.iter().any(|u| u.contains("/events")), "{urls:?}");
+        assert!(urls.iter().any(|u| u.ends_with("/alarms")), "{urls:?}");
         assert!(
             urls.iter().all(|u| u.starts_with(&base)),
             "requests beyond the dashboard: {urls:?}"

@@ -275,6 +275,11 @@ pub struct DiagnoseArgs {
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:9898",
           value_parser = markov_fdi::service::http::parse_addr)]
     http: Option<std::net::SocketAddr>,
+    /// Let the dashboard's page acknowledge and shelve, for the operators of this file
+    /// (`user:password` lines, as zenoh's dictionary; HTTP Basic credentials). Without
+    /// it the page is read-only.
+    #[arg(long, value_name = "FILE", requires = "http")]
+    http_operators: Option<PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -297,7 +302,12 @@ impl From<&DiagnoseArgs> for DiagnoserOptions {
 pub fn diagnose(args: &DiagnoseArgs) -> anyhow::Result<()> {
     let config = Arc::new(super::load_config(&args.config)?);
     let model = Arc::new(super::replay::load_model(&args.model)?);
-    let opts = DiagnoserOptions::from(args);
+    let mut opts = DiagnoserOptions::from(args);
+    if let Some(path) = &args.http_operators {
+        let operators = markov_fdi::service::http::Operators::from_file(path)
+            .map_err(|e| anyhow::anyhow!("--http-operators {e}"))?;
+        opts.http_operators = Some(Arc::new(operators));
+    }
     runtime()?.block_on(async {
         let session = session::open(&args.zenoh.session_options()).await?;
         let cancel = CancellationToken::new();

@@ -239,6 +239,10 @@ pub struct AlarmList {
     pub recent: Vec<AlarmRecord>,
     /// The plants whose alarms are silenced, by name.
     pub suppressed: Vec<Suppression>,
+    /// Whether this HTTP side takes alarm commands (`diagnose --http-operators`); false:
+    /// read-only.
+    #[serde(default)]
+    pub commands: bool,
 }
 
 /// The diagnoser's alarms by lifecycle state (its status's `alarms`, `/metrics`).

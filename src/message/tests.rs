@@ -319,6 +319,7 @@ fn examples() -> Vec<(&'static str, serde_json::Value)> {
                 alarms: vec![alarm_record()],
                 recent: vec![],
                 suppressed: vec![suppression()],
+                commands: true,
             }),
         ),
         (

@@ -216,6 +216,7 @@ impl AlarmBook {
             alarms,
             recent: b.recent.iter().cloned().collect(),
             suppressed: b.suppressed.values().cloned().collect(),
+            commands: false,
         }
     }
 

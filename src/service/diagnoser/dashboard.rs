@@ -47,7 +47,14 @@ pub(super) async fn start(
     if let Ok(addr) = listener.local_addr() {
         tracing::info!(%addr, "dashboard on http://{addr}/ (metrics on /metrics)");
     }
-    let server = tokio::spawn(serve(listener, board, Arc::new(view), cancel.clone()));
+    let operators = opts.http_operators.clone();
+    let server = tokio::spawn(serve(
+        listener,
+        board,
+        Arc::new(view),
+        operators,
+        cancel.clone(),
+    ));
     Ok(Dashboard {
         feed,
         server,

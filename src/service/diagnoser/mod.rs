@@ -121,6 +121,9 @@ pub struct DiagnoserOptions {
     pub journal: Option<JournalOptions>,
     /// The longest shelve an operator may ask for (`diagnose --max-shelve`).
     pub max_shelve: Duration,
+    /// The operators the dashboard takes alarm commands from (`--http-operators`);
+    /// `None`: the page is read-only.
+    pub http_operators: Option<Arc<crate::service::http::Operators>>,
 }
 
 /// Most history queries in flight at once; beyond, a plant starts cold (so that a flood
@@ -145,6 +148,7 @@ impl Default for DiagnoserOptions {
             weight: 1.0,
             journal: None,
             max_shelve: MAX_SHELVE,
+            http_operators: None,
         }
     }
 }
@@ -197,7 +201,7 @@ pub async fn run_diagnoser(
     let pool = Workers::start(&session, &config, &model, &opts, &shared, history)?;
     let http = match listener {
         Some(listener) => {
-            let view = pool.view(&shared, opts.queue_capacity.max(1));
+            let view = pool.view(&shared, opts.queue_capacity.max(1), &session, &opts.prefix);
             Some(dashboard::start(&session, &opts, listener, view, cancel.child_token()).await?)
         }
         None => None,
@@ -347,11 +351,19 @@ impl Workers {
     }
 
     /// What the HTTP side reads.
-    fn view(&self, shared: &Arc<Shared>, queue_capacity: usize) -> view::View {
+    fn view(
+        &self,
+        shared: &Arc<Shared>,
+        queue_capacity: usize,
+        session: &Session,
+        prefix: &str,
+    ) -> view::View {
         view::View {
             shared: shared.clone(),
             queues: self.senders.clone(),
             queue_capacity,
+            session: session.clone(),
+            prefix: prefix.to_string(),
         }
     }
 

@@ -384,6 +384,41 @@ fn service_counters(o: &mut String, svc: &ServiceNumbers, board: &Board) {
         let help = "Alarms not journaled (published all the same), and a failure to open.";
         single(o, "fdi_journal_failures_total", "counter", help, j.failures);
     }
+    let a = &svc.alarms;
+    let _ = writeln!(
+        o,
+        "# HELP fdi_alarms Alarms not over by lifecycle state (ISA-18.2).\n# TYPE fdi_alarms gauge"
+    );
+    for (state, n) in [
+        ("unacknowledged", a.unacknowledged),
+        ("acknowledged", a.acknowledged),
+        ("cleared_unacknowledged", a.cleared_unacknowledged),
+    ] {
+        let _ = writeln!(o, "fdi_alarms{{state=\"{state}\"}} {n}");
+    }
+    let _ = writeln!(
+        o,
+        "# HELP fdi_silenced_plants Plants whose alarms an operator silenced.\n# TYPE fdi_silenced_plants gauge"
+    );
+    for (kind, n) in [("shelved", a.shelved), ("out_of_service", a.out_of_service)] {
+        let _ = writeln!(o, "fdi_silenced_plants{{kind=\"{kind}\"}} {n}");
+    }
+    let help = "Alarm events journaled but not published (their plant silenced).";
+    single(
+        o,
+        "fdi_alarm_events_unpublished_total",
+        "counter",
+        help,
+        a.unpublished,
+    );
+    let help = "Operator alarm commands refused.";
+    single(
+        o,
+        "fdi_alarm_commands_refused_total",
+        "counter",
+        help,
+        a.refused_commands,
+    );
     let clients = board.clients.load(Relaxed);
     single(
         o,

@@ -32,6 +32,7 @@
 
 mod board;
 mod metrics;
+mod operators;
 mod server;
 mod sse;
 
@@ -39,9 +40,13 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::Arc;
 
 pub use board::{Board, CHART_POINTS, Feed};
+pub use operators::Operators;
 pub use server::serve;
 
-use crate::message::PlantCounters;
+use std::future::Future;
+use std::pin::Pin;
+
+use crate::message::{AlarmCommand, AlarmCommandReply, AlarmList, PlantCounters};
 use crate::service::ident_time::IdentTimeSnapshot;
 
 /// The address `--http` binds when it is given no value: loopback only.
@@ -100,6 +105,8 @@ pub struct ServiceNumbers {
     pub released_plants: u64,
     /// The alarm journal, when the diagnoser keeps one.
     pub journal: Option<crate::message::JournalStatus>,
+    /// Alarms by lifecycle state, plants silenced.
+    pub alarms: crate::message::AlarmCounts,
     /// Messages waiting in each worker's queue.
     pub queue_depth: Vec<usize>,
     /// Capacity of each worker's queue (messages).
@@ -127,7 +134,25 @@ pub trait Source: Send + Sync + 'static {
     fn uptime_s(&self) -> f64 {
         self.service().uptime_s
     }
+    /// The alarm list (`GET /alarms`).
+    fn alarms(&self) -> AlarmList {
+        AlarmList::default()
+    }
+    /// Send an operator's alarm command (`POST /alarms`, once the operator is
+    /// authenticated); the diagnoser's answer, or the reason it was refused.
+    fn alarm_command(
+        &self,
+        plant: String,
+        operator: String,
+        command: AlarmCommand,
+    ) -> CommandFuture {
+        let _ = (plant, operator, command);
+        Box::pin(async { Err("this source takes no alarm commands".to_string()) })
+    }
 }
+
+/// The answer to an alarm command, to come.
+pub type CommandFuture = Pin<Box<dyn Future<Output = Result<AlarmCommandReply, String>> + Send>>;
 
 /// Plants per row event, and the like: limits on what one client can make the server do.
 pub(crate) mod limits {

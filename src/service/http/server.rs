@@ -1,6 +1,7 @@
-//! The HTTP/1 server: accept, route, answer. Three paths: `/` (the page), `/events`
-//! (server-sent events) and `/metrics`; any other path is 404, any method but GET and
-//! HEAD 405. Each connection runs in its own task (a panic there would end that
+//! The HTTP/1 server: accept, route, answer. Four paths: `/` (the page), `/events`
+//! (server-sent events), `/metrics` and `/alarms` (GET: the alarm list; POST: an
+//! operator's alarm command, see [`alarm_command`]); any other path is 404, any method
+//! but GET and HEAD (and POST on `/alarms`) 405. Each connection runs in its own task (a panic there would end that
 //! connection only); connections, event streams and the time to send a header are
 //! bounded, and everything stops when the cancellation token fires.
 
@@ -23,7 +24,11 @@ use tokio_util::task::TaskTracker;
 
 use super::limits::{DRAIN, HEADER_TIMEOUT, MAX_CONNECTIONS, MAX_EVENT_STREAMS};
 use super::sse::{self, Ask};
-use super::{Board, Source, metrics};
+use super::{Board, Operators, Source, metrics};
+use crate::message::AlarmCommand;
+
+/// Most bytes of an alarm command's body.
+const MAX_COMMAND_BODY: usize = 4096;
 
 /// The page: HTML with its CSS and JS inline (no request leaves for elsewhere).
 const PAGE: &str = include_str!("page.html");
@@ -33,6 +38,7 @@ type Body = BoxBody<Bytes, Infallible>;
 struct Ctx {
     board: Arc<Board>,
     source: Arc<dyn Source>,
+    operators: Option<Arc<Operators>>,
     streams: Arc<Semaphore>,
     cancel: CancellationToken,
     tracker: TaskTracker,
@@ -44,12 +50,14 @@ pub async fn serve(
     listener: TcpListener,
     board: Arc<Board>,
     source: Arc<dyn Source>,
+    operators: Option<Arc<Operators>>,
     cancel: CancellationToken,
 ) {
     let tracker = TaskTracker::new();
     let ctx = Arc::new(Ctx {
         board,
         source,
+        operators,
         streams: Arc::new(Semaphore::new(MAX_EVENT_STREAMS)),
         cancel: cancel.clone(),
         tracker: tracker.clone(),
@@ -81,7 +89,7 @@ pub async fn serve(
             let _permit = permit;
             let service = service_fn(move |req| {
                 let ctx = ctx.clone();
-                async move { Ok::<_, Infallible>(route(&ctx, req)) }
+                async move { Ok::<_, Infallible>(route(&ctx, req).await) }
             });
             let mut builder = http1::Builder::new();
             builder
@@ -123,7 +131,21 @@ fn text(status: StatusCode, body: &'static str) -> Response<Body> {
     full(status, "text/plain; charset=utf-8", body)
 }
 
-fn route(ctx: &Ctx, req: Request<Incoming>) -> Response<Body> {
+fn json(status: StatusCode, value: &impl serde::Serialize) -> Response<Body> {
+    match serde_json::to_vec(value) {
+        Ok(body) => full(status, "application/json", body),
+        Err(_) => text(StatusCode::INTERNAL_SERVER_ERROR, "cannot encode\n"),
+    }
+}
+
+fn refused(status: StatusCode, reason: impl Into<String>) -> Response<Body> {
+    json(status, &crate::message::ErrorReply::new(reason))
+}
+
+async fn route(ctx: &Ctx, req: Request<Incoming>) -> Response<Body> {
+    if req.uri().path() == "/alarms" && req.method() == Method::POST {
+        return alarm_command(ctx, req).await;
+    }
     if req.method() != Method::GET && req.method() != Method::HEAD {
         let mut r = text(StatusCode::METHOD_NOT_ALLOWED, "only GET and HEAD\n");
         r.headers_mut()
@@ -138,9 +160,14 @@ fn route(ctx: &Ctx, req: Request<Incoming>) -> Response<Body> {
             metrics::render(ctx.source.as_ref(), &ctx.board),
         ),
         "/events" => events(ctx, Ask::from_query(req.uri().query())),
+        "/alarms" => {
+            let mut list = ctx.source.alarms();
+            list.commands = ctx.operators.is_some();
+            json(StatusCode::OK, &list)
+        }
         _ => text(
             StatusCode::NOT_FOUND,
-            "not found: try / , /events or /metrics\n",
+            "not found: try / , /events, /metrics or /alarms\n",
         ),
     }
 }
@@ -160,4 +187,93 @@ fn events(ctx: &Ctx, ask: Ask) -> Response<Body> {
     h.insert(CONTENT_TYPE, HeaderValue::from_static("text/event-stream"));
     h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
     r
+}
+
+/// `POST /alarms`: an operator's alarm command, `{"plant": …, "action": …, "id": …,
+/// "for_s": …, "note": …}` (the fields of [`AlarmCommand`] and the plant), sent to the
+/// diagnosers as that operator. Refused (nothing sent) when the HTTP side has no
+/// operators (403, read-only), without valid Basic credentials (401), from another
+/// origin or not as `application/json` (403: a page elsewhere cannot make a browser send
+/// it), or with a body that is not a command (400); the diagnoser's refusal is 409.
+async fn alarm_command(ctx: &Ctx, req: Request<Incoming>) -> Response<Body> {
+    let Some(operators) = &ctx.operators else {
+        return refused(
+            StatusCode::FORBIDDEN,
+            "read-only: this diagnoser was started without --http-operators",
+        );
+    };
+    let headers = req.headers();
+    let json_body = headers
+        .get(CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.trim().starts_with("application/json"));
+    if !json_body {
+        return refused(
+            StatusCode::FORBIDDEN,
+            "an alarm command is application/json",
+        );
+    }
+    if let Some(origin) = headers.get(hyper::header::ORIGIN) {
+        let host = headers
+            .get(hyper::header::HOST)
+            .and_then(|h| h.to_str().ok());
+        let same = origin
+            .to_str()
+            .ok()
+            .and_then(|o| o.split_once("://").map(|(_, rest)| rest))
+            .is_some_and(|o| Some(o) == host);
+        if !same {
+            return refused(
+                StatusCode::FORBIDDEN,
+                "an alarm command from another origin",
+            );
+        }
+    }
+    let Some(operator) = operators
+        .check(
+            headers
+                .get(hyper::header::AUTHORIZATION)
+                .map(HeaderValue::as_bytes),
+        )
+        .map(str::to_string)
+    else {
+        // No challenge header: the page sends the credentials itself, and a browser
+        // that kept them from a prompt would send them for any page.
+        return refused(
+            StatusCode::UNAUTHORIZED,
+            "give an operator's user and password",
+        );
+    };
+    let body = match http_body_util::Limited::new(req.into_body(), MAX_COMMAND_BODY)
+        .collect()
+        .await
+    {
+        Ok(b) => b.to_bytes(),
+        Err(_) => {
+            return refused(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                format!("an alarm command has at most {MAX_COMMAND_BODY} bytes"),
+            );
+        }
+    };
+    let (plant, command) = match parse_command(&body) {
+        Ok(p) => p,
+        Err(reason) => return refused(StatusCode::BAD_REQUEST, reason),
+    };
+    match ctx.source.alarm_command(plant, operator, command).await {
+        Ok(reply) => json(StatusCode::OK, &reply),
+        Err(reason) => refused(StatusCode::CONFLICT, reason),
+    }
+}
+
+/// The plant and the command of a `POST /alarms` body.
+fn parse_command(body: &[u8]) -> Result<(String, AlarmCommand), String> {
+    let mut v: serde_json::Value =
+        serde_json::from_slice(body).map_err(|e| format!("alarm command: {e}"))?;
+    let plant = match v.as_object_mut().and_then(|o| o.remove("plant")) {
+        Some(serde_json::Value::String(p)) => p,
+        _ => return Err("alarm command: give \"plant\" (a string)".into()),
+    };
+    let command = serde_json::from_value(v).map_err(|e| format!("alarm command: {e}"))?;
+    Ok((plant, command))
 }
