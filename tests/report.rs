@@ -781,3 +781,113 @@ proptest::proptest! {
         }
     }
 }
+
+#[test]
+fn report_draws_the_alarm_timeline_from_a_journal() {
+    use markov_fdi::message::{Alarm, AlarmAction, AlarmEvent, OperatorAction};
+    use markov_fdi::service::journal::{Journal, JournalOptions};
+    use std::time::{Duration, UNIX_EPOCH};
+    // A journal written as a diagnoser writes it: two alarms of p1 (the first
+    // acknowledged by ann, then cleared), one of p2 raised while it was shelved.
+    let dir = scratch_dir("timeline");
+    let path = dir.join("journal.sqlite");
+    {
+        let mut j = Journal::open(&JournalOptions {
+            max_age: None,
+            ..JournalOptions::at(&path)
+        })
+        .unwrap();
+        let mut write =
+            |plant: &str, event: AlarmEvent, id: u64, k: u64, t: u64, published: bool| {
+                let mut a = Alarm::stale(k, None, Some(id));
+                a.event = event;
+                a.delta_model = Some(0.3);
+                let body = serde_json::to_vec(&a).unwrap();
+                j.record_as(
+                    plant,
+                    &a,
+                    &body,
+                    published,
+                    UNIX_EPOCH + Duration::from_millis(t),
+                )
+                .unwrap();
+            };
+        write("p1", AlarmEvent::Raise, 100, 100, 10_000, true);
+        write("p1", AlarmEvent::Clear, 100, 180, 12_000, true);
+        write("p1", AlarmEvent::Raise, 300, 300, 14_000, true);
+        write("p2", AlarmEvent::Raise, 50, 50, 13_000, false);
+        let act = |plant: &str, action, t, ids| OperatorAction {
+            plant: plant.into(),
+            action,
+            by: "ann".into(),
+            time_ms: t,
+            ids,
+            until_ms: None,
+            note: None,
+        };
+        j.record_action(&act("p1", AlarmAction::Ack, 11_000, vec![100]))
+            .unwrap();
+        j.record_action(&act("p2", AlarmAction::Shelve, 12_500, vec![]))
+            .unwrap();
+    }
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+        .args(["report", "--journal"])
+        .arg(&path)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("3 alarm(s), 2 operator action(s)"),
+        "{stderr}"
+    );
+    let html = read(&out, "alarms.html");
+    let options = roxmltree::ParsingOptions {
+        allow_dtd: true,
+        ..roxmltree::ParsingOptions::default()
+    };
+    let doc = roxmltree::Document::parse_with_options(&html, options).unwrap();
+    let rows: Vec<Vec<String>> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("table") && n.attribute("id") == Some("alarms"))
+        .flat_map(|t| t.children().filter(|r| r.has_tag_name("tr")).skip(1))
+        .map(|r| {
+            r.children()
+                .filter(|c| c.has_tag_name("td"))
+                .map(|c| c.text().unwrap_or("").to_string())
+                .collect()
+        })
+        .collect();
+    let brief: Vec<(&str, &str, &str, &str)> = rows
+        .iter()
+        .map(|r| (r[0].as_str(), r[1].as_str(), r[6].as_str(), r[7].as_str()))
+        .collect();
+    assert_eq!(
+        brief,
+        [
+            ("p1", "100", "yes", "ann at 11000"),
+            ("p2", "50", "no", "-"),
+            ("p1", "300", "yes", "-"),
+        ]
+    );
+    assert_eq!(rows[0][4], "100–180");
+    assert_eq!(rows[2][4], "300–active");
+    let svg = read(&out, "alarms.svg");
+    roxmltree::Document::parse(&svg).expect("the figure is SVG");
+    assert!(svg.contains("p2 #50"), "one row per alarm");
+    // No journal there: a clear error, nothing written.
+    let o = Command::new(env!("CARGO_BIN_EXE_markov-fdi"))
+        .args(["report", "--journal"])
+        .arg(dir.join("none.sqlite"))
+        .arg("--out")
+        .arg(dir.join("out2"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("cannot read the alarm journal"), "{stderr}");
+    assert!(!dir.join("out2").exists());
+}

@@ -34,6 +34,7 @@ pub mod html;
 pub mod plot;
 pub mod run;
 pub mod summary;
+pub mod timeline;
 
 use std::path::{Path, PathBuf};
 
