@@ -2914,6 +2914,76 @@ async fn an_operator_acknowledges_and_shelves_and_the_lifecycle_survives_a_resta
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fault_that_ends_while_the_diagnoser_is_down_is_cleared_with_a_note() {
+    use markov_fdi::message::AlarmEvent;
+    // Alarm X is active when the diagnoser stops; the fault ends while it is down; the
+    // restart continues X from the journal and clears it at once, saying why.
+    let dir = tmp("journal-note");
+    let _ = std::fs::remove_dir_all(&dir);
+    let path = dir.join("journal.sqlite");
+    let s = local_session().await;
+    let seen = AlarmLog::default();
+    let alarms = seen.record(&s, "fdi/noted/alarm").await;
+    let est = s.declare_subscriber("fdi/noted/estimate").await.unwrap();
+    let d = journaling(&s, &path);
+    let plant = Plant::spawn(&s, "noted", Config::paper(), 5, plant_opts(None, 500.0))
+        .alive()
+        .await;
+    estimates_until(&est, |e| e.state == Some(HealthState::Healthy)).await;
+    command(&s, "noted", r#"{"direction": "a_row1", "delta": 0.2}"#)
+        .await
+        .unwrap();
+    seen.wait_for(AlarmEvent::Raise, 1).await;
+    let x = seen.alarms()[0].id.unwrap();
+    d.0.cancel();
+    d.1.await.unwrap().unwrap();
+    let cleared = command(&s, "noted", r#"{"clear": true}"#).await.unwrap();
+    // Well past a window of healthy samples before the diagnoser is back.
+    let client = Client::new(s.clone(), "fdi").unwrap();
+    let deadline = tokio::time::Instant::now() + PATIENCE;
+    while client
+        .plant_status("noted", Duration::from_secs(2))
+        .await
+        .unwrap()
+        .k
+        < cleared.from_k + 100
+    {
+        assert!(tokio::time::Instant::now() < deadline, "the plant runs");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let d = journaling(&s, &path);
+    seen.wait_for(AlarmEvent::Clear, 1).await;
+    let k_back = estimates_until(&est, |e| e.markov.is_some()).await.k;
+    estimates_until(&est, |e| e.k > k_back + 50).await;
+    plant.stop().await;
+    d.0.cancel();
+    d.1.await.unwrap().unwrap();
+    drop(alarms);
+    let on_bus = seen.alarms();
+    let clears: Vec<_> = on_bus
+        .iter()
+        .filter(|a| a.event == AlarmEvent::Clear)
+        .collect();
+    assert_eq!(clears.len(), 1, "{on_bus:?}");
+    assert_eq!(clears[0].id, Some(x), "X's clear");
+    let note = clears[0].note.as_deref().unwrap_or_default();
+    assert!(
+        note.contains("ended while this alarm's diagnoser was away"),
+        "{clears:?}"
+    );
+    assert_eq!(
+        on_bus
+            .iter()
+            .filter(|a| a.event == AlarmEvent::Raise)
+            .count(),
+        1,
+        "no second raise: {on_bus:?}"
+    );
+    s.close().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn watch_since_replays_the_journal_then_follows_live_without_a_gap_or_a_repeat() {
     use markov_fdi::message::{Alarm, AlarmEvent};
     use std::io::BufRead;

@@ -124,6 +124,10 @@ pub struct Alarm {
     /// The id of the diagnoser that made it (null offline).
     #[serde(default)]
     pub diagnoser: Option<Arc<str>>,
+    /// Why, where the event needs a word: the clear of an alarm whose fault ended while
+    /// its diagnoser was away (a restart, a hand-over). Absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<Arc<str>>,
 }
 
 impl Alarm {
@@ -177,6 +181,7 @@ impl Alarm {
             score: None,
             threshold: None,
             diagnoser: None,
+            note: None,
         }
     }
 
@@ -211,6 +216,7 @@ impl Alarm {
         self.score = estimate.score;
         self.threshold = threshold;
         self.diagnoser.clone_from(&estimate.diagnoser);
+        self.note = None;
     }
 }
 

@@ -203,6 +203,7 @@ fn alarm() -> Alarm {
         Some(14.2),
     );
     a.rule = Some(DetectionRule::Sequential);
+    a.note = Some("the fault ended while this alarm's diagnoser was away".into());
     a
 }
 

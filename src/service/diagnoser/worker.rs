@@ -44,6 +44,27 @@ pub(super) struct Slot {
     /// The plant's `queue_full` count when last looked at: a gap after the router
     /// dropped messages is an overload (no history query).
     pub(super) drops_seen: u64,
+    /// The id of an alarm continued from the journal or another member that no live
+    /// window of this diagnoser has seen active yet: its clear says the fault ended
+    /// while the diagnoser was away.
+    pub(super) resumed: Option<u64>,
+}
+
+/// The note of the clear of a continued alarm whose fault ended while its diagnoser was
+/// away: `alarm` with it, once (`resumed` is taken), or `None` for any other event.
+fn noted(resumed: &mut Option<u64>, alarm: &Alarm, found: &str) -> Option<Alarm> {
+    let id = (*resumed)?;
+    if alarm.event != AlarmEvent::Clear || alarm.id != Some(id) {
+        return None;
+    }
+    *resumed = None;
+    let note = format!(
+        "the fault ended while this alarm's diagnoser was away (a restart or a hand-over): {found}"
+    );
+    Some(Alarm {
+        note: Some(note.into()),
+        ..alarm.clone()
+    })
 }
 
 /// io messages of a plant held while its history is fetched: they run once the history
@@ -143,6 +164,7 @@ impl Worker {
             held: None,
             history_tried: false,
             drops_seen: 0,
+            resumed: plant.resumed.as_ref().and_then(|a| a.id),
         })
     }
 
@@ -331,6 +353,8 @@ impl Worker {
             tracing::warn!(plant = %plant.name, samples = refused, first = %why, "samples of the plant's history refused (counted as replay_rejected)");
         }
         if let Some(clear) = resumed_clear {
+            let found = format!("cleared by the plant's history at k = {}", clear.k);
+            let clear = noted(&mut slot.resumed, &clear, &found).unwrap_or(clear);
             slot.publish_alarm(outbox, plant, &clear);
             plant.stats.alarm();
         }
@@ -620,10 +644,20 @@ impl Slot {
         }
         let new_state = estimate.state;
         // The estimator decides raise, update and clear; the service publishes them.
+        if matches!(
+            new_state,
+            Some(HealthState::Faulty | HealthState::Transient)
+        ) {
+            self.resumed = None; // seen active here: its clear is an ordinary one
+        }
         let alarm = self.estimator.alarm();
         if let Some(alarm) = alarm {
             tracing::info!(plant = %plant.name, k, event = ?alarm.event, id = ?alarm.id, to = ?alarm.to, "alarm");
-            self.publish_alarm(outbox, plant, alarm);
+            let found = "no window since saw it active";
+            match noted(&mut self.resumed, alarm, found) {
+                Some(clear) => self.publish_alarm(outbox, plant, &clear),
+                None => self.publish_alarm(outbox, plant, alarm),
+            }
             stats.alarm_state(alarm);
         }
         self.state = new_state;
