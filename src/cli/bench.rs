@@ -115,6 +115,12 @@ struct DiagnoserView {
     unsent: u64,
     /// published = received = processed + rejected.
     accounted: bool,
+    /// Alarms the diagnoser published for this trial's plants.
+    alarms: u64,
+    /// Entries it wrote to its journal during the trial (with `--journal`).
+    journal_written: Option<u64>,
+    /// Journal writes that failed during the trial.
+    journal_failures: Option<u64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -459,6 +465,17 @@ async fn run_trial(
         unsent: t.counts.unsent,
         accounted: t.counts.received == load.published
             && t.counts.processed + rejected == t.counts.received,
+        alarms: t.counts.alarms,
+        journal_written: after_all
+            .journal
+            .as_ref()
+            .zip(before.journal.as_ref())
+            .map(|(a, b)| a.written - b.written),
+        journal_failures: after_all
+            .journal
+            .as_ref()
+            .zip(before.journal.as_ref())
+            .map(|(a, b)| a.failures - b.failures),
     };
     let broke = broke(&load, args.max_p99_ms);
     Ok(Trial {

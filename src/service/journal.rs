@@ -325,6 +325,52 @@ impl Journal {
         self.write(insert, now)
     }
 
+    /// Write `items` in one transaction (one commit, one fsync with
+    /// [`Synchronous::Full`]): what a publisher thread has queued at once, e.g. an alarm
+    /// storm. All or none go in.
+    ///
+    /// # Errors
+    /// As [`Journal::record`].
+    pub fn record_batch(
+        &mut self,
+        items: &[Pending<'_>],
+        now: SystemTime,
+    ) -> Result<(), JournalError> {
+        if items.is_empty() {
+            return Ok(());
+        }
+        let bodies = items
+            .iter()
+            .map(|it| std::str::from_utf8(it.body))
+            .collect::<Result<Vec<&str>, _>>()
+            .map_err(|_| JournalError::Encode(serde::de::Error::custom("an alarm is not UTF-8")))?;
+        let time_ms = ms_of(now);
+        let insert = |conn: &Connection| {
+            let tx = conn.unchecked_transaction()?;
+            {
+                let mut st = tx.prepare_cached(
+                    "INSERT INTO alarm_journal (plant, alarm_id, event, k, time_ms, diagnoser, body, published)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+                )?;
+                for (it, body) in items.iter().zip(&bodies) {
+                    st.execute(params![
+                        it.plant,
+                        it.alarm.id.map(|i| i as i64),
+                        it.alarm.event.as_str(),
+                        it.alarm.k as i64,
+                        time_ms,
+                        it.alarm.diagnoser.as_deref(),
+                        body,
+                        it.published
+                    ])?;
+                }
+            }
+            tx.commit()?;
+            Ok::<_, rusqlite::Error>(conn.last_insert_rowid() as u64)
+        };
+        self.write_n(insert, items.len() as u64, now).map(|_| ())
+    }
+
     /// Write an operator's action; its seq (in the actions' own sequence).
     ///
     /// # Errors
@@ -355,6 +401,16 @@ impl Journal {
         insert: impl Fn(&Connection) -> Result<u64, rusqlite::Error>,
         now: SystemTime,
     ) -> Result<u64, JournalError> {
+        self.write_n(insert, 1, now)
+    }
+
+    /// As [`Journal::write`] for an `insert` of `n` entries.
+    fn write_n(
+        &mut self,
+        insert: impl Fn(&Connection) -> Result<u64, rusqlite::Error>,
+        n: u64,
+        now: SystemTime,
+    ) -> Result<u64, JournalError> {
         let seq = match insert(&self.conn) {
             Err(rusqlite::Error::SqliteFailure(e, _))
                 if e.code == rusqlite::ErrorCode::DiskFull =>
@@ -364,8 +420,9 @@ impl Journal {
             }
             other => other.map_err(|e| self.err(e))?,
         };
-        self.writes += 1;
-        if self.writes.is_multiple_of(PRUNE_EVERY) {
+        let before = self.writes;
+        self.writes += n;
+        if before / PRUNE_EVERY != self.writes / PRUNE_EVERY {
             self.prune(now)?;
         }
         Ok(seq)
@@ -636,6 +693,19 @@ impl Journal {
     }
 }
 
+/// One alarm to journal in a batch ([`Journal::record_batch`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Pending<'a> {
+    /// Its plant.
+    pub plant: &'a str,
+    /// The alarm.
+    pub alarm: &'a Alarm,
+    /// It encoded, as published.
+    pub body: &'a [u8],
+    /// Whether it goes on the bus.
+    pub published: bool,
+}
+
 /// Milliseconds since the Unix epoch.
 pub fn ms_of(t: SystemTime) -> i64 {
     t.duration_since(UNIX_EPOCH)
@@ -697,6 +767,17 @@ impl SharedJournal {
         });
     }
 
+    /// Write `items` in one transaction (as [`SharedJournal::record`], each counted).
+    pub fn record_batch(&self, items: &[Pending<'_>]) {
+        if items.is_empty() {
+            return;
+        }
+        let plant = items[0].plant;
+        self.write_counted(plant, items.len() as u64, |j| {
+            j.record_batch(items, SystemTime::now()).map(|()| 0)
+        });
+    }
+
     /// Write an operator's action (as [`SharedJournal::record`]).
     pub fn record_action(&self, action: &OperatorAction) {
         self.write(&action.plant, |j| j.record_action(action));
@@ -717,6 +798,15 @@ impl SharedJournal {
     }
 
     fn write(&self, plant: &str, f: impl FnOnce(&mut Journal) -> Result<u64, JournalError>) {
+        self.write_counted(plant, 1, f);
+    }
+
+    fn write_counted(
+        &self,
+        plant: &str,
+        n: u64,
+        f: impl FnOnce(&mut Journal) -> Result<u64, JournalError>,
+    ) {
         let mut s = self.lock();
         let result = match s.journal.as_mut() {
             Some(j) => f(j).map(|_| ()),
@@ -727,14 +817,15 @@ impl SharedJournal {
         };
         match result {
             Ok(()) => {
-                s.written += 1;
+                s.written += n;
                 if s.last_error.take().is_some() {
                     tracing::info!("the alarm journal writes again");
                 }
             }
             Err(e) => {
-                s.failures += 1;
-                let first = s.last_error.is_none() || s.journal.is_none() && s.failures == 2;
+                let was = s.failures;
+                s.failures += n;
+                let first = s.last_error.is_none() || s.journal.is_none() && was == 1;
                 if first {
                     tracing::error!(plant, error = %e, "alarm not journaled (published all the same)");
                 }
@@ -868,6 +959,51 @@ mod tests {
         assert_eq!(all.entries[2].alarm, alarm(20, AlarmEvent::Clear, 10));
         assert_eq!(all.entries[2].plant, "p1");
         assert_eq!(all.entries[2].time_ms, 3);
+    }
+
+    #[test]
+    fn a_batch_goes_in_whole_in_order_or_not_at_all() {
+        let path = temp("batch");
+        let mut j = Journal::open(&no_age(&path)).unwrap();
+        let alarms = [
+            alarm(10, AlarmEvent::Raise, 10),
+            alarm(11, AlarmEvent::Raise, 11),
+            alarm(12, AlarmEvent::Update, 10),
+        ];
+        let bodies: Vec<Vec<u8>> = alarms
+            .iter()
+            .map(|a| serde_json::to_vec(a).unwrap())
+            .collect();
+        let mut pending: Vec<Pending<'_>> = alarms
+            .iter()
+            .zip(&bodies)
+            .enumerate()
+            .map(|(i, (a, b))| Pending {
+                plant: if i == 1 { "p2" } else { "p1" },
+                alarm: a,
+                body: b,
+                published: i != 2,
+            })
+            .collect();
+        // One body not UTF-8: nothing goes in.
+        pending[2].body = b"\xff";
+        assert!(j.record_batch(&pending, UNIX_EPOCH).is_err());
+        assert_eq!(j.entries().unwrap(), 0);
+        pending[2].body = &bodies[2];
+        j.record_batch(&pending, UNIX_EPOCH + Duration::from_millis(5))
+            .unwrap();
+        let page = j
+            .history(&HistoryQuery {
+                limit: 10,
+                ..Default::default()
+            })
+            .unwrap();
+        let got: Vec<(&str, u64, bool)> = page
+            .entries
+            .iter()
+            .map(|e| (e.plant.as_str(), e.alarm.k, e.published))
+            .collect();
+        assert_eq!(got, [("p1", 10, true), ("p2", 11, true), ("p1", 12, false)]);
     }
 
     #[test]

@@ -15,12 +15,17 @@
 //! (counted from when it was made) is dropped too and counted as `unsent`: the budget
 //! bounds what a reader sees, not only what the workers start on.
 //!
-//! Alarms are never dropped: before it is queued, an alarm is written to the diagnoser's
-//! journal when it keeps one ([`crate::service::journal`]), and the worker waits for
-//! room for them (alarms are rare events; the wait is bounded by zenoh's own `Block`
-//! timeout on the stalled link). An
+//! Alarms are never dropped: the worker waits for room for them (alarms are rare
+//! events; the wait is bounded by zenoh's own `Block` timeout on the stalled link). An
 //! alarm goes through the same outbox as the estimates, so a subscriber sees a plant's
 //! estimates and alarms in the order they were made.
+//!
+//! The journal ([`crate::service::journal`]) is written by the publisher thread, not
+//! the worker: it takes every message waiting in the outbox at once, writes the alarms
+//! among them in one transaction, then puts them in order. An alarm is on disk before
+//! it is on the bus, and a storm of alarms (every plant changing state at once) costs
+//! one commit per batch, not one per alarm, and never holds the diagnosis
+//! (`scripts/alarm_storm.sh`; docs/service.md *The alarm journal*).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -34,7 +39,7 @@ use zenoh::qos::CongestionControl;
 
 use crate::message::Alarm;
 use crate::service::alarm_book::AlarmBook;
-use crate::service::journal::{SharedJournal, ms_of};
+use crate::service::journal::{Pending, SharedJournal, ms_of};
 use crate::service::stats::PlantEntry;
 
 /// Most messages waiting in one worker's outbox.
@@ -52,6 +57,9 @@ struct Outgoing {
     /// Estimates in the message (0 for an alarm: never dropped for its age).
     estimates: u64,
     made: Instant,
+    /// An alarm: it, to journal, and whether it goes on the bus (false: its plant is
+    /// silenced, journaled only).
+    alarm: Option<(Alarm, bool)>,
 }
 
 /// A worker's end of its outbox.
@@ -60,8 +68,8 @@ pub(super) struct Outbox {
     /// Payload bytes waiting (taken off by the publisher thread once put).
     bytes: Arc<AtomicUsize>,
     max_bytes: usize,
-    /// Where every alarm is written before it is queued.
-    journal: Option<Arc<SharedJournal>>,
+    /// Whether the publisher thread journals the alarms.
+    journaled: bool,
     /// The alarms' lifecycle: whether an alarm is published (its plant not silenced).
     book: Arc<AlarmBook>,
 }
@@ -82,15 +90,17 @@ impl Outbox {
         let (tx, rx) = flume::bounded::<Outgoing>(max_messages.max(1));
         let bytes = Arc::new(AtomicUsize::new(0));
         let waiting = bytes.clone();
-        let thread = std::thread::Builder::new()
-            .name(name)
-            .spawn(move || publish_all(&session, &rx, &waiting, max_age))?;
+        let journaled = journal.is_some();
+        let most = max_messages.max(1);
+        let thread = std::thread::Builder::new().name(name).spawn(move || {
+            publish_all(&session, &rx, &waiting, max_age, journal.as_deref(), most)
+        })?;
         Ok((
             Self {
                 tx,
                 bytes,
                 max_bytes,
-                journal,
+                journaled,
                 book,
             },
             thread,
@@ -123,6 +133,7 @@ impl Outbox {
             what,
             estimates: n,
             made: Instant::now(),
+            alarm: None,
         };
         if let Err(e) = self.tx.try_send(message) {
             self.bytes.fetch_sub(len, Ordering::AcqRel);
@@ -133,8 +144,9 @@ impl Outbox {
         }
     }
 
-    /// Journal `alarm` of `plant` and queue it (encoded: `body`), waiting for room
-    /// (alarms are not dropped); an alarm of a silenced plant is journaled only.
+    /// Queue `alarm` of `plant` (encoded: `body`) to be journaled and published, waiting
+    /// for room (alarms are not dropped); an alarm of a silenced plant is journaled
+    /// only.
     pub(super) fn alarm(
         &self,
         key: &KeyExpr<'static>,
@@ -145,10 +157,7 @@ impl Outbox {
         let publish = self
             .book
             .on_alarm(&plant.name, alarm, ms_of(SystemTime::now()) as u64);
-        if let Some(journal) = &self.journal {
-            journal.record(&plant.name, alarm, &body, publish);
-        }
-        if !publish {
+        if !publish && !self.journaled {
             return;
         }
         let len = body.len();
@@ -160,6 +169,7 @@ impl Outbox {
             what: "alarm",
             estimates: 0,
             made: Instant::now(),
+            alarm: Some((alarm.clone(), publish)),
         };
         if self.tx.send(message).is_err() {
             self.bytes.fetch_sub(len, Ordering::AcqRel);
@@ -168,28 +178,70 @@ impl Outbox {
     }
 }
 
-/// The publisher thread: put every message of the outbox, in order, until the outbox
-/// is dropped and empty; estimates older than `max_age` are counted as unsent instead.
+/// The publisher thread: take what waits in the outbox (at most `most` messages),
+/// journal its alarms in one transaction, put every message in order; until the outbox
+/// is dropped and empty. Estimates older than `max_age` are counted as unsent instead,
+/// alarms of a silenced plant are journaled only.
 fn publish_all(
     session: &Session,
     rx: &flume::Receiver<Outgoing>,
     waiting: &AtomicUsize,
     max_age: Option<Duration>,
+    journal: Option<&SharedJournal>,
+    most: usize,
 ) {
-    while let Ok(Outgoing {
+    let mut batch: Vec<Outgoing> = Vec::with_capacity(most);
+    while let Ok(first) = rx.recv() {
+        batch.push(first);
+        while batch.len() < most {
+            match rx.try_recv() {
+                Ok(m) => batch.push(m),
+                Err(_) => break,
+            }
+        }
+        if let Some(journal) = journal
+            && batch.iter().any(|m| m.alarm.is_some())
+        {
+            let pending: Vec<Pending<'_>> = batch
+                .iter()
+                .filter_map(|m| {
+                    m.alarm.as_ref().map(|(alarm, published)| Pending {
+                        plant: &m.plant.name,
+                        alarm,
+                        body: &m.body,
+                        published: *published,
+                    })
+                })
+                .collect();
+            journal.record_batch(&pending);
+        }
+        for m in batch.drain(..) {
+            put(session, m, waiting, max_age);
+        }
+    }
+}
+
+/// Put one message (or count it: an estimate too old, an alarm journaled only).
+fn put(session: &Session, m: Outgoing, waiting: &AtomicUsize, max_age: Option<Duration>) {
+    let Outgoing {
         key,
         body,
         plant,
         what,
         estimates,
         made,
-    }) = rx.recv()
+        alarm,
+    } = m;
     {
         let len = body.len();
+        if alarm.as_ref().is_some_and(|(_, published)| !published) {
+            waiting.fetch_sub(len, Ordering::AcqRel);
+            return;
+        }
         if estimates > 0 && max_age.is_some_and(|age| made.elapsed() > age) {
             waiting.fetch_sub(len, Ordering::AcqRel);
             plant.stats.unsent(estimates);
-            continue;
+            return;
         }
         let put = session
             .put(&key, body)
