@@ -102,13 +102,14 @@ def main() -> int:
         f.write(text + '\n[[schedule]]\nfault = "a_row1"\nstart = 0\ndelta = 0.2\n')
     model = os.path.join(work, "model.json")
     subprocess.run([BIN, "train", "--config", config, "--out", model, "--quiet"], check=True,
-                   stdout=subprocess.DEVNULL)
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     journal = os.path.join(work, "journal.sqlite")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     client = ["--mode", "client", "--connect", endpoint]
     log = open(os.path.join(work, "processes.log"), "w")
     router = subprocess.Popen([BIN, "router", "--listen", endpoint], stdout=log, stderr=log)
     procs = [router]
+    obs = None
 
     def diagnoser():
         return subprocess.Popen([BIN, "diagnose", "--config", config, "--model", model,
@@ -178,6 +179,9 @@ def main() -> int:
                   f"{raises} | {entries} | {size / 1e6:.2f} MB |" + ("" if ok else " FAILED"))
         return 1 if failed else 0
     finally:
+        if obs is not None:
+            obs.sub.undeclare()
+            obs.session.close()
         for p in reversed(procs):
             kill9(p)
         log.close()
