@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -33,17 +32,12 @@ import time
 
 import zenoh
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from restart_figures import client_config, free_port  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BIN = os.path.join(ROOT, "target", "release", "markov-fdi")
 PATIENCE = 60.0
-
-
-def free_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def kill9(p: subprocess.Popen) -> None:
@@ -56,13 +50,7 @@ class Observer:
     """A client session: the raises it sees on fdi/*/alarm, and the diagnoser's status."""
 
     def __init__(self, endpoint: str):
-        c = zenoh.Config()
-        c.insert_json5("mode", '"client"')
-        c.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        c.insert_json5("listen/endpoints", "[]")
-        c.insert_json5("scouting/multicast/enabled", "false")
-        c.insert_json5("scouting/gossip/enabled", "false")
-        self.session = zenoh.open(c)
+        self.session = zenoh.open(client_config(endpoint))
         self.lock = threading.Lock()
         self.raises = []  # (time, plant, id)
         self.sub = self.session.declare_subscriber("fdi/*/alarm", self._alarm)

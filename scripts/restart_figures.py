@@ -78,16 +78,22 @@ def kill9(p: subprocess.Popen) -> None:
     p.wait(timeout=10)
 
 
+def client_config(endpoint: str) -> zenoh.Config:
+    """A loopback client session of `endpoint`'s router: no scouting, no listener."""
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("listen/endpoints", "[]")
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    return c
+
+
 class Observer:
     """The script's client session: estimates of plant p1 with their arrival times."""
 
     def __init__(self, endpoint: str):
-        c = zenoh.Config()
-        c.insert_json5("mode", '"client"')
-        c.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        c.insert_json5("listen/endpoints", "[]")
-        c.insert_json5("scouting/multicast/enabled", "false")
-        c.insert_json5("scouting/gossip/enabled", "false")
+        c = client_config(endpoint)
         c.insert_json5("connect/retry",
                        "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}")
         self.session = zenoh.open(c)
