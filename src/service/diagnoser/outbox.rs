@@ -42,8 +42,11 @@ use crate::service::alarm_book::AlarmBook;
 use crate::service::journal::{Pending, SharedJournal, ms_of};
 use crate::service::stats::PlantEntry;
 
-/// Most messages waiting in one worker's outbox.
-pub const OUTBOX_MESSAGES: usize = 256;
+/// Most messages waiting in one worker's outbox: 200 ms of a publisher thread's 10 000
+/// messages/s, room for a journal commit's wait in an alarm storm (256 was 25 ms, and
+/// `scripts/alarm_storm.sh --rate-hz 20` lost up to 389 estimates to it); the latency
+/// budget, not this count, bounds how old a waiting estimate gets.
+pub const OUTBOX_MESSAGES: usize = 2048;
 
 /// Most payload bytes waiting in one worker's outbox (batches make large messages).
 pub const OUTBOX_BYTES: usize = 16 << 20;
