@@ -250,6 +250,11 @@ async fn an_operator_acknowledges_over_http_and_nobody_else_can() {
         value(&m, "fdi_alarms", &[("state", "unacknowledged")]),
         Some(0.0)
     );
+    assert_eq!(value(&m, "fdi_alarm_book_dropped_total", &[]), Some(0.0));
+    assert_eq!(
+        value(&m, "fdi_silenced_plants", &[("kind", "shelved")]),
+        Some(0.0)
+    );
     let refused = value(&m, "fdi_alarm_commands_refused_total", &[]);
     assert_eq!(
         refused,

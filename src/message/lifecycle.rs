@@ -262,4 +262,8 @@ pub struct AlarmCounts {
     pub unpublished: u64,
     /// Operator commands refused since the start (unreadable, or not applicable).
     pub refused_commands: u64,
+    /// Alarms not over that the book let go because it held its most (10 000; the
+    /// oldest cleared ones first); the journal still has them.
+    #[serde(default)]
+    pub dropped: u64,
 }

@@ -132,6 +132,7 @@ fn alarm_counts() -> AlarmCounts {
         out_of_service: 0,
         unpublished: 4,
         refused_commands: 1,
+        dropped: 0,
     }
 }
 

@@ -231,6 +231,7 @@ impl AlarmBook {
         let mut c = AlarmCounts {
             unpublished: b.unpublished,
             refused_commands: b.refused,
+            dropped: b.dropped,
             ..AlarmCounts::default()
         };
         for r in b.open.values() {
@@ -248,11 +249,6 @@ impl AlarmBook {
             }
         }
         c
-    }
-
-    /// Alarms not over dropped because more than [`MAX_RECORDS`] were held.
-    pub fn dropped(&self) -> u64 {
-        self.lock().dropped
     }
 }
 
@@ -649,6 +645,27 @@ mod tests {
         book.apply("p2", &cmd(AlarmAction::InService), "bob", 6)
             .unwrap();
         assert!(book.suppression("p2").is_none());
+    }
+
+    #[test]
+    fn a_full_book_lets_the_oldest_cleared_alarm_go_and_counts_it() {
+        let book = AlarmBook::default();
+        let plant = p();
+        for id in 0..MAX_RECORDS as u64 {
+            book.on_alarm(&plant, &alarm(AlarmEvent::Raise, id, id), id);
+            book.on_alarm(&plant, &alarm(AlarmEvent::Clear, id, id), 1_000_000 + id);
+        }
+        assert_eq!(book.counts().cleared_unacknowledged, MAX_RECORDS as u64);
+        let new = MAX_RECORDS as u64;
+        assert!(book.on_alarm(&plant, &alarm(AlarmEvent::Raise, new, new), 2_000_000));
+        let c = book.counts();
+        assert_eq!((c.dropped, c.unacknowledged), (1, 1));
+        let list = book.list();
+        assert_eq!(list.alarms.len(), MAX_RECORDS);
+        assert!(
+            list.alarms.iter().all(|r| r.id != 0),
+            "the oldest cleared one went"
+        );
     }
 
     #[test]

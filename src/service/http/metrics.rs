@@ -419,6 +419,14 @@ fn service_counters(o: &mut String, svc: &ServiceNumbers, board: &Board) {
         help,
         a.refused_commands,
     );
+    let help = "Alarms not over let go by the full alarm book (the journal keeps them).";
+    single(
+        o,
+        "fdi_alarm_book_dropped_total",
+        "counter",
+        help,
+        a.dropped,
+    );
     let clients = board.clients.load(Relaxed);
     single(
         o,
