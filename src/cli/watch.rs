@@ -13,7 +13,7 @@ use anyhow::Context;
 use clap::Args;
 use tokio_util::sync::CancellationToken;
 
-use markov_fdi::message::Estimate;
+use markov_fdi::message::{Estimate, JournalEntry};
 use markov_fdi::service::client::{AlarmSeam, Client, Event};
 use markov_fdi::service::keys::PlantKeys;
 use markov_fdi::service::session;
@@ -39,7 +39,8 @@ pub struct WatchArgs {
     #[arg(long)]
     duration_ms: Option<u64>,
     /// First replay the alarms journaled since then (`30s`, `10m`, `2h`, `1d` ago, or
-    /// ms since the Unix epoch), from every diagnoser that keeps a journal.
+    /// ms since the Unix epoch), from every diagnoser that keeps a journal (those it
+    /// published: not those of a shelved plant).
     #[arg(long, value_parser = since_ms)]
     since: Option<u64>,
     /// Seconds between live lines per plant.
@@ -63,6 +64,12 @@ fn since_ms(s: &str) -> Result<u64, String> {
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_millis() as u64);
     Ok(now.saturating_sub(ago.as_millis() as u64))
+}
+
+/// The journal's entries that went on the bus (not those a shelve kept off it), in
+/// their order.
+fn on_the_bus(history: Vec<JournalEntry>) -> impl Iterator<Item = JournalEntry> {
+    history.into_iter().filter(|e| e.published)
 }
 
 /// `*` (every plant) or a plant name.
@@ -106,7 +113,9 @@ pub fn watch(args: &WatchArgs) -> anyhow::Result<()> {
                 .alarm_history(&args.plant, since, Duration::from_secs(2))
                 .await?;
             let mut stdout = std::io::stdout();
-            for entry in history {
+            // What the bus carried: not the alarms a shelve kept off it (their plant's
+            // silence was the point; the page and `report --journal` show them).
+            for entry in on_the_bus(history) {
                 seam.replayed(&entry.plant, &entry.alarm);
                 let key = PlantKeys::new(&args.zenoh.prefix, &entry.plant).alarm();
                 watcher.alarm(&key, &entry.alarm, &mut stdout)?;
@@ -259,4 +268,29 @@ fn live_line(plant: &str, e: &Estimate) -> String {
         signed(e.delta_ann),
         small(e.consistency),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use markov_fdi::message::{Alarm, AlarmEvent};
+
+    #[test]
+    fn the_replay_leaves_out_what_a_shelve_kept_off_the_bus() {
+        let entry = |seq: u64, published: bool| {
+            let mut alarm = Alarm::stale(seq, None, Some(seq));
+            alarm.event = AlarmEvent::Raise;
+            JournalEntry {
+                seq,
+                plant: "p1".into(),
+                time_ms: seq,
+                published,
+                alarm,
+            }
+        };
+        let kept: Vec<u64> = on_the_bus(vec![entry(1, true), entry(2, false), entry(3, true)])
+            .map(|e| e.seq)
+            .collect();
+        assert_eq!(kept, [1, 3]);
+    }
 }
