@@ -451,6 +451,7 @@ async fn run_trial(
         .saturating_sub(before.totals.counts.processed);
     let push_s = Some(after_all.push_s - before.push_s);
     let per = |v: Option<f64>| v.filter(|_| done > 0).map(|c| c * 1e6 / done as f64);
+    let journal = after_all.journal.as_ref().zip(before.journal.as_ref());
     let diagnoser = DiagnoserView {
         cpu_s,
         cpu_us_per_sample: per(cpu_s),
@@ -466,16 +467,8 @@ async fn run_trial(
         accounted: t.counts.received == load.published
             && t.counts.processed + rejected == t.counts.received,
         alarms: t.counts.alarms,
-        journal_written: after_all
-            .journal
-            .as_ref()
-            .zip(before.journal.as_ref())
-            .map(|(a, b)| a.written - b.written),
-        journal_failures: after_all
-            .journal
-            .as_ref()
-            .zip(before.journal.as_ref())
-            .map(|(a, b)| a.failures - b.failures),
+        journal_written: journal.map(|(a, b)| a.written - b.written),
+        journal_failures: journal.map(|(a, b)| a.failures - b.failures),
     };
     let broke = broke(&load, args.max_p99_ms);
     Ok(Trial {

@@ -71,6 +71,9 @@ pub struct AlarmCommand {
 }
 
 impl AlarmCommand {
+    /// Most bytes of an encoded command, on the bus and over HTTP (a note is short).
+    pub const MAX_BYTES: usize = 4096;
+
     /// `action` without id, duration or note.
     pub fn new(action: AlarmAction) -> Self {
         Self {

@@ -263,15 +263,14 @@ impl AlarmRecord {
 
 impl Book {
     fn on_alarm(&mut self, plant: &Arc<str>, alarm: &Alarm, now_ms: u64) -> bool {
-        let b = self;
-        let silenced = b.silenced(plant, now_ms);
+        let silenced = self.silenced(plant, now_ms);
         let Some(id) = alarm.id else {
             return true; // a plant gone stale without an alarm: not an alarm's event
         };
         let key = (plant.clone(), id);
         match alarm.event {
             AlarmEvent::Raise | AlarmEvent::Update => {
-                if let Some(r) = b.open.get_mut(&key) {
+                if let Some(r) = self.open.get_mut(&key) {
                     r.last.clone_from(alarm);
                     if !r.state_active() {
                         // Raised again under the same id (a replay): active again.
@@ -283,7 +282,7 @@ impl Book {
                 // A raise, or the update of an alarm continued from a journal or a
                 // fleet member (published by whoever raised it).
                 let published = alarm.event == AlarmEvent::Update || !silenced;
-                b.insert(AlarmRecord {
+                self.insert(AlarmRecord {
                     plant: plant.to_string(),
                     id,
                     state: AlarmState::Unacknowledged,
@@ -296,14 +295,14 @@ impl Book {
                 });
                 published && !silenced
             }
-            AlarmEvent::Clear | AlarmEvent::Stale => match b.open.get_mut(&key) {
+            AlarmEvent::Clear | AlarmEvent::Stale => match self.open.get_mut(&key) {
                 Some(r) => {
                     r.last.clone_from(alarm);
                     r.cleared_ms.get_or_insert(now_ms);
                     r.state = AlarmState::of(false, r.acknowledged_by.is_some());
                     let published = r.published;
                     if r.state == AlarmState::Normal {
-                        b.close(&key);
+                        self.close(&key);
                     }
                     published
                 }
@@ -312,12 +311,7 @@ impl Book {
         }
     }
 
-    /// As [`AlarmBook::apply`].
-    ///
-    /// Apply `command` of operator `by` on `plant` at `now_ms`.
-    ///
-    /// # Errors
-    /// The reason a command is refused (nothing changed).
+    /// [`AlarmBook::apply`], with the book's longest shelve `max_shelve`.
     fn apply(
         &mut self,
         plant: &str,
@@ -326,7 +320,6 @@ impl Book {
         now_ms: u64,
         max_shelve: Duration,
     ) -> Result<Applied, String> {
-        let b = self;
         let mut action = OperatorAction {
             plant: plant.to_string(),
             action: command.action,
@@ -340,7 +333,7 @@ impl Book {
         match command.action {
             AlarmAction::Ack => {
                 let ids: Vec<u64> = match command.id {
-                    Some(id) => match b.open.get(&(Arc::from(plant), id)) {
+                    Some(id) => match self.open.get(&(Arc::from(plant), id)) {
                         Some(r) if r.acknowledged_by.is_some() => Vec::new(),
                         Some(_) => vec![id],
                         None => {
@@ -349,14 +342,14 @@ impl Book {
                             ));
                         }
                     },
-                    None => b
+                    None => self
                         .of_plant(plant)
                         .filter(|r| r.acknowledged_by.is_none())
                         .map(|r| r.id)
                         .collect(),
                 };
                 for &id in &ids {
-                    b.acknowledge(plant, id, by, now_ms);
+                    self.acknowledge(plant, id, by, now_ms);
                 }
                 action.ids = ids;
             }
@@ -370,7 +363,8 @@ impl Book {
                         max_shelve.as_secs()
                     ));
                 }
-                if b.suppressed
+                if self
+                    .suppressed
                     .get(plant)
                     .is_some_and(|s| s.kind == SuppressionKind::OutOfService)
                 {
@@ -380,16 +374,16 @@ impl Book {
                 }
                 let until = now_ms.saturating_add(secs.saturating_mul(1000));
                 action.until_ms = Some(until);
-                b.silence(&action, SuppressionKind::Shelved);
+                self.silence(&action, SuppressionKind::Shelved);
             }
-            AlarmAction::OutOfService => b.silence(&action, SuppressionKind::OutOfService),
+            AlarmAction::OutOfService => self.silence(&action, SuppressionKind::OutOfService),
             AlarmAction::Unshelve | AlarmAction::InService => {
-                if !b.suppressed.contains_key(plant) {
+                if !self.suppressed.contains_key(plant) {
                     return Err(format!(
                         "plant {plant} is neither shelved nor out of service"
                     ));
                 }
-                announce = b.unsilence(plant);
+                announce = self.unsilence(plant);
             }
             AlarmAction::Expire => {
                 return Err("expire: written by the diagnoser when a shelve runs out, not an operator's command".into());
@@ -397,8 +391,8 @@ impl Book {
         }
         Ok(Applied {
             acknowledged: action.ids.clone(),
-            suppression: b.suppressed.get(plant).cloned(),
-            alarms: b.of_plant(plant).cloned().collect(),
+            suppression: self.suppressed.get(plant).cloned(),
+            alarms: self.of_plant(plant).cloned().collect(),
             announce,
             action,
         })

@@ -301,33 +301,18 @@ impl Journal {
         published: bool,
         now: SystemTime,
     ) -> Result<u64, JournalError> {
-        let body = std::str::from_utf8(body).map_err(|_| {
-            JournalError::Encode(serde::de::Error::custom("the alarm is not UTF-8"))
-        })?;
-        let time_ms = ms_of(now);
-        let insert = |conn: &Connection| {
-            conn.prepare_cached(
-                "INSERT INTO alarm_journal (plant, alarm_id, event, k, time_ms, diagnoser, body, published)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-            )?
-            .execute(params![
-                plant,
-                alarm.id.map(|i| i as i64),
-                alarm.event.as_str(),
-                alarm.k as i64,
-                time_ms,
-                alarm.diagnoser.as_deref(),
-                body,
-                published
-            ])?;
-            Ok::<_, rusqlite::Error>(conn.last_insert_rowid() as u64)
+        let item = Pending {
+            plant,
+            alarm,
+            body,
+            published,
         };
-        self.write(insert, now)
+        self.record_batch(&[item], now)
     }
 
     /// Write `items` in one transaction (one commit, one fsync with
     /// [`Synchronous::Full`]): what a publisher thread has queued at once, e.g. an alarm
-    /// storm. All or none go in.
+    /// storm. All or none go in; the last one's seq (0 for none).
     ///
     /// # Errors
     /// As [`Journal::record`].
@@ -335,9 +320,9 @@ impl Journal {
         &mut self,
         items: &[Pending<'_>],
         now: SystemTime,
-    ) -> Result<(), JournalError> {
+    ) -> Result<u64, JournalError> {
         if items.is_empty() {
-            return Ok(());
+            return Ok(0);
         }
         let bodies = items
             .iter()
@@ -368,7 +353,7 @@ impl Journal {
             tx.commit()?;
             Ok::<_, rusqlite::Error>(conn.last_insert_rowid() as u64)
         };
-        self.write_n(insert, items.len() as u64, now).map(|_| ())
+        self.write_n(insert, items.len() as u64, now)
     }
 
     /// Write an operator's action; its seq (in the actions' own sequence).
@@ -774,7 +759,7 @@ impl SharedJournal {
         }
         let plant = items[0].plant;
         self.write_counted(plant, items.len() as u64, |j| {
-            j.record_batch(items, SystemTime::now()).map(|()| 0)
+            j.record_batch(items, SystemTime::now())
         });
     }
 

@@ -26,9 +26,6 @@ use crate::service::{reply_error, reply_json};
 
 use super::registry::Shared;
 
-/// Most bytes of a command (a note is short).
-pub const MAX_COMMAND_BYTES: usize = 4096;
-
 /// Answer one operator command.
 pub(super) async fn answer(q: &Query, shared: &Arc<Shared>, session: &Session, prefix: &str) {
     let key = q.key_expr().as_str().to_string();
@@ -88,10 +85,11 @@ fn parse(q: &Query) -> Result<AlarmCommand, String> {
             "an alarm command needs a JSON payload, e.g. {\"action\":\"ack\",\"id\":24}".into(),
         );
     };
-    if payload.len() > MAX_COMMAND_BYTES {
+    if payload.len() > AlarmCommand::MAX_BYTES {
         return Err(format!(
-            "alarm command of {} bytes: at most {MAX_COMMAND_BYTES}",
-            payload.len()
+            "alarm command of {} bytes: at most {}",
+            payload.len(),
+            AlarmCommand::MAX_BYTES
         ));
     }
     let command: AlarmCommand =

@@ -27,9 +27,6 @@ use super::sse::{self, Ask};
 use super::{Board, Operators, Source, metrics};
 use crate::message::AlarmCommand;
 
-/// Most bytes of an alarm command's body.
-const MAX_COMMAND_BODY: usize = 4096;
-
 /// The page: HTML with its CSS and JS inline (no request leaves for elsewhere).
 const PAGE: &str = include_str!("page.html");
 
@@ -244,7 +241,7 @@ async fn alarm_command(ctx: &Ctx, req: Request<Incoming>) -> Response<Body> {
             "give an operator's user and password",
         );
     };
-    let body = match http_body_util::Limited::new(req.into_body(), MAX_COMMAND_BODY)
+    let body = match http_body_util::Limited::new(req.into_body(), AlarmCommand::MAX_BYTES)
         .collect()
         .await
     {
@@ -252,7 +249,10 @@ async fn alarm_command(ctx: &Ctx, req: Request<Incoming>) -> Response<Body> {
         Err(_) => {
             return refused(
                 StatusCode::PAYLOAD_TOO_LARGE,
-                format!("an alarm command has at most {MAX_COMMAND_BODY} bytes"),
+                format!(
+                    "an alarm command has at most {} bytes",
+                    AlarmCommand::MAX_BYTES
+                ),
             );
         }
     };
