@@ -414,3 +414,61 @@ fn sliding_plant_size_allocates_nothing() {
         ) > 0
     );
 }
+
+/// The augmented Rayleigh–Ritz step (`TrackingSettings::augmented`) at a plant's size
+/// (d = 168, r = 91), where plain iteration takes about two steps per window and the step
+/// decides nearly every window instead: nothing allocated either, including the windows
+/// where it misses and the subspace steps follow.
+#[test]
+fn sliding_augmented_step_allocates_nothing() {
+    use markov_fdi::SlidingIdentifier;
+    use rand::Rng;
+    use rand_distr::StandardNormal;
+    let (n, m, l, i, j, sigma) = (7, 3, 3, 14, 400, 0.003);
+    let mut rng = common::rng(11);
+    let model = common::random_stable(n, m, l, &mut rng);
+    let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+    // Plain iteration throughout (the default would take the eigen-update at this gap).
+    settings.tracking.guard_rate = 1.0;
+    let mut id = SlidingIdentifier::new(settings).unwrap();
+    let big_t = id.window_len();
+    let (mut x, mut scratch) = (DVector::zeros(n), DVector::zeros(n));
+    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
+    let mut data = Vec::new();
+    for _ in 0..big_t + 200 {
+        u.iter_mut().for_each(|v| *v = rng.random_range(0.0..1.0));
+        model.step(&mut x, &u, &mut y, &mut scratch);
+        data.extend_from_slice(&u);
+        data.extend(
+            y.iter()
+                .map(|v| v + sigma * rng.sample::<f64, _>(StandardNormal)),
+        );
+    }
+    let mut markov = Markov::new(l, m, 5);
+    let mut markov_scratch = MarkovScratch::default();
+    let decided = Cell::new(0usize);
+    let mut step = |t: usize| {
+        let row = &data[t * (m + l)..(t + 1) * (m + l)];
+        id.push(&row[..m], &row[m..]).unwrap();
+        if id.is_full() {
+            let result = id.identify().unwrap();
+            result.model.markov_into(&mut markov, &mut markov_scratch);
+            if result.report.tracking.is_some_and(|t| t.augmented > 0) {
+                decided.set(decided.get() + 1);
+            }
+        }
+    };
+    // The window fills and the tracker learns what plain iteration takes.
+    for t in 0..big_t + 40 {
+        step(t);
+    }
+    let before = decided.get();
+    let count = allocations_in(|| {
+        for t in big_t + 40..big_t + 200 {
+            step(t);
+        }
+    });
+    assert_eq!(count, 0, "{count} allocations");
+    let decided = decided.get() - before;
+    assert!(decided >= 140, "the step decided {decided} of 160 windows");
+}

@@ -1170,3 +1170,97 @@ fn sliding_po_moesp_follows_its_batch_windows() {
         }
     }
 }
+
+/// Tracked windows against batch windows of one noisy stream at a plant size where plain
+/// subspace iteration takes two steps per window: the relative Markov differences, the
+/// windows the augmented Rayleigh–Ritz step decided and the subspace steps taken.
+fn augmented_against_batch(augmented: bool, seed: u64, sigma: f64) -> (Vec<f64>, u64, u64, u64) {
+    let (n, m, l, i, j) = (7, 3, 3, 14, 400);
+    let mut rng = rng(seed);
+    let model = random_stable(n, m, l, &mut rng);
+    let mut settings = IdentSettings::new(m, l, i, j, Order::Fixed(n));
+    settings.tracking.augmented = augmented;
+    // Plain iteration throughout: the default would send windows with this gap
+    // (s²_(r+1)/s²_r just above 0.1) to the eigen-update, although plain iteration
+    // converges there in about two steps.
+    settings.tracking.guard_rate = 1.0;
+    let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
+    let mut batch = Identifier::new(settings).unwrap();
+    let big_t = sliding.window_len();
+    // Inputs uniform in [0, 1) (as scripts/compare_numpy.py draws them), output noise σ.
+    let (mut x, mut scratch) = (DVector::zeros(n), DVector::zeros(n));
+    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
+    let mut data = Vec::new();
+    for _ in 0..big_t + 160 {
+        u.iter_mut().for_each(|v| *v = rng.random_range(0.0..1.0));
+        model.step(&mut x, &u, &mut y, &mut scratch);
+        data.extend_from_slice(&u);
+        data.extend(
+            y.iter()
+                .map(|v| v + sigma * rng.sample::<f64, _>(rand_distr::StandardNormal)),
+        );
+    }
+    let (mut diffs, mut decided, mut steps, mut windows) = (Vec::new(), 0, 0, 0);
+    for row in data.chunks_exact(m + l) {
+        sliding.push(&row[..m], &row[m..]).unwrap();
+        if !sliding.is_full() {
+            continue;
+        }
+        let result = sliding.identify().unwrap();
+        if let Some(t) = result.report.tracking {
+            windows += 1;
+            steps += t.steps as u64;
+            if t.augmented > 0 {
+                decided += 1;
+                assert_eq!(t.steps, 0);
+                assert!(t.converged && t.bound <= t.tolerance, "{t:?}");
+            }
+        }
+        let got = result.model.markov(8);
+        let want = batch.identify(&sliding.window()).unwrap().model.markov(8);
+        diffs.push(markov_rel_error(&want, &got, 0));
+    }
+    (diffs, decided, steps, windows)
+}
+
+#[test]
+fn the_augmented_step_decides_plant_size_windows_as_the_batch_path_does() {
+    // A 168-row H, output noise σ = 0.003: a gap after s_r, but a slide moves the
+    // subspace by more than one subspace step corrects.
+    let (plain, plain_decided, plain_steps, plain_windows) =
+        augmented_against_batch(false, 11, 0.003);
+    let (aug, decided, steps, windows) = augmented_against_batch(true, 11, 0.003);
+    assert_eq!(plain_decided, 0);
+    assert!(
+        plain_steps as f64 >= 1.5 * plain_windows as f64,
+        "plain iteration took {plain_steps} steps in {plain_windows} windows: this case does not need the step"
+    );
+    // The first windows learn what plain iteration takes; then the step decides nearly
+    // every window, with (almost) no subspace step.
+    assert!(
+        decided * 10 >= windows * 8,
+        "{decided} of {windows} windows"
+    );
+    assert!(steps * 5 <= windows, "{steps} steps in {windows} windows");
+    let median = |v: &[f64]| {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        s[s.len() / 2]
+    };
+    let worst = |v: &[f64]| v.iter().cloned().fold(0.0, f64::max);
+    // Within the tracker's tolerance of the batch windows, as plain iteration is.
+    assert!(
+        median(&aug) < 1e-6 && worst(&aug) < 1e-4,
+        "{:e} {:e}",
+        median(&aug),
+        worst(&aug)
+    );
+    assert!(median(&plain) < 1e-6 && worst(&plain) < 1e-4);
+    eprintln!(
+        "augmented: {decided} of {windows} windows, {steps} steps; vs batch median {:.1e} max {:.1e} (plain {:.1e} {:.1e}, {plain_steps} steps)",
+        median(&aug),
+        worst(&aug),
+        median(&plain),
+        worst(&plain)
+    );
+}

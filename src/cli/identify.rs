@@ -74,6 +74,10 @@ pub struct IdentifyArgs {
     /// vectors.
     #[arg(long, value_enum, default_value = "eigen-update")]
     slow_windows: SlowWindowsArg,
+    /// With --sliding and the tracked path: never try the augmented Rayleigh–Ritz step
+    /// (plain subspace steps only, as before it existed).
+    #[arg(long)]
+    no_augmented: bool,
     /// With --sliding: print only k and h_0..h_K per window, and at the end one JSON
     /// line on stderr with the time spent identifying (push, identify, Markov
     /// parameters; output excluded) per window and the path counts.
@@ -344,6 +348,7 @@ fn sliding_identifier(args: &IdentifyArgs, data: &IoData) -> anyhow::Result<Slid
         SlowWindowsArg::EigenUpdate => SlowWindows::EigenUpdate,
         SlowWindowsArg::GuardVectors => SlowWindows::GuardVectors,
     };
+    settings.tracking.augmented = !args.no_augmented;
     let identifier = SlidingIdentifier::new(settings)?;
     if data.len() < window {
         bail!(

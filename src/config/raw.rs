@@ -112,6 +112,8 @@ pub(super) struct RawTracking {
     pub(super) guard_rate: f64,
     #[serde(default)]
     pub(super) slow_windows: SlowWindows,
+    #[serde(default = "default_augmented")]
+    pub(super) augmented: bool,
     #[serde(default = "default_refresh_interval")]
     pub(super) refresh_interval: u64,
 }
@@ -126,6 +128,7 @@ impl Default for RawTracking {
             ill_separated: t.ill_separated,
             guard_rate: t.guard_rate,
             slow_windows: t.slow_windows,
+            augmented: t.augmented,
             refresh_interval: t.refresh_interval,
         }
     }
@@ -145,6 +148,9 @@ fn default_ill_separated() -> f64 {
 }
 fn default_guard_rate() -> f64 {
     crate::numeric::ident::DEFAULT_TRACKING_GUARD_RATE
+}
+fn default_augmented() -> bool {
+    TrackingSettings::default().augmented
 }
 fn default_refresh_interval() -> u64 {
     crate::numeric::ident::DEFAULT_TRACKING_REFRESH_INTERVAL

@@ -146,6 +146,7 @@ fn ident_settings(id: RawIdent, model: &StateSpace) -> Result<IdentSettings, Con
         ill_separated: id.tracking.ill_separated,
         guard_rate: id.tracking.guard_rate,
         slow_windows: id.tracking.slow_windows,
+        augmented: id.tracking.augmented,
         refresh_interval: id.tracking.refresh_interval,
     };
     Ok(ident)

@@ -166,6 +166,11 @@ pub struct TrackingSettings {
     pub guard_rate: f64,
     /// The remedy for those slow windows (`guard_rate` ≥ 1: neither, plain iteration).
     pub slow_windows: SlowWindows,
+    /// Where plain iteration takes two or more steps per window (a clean gap after s_r,
+    /// but a slide moves the subspace by more than one step corrects): first try the
+    /// augmented Rayleigh–Ritz step — the new subspace sought in span(Q, the slide's
+    /// columns, G times them), without any product of G with Q — under the same bound.
+    pub augmented: bool,
     /// Every this many tracked samples, the window is also identified by the batch
     /// computation, the difference of the Markov parameters is recorded, and the tracker
     /// restarts from the batch subspace (0: never).
@@ -200,6 +205,7 @@ impl Default for TrackingSettings {
             ill_separated: DEFAULT_TRACKING_ILL_SEPARATED,
             guard_rate: DEFAULT_TRACKING_GUARD_RATE,
             slow_windows: SlowWindows::EigenUpdate,
+            augmented: true,
             refresh_interval: DEFAULT_TRACKING_REFRESH_INTERVAL,
         }
     }

@@ -99,6 +99,9 @@ pub struct TrackingReport {
     /// ([`crate::numeric::ident::SlowWindows::EigenUpdate`]; `steps` is then 1 where G was
     /// decomposed afresh, else 0).
     pub eigen_update: bool,
+    /// Directions the augmented Rayleigh–Ritz step added to Q where it decided the window
+    /// without a subspace step (`steps` is then 0; 0: not used).
+    pub augmented: usize,
 }
 
 /// Counters of a [`SlidingIdentifier`] since it was made.

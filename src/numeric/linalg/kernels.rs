@@ -298,6 +298,9 @@ pub fn project_out(v: &mut [f64], q: &[f64], rows: usize, cols: usize, coef: &mu
 /// matrix `a`: A = L Lᵀ. Returns false if A is not numerically positive definite.
 #[inline(always)]
 pub fn cholesky(l: &mut [f64], a: &[f64], n: usize) -> bool {
+    if n >= CHOLESKY_UNROLLED {
+        return cholesky_unrolled(l, a, n);
+    }
     l[..n * n].fill(0.0);
     for j in 0..n {
         let mut d = a[j * n + j];
@@ -319,6 +322,55 @@ pub fn cholesky(l: &mut [f64], a: &[f64], n: usize) -> bool {
             axpy(-ljk, &left[k * n + j + 1..(k + 1) * n], lj);
         }
         for x in lj.iter_mut() {
+            *x *= inv;
+        }
+    }
+    true
+}
+
+/// From this size [`cholesky`] updates each column by four earlier ones at a time (one
+/// pass over the column per four instead of one per column); below it the order of the
+/// sums is the plain one's, bit for bit as before.
+const CHOLESKY_UNROLLED: usize = 32;
+
+/// [`cholesky`] for n ≥ [`CHOLESKY_UNROLLED`]: column j of L is
+/// a[j.., j] − Σ_k L[j.., k] L[j, k], the sum taken over four columns k per pass.
+#[inline(always)]
+fn cholesky_unrolled(l: &mut [f64], a: &[f64], n: usize) -> bool {
+    l[..n * n].fill(0.0);
+    for j in 0..n {
+        let (left, right) = l.split_at_mut(j * n);
+        let lj = &mut right[j..n];
+        lj.copy_from_slice(&a[j * n + j..(j + 1) * n]);
+        let mut k = 0;
+        while k + 4 <= j {
+            let (c0, c1, c2, c3) = (
+                left[k * n + j],
+                left[(k + 1) * n + j],
+                left[(k + 2) * n + j],
+                left[(k + 3) * n + j],
+            );
+            let q0 = &left[k * n + j..(k + 1) * n];
+            let q1 = &left[(k + 1) * n + j..(k + 2) * n];
+            let q2 = &left[(k + 2) * n + j..(k + 3) * n];
+            let q3 = &left[(k + 3) * n + j..(k + 4) * n];
+            for t in 0..lj.len() {
+                lj[t] -= (c0 * q0[t] + c1 * q1[t]) + (c2 * q2[t] + c3 * q3[t]);
+            }
+            k += 4;
+        }
+        while k < j {
+            axpy(-left[k * n + j], &left[k * n + j..(k + 1) * n], lj);
+            k += 1;
+        }
+        let d = lj[0];
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let djj = d.sqrt();
+        lj[0] = djj;
+        let inv = 1.0 / djj;
+        for x in lj[1..].iter_mut() {
             *x *= inv;
         }
     }

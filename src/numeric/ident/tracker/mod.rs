@@ -35,9 +35,13 @@
 //! Steps repeat until the bound is below max(absolute, relative · s_(r+1)/s_r) (see
 //! [`crate::numeric::ident::TrackingSettings`]), or the caller falls back to the batch path. Step
 //! 0 tries the previous Q first, bounding its residual through the rank-two change of G
-//! without a product with G ([`Tracker::advance`]). In
+//! without a product with G ([`Tracker::advance`]); where plain iteration takes two or
+//! more steps per window, the augmented Rayleigh–Ritz step ([`augmented`]) comes next,
+//! under the same bound, before any subspace step. In
 //! floating point the residual cannot fall below ~eps·λ₁, so the bound itself refuses the
 //! windows whose dynamic range G cannot resolve (G squares the condition number).
+
+mod augmented;
 
 use std::cell::RefCell;
 
@@ -53,6 +57,8 @@ use crate::numeric::linalg::{
 };
 use crate::numeric::model::StateSpace;
 use crate::numeric::pool::{self, Pool};
+
+use augmented::{Augmented, Outcome};
 
 /// Smallest λ_r/λ₁ of G for which an ill-separated window is accepted unconverged: below
 /// it λ_r and λ_(r+1) are not resolved in G at all (a window whose output grows by orders
@@ -76,6 +82,10 @@ const GUARD_TRIGGER: f64 = 10.0;
 
 /// Longest wait between two attempts of step 0 (samples).
 const STEP0_MAX_BACKOFF: u32 = 64;
+
+/// Rows of H from which the plain tracker tries the augmented Rayleigh–Ritz step before
+/// a subspace step ([`augmented`]); below it a subspace step costs no more than the step.
+const AUGMENTED_MIN_ROWS: usize = 24;
 
 /// Why the tracked computation was not used for a window.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -187,9 +197,13 @@ pub(crate) struct Tracker {
     tolerance: f64,
     steps: usize,
     converged: bool,
-    /// Samples to wait before trying step 0 again, and the next wait.
+    /// Samples to wait before trying step 0 again, and the next wait; whether this
+    /// window's step 0 left the Cholesky factor of the slid B.
     step0_wait: u32,
     step0_backoff: u32,
+    step0_factored: bool,
+    /// The augmented Rayleigh–Ritz step and the residual matrix it follows.
+    aug: Augmented,
     // Intersection (r × r and r × n).
     k: Vec<f64>,
     /// K − K².
@@ -212,8 +226,13 @@ pub(crate) struct Tracker {
     f1: Vec<f64>,
     f2: Vec<f64>,
     qf: Vec<f64>,
-    /// W = Q C (the least squares reads rows 0..p+m+l).
-    w: DMatrix<f64>,
+    /// Rows 0..p+m+l of Q (`top` × r: what the least squares reads), W = Q C and
+    /// 𝒯'ᵀ on those rows.
+    top: usize,
+    q_top: Vec<f64>,
+    /// Rows 0..p of Q (p × r), for K.
+    q_p: Vec<f64>,
+    w: Vec<f64>,
     /// Least squares: RHSᵀ (r × (n+m)), LHSᵀ (r × (n+l)), X ((n+l) × (n+m)), and the
     /// SVD of the triangular factor for the condition number.
     rhs_t: Vec<f64>,
@@ -302,6 +321,8 @@ impl Tracker {
             converged: false,
             step0_wait: 0,
             step0_backoff: 1,
+            step0_factored: false,
+            aug: Augmented::new(d, r, d >= AUGMENTED_MIN_ROWS && r < d),
             k: vec![0.0; r * r],
             kn: vec![0.0; r * r],
             mtm: vec![0.0; r * r],
@@ -321,8 +342,11 @@ impl Tracker {
             intersection_steps: 0,
             f1: vec![0.0; r * n],
             f2: vec![0.0; r * n],
-            qf: vec![0.0; d * n],
-            w: DMatrix::zeros(d, r),
+            qf: vec![0.0; (p + m + l) * n],
+            top: p + m + l,
+            q_top: vec![0.0; (p + m + l) * r],
+            q_p: vec![0.0; p * r],
+            w: vec![0.0; (p + m + l) * r],
             rhs_t: vec![0.0; r * (n + m)],
             lhs_t: vec![0.0; r * (n + l)],
             x: vec![0.0; (n + l) * (n + m)],
@@ -400,6 +424,7 @@ impl Tracker {
         self.y_valid = false;
         self.vq_valid = false;
         self.k_valid = false;
+        self.aug.reset();
     }
 
     /// Advance the subspace to the dominant one of `g` (d × d, column-major). `columns`
@@ -539,6 +564,7 @@ impl Tracker {
             return self.advance_guarded(g, slide, settings);
         }
         let (d, r) = (self.d, self.r);
+        self.aug.idle();
         match slide {
             Some((h_new, h_old)) if self.y_valid => {
                 // G = G_prev + a aᵀ − b bᵀ, so G Q_prev = Y_prev + a αᵀ − b βᵀ with
@@ -551,15 +577,24 @@ impl Tracker {
                     d,
                     r,
                 );
+                let mut slid = (false, false);
                 if self.step0_wait == 0 {
                     self.steps = 0;
                     if self.step_zero(g, h_new, h_old, settings) {
                         self.step0_backoff = 1;
+                        self.aug.forget();
                         return Ok(());
                     }
+                    slid = (true, self.step0_factored);
                     self.step0_missed();
                 } else {
                     self.step0_wait -= 1;
+                }
+                if settings.augmented
+                    && self.aug.ready()
+                    && self.augmented_step(g, (h_new, h_old), slid, settings)
+                {
+                    return Ok(());
                 }
                 self.z.copy_from_slice(&self.y);
             }
@@ -575,11 +610,71 @@ impl Tracker {
             mat_mul(&mut self.y, g, &self.q, d, d, r);
             self.y_valid = true;
             if self.evaluate(g, true, settings)? {
+                self.aug.observe(step);
                 return Ok(());
             }
             self.z.copy_from_slice(&self.y);
         }
         self.unconverged(settings)
+    }
+
+    /// The augmented Rayleigh–Ritz step ([`augmented`]) after step 0 did not keep Q:
+    /// true if its basis meets the bound (the window is done, without a product of G
+    /// with Q). Otherwise Q and Y are the step's basis where it got that far (the
+    /// subspace steps start from it) or as they were.
+    #[inline(always)]
+    fn augmented_step(
+        &mut self,
+        g: &[f64],
+        columns: (&[f64], &[f64]),
+        slid: (bool, bool),
+        settings: &TrackingSettings,
+    ) -> bool {
+        // The Riccati residual enters the bound: a hundredth of what the last window's
+        // bound allowed is small enough.
+        let allowed = self.tolerance * (self.lambda_r - self.lambda_next.abs());
+        let target = if allowed.is_finite() && allowed > 0.0 {
+            0.01 * allowed
+        } else {
+            0.0
+        };
+        let outcome = self.aug.step(
+            g,
+            columns,
+            &mut self.q,
+            &mut self.y,
+            (&self.alpha, &self.beta),
+            &mut self.b,
+            &mut self.chol,
+            slid,
+            target,
+        );
+        match outcome {
+            Outcome::Skipped => {
+                self.aug.missed();
+                false
+            }
+            Outcome::Moved => {
+                self.k_valid = false;
+                self.aug.missed();
+                false
+            }
+            Outcome::Done { residual, added } => {
+                self.k_valid = false;
+                self.residual = residual;
+                self.complement_step(g, true);
+                self.extreme_eigenvalues(2);
+                self.set_bound(settings);
+                if self.converged {
+                    self.steps = 0;
+                    self.y_valid = true;
+                    self.aug.passed(added);
+                    return true;
+                }
+                self.aug.missed();
+                false
+            }
+        }
     }
 
     /// Step 0 did not pass: under noise the subspace moves every slide and it rarely
@@ -750,6 +845,7 @@ impl Tracker {
             grow += dot_fast(&self.gv, &self.gv).sqrt() * dot_fast(coef, coef).sqrt();
         }
         let residual = self.residual + grow;
+        self.step0_factored = false;
         for j in 0..r {
             let (aj, bj) = (self.alpha[j], self.beta[j]);
             let col = &mut self.b[j * r..(j + 1) * r];
@@ -759,6 +855,7 @@ impl Tracker {
         if !cholesky(&mut self.chol, &self.b, r) {
             return false;
         }
+        self.step0_factored = true;
         // λ_(r+1) ≈ vᵀ G v with v kept (it is ⊥ Q, which did not move).
         mat_mul(&mut self.gv, g, &self.v, d, d, 1);
         let lambda_next = dot_fast(&self.v, &self.gv);
@@ -807,12 +904,7 @@ impl Tracker {
         let (d, r) = (self.d, self.r);
         gram(&mut self.b, &self.q, &self.y, d, r);
         mat_mul(&mut self.z, &self.q, &self.b, d, r, r);
-        let mut res2 = 0.0;
-        for (y, qb) in self.y.iter().zip(&self.z) {
-            let e = y - qb;
-            res2 += e * e;
-        }
-        self.residual = res2.sqrt();
+        self.residual = self.aug.residual_of(&self.y, &self.z);
         if !cholesky(&mut self.chol, &self.b, r) {
             return Err(Untrusted::Breakdown);
         }
@@ -937,13 +1029,13 @@ impl Tracker {
     /// condition number (σmax/σmin of R) is reported as the batch path reports it; above
     /// [`MAX_TRACKED_LS_CONDITION`] the window goes to the batch path.
     fn least_squares(&mut self) -> Result<(), Untrusted> {
-        let (d, r, n, m, l, p) = (self.d, self.r, self.n, self.m, self.l, self.p);
+        let (top, r, n, m, l, p) = (self.top, self.r, self.n, self.m, self.l, self.p);
         let (nm, nl) = (n + m, n + l);
         let w = self.w.as_slice();
         for col in 0..r {
-            let wc = &w[col * d..(col + 1) * d];
+            let wc = &w[col * top..(col + 1) * top];
             for a in 0..n {
-                let ta = &self.qf[a * d..a * d + p];
+                let ta = &self.qf[a * top..a * top + p];
                 self.rhs_t[a * r + col] = dot_fast(ta, &wc[..p]);
                 self.lhs_t[a * r + col] = dot_fast(ta, &wc[m + l..m + l + p]);
             }
@@ -1021,14 +1113,10 @@ impl Tracker {
         let (d, r, n, p) = (self.d, self.r, self.n, self.p);
         if !self.k_valid {
             // K = Q_pᵀ Q_p and K − K² (they depend on Q only).
-            for j in 0..r {
-                let qj = &self.q[j * d..j * d + p];
-                for i in 0..=j {
-                    let v = dot_fast(&self.q[i * d..i * d + p], qj);
-                    self.k[j * r + i] = v;
-                    self.k[i * r + j] = v;
-                }
+            for c in 0..r {
+                self.q_p[c * p..(c + 1) * p].copy_from_slice(&self.q[c * d..c * d + p]);
             }
+            gram(&mut self.k, &self.q_p, &self.q_p, p, r);
             mat_mul(&mut self.kn, &self.k, &self.k, r, r, r);
             for (kn, k) in self.kn.iter_mut().zip(&self.k) {
                 *kn = k - *kn;
@@ -1042,25 +1130,30 @@ impl Tracker {
         if !(warm && self.intersection_iterate(settings)) {
             self.intersection_full();
         }
-        // 𝒯'ᵀ = Q_p (I − K) C Vq  (p × n).
+        // Only rows 0..p+m+l of Q enter the least squares: 𝒯' and W on those.
+        let top = self.top;
+        for c in 0..r {
+            self.q_top[c * top..(c + 1) * top].copy_from_slice(&self.q[c * d..c * d + top]);
+        }
+        // 𝒯'ᵀ = Q_p (I − K) C Vq  (p × n; rows p..top unused).
         mat_mul(&mut self.f1, &self.chol, &self.vq, r, r, n);
         mat_mul(&mut self.f2, &self.k, &self.f1, r, r, n);
         for (f2, f1) in self.f2.iter_mut().zip(&self.f1) {
             *f2 = f1 - *f2;
         }
-        mat_mul(&mut self.qf, &self.q, &self.f2, d, r, n);
-        // W = Q C (the least squares reads rows 0..p+m+l).
+        mat_mul(&mut self.qf, &self.q_top, &self.f2, top, r, n);
+        // W = Q C.
         if self.eigen_mode {
             // C is diagonal (Q holds eigenvectors of G): W scales Q's columns.
-            let w = self.w.as_mut_slice();
             for c in 0..r {
                 let s = self.chol[c * r + c];
-                for (wv, qv) in w[c * d..(c + 1) * d].iter_mut().zip(&self.q[c * d..]) {
+                let col = &self.q_top[c * top..(c + 1) * top];
+                for (wv, qv) in self.w[c * top..(c + 1) * top].iter_mut().zip(col) {
                     *wv = s * qv;
                 }
             }
         } else {
-            mat_mul_lower(self.w.as_mut_slice(), &self.q, &self.chol, d, r);
+            mat_mul_lower(&mut self.w, &self.q_top, &self.chol, top, r);
         }
     }
 
@@ -1073,7 +1166,10 @@ impl Tracker {
         let trace: f64 = self.kn.iter().zip(&self.b).map(|(x, y)| x * y).sum();
         for step in 1..=settings.max_steps {
             self.intersection_steps = step;
-            self.apply_mtm();
+            // From the second step on, vq_z holds MᵀM Vq of the last one.
+            if step == 1 {
+                self.apply_mtm();
+            }
             if !orthonormalize(&mut self.vq, &self.vq_z, r, n, &mut self.coef) {
                 return false;
             }
@@ -1202,6 +1298,7 @@ impl Tracker {
             intersection_steps: self.intersection_steps,
             guard_vectors: self.guard,
             eigen_update: self.eigen_mode,
+            augmented: self.aug.added,
         });
         report.fallback = None;
         report.svd = None;
