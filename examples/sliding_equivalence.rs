@@ -21,7 +21,9 @@
 //! `… 1000000 100 0.01`; at a MIMO size `… 1000000 400 0.01 200 3 3 6 8`. `COMPARE=0`
 //! skips the batch computation, `COMPARE_EVERY=N` compares every N-th slide only (the
 //! batch window costs ~10 tracked slides at plant sizes), `GUARD_RATE=1e-9` makes every
-//! noisy window use the updated eigendecomposition of G (the records' path).
+//! noisy window use the updated eigendecomposition of G (the records' path), `GUARD_RATE=1`
+//! none (plain iteration, with the augmented step where it takes two steps or more),
+//! `AUGMENTED=0` plain subspace steps only.
 
 use std::time::Instant;
 
@@ -74,6 +76,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // to the remedy for slow windows, the updated eigendecomposition of G.
     if let Ok(v) = std::env::var("GUARD_RATE") {
         settings.tracking.guard_rate = v.parse()?;
+    }
+    // AUGMENTED=0 turns the augmented Rayleigh–Ritz step off (plain subspace steps only).
+    if let Ok(v) = std::env::var("AUGMENTED") {
+        settings.tracking.augmented = v != "0";
     }
     let big_t = settings.window_len();
     let mut sliding = SlidingIdentifier::new(settings.clone())?;

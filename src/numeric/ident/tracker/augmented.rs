@@ -39,9 +39,12 @@
 //! the new dominant subspace exactly; under noise the complement is nearly so and each
 //! Krylov block multiplies the miss by about (spread of the complement)/(λ_r − λ_(r+1)).
 
+use std::cell::RefCell;
+
 use crate::numeric::linalg::{
     axpy, cholesky, gemv_sub, mat_mul, mat_tmul, project_out, symmetric_eigen,
 };
+use crate::numeric::pool::{self, Pool};
 
 /// Krylov depth the step starts with (blocks of the slide's two columns).
 const START_DEPTH: usize = 2;
@@ -81,7 +84,8 @@ pub(super) enum Outcome {
     Done { residual: f64, added: usize },
 }
 
-/// State and buffers of the augmented step (sizes fixed at construction).
+/// State of the augmented step, per tracker; its work buffers ([`Scratch`]) belong to
+/// the thread ([`pool`]) and are lent to each step.
 #[derive(Debug, Clone)]
 pub(super) struct Augmented {
     d: usize,
@@ -101,12 +105,24 @@ pub(super) struct Augmented {
     /// Directions the window's step added, where its bound held (for the report).
     pub(super) added: usize,
     /// R = G Q − Q B (d × r) of the current basis, while valid, and an upper bound of
-    /// what it leaves out (Riccati residuals and rounding since it was recomputed).
+    /// what it leaves out (the rounding of its recurrence since it was recomputed).
     res: Vec<f64>,
     res_valid: bool,
     slack: f64,
-    /// P, W = G P (d × k); c = Qᵀ W, Z, its next iterate, Zᵀ, work (r × k or k × r);
-    /// E = Pᵀ W, Λ, ZᵀZ, Φ, M1, eigenvectors, work (k × k); eigenvalues (k).
+    /// Woodbury's formula for B' from B's factor: whether in use this window, and the
+    /// capacitance's inverse (c00, c01, c11).
+    woodbury: bool,
+    cap_inv: [f64; 3],
+    /// The thread's buffers while a step runs (empty otherwise).
+    sc: Scratch,
+}
+
+/// Work buffers of one step, per (d, r, k_max): P, W = G P and the products with the
+/// old basis (d × k); c = Qᵀ W, Z, Zᵀ, cᵀ, T and the other r × k blocks; E, Λ, ZᵀZ, Φ,
+/// M1, M2, (I + ZᵀZ)⁻¹, eigenvectors and work (k × k); B⁻¹ [α β] (as its transpose,
+/// 2 × r).
+#[derive(Debug, Clone, Default)]
+struct Scratch {
     p: Vec<f64>,
     w: Vec<f64>,
     c: Vec<f64>,
@@ -129,7 +145,6 @@ pub(super) struct Augmented {
     vk: Vec<f64>,
     work_k: Vec<f64>,
     wk: Vec<f64>,
-    /// Products with the old basis (d × k) and work.
     qz: Vec<f64>,
     yz: Vec<f64>,
     rz: Vec<f64>,
@@ -137,33 +152,13 @@ pub(super) struct Augmented {
     tmp: Vec<f64>,
     tmp2: Vec<f64>,
     coef: Vec<f64>,
-    /// Woodbury's formula for B' from B's factor: whether in use this window, B⁻¹ [α β]
-    /// (as its transpose, 2 × r) and the capacitance's inverse (c00, c01, c11).
-    woodbury: bool,
     vt: Vec<f64>,
-    cap_inv: [f64; 3],
 }
 
-impl Augmented {
-    /// Room for a d × r basis; `on`: whether the step is used at all (else nothing is
-    /// allocated).
-    pub(super) fn new(d: usize, r: usize, on: bool) -> Self {
-        let kmax = if on { (2 * MAX_DEPTH).min(d - r) } else { 0 };
+impl Scratch {
+    fn new((d, r, kmax): (usize, usize, usize)) -> Self {
         let (dk, rk, kk) = (d * kmax, r * kmax, kmax * kmax);
         Self {
-            d,
-            r,
-            kmax,
-            depth: START_DEPTH,
-            wait: 0,
-            backoff: 1,
-            plain_steps: f64::NAN,
-            since_plain: 0,
-            tried: false,
-            added: 0,
-            res: vec![0.0; if kmax > 0 { d * r } else { 0 }],
-            res_valid: false,
-            slack: 0.0,
             p: vec![0.0; dk],
             w: vec![0.0; dk],
             c: vec![0.0; rk],
@@ -192,10 +187,42 @@ impl Augmented {
             x2: vec![0.0; dk],
             tmp: vec![0.0; dk.max(d)],
             tmp2: vec![0.0; dk],
-            coef: vec![0.0; if kmax > 0 { r.max(kmax) } else { 0 }],
+            coef: vec![0.0; r.max(kmax)],
+            vt: vec![0.0; 2 * r],
+        }
+    }
+}
+
+thread_local! {
+    static SCRATCH_POOL: Pool<(usize, usize, usize), Scratch> = const { RefCell::new(Vec::new()) };
+}
+
+impl Augmented {
+    /// Room for a d × r basis; `on`: whether the step is used at all (else nothing is
+    /// allocated).
+    pub(super) fn new(d: usize, r: usize, on: bool) -> Self {
+        let kmax = if on { (2 * MAX_DEPTH).min(d - r) } else { 0 };
+        if kmax > 0 {
+            // This thread's first step then allocates nothing.
+            pool::ensure(&SCRATCH_POOL, (d, r, kmax), || Scratch::new((d, r, kmax)));
+        }
+        Self {
+            d,
+            r,
+            kmax,
+            depth: START_DEPTH,
+            wait: 0,
+            backoff: 1,
+            plain_steps: f64::NAN,
+            since_plain: 0,
+            tried: false,
+            added: 0,
+            res: vec![0.0; if kmax > 0 { d * r } else { 0 }],
+            res_valid: false,
+            slack: 0.0,
             woodbury: false,
-            vt: vec![0.0; if kmax > 0 { 2 * r } else { 0 }],
             cap_inv: [0.0; 3],
+            sc: Scratch::default(),
         }
     }
 
@@ -310,14 +337,14 @@ impl Augmented {
     #[inline(always)]
     fn append(&mut self, q: &[f64], k: usize) -> bool {
         let (d, r) = (self.d, self.r);
-        let v = &mut self.tmp[..d];
-        if !project_out(v, q, d, r, &mut self.coef) {
+        let v = &mut self.sc.tmp[..d];
+        if !project_out(v, q, d, r, &mut self.sc.coef) {
             return false;
         }
-        if k > 0 && !project_out(v, &self.p[..k * d], d, k, &mut self.coef) {
+        if k > 0 && !project_out(v, &self.sc.p[..k * d], d, k, &mut self.sc.coef) {
             return false;
         }
-        self.p[k * d..(k + 1) * d].copy_from_slice(v);
+        self.sc.p[k * d..(k + 1) * d].copy_from_slice(v);
         true
     }
 
@@ -329,13 +356,13 @@ impl Augmented {
     fn prepare_woodbury(&mut self, chol: &[f64], alpha: &[f64], beta: &[f64]) -> bool {
         let r = self.r;
         for i in 0..r {
-            self.vt[2 * i] = alpha[i];
-            self.vt[2 * i + 1] = beta[i];
+            self.sc.vt[2 * i] = alpha[i];
+            self.sc.vt[2 * i + 1] = beta[i];
         }
-        solve_rows(chol, &mut self.vt, r, 2);
+        solve_rows(chol, &mut self.sc.vt, r, 2);
         let (mut aa, mut ab, mut ba, mut bb) = (0.0, 0.0, 0.0, 0.0);
         for i in 0..r {
-            let (va, vb) = (self.vt[2 * i], self.vt[2 * i + 1]);
+            let (va, vb) = (self.sc.vt[2 * i], self.sc.vt[2 * i + 1]);
             aa += alpha[i] * va;
             ab += alpha[i] * vb;
             ba += beta[i] * va;
@@ -356,7 +383,7 @@ impl Augmented {
     #[inline(always)]
     fn solve_bp(&mut self, chol: &[f64], alpha: &[f64], beta: &[f64], k: usize) {
         let r = self.r;
-        let zt = &mut self.zt[..r * k];
+        let zt = &mut self.sc.zt[..r * k];
         solve_rows(chol, zt, r, k);
         if !self.woodbury {
             return;
@@ -377,7 +404,7 @@ impl Augmented {
             gb[t] = i01 * ua[t] + i11 * ub[t];
         }
         for i in 0..r {
-            let (va, vb) = (self.vt[2 * i], self.vt[2 * i + 1]);
+            let (va, vb) = (self.sc.vt[2 * i], self.sc.vt[2 * i + 1]);
             let xi = &mut zt[i * k..(i + 1) * k];
             for t in 0..k {
                 xi[t] -= va * ga[t] + vb * gb[t];
@@ -389,10 +416,13 @@ impl Augmented {
     #[inline(always)]
     fn lambda_of_z(&mut self, k: usize) {
         let r = self.r;
-        self.lam[..k * k].copy_from_slice(&self.e[..k * k]);
+        self.sc.lam[..k * k].copy_from_slice(&self.sc.e[..k * k]);
         for i in 0..r {
-            let (ci, zi) = (&self.ct[i * k..(i + 1) * k], &self.zt[i * k..(i + 1) * k]);
-            for (col, z) in self.lam[..k * k].chunks_exact_mut(k).zip(zi) {
+            let (ci, zi) = (
+                &self.sc.ct[i * k..(i + 1) * k],
+                &self.sc.zt[i * k..(i + 1) * k],
+            );
+            for (col, z) in self.sc.lam[..k * k].chunks_exact_mut(k).zip(zi) {
                 for (x, c) in col.iter_mut().zip(ci) {
                     *x += c * z;
                 }
@@ -405,9 +435,9 @@ impl Augmented {
     fn t_of_z(&mut self, k: usize) {
         let r = self.r;
         for i in 0..r {
-            let zi = &self.zt[i * k..(i + 1) * k];
-            let ti = &mut self.tt[i * k..(i + 1) * k];
-            for (tv, col) in ti.iter_mut().zip(self.lam[..k * k].chunks_exact(k)) {
+            let zi = &self.sc.zt[i * k..(i + 1) * k];
+            let ti = &mut self.sc.tt[i * k..(i + 1) * k];
+            for (tv, col) in ti.iter_mut().zip(self.sc.lam[..k * k].chunks_exact(k)) {
                 *tv = zi.iter().zip(col).map(|(z, c)| z * c).sum();
             }
         }
@@ -420,6 +450,28 @@ impl Augmented {
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     pub(super) fn step(
+        &mut self,
+        g: &[f64],
+        columns: (&[f64], &[f64]),
+        q: &mut [f64],
+        y: &mut [f64],
+        slide: (&[f64], &[f64]),
+        b: &mut [f64],
+        chol: &mut [f64],
+        slid: (bool, bool),
+        target: f64,
+    ) -> Outcome {
+        let key = (self.d, self.r, self.kmax);
+        self.sc = pool::check_out(&SCRATCH_POOL, &key).unwrap_or_else(|| Scratch::new(key));
+        let outcome = self.step_in(g, columns, q, y, slide, b, chol, slid, target);
+        pool::check_in(&SCRATCH_POOL, key, std::mem::take(&mut self.sc));
+        outcome
+    }
+
+    /// [`Augmented::step`] with the scratch lent.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn step_in(
         &mut self,
         g: &[f64],
         (h_new, h_old): (&[f64], &[f64]),
@@ -454,7 +506,7 @@ impl Augmented {
         let kmax = self.columns();
         let mut k = 0;
         for h in [h_new, h_old] {
-            self.tmp[..d].copy_from_slice(h);
+            self.sc.tmp[..d].copy_from_slice(h);
             if k < kmax && self.append(q, k) {
                 k += 1;
             }
@@ -463,16 +515,16 @@ impl Augmented {
         while level.1 > level.0 {
             let (from, to) = level;
             mat_mul(
-                &mut self.w[from * d..to * d],
+                &mut self.sc.w[from * d..to * d],
                 g,
-                &self.p[from * d..to * d],
+                &self.sc.p[from * d..to * d],
                 d,
                 d,
                 to - from,
             );
             for col in from..to {
                 if k < kmax {
-                    let (w, tmp) = (&self.w, &mut self.tmp);
+                    let (w, tmp) = (&self.sc.w, &mut self.sc.tmp);
                     tmp[..d].copy_from_slice(&w[col * d..(col + 1) * d]);
                     if self.append(q, k) {
                         k += 1;
@@ -486,25 +538,32 @@ impl Augmented {
         }
         let (kk, rk, dk) = (k * k, r * k, d * k);
         // c = Qᵀ W, E = Pᵀ W.
-        mat_tmul(&mut self.c[..rk], q, &self.w[..dk], d, r, k);
-        mat_tmul(&mut self.e[..kk], &self.p[..dk], &self.w[..dk], d, k, k);
-        symmetrize(&mut self.e[..kk], k);
+        mat_tmul(&mut self.sc.c[..rk], q, &self.sc.w[..dk], d, r, k);
+        mat_tmul(
+            &mut self.sc.e[..kk],
+            &self.sc.p[..dk],
+            &self.sc.w[..dk],
+            d,
+            k,
+            k,
+        );
+        symmetrize(&mut self.sc.e[..kk], k);
         // The Riccati fixed point Z ← B'⁻¹ (Z Λ(Z) − c), Λ(Z) = cᵀZ + E, from Z = −B'⁻¹ c,
         // on Zᵀ (k × r: the k right-hand sides of each row side by side). With
         // T = Z Λ(Z), B' Z_t = T_(t−1) − c, so Z_t's residual B'Z_t + c − T_t is
         // T_(t−1) − T_t: known without a product with B'.
-        transpose(&mut self.ct[..rk], &self.c[..rk], r, k);
-        for (z, c) in self.zt[..rk].iter_mut().zip(&self.ct[..rk]) {
+        transpose(&mut self.sc.ct[..rk], &self.sc.c[..rk], r, k);
+        for (z, c) in self.sc.zt[..rk].iter_mut().zip(&self.sc.ct[..rk]) {
             *z = -c;
         }
         self.solve_bp(chol, alpha, beta, k);
-        self.tt_prev[..rk].fill(0.0);
+        self.sc.tt_prev[..rk].fill(0.0);
         let mut inside = f64::INFINITY;
         for iteration in 0..RICCATI_MAX {
             self.lambda_of_z(k);
             self.t_of_z(k);
             let (mut moved, mut size) = (0.0, 0.0);
-            for (a, b) in self.tt_prev[..rk].iter().zip(&self.tt[..rk]) {
+            for (a, b) in self.sc.tt_prev[..rk].iter().zip(&self.sc.tt[..rk]) {
                 moved += (a - b) * (a - b);
                 size += b * b;
             }
@@ -518,206 +577,284 @@ impl Augmented {
             {
                 break;
             }
-            for ((zn, t), c) in self.zt[..rk]
+            for ((zn, t), c) in self.sc.zt[..rk]
                 .iter_mut()
-                .zip(&self.tt[..rk])
-                .zip(&self.ct[..rk])
+                .zip(&self.sc.tt[..rk])
+                .zip(&self.sc.ct[..rk])
             {
                 *zn = t - c;
             }
             self.solve_bp(chol, alpha, beta, k);
-            std::mem::swap(&mut self.tt, &mut self.tt_prev);
+            std::mem::swap(&mut self.sc.tt, &mut self.sc.tt_prev);
         }
-        let size2: f64 = self.zt[..rk].iter().map(|z| z * z).sum();
+        let size2: f64 = self.sc.zt[..rk].iter().map(|z| z * z).sum();
         if !inside.is_finite() || size2 > RICCATI_DIVERGED * RICCATI_DIVERGED {
             return Outcome::Skipped;
         }
-        transpose(&mut self.z[..rk], &self.zt[..rk], k, r);
+        transpose(&mut self.sc.z[..rk], &self.sc.zt[..rk], k, r);
         // N = I + Z Φ Zᵀ: with ZᵀZ = V diag(s) Vᵀ, Φ = V diag(f(s)) Vᵀ,
         // f(s) = ((1 + s)^(−1/2) − 1)/s = −1/(√(1+s) (1 + √(1+s))); M1 = I + ZᵀZ Φ.
-        mat_tmul(&mut self.zz[..kk], &self.z[..rk], &self.z[..rk], r, k, k);
-        symmetrize(&mut self.zz[..kk], k);
-        self.work_k[..kk].copy_from_slice(&self.zz[..kk]);
-        symmetric_eigen(
-            &mut self.work_k[..kk],
+        mat_tmul(
+            &mut self.sc.zz[..kk],
+            &self.sc.z[..rk],
+            &self.sc.z[..rk],
+            r,
             k,
-            &mut self.vk[..kk],
-            &mut self.wk[..k],
+            k,
         );
-        self.phi[..kk].fill(0.0);
-        self.inv1[..kk].fill(0.0);
+        symmetrize(&mut self.sc.zz[..kk], k);
+        self.sc.work_k[..kk].copy_from_slice(&self.sc.zz[..kk]);
+        symmetric_eigen(
+            &mut self.sc.work_k[..kk],
+            k,
+            &mut self.sc.vk[..kk],
+            &mut self.sc.wk[..k],
+        );
+        self.sc.phi[..kk].fill(0.0);
+        self.sc.inv1[..kk].fill(0.0);
         for t in 0..k {
-            let s = self.wk[t].max(0.0);
+            let s = self.sc.wk[t].max(0.0);
             let root = (1.0 + s).sqrt();
             let f = -1.0 / (root * (1.0 + root));
-            let v = &self.vk[t * k..(t + 1) * k];
+            let v = &self.sc.vk[t * k..(t + 1) * k];
             for j in 0..k {
                 for i in 0..k {
-                    self.phi[j * k + i] += f * v[i] * v[j];
-                    self.inv1[j * k + i] += v[i] * v[j] / (1.0 + s);
+                    self.sc.phi[j * k + i] += f * v[i] * v[j];
+                    self.sc.inv1[j * k + i] += v[i] * v[j] / (1.0 + s);
                 }
             }
         }
-        mat_mul(&mut self.m1[..kk], &self.zz[..kk], &self.phi[..kk], k, k, k);
+        mat_mul(
+            &mut self.sc.m1[..kk],
+            &self.sc.zz[..kk],
+            &self.sc.phi[..kk],
+            k,
+            k,
+            k,
+        );
         for t in 0..k {
-            self.m1[t * k + t] += 1.0;
+            self.sc.m1[t * k + t] += 1.0;
         }
         // Products with the old basis, before it moves.
-        mat_mul(&mut self.qz[..dk], q, &self.z[..rk], d, r, k);
-        mat_mul(&mut self.yz[..dk], y, &self.z[..rk], d, r, k);
-        mat_mul(&mut self.rz[..dk], &self.res, &self.z[..rk], d, r, k);
+        mat_mul(&mut self.sc.qz[..dk], q, &self.sc.z[..rk], d, r, k);
+        mat_mul(&mut self.sc.yz[..dk], y, &self.sc.z[..rk], d, r, k);
+        mat_mul(&mut self.sc.rz[..dk], &self.res, &self.sc.z[..rk], d, r, k);
         // PᵀR (k × r) into rt.
-        mat_tmul(&mut self.rt[..rk], &self.p[..dk], &self.res, d, k, r);
+        mat_tmul(&mut self.sc.rt[..rk], &self.sc.p[..dk], &self.res, d, k, r);
         // X2 = W − Q c − P E: the part of W outside span(S).
-        mat_mul(&mut self.x2[..dk], q, &self.c[..rk], d, r, k);
-        mat_mul(&mut self.tmp[..dk], &self.p[..dk], &self.e[..kk], d, k, k);
-        for ((x, w), pe) in self.x2[..dk]
+        mat_mul(&mut self.sc.x2[..dk], q, &self.sc.c[..rk], d, r, k);
+        mat_mul(
+            &mut self.sc.tmp[..dk],
+            &self.sc.p[..dk],
+            &self.sc.e[..kk],
+            d,
+            k,
+            k,
+        );
+        for ((x, w), pe) in self.sc.x2[..dk]
             .iter_mut()
-            .zip(&self.w[..dk])
-            .zip(&self.tmp[..dk])
+            .zip(&self.sc.w[..dk])
+            .zip(&self.sc.tmp[..dk])
         {
             *x = w - *x - pe;
         }
         // Q⁺ = Q + (QZ Φ − P M1) Zᵀ and Y⁺ = Y + (YZ Φ − W M1) Zᵀ.
         self.lift(Lifted::Q, k);
-        add_product(q, &self.tmp2[..dk], &self.zt[..rk], (d, k, r));
+        add_product(q, &self.sc.tmp2[..dk], &self.sc.zt[..rk], (d, k, r));
         self.lift(Lifted::Y, k);
-        add_product(y, &self.tmp2[..dk], &self.zt[..rk], (d, k, r));
+        add_product(y, &self.sc.tmp2[..dk], &self.sc.zt[..rk], (d, k, r));
         // R⁺ = R − P (PᵀR) + L_R Zᵀ, L_R = (RZ − P (PᵀR Z) − X2 ZᵀZ) Φ − X2.
-        mat_mul(&mut self.lam[..kk], &self.rt[..rk], &self.z[..rk], k, r, k);
-        mat_mul(&mut self.tmp[..dk], &self.p[..dk], &self.lam[..kk], d, k, k);
         mat_mul(
-            &mut self.tmp2[..dk],
-            &self.x2[..dk],
-            &self.zz[..kk],
+            &mut self.sc.lam[..kk],
+            &self.sc.rt[..rk],
+            &self.sc.z[..rk],
+            k,
+            r,
+            k,
+        );
+        mat_mul(
+            &mut self.sc.tmp[..dk],
+            &self.sc.p[..dk],
+            &self.sc.lam[..kk],
             d,
             k,
             k,
         );
-        for ((rz, ppz), xzz) in self.rz[..dk]
+        mat_mul(
+            &mut self.sc.tmp2[..dk],
+            &self.sc.x2[..dk],
+            &self.sc.zz[..kk],
+            d,
+            k,
+            k,
+        );
+        for ((rz, ppz), xzz) in self.sc.rz[..dk]
             .iter_mut()
-            .zip(&self.tmp[..dk])
-            .zip(&self.tmp2[..dk])
+            .zip(&self.sc.tmp[..dk])
+            .zip(&self.sc.tmp2[..dk])
         {
             *rz -= ppz + xzz;
         }
         mat_mul(
-            &mut self.tmp[..dk],
-            &self.rz[..dk],
-            &self.phi[..kk],
+            &mut self.sc.tmp[..dk],
+            &self.sc.rz[..dk],
+            &self.sc.phi[..kk],
             d,
             k,
             k,
         );
-        for ((l, t), x2) in self.tmp2[..dk]
+        for ((l, t), x2) in self.sc.tmp2[..dk]
             .iter_mut()
-            .zip(&self.tmp[..dk])
-            .zip(&self.x2[..dk])
+            .zip(&self.sc.tmp[..dk])
+            .zip(&self.sc.x2[..dk])
         {
             *l = t - x2;
         }
-        for v in self.rt[..rk].iter_mut() {
+        for v in self.sc.rt[..rk].iter_mut() {
             *v = -*v;
         }
-        add_product(&mut self.res, &self.p[..dk], &self.rt[..rk], (d, k, r));
-        add_product(&mut self.res, &self.tmp2[..dk], &self.zt[..rk], (d, k, r));
+        add_product(
+            &mut self.res,
+            &self.sc.p[..dk],
+            &self.sc.rt[..rk],
+            (d, k, r),
+        );
+        add_product(
+            &mut self.res,
+            &self.sc.tmp2[..dk],
+            &self.sc.zt[..rk],
+            (d, k, r),
+        );
         // The part inside span(S): R_in = (Q Z + P) (I + ZᵀZ)⁻¹ (N Res)ᵀ, with the Riccati
         // residual Res = T_(t−1) − T_t (kept as Resᵀ) and (N Res)ᵀ = Resᵀ + (ZᵀRes)ᵀ Φ Zᵀ.
-        for (v, t) in self.tt_prev[..rk].iter_mut().zip(&self.tt[..rk]) {
+        for (v, t) in self.sc.tt_prev[..rk].iter_mut().zip(&self.sc.tt[..rk]) {
             *v -= t;
         }
         // (Zᵀ Res)ᵀ = Resᵀ Z (k × k), from the rows of Zᵀ and Resᵀ.
-        self.work_k[..kk].fill(0.0);
+        self.sc.work_k[..kk].fill(0.0);
         for i in 0..r {
             let (zi, ri) = (
-                &self.zt[i * k..(i + 1) * k],
-                &self.tt_prev[i * k..(i + 1) * k],
+                &self.sc.zt[i * k..(i + 1) * k],
+                &self.sc.tt_prev[i * k..(i + 1) * k],
             );
-            for (col, z) in self.work_k[..kk].chunks_exact_mut(k).zip(zi) {
+            for (col, z) in self.sc.work_k[..kk].chunks_exact_mut(k).zip(zi) {
                 for (x, res) in col.iter_mut().zip(ri) {
                     *x += res * z;
                 }
             }
         }
         mat_mul(
-            &mut self.m2[..kk],
-            &self.work_k[..kk],
-            &self.phi[..kk],
+            &mut self.sc.m2[..kk],
+            &self.sc.work_k[..kk],
+            &self.sc.phi[..kk],
             k,
             k,
             k,
         );
-        mat_mul(&mut self.rt[..rk], &self.m2[..kk], &self.zt[..rk], k, k, r);
-        for (v, res) in self.rt[..rk].iter_mut().zip(&self.tt_prev[..rk]) {
+        mat_mul(
+            &mut self.sc.rt[..rk],
+            &self.sc.m2[..kk],
+            &self.sc.zt[..rk],
+            k,
+            k,
+            r,
+        );
+        for (v, res) in self.sc.rt[..rk].iter_mut().zip(&self.sc.tt_prev[..rk]) {
             *v += res;
         }
-        for (x, (qz, p)) in self.tmp[..dk]
+        for (x, (qz, p)) in self.sc.tmp[..dk]
             .iter_mut()
-            .zip(self.qz[..dk].iter().zip(&self.p[..dk]))
+            .zip(self.sc.qz[..dk].iter().zip(&self.sc.p[..dk]))
         {
             *x = qz + p;
         }
         mat_mul(
-            &mut self.tmp2[..dk],
-            &self.tmp[..dk],
-            &self.inv1[..kk],
+            &mut self.sc.tmp2[..dk],
+            &self.sc.tmp[..dk],
+            &self.sc.inv1[..kk],
             d,
             k,
             k,
         );
-        add_product(&mut self.res, &self.tmp2[..dk], &self.rt[..rk], (d, k, r));
+        add_product(
+            &mut self.res,
+            &self.sc.tmp2[..dk],
+            &self.sc.rt[..rk],
+            (d, k, r),
+        );
         let mut res2 = 0.0;
         for x in &self.res {
             res2 += x * x;
         }
         // B̃ = B' + Z (E Zᵀ − cᵀ) − c Zᵀ.
-        mat_mul(&mut self.rt[..rk], &self.e[..kk], &self.zt[..rk], k, k, r);
-        for (v, c) in self.rt[..rk].iter_mut().zip(&self.ct[..rk]) {
+        mat_mul(
+            &mut self.sc.rt[..rk],
+            &self.sc.e[..kk],
+            &self.sc.zt[..rk],
+            k,
+            k,
+            r,
+        );
+        for (v, c) in self.sc.rt[..rk].iter_mut().zip(&self.sc.ct[..rk]) {
             *v -= c;
         }
-        add_product(b, &self.z[..rk], &self.rt[..rk], (r, k, r));
-        for (v, z) in self.rt[..rk].iter_mut().zip(&self.zt[..rk]) {
+        add_product(b, &self.sc.z[..rk], &self.sc.rt[..rk], (r, k, r));
+        for (v, z) in self.sc.rt[..rk].iter_mut().zip(&self.sc.zt[..rk]) {
             *v = -z;
         }
-        add_product(b, &self.c[..rk], &self.rt[..rk], (r, k, r));
+        add_product(b, &self.sc.c[..rk], &self.sc.rt[..rk], (r, k, r));
         // B⁺ = B̃ + U Zᵀ + Z Uᵀ, U = B̃ Z Φ + ½ Z Φ (Zᵀ B̃ Z) Φ.
-        mat_mul(&mut self.t[..rk], b, &self.z[..rk], r, r, k);
-        mat_tmul(&mut self.lam[..kk], &self.z[..rk], &self.t[..rk], r, k, k);
-        symmetrize(&mut self.lam[..kk], k);
-        mat_mul(
-            &mut self.work_k[..kk],
-            &self.lam[..kk],
-            &self.phi[..kk],
-            k,
-            k,
-            k,
-        );
-        mat_mul(
-            &mut self.lam[..kk],
-            &self.phi[..kk],
-            &self.work_k[..kk],
-            k,
-            k,
-            k,
-        );
-        for x in self.lam[..kk].iter_mut() {
-            *x *= 0.5;
-        }
-        mat_mul(&mut self.u[..rk], &self.t[..rk], &self.phi[..kk], r, k, k);
-        mat_mul(
-            &mut self.z_next[..rk],
-            &self.z[..rk],
-            &self.lam[..kk],
+        mat_mul(&mut self.sc.t[..rk], b, &self.sc.z[..rk], r, r, k);
+        mat_tmul(
+            &mut self.sc.lam[..kk],
+            &self.sc.z[..rk],
+            &self.sc.t[..rk],
             r,
             k,
             k,
         );
-        for (u, zs) in self.u[..rk].iter_mut().zip(&self.z_next[..rk]) {
+        symmetrize(&mut self.sc.lam[..kk], k);
+        mat_mul(
+            &mut self.sc.work_k[..kk],
+            &self.sc.lam[..kk],
+            &self.sc.phi[..kk],
+            k,
+            k,
+            k,
+        );
+        mat_mul(
+            &mut self.sc.lam[..kk],
+            &self.sc.phi[..kk],
+            &self.sc.work_k[..kk],
+            k,
+            k,
+            k,
+        );
+        for x in self.sc.lam[..kk].iter_mut() {
+            *x *= 0.5;
+        }
+        mat_mul(
+            &mut self.sc.u[..rk],
+            &self.sc.t[..rk],
+            &self.sc.phi[..kk],
+            r,
+            k,
+            k,
+        );
+        mat_mul(
+            &mut self.sc.z_next[..rk],
+            &self.sc.z[..rk],
+            &self.sc.lam[..kk],
+            r,
+            k,
+            k,
+        );
+        for (u, zs) in self.sc.u[..rk].iter_mut().zip(&self.sc.z_next[..rk]) {
             *u += zs;
         }
-        add_product(b, &self.u[..rk], &self.zt[..rk], (r, k, r));
-        transpose(&mut self.rt[..rk], &self.u[..rk], r, k);
-        add_product(b, &self.z[..rk], &self.rt[..rk], (r, k, r));
+        add_product(b, &self.sc.u[..rk], &self.sc.zt[..rk], (r, k, r));
+        transpose(&mut self.sc.rt[..rk], &self.sc.u[..rk], r, k);
+        add_product(b, &self.sc.z[..rk], &self.sc.rt[..rk], (r, k, r));
         symmetrize(b, r);
         if !cholesky(chol, b, r) {
             self.res_valid = false;
@@ -735,12 +872,19 @@ impl Augmented {
     fn lift(&mut self, which: Lifted, k: usize) {
         let (d, kk, dk) = (self.d, k * k, self.d * k);
         let (xz, v) = match which {
-            Lifted::Q => (&self.qz, &self.p),
-            Lifted::Y => (&self.yz, &self.w),
+            Lifted::Q => (&self.sc.qz, &self.sc.p),
+            Lifted::Y => (&self.sc.yz, &self.sc.w),
         };
-        mat_mul(&mut self.tmp2[..dk], &xz[..dk], &self.phi[..kk], d, k, k);
-        mat_mul(&mut self.tmp[..dk], &v[..dk], &self.m1[..kk], d, k, k);
-        for (l, vm) in self.tmp2[..dk].iter_mut().zip(&self.tmp[..dk]) {
+        mat_mul(
+            &mut self.sc.tmp2[..dk],
+            &xz[..dk],
+            &self.sc.phi[..kk],
+            d,
+            k,
+            k,
+        );
+        mat_mul(&mut self.sc.tmp[..dk], &v[..dk], &self.sc.m1[..kk], d, k, k);
+        for (l, vm) in self.sc.tmp2[..dk].iter_mut().zip(&self.sc.tmp[..dk]) {
             *l -= vm;
         }
     }

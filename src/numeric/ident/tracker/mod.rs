@@ -120,7 +120,27 @@ impl FreshScratch {
     }
 }
 
+/// Buffers of a window's solve, per (p, p + m + l, r): rows 0..p of Q (for K), rows
+/// 0..p+m+l (what the least squares reads) and W = Q C on those rows.
+#[derive(Debug, Clone, Default)]
+struct SolveScratch {
+    q_p: Vec<f64>,
+    q_top: Vec<f64>,
+    w: Vec<f64>,
+}
+
+impl SolveScratch {
+    fn new(p: usize, top: usize, r: usize) -> Self {
+        Self {
+            q_p: vec![0.0; p * r],
+            q_top: vec![0.0; top * r],
+            w: vec![0.0; top * r],
+        }
+    }
+}
+
 thread_local! {
+    static SOLVE_POOL: Pool<(usize, usize, usize), SolveScratch> = const { RefCell::new(Vec::new()) };
     static FRESH_POOL: Pool<(usize, usize), FreshScratch> = const { RefCell::new(Vec::new()) };
 }
 
@@ -226,13 +246,10 @@ pub(crate) struct Tracker {
     f1: Vec<f64>,
     f2: Vec<f64>,
     qf: Vec<f64>,
-    /// Rows 0..p+m+l of Q (`top` × r: what the least squares reads), W = Q C and
-    /// 𝒯'ᵀ on those rows.
+    /// Rows of Q the least squares reads (p + m + l), and the thread's buffers while a
+    /// window is solved (empty otherwise).
     top: usize,
-    q_top: Vec<f64>,
-    /// Rows 0..p of Q (p × r), for K.
-    q_p: Vec<f64>,
-    w: Vec<f64>,
+    ss: SolveScratch,
     /// Least squares: RHSᵀ (r × (n+m)), LHSᵀ (r × (n+l)), X ((n+l) × (n+m)), and the
     /// SVD of the triangular factor for the condition number.
     rhs_t: Vec<f64>,
@@ -261,6 +278,10 @@ impl Tracker {
         let wide = if max_guard > 0 { r + max_guard } else { 0 };
         let kb = r;
         let cap = if eigen_update { d.min(j) } else { 0 };
+        // This thread's first window then allocates nothing for them.
+        pool::ensure(&SOLVE_POOL, (p, p + m + l, r), || {
+            SolveScratch::new(p, p + m + l, r)
+        });
         if cap > 0 {
             // This thread's first decomposition of G afresh then allocates nothing.
             pool::ensure(&FRESH_POOL, (d, cap), || FreshScratch::new(d, cap));
@@ -344,9 +365,7 @@ impl Tracker {
             f2: vec![0.0; r * n],
             qf: vec![0.0; (p + m + l) * n],
             top: p + m + l,
-            q_top: vec![0.0; (p + m + l) * r],
-            q_p: vec![0.0; p * r],
-            w: vec![0.0; (p + m + l) * r],
+            ss: SolveScratch::default(),
             rhs_t: vec![0.0; r * (n + m)],
             lhs_t: vec![0.0; r * (n + l)],
             x: vec![0.0; (n + l) * (n + m)],
@@ -996,6 +1015,9 @@ impl Tracker {
         model: &mut StateSpace,
         report: &mut IdentReport,
     ) -> Result<(), Untrusted> {
+        let key = (self.p, self.top, self.r);
+        self.ss = pool::check_out(&SOLVE_POOL, &key)
+            .unwrap_or_else(|| SolveScratch::new(key.0, key.1, key.2));
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
@@ -1005,7 +1027,9 @@ impl Tracker {
         }
         #[cfg(not(target_arch = "x86_64"))]
         self.subspace_products(settings);
-        self.least_squares()?;
+        let solved = self.least_squares();
+        pool::check_in(&SOLVE_POOL, key, std::mem::take(&mut self.ss));
+        solved?;
         let nl = self.n + self.l;
         let x = &self.x;
         write_model(
@@ -1031,7 +1055,7 @@ impl Tracker {
     fn least_squares(&mut self) -> Result<(), Untrusted> {
         let (top, r, n, m, l, p) = (self.top, self.r, self.n, self.m, self.l, self.p);
         let (nm, nl) = (n + m, n + l);
-        let w = self.w.as_slice();
+        let w = self.ss.w.as_slice();
         for col in 0..r {
             let wc = &w[col * top..(col + 1) * top];
             for a in 0..n {
@@ -1114,9 +1138,9 @@ impl Tracker {
         if !self.k_valid {
             // K = Q_pᵀ Q_p and K − K² (they depend on Q only).
             for c in 0..r {
-                self.q_p[c * p..(c + 1) * p].copy_from_slice(&self.q[c * d..c * d + p]);
+                self.ss.q_p[c * p..(c + 1) * p].copy_from_slice(&self.q[c * d..c * d + p]);
             }
-            gram(&mut self.k, &self.q_p, &self.q_p, p, r);
+            gram(&mut self.k, &self.ss.q_p, &self.ss.q_p, p, r);
             mat_mul(&mut self.kn, &self.k, &self.k, r, r, r);
             for (kn, k) in self.kn.iter_mut().zip(&self.k) {
                 *kn = k - *kn;
@@ -1133,7 +1157,7 @@ impl Tracker {
         // Only rows 0..p+m+l of Q enter the least squares: 𝒯' and W on those.
         let top = self.top;
         for c in 0..r {
-            self.q_top[c * top..(c + 1) * top].copy_from_slice(&self.q[c * d..c * d + top]);
+            self.ss.q_top[c * top..(c + 1) * top].copy_from_slice(&self.q[c * d..c * d + top]);
         }
         // 𝒯'ᵀ = Q_p (I − K) C Vq  (p × n; rows p..top unused).
         mat_mul(&mut self.f1, &self.chol, &self.vq, r, r, n);
@@ -1141,19 +1165,19 @@ impl Tracker {
         for (f2, f1) in self.f2.iter_mut().zip(&self.f1) {
             *f2 = f1 - *f2;
         }
-        mat_mul(&mut self.qf, &self.q_top, &self.f2, top, r, n);
+        mat_mul(&mut self.qf, &self.ss.q_top, &self.f2, top, r, n);
         // W = Q C.
         if self.eigen_mode {
             // C is diagonal (Q holds eigenvectors of G): W scales Q's columns.
             for c in 0..r {
                 let s = self.chol[c * r + c];
-                let col = &self.q_top[c * top..(c + 1) * top];
-                for (wv, qv) in self.w[c * top..(c + 1) * top].iter_mut().zip(col) {
+                let col = &self.ss.q_top[c * top..(c + 1) * top];
+                for (wv, qv) in self.ss.w[c * top..(c + 1) * top].iter_mut().zip(col) {
                     *wv = s * qv;
                 }
             }
         } else {
-            mat_mul_lower(&mut self.w, &self.q_top, &self.chol, top, r);
+            mat_mul_lower(&mut self.ss.w, &self.ss.q_top, &self.chol, top, r);
         }
     }
 
