@@ -422,8 +422,6 @@ fn sliding_plant_size_allocates_nothing() {
 #[test]
 fn sliding_augmented_step_allocates_nothing() {
     use markov_fdi::SlidingIdentifier;
-    use rand::Rng;
-    use rand_distr::StandardNormal;
     let (n, m, l, i, j, sigma) = (7, 3, 3, 14, 400, 0.003);
     let mut rng = common::rng(11);
     let model = common::random_stable(n, m, l, &mut rng);
@@ -432,18 +430,7 @@ fn sliding_augmented_step_allocates_nothing() {
     settings.tracking.guard_rate = 1.0;
     let mut id = SlidingIdentifier::new(settings).unwrap();
     let big_t = id.window_len();
-    let (mut x, mut scratch) = (DVector::zeros(n), DVector::zeros(n));
-    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
-    let mut data = Vec::new();
-    for _ in 0..big_t + 200 {
-        u.iter_mut().for_each(|v| *v = rng.random_range(0.0..1.0));
-        model.step(&mut x, &u, &mut y, &mut scratch);
-        data.extend_from_slice(&u);
-        data.extend(
-            y.iter()
-                .map(|v| v + sigma * rng.sample::<f64, _>(StandardNormal)),
-        );
-    }
+    let data = common::simulate_uniform(&model, big_t + 200, sigma, &mut rng);
     let mut markov = Markov::new(l, m, 5);
     let mut markov_scratch = MarkovScratch::default();
     let decided = Cell::new(0usize);

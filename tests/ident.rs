@@ -1187,19 +1187,7 @@ fn augmented_against_batch(augmented: bool, seed: u64, sigma: f64) -> (Vec<f64>,
     let mut sliding = SlidingIdentifier::new(settings.clone()).unwrap();
     let mut batch = Identifier::new(settings).unwrap();
     let big_t = sliding.window_len();
-    // Inputs uniform in [0, 1) (as scripts/compare_numpy.py draws them), output noise σ.
-    let (mut x, mut scratch) = (DVector::zeros(n), DVector::zeros(n));
-    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
-    let mut data = Vec::new();
-    for _ in 0..big_t + 160 {
-        u.iter_mut().for_each(|v| *v = rng.random_range(0.0..1.0));
-        model.step(&mut x, &u, &mut y, &mut scratch);
-        data.extend_from_slice(&u);
-        data.extend(
-            y.iter()
-                .map(|v| v + sigma * rng.sample::<f64, _>(rand_distr::StandardNormal)),
-        );
-    }
+    let data = simulate_uniform(&model, big_t + 160, sigma, &mut rng);
     let (mut diffs, mut decided, mut steps, mut windows) = (Vec::new(), 0, 0, 0);
     for row in data.chunks_exact(m + l) {
         sliding.push(&row[..m], &row[m..]).unwrap();

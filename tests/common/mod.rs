@@ -80,6 +80,31 @@ pub fn simulate_gaussian(
     out
 }
 
+/// Simulate `model` from x = 0 with inputs uniform in [0, 1) (as
+/// scripts/compare_numpy.py draws them) and white output noise of std `sigma`; returns
+/// [u, y] rows.
+pub fn simulate_uniform(
+    model: &StateSpace,
+    samples: usize,
+    sigma: f64,
+    rng: &mut ChaCha8Rng,
+) -> Vec<f64> {
+    let (n, m, l) = (model.n_states(), model.n_inputs(), model.n_outputs());
+    let (mut x, mut scratch) = (DVector::zeros(n), DVector::zeros(n));
+    let (mut u, mut y) = (vec![0.0; m], vec![0.0; l]);
+    let mut out = Vec::with_capacity(samples * (m + l));
+    for _ in 0..samples {
+        u.iter_mut().for_each(|v| *v = rng.random_range(0.0..1.0));
+        model.step(&mut x, &u, &mut y, &mut scratch);
+        out.extend_from_slice(&u);
+        out.extend(
+            y.iter()
+                .map(|v| v + sigma * rng.sample::<f64, _>(StandardNormal)),
+        );
+    }
+    out
+}
+
 /// Simulate `model` from x0 = 0 with the given SISO inputs; returns [u, y] rows.
 pub fn simulate_siso(model: &StateSpace, u: &[f64]) -> Vec<f64> {
     let rows: Vec<Vec<f64>> = u.iter().map(|&v| vec![v]).collect();
