@@ -46,6 +46,8 @@ use crate::numeric::linalg::{
 };
 use crate::numeric::pool::{self, Pool};
 
+use super::{Backoff, symmetrize};
+
 /// Krylov depth the step starts with (blocks of the slide's two columns).
 const START_DEPTH: usize = 2;
 /// Deepest search space (2 · `MAX_DEPTH` added directions).
@@ -94,9 +96,8 @@ pub(super) struct Augmented {
     kmax: usize,
     /// Krylov blocks searched.
     depth: usize,
-    /// Windows to wait before the next attempt, and the next wait.
-    wait: u32,
-    backoff: u32,
+    /// When to try again after the deepest search missed.
+    backoff: Backoff,
     /// Steps the windows without this step took (plain subspace iteration, moving
     /// average), windows since such a window, and whether the current window tried it.
     plain_steps: f64,
@@ -211,8 +212,7 @@ impl Augmented {
             r,
             kmax,
             depth: START_DEPTH,
-            wait: 0,
-            backoff: 1,
+            backoff: Backoff::new(MAX_BACKOFF),
             plain_steps: f64::NAN,
             since_plain: 0,
             tried: false,
@@ -230,8 +230,7 @@ impl Augmented {
     /// kept).
     pub(super) fn reset(&mut self) {
         self.depth = START_DEPTH;
-        self.wait = 0;
-        self.backoff = 1;
+        self.backoff = Backoff::new(MAX_BACKOFF);
         self.since_plain = 0;
         self.res_valid = false;
         self.added = 0;
@@ -285,8 +284,7 @@ impl Augmented {
         if self.since_plain >= PROBE_INTERVAL {
             return false;
         }
-        if self.wait > 0 {
-            self.wait -= 1;
+        if !self.backoff.ready() {
             return false;
         }
         self.tried = true;
@@ -311,7 +309,7 @@ impl Augmented {
     /// The step's bound held.
     pub(super) fn passed(&mut self, added: usize) {
         self.added = added;
-        self.backoff = 1;
+        self.backoff.passed();
     }
 
     /// The step's bound failed (or it could not finish): search deeper next time; at the
@@ -322,8 +320,7 @@ impl Augmented {
         if 2 * (self.depth + 1) <= self.kmax {
             self.depth += 1;
         } else {
-            self.wait = self.backoff;
-            self.backoff = (2 * self.backoff).min(MAX_BACKOFF);
+            self.backoff.missed();
         }
     }
 
@@ -915,18 +912,6 @@ fn transpose(out: &mut [f64], a: &[f64], rows: usize, cols: usize) {
     for c in 0..rows {
         for t in 0..cols {
             out[c * cols + t] = a[t * rows + c];
-        }
-    }
-}
-
-/// A ← (A + Aᵀ)/2 for an `n × n` matrix symmetric up to rounding.
-#[inline(always)]
-fn symmetrize(a: &mut [f64], n: usize) {
-    for j in 0..n {
-        for i in 0..j {
-            let v = 0.5 * (a[j * n + i] + a[i * n + j]);
-            a[j * n + i] = v;
-            a[i * n + j] = v;
         }
     }
 }

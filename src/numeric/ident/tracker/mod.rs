@@ -80,8 +80,49 @@ const RITZ_CLUSTER: f64 = 1e-8;
 /// their Rayleigh–Ritz would only cost.
 const GUARD_TRIGGER: f64 = 10.0;
 
-/// Longest wait between two attempts of step 0 (samples).
+/// Longest wait between two attempts of step 0 (samples): under noise the subspace moves
+/// every slide and step 0 rarely passes.
 const STEP0_MAX_BACKOFF: u32 = 64;
+
+/// Exponential back-off of an attempt that rarely pays: after a miss it waits 1, 2, 4, …
+/// up to `max` windows before the next try; a pass brings the wait back to one.
+#[derive(Debug, Clone, Copy)]
+struct Backoff {
+    wait: u32,
+    next: u32,
+    max: u32,
+}
+
+impl Backoff {
+    const fn new(max: u32) -> Self {
+        Self {
+            wait: 0,
+            next: 1,
+            max,
+        }
+    }
+
+    /// Whether to try this window (else one window of the wait is counted off).
+    #[inline(always)]
+    fn ready(&mut self) -> bool {
+        if self.wait == 0 {
+            return true;
+        }
+        self.wait -= 1;
+        false
+    }
+
+    #[inline(always)]
+    fn missed(&mut self) {
+        self.wait = self.next;
+        self.next = (2 * self.next).min(self.max);
+    }
+
+    #[inline(always)]
+    fn passed(&mut self) {
+        self.next = 1;
+    }
+}
 
 /// Rows of H from which the plain tracker tries the augmented Rayleigh–Ritz step before
 /// a subspace step ([`augmented`]); below it a subspace step costs no more than the step.
@@ -217,10 +258,9 @@ pub(crate) struct Tracker {
     tolerance: f64,
     steps: usize,
     converged: bool,
-    /// Samples to wait before trying step 0 again, and the next wait; whether this
-    /// window's step 0 left the Cholesky factor of the slid B.
-    step0_wait: u32,
-    step0_backoff: u32,
+    /// When to try step 0 again (under noise it rarely passes); whether this window's
+    /// step 0 left the Cholesky factor of the slid B.
+    step0: Backoff,
     step0_factored: bool,
     /// The augmented Rayleigh–Ritz step and the residual matrix it follows.
     aug: Augmented,
@@ -340,8 +380,7 @@ impl Tracker {
             tolerance: f64::NAN,
             steps: 0,
             converged: false,
-            step0_wait: 0,
-            step0_backoff: 1,
+            step0: Backoff::new(STEP0_MAX_BACKOFF),
             step0_factored: false,
             aug: Augmented::new(d, r, d >= AUGMENTED_MIN_ROWS && r < d),
             k: vec![0.0; r * r],
@@ -597,17 +636,15 @@ impl Tracker {
                     r,
                 );
                 let mut slid = (false, false);
-                if self.step0_wait == 0 {
+                if self.step0.ready() {
                     self.steps = 0;
                     if self.step_zero(g, h_new, h_old, settings) {
-                        self.step0_backoff = 1;
+                        self.step0.passed();
                         self.aug.forget();
                         return Ok(());
                     }
                     slid = (true, self.step0_factored);
-                    self.step0_missed();
-                } else {
-                    self.step0_wait -= 1;
+                    self.step0.missed();
                 }
                 if settings.augmented
                     && self.aug.ready()
@@ -696,14 +733,6 @@ impl Tracker {
         }
     }
 
-    /// Step 0 did not pass: under noise the subspace moves every slide and it rarely
-    /// does, so it is tried again only after 1, 2, 4, … 64 samples.
-    #[inline(always)]
-    fn step0_missed(&mut self) {
-        self.step0_wait = self.step0_backoff;
-        self.step0_backoff = (2 * self.step0_backoff).min(STEP0_MAX_BACKOFF);
-    }
-
     /// After `max_steps` without meeting the tolerance: accepted, marked not converged,
     /// where the window has no gap after s_r; otherwise refused.
     #[inline(always)]
@@ -749,17 +778,15 @@ impl Tracker {
                 kb,
             );
             updated = true;
-            if self.step0_wait == 0 {
+            if self.step0.ready() {
                 self.steps = 0;
                 // A breakdown here (B of the slid G not positive definite) only means
                 // step 0 did not pass: the steps below start from G Q_k again.
                 if let Ok(true) = self.rayleigh_ritz(settings) {
-                    self.step0_backoff = 1;
+                    self.step0.passed();
                     return Ok(());
                 }
-                self.step0_missed();
-            } else {
-                self.step0_wait -= 1;
+                self.step0.missed();
             }
         }
         let block = d * kb;
@@ -1352,6 +1379,7 @@ fn slide_product(
 }
 
 /// A ← (A + Aᵀ)/2 for an `n × n` matrix symmetric up to rounding.
+#[inline(always)]
 fn symmetrize(a: &mut [f64], n: usize) {
     for j in 0..n {
         for i in 0..j {
